@@ -1,0 +1,245 @@
+//! Point-to-point motion (rotate, translate, rotate) and acceleration limits.
+
+use super::pid::{Pid, PidGains};
+use crate::geometry::{Pose2, wrap_angle};
+use serde::{Deserialize, Serialize};
+
+/// Speed and acceleration bounds on the body velocity command.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VelocityLimits {
+    /// |forward speed|, m/s.
+    pub max_linear_m_s: f64,
+    /// |turn rate|, rad/s.
+    pub max_angular_rad_s: f64,
+    /// |forward acceleration|, m/s^2.
+    pub max_linear_accel_m_s2: f64,
+    /// |angular acceleration|, rad/s^2.
+    pub max_angular_accel_rad_s2: f64,
+}
+
+/// Clamp `desired` (m/s, rad/s) to the speed limits and to what the accelerations allow
+/// from `previous` over `dt_s`.
+pub fn limit_velocity(
+    previous: (f64, f64),
+    desired: (f64, f64),
+    limits: &VelocityLimits,
+    dt_s: f64,
+) -> (f64, f64) {
+    let clamp_step = |prev: f64, want: f64, max: f64, accel: f64| {
+        let want = if want.is_finite() {
+            want.clamp(-max, max)
+        } else {
+            0.0
+        };
+        let step = accel * dt_s;
+        want.clamp(prev - step, prev + step)
+    };
+    (
+        clamp_step(
+            previous.0,
+            desired.0,
+            limits.max_linear_m_s,
+            limits.max_linear_accel_m_s2,
+        ),
+        clamp_step(
+            previous.1,
+            desired.1,
+            limits.max_angular_rad_s,
+            limits.max_angular_accel_rad_s2,
+        ),
+    )
+}
+
+/// Tolerances of the rotate-translate-rotate controller.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtrParams {
+    /// A rotation is done within this heading error, rad.
+    pub heading_tolerance_rad: f64,
+    /// A translation is done within this along-track distance, m.
+    pub position_tolerance_m: f64,
+    /// Closer than this to the target, hold the segment heading instead of aiming at the point, m.
+    pub aim_hold_distance_m: f64,
+}
+
+/// Where the rotate-translate-rotate controller is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RtrPhase {
+    /// Turning in place to face the target.
+    #[default]
+    Rotate,
+    /// Driving to the target.
+    Translate,
+    /// Turning in place to the target heading.
+    FinalRotate,
+    /// Arrived.
+    Done,
+}
+
+/// A point-to-point move: turn to face the target, drive straight to it, turn to its heading.
+#[derive(Clone, Debug, Default)]
+pub struct RotateTranslateRotate {
+    phase: RtrPhase,
+    translation: Pid,
+    rotation: Pid,
+    segment_heading_rad: f64,
+}
+
+impl RotateTranslateRotate {
+    /// Current phase.
+    pub fn phase(&self) -> RtrPhase {
+        self.phase
+    }
+
+    /// Start over (for a new target).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// One control step toward `(target_x, target_y)` with optional final heading.
+    /// Returns the desired body velocity (m/s, rad/s), before acceleration limits.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        pose: &Pose2,
+        target: (f64, f64),
+        target_heading_rad: Option<f64>,
+        translation_gains: &PidGains,
+        rotation_gains: &PidGains,
+        params: &RtrParams,
+        dt_s: f64,
+    ) -> (f64, f64) {
+        let (dx, dy) = (target.0 - pose.x_m, target.1 - pose.y_m);
+        let distance = dx.hypot(dy);
+        if self.phase == RtrPhase::Rotate {
+            if distance <= params.position_tolerance_m {
+                self.enter(RtrPhase::FinalRotate);
+            } else {
+                let error = wrap_angle(dy.atan2(dx) - pose.theta_rad);
+                if error.abs() <= params.heading_tolerance_rad {
+                    self.segment_heading_rad = dy.atan2(dx);
+                    self.enter(RtrPhase::Translate);
+                } else {
+                    return (0.0, self.rotation.update(rotation_gains, error, dt_s));
+                }
+            }
+        }
+        if self.phase == RtrPhase::Translate {
+            let (s, c) = self.segment_heading_rad.sin_cos();
+            let along = dx * c + dy * s;
+            if along <= params.position_tolerance_m {
+                self.enter(RtrPhase::FinalRotate);
+            } else {
+                let aim = if distance > params.aim_hold_distance_m {
+                    dy.atan2(dx)
+                } else {
+                    self.segment_heading_rad
+                };
+                let heading_error = wrap_angle(aim - pose.theta_rad);
+                let v = self
+                    .translation
+                    .update(translation_gains, along, dt_s)
+                    .max(0.0);
+                let w = self.rotation.update(rotation_gains, heading_error, dt_s);
+                return (v, w);
+            }
+        }
+        if self.phase == RtrPhase::FinalRotate {
+            match target_heading_rad {
+                Some(heading) => {
+                    let error = wrap_angle(heading - pose.theta_rad);
+                    if error.abs() <= params.heading_tolerance_rad {
+                        self.enter(RtrPhase::Done);
+                    } else {
+                        return (0.0, self.rotation.update(rotation_gains, error, dt_s));
+                    }
+                }
+                None => self.enter(RtrPhase::Done),
+            }
+        }
+        (0.0, 0.0)
+    }
+
+    fn enter(&mut self, phase: RtrPhase) {
+        self.phase = phase;
+        self.translation.reset();
+        self.rotation.reset();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: VelocityLimits = VelocityLimits {
+        max_linear_m_s: 0.3,
+        max_angular_rad_s: 2.0,
+        max_linear_accel_m_s2: 1.0,
+        max_angular_accel_rad_s2: 5.0,
+    };
+
+    #[test]
+    fn acceleration_is_limited_per_step() {
+        let (v, w) = limit_velocity((0.0, 0.0), (1.0, -3.0), &LIMITS, 0.02);
+        assert!((v - 0.02).abs() < 1e-12 && (w + 0.1).abs() < 1e-12);
+        let (v, _) = limit_velocity((0.29, 0.0), (1.0, 0.0), &LIMITS, 0.02);
+        assert!((v - 0.3).abs() < 1e-12, "speed cap");
+        let (v, w) = limit_velocity((0.1, 0.0), (f64::NAN, f64::NAN), &LIMITS, 0.02);
+        assert!(
+            (v - 0.08).abs() < 1e-12 && w == 0.0,
+            "NaN means stop, gently"
+        );
+    }
+
+    /// Integrate the unicycle under the controller and return the final pose.
+    fn drive(start: Pose2, target: (f64, f64), heading: Option<f64>) -> (Pose2, usize) {
+        let params = RtrParams {
+            heading_tolerance_rad: 0.01,
+            position_tolerance_m: 0.005,
+            aim_hold_distance_m: 0.05,
+        };
+        let mut rtr = RotateTranslateRotate::default();
+        let (mut pose, dt) = (start, 0.02);
+        let mut command = (0.0, 0.0);
+        for step in 0..5000 {
+            let desired = rtr.update(
+                &pose,
+                target,
+                heading,
+                &PidGains::new(1.5, 0.0, 0.0),
+                &PidGains::new(3.0, 0.0, 0.0),
+                &params,
+                dt,
+            );
+            if rtr.phase() == RtrPhase::Done {
+                return (pose, step);
+            }
+            command = limit_velocity(command, desired, &LIMITS, dt);
+            let mid = pose.theta_rad + 0.5 * command.1 * dt;
+            pose = Pose2::new(
+                pose.x_m + command.0 * dt * mid.cos(),
+                pose.y_m + command.0 * dt * mid.sin(),
+                pose.theta_rad + command.1 * dt,
+            );
+        }
+        panic!("controller did not finish: {pose:?}");
+    }
+
+    #[test]
+    fn reaches_a_point_behind_and_turns_to_the_final_heading() {
+        let (pose, _) = drive(Pose2::new(0.0, 0.0, 0.0), (-1.0, 0.5), Some(1.0));
+        assert!(
+            pose.distance_to(&Pose2::new(-1.0, 0.5, 0.0)) < 0.02,
+            "{pose:?}"
+        );
+        assert!((pose.theta_rad - 1.0).abs() < 0.02);
+    }
+
+    #[test]
+    fn already_there_only_rotates() {
+        let (pose, _) = drive(Pose2::new(1.0, 1.0, 0.0), (1.0, 1.0), Some(-2.0));
+        assert!(pose.distance_to(&Pose2::new(1.0, 1.0, 0.0)) < 1e-9);
+        assert!((pose.theta_rad + 2.0).abs() < 0.02);
+    }
+}

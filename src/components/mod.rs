@@ -1,0 +1,11 @@
+//! Plain data attached to the robot entity. Units are in the names.
+
+mod commands;
+mod path;
+mod pose;
+mod sensors;
+
+pub use commands::*;
+pub use path::*;
+pub use pose::*;
+pub use sensors::*;

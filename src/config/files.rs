@@ -1,0 +1,488 @@
+//! The configuration file types.
+
+use super::{Checker, ConfigFile};
+use crate::algorithms::kinematics::DiffDriveGeometry;
+use crate::algorithms::least_squares::LinearFit;
+use crate::algorithms::motion::{RtrParams, VelocityLimits};
+use crate::algorithms::pid::PidGains;
+use crate::algorithms::pure_pursuit::PurePursuitParams;
+use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration, WheelLoopGains};
+use bevy_ecs::prelude::Resource;
+use serde::{Deserialize, Serialize};
+
+/// Where the lidar sits on the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarMount {
+    /// Forward offset from the wheel axle centre, m.
+    pub x_m: f64,
+    /// Left offset, m.
+    pub y_m: f64,
+    /// Direction of the lidar's 0 degree mark in the robot frame, rad (CCW).
+    pub yaw_rad: f64,
+}
+
+/// `robot.ron`: geometry and sensors of the robot (default: MBot Classic).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// Distance between the wheels, m.
+    pub track_width_m: f64,
+    /// Encoder counts per wheel revolution (gear ratio x counts per motor revolution).
+    pub encoder_counts_per_revolution: f64,
+    /// +1 or -1: sign that makes the left count grow when driving forward.
+    pub left_encoder_polarity: i8,
+    /// +1 or -1 for the right encoder.
+    pub right_encoder_polarity: i8,
+    /// Radius of the robot's footprint, m.
+    pub robot_radius_m: f64,
+    /// Control board loop rate, Hz (the schedule's tick rate).
+    pub control_rate_hz: f64,
+    /// Lidar mounting pose.
+    pub lidar_mount: LidarMount,
+}
+
+impl RobotConfig {
+    /// The drive geometry.
+    pub fn geometry(&self) -> DiffDriveGeometry {
+        DiffDriveGeometry {
+            wheel_radius_m: self.wheel_radius_m,
+            track_width_m: self.track_width_m,
+        }
+    }
+
+    /// One control period, s.
+    pub fn control_period_s(&self) -> f64 {
+        1.0 / self.control_rate_hz
+    }
+}
+
+impl ConfigFile for RobotConfig {
+    const FILE_NAME: &'static str = "robot.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/robot.ron");
+    fn check(&self, c: &mut Checker) {
+        c.range("wheel_radius_m", self.wheel_radius_m, 0.005, 0.5);
+        c.range("track_width_m", self.track_width_m, 0.02, 2.0);
+        c.range(
+            "encoder_counts_per_revolution",
+            self.encoder_counts_per_revolution,
+            1.0,
+            1e7,
+        );
+        c.require(
+            "left_encoder_polarity",
+            matches!(self.left_encoder_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+        c.require(
+            "right_encoder_polarity",
+            matches!(self.right_encoder_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+        c.range("robot_radius_m", self.robot_radius_m, 0.01, 2.0);
+        c.range("control_rate_hz", self.control_rate_hz, 1.0, 2000.0);
+        c.range("lidar_mount.x_m", self.lidar_mount.x_m, -1.0, 1.0);
+        c.range("lidar_mount.y_m", self.lidar_mount.y_m, -1.0, 1.0);
+        c.range("lidar_mount.yaw_rad", self.lidar_mount.yaw_rad, -7.0, 7.0);
+    }
+}
+
+/// `control.ron`: gains and limits of every controller. Hot-reloadable.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// Wheel-speed loop (runs on the control board; simulated in `sim`).
+    pub wheel: WheelLoopGains,
+    /// PID on the distance to the target, (m/s) per m.
+    pub translation_pid: PidGains,
+    /// PID on the heading error, (rad/s) per rad.
+    pub rotation_pid: PidGains,
+    /// Velocity and acceleration limits of the body command.
+    pub limits: VelocityLimits,
+    /// Rotate-translate-rotate tolerances.
+    pub rtr: RtrParams,
+    /// Pure-pursuit tuning.
+    pub pursuit: PurePursuitParams,
+    /// Gyrodometry: use the gyro's heading change when it differs from the wheels' by more
+    /// than this in one control period, rad.
+    pub gyrodometry_threshold_rad: f64,
+    /// Learning rate of the gyro bias estimate while the robot stands still (0..1 per tick).
+    pub gyro_bias_learning_rate: f64,
+    /// The mission waits this long at the start (the gyro bias is learned meanwhile), s.
+    pub mission_start_delay_s: f64,
+    /// Stop when the newest encoder data is older than this, s.
+    pub sensor_timeout_s: f64,
+}
+
+impl ConfigFile for ControlConfig {
+    const FILE_NAME: &'static str = "control.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/control.ron");
+    fn check(&self, c: &mut Checker) {
+        check_pid(c, "wheel.pid", &self.wheel.pid);
+        c.range(
+            "wheel.speed_filter_time_constant_s",
+            self.wheel.speed_filter_time_constant_s,
+            0.0,
+            1.0,
+        );
+        check_pid(c, "translation_pid", &self.translation_pid);
+        check_pid(c, "rotation_pid", &self.rotation_pid);
+        c.range(
+            "limits.max_linear_m_s",
+            self.limits.max_linear_m_s,
+            0.0,
+            2.0,
+        );
+        c.range(
+            "limits.max_angular_rad_s",
+            self.limits.max_angular_rad_s,
+            0.0,
+            20.0,
+        );
+        c.range(
+            "limits.max_linear_accel_m_s2",
+            self.limits.max_linear_accel_m_s2,
+            0.01,
+            20.0,
+        );
+        c.range(
+            "limits.max_angular_accel_rad_s2",
+            self.limits.max_angular_accel_rad_s2,
+            0.01,
+            200.0,
+        );
+        c.range(
+            "rtr.heading_tolerance_rad",
+            self.rtr.heading_tolerance_rad,
+            1e-4,
+            1.0,
+        );
+        c.range(
+            "rtr.position_tolerance_m",
+            self.rtr.position_tolerance_m,
+            1e-4,
+            1.0,
+        );
+        c.range(
+            "rtr.aim_hold_distance_m",
+            self.rtr.aim_hold_distance_m,
+            0.0,
+            1.0,
+        );
+        c.range("pursuit.lookahead_m", self.pursuit.lookahead_m, 0.01, 5.0);
+        c.range(
+            "pursuit.cruise_speed_m_s",
+            self.pursuit.cruise_speed_m_s,
+            0.0,
+            2.0,
+        );
+        c.range(
+            "pursuit.goal_tolerance_m",
+            self.pursuit.goal_tolerance_m,
+            1e-3,
+            1.0,
+        );
+        c.range(
+            "pursuit.slow_down_radius_m",
+            self.pursuit.slow_down_radius_m,
+            0.0,
+            5.0,
+        );
+        c.range(
+            "pursuit.curvature_speed_gain",
+            self.pursuit.curvature_speed_gain,
+            0.0,
+            10.0,
+        );
+        c.range(
+            "pursuit.rotate_in_place_angle_rad",
+            self.pursuit.rotate_in_place_angle_rad,
+            0.0,
+            std::f64::consts::PI,
+        );
+        c.range("pursuit.rotate_gain", self.pursuit.rotate_gain, 0.0, 20.0);
+        c.range(
+            "gyrodometry_threshold_rad",
+            self.gyrodometry_threshold_rad,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "gyro_bias_learning_rate",
+            self.gyro_bias_learning_rate,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "mission_start_delay_s",
+            self.mission_start_delay_s,
+            0.0,
+            60.0,
+        );
+        c.range("sensor_timeout_s", self.sensor_timeout_s, 0.01, 5.0);
+    }
+}
+
+fn check_pid(c: &mut Checker, name: &str, pid: &PidGains) {
+    c.range(&format!("{name}.kp"), pid.kp, 0.0, 1e3);
+    c.range(&format!("{name}.ki"), pid.ki, 0.0, 1e3);
+    c.range(&format!("{name}.kd"), pid.kd, 0.0, 1e3);
+    c.require(
+        &format!("{name}.integral_limit"),
+        pid.integral_limit >= 0.0,
+        "must be >= 0",
+    );
+    c.require(
+        &format!("{name}.output_limit"),
+        pid.output_limit > 0.0,
+        "must be > 0",
+    );
+}
+
+/// A simulated DC motor with gearbox, as seen from the duty command.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotorModel {
+    /// Steady state forward: `duty = slope * speed_rad_s + intercept`.
+    pub forward: LinearFit,
+    /// Steady state reverse (negative speeds and duties).
+    pub reverse: LinearFit,
+    /// |duty| at or below this does not move the wheel at all.
+    pub deadband_duty: f64,
+    /// First-order lag of the wheel speed, s.
+    pub time_constant_s: f64,
+    /// No-load top speed, rad/s.
+    pub max_speed_rad_s: f64,
+    /// True wheel radius over the configured one (1.0: exact).
+    pub radius_scale: f64,
+}
+
+/// Simulated gyro (z axis).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GyroModel {
+    /// Constant bias, rad/s.
+    pub bias_rad_s: f64,
+    /// White noise per sample, rad/s (1 sigma).
+    pub noise_std_rad_s: f64,
+}
+
+/// Simulated RPLidar.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarModel {
+    /// Revolutions per second.
+    pub rotation_rate_hz: f64,
+    /// Beams per revolution.
+    pub beams_per_revolution: u32,
+    /// Range noise, m (1 sigma).
+    pub range_noise_std_m: f64,
+    /// Probability that a beam returns nothing.
+    pub dropout_probability: f64,
+    /// Longest range, m.
+    pub max_range_m: f64,
+    /// Shortest range, m.
+    pub min_range_m: f64,
+}
+
+/// `sim.ron`: the simulated robot's physics and sensor noise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Physics sub-steps per second.
+    pub physics_rate_hz: f64,
+    /// Left drive motor.
+    pub left_motor: MotorModel,
+    /// Right drive motor.
+    pub right_motor: MotorModel,
+    /// Wheel slip: relative ground-speed noise per control period (1 sigma).
+    pub slip_noise_std: f64,
+    /// Gyro model.
+    pub gyro: GyroModel,
+    /// Lidar model.
+    pub lidar: LidarModel,
+}
+
+impl ConfigFile for SimConfig {
+    const FILE_NAME: &'static str = "sim.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/sim.ron");
+    fn check(&self, c: &mut Checker) {
+        c.range("physics_rate_hz", self.physics_rate_hz, 50.0, 100_000.0);
+        for (name, m) in [
+            ("left_motor", &self.left_motor),
+            ("right_motor", &self.right_motor),
+        ] {
+            c.range(
+                &format!("{name}.forward.slope"),
+                m.forward.slope,
+                1e-4,
+                10.0,
+            );
+            c.range(
+                &format!("{name}.forward.intercept"),
+                m.forward.intercept,
+                0.0,
+                0.9,
+            );
+            c.range(
+                &format!("{name}.reverse.slope"),
+                m.reverse.slope,
+                1e-4,
+                10.0,
+            );
+            c.range(
+                &format!("{name}.reverse.intercept"),
+                m.reverse.intercept,
+                -0.9,
+                0.0,
+            );
+            c.range(&format!("{name}.deadband_duty"), m.deadband_duty, 0.0, 0.9);
+            c.range(
+                &format!("{name}.time_constant_s"),
+                m.time_constant_s,
+                1e-4,
+                5.0,
+            );
+            c.range(
+                &format!("{name}.max_speed_rad_s"),
+                m.max_speed_rad_s,
+                0.1,
+                1000.0,
+            );
+            c.range(&format!("{name}.radius_scale"), m.radius_scale, 0.5, 1.5);
+        }
+        c.range("slip_noise_std", self.slip_noise_std, 0.0, 1.0);
+        c.range("gyro.bias_rad_s", self.gyro.bias_rad_s, -1.0, 1.0);
+        c.range("gyro.noise_std_rad_s", self.gyro.noise_std_rad_s, 0.0, 1.0);
+        c.range(
+            "lidar.rotation_rate_hz",
+            self.lidar.rotation_rate_hz,
+            0.5,
+            50.0,
+        );
+        c.range(
+            "lidar.beams_per_revolution",
+            f64::from(self.lidar.beams_per_revolution),
+            8.0,
+            10_000.0,
+        );
+        c.range(
+            "lidar.range_noise_std_m",
+            self.lidar.range_noise_std_m,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "lidar.dropout_probability",
+            self.lidar.dropout_probability,
+            0.0,
+            1.0,
+        );
+        c.range("lidar.max_range_m", self.lidar.max_range_m, 0.1, 100.0);
+        c.range(
+            "lidar.min_range_m",
+            self.lidar.min_range_m,
+            0.0,
+            self.lidar.max_range_m,
+        );
+    }
+}
+
+/// Correction of one wheel's commanded speed on a robot whose control board runs its own
+/// wheel loop: `corrected = gain * commanded + offset` (rad/s), per direction.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelCommandCorrection {
+    /// Forward direction.
+    pub forward: LinearFit,
+    /// Reverse direction.
+    pub reverse: LinearFit,
+}
+
+impl Default for WheelCommandCorrection {
+    fn default() -> Self {
+        let identity = LinearFit {
+            slope: 1.0,
+            intercept: 0.0,
+        };
+        Self {
+            forward: identity,
+            reverse: identity,
+        }
+    }
+}
+
+/// `calibration.ron`: the motion calibration written by `botlab calibrate`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Duty feed-forward per motor and direction (used by the wheel-speed loop).
+    pub motors: MotorCalibration,
+    /// Left wheel command correction (identity unless calibrated).
+    #[serde(default)]
+    pub left_command: WheelCommandCorrection,
+    /// Right wheel command correction.
+    #[serde(default)]
+    pub right_command: WheelCommandCorrection,
+}
+
+impl ConfigFile for CalibrationConfig {
+    const FILE_NAME: &'static str = "calibration.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/calibration.ron");
+    fn check(&self, c: &mut Checker) {
+        for (name, w) in [
+            ("motors.left", &self.motors.left),
+            ("motors.right", &self.motors.right),
+        ] {
+            check_wheel(c, name, w);
+        }
+        for (name, w) in [
+            ("left_command", &self.left_command),
+            ("right_command", &self.right_command),
+        ] {
+            c.range(&format!("{name}.forward.slope"), w.forward.slope, 0.5, 2.0);
+            c.range(
+                &format!("{name}.forward.intercept"),
+                w.forward.intercept,
+                -5.0,
+                5.0,
+            );
+            c.range(&format!("{name}.reverse.slope"), w.reverse.slope, 0.5, 2.0);
+            c.range(
+                &format!("{name}.reverse.intercept"),
+                w.reverse.intercept,
+                -5.0,
+                5.0,
+            );
+        }
+    }
+}
+
+fn check_wheel(c: &mut Checker, name: &str, w: &WheelCalibration) {
+    c.range(
+        &format!("{name}.forward.slope"),
+        w.forward.slope,
+        1e-4,
+        10.0,
+    );
+    c.range(
+        &format!("{name}.forward.intercept"),
+        w.forward.intercept,
+        -0.5,
+        0.9,
+    );
+    c.range(
+        &format!("{name}.reverse.slope"),
+        w.reverse.slope,
+        1e-4,
+        10.0,
+    );
+    c.range(
+        &format!("{name}.reverse.intercept"),
+        w.reverse.intercept,
+        -0.9,
+        0.5,
+    );
+}

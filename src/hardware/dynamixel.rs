@@ -1,0 +1,2562 @@
+//! ROBOTIS Dynamixel Protocol 2.0 and an XL-320 driver (the MBot forklift gripper servo).
+//!
+//! Everything here follows `shared/specs/dynamixel-xl320.md`:
+//!
+//! * [`crc16`]: CRC-16/BUYPASS (poly 0x8005, init 0, no reflection, no final XOR), table built at
+//!   compile time by a `const fn`.
+//! * [`stuff`] / [`unstuff`]: byte stuffing (`FF FF FD` -> `FF FF FD FD`) of the
+//!   instruction + parameter region.
+//! * [`encode_instruction`] / [`encode_status`]: packet encoders (length counts stuffed bytes, CRC
+//!   over the stuffed packet, CRC sent low byte first).
+//! * [`PacketDecoder`]: streaming, resynchronising status packet decoder with bounded memory.
+//! * [`Xl320`]: a blocking driver over any `Read + Write` byte stream with a per-transaction
+//!   timeout.
+//!
+//! Nothing in this file panics on device data: every access to received bytes is bounds checked.
+
+use std::fmt;
+use std::io::{self, ErrorKind, Read, Write};
+use std::time::{Duration, Instant};
+
+// ---------------------------------------------------------------------------------------------
+// Constants
+// ---------------------------------------------------------------------------------------------
+
+/// Packet header `FF FF FD`.
+pub const HEADER: [u8; 3] = [0xFF, 0xFF, 0xFD];
+/// Byte inserted after every `FF FF FD` inside the stuffed region.
+pub const STUFFING_BYTE: u8 = 0xFD;
+/// Largest packet (in bytes, header to CRC) the decoder accepts; the SDK buffers 1024 bytes.
+pub const MAX_PACKET_LEN: usize = 1024;
+/// Largest value of the length field accepted by the decoder (`MAX_PACKET_LEN - 7`).
+pub const MAX_LENGTH_FIELD: usize = MAX_PACKET_LEN - 7;
+
+/// Broadcast id: instructions to it get no status (except PING / SYNC_READ / BULK_READ).
+pub const BROADCAST_ID: u8 = 0xFE;
+/// Highest unicast id.
+pub const MAX_ID: u8 = 252;
+/// Model number reported by an XL-320.
+pub const XL320_MODEL_NUMBER: u16 = 350;
+/// Highest goal/present position value (0..=1023 spans 0..=300 degrees).
+pub const MAX_POSITION: u16 = 1023;
+/// Full mechanical range covered by positions 0..=1023, in degrees.
+pub const POSITION_RANGE_DEG: f64 = 300.0;
+
+/// Instruction codes (DynamixelSDK `packet_handler.h`).
+pub const INST_PING: u8 = 0x01;
+/// READ: params addr u16, len u16.
+pub const INST_READ: u8 = 0x02;
+/// WRITE: params addr u16, data...
+pub const INST_WRITE: u8 = 0x03;
+/// REG_WRITE: params addr u16, data... (executed on ACTION).
+pub const INST_REG_WRITE: u8 = 0x04;
+/// ACTION: executes a pending REG_WRITE.
+pub const INST_ACTION: u8 = 0x05;
+/// FACTORY_RESET: param u8 (see `FACTORY_RESET_*`).
+pub const INST_FACTORY_RESET: u8 = 0x06;
+/// REBOOT.
+pub const INST_REBOOT: u8 = 0x08;
+/// CLEAR: newer models only, do not use on the XL-320.
+pub const INST_CLEAR: u8 = 0x10;
+/// Status packet marker.
+pub const INST_STATUS: u8 = 0x55;
+/// SYNC_READ: addr u16, len u16, ids...
+pub const INST_SYNC_READ: u8 = 0x82;
+/// SYNC_WRITE: addr u16, len u16, then per servo id, `data[len]`.
+pub const INST_SYNC_WRITE: u8 = 0x83;
+/// BULK_READ: per servo id, addr u16, len u16.
+pub const INST_BULK_READ: u8 = 0x92;
+/// BULK_WRITE: per servo id, addr u16, len u16, `data[len]`.
+pub const INST_BULK_WRITE: u8 = 0x93;
+
+/// FACTORY_RESET parameter: reset everything.
+pub const FACTORY_RESET_ALL: u8 = 0xFF;
+/// FACTORY_RESET parameter: reset all but the ID.
+pub const FACTORY_RESET_EXCEPT_ID: u8 = 0x01;
+/// FACTORY_RESET parameter: reset all but the ID and baud rate.
+pub const FACTORY_RESET_EXCEPT_ID_AND_BAUD: u8 = 0x02;
+
+/// XL-320 control table: Model Number (2 bytes, R).
+pub const ADDR_MODEL_NUMBER: u16 = 0;
+/// Firmware Version (1, R).
+pub const ADDR_FIRMWARE_VERSION: u16 = 2;
+/// ID (1, RW, EEPROM).
+pub const ADDR_ID: u16 = 3;
+/// Baud Rate (1, RW, EEPROM).
+pub const ADDR_BAUD_RATE: u16 = 4;
+/// Return Delay Time (1, RW, EEPROM).
+pub const ADDR_RETURN_DELAY_TIME: u16 = 5;
+/// CW Angle Limit (2, RW, EEPROM).
+pub const ADDR_CW_ANGLE_LIMIT: u16 = 6;
+/// CCW Angle Limit (2, RW, EEPROM).
+pub const ADDR_CCW_ANGLE_LIMIT: u16 = 8;
+/// Control Mode (1, RW, EEPROM): 1 wheel, 2 joint.
+pub const ADDR_CONTROL_MODE: u16 = 11;
+/// Max Torque (2, RW, EEPROM).
+pub const ADDR_MAX_TORQUE: u16 = 15;
+/// Status Return Level (1, RW, EEPROM).
+pub const ADDR_STATUS_RETURN_LEVEL: u16 = 17;
+/// Shutdown (1, RW, EEPROM).
+pub const ADDR_SHUTDOWN: u16 = 18;
+/// Torque Enable (1, RW).
+pub const ADDR_TORQUE_ENABLE: u16 = 24;
+/// LED (1, RW): bit0 red, bit1 green, bit2 blue.
+pub const ADDR_LED: u16 = 25;
+/// Goal Position (2, RW).
+pub const ADDR_GOAL_POSITION: u16 = 30;
+/// Moving Speed (2, RW).
+pub const ADDR_MOVING_SPEED: u16 = 32;
+/// Torque Limit (2, RW).
+pub const ADDR_TORQUE_LIMIT: u16 = 35;
+/// Present Position (2, R).
+pub const ADDR_PRESENT_POSITION: u16 = 37;
+/// Present Speed (2, R).
+pub const ADDR_PRESENT_SPEED: u16 = 39;
+/// Present Load (2, R).
+pub const ADDR_PRESENT_LOAD: u16 = 41;
+/// Present Voltage (1, R), 0.1 V units.
+pub const ADDR_PRESENT_VOLTAGE: u16 = 45;
+/// Present Temperature (1, R), degrees C.
+pub const ADDR_PRESENT_TEMPERATURE: u16 = 46;
+/// Registered Instruction (1, R).
+pub const ADDR_REGISTERED_INSTRUCTION: u16 = 47;
+/// Moving (1, R).
+pub const ADDR_MOVING: u16 = 49;
+/// Hardware Error Status (1, R): same bits as Shutdown.
+pub const ADDR_HARDWARE_ERROR_STATUS: u16 = 50;
+/// Punch (2, RW).
+pub const ADDR_PUNCH: u16 = 51;
+/// Number of bytes read by [`Xl320::read_state`] (addresses 37..=50).
+pub const STATE_BLOCK_LEN: u16 = 14;
+
+/// Hardware error / shutdown bit: overload.
+pub const HW_ERROR_OVERLOAD: u8 = 0x01;
+/// Hardware error / shutdown bit: overheating.
+pub const HW_ERROR_OVERHEATING: u8 = 0x02;
+/// Hardware error / shutdown bit: input voltage.
+pub const HW_ERROR_INPUT_VOLTAGE: u8 = 0x04;
+
+/// Default per-transaction timeout (the SDK formula gives ~34 ms for short packets over USB).
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_millis(50);
+/// Longest time spent discarding stale input before a transaction.
+const FLUSH_BUDGET: Duration = Duration::from_millis(2);
+/// Most stale bytes discarded before a transaction (a chattering line must not stall us).
+const FLUSH_MAX_BYTES: usize = 4096;
+/// Pause between polls when the port has no data.
+const IDLE_POLL: Duration = Duration::from_micros(200);
+
+// ---------------------------------------------------------------------------------------------
+// CRC
+// ---------------------------------------------------------------------------------------------
+
+const fn make_crc_table() -> [u16; 256] {
+    let mut table = [0u16; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut crc = (i as u16) << 8;
+        let mut bit = 0;
+        while bit < 8 {
+            crc = if crc & 0x8000 != 0 {
+                (crc << 1) ^ 0x8005
+            } else {
+                crc << 1
+            };
+            bit += 1;
+        }
+        table[i] = crc;
+        i += 1;
+    }
+    table
+}
+
+static CRC_TABLE: [u16; 256] = make_crc_table();
+
+/// CRC-16/BUYPASS as used by Protocol 2.0 (check value of `b"123456789"` is `0xFEE8`).
+pub fn crc16(bytes: &[u8]) -> u16 {
+    bytes.iter().fold(0u16, |crc, &b| {
+        let index = ((crc >> 8) as u8) ^ b;
+        (crc << 8) ^ CRC_TABLE[usize::from(index)]
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Byte stuffing
+// ---------------------------------------------------------------------------------------------
+
+/// Inserts an `FD` after every occurrence of `FF FF FD` in `data`.
+///
+/// Occurrences cannot overlap and the inserted byte can never complete a new occurrence, so the
+/// output has length `data.len() + (number of occurrences)` and contains no `FF FF FD` that is
+/// followed by anything but `FD` (i.e. never a packet header).
+pub fn stuff(data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(data.len() + data.len() / 3);
+    for (i, &b) in data.iter().enumerate() {
+        out.push(b);
+        if data.get(..=i).is_some_and(|seen| seen.ends_with(&HEADER)) {
+            out.push(STUFFING_BYTE);
+        }
+    }
+    out
+}
+
+/// Removes stuffing: every `FF FF FD FD` becomes `FF FF FD`.
+///
+/// Lenient: an `FF FF FD` not followed by `FD` is copied unchanged. `unstuff(&stuff(x)) == x`.
+pub fn unstuff(data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(data.len());
+    for (i, &b) in data.iter().enumerate() {
+        let after_pattern = data.get(..i).is_some_and(|seen| seen.ends_with(&HEADER));
+        if !(b == STUFFING_BYTE && after_pattern) {
+            out.push(b);
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Encoding
+// ---------------------------------------------------------------------------------------------
+
+/// Builds a complete Protocol 2.0 packet: header, reserved 0, id, length, then the stuffed
+/// `instruction + params` region and the CRC (low byte first) over everything before it.
+///
+/// The length field is `stuffed region + 2`. A region too long for the u16 length field (more
+/// than 65533 stuffed bytes) yields a saturated, invalid length; such a packet exceeds
+/// [`MAX_PACKET_LEN`] and the driver refuses to send anything that large.
+pub fn encode_instruction(id: u8, instruction: u8, params: &[u8]) -> Vec<u8> {
+    let mut region = Vec::with_capacity(params.len() + 1);
+    region.push(instruction);
+    region.extend_from_slice(params);
+    let region = stuff(&region);
+    let length = u16::try_from(region.len() + 2).unwrap_or(u16::MAX);
+
+    let mut packet = Vec::with_capacity(region.len() + 10);
+    packet.extend_from_slice(&HEADER);
+    packet.push(0x00);
+    packet.push(id);
+    packet.extend_from_slice(&length.to_le_bytes());
+    packet.extend_from_slice(&region);
+    let crc = crc16(&packet);
+    packet.extend_from_slice(&crc.to_le_bytes());
+    packet
+}
+
+/// Builds a status packet (`instruction = 0x55`, then the error byte, then params).
+pub fn encode_status(id: u8, error: StatusError, params: &[u8]) -> Vec<u8> {
+    let mut body = Vec::with_capacity(params.len() + 1);
+    body.push(error.to_byte());
+    body.extend_from_slice(params);
+    encode_instruction(id, INST_STATUS, &body)
+}
+
+/// Parameters of a READ instruction: `addr u16 LE, len u16 LE`.
+pub fn read_params(addr: u16, len: u16) -> [u8; 4] {
+    let [a0, a1] = addr.to_le_bytes();
+    let [l0, l1] = len.to_le_bytes();
+    [a0, a1, l0, l1]
+}
+
+/// Parameters of a WRITE instruction: `addr u16 LE, data...`.
+pub fn write_params(addr: u16, data: &[u8]) -> Vec<u8> {
+    let mut params = Vec::with_capacity(data.len() + 2);
+    params.extend_from_slice(&addr.to_le_bytes());
+    params.extend_from_slice(data);
+    params
+}
+
+/// Parameters of a SYNC_WRITE instruction: `addr u16, len u16`, then per servo `id, data[len]`.
+///
+/// All entries must carry the same, non-zero number of bytes, and there must be at least one.
+pub fn sync_write_params(addr: u16, entries: &[(u8, &[u8])]) -> Result<Vec<u8>, Xl320Error> {
+    let Some(&(_, first)) = entries.first() else {
+        return Err(Xl320Error::InvalidArgument(
+            "SYNC_WRITE needs at least one servo".into(),
+        ));
+    };
+    if first.is_empty() {
+        return Err(Xl320Error::InvalidArgument(
+            "SYNC_WRITE data must not be empty".into(),
+        ));
+    }
+    let len = u16::try_from(first.len())
+        .map_err(|_| Xl320Error::InvalidArgument("SYNC_WRITE data too long".into()))?;
+    let mut params = Vec::with_capacity(4 + entries.len() * (first.len() + 1));
+    params.extend_from_slice(&read_params(addr, len));
+    for &(id, data) in entries {
+        if id > MAX_ID {
+            return Err(Xl320Error::InvalidId { id });
+        }
+        if data.len() != first.len() {
+            return Err(Xl320Error::InvalidArgument(format!(
+                "SYNC_WRITE data for id {id} has {} bytes, expected {}",
+                data.len(),
+                first.len()
+            )));
+        }
+        params.push(id);
+        params.extend_from_slice(data);
+    }
+    Ok(params)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Status error byte
+// ---------------------------------------------------------------------------------------------
+
+/// The result code in bits 0-6 of a status packet's error byte.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ResultError {
+    /// 1: the instruction could not be processed.
+    ResultFail,
+    /// 2: undefined instruction, or ACTION without REG_WRITE.
+    Instruction,
+    /// 3: the servo saw a CRC mismatch.
+    Crc,
+    /// 4: data to be written is out of range.
+    DataRange,
+    /// 5: data length does not fit the item.
+    DataLength,
+    /// 6: data is outside the configured limit.
+    DataLimit,
+    /// 7: write to read-only, read of write-only, or EEPROM write with torque on.
+    Access,
+    /// Any other non-zero code (8..=127).
+    Unknown(u8),
+}
+
+impl ResultError {
+    /// Decodes a result code (bits 0-6); `None` for 0 (success).
+    pub fn from_code(code: u8) -> Option<Self> {
+        Some(match code & 0x7F {
+            0 => return None,
+            1 => Self::ResultFail,
+            2 => Self::Instruction,
+            3 => Self::Crc,
+            4 => Self::DataRange,
+            5 => Self::DataLength,
+            6 => Self::DataLimit,
+            7 => Self::Access,
+            other => Self::Unknown(other),
+        })
+    }
+
+    /// The numeric result code (1..=127).
+    pub fn code(self) -> u8 {
+        match self {
+            Self::ResultFail => 1,
+            Self::Instruction => 2,
+            Self::Crc => 3,
+            Self::DataRange => 4,
+            Self::DataLength => 5,
+            Self::DataLimit => 6,
+            Self::Access => 7,
+            Self::Unknown(code) => code & 0x7F,
+        }
+    }
+}
+
+impl fmt::Display for ResultError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::ResultFail => f.write_str("result fail (instruction could not be processed)"),
+            Self::Instruction => {
+                f.write_str("instruction error (undefined instruction or ACTION without REG_WRITE)")
+            }
+            Self::Crc => f.write_str("CRC error (servo received a corrupted packet)"),
+            Self::DataRange => f.write_str("data range error (value out of range)"),
+            Self::DataLength => f.write_str("data length error (wrong number of bytes)"),
+            Self::DataLimit => f.write_str("data limit error (value outside the limit)"),
+            Self::Access => f.write_str(
+                "access error (read-only item, write-only item, or EEPROM write with torque on)",
+            ),
+            Self::Unknown(code) => write!(f, "unknown result code {code}"),
+        }
+    }
+}
+
+/// Decoded error byte of a status packet: alert flag (bit 7) and result code (bits 0-6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct StatusError {
+    /// Bit 7: the servo has a hardware problem; read Hardware Error Status (addr 50).
+    pub alert: bool,
+    /// Bits 0-6, `None` when 0.
+    pub result: Option<ResultError>,
+}
+
+impl StatusError {
+    /// No alert, no result error.
+    pub const NONE: Self = Self {
+        alert: false,
+        result: None,
+    };
+
+    /// Decodes the error byte (lossless: `from_byte(b).to_byte() == b`).
+    pub fn from_byte(byte: u8) -> Self {
+        Self {
+            alert: byte & 0x80 != 0,
+            result: ResultError::from_code(byte & 0x7F),
+        }
+    }
+
+    /// Encodes back to the error byte.
+    pub fn to_byte(self) -> u8 {
+        let alert = if self.alert { 0x80 } else { 0 };
+        alert | self.result.map_or(0, ResultError::code)
+    }
+
+    /// True when neither the alert bit nor a result code is set.
+    pub fn is_ok(self) -> bool {
+        !self.alert && self.result.is_none()
+    }
+}
+
+impl fmt::Display for StatusError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match (self.result, self.alert) {
+            (None, false) => f.write_str("no error"),
+            (Some(r), false) => write!(f, "{r}"),
+            (None, true) => f.write_str(
+                "hardware alert (instruction executed; read Hardware Error Status, addr 50)",
+            ),
+            (Some(r), true) => write!(f, "{r}, with hardware alert set"),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decoding
+// ---------------------------------------------------------------------------------------------
+
+/// A decoded (CRC-checked, unstuffed) status packet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StatusPacket {
+    /// Id of the answering servo.
+    pub id: u8,
+    /// Decoded error byte.
+    pub error: StatusError,
+    /// Parameters after unstuffing.
+    pub params: Vec<u8>,
+}
+
+/// Counters kept by [`PacketDecoder`] (cumulative; [`PacketDecoder::reset`] keeps them).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DecoderStats {
+    /// Status packets delivered.
+    pub status_packets: u64,
+    /// Frames whose CRC did not match (dropped; search resumed after their header start).
+    pub crc_errors: u64,
+    /// CRC-valid packets whose instruction is not 0x55 (e.g. echo of our own instruction).
+    pub ignored_instructions: u64,
+    /// Headers with an impossible length field (< 3 or > [`MAX_LENGTH_FIELD`]) and CRC-valid
+    /// status packets too short to hold the error byte.
+    pub malformed: u64,
+    /// Bytes thrown away while searching for a header (including the first byte of every
+    /// rejected frame).
+    pub discarded_bytes: u64,
+}
+
+/// A CRC-valid frame of any instruction: `body` is the unstuffed region after the instruction.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Frame {
+    id: u8,
+    instruction: u8,
+    body: Vec<u8>,
+}
+
+enum Scan {
+    /// A header (`FF FF FD` followed by a byte other than `FD`) starts here.
+    Header(usize),
+    /// No header yet; bytes from here on may still become one.
+    NeedMore(usize),
+}
+
+fn find_header(buf: &[u8], from: usize) -> Scan {
+    let mut p = from;
+    while let Some(rest) = buf.get(p..) {
+        if rest.is_empty() {
+            break;
+        }
+        match rest.get(3) {
+            Some(&reserved) => {
+                if rest.starts_with(&HEADER) && reserved != STUFFING_BYTE {
+                    return Scan::Header(p);
+                }
+            }
+            None => {
+                if HEADER.starts_with(rest) {
+                    return Scan::NeedMore(p);
+                }
+            }
+        }
+        p += 1;
+    }
+    Scan::NeedMore(buf.len())
+}
+
+/// Streaming status packet decoder.
+///
+/// Resynchronisation follows the SDK: search for `FF FF FD` whose next byte is not `FD`, discard
+/// everything before it, wait for the length field, then for `length + 7` bytes, verify the CRC
+/// on the bytes as received, and only then remove stuffing. A CRC mismatch (or an impossible
+/// length) drops the frame, is counted, and the search resumes one byte after the header start,
+/// so a genuine packet hidden inside a bogus frame is still found. CRC-valid packets whose
+/// instruction is not 0x55 (echoes of instruction packets) are skipped and counted.
+///
+/// Memory is bounded: after every `push` fewer than [`MAX_PACKET_LEN`] bytes stay buffered,
+/// whatever the input.
+#[derive(Debug, Clone, Default)]
+pub struct PacketDecoder {
+    buf: Vec<u8>,
+    stats: DecoderStats,
+}
+
+impl PacketDecoder {
+    /// A decoder with an empty buffer and zeroed counters.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Feeds bytes; returns every status packet completed by them, in stream order.
+    pub fn push(&mut self, bytes: &[u8]) -> Vec<StatusPacket> {
+        let mut packets = Vec::new();
+        for frame in self.push_frames(bytes) {
+            if frame.instruction != INST_STATUS {
+                self.stats.ignored_instructions += 1;
+                continue;
+            }
+            let Some((&error, params)) = frame.body.split_first() else {
+                self.stats.malformed += 1;
+                continue;
+            };
+            self.stats.status_packets += 1;
+            packets.push(StatusPacket {
+                id: frame.id,
+                error: StatusError::from_byte(error),
+                params: params.to_vec(),
+            });
+        }
+        packets
+    }
+
+    /// Counters since construction.
+    pub fn stats(&self) -> DecoderStats {
+        self.stats
+    }
+
+    /// Number of bytes currently held (always `< MAX_PACKET_LEN` between calls).
+    pub fn buffered_len(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// Drops any partial packet; counters are kept.
+    pub fn reset(&mut self) {
+        self.buf.clear();
+    }
+
+    /// Feeds bytes and returns every CRC-valid frame, whatever its instruction.
+    fn push_frames(&mut self, bytes: &[u8]) -> Vec<Frame> {
+        let mut frames = Vec::new();
+        // Feeding at most one packet's worth at a time keeps the buffer below 2 * MAX_PACKET_LEN
+        // during processing and below MAX_PACKET_LEN afterwards.
+        for chunk in bytes.chunks(MAX_PACKET_LEN) {
+            self.buf.extend_from_slice(chunk);
+            self.process(&mut frames);
+        }
+        frames
+    }
+
+    fn process(&mut self, frames: &mut Vec<Frame>) {
+        let mut pos = 0usize;
+        loop {
+            let start = match find_header(&self.buf, pos) {
+                Scan::NeedMore(keep) => {
+                    self.stats.discarded_bytes += (keep - pos) as u64;
+                    pos = keep;
+                    break;
+                }
+                Scan::Header(start) => start,
+            };
+            self.stats.discarded_bytes += (start - pos) as u64;
+            pos = start;
+
+            let avail = self.buf.get(start..).unwrap_or_default();
+            let (Some(&len_lo), Some(&len_hi)) = (avail.get(5), avail.get(6)) else {
+                break; // wait for the length field
+            };
+            let length = usize::from(u16::from_le_bytes([len_lo, len_hi]));
+            if !(3..=MAX_LENGTH_FIELD).contains(&length) {
+                self.stats.malformed += 1;
+                self.stats.discarded_bytes += 1;
+                pos = start + 1;
+                continue;
+            }
+            let total = length + 7;
+            let Some(packet) = avail.get(..total) else {
+                break; // wait for the rest of the packet
+            };
+            let (covered, crc_bytes) = packet.split_at(total - 2);
+            let received_crc = match crc_bytes {
+                &[lo, hi] => u16::from_le_bytes([lo, hi]),
+                _ => 0, // unreachable: total - 2 leaves exactly two bytes
+            };
+            let (Some(&id), Some(&instruction), Some(stuffed_body)) =
+                (covered.get(4), covered.get(7), covered.get(8..))
+            else {
+                // unreachable: length >= 3 means at least 8 covered bytes
+                self.stats.malformed += 1;
+                self.stats.discarded_bytes += 1;
+                pos = start + 1;
+                continue;
+            };
+            if crc16(covered) != received_crc {
+                self.stats.crc_errors += 1;
+                self.stats.discarded_bytes += 1;
+                pos = start + 1;
+                continue;
+            }
+            frames.push(Frame {
+                id,
+                instruction,
+                body: unstuff(stuffed_body),
+            });
+            pos = start + total;
+        }
+        self.buf.drain(..pos.min(self.buf.len()));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Values
+// ---------------------------------------------------------------------------------------------
+
+/// Position (0..=1023) to degrees (0..=300): `pos * 300 / 1023`. Values above 1023 are
+/// converted by the same formula.
+pub fn position_to_deg(pos: u16) -> f64 {
+    f64::from(pos) * POSITION_RANGE_DEG / f64::from(MAX_POSITION)
+}
+
+/// Degrees to position: `round(deg * 1023 / 300)`; `None` when not finite or outside 0..=1023
+/// after rounding (so -0.1 deg gives 0 but 300.2 deg gives `None`).
+pub fn deg_to_position(deg: f64) -> Option<u16> {
+    if !deg.is_finite() {
+        return None;
+    }
+    let pos = (deg * f64::from(MAX_POSITION) / POSITION_RANGE_DEG).round();
+    if (0.0..=f64::from(MAX_POSITION)).contains(&pos) {
+        Some(pos as u16)
+    } else {
+        None
+    }
+}
+
+/// Present Load: ~0.1 % of max torque per unit, bit 10 = direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Load {
+    /// 0..=1023, about 0.1 % of maximum torque per unit.
+    pub magnitude_permille: u16,
+    /// Bit 10 set: load in the clockwise direction (1024..=2047).
+    pub clockwise: bool,
+}
+
+impl Load {
+    /// Decodes the raw register value (bits above 10 are ignored).
+    pub fn from_raw(raw: u16) -> Self {
+        Self {
+            magnitude_permille: raw & 0x3FF,
+            clockwise: raw & 0x400 != 0,
+        }
+    }
+}
+
+/// Present Speed: bit 10 = direction, ~0.111 rpm per unit in joint mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Speed {
+    /// 0..=1023.
+    pub magnitude: u16,
+    /// Bit 10 set: turning clockwise (1024..=2047).
+    pub clockwise: bool,
+}
+
+impl Speed {
+    /// Decodes the raw register value (bits above 10 are ignored).
+    pub fn from_raw(raw: u16) -> Self {
+        Self {
+            magnitude: raw & 0x3FF,
+            clockwise: raw & 0x400 != 0,
+        }
+    }
+}
+
+/// Snapshot of addresses 37..=50 read in one READ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ServoState {
+    /// Present Position (37), 0..=1023.
+    pub position: u16,
+    /// Present Speed (39).
+    pub speed: Speed,
+    /// Present Load (41).
+    pub load: Load,
+    /// Present Voltage (45), 0.1 V units.
+    pub voltage_decivolts: u8,
+    /// Present Temperature (46), degrees C.
+    pub temperature_c: u8,
+    /// Registered Instruction (47): a REG_WRITE is pending.
+    pub registered_instruction: bool,
+    /// Moving (49).
+    pub moving: bool,
+    /// Hardware Error Status (50): `HW_ERROR_*` bits.
+    pub hardware_error: u8,
+    /// Alert bit of the status packet that carried this state.
+    pub alert: bool,
+}
+
+impl ServoState {
+    /// Parses the 14-byte block starting at address 37; `None` if it is shorter.
+    /// `alert` is set to false (the driver fills it from the status packet).
+    pub fn from_block(block: &[u8]) -> Option<Self> {
+        let u16_at = |i: usize| -> Option<u16> {
+            Some(u16::from_le_bytes([*block.get(i)?, *block.get(i + 1)?]))
+        };
+        let u8_at = |addr: u16| -> Option<u8> {
+            block
+                .get(usize::from(addr - ADDR_PRESENT_POSITION))
+                .copied()
+        };
+        if block.len() < usize::from(STATE_BLOCK_LEN) {
+            return None;
+        }
+        Some(Self {
+            position: u16_at(0)?,
+            speed: Speed::from_raw(u16_at(2)?),
+            load: Load::from_raw(u16_at(4)?),
+            voltage_decivolts: u8_at(ADDR_PRESENT_VOLTAGE)?,
+            temperature_c: u8_at(ADDR_PRESENT_TEMPERATURE)?,
+            registered_instruction: u8_at(ADDR_REGISTERED_INSTRUCTION)? != 0,
+            moving: u8_at(ADDR_MOVING)? != 0,
+            hardware_error: u8_at(ADDR_HARDWARE_ERROR_STATUS)?,
+            alert: false,
+        })
+    }
+
+    /// Present voltage in volts.
+    pub fn voltage(&self) -> f64 {
+        f64::from(self.voltage_decivolts) / 10.0
+    }
+
+    /// Present position in degrees.
+    pub fn position_deg(&self) -> f64 {
+        position_to_deg(self.position)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Driver
+// ---------------------------------------------------------------------------------------------
+
+/// Errors of the XL-320 driver.
+#[derive(Debug, thiserror::Error)]
+pub enum Xl320Error {
+    /// The byte stream failed.
+    #[error("serial I/O error: {0}")]
+    Io(#[from] io::Error),
+    /// No status packet from the addressed servo within the transaction timeout.
+    #[error("no status packet from servo {id} within {timeout:?}")]
+    Timeout {
+        /// Addressed servo.
+        id: u8,
+        /// The timeout that expired.
+        timeout: Duration,
+    },
+    /// The servo answered with a non-zero error byte.
+    #[error("servo {id} reported: {error}")]
+    Servo {
+        /// Answering servo.
+        id: u8,
+        /// Decoded error byte.
+        error: StatusError,
+    },
+    /// The status packet carried the wrong number of parameter bytes.
+    #[error("servo {id} returned {got} parameter bytes, expected {expected}")]
+    UnexpectedLength {
+        /// Answering servo.
+        id: u8,
+        /// Bytes expected.
+        expected: usize,
+        /// Bytes received.
+        got: usize,
+    },
+    /// The id is not usable for this operation.
+    #[error(
+        "invalid servo id {id} (unicast ids are 0..=252; broadcast 254 only where no reply is needed)"
+    )]
+    InvalidId {
+        /// Offending id.
+        id: u8,
+    },
+    /// A value is out of its register's range; nothing was sent.
+    #[error("{what} {value} out of range 0..={max}")]
+    OutOfRange {
+        /// Which value.
+        what: &'static str,
+        /// Offending value.
+        value: u32,
+        /// Largest allowed value.
+        max: u32,
+    },
+    /// The operation needs a status packet that the configured status return level suppresses.
+    #[error("status return level {level} suppresses the status packet this operation needs")]
+    NoStatusReturn {
+        /// Configured level.
+        level: u8,
+    },
+    /// The encoded packet would exceed [`MAX_PACKET_LEN`]; nothing was sent.
+    #[error("packet of {len} bytes exceeds the {max}-byte limit", max = MAX_PACKET_LEN)]
+    PacketTooLong {
+        /// Encoded size.
+        len: usize,
+    },
+    /// A malformed request; nothing was sent.
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+}
+
+/// Link counters of an [`Xl320`] driver.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Decoder counters (CRC errors, echoes, discarded bytes...).
+    pub decoder: DecoderStats,
+    /// Valid status packets from an id other than the addressed one (ignored).
+    pub foreign_status: u64,
+    /// Stale bytes discarded before transactions.
+    pub flushed_bytes: u64,
+    /// Transactions that timed out.
+    pub timeouts: u64,
+}
+
+/// Blocking XL-320 driver over any byte stream.
+///
+/// The stream should return from `read` soon when no data is pending: `ErrorKind::TimedOut`,
+/// `ErrorKind::WouldBlock` and `Ok(0)` are all treated as "no data yet". A serial port's own
+/// read timeout should therefore be short (a few ms); the transaction timeout is enforced here
+/// with [`Instant`] between reads.
+///
+/// Each transaction discards stale input (for at most ~2 ms / 4 KiB), resets the decoder, sends
+/// the instruction and, when a status is expected, waits for a status packet from the addressed
+/// id; echoes of our own instruction and statuses from other ids are ignored. Protocol 2.0 has
+/// no sequence numbers, so a late answer to an earlier timed-out transaction that arrives after
+/// the flush cannot be told apart; READ results are at least length-checked.
+pub struct Xl320<P: Read + Write> {
+    port: P,
+    timeout: Duration,
+    status_return_level: u8,
+    alert_is_error: bool,
+    decoder: PacketDecoder,
+    foreign_status: u64,
+    flushed_bytes: u64,
+    timeouts: u64,
+}
+
+impl<P: Read + Write> Xl320<P> {
+    /// Driver with [`DEFAULT_TIMEOUT`] and status return level 2 (the servo default).
+    pub fn new(port: P) -> Self {
+        Self::with_timeout(port, DEFAULT_TIMEOUT)
+    }
+
+    /// Driver with a custom per-transaction timeout.
+    pub fn with_timeout(port: P, timeout: Duration) -> Self {
+        Self {
+            port,
+            timeout,
+            status_return_level: 2,
+            alert_is_error: true,
+            decoder: PacketDecoder::new(),
+            foreign_status: 0,
+            flushed_bytes: 0,
+            timeouts: 0,
+        }
+    }
+
+    /// Per-transaction timeout.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    /// Changes the per-transaction timeout.
+    pub fn set_timeout(&mut self, timeout: Duration) {
+        self.timeout = timeout;
+    }
+
+    /// The status return level the driver assumes (0, 1 or 2; default 2).
+    pub fn status_return_level(&self) -> u8 {
+        self.status_return_level
+    }
+
+    /// Tells the driver which Status Return Level (addr 17) the servos use. This does not write
+    /// the register: 0 = only PING answered, 1 = PING and READ, 2 = everything.
+    pub fn set_status_return_level(&mut self, level: u8) {
+        self.status_return_level = level;
+    }
+
+    /// Whether a status whose only problem is the alert bit is an error (default true).
+    ///
+    /// With an alert but no result code the instruction *was* executed. [`Self::read_state`],
+    /// [`Self::hardware_error_status`] and [`Self::reboot`] always tolerate the alert bit,
+    /// since they are how an alert is diagnosed and cleared.
+    pub fn set_alert_is_error(&mut self, alert_is_error: bool) {
+        self.alert_is_error = alert_is_error;
+    }
+
+    /// Link counters.
+    pub fn stats(&self) -> LinkStats {
+        LinkStats {
+            decoder: self.decoder.stats(),
+            foreign_status: self.foreign_status,
+            flushed_bytes: self.flushed_bytes,
+            timeouts: self.timeouts,
+        }
+    }
+
+    /// The underlying stream.
+    pub fn port(&self) -> &P {
+        &self.port
+    }
+
+    /// The underlying stream, mutably.
+    pub fn port_mut(&mut self) -> &mut P {
+        &mut self.port
+    }
+
+    /// Gives the stream back.
+    pub fn into_inner(self) -> P {
+        self.port
+    }
+
+    /// PING: returns (model number, firmware version). PING is answered at every status return
+    /// level. Broadcast ping is refused (several servos would answer).
+    pub fn ping(&mut self, id: u8) -> Result<(u16, u8), Xl320Error> {
+        check_unicast(id)?;
+        let status = self.transact(id, INST_PING, &[], true, !self.alert_is_error)?;
+        match status.as_ref().map(|s| s.params.as_slice()) {
+            Some(&[m0, m1, firmware]) => Ok((u16::from_le_bytes([m0, m1]), firmware)),
+            other => Err(Xl320Error::UnexpectedLength {
+                id,
+                expected: 3,
+                got: other.map_or(0, <[u8]>::len),
+            }),
+        }
+    }
+
+    /// READ `len` bytes from `addr`.
+    pub fn read(&mut self, id: u8, addr: u16, len: u16) -> Result<Vec<u8>, Xl320Error> {
+        self.read_inner(id, addr, len, !self.alert_is_error)
+            .map(|(data, _)| data)
+    }
+
+    /// WRITE `data` at `addr`. Waits for the status when the status return level is 2 and the id
+    /// is not broadcast.
+    pub fn write(&mut self, id: u8, addr: u16, data: &[u8]) -> Result<(), Xl320Error> {
+        if data.is_empty() {
+            return Err(Xl320Error::InvalidArgument(
+                "WRITE needs at least one data byte".into(),
+            ));
+        }
+        self.command(
+            id,
+            INST_WRITE,
+            &write_params(addr, data),
+            !self.alert_is_error,
+        )
+    }
+
+    /// Torque Enable (addr 24).
+    pub fn set_torque(&mut self, id: u8, on: bool) -> Result<(), Xl320Error> {
+        self.write(id, ADDR_TORQUE_ENABLE, &[u8::from(on)])
+    }
+
+    /// LED colour (addr 25): bit0 red, bit1 green, bit2 blue (0..=7).
+    pub fn set_led(&mut self, id: u8, color: u8) -> Result<(), Xl320Error> {
+        check_range("LED colour", color.into(), 7)?;
+        self.write(id, ADDR_LED, &[color])
+    }
+
+    /// Goal Position (addr 30), 0..=1023; out-of-range values are refused before sending.
+    pub fn set_goal_position(&mut self, id: u8, pos: u16) -> Result<(), Xl320Error> {
+        check_range("goal position", pos.into(), MAX_POSITION.into())?;
+        self.write(id, ADDR_GOAL_POSITION, &pos.to_le_bytes())
+    }
+
+    /// Goal position in degrees (0..=300), converted by [`deg_to_position`].
+    pub fn set_goal_deg(&mut self, id: u8, deg: f64) -> Result<(), Xl320Error> {
+        let pos = deg_to_position(deg).ok_or_else(|| {
+            Xl320Error::InvalidArgument(format!("goal angle {deg} deg outside 0..=300 deg"))
+        })?;
+        self.set_goal_position(id, pos)
+    }
+
+    /// Moving Speed (addr 32): 0..=1023 in joint mode, 0..=2047 in wheel mode.
+    pub fn set_moving_speed(&mut self, id: u8, speed: u16) -> Result<(), Xl320Error> {
+        check_range("moving speed", speed.into(), 2047)?;
+        self.write(id, ADDR_MOVING_SPEED, &speed.to_le_bytes())
+    }
+
+    /// Torque Limit (addr 35), 0..=1023.
+    pub fn set_torque_limit(&mut self, id: u8, limit: u16) -> Result<(), Xl320Error> {
+        check_range("torque limit", limit.into(), 1023)?;
+        self.write(id, ADDR_TORQUE_LIMIT, &limit.to_le_bytes())
+    }
+
+    /// Present Position (addr 37).
+    pub fn present_position(&mut self, id: u8) -> Result<u16, Xl320Error> {
+        let data = self.read(id, ADDR_PRESENT_POSITION, 2)?;
+        le_u16(&data, id)
+    }
+
+    /// Present Load (addr 41).
+    pub fn present_load(&mut self, id: u8) -> Result<Load, Xl320Error> {
+        let data = self.read(id, ADDR_PRESENT_LOAD, 2)?;
+        le_u16(&data, id).map(Load::from_raw)
+    }
+
+    /// Hardware Error Status (addr 50); tolerates the alert bit.
+    pub fn hardware_error_status(&mut self, id: u8) -> Result<u8, Xl320Error> {
+        let (data, _) = self.read_inner(id, ADDR_HARDWARE_ERROR_STATUS, 1, true)?;
+        data.first().copied().ok_or(Xl320Error::UnexpectedLength {
+            id,
+            expected: 1,
+            got: 0,
+        })
+    }
+
+    /// One READ of addresses 37..=50 (14 bytes). Tolerates the alert bit, reporting it in
+    /// [`ServoState::alert`] next to `hardware_error`.
+    pub fn read_state(&mut self, id: u8) -> Result<ServoState, Xl320Error> {
+        let (data, error) = self.read_inner(id, ADDR_PRESENT_POSITION, STATE_BLOCK_LEN, true)?;
+        let mut state = ServoState::from_block(&data).ok_or(Xl320Error::UnexpectedLength {
+            id,
+            expected: STATE_BLOCK_LEN.into(),
+            got: data.len(),
+        })?;
+        state.alert = error.alert;
+        Ok(state)
+    }
+
+    /// REBOOT (clears an alert shutdown); tolerates the alert bit.
+    pub fn reboot(&mut self, id: u8) -> Result<(), Xl320Error> {
+        self.command(id, INST_REBOOT, &[], true)
+    }
+
+    /// SYNC_WRITE to several servos at once (broadcast, no status).
+    pub fn sync_write(&mut self, addr: u16, entries: &[(u8, &[u8])]) -> Result<(), Xl320Error> {
+        let params = sync_write_params(addr, entries)?;
+        self.transact(BROADCAST_ID, INST_SYNC_WRITE, &params, false, true)
+            .map(|_| ())
+    }
+
+    fn read_inner(
+        &mut self,
+        id: u8,
+        addr: u16,
+        len: u16,
+        allow_alert: bool,
+    ) -> Result<(Vec<u8>, StatusError), Xl320Error> {
+        check_unicast(id)?;
+        if self.status_return_level == 0 {
+            return Err(Xl320Error::NoStatusReturn {
+                level: self.status_return_level,
+            });
+        }
+        let status = self
+            .transact(id, INST_READ, &read_params(addr, len), true, allow_alert)?
+            .ok_or(Xl320Error::Timeout {
+                id,
+                timeout: self.timeout,
+            })?;
+        if status.params.len() != usize::from(len) {
+            return Err(Xl320Error::UnexpectedLength {
+                id,
+                expected: len.into(),
+                got: status.params.len(),
+            });
+        }
+        Ok((status.params, status.error))
+    }
+
+    /// An instruction whose status (if any) carries no data.
+    fn command(
+        &mut self,
+        id: u8,
+        instruction: u8,
+        params: &[u8],
+        allow_alert: bool,
+    ) -> Result<(), Xl320Error> {
+        if id != BROADCAST_ID {
+            check_unicast(id)?;
+        }
+        let wait = id != BROADCAST_ID && self.status_return_level >= 2;
+        self.transact(id, instruction, params, wait, allow_alert)
+            .map(|_| ())
+    }
+
+    fn transact(
+        &mut self,
+        id: u8,
+        instruction: u8,
+        params: &[u8],
+        wait: bool,
+        allow_alert: bool,
+    ) -> Result<Option<StatusPacket>, Xl320Error> {
+        let packet = encode_instruction(id, instruction, params);
+        if packet.len() > MAX_PACKET_LEN {
+            return Err(Xl320Error::PacketTooLong { len: packet.len() });
+        }
+        self.clear_input()?;
+        self.decoder.reset();
+        let deadline = Instant::now() + self.timeout;
+        self.send(id, &packet, deadline)?;
+        if !wait {
+            return Ok(None);
+        }
+        let status = self.await_status(id, deadline)?;
+        let error = status.error;
+        if error.result.is_some() || (error.alert && !allow_alert) {
+            return Err(Xl320Error::Servo { id, error });
+        }
+        Ok(Some(status))
+    }
+
+    fn timed_out(&mut self, id: u8) -> Xl320Error {
+        self.timeouts += 1;
+        Xl320Error::Timeout {
+            id,
+            timeout: self.timeout,
+        }
+    }
+
+    /// Reads and discards whatever is pending, without waiting for more.
+    fn clear_input(&mut self) -> Result<(), Xl320Error> {
+        let start = Instant::now();
+        let mut buf = [0u8; 256];
+        let mut discarded = 0usize;
+        while discarded < FLUSH_MAX_BYTES && start.elapsed() < FLUSH_BUDGET {
+            match self.port.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => discarded += n.min(buf.len()),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+        self.flushed_bytes += discarded as u64;
+        Ok(())
+    }
+
+    fn send(&mut self, id: u8, packet: &[u8], deadline: Instant) -> Result<(), Xl320Error> {
+        let mut rest = packet;
+        while !rest.is_empty() {
+            match self.port.write(rest) {
+                Ok(0) => return Err(io::Error::from(ErrorKind::WriteZero).into()),
+                Ok(n) => rest = rest.get(n..).unwrap_or_default(),
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                    if Instant::now() >= deadline {
+                        return Err(self.timed_out(id));
+                    }
+                    std::thread::sleep(IDLE_POLL);
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        self.port.flush()?;
+        Ok(())
+    }
+
+    fn await_status(&mut self, id: u8, deadline: Instant) -> Result<StatusPacket, Xl320Error> {
+        let mut buf = [0u8; 256];
+        loop {
+            let n = match self.port.read(&mut buf) {
+                Ok(n) => n.min(buf.len()),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => 0,
+                Err(e) if e.kind() == ErrorKind::Interrupted => 0,
+                Err(e) => return Err(e.into()),
+            };
+            if n > 0 {
+                for status in self.decoder.push(buf.get(..n).unwrap_or_default()) {
+                    if status.id == id {
+                        return Ok(status);
+                    }
+                    self.foreign_status += 1;
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(self.timed_out(id));
+            }
+            if n == 0 {
+                std::thread::sleep(IDLE_POLL);
+            }
+        }
+    }
+}
+
+fn check_unicast(id: u8) -> Result<(), Xl320Error> {
+    if id > MAX_ID {
+        Err(Xl320Error::InvalidId { id })
+    } else {
+        Ok(())
+    }
+}
+
+fn check_range(what: &'static str, value: u32, max: u32) -> Result<(), Xl320Error> {
+    if value > max {
+        Err(Xl320Error::OutOfRange { what, value, max })
+    } else {
+        Ok(())
+    }
+}
+
+fn le_u16(data: &[u8], id: u8) -> Result<u16, Xl320Error> {
+    match data {
+        &[lo, hi] => Ok(u16::from_le_bytes([lo, hi])),
+        _ => Err(Xl320Error::UnexpectedLength {
+            id,
+            expected: 2,
+            got: data.len(),
+        }),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Tests
+// ---------------------------------------------------------------------------------------------
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::collections::VecDeque;
+
+    // -----------------------------------------------------------------------------------------
+    // Emulated XL-320 (reusable by other test code in the crate)
+    // -----------------------------------------------------------------------------------------
+
+    /// Size of the emulated control table.
+    pub const EMU_TABLE_LEN: usize = 64;
+
+    /// An in-memory XL-320 on the other end of a `Read + Write` stream.
+    ///
+    /// Bytes written by the host are parsed as Protocol 2.0 instruction packets (bad CRC:
+    /// silently dropped, as the host then times out). PING, READ, WRITE, REBOOT and SYNC_WRITE
+    /// are answered per the spec, honouring the Status Return Level (addr 17) and the ID (addr 3);
+    /// other instructions get an Instruction Error. Reads by the host return queued reply bytes
+    /// and `empty_read` (default `WouldBlock`) when nothing is queued.
+    pub struct EmulatedXl320 {
+        table: [u8; EMU_TABLE_LEN],
+        rx: PacketDecoder,
+        tx: VecDeque<u8>,
+        before_next_reply: Vec<u8>,
+        /// Every byte the host wrote.
+        pub received: Vec<u8>,
+        /// Number of CRC-valid instruction packets addressed to this servo (or broadcast).
+        pub instructions_handled: usize,
+        /// Echo every byte written by the host back into the read stream (half-duplex adapter).
+        pub echo: bool,
+        /// Never answer (servo absent or unpowered).
+        pub mute: bool,
+        /// Largest chunk returned by one `read` call.
+        pub max_read_chunk: usize,
+        /// Error kind returned by `read` when no byte is queued.
+        pub empty_read: ErrorKind,
+    }
+
+    impl Default for EmulatedXl320 {
+        fn default() -> Self {
+            Self::new(1)
+        }
+    }
+
+    impl EmulatedXl320 {
+        /// A servo with factory defaults, the given id, firmware 29, resting at position 512.
+        pub fn new(id: u8) -> Self {
+            let mut emu = Self {
+                table: [0; EMU_TABLE_LEN],
+                rx: PacketDecoder::new(),
+                tx: VecDeque::new(),
+                before_next_reply: Vec::new(),
+                received: Vec::new(),
+                instructions_handled: 0,
+                echo: false,
+                mute: false,
+                max_read_chunk: usize::MAX,
+                empty_read: ErrorKind::WouldBlock,
+            };
+            emu.set_u16(ADDR_MODEL_NUMBER, XL320_MODEL_NUMBER);
+            emu.set_u8(ADDR_FIRMWARE_VERSION, 29);
+            emu.set_u8(ADDR_ID, id);
+            emu.set_u8(ADDR_BAUD_RATE, 3);
+            emu.set_u8(ADDR_RETURN_DELAY_TIME, 250);
+            emu.set_u16(ADDR_CW_ANGLE_LIMIT, 0);
+            emu.set_u16(ADDR_CCW_ANGLE_LIMIT, 1023);
+            emu.set_u8(ADDR_CONTROL_MODE, 2);
+            emu.set_u8(12, 65); // temperature limit
+            emu.set_u8(13, 60); // min voltage
+            emu.set_u8(14, 90); // max voltage
+            emu.set_u16(ADDR_MAX_TORQUE, 1023);
+            emu.set_u8(ADDR_STATUS_RETURN_LEVEL, 2);
+            emu.set_u8(ADDR_SHUTDOWN, 3);
+            emu.set_u8(29, 32); // P gain
+            emu.set_u16(ADDR_GOAL_POSITION, 512);
+            emu.set_u16(ADDR_TORQUE_LIMIT, 1023);
+            emu.set_u16(ADDR_PRESENT_POSITION, 512);
+            emu.set_u8(ADDR_PRESENT_VOLTAGE, 74);
+            emu.set_u8(ADDR_PRESENT_TEMPERATURE, 31);
+            emu.set_u16(ADDR_PUNCH, 32);
+            emu
+        }
+
+        /// Sets one byte of the control table (no access checks).
+        pub fn set_u8(&mut self, addr: u16, value: u8) {
+            if let Some(slot) = self.table.get_mut(usize::from(addr)) {
+                *slot = value;
+            }
+        }
+
+        /// Sets a little-endian u16 of the control table (no access checks).
+        pub fn set_u16(&mut self, addr: u16, value: u16) {
+            let [lo, hi] = value.to_le_bytes();
+            self.set_u8(addr, lo);
+            self.set_u8(addr + 1, hi);
+        }
+
+        /// One byte of the control table.
+        pub fn get_u8(&self, addr: u16) -> u8 {
+            self.table.get(usize::from(addr)).copied().unwrap_or(0)
+        }
+
+        /// A little-endian u16 of the control table.
+        pub fn get_u16(&self, addr: u16) -> u16 {
+            u16::from_le_bytes([self.get_u8(addr), self.get_u8(addr + 1)])
+        }
+
+        /// Puts bytes in the read stream now (stale input, noise...).
+        pub fn inject(&mut self, bytes: &[u8]) {
+            self.tx.extend(bytes.iter().copied());
+        }
+
+        /// Bytes sent just before the next reply (foreign statuses, corrupted packets...).
+        pub fn before_next_reply(&mut self, bytes: &[u8]) {
+            self.before_next_reply.extend_from_slice(bytes);
+        }
+
+        /// Bytes queued for the host.
+        pub fn pending(&self) -> usize {
+            self.tx.len()
+        }
+
+        fn id(&self) -> u8 {
+            self.get_u8(ADDR_ID)
+        }
+
+        fn reply(&mut self, error_code: u8, params: &[u8]) {
+            if self.mute {
+                return;
+            }
+            let alert = self.get_u8(ADDR_HARDWARE_ERROR_STATUS) != 0;
+            let error = StatusError {
+                alert,
+                result: ResultError::from_code(error_code),
+            };
+            let packet = encode_status(self.id(), error, params);
+            let preface = std::mem::take(&mut self.before_next_reply);
+            self.tx.extend(preface);
+            self.tx.extend(packet);
+        }
+
+        fn read_only(addr: usize) -> bool {
+            addr <= 2 || (37..=50).contains(&addr)
+        }
+
+        fn eeprom(addr: usize) -> bool {
+            addr < 24
+        }
+
+        /// Applies a WRITE; returns the result code (0 = ok).
+        fn apply_write(&mut self, addr: u16, data: &[u8]) -> u8 {
+            let start = usize::from(addr);
+            let end = start + data.len();
+            if data.is_empty() || end > EMU_TABLE_LEN {
+                return 4; // data range
+            }
+            if (start..end).any(Self::read_only) {
+                return 7; // access
+            }
+            if self.get_u8(ADDR_TORQUE_ENABLE) != 0 && (start..end).any(Self::eeprom) {
+                return 7; // access: EEPROM locked while torque is on
+            }
+            let goal = usize::from(ADDR_GOAL_POSITION);
+            if start <= goal && end >= goal + 2 {
+                let lo = data.get(goal - start).copied().unwrap_or(0);
+                let hi = data.get(goal + 1 - start).copied().unwrap_or(0);
+                if u16::from_le_bytes([lo, hi]) > MAX_POSITION {
+                    return 4; // data range
+                }
+            }
+            if let Some(slots) = self.table.get_mut(start..end) {
+                slots.copy_from_slice(data);
+            }
+            // Instant motion: a torque-enabled servo "arrives" immediately.
+            if self.get_u8(ADDR_TORQUE_ENABLE) != 0 {
+                let goal = self.get_u16(ADDR_GOAL_POSITION);
+                self.set_u16(ADDR_PRESENT_POSITION, goal);
+            }
+            0
+        }
+
+        fn handle(&mut self, frame: Frame) {
+            let broadcast = frame.id == BROADCAST_ID;
+            if frame.id != self.id() && !broadcast {
+                return;
+            }
+            self.instructions_handled += 1;
+            let level = self.get_u8(ADDR_STATUS_RETURN_LEVEL);
+            let p = frame.body.as_slice();
+            match frame.instruction {
+                INST_PING => {
+                    let [m0, m1] = self.get_u16(ADDR_MODEL_NUMBER).to_le_bytes();
+                    let fw = self.get_u8(ADDR_FIRMWARE_VERSION);
+                    self.reply(0, &[m0, m1, fw]);
+                }
+                INST_READ => {
+                    if broadcast || level < 1 {
+                        return;
+                    }
+                    let &[a0, a1, l0, l1] = p else {
+                        self.reply(5, &[]);
+                        return;
+                    };
+                    let start = usize::from(u16::from_le_bytes([a0, a1]));
+                    let end = start + usize::from(u16::from_le_bytes([l0, l1]));
+                    match self.table.get(start..end) {
+                        Some(data) if end > start => {
+                            let data = data.to_vec();
+                            self.reply(0, &data);
+                        }
+                        _ => self.reply(4, &[]),
+                    }
+                }
+                INST_WRITE => {
+                    let code = match p {
+                        [a0, a1, data @ ..] if !data.is_empty() => {
+                            self.apply_write(u16::from_le_bytes([*a0, *a1]), data)
+                        }
+                        _ => 5,
+                    };
+                    if !broadcast && level >= 2 {
+                        self.reply(code, &[]);
+                    }
+                }
+                INST_REBOOT => {
+                    self.set_u8(ADDR_TORQUE_ENABLE, 0);
+                    self.set_u8(ADDR_HARDWARE_ERROR_STATUS, 0);
+                    if !broadcast && level >= 2 {
+                        self.reply(0, &[]);
+                    }
+                }
+                INST_SYNC_WRITE => {
+                    let &[a0, a1, l0, l1, ref entries @ ..] = p else {
+                        return;
+                    };
+                    let len = usize::from(u16::from_le_bytes([l0, l1]));
+                    if len == 0 {
+                        return;
+                    }
+                    let me = self.id();
+                    for entry in entries.chunks_exact(len + 1) {
+                        if let Some((&id, data)) = entry.split_first()
+                            && id == me
+                        {
+                            self.apply_write(u16::from_le_bytes([a0, a1]), data);
+                        }
+                    }
+                }
+                _ => {
+                    if !broadcast && level >= 2 {
+                        self.reply(2, &[]);
+                    }
+                }
+            }
+        }
+    }
+
+    impl Write for EmulatedXl320 {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            self.received.extend_from_slice(buf);
+            if self.echo {
+                self.tx.extend(buf.iter().copied());
+            }
+            for frame in self.rx.push_frames(buf) {
+                if frame.instruction != INST_STATUS {
+                    self.handle(frame);
+                }
+            }
+            Ok(buf.len())
+        }
+
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Read for EmulatedXl320 {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            if self.tx.is_empty() {
+                return Err(io::Error::from(self.empty_read));
+            }
+            let n = buf.len().min(self.max_read_chunk).min(self.tx.len());
+            for (slot, byte) in buf.iter_mut().zip(self.tx.drain(..n)) {
+                *slot = byte;
+            }
+            Ok(n)
+        }
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Helpers
+    // -----------------------------------------------------------------------------------------
+
+    fn hex(s: &str) -> Vec<u8> {
+        s.split_whitespace()
+            .map(|b| u8::from_str_radix(b, 16).unwrap())
+            .collect()
+    }
+
+    fn decode_one(bytes: &[u8]) -> StatusPacket {
+        let mut d = PacketDecoder::new();
+        let mut packets = d.push(bytes);
+        assert_eq!(
+            packets.len(),
+            1,
+            "expected exactly one packet from {bytes:02X?}"
+        );
+        packets.remove(0)
+    }
+
+    fn crc16_bitwise(bytes: &[u8]) -> u16 {
+        let mut crc = 0u16;
+        for &b in bytes {
+            crc ^= u16::from(b) << 8;
+            for _ in 0..8 {
+                crc = if crc & 0x8000 != 0 {
+                    (crc << 1) ^ 0x8005
+                } else {
+                    crc << 1
+                };
+            }
+        }
+        crc
+    }
+
+    fn driver(emu: EmulatedXl320) -> Xl320<EmulatedXl320> {
+        Xl320::new(emu)
+    }
+
+    /// Takes the bytes the host sent so far.
+    fn sent(drv: &mut Xl320<EmulatedXl320>) -> Vec<u8> {
+        std::mem::take(&mut drv.port_mut().received)
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // CRC
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn crc_check_value() {
+        assert_eq!(crc16(b"123456789"), 0xFEE8);
+        assert_eq!(crc16(b""), 0);
+    }
+
+    #[test]
+    fn crc_table_first_entries_match_spec() {
+        assert_eq!(
+            CRC_TABLE[..8],
+            [
+                0x0000, 0x8005, 0x800F, 0x000A, 0x801B, 0x001E, 0x0014, 0x8011
+            ]
+        );
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Section 6: worked packets
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn spec_ping() {
+        assert_eq!(
+            encode_instruction(1, INST_PING, &[]),
+            hex("FF FF FD 00 01 03 00 01 19 4E")
+        );
+    }
+
+    #[test]
+    fn spec_status_to_ping() {
+        let bytes = hex("FF FF FD 00 01 07 00 55 00 5E 01 1D 1F 47");
+        let status = decode_one(&bytes);
+        assert_eq!(status.id, 1);
+        assert!(status.error.is_ok());
+        assert_eq!(status.params, vec![0x5E, 0x01, 0x1D]);
+        assert_eq!(
+            u16::from_le_bytes([status.params[0], status.params[1]]),
+            350
+        );
+        assert_eq!(status.params[2], 29);
+        assert_eq!(encode_status(1, StatusError::NONE, &status.params), bytes);
+    }
+
+    #[test]
+    fn spec_torque_enable() {
+        assert_eq!(
+            encode_instruction(1, INST_WRITE, &write_params(ADDR_TORQUE_ENABLE, &[1])),
+            hex("FF FF FD 00 01 06 00 03 18 00 01 38 E2")
+        );
+    }
+
+    #[test]
+    fn spec_led_green() {
+        assert_eq!(
+            encode_instruction(1, INST_WRITE, &write_params(ADDR_LED, &[2])),
+            hex("FF FF FD 00 01 06 00 03 19 00 02 25 62")
+        );
+    }
+
+    #[test]
+    fn spec_goal_position_512() {
+        assert_eq!(
+            encode_instruction(
+                1,
+                INST_WRITE,
+                &write_params(ADDR_GOAL_POSITION, &512u16.to_le_bytes())
+            ),
+            hex("FF FF FD 00 01 07 00 03 1E 00 00 02 53 C5")
+        );
+    }
+
+    #[test]
+    fn spec_moving_speed_200() {
+        assert_eq!(
+            encode_instruction(
+                1,
+                INST_WRITE,
+                &write_params(ADDR_MOVING_SPEED, &200u16.to_le_bytes())
+            ),
+            hex("FF FF FD 00 01 07 00 03 20 00 C8 00 59 6D")
+        );
+    }
+
+    #[test]
+    fn spec_read_present_position() {
+        assert_eq!(
+            encode_instruction(1, INST_READ, &read_params(ADDR_PRESENT_POSITION, 2)),
+            hex("FF FF FD 00 01 07 00 02 25 00 02 00 2D 95")
+        );
+    }
+
+    #[test]
+    fn spec_status_position_512() {
+        let bytes = hex("FF FF FD 00 01 06 00 55 00 00 02 C9 5B");
+        let status = decode_one(&bytes);
+        assert_eq!(status.id, 1);
+        assert_eq!(status.error, StatusError::NONE);
+        assert_eq!(status.params, 512u16.to_le_bytes().to_vec());
+        assert_eq!(encode_status(1, StatusError::NONE, &[0x00, 0x02]), bytes);
+    }
+
+    #[test]
+    fn spec_read_state_block() {
+        assert_eq!(
+            encode_instruction(
+                1,
+                INST_READ,
+                &read_params(ADDR_PRESENT_POSITION, STATE_BLOCK_LEN)
+            ),
+            hex("FF FF FD 00 01 07 00 02 25 00 0E 00 2D BD")
+        );
+    }
+
+    #[test]
+    fn spec_reboot() {
+        assert_eq!(
+            encode_instruction(1, INST_REBOOT, &[]),
+            hex("FF FF FD 00 01 03 00 08 2F 4E")
+        );
+    }
+
+    #[test]
+    fn spec_factory_reset_keep_id_and_baud() {
+        assert_eq!(
+            encode_instruction(1, INST_FACTORY_RESET, &[FACTORY_RESET_EXCEPT_ID_AND_BAUD]),
+            hex("FF FF FD 00 01 04 00 06 02 AB E6")
+        );
+    }
+
+    #[test]
+    fn spec_sync_write_goal_positions() {
+        let params = sync_write_params(
+            ADDR_GOAL_POSITION,
+            &[(1, &512u16.to_le_bytes()), (2, &0x1FFu16.to_le_bytes())],
+        )
+        .unwrap();
+        assert_eq!(
+            encode_instruction(BROADCAST_ID, INST_SYNC_WRITE, &params),
+            hex("FF FF FD 00 FE 0D 00 83 1E 00 02 00 01 00 02 02 FF 01 05 AD")
+        );
+    }
+
+    #[test]
+    fn spec_stuffing_write() {
+        let packet = encode_instruction(
+            1,
+            INST_WRITE,
+            &write_params(ADDR_GOAL_POSITION, &[0xFF, 0xFF, 0xFD, 0x00]),
+        );
+        assert_eq!(
+            packet,
+            hex("FF FF FD 00 01 0A 00 03 1E 00 FF FF FD FD 00 81 8B")
+        );
+        assert_eq!(u16::from_le_bytes([packet[5], packet[6]]), 10);
+    }
+
+    #[test]
+    fn every_spec_packet_has_consistent_length_and_crc() {
+        for line in [
+            "FF FF FD 00 01 03 00 01 19 4E",
+            "FF FF FD 00 01 07 00 55 00 5E 01 1D 1F 47",
+            "FF FF FD 00 01 06 00 03 18 00 01 38 E2",
+            "FF FF FD 00 01 06 00 03 19 00 02 25 62",
+            "FF FF FD 00 01 07 00 03 1E 00 00 02 53 C5",
+            "FF FF FD 00 01 07 00 03 20 00 C8 00 59 6D",
+            "FF FF FD 00 01 07 00 02 25 00 02 00 2D 95",
+            "FF FF FD 00 01 06 00 55 00 00 02 C9 5B",
+            "FF FF FD 00 01 07 00 02 25 00 0E 00 2D BD",
+            "FF FF FD 00 01 03 00 08 2F 4E",
+            "FF FF FD 00 01 04 00 06 02 AB E6",
+            "FF FF FD 00 FE 0D 00 83 1E 00 02 00 01 00 02 02 FF 01 05 AD",
+            "FF FF FD 00 01 0A 00 03 1E 00 FF FF FD FD 00 81 8B",
+        ] {
+            let p = hex(line);
+            let n = p.len();
+            assert_eq!(
+                usize::from(u16::from_le_bytes([p[5], p[6]])) + 7,
+                n,
+                "{line}"
+            );
+            assert_eq!(
+                crc16(&p[..n - 2]).to_le_bytes(),
+                [p[n - 2], p[n - 1]],
+                "{line}"
+            );
+            assert_eq!(crc16_bitwise(&p[..n - 2]), crc16(&p[..n - 2]));
+        }
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Stuffing and status errors
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn stuffing_examples() {
+        assert_eq!(stuff(&hex("FF FF FD 00")), hex("FF FF FD FD 00"));
+        assert_eq!(stuff(&hex("FF FF FD FD")), hex("FF FF FD FD FD"));
+        assert_eq!(
+            stuff(&hex("FF FF FD FF FF FD")),
+            hex("FF FF FD FD FF FF FD FD")
+        );
+        assert_eq!(stuff(&hex("FF FF FF FD")), hex("FF FF FF FD FD"));
+        assert_eq!(stuff(&hex("FF FD FD")), hex("FF FD FD"));
+        assert_eq!(unstuff(&hex("FF FF FD FD 00")), hex("FF FF FD 00"));
+        assert_eq!(unstuff(&hex("FF FF FD FD FD")), hex("FF FF FD FD"));
+        // lenient on unstuffed input
+        assert_eq!(unstuff(&hex("FF FF FD 00")), hex("FF FF FD 00"));
+    }
+
+    #[test]
+    fn status_error_byte_table() {
+        let cases = [
+            (0x00, false, None),
+            (0x01, false, Some(ResultError::ResultFail)),
+            (0x02, false, Some(ResultError::Instruction)),
+            (0x03, false, Some(ResultError::Crc)),
+            (0x04, false, Some(ResultError::DataRange)),
+            (0x05, false, Some(ResultError::DataLength)),
+            (0x06, false, Some(ResultError::DataLimit)),
+            (0x07, false, Some(ResultError::Access)),
+            (0x08, false, Some(ResultError::Unknown(8))),
+            (0x80, true, None),
+            (0x87, true, Some(ResultError::Access)),
+            (0xFF, true, Some(ResultError::Unknown(0x7F))),
+        ];
+        for (byte, alert, result) in cases {
+            let e = StatusError::from_byte(byte);
+            assert_eq!(e, StatusError { alert, result }, "byte {byte:#04X}");
+            assert_eq!(e.to_byte(), byte);
+            assert_eq!(e.is_ok(), byte == 0);
+        }
+    }
+
+    #[test]
+    fn status_error_from_packet_and_messages() {
+        let bytes = encode_status(
+            1,
+            StatusError {
+                alert: true,
+                result: Some(ResultError::Access),
+            },
+            &[],
+        );
+        let status = decode_one(&bytes);
+        assert_eq!(status.error.to_byte(), 0x87);
+        assert!(status.params.is_empty());
+        let msg = Xl320Error::Servo {
+            id: 1,
+            error: status.error,
+        }
+        .to_string();
+        assert!(msg.contains("servo 1") && msg.contains("access error") && msg.contains("alert"));
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Decoder
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn decoder_byte_by_byte_with_garbage() {
+        let a = encode_status(1, StatusError::NONE, &[0x00, 0x02]);
+        let b = encode_status(2, StatusError::from_byte(0x04), &[0xFF, 0xFF, 0xFD, 0x01]);
+        let mut stream = hex("00 FF 12 FF FF 34 FF FF FD FD 99");
+        stream.extend_from_slice(&a);
+        stream.extend_from_slice(&hex("FF FF"));
+        stream.extend_from_slice(&b);
+        let mut d = PacketDecoder::new();
+        let mut out = Vec::new();
+        for &byte in &stream {
+            out.extend(d.push(&[byte]));
+        }
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].params, vec![0x00, 0x02]);
+        assert_eq!(out[1].id, 2);
+        assert_eq!(out[1].error.result, Some(ResultError::DataRange));
+        assert_eq!(out[1].params, vec![0xFF, 0xFF, 0xFD, 0x01]);
+        assert_eq!(d.stats().discarded_bytes, 11 + 2);
+        assert_eq!(d.buffered_len(), 0);
+    }
+
+    #[test]
+    fn decoder_bad_crc_resumes_inside_the_bad_frame() {
+        // A header whose (bogus) length swallows a real packet that follows it.
+        let good = encode_status(1, StatusError::NONE, &[0x2A]);
+        let mut stream = hex("FF FF FD 00 07 20 00 55 00");
+        stream.extend_from_slice(&good);
+        stream.extend_from_slice(&[0u8; 40]); // completes the bogus frame (length 32 + 7)
+        let mut d = PacketDecoder::new();
+        let out = d.push(&stream);
+        assert_eq!(
+            out,
+            vec![StatusPacket {
+                id: 1,
+                error: StatusError::NONE,
+                params: vec![0x2A]
+            }]
+        );
+        assert_eq!(d.stats().crc_errors, 1);
+    }
+
+    #[test]
+    fn decoder_ignores_echoed_instructions_and_rejects_bad_lengths() {
+        let mut stream = encode_instruction(1, INST_PING, &[]);
+        stream.extend_from_slice(&hex("FF FF FD 00 01 02 00")); // length 2: impossible
+        stream.extend_from_slice(&hex("FF FF FD 00 01 FF FF")); // length 65535: too long
+        stream.extend_from_slice(&encode_instruction(1, INST_STATUS, &[])); // status w/o error
+        stream.extend_from_slice(&encode_status(1, StatusError::NONE, &[1, 2, 3]));
+        let mut d = PacketDecoder::new();
+        let out = d.push(&stream);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].params, vec![1, 2, 3]);
+        let s = d.stats();
+        assert_eq!(s.ignored_instructions, 1);
+        assert_eq!(s.malformed, 3);
+        assert_eq!(s.status_packets, 1);
+    }
+
+    #[test]
+    fn decoder_corrupted_packet_is_dropped_and_counted() {
+        let mut bad = encode_status(1, StatusError::NONE, &[0x00, 0x02]);
+        bad[9] ^= 0x10;
+        let good = encode_status(1, StatusError::NONE, &[0x00, 0x03]);
+        let mut d = PacketDecoder::new();
+        let out = d.push(&[bad, good].concat());
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].params, vec![0x00, 0x03]);
+        assert_eq!(d.stats().crc_errors, 1);
+    }
+
+    #[test]
+    fn decoder_memory_stays_bounded_while_waiting() {
+        let mut d = PacketDecoder::new();
+        // Maximum legal length: the decoder waits for 1024 bytes.
+        let mut header = hex("FF FF FD 00 01");
+        header.extend_from_slice(&(MAX_LENGTH_FIELD as u16).to_le_bytes());
+        d.push(&header);
+        for _ in 0..100 {
+            d.push(&[0x11; 100]);
+            assert!(d.buffered_len() < MAX_PACKET_LEN);
+        }
+        assert_eq!(d.stats().crc_errors, 1);
+        d.push(&vec![0xFF; 100_000]);
+        assert!(d.buffered_len() <= 2);
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Conversions
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn position_degree_conversions() {
+        assert_eq!(position_to_deg(0), 0.0);
+        assert_eq!(position_to_deg(1023), 300.0);
+        assert!((position_to_deg(512) - 150.146_627).abs() < 1e-5);
+        assert_eq!(deg_to_position(150.0), Some(512)); // 511.5 rounds away from zero
+        assert_eq!(deg_to_position(0.0), Some(0));
+        assert_eq!(deg_to_position(300.0), Some(1023));
+        assert_eq!(deg_to_position(-0.1), Some(0));
+        assert_eq!(deg_to_position(-1.0), None);
+        assert_eq!(deg_to_position(300.2), None);
+        assert_eq!(deg_to_position(f64::NAN), None);
+        assert_eq!(deg_to_position(f64::INFINITY), None);
+        for pos in 0..=MAX_POSITION {
+            assert_eq!(deg_to_position(position_to_deg(pos)), Some(pos));
+        }
+    }
+
+    #[test]
+    fn load_and_speed_decoding() {
+        assert_eq!(
+            Load::from_raw(200),
+            Load {
+                magnitude_permille: 200,
+                clockwise: false
+            }
+        );
+        assert_eq!(
+            Load::from_raw(1024 + 1023),
+            Load {
+                magnitude_permille: 1023,
+                clockwise: true
+            }
+        );
+        assert_eq!(
+            Speed::from_raw(1024 + 5),
+            Speed {
+                magnitude: 5,
+                clockwise: true
+            }
+        );
+    }
+
+    #[test]
+    fn servo_state_parsing() {
+        let block = [
+            0x00, 0x02, // position 512
+            0x32, 0x04, // speed 1074: CW 50
+            0xC8, 0x00, // load 200 CCW
+            0xAA, 0xBB, // 43-44 gap
+            74, 40, 1, 0xCC, 1, 0x02,
+        ];
+        let s = ServoState::from_block(&block).unwrap();
+        assert_eq!(s.position, 512);
+        assert_eq!(
+            s.speed,
+            Speed {
+                magnitude: 50,
+                clockwise: true
+            }
+        );
+        assert_eq!(s.load.magnitude_permille, 200);
+        assert!(!s.load.clockwise);
+        assert_eq!(s.voltage_decivolts, 74);
+        assert!((s.voltage() - 7.4).abs() < 1e-9);
+        assert_eq!(s.temperature_c, 40);
+        assert!(s.registered_instruction);
+        assert!(s.moving);
+        assert_eq!(s.hardware_error, HW_ERROR_OVERHEATING);
+        assert!(ServoState::from_block(&block[..13]).is_none());
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Driver against the emulator
+    // -----------------------------------------------------------------------------------------
+
+    #[test]
+    fn driver_ping_sends_spec_bytes() {
+        let mut drv = driver(EmulatedXl320::new(1));
+        assert_eq!(drv.ping(1).unwrap(), (350, 29));
+        assert_eq!(sent(&mut drv), hex("FF FF FD 00 01 03 00 01 19 4E"));
+    }
+
+    #[test]
+    fn driver_goal_position_and_present_position() {
+        let mut drv = driver(EmulatedXl320::new(1));
+        drv.set_torque(1, true).unwrap();
+        assert_eq!(
+            sent(&mut drv),
+            hex("FF FF FD 00 01 06 00 03 18 00 01 38 E2")
+        );
+        drv.set_goal_position(1, 512).unwrap();
+        assert_eq!(
+            sent(&mut drv),
+            hex("FF FF FD 00 01 07 00 03 1E 00 00 02 53 C5")
+        );
+        assert_eq!(drv.present_position(1).unwrap(), 512);
+        assert_eq!(
+            sent(&mut drv),
+            hex("FF FF FD 00 01 07 00 02 25 00 02 00 2D 95")
+        );
+        drv.set_goal_position(1, 700).unwrap();
+        assert_eq!(drv.present_position(1).unwrap(), 700);
+        drv.set_goal_deg(1, 300.0).unwrap();
+        assert_eq!(drv.port().get_u16(ADDR_GOAL_POSITION), 1023);
+        drv.set_led(1, 2).unwrap();
+        drv.set_moving_speed(1, 200).unwrap();
+        drv.set_torque_limit(1, 800).unwrap();
+        let emu = drv.port();
+        assert_eq!(emu.get_u8(ADDR_LED), 2);
+        assert_eq!(emu.get_u16(ADDR_MOVING_SPEED), 200);
+        assert_eq!(emu.get_u16(ADDR_TORQUE_LIMIT), 800);
+    }
+
+    #[test]
+    fn driver_range_checks_send_nothing() {
+        let mut drv = driver(EmulatedXl320::new(1));
+        let err = drv.set_goal_position(1, 1024).unwrap_err();
+        assert!(matches!(
+            err,
+            Xl320Error::OutOfRange {
+                value: 1024,
+                max: 1023,
+                ..
+            }
+        ));
+        assert!(err.to_string().contains("goal position 1024"));
+        assert!(drv.set_goal_deg(1, 301.0).is_err());
+        assert!(drv.set_led(1, 8).is_err());
+        assert!(drv.set_torque_limit(1, 1024).is_err());
+        assert!(drv.set_moving_speed(1, 2048).is_err());
+        assert!(matches!(
+            drv.ping(BROADCAST_ID),
+            Err(Xl320Error::InvalidId { id: 0xFE })
+        ));
+        assert!(matches!(
+            drv.read(253, 0, 1),
+            Err(Xl320Error::InvalidId { id: 253 })
+        ));
+        assert!(matches!(
+            drv.write(1, 0, &[]),
+            Err(Xl320Error::InvalidArgument(_))
+        ));
+        assert!(matches!(
+            drv.write(1, 0, &[0; 2000]),
+            Err(Xl320Error::PacketTooLong { .. })
+        ));
+        assert!(sent(&mut drv).is_empty());
+    }
+
+    #[test]
+    fn driver_read_state_single_read() {
+        let mut emu = EmulatedXl320::new(3);
+        emu.set_u16(ADDR_PRESENT_POSITION, 300);
+        emu.set_u16(ADDR_PRESENT_SPEED, 1024 + 50);
+        emu.set_u16(ADDR_PRESENT_LOAD, 1024 + 200);
+        emu.set_u8(ADDR_PRESENT_VOLTAGE, 73);
+        emu.set_u8(ADDR_PRESENT_TEMPERATURE, 41);
+        emu.set_u8(ADDR_MOVING, 1);
+        let mut drv = driver(emu);
+        let s = drv.read_state(3).unwrap();
+        assert_eq!(
+            sent(&mut drv),
+            encode_instruction(3, INST_READ, &read_params(37, 14))
+        );
+        assert_eq!(s.position, 300);
+        assert_eq!(
+            s.speed,
+            Speed {
+                magnitude: 50,
+                clockwise: true
+            }
+        );
+        assert_eq!(
+            s.load,
+            Load {
+                magnitude_permille: 200,
+                clockwise: true
+            }
+        );
+        assert_eq!((s.voltage_decivolts, s.temperature_c), (73, 41));
+        assert!(s.moving && !s.registered_instruction && !s.alert);
+        assert_eq!(s.hardware_error, 0);
+        assert_eq!(
+            drv.present_load(3).unwrap(),
+            Load {
+                magnitude_permille: 200,
+                clockwise: true
+            }
+        );
+    }
+
+    #[test]
+    fn driver_eeprom_write_with_torque_on_is_access_error() {
+        let mut drv = driver(EmulatedXl320::new(1));
+        drv.write(1, ADDR_CCW_ANGLE_LIMIT, &900u16.to_le_bytes())
+            .unwrap();
+        drv.set_torque(1, true).unwrap();
+        let err = drv
+            .write(1, ADDR_CCW_ANGLE_LIMIT, &800u16.to_le_bytes())
+            .unwrap_err();
+        match err {
+            Xl320Error::Servo { id: 1, error } => {
+                assert_eq!(error.result, Some(ResultError::Access));
+                assert!(!error.alert);
+            }
+            other => panic!("expected an access error, got {other:?}"),
+        }
+        assert_eq!(drv.port().get_u16(ADDR_CCW_ANGLE_LIMIT), 900);
+        drv.set_torque(1, false).unwrap();
+        drv.write(1, ADDR_CCW_ANGLE_LIMIT, &800u16.to_le_bytes())
+            .unwrap();
+        assert_eq!(drv.port().get_u16(ADDR_CCW_ANGLE_LIMIT), 800);
+        // read-only register and out-of-table read
+        assert!(matches!(
+            drv.write(1, ADDR_PRESENT_POSITION, &[0, 0]),
+            Err(Xl320Error::Servo {
+                error: StatusError {
+                    result: Some(ResultError::Access),
+                    ..
+                },
+                ..
+            })
+        ));
+        assert!(matches!(
+            drv.read(1, 60, 10),
+            Err(Xl320Error::Servo {
+                error: StatusError {
+                    result: Some(ResultError::DataRange),
+                    ..
+                },
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn driver_alert_handling() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_HARDWARE_ERROR_STATUS, HW_ERROR_OVERLOAD);
+        let mut drv = driver(emu);
+        // Strict by default: the alert bit fails ordinary operations...
+        assert!(matches!(
+            drv.present_position(1),
+            Err(Xl320Error::Servo {
+                id: 1,
+                error: StatusError {
+                    alert: true,
+                    result: None
+                }
+            })
+        ));
+        // ...but diagnosis works.
+        let s = drv.read_state(1).unwrap();
+        assert!(s.alert);
+        assert_eq!(s.hardware_error, HW_ERROR_OVERLOAD);
+        assert_eq!(drv.hardware_error_status(1).unwrap(), HW_ERROR_OVERLOAD);
+        drv.set_alert_is_error(false);
+        assert_eq!(drv.present_position(1).unwrap(), 512);
+        drv.set_alert_is_error(true);
+        drv.reboot(1).unwrap();
+        assert_eq!(drv.present_position(1).unwrap(), 512);
+    }
+
+    #[test]
+    fn driver_timeout_when_servo_silent() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.mute = true;
+        emu.empty_read = ErrorKind::TimedOut;
+        let mut drv = Xl320::with_timeout(emu, Duration::from_millis(5));
+        let start = Instant::now();
+        let err = drv.ping(1).unwrap_err();
+        let waited = start.elapsed();
+        assert!(matches!(err, Xl320Error::Timeout { id: 1, .. }), "{err:?}");
+        assert!(waited >= Duration::from_millis(5) && waited < Duration::from_secs(2));
+        // Wrong id: nobody answers.
+        drv.port_mut().mute = false;
+        assert!(matches!(
+            drv.ping(9),
+            Err(Xl320Error::Timeout { id: 9, .. })
+        ));
+        assert_eq!(drv.stats().timeouts, 2);
+        assert_eq!(err.to_string(), "no status packet from servo 1 within 5ms");
+    }
+
+    #[test]
+    fn driver_ignores_echo_foreign_ids_noise_and_stale_input() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.echo = true;
+        emu.max_read_chunk = 3;
+        // stale answer from an earlier transaction, pending before we start
+        emu.inject(&encode_status(1, StatusError::NONE, &[0xEE, 0xEE, 0xEE]));
+        // before the real reply: foreign status, noise, a corrupted copy of a status
+        let mut corrupted = encode_status(1, StatusError::NONE, &[0x01, 0x00, 0x07]);
+        corrupted[10] ^= 0x01;
+        let mut preface = encode_status(7, StatusError::NONE, &[0x5E, 0x01, 0x1D]);
+        preface.extend_from_slice(&hex("00 FF FF 13 FD"));
+        preface.extend_from_slice(&corrupted);
+        emu.before_next_reply(&preface);
+        let mut drv = driver(emu);
+        assert_eq!(drv.ping(1).unwrap(), (350, 29));
+        let stats = drv.stats();
+        assert_eq!(stats.foreign_status, 1);
+        assert_eq!(stats.flushed_bytes, 14);
+        assert_eq!(stats.decoder.ignored_instructions, 1);
+        assert_eq!(stats.decoder.crc_errors, 1);
+        assert_eq!(drv.port().pending(), 0);
+    }
+
+    #[test]
+    fn driver_status_return_levels_and_broadcast() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_STATUS_RETURN_LEVEL, 1);
+        let mut drv = driver(emu);
+        drv.set_status_return_level(1);
+        assert_eq!(drv.status_return_level(), 1);
+        drv.set_torque(1, true).unwrap(); // no status awaited
+        assert_eq!(drv.port().get_u8(ADDR_TORQUE_ENABLE), 1);
+        assert_eq!(drv.present_position(1).unwrap(), 512);
+        drv.set_status_return_level(0);
+        assert!(matches!(
+            drv.read(1, 0, 2),
+            Err(Xl320Error::NoStatusReturn { level: 0 })
+        ));
+        assert_eq!(drv.ping(1).unwrap().0, 350);
+        drv.set_status_return_level(2);
+        drv.write(BROADCAST_ID, ADDR_LED, &[5]).unwrap();
+        assert_eq!(drv.port().get_u8(ADDR_LED), 5);
+        assert_eq!(drv.port().pending(), 0);
+        assert_eq!(drv.stats().timeouts, 0);
+    }
+
+    #[test]
+    fn driver_sync_write_sends_spec_bytes() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_TORQUE_ENABLE, 1);
+        emu.set_u16(ADDR_PRESENT_POSITION, 100);
+        let mut drv = driver(emu);
+        drv.sync_write(
+            ADDR_GOAL_POSITION,
+            &[(1, &512u16.to_le_bytes()), (2, &0x1FFu16.to_le_bytes())],
+        )
+        .unwrap();
+        assert_eq!(
+            sent(&mut drv),
+            hex("FF FF FD 00 FE 0D 00 83 1E 00 02 00 01 00 02 02 FF 01 05 AD")
+        );
+        assert_eq!(drv.port().get_u16(ADDR_PRESENT_POSITION), 512);
+        assert!(drv.sync_write(30, &[]).is_err());
+        assert!(drv.sync_write(30, &[(1, &[1, 2]), (2, &[1])]).is_err());
+        assert_eq!(drv.port().instructions_handled, 1);
+    }
+
+    #[test]
+    fn driver_stuffed_write_and_read_round_trip() {
+        // Punch (51..52) and the gap at 53 accept arbitrary bytes in the emulator.
+        let mut drv = driver(EmulatedXl320::new(1));
+        drv.write(1, ADDR_PUNCH, &[0xFF, 0xFF, 0xFD]).unwrap();
+        let wire = sent(&mut drv);
+        assert_eq!(
+            wire,
+            encode_instruction(1, INST_WRITE, &hex("33 00 FF FF FD"))
+        );
+        assert!(wire.windows(4).any(|w| w == [0xFF, 0xFF, 0xFD, 0xFD]));
+        assert_eq!(drv.read(1, ADDR_PUNCH, 3).unwrap(), vec![0xFF, 0xFF, 0xFD]);
+        assert_eq!(drv.into_inner().get_u16(ADDR_PUNCH), 0xFFFF);
+    }
+
+    #[test]
+    fn driver_unknown_instruction_reports_instruction_error() {
+        let mut drv = driver(EmulatedXl320::new(1));
+        let err = drv.command(1, INST_ACTION, &[], false).unwrap_err();
+        assert!(matches!(
+            err,
+            Xl320Error::Servo {
+                error: StatusError {
+                    result: Some(ResultError::Instruction),
+                    ..
+                },
+                ..
+            }
+        ));
+        assert!(drv.timeout() == DEFAULT_TIMEOUT);
+        drv.set_timeout(Duration::from_millis(10));
+        assert_eq!(drv.timeout(), Duration::from_millis(10));
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Property tests
+    // -----------------------------------------------------------------------------------------
+
+    /// Bytes with plenty of `FF FF FD` / `FF FF` / `FD` runs so stuffing is exercised.
+    fn tricky_bytes(max_tokens: usize) -> impl Strategy<Value = Vec<u8>> {
+        prop::collection::vec(
+            prop_oneof![
+                4 => any::<u8>().prop_map(|b| vec![b]),
+                1 => Just(vec![0xFF, 0xFF, 0xFD]),
+                1 => Just(vec![0xFF, 0xFF]),
+                1 => Just(vec![0xFD]),
+            ],
+            0..max_tokens,
+        )
+        .prop_map(|v| v.concat())
+    }
+
+    /// Garbage without 0xFF: it can never contain (or complete) a header.
+    fn garbage() -> impl Strategy<Value = Vec<u8>> {
+        prop::collection::vec(
+            prop_oneof![0u8..=0xFE, Just(0xFD), Just(0x00), Just(0x55)],
+            0..24,
+        )
+    }
+
+    #[derive(Debug, Clone)]
+    enum Segment {
+        Status(StatusPacket),
+        Echo {
+            id: u8,
+            instruction: u8,
+            params: Vec<u8>,
+        },
+    }
+
+    impl Segment {
+        fn encode(&self) -> Vec<u8> {
+            match self {
+                Segment::Status(s) => encode_status(s.id, s.error, &s.params),
+                Segment::Echo {
+                    id,
+                    instruction,
+                    params,
+                } => encode_instruction(*id, *instruction, params),
+            }
+        }
+    }
+
+    fn segment() -> impl Strategy<Value = Segment> {
+        prop_oneof![
+            4 => (any::<u8>(), any::<u8>(), tricky_bytes(24)).prop_map(|(id, e, params)| {
+                Segment::Status(StatusPacket { id, error: StatusError::from_byte(e), params })
+            }),
+            1 => (any::<u8>(), any::<u8>(), tricky_bytes(12)).prop_map(|(id, i, params)| {
+                let instruction = if i == INST_STATUS { INST_PING } else { i };
+                Segment::Echo { id, instruction, params }
+            }),
+        ]
+    }
+
+    /// `(garbage before, packet, corruption: (position seed, xor mask))`.
+    type Item = (Vec<u8>, Segment, Option<(usize, u8)>);
+
+    fn is_header_at(stream: &[u8], p: usize) -> bool {
+        stream.get(p..p + 3) == Some(&HEADER[..]) && stream.get(p + 3) != Some(&STUFFING_BYTE)
+    }
+
+    /// Builds the stream; returns it with the start offset of every packet.
+    fn build_stream(items: &[Item], corrupt: &[bool], tail: &[u8]) -> (Vec<u8>, Vec<usize>) {
+        let mut stream = Vec::new();
+        let mut starts = Vec::new();
+        for ((garbage, seg, corruption), &on) in items.iter().zip(corrupt) {
+            stream.extend_from_slice(garbage);
+            starts.push(stream.len());
+            let mut packet = seg.encode();
+            if let (true, Some((seed, mask))) = (on, corruption) {
+                // Any byte but the header (0..3), reserved (3) and length field (5..7).
+                let positions: Vec<usize> = std::iter::once(4).chain(7..packet.len()).collect();
+                packet[positions[seed % positions.len()]] ^= mask;
+            }
+            stream.extend_from_slice(&packet);
+        }
+        stream.extend_from_slice(tail);
+        (stream, starts)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+
+        #[test]
+        fn prop_crc_table_matches_bitwise(bytes in prop::collection::vec(any::<u8>(), 0..300)) {
+            prop_assert_eq!(crc16(&bytes), crc16_bitwise(&bytes));
+        }
+
+        #[test]
+        fn prop_stuffing_round_trip(data in tricky_bytes(64)) {
+            let stuffed = stuff(&data);
+            prop_assert_eq!(unstuff(&stuffed), data.clone());
+            let occurrences = data.windows(3).filter(|w| *w == HEADER).count();
+            prop_assert_eq!(stuffed.len(), data.len() + occurrences);
+            // The stuffed bytes never contain a header.
+            for p in 0..stuffed.len() {
+                if stuffed.get(p..p + 3) == Some(&HEADER[..]) {
+                    prop_assert_eq!(stuffed.get(p + 3), Some(&STUFFING_BYTE));
+                }
+            }
+        }
+
+        #[test]
+        fn prop_decoder_never_panics_and_stays_bounded(
+            // About a third of the bytes are FF or FD, so headers, stuffing and bogus lengths
+            // are frequent.
+            bytes in prop::collection::vec(any::<u8>(), 0..6000).prop_map(|v| {
+                v.into_iter()
+                    .map(|b| match b {
+                        0..=59 => 0xFF,
+                        60..=89 => 0xFD,
+                        _ => b,
+                    })
+                    .collect::<Vec<u8>>()
+            }),
+            chunk in 1usize..3000,
+        ) {
+            let mut d = PacketDecoder::new();
+            for part in bytes.chunks(chunk) {
+                for p in d.push(part) {
+                    // whatever comes out is a well-formed status
+                    prop_assert!(p.params.len() < MAX_PACKET_LEN);
+                }
+                prop_assert!(d.buffered_len() < MAX_PACKET_LEN);
+            }
+            let s = d.stats();
+            prop_assert!(s.discarded_bytes + d.buffered_len() as u64 <= bytes.len() as u64);
+        }
+
+        /// Valid packets cut, spliced and overwritten at random: no panic, bounded buffer, and
+        /// never more status packets out than complete status packets could fit in the input.
+        #[test]
+        fn prop_mutated_packets_never_panic(
+            segments in prop::collection::vec(segment(), 1..10),
+            edits in prop::collection::vec((any::<usize>(), any::<u8>(), 0u8..3), 0..20),
+            chunk in 1usize..64,
+        ) {
+            let mut bytes: Vec<u8> = segments.iter().flat_map(Segment::encode).collect();
+            for (at, value, kind) in edits {
+                let at = at % (bytes.len() + 1);
+                match kind {
+                    0 => bytes.insert(at, value),
+                    1 if at < bytes.len() => { bytes.remove(at); }
+                    _ => if let Some(b) = bytes.get_mut(at) { *b = value },
+                }
+            }
+            let mut d = PacketDecoder::new();
+            let mut count = 0;
+            for part in bytes.chunks(chunk) {
+                count += d.push(part).len();
+                prop_assert!(d.buffered_len() < MAX_PACKET_LEN);
+            }
+            prop_assert!(count <= bytes.len() / 11);
+        }
+
+        #[test]
+        fn prop_encoded_status_decodes_exactly(id in any::<u8>(), e in any::<u8>(), params in tricky_bytes(200)) {
+            let packet = encode_status(id, StatusError::from_byte(e), &params);
+            let expected = StatusPacket { id, error: StatusError::from_byte(e), params };
+            prop_assert_eq!(decode_one(&packet), expected);
+        }
+
+        /// Guarantee: in a stream made of (a) garbage containing no 0xFF byte, (b) valid status
+        /// packets, (c) valid echoed instruction packets and (d) such packets with one byte
+        /// changed anywhere except the header, reserved byte and length field, the decoder
+        /// returns exactly the unchanged status packets, in order, whatever the chunking; it
+        /// counts one CRC error per changed packet and one ignored instruction per unchanged
+        /// echo, and every other byte is counted as discarded.
+        ///
+        /// Why it holds: garbage without 0xFF cannot start a header; unchanged packets are
+        /// consumed whole at their true header (their stuffed bodies hold no header); a single
+        /// changed byte keeps the framing and is always caught by CRC-16 (bursts <= 16 bits).
+        /// After a CRC failure the decoder rescans the bytes of the bad packet itself, so the
+        /// generator un-corrupts the rare packet whose bytes (with the 3 following bytes) would
+        /// then form a header before the next packet: such a false header frames a random span
+        /// that could pass the CRC by chance (p = 2^-16) and swallow the next packet. Changing
+        /// the length field is excluded for the same reason.
+        #[test]
+        fn prop_stream_with_garbage_and_corruption(
+            items in prop::collection::vec(
+                (garbage(), segment(), prop::option::weighted(0.3, (any::<usize>(), 1u8..=255))),
+                0..12,
+            ),
+            tail in garbage(),
+            chunks in prop::collection::vec(1usize..40, 1..8),
+        ) {
+            let mut corrupt: Vec<bool> = items.iter().map(|(_, _, c)| c.is_some()).collect();
+            let (stream, starts) = loop {
+                let (stream, starts) = build_stream(&items, &corrupt, &tail);
+                let mut changed = false;
+                for k in 0..items.len() {
+                    let next = starts.get(k + 1).copied().unwrap_or(stream.len());
+                    if corrupt[k] && (starts[k] + 1..next).any(|p| is_header_at(&stream, p)) {
+                        corrupt[k] = false;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    break (stream, starts);
+                }
+            };
+            prop_assert_eq!(starts.len(), items.len());
+
+            let mut d = PacketDecoder::new();
+            let mut got = Vec::new();
+            let mut rest = stream.as_slice();
+            for &size in chunks.iter().cycle() {
+                if rest.is_empty() {
+                    break;
+                }
+                let (part, remaining) = rest.split_at(size.min(rest.len()));
+                got.extend(d.push(part));
+                prop_assert!(d.buffered_len() < MAX_PACKET_LEN);
+                rest = remaining;
+            }
+
+            let expected: Vec<StatusPacket> = items
+                .iter()
+                .zip(&corrupt)
+                .filter_map(|((_, seg, _), &bad)| match seg {
+                    Segment::Status(s) if !bad => Some(s.clone()),
+                    _ => None,
+                })
+                .collect();
+            prop_assert_eq!(&got, &expected);
+
+            let stats = d.stats();
+            let echoes = items
+                .iter()
+                .zip(&corrupt)
+                .filter(|((_, seg, _), bad)| matches!(seg, Segment::Echo { .. }) && !**bad)
+                .count();
+            prop_assert_eq!(stats.ignored_instructions, echoes as u64);
+            prop_assert_eq!(stats.crc_errors, corrupt.iter().filter(|c| **c).count() as u64);
+            prop_assert_eq!(stats.malformed, 0);
+            let garbage_len: usize =
+                items.iter().map(|(g, _, _)| g.len()).sum::<usize>() + tail.len();
+            let corrupted_len: usize = items
+                .iter()
+                .zip(&corrupt)
+                .filter(|(_, bad)| **bad)
+                .map(|((_, seg, _), _)| seg.encode().len())
+                .sum();
+            prop_assert_eq!(
+                stats.discarded_bytes + d.buffered_len() as u64,
+                (garbage_len + corrupted_len) as u64
+            );
+        }
+    }
+}

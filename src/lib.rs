@@ -1,0 +1,21 @@
+//! botlab: the autonomy stack of the MBot, on bevy_ecs.
+//!
+//! One `World` and one `Schedule` with seven stages ([`schedule::RobotSystems`]): Sense,
+//! Estimate, Map, Plan, Control, Actuate, Record. The [`systems::CorePlugin`] is the same on
+//! every robot; the [`sim::SimPlugin`] or the hardware plugin supplies Sense and Actuate.
+
+// ECS queries name their component tuples inline; factoring each into a type alias hides them.
+#![allow(clippy::type_complexity)]
+
+pub mod algorithms;
+pub mod components;
+pub mod config;
+pub mod geometry;
+pub mod hardware;
+pub mod map;
+pub mod resources;
+pub mod runner;
+pub mod schedule;
+pub mod sim;
+pub mod systems;
+pub mod waypoints;

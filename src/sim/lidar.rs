@@ -1,0 +1,167 @@
+//! Simulated RPLidar: beams spread in time over each revolution, cast from the true pose at
+//! their own instant, so a moving robot's scan is skewed as on the real sensor.
+
+use crate::algorithms::raycast::cast_ray;
+use crate::components::LidarScan;
+use crate::config::{LidarModel, LidarMount};
+use crate::geometry::{Pose2, wrap_angle};
+use crate::map::OccupancyGrid;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use std::f64::consts::TAU;
+
+/// Revolution in progress.
+#[derive(Clone, Debug, Default)]
+pub struct SimLidar {
+    revolution_start_s: f64,
+    next_beam: u32,
+    building: LidarScan,
+    sequence: u64,
+}
+
+impl SimLidar {
+    /// Cast every beam whose time falls in `(.., until_s]` from `pose`; returns a finished
+    /// revolution when one completes.
+    pub fn advance(
+        &mut self,
+        until_s: f64,
+        pose: &Pose2,
+        world: &OccupancyGrid,
+        model: &LidarModel,
+        mount: &LidarMount,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<LidarScan> {
+        let beams = model.beams_per_revolution.max(1);
+        let beam_period = 1.0 / (model.rotation_rate_hz * f64::from(beams));
+        let mut finished = None;
+        loop {
+            let t = self.revolution_start_s + f64::from(self.next_beam) * beam_period;
+            if t > until_s {
+                break;
+            }
+            // The lidar turns clockwise seen from above: beam k is k steps clockwise of the mark.
+            let cw = f64::from(self.next_beam) * TAU / f64::from(beams);
+            let angle_robot = wrap_angle(mount.yaw_rad - cw);
+            let (sx, sy) = pose.transform_point(mount.x_m, mount.y_m);
+            let hit = cast_ray(
+                world,
+                sx,
+                sy,
+                pose.theta_rad + angle_robot,
+                model.max_range_m,
+            );
+            let dropped =
+                model.dropout_probability > 0.0 && rng.random_bool(model.dropout_probability);
+            let range = match hit {
+                Some(r) if !dropped => {
+                    let noisy = r + model.range_noise_std_m * rng.sample::<f64, _>(StandardNormal);
+                    if noisy >= model.min_range_m && noisy <= model.max_range_m {
+                        noisy
+                    } else {
+                        0.0
+                    }
+                }
+                _ => 0.0,
+            };
+            self.building.ranges_m.push(range as f32);
+            self.building.angles_rad.push(angle_robot as f32);
+            self.building.times_s.push(t);
+            self.next_beam += 1;
+            if self.next_beam >= beams {
+                self.sequence += 1;
+                let mut scan = std::mem::take(&mut self.building);
+                scan.sequence = self.sequence;
+                finished = Some(scan);
+                self.revolution_start_s += f64::from(beams) * beam_period;
+                self.next_beam = 0;
+            }
+        }
+        finished
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn model() -> LidarModel {
+        LidarModel {
+            rotation_rate_hz: 5.0,
+            beams_per_revolution: 100,
+            range_noise_std_m: 0.0,
+            dropout_probability: 0.0,
+            max_range_m: 8.0,
+            min_range_m: 0.1,
+        }
+    }
+
+    fn room() -> OccupancyGrid {
+        let mut grid = OccupancyGrid::new(-1.0, -1.0, 40, 40, 0.05);
+        for i in 0..40 {
+            grid.set(i, 0, 127);
+            grid.set(i, 39, 127);
+            grid.set(0, i, 127);
+            grid.set(39, i, 127);
+        }
+        grid
+    }
+
+    #[test]
+    fn one_revolution_per_period_with_clockwise_beams_in_robot_frame() {
+        let mut lidar = SimLidar::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mount = LidarMount {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let (world, model) = (room(), model());
+        let mut scans = Vec::new();
+        for k in 1..=50 {
+            let t = k as f64 * 0.02;
+            if let Some(s) = lidar.advance(t, &Pose2::default(), &world, &model, &mount, &mut rng) {
+                scans.push(s);
+            }
+        }
+        assert_eq!(scans.len(), 5, "5 Hz for 1 s");
+        let scan = &scans[0];
+        assert_eq!(scan.len(), 100);
+        // Beam 25 is a quarter turn clockwise: the robot's right, -pi/2.
+        assert!((f64::from(scan.angles_rad[25]) + std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+        assert!((f64::from(scan.ranges_m[0]) - 0.95).abs() < 1e-6);
+        assert!(
+            scan.times_s.windows(2).all(|w| w[1] > w[0]),
+            "beams spread in time"
+        );
+        assert!((scan.times_s[99] - scan.times_s[0] - 0.198).abs() < 1e-9);
+    }
+
+    #[test]
+    fn dropouts_and_max_range_give_zero() {
+        let mut lidar = SimLidar::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mount = LidarMount {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let m = LidarModel {
+            dropout_probability: 1.0,
+            ..model()
+        };
+        let scan = lidar
+            .advance(0.2, &Pose2::default(), &room(), &m, &mount, &mut rng)
+            .expect("one revolution");
+        assert!(scan.ranges_m.iter().all(|&r| r == 0.0));
+        let m = LidarModel {
+            max_range_m: 0.5,
+            ..model()
+        };
+        let scan = SimLidar::default()
+            .advance(0.2, &Pose2::default(), &room(), &m, &mount, &mut rng)
+            .expect("one revolution");
+        assert!(scan.ranges_m.iter().all(|&r| r == 0.0));
+    }
+}

@@ -1,0 +1,186 @@
+//! The simulation plugin: a simulated MBot (motors, control board, encoders, gyro, lidar) in a
+//! grid world. It writes the same sensor components the hardware plugin writes and reads the
+//! same `VelocityCommand`; nothing above Sense and below Actuate knows which one is in.
+//!
+//! Ground truth (`TruePose`, `SimWorld`, `SimState`) is for the simulator, the outputs and the
+//! tests only: no estimator, planner or controller may read it.
+
+pub mod collision;
+pub mod control_board;
+pub mod lidar;
+pub mod motor;
+
+use crate::components::*;
+use crate::config::{RobotConfig, SimConfig};
+use crate::geometry::Pose2;
+use crate::map::OccupancyGrid;
+use crate::resources::{Clock, RobotRng};
+use crate::schedule::{RobotPlugin, RobotSystems};
+use bevy_ecs::prelude::*;
+use rand::RngExt;
+use rand_distr::StandardNormal;
+use std::f64::consts::TAU;
+
+/// The simulator's true pose of the robot. Outputs and tests only.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub struct TruePose(pub Pose2);
+
+/// The world the simulator ray-casts and collides against: cells with log-odds > 0 are walls.
+#[derive(Resource, Clone, Debug)]
+pub struct SimWorld(pub OccupancyGrid);
+
+/// Simulator state not visible to the robot.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SimState {
+    /// True left wheel speed, rad/s.
+    pub left_speed_rad_s: f64,
+    /// True right wheel speed, rad/s.
+    pub right_speed_rad_s: f64,
+    left_angle_rad: f64,
+    right_angle_rad: f64,
+    in_contact: bool,
+    lidar: lidar::SimLidar,
+}
+
+/// Simulator totals for the summary.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct SimStats {
+    /// Times the robot ran into a wall (entries into contact).
+    pub collisions: u64,
+    /// Physics steps spent against a wall.
+    pub contact_steps: u64,
+    /// True distance driven, m.
+    pub true_distance_m: f64,
+}
+
+/// The simulated robot in `world`, starting at `start`.
+pub struct SimPlugin {
+    /// The world grid.
+    pub world: OccupancyGrid,
+    /// True start pose.
+    pub start: Pose2,
+}
+
+impl RobotPlugin for SimPlugin {
+    fn build(&self, world: &mut World, schedule: &mut Schedule) {
+        world.insert_resource(SimWorld(self.world.clone()));
+        world.init_resource::<SimState>();
+        world.init_resource::<SimStats>();
+        world.init_resource::<control_board::SimControlBoard>();
+        let robots: Vec<Entity> = world
+            .query_filtered::<Entity, With<Robot>>()
+            .iter(world)
+            .collect();
+        for robot in robots {
+            world.entity_mut(robot).insert(TruePose(self.start));
+        }
+        schedule.add_systems((
+            sim_sense_system.in_set(RobotSystems::Sense),
+            control_board::sim_control_board_system.in_set(RobotSystems::Actuate),
+        ));
+    }
+}
+
+/// Sense: advance the clock and the physics by one control period under the last motor
+/// duties, then publish encoders, gyro and (when a revolution completes) the lidar scan.
+#[allow(clippy::too_many_arguments)]
+pub fn sim_sense_system(
+    mut clock: ResMut<Clock>,
+    robot_config: Res<RobotConfig>,
+    sim: Res<SimConfig>,
+    world: Res<SimWorld>,
+    mut state: ResMut<SimState>,
+    mut stats: ResMut<SimStats>,
+    mut rng: ResMut<RobotRng>,
+    mut query: Query<
+        (
+            &MotorDuty,
+            &mut TruePose,
+            &mut WheelEncoders,
+            &mut Imu,
+            &mut LidarScan,
+        ),
+        With<Robot>,
+    >,
+) {
+    let t0 = clock.now_s;
+    let period = clock.period_s;
+    clock.tick += 1;
+    clock.now_s = clock.tick as f64 * period;
+    let substeps = (sim.physics_rate_hz * period).round().max(1.0) as u32;
+    let h = period / f64::from(substeps);
+    let rng = &mut rng.0;
+    let state = &mut *state;
+    for (duty, mut truth, mut encoders, mut imu, mut scan) in &mut query {
+        // Slip: this period's ground speed differs from the wheel's by a random fraction.
+        let slip_left = 1.0 + sim.slip_noise_std * rng.sample::<f64, _>(StandardNormal);
+        let slip_right = 1.0 + sim.slip_noise_std * rng.sample::<f64, _>(StandardNormal);
+        let mut heading_change = 0.0;
+        for k in 1..=substeps {
+            state.left_speed_rad_s =
+                motor::step_speed(&sim.left_motor, state.left_speed_rad_s, duty.left, h);
+            state.right_speed_rad_s =
+                motor::step_speed(&sim.right_motor, state.right_speed_rad_s, duty.right, h);
+            state.left_angle_rad += state.left_speed_rad_s * h;
+            state.right_angle_rad += state.right_speed_rad_s * h;
+            let r = robot_config.wheel_radius_m;
+            let v_left = state.left_speed_rad_s * r * sim.left_motor.radius_scale * slip_left;
+            let v_right = state.right_speed_rad_s * r * sim.right_motor.radius_scale * slip_right;
+            let v = 0.5 * (v_left + v_right);
+            let w = (v_right - v_left) / robot_config.track_width_m;
+            let pose = truth.0;
+            let mid = pose.theta_rad + 0.5 * w * h;
+            let moved = Pose2::new(
+                pose.x_m + v * h * mid.cos(),
+                pose.y_m + v * h * mid.sin(),
+                pose.theta_rad + w * h,
+            );
+            heading_change += w * h;
+            let blocked = collision::disc_collides(
+                &world.0,
+                moved.x_m,
+                moved.y_m,
+                robot_config.robot_radius_m,
+            );
+            if blocked {
+                // The disc may still turn in place; the wheels spin against the wall.
+                truth.0 = Pose2::new(pose.x_m, pose.y_m, moved.theta_rad);
+                stats.contact_steps += 1;
+                if !state.in_contact {
+                    stats.collisions += 1;
+                    state.in_contact = true;
+                }
+            } else {
+                stats.true_distance_m += pose.distance_to(&moved);
+                truth.0 = moved;
+                state.in_contact = false;
+            }
+            if let Some(done) = state.lidar.advance(
+                t0 + f64::from(k) * h,
+                &truth.0,
+                &world.0,
+                &sim.lidar,
+                &robot_config.lidar_mount,
+                rng,
+            ) {
+                *scan = done;
+            }
+        }
+        let counts = robot_config.encoder_counts_per_revolution;
+        *encoders = WheelEncoders {
+            left_ticks: (state.left_angle_rad / TAU * counts).floor() as i64
+                * i64::from(robot_config.left_encoder_polarity),
+            right_ticks: (state.right_angle_rad / TAU * counts).floor() as i64
+                * i64::from(robot_config.right_encoder_polarity),
+            time_s: clock.now_s,
+            sequence: encoders.sequence + 1,
+        };
+        *imu = Imu {
+            gyro_z_rad_s: heading_change / period
+                + sim.gyro.bias_rad_s
+                + sim.gyro.noise_std_rad_s * rng.sample::<f64, _>(StandardNormal),
+            time_s: clock.now_s,
+            sequence: imu.sequence + 1,
+        };
+    }
+}

@@ -1,0 +1,122 @@
+//! Plan stage: missions turn a goal into a `Path` for the follower.
+
+use crate::components::*;
+use crate::config::ControlConfig;
+use crate::geometry::Pose2;
+use crate::resources::Clock;
+use bevy_ecs::prelude::*;
+
+/// The missions. One list for every command (`sim`, `run`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MissionKind {
+    /// A 1 m square from the start pose (counter-clockwise), back to the start.
+    Square,
+    /// Follow the waypoints of `--waypoints` with pure pursuit.
+    Path,
+}
+
+/// How the mission is doing.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MissionStatus {
+    /// Waiting for the start delay (the gyro bias is learned meanwhile).
+    Waiting,
+    /// Driving.
+    Running,
+    /// Done.
+    Succeeded,
+    /// Could not be done.
+    Failed(String),
+}
+
+impl MissionStatus {
+    /// Succeeded or failed.
+    pub fn is_finished(&self) -> bool {
+        matches!(self, Self::Succeeded | Self::Failed(_))
+    }
+}
+
+/// The running mission.
+#[derive(Resource, Clone, Debug)]
+pub struct Mission {
+    /// Which mission.
+    pub kind: MissionKind,
+    /// Waypoints of a `path` mission, in the estimator's frame.
+    pub waypoints: Vec<Waypoint>,
+    /// Status.
+    pub status: MissionStatus,
+    /// The estimated pose when the mission started driving.
+    pub start_pose: Option<Pose2>,
+    path_id: u64,
+}
+
+impl Mission {
+    /// A mission that has not started.
+    pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>) -> Self {
+        Self {
+            kind,
+            waypoints,
+            status: MissionStatus::Waiting,
+            start_pose: None,
+            path_id: 0,
+        }
+    }
+
+    /// The ideal square from `start` (corners, ending at the start): what `square` drives.
+    pub fn square_corners(start: &Pose2) -> Vec<Waypoint> {
+        [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(lx, ly))| {
+                let (x_m, y_m) = start.transform_point(lx, ly);
+                Waypoint {
+                    x_m,
+                    y_m,
+                    heading_rad: (i == 3).then_some(start.theta_rad),
+                }
+            })
+            .collect()
+    }
+}
+
+/// Start the mission after the start delay and watch the follower finish it.
+pub fn mission_system(
+    clock: Res<Clock>,
+    control: Res<ControlConfig>,
+    mut mission: ResMut<Mission>,
+    mut query: Query<(&EstimatedPose, &mut Path, &PathProgress), With<Robot>>,
+) {
+    for (estimate, mut path, progress) in &mut query {
+        match mission.status {
+            MissionStatus::Waiting if clock.now_s >= control.mission_start_delay_s => {
+                let start = estimate.0;
+                let (waypoints, mode) = match mission.kind {
+                    MissionKind::Square => {
+                        (Mission::square_corners(&start), FollowMode::PointToPoint)
+                    }
+                    MissionKind::Path => (mission.waypoints.clone(), FollowMode::PurePursuit),
+                };
+                if waypoints.is_empty() {
+                    mission.status = MissionStatus::Failed("no waypoints to follow".into());
+                    continue;
+                }
+                mission.path_id += 1;
+                *path = Path {
+                    waypoints,
+                    mode,
+                    id: mission.path_id,
+                };
+                mission.start_pose = Some(start);
+                mission.status = MissionStatus::Running;
+            }
+            MissionStatus::Running
+                if progress.path_id == mission.path_id
+                    && progress.status == PathStatus::Finished =>
+            {
+                mission.status = MissionStatus::Succeeded;
+            }
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,66 @@
+//! Thin systems: move data between components and call the pure algorithms.
+
+pub mod estimator;
+pub mod follower;
+pub mod mission;
+pub mod odometry;
+pub mod record;
+
+use crate::components::*;
+use crate::geometry::Pose2;
+use crate::schedule::{RobotPlugin, RobotSystems};
+use bevy_ecs::prelude::*;
+
+pub use estimator::EstimatorKind;
+pub use mission::{Mission, MissionKind, MissionStatus};
+pub use record::{RunStats, TRAJECTORY_HEADER, TrajectoryRecorder};
+
+/// Spawn the robot entity with every core component, at `start` in the estimator's frame.
+pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
+    world
+        .spawn((
+            Robot,
+            OdometryPose(start),
+            WheelOdometryPose(start),
+            EstimatedPose(start),
+            WheelEncoders::default(),
+            Imu::default(),
+            LidarScan::default(),
+            (
+                VelocityCommand::default(),
+                WheelSpeedCommand::default(),
+                MotorDuty::default(),
+                Path::default(),
+                PathProgress::default(),
+                odometry::OdometryState::default(),
+                follower::FollowerState::default(),
+            ),
+        ))
+        .id()
+}
+
+/// The stack that is the same on the simulated and the real robot: estimation, missions,
+/// path following and recording. Needs the config resources, a `Clock`, a `Mission` and a
+/// `TrajectoryRecorder`.
+pub struct CorePlugin {
+    /// Which estimator publishes `EstimatedPose`.
+    pub estimator: EstimatorKind,
+}
+
+impl RobotPlugin for CorePlugin {
+    fn build(&self, world: &mut World, schedule: &mut Schedule) {
+        world.insert_resource(self.estimator);
+        world.init_resource::<RunStats>();
+        schedule.add_systems((
+            (
+                odometry::odometry_system,
+                estimator::publish_estimate_system,
+            )
+                .chain()
+                .in_set(RobotSystems::Estimate),
+            mission::mission_system.in_set(RobotSystems::Plan),
+            follower::follow_path_system.in_set(RobotSystems::Control),
+            record::record_system.in_set(RobotSystems::Record),
+        ));
+    }
+}
