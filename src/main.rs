@@ -1,13 +1,14 @@
 //! `botlab`: the MBot autonomy stack's command line.
 
 use botlab::geometry::Pose2;
-use botlab::runner::{Outcome, SimOptions, run_sim};
+use botlab::runner::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(
@@ -24,9 +25,89 @@ struct Cli {
 enum Command {
     /// Run a mission on the simulated MBot.
     Sim(SimArgs),
+    /// Run a mission on the real MBot, headless.
+    Run(RunArgs),
+    /// Talk to the MBot control board directly.
+    #[command(subcommand)]
+    Mbot(MbotCommand),
+    /// Fit the motion calibration and write it as RON.
+    Calibrate(CalibrateArgs),
     /// Configuration files.
     #[command(subcommand)]
     Config(ConfigCommand),
+}
+
+#[derive(Subcommand)]
+enum MbotCommand {
+    /// Live encoders, IMU, odometry and error counts.
+    Monitor {
+        /// Serial port of the control board.
+        #[arg(long)]
+        port: String,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        max_time: Option<f64>,
+    },
+}
+
+#[derive(clap::Args)]
+#[group(id = "target", required = true, multiple = false)]
+struct CalibrateTarget {
+    /// Serial port of the real control board.
+    #[arg(long, group = "target")]
+    port: Option<String>,
+    /// Calibrate the simulated robot.
+    #[arg(long, group = "target")]
+    sim: bool,
+}
+
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    #[command(flatten)]
+    target: CalibrateTarget,
+    /// Where to write the calibration RON (default: ./calibration.ron).
+    #[arg(long, default_value = "calibration.ron")]
+    out: PathBuf,
+    /// Config folder to start from (robot geometry, present calibration).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seed for `--sim`.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Serial port of the MBot control board (e.g. /dev/ttyACM1).
+    #[arg(long)]
+    mbot_port: String,
+    /// Serial port of the RPLidar (e.g. /dev/ttyUSB0).
+    #[arg(long)]
+    lidar_port: Option<String>,
+    /// Serial port of the forklift servo.
+    #[arg(long)]
+    gripper_port: Option<String>,
+    /// Mission to run.
+    #[arg(long, value_enum, default_value = "square")]
+    mission: MissionKind,
+    /// Waypoint file for `--mission path`.
+    #[arg(long)]
+    waypoints: Option<PathBuf>,
+    /// Estimator that publishes the pose.
+    #[arg(long, value_enum, default_value = "odometry")]
+    estimator: EstimatorKind,
+    /// Known map (.map or ROS .yaml).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Stop after this many seconds.
+    #[arg(long, default_value_t = 300.0)]
+    max_time: f64,
+    /// Config folder (watched: saved edits apply while running).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder; default: a new folder under ./botlab-out/.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -99,8 +180,17 @@ fn main() -> ExitCode {
         )
         .init();
     let cli = Cli::parse();
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let flag = interrupted.clone();
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
+        tracing::warn!("cannot install the Ctrl-C handler: {e}");
+    }
+    let stop = move || interrupted.load(Ordering::SeqCst);
     match cli.command {
-        Command::Sim(args) => sim(args),
+        Command::Sim(args) => sim(args, &stop),
+        Command::Run(args) => run(args, &stop),
+        Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
+        Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir }) => {
             match botlab::config::ConfigSet::write_defaults(&dir) {
                 Ok(()) => {
@@ -116,7 +206,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn sim(args: SimArgs) -> ExitCode {
+fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let options = SimOptions {
         world: args.world,
         start: args.start,
@@ -129,16 +219,32 @@ fn sim(args: SimArgs) -> ExitCode {
         config_dir: args.config,
         out_dir: args.out,
     };
-    let interrupted = Arc::new(AtomicBool::new(false));
-    let flag = interrupted.clone();
-    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
-        tracing::warn!("cannot install the Ctrl-C handler: {e}");
-    }
-    let stop = move || interrupted.load(Ordering::SeqCst);
     let mut progress = |line: &str| eprintln!("{line}");
-    match run_sim(&options, &stop, &mut progress) {
+    report(run_sim(&options, stop, &mut progress))
+}
+
+fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    let options = RobotOptions {
+        mbot_port: args.mbot_port,
+        lidar_port: args.lidar_port,
+        gripper_port: args.gripper_port,
+        mission: args.mission,
+        waypoints: args.waypoints,
+        estimator: args.estimator,
+        map: args.map,
+        max_time_s: args.max_time,
+        config_dir: args.config,
+        out_dir: args.out,
+        connect_timeout: Duration::from_secs(3),
+        lidar_spin_up: Duration::from_secs(1),
+    };
+    let mut progress = |line: &str| eprintln!("{line}");
+    report(run_robot(&options, stop, &mut progress))
+}
+
+fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {
+    match result {
         Ok((summary, out_dir)) => {
-            let e = &summary.final_errors;
             println!(
                 "mission {:?}: {:?} after {:.1} s simulated ({:.2} s wall, {:.0}x real time, {} ticks)",
                 summary.mission,
@@ -148,13 +254,15 @@ fn sim(args: SimArgs) -> ExitCode {
                 summary.realtime_factor,
                 summary.ticks
             );
-            println!(
-                "  driven {:.2} m, {} collisions; final estimate {:.3} m from truth, truth {:.3} m from start",
-                summary.distance_driven_m,
-                summary.collisions,
-                e.estimate_vs_truth_m,
-                e.truth_vs_start_m
-            );
+            if let Some(e) = &summary.final_errors {
+                println!(
+                    "  driven {:.2} m, {} collisions; final estimate {:.3} m from truth, truth {:.3} m from start",
+                    summary.distance_driven_m,
+                    summary.collisions.unwrap_or(0),
+                    e.estimate_vs_truth_m,
+                    e.truth_vs_start_m
+                );
+            }
             println!(
                 "  outputs: {}/summary.json, {}/trajectory.csv",
                 out_dir.display(),
@@ -163,6 +271,116 @@ fn sim(args: SimArgs) -> ExitCode {
             match summary.outcome {
                 Outcome::Succeeded => ExitCode::SUCCESS,
                 _ => ExitCode::from(3),
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCode {
+    use botlab::hardware::mbot_link::{MbotLink, MbotLinkConfig};
+    use botlab::hardware::port::serial_opener;
+    let link = MbotLink::spawn(
+        serial_opener(port.to_string(), 115_200),
+        MbotLinkConfig::default(),
+    );
+    let handle = link.handle();
+    let started = Instant::now();
+    println!("monitoring {port} (Ctrl-C to stop); the motors are held at zero");
+    while !stop() && max_time.is_none_or(|t| started.elapsed().as_secs_f64() < t) {
+        std::thread::sleep(Duration::from_millis(200));
+        let s = handle.status();
+        let enc = s
+            .encoders
+            .map(|(e, _)| {
+                format!(
+                    "enc L {:>8} R {:>8} (d {:>4} {:>4})",
+                    e.left_ticks, e.right_ticks, e.left_delta, e.right_delta
+                )
+            })
+            .unwrap_or_else(|| "enc -".into());
+        let imu = s
+            .imu
+            .map(|(i, _)| format!("gyro z {:+8.2} deg/s", i.gyro_deg_s[2]))
+            .unwrap_or_else(|| "gyro -".into());
+        let odo = s
+            .odometry
+            .map(|o| format!("odo ({:+.3}, {:+.3}, {:+.3})", o.x_m, o.y_m, o.theta_rad))
+            .unwrap_or_else(|| "odo -".into());
+        let d = s.decoder;
+        println!(
+            "{} | {enc} | {imu} | {odo} | frames {} errors: len {} chk {} size {} topic {} timeout {}",
+            if s.connected { "up  " } else { "DOWN" },
+            d.frames_ok,
+            d.length_checksum_errors,
+            d.message_checksum_errors,
+            d.wrong_length,
+            d.unknown_topic,
+            d.partial_timeouts
+        );
+    }
+    let connected = handle.status().frames_seen();
+    link.shutdown();
+    if connected {
+        ExitCode::SUCCESS
+    } else {
+        eprintln!("error: no frames from the MBot on {port}");
+        ExitCode::FAILURE
+    }
+}
+
+fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    use botlab::calibration::{calibrate_board, calibrate_sim, calibration_ron};
+    use botlab::config::ConfigSet;
+    let configs = match ConfigSet::load(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let (result, how) = if args.target.sim {
+        (
+            calibrate_sim(&configs, args.seed),
+            "botlab calibrate --sim".to_string(),
+        )
+    } else {
+        let port = args.target.port.unwrap_or_default();
+        let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, &configs, stop) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        };
+        println!(
+            "calibrating on {port}: the robot drives straight forward and back (about 1 m); keep clear"
+        );
+        let result = calibrate_board(&mut rig, &configs.robot, &configs.calibration, 1.0, 1.5);
+        rig.shutdown();
+        (result, format!("botlab calibrate --port {port}"))
+    };
+    match result {
+        Ok((calibration, reports)) => {
+            for r in &reports {
+                println!(
+                    "{:<13} slope {:.5} intercept {:+.5}  rms residual {:.5} ({} points)",
+                    r.name, r.fit.slope, r.fit.intercept, r.rms_residual, r.points
+                );
+            }
+            let text = calibration_ron(&calibration, &how, &reports);
+            match std::fs::write(&args.out, text) {
+                Ok(()) => {
+                    println!("wrote {}", args.out.display());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {}: {e}", args.out.display());
+                    ExitCode::FAILURE
+                }
             }
         }
         Err(e) => {

@@ -215,7 +215,7 @@ impl From<Pose2> for PoseRecord {
     }
 }
 
-/// Final errors of a simulated run.
+/// Final errors of a simulated run (where the truth is known).
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct FinalErrors {
     /// |estimate - truth|, m.
@@ -228,47 +228,49 @@ pub struct FinalErrors {
     pub wheel_odometry_vs_truth_m: f64,
     /// |truth - start|, m.
     pub truth_vs_start_m: f64,
-    /// |estimate - start|, m.
-    pub estimate_vs_start_m: f64,
 }
 
-/// `summary.json`.
+/// `summary.json`, for `sim` and `run` alike (truth-based fields are absent on the robot).
 #[derive(Clone, Debug, Serialize)]
 pub struct RunSummary {
+    /// `sim` or `run`.
+    pub command: &'static str,
     /// Mission.
     pub mission: MissionKind,
     /// Estimator.
     pub estimator: EstimatorKind,
     /// Seed.
     pub seed: u64,
-    /// World.
+    /// World (sim) or map (run).
     pub world: String,
     /// How it ended.
     pub outcome: Outcome,
-    /// Simulated time, s.
+    /// Time on the schedule clock, s.
     pub sim_time_s: f64,
     /// Wall time, s.
     pub wall_time_s: f64,
-    /// Simulated over wall time.
+    /// Schedule time over wall time.
     pub realtime_factor: f64,
     /// Control ticks.
     pub ticks: u64,
-    /// Wall contacts.
-    pub collisions: u64,
-    /// True distance driven, m.
+    /// Wall contacts (sim only).
+    pub collisions: Option<u64>,
+    /// Distance driven: true in sim, by odometry on the robot, m.
     pub distance_driven_m: f64,
     /// Distance by odometry, m.
     pub odometry_distance_m: f64,
     /// Start pose.
     pub start_pose: PoseRecord,
-    /// Final true pose.
-    pub final_true_pose: PoseRecord,
+    /// Final true pose (sim only).
+    pub final_true_pose: Option<PoseRecord>,
     /// Final estimate.
     pub final_estimated_pose: PoseRecord,
     /// Final odometry.
     pub final_odometry_pose: PoseRecord,
-    /// Final errors.
-    pub final_errors: FinalErrors,
+    /// |estimate - start|, m.
+    pub estimate_vs_start_m: f64,
+    /// Final errors against the truth (sim only).
+    pub final_errors: Option<FinalErrors>,
     /// Ticks in which gyrodometry used the gyro's heading.
     pub gyro_heading_steps: u64,
     /// Ticks stopped for stale sensor data.
@@ -279,6 +281,22 @@ pub struct RunSummary {
     pub config_reloads_rejected: u64,
     /// Rows in trajectory.csv.
     pub trajectory_rows: u64,
+}
+
+/// What a run was asked to do, for its summary.
+pub struct RunLabels<'a> {
+    /// `sim` or `run`.
+    pub command: &'static str,
+    /// Mission.
+    pub mission: MissionKind,
+    /// Estimator.
+    pub estimator: EstimatorKind,
+    /// Seed.
+    pub seed: u64,
+    /// World or map.
+    pub world: &'a str,
+    /// Start pose.
+    pub start: Pose2,
 }
 
 /// Step until the mission ends or time runs out. `realtime` paces to the wall clock;
@@ -326,7 +344,8 @@ pub fn run_until_done(
             return (Outcome::Interrupted, applied, rejected);
         }
         if realtime {
-            let ahead = now - started.elapsed().as_secs_f64();
+            let clock = *app.world.resource::<Clock>();
+            let ahead = clock.tick as f64 * clock.period_s - started.elapsed().as_secs_f64();
             if ahead > 0.0 {
                 std::thread::sleep(Duration::from_secs_f64(ahead));
             }
@@ -343,23 +362,22 @@ fn first_estimate(app: &mut RobotApp) -> Pose2 {
         .unwrap_or_default()
 }
 
-/// Summarise a finished simulated run.
+/// Summarise a finished run.
 pub fn summarize(
     app: &mut RobotApp,
-    setup: &SimSetup,
-    options: &SimOptions,
+    labels: &RunLabels,
     outcome: Outcome,
     wall_time_s: f64,
     reloads: (u64, u64),
 ) -> RunSummary {
     let clock = *app.world.resource::<Clock>();
     let stats = *app.world.resource::<RunStats>();
-    let sim_stats = *app.world.resource::<SimStats>();
+    let sim_stats = app.world.get_resource::<SimStats>().copied();
     let rows = app.world.resource::<TrajectoryRecorder>().rows;
     let (truth, estimate, odometry, wheel, gyro_steps, stale) = app
         .world
         .query::<(
-            &TruePose,
+            Option<&TruePose>,
             &EstimatedPose,
             &OdometryPose,
             &WheelOdometryPose,
@@ -368,14 +386,24 @@ pub fn summarize(
         )>()
         .iter(&app.world)
         .next()
-        .map(|(t, e, o, w, s, f)| (t.0, e.0, o.0, w.0, s.gyro_steps, f.stale_sensor_stops))
+        .map(|(t, e, o, w, s, f)| {
+            (
+                t.map(|t| t.0),
+                e.0,
+                o.0,
+                w.0,
+                s.gyro_steps,
+                f.stale_sensor_stops,
+            )
+        })
         .unwrap_or_default();
-    let start = options.start;
+    let start = labels.start;
     RunSummary {
-        mission: options.mission,
-        estimator: options.estimator,
-        seed: options.seed,
-        world: setup.world_name.clone(),
+        command: labels.command,
+        mission: labels.mission,
+        estimator: labels.estimator,
+        seed: labels.seed,
+        world: labels.world.to_string(),
         outcome,
         sim_time_s: clock.now_s,
         wall_time_s,
@@ -385,21 +413,21 @@ pub fn summarize(
             f64::INFINITY
         },
         ticks: clock.tick,
-        collisions: sim_stats.collisions,
-        distance_driven_m: sim_stats.true_distance_m,
+        collisions: sim_stats.map(|s| s.collisions),
+        distance_driven_m: sim_stats.map_or(stats.odometry_distance_m, |s| s.true_distance_m),
         odometry_distance_m: stats.odometry_distance_m,
         start_pose: start.into(),
-        final_true_pose: truth.into(),
+        final_true_pose: truth.map(Into::into),
         final_estimated_pose: estimate.into(),
         final_odometry_pose: odometry.into(),
-        final_errors: FinalErrors {
+        estimate_vs_start_m: estimate.distance_to(&start),
+        final_errors: truth.map(|truth| FinalErrors {
             estimate_vs_truth_m: estimate.distance_to(&truth),
             estimate_vs_truth_rad: estimate.heading_error_to(&truth),
             odometry_vs_truth_m: odometry.distance_to(&truth),
             wheel_odometry_vs_truth_m: wheel.distance_to(&truth),
             truth_vs_start_m: truth.distance_to(&start),
-            estimate_vs_start_m: estimate.distance_to(&start),
-        },
+        }),
         gyro_heading_steps: gyro_steps,
         stale_sensor_stops: stale,
         config_reloads_applied: reloads.0,
@@ -424,7 +452,25 @@ pub fn default_out_dir(command: &str, seed: u64) -> PathBuf {
     candidate
 }
 
-fn output_error(path: &Path, e: impl std::fmt::Display) -> RunError {
+/// Write `summary.json` into `out_dir`.
+pub fn write_summary(out_dir: &Path, summary: &RunSummary) -> Result<(), RunError> {
+    let summary_path = out_dir.join("summary.json");
+    let json = serde_json::to_string_pretty(summary).map_err(|e| output_error(&summary_path, e))?;
+    std::fs::write(&summary_path, json + "\n").map_err(|e| output_error(&summary_path, e))
+}
+
+/// Create `out_dir` and a streaming trajectory recorder in it.
+pub fn open_outputs(out_dir: &Path) -> Result<TrajectoryRecorder, RunError> {
+    std::fs::create_dir_all(out_dir).map_err(|e| output_error(out_dir, e))?;
+    let trajectory_path = out_dir.join("trajectory.csv");
+    let file =
+        std::fs::File::create(&trajectory_path).map_err(|e| output_error(&trajectory_path, e))?;
+    Ok(TrajectoryRecorder::new(Box::new(std::io::BufWriter::new(
+        file,
+    ))))
+}
+
+pub(crate) fn output_error(path: &Path, e: impl std::fmt::Display) -> RunError {
     RunError::Output {
         path: path.display().to_string(),
         message: e.to_string(),
@@ -475,17 +521,187 @@ pub fn run_sim(
         .resource_mut::<TrajectoryRecorder>()
         .flush()
         .map_err(|e| output_error(&trajectory_path, e))?;
-    let summary = summarize(
-        &mut app,
-        &setup,
-        options,
-        outcome,
-        wall,
-        (applied, rejected),
+    let labels = RunLabels {
+        command: "sim",
+        mission: options.mission,
+        estimator: options.estimator,
+        seed: options.seed,
+        world: &setup.world_name,
+        start: options.start,
+    };
+    let summary = summarize(&mut app, &labels, outcome, wall, (applied, rejected));
+    write_summary(&out_dir, &summary)?;
+    Ok((summary, out_dir))
+}
+
+/// Everything `botlab run` takes from the command line.
+#[derive(Clone, Debug)]
+pub struct RobotOptions {
+    /// MBot control board serial port.
+    pub mbot_port: String,
+    /// RPLidar serial port.
+    pub lidar_port: Option<String>,
+    /// Forklift servo serial port.
+    pub gripper_port: Option<String>,
+    /// Mission.
+    pub mission: MissionKind,
+    /// Waypoint file for the `path` mission.
+    pub waypoints: Option<PathBuf>,
+    /// Estimator.
+    pub estimator: EstimatorKind,
+    /// Known map (for map-based estimators).
+    pub map: Option<PathBuf>,
+    /// Stop after this long, s.
+    pub max_time_s: f64,
+    /// Config directory (watched for edits).
+    pub config_dir: Option<PathBuf>,
+    /// Output directory.
+    pub out_dir: Option<PathBuf>,
+    /// How long to wait for the first data from the MBot.
+    pub connect_timeout: Duration,
+    /// Lidar motor spin-up wait.
+    pub lidar_spin_up: Duration,
+}
+
+/// `botlab run`: the real robot, headless. The last frame sent to the board is always a zero
+/// motor command, whether the mission ends, time runs out, Ctrl-C arrives or an error stops it.
+pub fn run_robot(
+    options: &RobotOptions,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    use crate::hardware::lidar_link::LidarLink;
+    use crate::hardware::mbot_link::{MbotLink, MbotLinkConfig};
+    use crate::hardware::port::serial_opener;
+    use crate::hardware::{HardwareLinks, HardwarePlugin};
+
+    if !(options.max_time_s.is_finite() && options.max_time_s > 0.0) {
+        return Err(RunError::Invalid(format!(
+            "--max-time must be a positive number of seconds, got {}",
+            options.max_time_s
+        )));
+    }
+    let configs = ConfigSet::load(options.config_dir.as_deref())?;
+    let waypoints = match (options.mission, &options.waypoints) {
+        (MissionKind::Path, Some(path)) => load_waypoints(path)?,
+        (MissionKind::Path, None) => {
+            return Err(RunError::Invalid(
+                "--mission path needs --waypoints FILE".into(),
+            ));
+        }
+        (_, _) => Vec::new(),
+    };
+    let map_name = match &options.map {
+        Some(path) => {
+            crate::map::load_map_file(path)?;
+            path.display().to_string()
+        }
+        None => "none".to_string(),
+    };
+    if options.gripper_port.is_some() {
+        tracing::warn!("--gripper-port: the forklift is not driven by any mission yet");
+    }
+    let out_dir = options
+        .out_dir
+        .clone()
+        .unwrap_or_else(|| default_out_dir("run", 0));
+    let recorder = open_outputs(&out_dir)?;
+
+    let link_config = MbotLinkConfig {
+        command_period: Duration::from_secs_f64(configs.robot.control_period_s()),
+        watchdog_timeout: Duration::from_secs_f64(configs.control.sensor_timeout_s),
+        ..MbotLinkConfig::default()
+    };
+    let mbot = MbotLink::spawn(
+        serial_opener(options.mbot_port.clone(), 115_200),
+        link_config,
     );
-    let summary_path = out_dir.join("summary.json");
-    let json =
-        serde_json::to_string_pretty(&summary).map_err(|e| output_error(&summary_path, e))?;
-    std::fs::write(&summary_path, json + "\n").map_err(|e| output_error(&summary_path, e))?;
+    let lidar = options.lidar_port.as_ref().map(|port| {
+        LidarLink::spawn(
+            serial_opener(port.clone(), 115_200),
+            configs.robot.lidar_mount.yaw_rad as f32,
+            options.lidar_spin_up,
+        )
+    });
+    let handle = mbot.handle();
+    let waited = Instant::now();
+    while handle.status().encoders.is_none() {
+        if waited.elapsed() > options.connect_timeout || stop() {
+            let last = handle
+                .status()
+                .last_error
+                .unwrap_or_else(|| "no frames".into());
+            mbot.shutdown();
+            return Err(RunError::Invalid(format!(
+                "no data from the MBot on {} within {:.1} s ({last})",
+                options.mbot_port,
+                options.connect_timeout.as_secs_f64()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    progress(&format!(
+        "botlab run: mission {:?} on {}, outputs in {}",
+        options.mission,
+        options.mbot_port,
+        out_dir.display()
+    ));
+
+    let mut app = RobotApp::new();
+    insert_common(&mut app, &configs, 0);
+    app.world.insert_resource(recorder);
+    app.world
+        .insert_resource(Mission::new(options.mission, waypoints));
+    spawn_robot(&mut app.world, Pose2::default());
+    app.add_plugin(&CorePlugin {
+        estimator: options.estimator,
+    });
+    app.add_plugin(&HardwarePlugin {
+        links: HardwareLinks::new(
+            handle,
+            lidar.as_ref().map(LidarLink::handle),
+            Instant::now(),
+        ),
+    });
+    let mut watcher = match &options.config_dir {
+        Some(dir) => match ConfigWatcher::new(dir) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                tracing::warn!("{}: cannot watch for edits: {e}", dir.display());
+                None
+            }
+        },
+        None => None,
+    };
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        options.max_time_s,
+        true,
+        watcher.as_mut(),
+        stop,
+        progress,
+    );
+    let wall = started.elapsed().as_secs_f64();
+    // Zero goes out as the link's last frame.
+    mbot.shutdown();
+    if let Some(l) = lidar {
+        l.shutdown();
+    }
+    let trajectory_path = out_dir.join("trajectory.csv");
+    app.world
+        .resource_mut::<TrajectoryRecorder>()
+        .flush()
+        .map_err(|e| output_error(&trajectory_path, e))?;
+    let labels = RunLabels {
+        command: "run",
+        mission: options.mission,
+        estimator: options.estimator,
+        seed: 0,
+        world: &map_name,
+        start: Pose2::default(),
+    };
+    let summary = summarize(&mut app, &labels, outcome, wall, (applied, rejected));
+    write_summary(&out_dir, &summary)?;
     Ok((summary, out_dir))
 }

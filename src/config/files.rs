@@ -401,6 +401,19 @@ pub struct WheelCommandCorrection {
     pub reverse: LinearFit,
 }
 
+impl WheelCommandCorrection {
+    /// The wheel speed to command (rad/s) so that the wheel turns at `target_rad_s`.
+    pub fn apply(&self, target_rad_s: f64) -> f64 {
+        if target_rad_s > 0.0 {
+            self.forward.eval(target_rad_s).max(0.0)
+        } else if target_rad_s < 0.0 {
+            self.reverse.eval(target_rad_s).min(0.0)
+        } else {
+            0.0
+        }
+    }
+}
+
 impl Default for WheelCommandCorrection {
     fn default() -> Self {
         let identity = LinearFit {

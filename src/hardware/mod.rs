@@ -3,5 +3,12 @@
 //! the same sensor components as the simulator and reads the same command components.
 
 pub mod dynamixel;
+pub mod lidar_link;
+pub mod mbot_link;
 pub mod mbot_serial;
+pub mod plugin;
+pub mod port;
 pub mod rplidar;
+
+pub use plugin::{HardwareLinks, HardwarePlugin};
+pub mod rig;

@@ -16,6 +16,13 @@ pub struct OdometryState {
     pub gyro_steps: u64,
 }
 
+impl OdometryState {
+    /// Take the next encoder reading as a new reference (the counters may have restarted).
+    pub fn forget_reference(&mut self) {
+        self.last = None;
+    }
+}
+
 /// Integrate every new encoder reading into `WheelOdometryPose` and `OdometryPose`.
 /// Runs in `Estimate`, before any estimator.
 pub fn odometry_system(

@@ -1,0 +1,364 @@
+//! Motion calibration (the BotLab report's procedure).
+//!
+//! * `botlab calibrate --sim`: a sweep of duties per wheel and direction on the simulated
+//!   motors, wheel speed from the encoders, `duty = slope * speed + intercept` by least
+//!   squares: the feed-forward of the wheel-speed loop.
+//! * `botlab calibrate --port`: the real control board runs its own wheel loop and takes body
+//!   velocity commands, so drive a sequence of straight-line commands, measure each wheel's
+//!   speed from the encoders, and fit `measured = gain * commanded + offset` per wheel and
+//!   direction; the inverse is the command correction the Actuate stage applies.
+
+use crate::algorithms::least_squares::{LinearFit, fit_line};
+use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration};
+use crate::components::*;
+use crate::config::{CalibrationConfig, ConfigSet, RobotConfig, WheelCommandCorrection};
+use crate::geometry::Pose2;
+use crate::map::OccupancyGrid;
+use crate::runner::insert_common;
+use crate::schedule::{RobotApp, RobotSystems};
+use crate::sim::SimPlugin;
+use crate::systems::spawn_robot;
+use bevy_ecs::prelude::*;
+use serde::Serialize;
+use std::f64::consts::TAU;
+use std::fmt::Write as _;
+
+/// One fitted line with its residual.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FitReport {
+    /// Which wheel and direction.
+    pub name: &'static str,
+    /// The fit.
+    pub fit: LinearFit,
+    /// RMS residual of the fit (in the fitted quantity's unit).
+    pub rms_residual: f64,
+    /// Points used.
+    pub points: usize,
+}
+
+/// Why a calibration failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    /// Not enough usable points for a fit.
+    #[error("calibration of {0}: not enough points where the wheel moved to fit a line")]
+    NoFit(&'static str),
+    /// The robot link failed.
+    #[error("calibration: {0}")]
+    Link(String),
+}
+
+/// Duty forced onto the simulated motors, bypassing the control board's wheel loop.
+#[derive(Resource, Clone, Copy, Debug, Default)]
+struct ForcedDuty(f64, f64);
+
+fn force_duty(forced: Res<ForcedDuty>, mut query: Query<&mut MotorDuty, With<Robot>>) {
+    for mut duty in &mut query {
+        *duty = MotorDuty {
+            left: forced.0,
+            right: forced.1,
+        };
+    }
+}
+
+/// Duties of the sweep (each direction); the top stays below where a fast motor saturates,
+/// which would bend the line.
+pub const SWEEP_DUTIES: [f64; 8] = [0.15, 0.24, 0.33, 0.42, 0.51, 0.6, 0.7, 0.8];
+
+/// Sweep the simulated motors and fit their feed-forward lines. Measures only what the robot
+/// measures (encoder counts); the simulator's motor parameters are not read.
+pub fn calibrate_sim(
+    configs: &ConfigSet,
+    seed: u64,
+) -> Result<(CalibrationConfig, Vec<FitReport>), CalibrationError> {
+    // An open floor: 60 m square, no walls.
+    let mut floor = OccupancyGrid::new(-30.0, -30.0, 1200, 1200, 0.05);
+    floor.cells.fill(-127);
+    let mut app = RobotApp::new();
+    insert_common(&mut app, configs, seed);
+    spawn_robot(&mut app.world, Pose2::default());
+    app.add_plugin(&SimPlugin {
+        world: floor,
+        start: Pose2::default(),
+    });
+    app.world.init_resource::<ForcedDuty>();
+    app.schedule.add_systems(
+        force_duty
+            .in_set(RobotSystems::Actuate)
+            .after(crate::sim::control_board::sim_control_board_system),
+    );
+    let period = configs.robot.control_period_s();
+    let settle_ticks = (1.0 / period).round() as usize;
+    let measure_ticks = (1.0 / period).round() as usize;
+    let counts = configs.robot.encoder_counts_per_revolution;
+    let polarity = (
+        i64::from(configs.robot.left_encoder_polarity),
+        i64::from(configs.robot.right_encoder_polarity),
+    );
+    let mut points: [Vec<(f64, f64)>; 4] = Default::default(); // (speed, duty) LF, LR, RF, RR
+    for sign in [1.0, -1.0] {
+        for &d in &SWEEP_DUTIES {
+            let duty = sign * d;
+            app.world.insert_resource(ForcedDuty(duty, duty));
+            for _ in 0..settle_ticks {
+                app.step();
+            }
+            let before = encoders(&mut app);
+            for _ in 0..measure_ticks {
+                app.step();
+            }
+            let after = encoders(&mut app);
+            let dt = after.time_s - before.time_s;
+            let speed = |a: i64, b: i64, p: i64| ((b - a) * p) as f64 / counts * TAU / dt;
+            let left = speed(before.left_ticks, after.left_ticks, polarity.0);
+            let right = speed(before.right_ticks, after.right_ticks, polarity.1);
+            let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
+            // A wheel that did not turn (below its friction) tells nothing about the line.
+            if left.abs() > 0.5 {
+                points[li].push((left, duty));
+            }
+            if right.abs() > 0.5 {
+                points[ri].push((right, duty));
+            }
+        }
+        app.world.insert_resource(ForcedDuty(0.0, 0.0));
+        for _ in 0..settle_ticks {
+            app.step();
+        }
+    }
+    let names = [
+        "left forward",
+        "left reverse",
+        "right forward",
+        "right reverse",
+    ];
+    let mut reports = Vec::new();
+    for (name, pts) in names.iter().zip(&points) {
+        let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+        let (fit, rms) = fit_line(&xs, &ys).ok_or(CalibrationError::NoFit(name))?;
+        reports.push(FitReport {
+            name,
+            fit,
+            rms_residual: rms,
+            points: pts.len(),
+        });
+    }
+    let calibration = CalibrationConfig {
+        motors: MotorCalibration {
+            left: WheelCalibration {
+                forward: reports[0].fit,
+                reverse: reports[1].fit,
+            },
+            right: WheelCalibration {
+                forward: reports[2].fit,
+                reverse: reports[3].fit,
+            },
+        },
+        left_command: configs.calibration.left_command,
+        right_command: configs.calibration.right_command,
+    };
+    Ok((calibration, reports))
+}
+
+fn encoders(app: &mut RobotApp) -> WheelEncoders {
+    app.world
+        .query_filtered::<&WheelEncoders, With<Robot>>()
+        .iter(&app.world)
+        .next()
+        .copied()
+        .unwrap_or_default()
+}
+
+/// A robot that takes body velocity commands and reports encoder counts: the real board
+/// through its link, or a test double.
+pub trait VelocityRig {
+    /// Command a body velocity (m/s, rad/s) and hold it for `seconds`.
+    fn drive(&mut self, linear_m_s: f64, angular_rad_s: f64, seconds: f64) -> Result<(), String>;
+    /// Newest cumulative encoder counts (left, right) and their time, s.
+    fn encoders(&mut self) -> Result<(i64, i64, f64), String>;
+}
+
+/// Straight-line wheel surface speeds of the `--port` sequence, m/s; each is driven forward
+/// then backward so the robot ends near where it started.
+pub const PORT_SPEEDS_M_S: [f64; 4] = [0.1, 0.15, 0.2, 0.25];
+
+/// Fit the board's per-wheel gain and offset and return the command correction.
+pub fn calibrate_board(
+    rig: &mut dyn VelocityRig,
+    robot: &RobotConfig,
+    base: &CalibrationConfig,
+    settle_s: f64,
+    measure_s: f64,
+) -> Result<(CalibrationConfig, Vec<FitReport>), CalibrationError> {
+    let geometry = robot.geometry();
+    let counts = robot.encoder_counts_per_revolution;
+    let polarity = (
+        i64::from(robot.left_encoder_polarity),
+        i64::from(robot.right_encoder_polarity),
+    );
+    // (commanded wheel rad/s, measured wheel rad/s) for LF, LR, RF, RR.
+    let mut points: [Vec<(f64, f64)>; 4] = Default::default();
+    for &speed in &PORT_SPEEDS_M_S {
+        for sign in [1.0, -1.0] {
+            let v = sign * speed;
+            rig.drive(v, 0.0, settle_s)
+                .map_err(CalibrationError::Link)?;
+            let (l0, r0, t0) = rig.encoders().map_err(CalibrationError::Link)?;
+            rig.drive(v, 0.0, measure_s)
+                .map_err(CalibrationError::Link)?;
+            let (l1, r1, t1) = rig.encoders().map_err(CalibrationError::Link)?;
+            let dt = t1 - t0;
+            if dt <= 0.0 {
+                return Err(CalibrationError::Link(
+                    "encoder time did not advance".into(),
+                ));
+            }
+            let measured = |a: i64, b: i64, p: i64| ((b - a) * p) as f64 / counts * TAU / dt;
+            let commanded = geometry.body_to_wheels(v, 0.0);
+            let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
+            points[li].push((commanded.left_rad_s, measured(l0, l1, polarity.0)));
+            points[ri].push((commanded.right_rad_s, measured(r0, r1, polarity.1)));
+        }
+    }
+    rig.drive(0.0, 0.0, 0.2).map_err(CalibrationError::Link)?;
+    let names = [
+        "left forward",
+        "left reverse",
+        "right forward",
+        "right reverse",
+    ];
+    let mut reports = Vec::new();
+    let mut corrections = Vec::new();
+    for (name, pts) in names.iter().zip(&points) {
+        let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+        let (fit, rms) = fit_line(&xs, &ys).ok_or(CalibrationError::NoFit(name))?;
+        if fit.slope.abs() < 1e-6 {
+            return Err(CalibrationError::NoFit(name));
+        }
+        reports.push(FitReport {
+            name,
+            fit,
+            rms_residual: rms,
+            points: pts.len(),
+        });
+        // measured = g * commanded + o  =>  commanded = (desired - o) / g.
+        corrections.push(LinearFit {
+            slope: 1.0 / fit.slope,
+            intercept: -fit.intercept / fit.slope,
+        });
+    }
+    let calibration = CalibrationConfig {
+        motors: base.motors,
+        left_command: WheelCommandCorrection {
+            forward: corrections[0],
+            reverse: corrections[1],
+        },
+        right_command: WheelCommandCorrection {
+            forward: corrections[2],
+            reverse: corrections[3],
+        },
+    };
+    Ok((calibration, reports))
+}
+
+/// The calibration as a commented RON file.
+pub fn calibration_ron(
+    calibration: &CalibrationConfig,
+    how: &str,
+    reports: &[FitReport],
+) -> String {
+    let mut text = format!("// Motion calibration written by `{how}`.\n");
+    for r in reports {
+        let _ = writeln!(
+            text,
+            "// {:<13} slope {:.5} intercept {:+.5} rms residual {:.5} ({} points)",
+            r.name, r.fit.slope, r.fit.intercept, r.rms_residual, r.points
+        );
+    }
+    let body = ron::ser::to_string_pretty(calibration, ron::ser::PrettyConfig::default())
+        .unwrap_or_default();
+    text + &body + "\n"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigFile;
+
+    /// A board whose wheels turn at `gain * commanded + offset`, integrated exactly.
+    struct FakeBoard {
+        robot: RobotConfig,
+        gains: [(f64, f64); 4],
+        ticks: (f64, f64),
+        time_s: f64,
+    }
+
+    impl VelocityRig for FakeBoard {
+        fn drive(&mut self, v: f64, w: f64, seconds: f64) -> Result<(), String> {
+            let wheels = self.robot.geometry().body_to_wheels(v, w);
+            let actual = |cmd: f64, fwd: (f64, f64), rev: (f64, f64)| {
+                let (g, o) = if cmd >= 0.0 { fwd } else { rev };
+                if cmd == 0.0 { 0.0 } else { g * cmd + o }
+            };
+            let l = actual(wheels.left_rad_s, self.gains[0], self.gains[1]);
+            let r = actual(wheels.right_rad_s, self.gains[2], self.gains[3]);
+            let per_rad = self.robot.encoder_counts_per_revolution / TAU;
+            self.ticks.0 += l * seconds * per_rad;
+            self.ticks.1 += r * seconds * per_rad;
+            self.time_s += seconds;
+            Ok(())
+        }
+        fn encoders(&mut self) -> Result<(i64, i64, f64), String> {
+            Ok((
+                self.ticks.0.floor() as i64,
+                self.ticks.1.floor() as i64,
+                self.time_s,
+            ))
+        }
+    }
+
+    #[test]
+    fn board_calibration_recovers_gain_and_offset_and_the_correction_inverts_it() {
+        let robot = RobotConfig::embedded().expect("robot");
+        let base = CalibrationConfig::embedded().expect("calibration");
+        let mut board = FakeBoard {
+            robot: robot.clone(),
+            gains: [(1.05, 0.1), (0.97, -0.05), (1.0, 0.0), (0.95, 0.0)],
+            ticks: (0.0, 0.0),
+            time_s: 0.0,
+        };
+        let (cal, reports) = calibrate_board(&mut board, &robot, &base, 0.5, 2.0).expect("fit");
+        assert!(
+            (reports[0].fit.slope - 1.05).abs() < 0.002,
+            "{:?}",
+            reports[0]
+        );
+        assert!(
+            (reports[0].fit.intercept - 0.1).abs() < 0.01,
+            "{:?}",
+            reports[0]
+        );
+        assert!(
+            (reports[3].fit.slope - 0.95).abs() < 0.002,
+            "{:?}",
+            reports[3]
+        );
+        // Commanding the corrected speed yields the desired one.
+        let desired = 5.0;
+        let sent = cal.left_command.apply(desired);
+        assert!((1.05 * sent + 0.1 - desired).abs() < 0.02);
+        let sent = cal.right_command.apply(-desired);
+        assert!((0.95 * sent - (-desired)).abs() < 0.02);
+    }
+
+    #[test]
+    fn sim_calibration_output_parses_back() {
+        let configs = ConfigSet::load(None).expect("defaults");
+        let (cal, reports) = calibrate_sim(&configs, 1).expect("sweep");
+        assert_eq!(reports.len(), 4);
+        let text = calibration_ron(&cal, "test", &reports);
+        let back = CalibrationConfig::parse(&text, "calibration.ron").expect("valid RON");
+        assert_eq!(back, cal);
+    }
+}

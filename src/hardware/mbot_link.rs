@@ -1,0 +1,327 @@
+//! The MBot control board link: a thread that owns the serial port, decodes sensor frames,
+//! and sends the velocity command at the control rate. It is also the safety layer: a
+//! watchdog sends zero whenever the command or the sensor data is stale, a lost port is
+//! reopened while nothing moves, and shutting down sends a zero command as the last frame.
+
+use super::mbot_serial::{
+    DecoderStats, EncodersMsg, FrameDecoder, ImuMsg, MbotMessage, MotorCommandMsg, OdometryMsg,
+    Timesync,
+};
+use super::port::{PortOpener, SerialStream, is_no_data};
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Link timing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MbotLinkConfig {
+    /// Motor command period (the board's control rate).
+    pub command_period: Duration,
+    /// Zero the motors when the newest command or sensor frame is older than this.
+    pub watchdog_timeout: Duration,
+    /// Drop a partial frame after this long without bytes.
+    pub frame_timeout: Duration,
+    /// Wait between attempts to reopen a lost port.
+    pub reconnect_period: Duration,
+}
+
+impl Default for MbotLinkConfig {
+    fn default() -> Self {
+        Self {
+            command_period: Duration::from_millis(20),
+            watchdog_timeout: Duration::from_millis(150),
+            frame_timeout: Duration::from_millis(100),
+            reconnect_period: Duration::from_secs(1),
+        }
+    }
+}
+
+/// What the link has received and done; a snapshot is cheap to take.
+#[derive(Clone, Debug, Default)]
+pub struct MbotStatus {
+    /// Newest encoder frame and when it arrived.
+    pub encoders: Option<(EncodersMsg, Instant)>,
+    /// Encoder frames received.
+    pub encoder_frames: u64,
+    /// Newest IMU frame and when it arrived.
+    pub imu: Option<(ImuMsg, Instant)>,
+    /// IMU frames received.
+    pub imu_frames: u64,
+    /// Newest odometry frame from the board.
+    pub odometry: Option<OdometryMsg>,
+    /// Port open.
+    pub connected: bool,
+    /// Decoder counters (checksum errors, resyncs...).
+    pub decoder: DecoderStats,
+    /// Motor command frames written.
+    pub commands_sent: u64,
+    /// Times the watchdog zeroed the motors.
+    pub watchdog_stops: u64,
+    /// Watchdog holding the motors at zero now.
+    pub watchdog_active: bool,
+    /// Port losses.
+    pub disconnects: u64,
+    /// Last port error.
+    pub last_error: Option<String>,
+}
+
+impl MbotStatus {
+    /// Any frame decoded since the start.
+    pub fn frames_seen(&self) -> bool {
+        self.decoder.frames_ok > 0
+    }
+}
+
+#[derive(Default)]
+struct Shared {
+    status: MbotStatus,
+    command: Option<(f32, f32, Instant)>,
+}
+
+/// A running link. Dropping it stops the thread after a final zero command.
+pub struct MbotLink {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// A cheap handle for systems: read the status, set the command.
+#[derive(Clone)]
+pub struct MbotHandle {
+    shared: Arc<Mutex<Shared>>,
+}
+
+fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic elsewhere must not stop the robot from being stopped.
+    shared
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl MbotHandle {
+    /// Latest status.
+    pub fn status(&self) -> MbotStatus {
+        lock(&self.shared).status.clone()
+    }
+
+    /// Set the body velocity command (m/s, rad/s); the link sends it every period while it
+    /// stays fresh.
+    pub fn set_velocity(&self, linear_m_s: f32, angular_rad_s: f32) {
+        let safe = |v: f32| if v.is_finite() { v } else { 0.0 };
+        lock(&self.shared).command = Some((safe(linear_m_s), safe(angular_rad_s), Instant::now()));
+    }
+}
+
+impl MbotLink {
+    /// Start the link thread; `open` is called to connect and again after a loss.
+    pub fn spawn(mut open: PortOpener, config: MbotLinkConfig) -> Self {
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let shared = shared.clone();
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("mbot-link".into())
+                .spawn(move || run(&mut open, &config, &shared, &stop))
+                .ok()
+        };
+        if thread.is_none() {
+            lock(&shared).status.last_error = Some("cannot start the link thread".into());
+        }
+        Self {
+            shared,
+            stop,
+            thread,
+        }
+    }
+
+    /// A handle for the schedule.
+    pub fn handle(&self) -> MbotHandle {
+        MbotHandle {
+            shared: self.shared.clone(),
+        }
+    }
+
+    /// Send a final zero command and stop the thread.
+    pub fn shutdown(mut self) {
+        self.stop_thread();
+    }
+
+    fn stop_thread(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for MbotLink {
+    fn drop(&mut self) {
+        self.stop_thread();
+    }
+}
+
+fn now_utime_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+fn motor_frame(linear: f32, angular: f32) -> Vec<u8> {
+    MbotMessage::MotorCommand(MotorCommandMsg {
+        utime_us: now_utime_us(),
+        trans_v_m_s: linear,
+        angular_v_rad_s: angular,
+    })
+    .encode()
+}
+
+fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, stop: &AtomicBool) {
+    let mut port: Option<Box<dyn SerialStream>> = None;
+    let mut decoder = FrameDecoder::new();
+    let mut last_open_attempt: Option<Instant> = None;
+    let mut last_timesync = Instant::now();
+    let mut last_command_sent = Instant::now();
+    let mut last_byte = Instant::now();
+    let mut buf = [0u8; 512];
+    while !stop.load(Ordering::SeqCst) {
+        let Some(p) = port.as_mut() else {
+            let due = last_open_attempt.is_none_or(|t| t.elapsed() >= config.reconnect_period);
+            if !due {
+                std::thread::sleep(Duration::from_millis(10));
+                continue;
+            }
+            last_open_attempt = Some(Instant::now());
+            match open() {
+                Ok(mut p) => {
+                    // The board runs nothing until its first timesync; start it and stop it.
+                    let mut hello = MbotMessage::Timesync(Timesync {
+                        utime_us: now_utime_us(),
+                    })
+                    .encode();
+                    hello.extend(motor_frame(0.0, 0.0));
+                    if p.write_all(&hello).and_then(|()| p.flush()).is_ok() {
+                        tracing::info!("mbot: connected");
+                        decoder = FrameDecoder::new();
+                        last_timesync = Instant::now();
+                        let mut s = lock(shared);
+                        s.status.connected = true;
+                        s.status.last_error = None;
+                        port = Some(p);
+                    }
+                }
+                Err(e) => {
+                    let message = e.to_string();
+                    let mut s = lock(shared);
+                    if s.status.last_error.as_deref() != Some(&message) {
+                        tracing::error!("mbot: cannot open the port: {message}; retrying");
+                    }
+                    s.status.last_error = Some(message);
+                }
+            }
+            continue;
+        };
+        let mut lost: Option<String> = None;
+        match p.read(&mut buf) {
+            Ok(0) => {}
+            Ok(n) => {
+                last_byte = Instant::now();
+                let messages = decoder.push(buf.get(..n).unwrap_or(&[]));
+                absorb(shared, messages, &decoder);
+            }
+            Err(e) if is_no_data(&e) => {}
+            Err(e) => lost = Some(e.to_string()),
+        }
+        if decoder.has_partial() && last_byte.elapsed() > config.frame_timeout {
+            let messages = decoder.expire_partial();
+            absorb(shared, messages, &decoder);
+        }
+        // Command, or zero when the command or the sensor data is stale.
+        if lost.is_none() && last_command_sent.elapsed() >= config.command_period {
+            let frame = {
+                let mut s = lock(shared);
+                let sensors_fresh = s
+                    .status
+                    .encoders
+                    .as_ref()
+                    .is_some_and(|(_, t)| t.elapsed() <= config.watchdog_timeout);
+                let command = s
+                    .command
+                    .filter(|(_, _, t)| t.elapsed() <= config.watchdog_timeout);
+                let (frame, stopped) = match command {
+                    Some((v, w, _)) if sensors_fresh => (motor_frame(v, w), false),
+                    _ => (motor_frame(0.0, 0.0), true),
+                };
+                if stopped && !s.status.watchdog_active && s.command.is_some() {
+                    s.status.watchdog_stops += 1;
+                    tracing::warn!(
+                        "mbot: watchdog: {} stale, motors zeroed",
+                        if sensors_fresh {
+                            "command"
+                        } else {
+                            "sensor data"
+                        }
+                    );
+                }
+                s.status.watchdog_active = stopped;
+                frame
+            };
+            match p.write_all(&frame).and_then(|()| p.flush()) {
+                Ok(()) => {
+                    last_command_sent = Instant::now();
+                    lock(shared).status.commands_sent += 1;
+                }
+                Err(e) => lost = Some(e.to_string()),
+            }
+        }
+        if lost.is_none() && last_timesync.elapsed() >= Duration::from_secs(1) {
+            let frame = MbotMessage::Timesync(Timesync {
+                utime_us: now_utime_us(),
+            })
+            .encode();
+            if let Err(e) = p.write_all(&frame) {
+                lost = Some(e.to_string());
+            }
+            last_timesync = Instant::now();
+        }
+        if let Some(message) = lost {
+            tracing::error!("mbot: port lost: {message}; the robot stays stopped until it is back");
+            port = None;
+            let mut s = lock(shared);
+            s.status.connected = false;
+            s.status.disconnects += 1;
+            s.status.last_error = Some(message);
+            // Whatever was commanded before the loss must not resume by itself.
+            s.command = None;
+            s.status.encoders = None;
+        }
+    }
+    // Last frame: zero.
+    if let Some(p) = port.as_mut() {
+        let _ = p.write_all(&motor_frame(0.0, 0.0)).and_then(|()| p.flush());
+        lock(shared).status.commands_sent += 1;
+    }
+}
+
+fn absorb(shared: &Mutex<Shared>, messages: Vec<MbotMessage>, decoder: &FrameDecoder) {
+    let now = Instant::now();
+    let mut s = lock(shared);
+    for message in messages {
+        match message {
+            MbotMessage::Encoders(e) => {
+                s.status.encoders = Some((e, now));
+                s.status.encoder_frames += 1;
+            }
+            MbotMessage::Imu(i) => {
+                s.status.imu = Some((i, now));
+                s.status.imu_frames += 1;
+            }
+            MbotMessage::Odometry(o) => s.status.odometry = Some(o),
+            _ => {}
+        }
+    }
+    s.status.decoder = *decoder.stats();
+}

@@ -1,0 +1,169 @@
+//! The hardware plugin: the real robot behind the same components as the simulator.
+//! Sense copies what the link threads received into the sensor components (never blocking on
+//! a port); Actuate hands the velocity command to the MBot link.
+
+use super::lidar_link::{LidarHandle, clockwise_fraction};
+use super::mbot_link::MbotHandle;
+use crate::components::*;
+use crate::config::{CalibrationConfig, RobotConfig};
+use crate::resources::Clock;
+use crate::schedule::{RobotPlugin, RobotSystems};
+use crate::systems::odometry::OdometryState;
+use bevy_ecs::prelude::*;
+use std::time::Instant;
+
+/// The links the schedule talks to, and what it has already copied from them.
+#[derive(Resource, Clone)]
+pub struct HardwareLinks {
+    /// MBot control board.
+    pub mbot: MbotHandle,
+    /// RPLidar, if connected.
+    pub lidar: Option<LidarHandle>,
+    /// Time zero of the schedule clock.
+    pub started: Instant,
+    /// Lidar rotation period assumed for per-beam timestamps, s.
+    pub lidar_period_s: f64,
+    seen_encoder_frames: u64,
+    seen_imu_frames: u64,
+    seen_lidar_sequence: u64,
+    seen_disconnects: u64,
+}
+
+impl HardwareLinks {
+    /// Links with nothing copied yet.
+    pub fn new(mbot: MbotHandle, lidar: Option<LidarHandle>, started: Instant) -> Self {
+        Self {
+            mbot,
+            lidar,
+            started,
+            lidar_period_s: 1.0 / 5.5,
+            seen_encoder_frames: 0,
+            seen_imu_frames: 0,
+            seen_lidar_sequence: 0,
+            seen_disconnects: 0,
+        }
+    }
+}
+
+/// The real robot.
+pub struct HardwarePlugin {
+    /// Its links.
+    pub links: HardwareLinks,
+}
+
+impl RobotPlugin for HardwarePlugin {
+    fn build(&self, world: &mut World, schedule: &mut Schedule) {
+        world.insert_resource(self.links.clone());
+        schedule.add_systems((
+            hardware_sense_system.in_set(RobotSystems::Sense),
+            hardware_actuate_system.in_set(RobotSystems::Actuate),
+        ));
+    }
+}
+
+/// Sense: wall clock, then the newest encoder, IMU and lidar data from the link threads.
+pub fn hardware_sense_system(
+    mut clock: ResMut<Clock>,
+    mut links: ResMut<HardwareLinks>,
+    robot: Res<RobotConfig>,
+    mut query: Query<
+        (
+            &mut WheelEncoders,
+            &mut Imu,
+            &mut LidarScan,
+            &mut OdometryState,
+        ),
+        With<Robot>,
+    >,
+) {
+    clock.tick += 1;
+    clock.now_s = links.started.elapsed().as_secs_f64();
+    let status = links.mbot.status();
+    let since_start = |t: Instant| t.saturating_duration_since(links.started).as_secs_f64();
+    let lidar = links.lidar.as_ref().and_then(|l| l.status().latest);
+    for (mut encoders, mut imu, mut scan, mut odometry) in &mut query {
+        if status.disconnects != links.seen_disconnects {
+            // A reconnected board may have restarted its counters: take a new reference.
+            odometry.forget_reference();
+        }
+        if let Some((e, received)) = status.encoders
+            && status.encoder_frames != links.seen_encoder_frames
+        {
+            *encoders = WheelEncoders {
+                left_ticks: e.left_ticks,
+                right_ticks: e.right_ticks,
+                time_s: since_start(received),
+                sequence: encoders.sequence + 1,
+            };
+        }
+        if let Some((i, received)) = status.imu
+            && status.imu_frames != links.seen_imu_frames
+        {
+            *imu = Imu {
+                gyro_z_rad_s: f64::from(i.gyro_deg_s[2]).to_radians(),
+                time_s: since_start(received),
+                sequence: imu.sequence + 1,
+            };
+        }
+        if let Some(rev) = &lidar
+            && rev.sequence != links.seen_lidar_sequence
+        {
+            let end = since_start(rev.received);
+            let yaw = robot.lidar_mount.yaw_rad as f32;
+            let samples = &rev.revolution.samples;
+            *scan = LidarScan {
+                ranges_m: samples.iter().map(|s| s.range_m).collect(),
+                angles_rad: samples.iter().map(|s| s.angle_rad).collect(),
+                times_s: samples
+                    .iter()
+                    .map(|s| {
+                        end - links.lidar_period_s * (1.0 - clockwise_fraction(s.angle_rad, yaw))
+                    })
+                    .collect(),
+                sequence: scan.sequence + 1,
+            };
+        }
+    }
+    links.seen_encoder_frames = status.encoder_frames;
+    links.seen_imu_frames = status.imu_frames;
+    links.seen_disconnects = status.disconnects;
+    if let Some(rev) = lidar {
+        links.seen_lidar_sequence = rev.sequence;
+    }
+}
+
+/// Actuate: apply the calibrated per-wheel command correction and hand the body velocity to
+/// the MBot link (which sends it at the board's rate, or zero when stale).
+pub fn hardware_actuate_system(
+    links: Res<HardwareLinks>,
+    robot: Res<RobotConfig>,
+    calibration: Res<CalibrationConfig>,
+    query: Query<&VelocityCommand, With<Robot>>,
+) {
+    for command in &query {
+        let (v, w) = corrected_body_velocity(
+            &robot,
+            &calibration,
+            command.linear_m_s,
+            command.angular_rad_s,
+        );
+        links.mbot.set_velocity(v as f32, w as f32);
+    }
+}
+
+/// The body velocity to send so that the wheels turn as `linear, angular` asks, given the
+/// calibrated per-wheel gain and offset of the board's own wheel loop.
+pub fn corrected_body_velocity(
+    robot: &RobotConfig,
+    calibration: &CalibrationConfig,
+    linear_m_s: f64,
+    angular_rad_s: f64,
+) -> (f64, f64) {
+    let geometry = robot.geometry();
+    let wheels = geometry.body_to_wheels(linear_m_s, angular_rad_s);
+    let corrected = crate::algorithms::kinematics::WheelSpeeds {
+        left_rad_s: calibration.left_command.apply(wheels.left_rad_s),
+        right_rad_s: calibration.right_command.apply(wheels.right_rad_s),
+    };
+    geometry.wheels_to_body(corrected)
+}

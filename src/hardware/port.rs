@@ -1,0 +1,56 @@
+//! Opening serial ports. Drivers take any `Read + Write`; this is where a real port comes from.
+
+use std::io::{Read, Write};
+use std::time::Duration;
+
+/// A byte stream a driver can own on its own thread.
+pub trait SerialStream: Read + Write + Send {
+    /// Set the DTR modem line. A pseudo-terminal has none: an error there means "no
+    /// motor-control line", not a fatal fault.
+    fn set_dtr(&mut self, level: bool) -> Result<(), String>;
+
+    /// A second handle on the same port (for a modem line owned by another party), if the
+    /// port can give one.
+    fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>>;
+}
+
+impl SerialStream for serialport::TTYPort {
+    fn set_dtr(&mut self, level: bool) -> Result<(), String> {
+        serialport::SerialPort::write_data_terminal_ready(self, level).map_err(|e| e.to_string())
+    }
+
+    fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
+        self.try_clone_native()
+            .ok()
+            .map(|p| Box::new(p) as Box<dyn SerialStream>)
+    }
+}
+
+/// Open `path` raw 8N1 at `baud` with a short read timeout, so reader threads poll.
+pub fn open_serial(path: &str, baud: u32) -> std::io::Result<Box<dyn SerialStream>> {
+    let mut port = serialport::new(path, baud)
+        .timeout(Duration::from_millis(10))
+        .open_native()
+        .map_err(|e| std::io::Error::other(format!("{path}: {e}")))?;
+    // Another process sharing the port would interleave frames.
+    let _ = port.set_exclusive(true);
+    Ok(Box::new(port))
+}
+
+/// Makes a fresh connection each time it is called (the first time and after a loss).
+pub type PortOpener = Box<dyn FnMut() -> std::io::Result<Box<dyn SerialStream>> + Send>;
+
+/// An opener for a named serial port.
+pub fn serial_opener(path: String, baud: u32) -> PortOpener {
+    Box::new(move || open_serial(&path, baud))
+}
+
+/// Is this read error just "no data yet"?
+pub fn is_no_data(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::Interrupted
+    )
+}

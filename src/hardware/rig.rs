@@ -1,0 +1,104 @@
+//! The real control board as a [`VelocityRig`] for `botlab calibrate --port`.
+
+use super::mbot_link::{MbotHandle, MbotLink, MbotLinkConfig};
+use super::port::serial_opener;
+use crate::calibration::VelocityRig;
+use crate::config::ConfigSet;
+use std::time::{Duration, Instant};
+
+/// The MBot link, driven step by step.
+pub struct LinkRig<'a> {
+    link: Option<MbotLink>,
+    handle: MbotHandle,
+    period: Duration,
+    started: Instant,
+    stop: &'a dyn Fn() -> bool,
+}
+
+impl<'a> LinkRig<'a> {
+    /// Open `port` and wait up to 3 s for the first encoder frame.
+    pub fn connect(
+        port: &str,
+        configs: &ConfigSet,
+        stop: &'a dyn Fn() -> bool,
+    ) -> Result<Self, String> {
+        let period = Duration::from_secs_f64(configs.robot.control_period_s());
+        let link = MbotLink::spawn(
+            serial_opener(port.to_string(), 115_200),
+            MbotLinkConfig {
+                command_period: period,
+                ..MbotLinkConfig::default()
+            },
+        );
+        let handle = link.handle();
+        let waited = Instant::now();
+        while handle.status().encoders.is_none() {
+            if waited.elapsed() > Duration::from_secs(3) || stop() {
+                let why = handle
+                    .status()
+                    .last_error
+                    .unwrap_or_else(|| "no frames".into());
+                link.shutdown();
+                return Err(format!(
+                    "no data from the MBot on {port} within 3 s ({why})"
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(Self {
+            link: Some(link),
+            handle,
+            period,
+            started: Instant::now(),
+            stop,
+        })
+    }
+
+    /// Stop the robot (zero is the last frame) and close the link.
+    pub fn shutdown(mut self) {
+        if let Some(link) = self.link.take() {
+            link.shutdown();
+        }
+    }
+}
+
+impl VelocityRig for LinkRig<'_> {
+    fn drive(&mut self, linear_m_s: f64, angular_rad_s: f64, seconds: f64) -> Result<(), String> {
+        let until = Instant::now() + Duration::from_secs_f64(seconds.max(0.0));
+        while Instant::now() < until {
+            if (self.stop)() {
+                self.handle.set_velocity(0.0, 0.0);
+                return Err("interrupted".into());
+            }
+            // Refresh the command so the link's watchdog keeps it alive.
+            self.handle
+                .set_velocity(linear_m_s as f32, angular_rad_s as f32);
+            let status = self.handle.status();
+            if !status.connected {
+                return Err(status.last_error.unwrap_or_else(|| "port lost".into()));
+            }
+            std::thread::sleep(
+                self.period
+                    .min(until.saturating_duration_since(Instant::now())),
+            );
+        }
+        Ok(())
+    }
+
+    fn encoders(&mut self) -> Result<(i64, i64, f64), String> {
+        let status = self.handle.status();
+        let (e, received) = status.encoders.ok_or("no encoder data")?;
+        if received.elapsed() > Duration::from_millis(200) {
+            return Err("encoder data stale".into());
+        }
+        // The board's own timestamps are steadier than our receive times.
+        let t = if e.utime_us > 0 {
+            e.utime_us as f64 * 1e-6
+        } else {
+            received
+                .saturating_duration_since(self.started)
+                .as_secs_f64()
+        };
+        Ok((e.left_ticks, e.right_ticks, t))
+    }
+}
