@@ -100,7 +100,7 @@ struct RunArgs {
     #[arg(long)]
     map: Option<PathBuf>,
     /// Stop after this many seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_negative_numbers = true)]
     max_time: f64,
     /// Config folder (watched: saved edits apply while running).
     #[arg(long)]
@@ -137,10 +137,10 @@ struct SimArgs {
     #[arg(long, value_enum, default_value = "odometry")]
     estimator: EstimatorKind,
     /// Seed of the random number generator.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     seed: u64,
     /// Stop after this much simulated time, seconds.
-    #[arg(long, default_value_t = 120.0)]
+    #[arg(long, default_value_t = 120.0, allow_negative_numbers = true)]
     max_sim_time: f64,
     /// Pace the simulation to the wall clock (config edits are hot-reloaded).
     #[arg(long)]

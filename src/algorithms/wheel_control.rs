@@ -49,6 +49,10 @@ pub struct WheelLoopGains {
     pub speed_filter_time_constant_s: f64,
     /// Use the calibration feed-forward (off only to study the loop).
     pub feed_forward: bool,
+    /// The PID tracks the target through a first-order reference with this time constant
+    /// (about the motor lag), so the integrator does not wind up while the wheel spins up and
+    /// push it past the target; the feed-forward still acts on the step at once. 0: off.
+    pub reference_time_constant_s: f64,
 }
 
 /// State of one wheel's speed loop.
@@ -56,6 +60,7 @@ pub struct WheelLoopGains {
 pub struct WheelSpeedLoop {
     pid: Pid,
     filter: LowPass,
+    reference: Option<f64>,
 }
 
 impl WheelSpeedLoop {
@@ -74,6 +79,7 @@ impl WheelSpeedLoop {
         if target_rad_s == 0.0 || !target_rad_s.is_finite() {
             // A zero command is a stop: no feed-forward, no integrator creep.
             self.pid.reset();
+            self.reference = None;
             return 0.0;
         }
         let ff = if gains.feed_forward {
@@ -81,7 +87,15 @@ impl WheelSpeedLoop {
         } else {
             0.0
         };
-        (ff + self.pid.update(&gains.pid, target_rad_s - filtered, dt_s)).clamp(-1.0, 1.0)
+        let previous = self.reference.unwrap_or(filtered);
+        let reference = if gains.reference_time_constant_s > 0.0 {
+            let alpha = 1.0 - (-dt_s / gains.reference_time_constant_s).exp();
+            previous + alpha * (target_rad_s - previous)
+        } else {
+            target_rad_s
+        };
+        self.reference = Some(reference);
+        (ff + self.pid.update(&gains.pid, reference - filtered, dt_s)).clamp(-1.0, 1.0)
     }
 
     /// The filtered measured speed, rad/s.
@@ -121,6 +135,7 @@ mod tests {
             pid: PidGains::new(0.02, 0.5, 0.0),
             speed_filter_time_constant_s: 0.0,
             feed_forward: true,
+            reference_time_constant_s: 0.05,
         };
         let mut wheel = WheelSpeedLoop::default();
         wheel.update(&gains, &cal(), 5.0, 0.0, 0.02);
@@ -134,6 +149,7 @@ mod tests {
             pid: PidGains::new(0.03, 0.4, 0.0),
             speed_filter_time_constant_s: 0.02,
             feed_forward: true,
+            reference_time_constant_s: 0.05,
         };
         let mut wheel = WheelSpeedLoop::default();
         let (mut speed, dt) = (0.0, 0.02);

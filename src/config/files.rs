@@ -127,6 +127,12 @@ impl ConfigFile for ControlConfig {
             0.0,
             1.0,
         );
+        c.range(
+            "wheel.reference_time_constant_s",
+            self.wheel.reference_time_constant_s,
+            0.0,
+            1.0,
+        );
         check_pid(c, "translation_pid", &self.translation_pid);
         check_pid(c, "rotation_pid", &self.rotation_pid);
         c.range(

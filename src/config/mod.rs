@@ -144,23 +144,45 @@ pub trait ConfigFile: DeserializeOwned + Resource + Clone + Sized {
     }
 }
 
-/// 1-based line of the last component of a dotted field path, searching after its parents;
-/// 0 when not found (the value came from a default).
+/// 1-based line of the last component of a dotted field path, searching after its parents
+/// (on the same line too: gains are often written `pid: (kp: 1.0, ki: 0.0, ...)`); 0 when not
+/// found (the value came from a default).
 fn field_line(text: &str, dotted: &str) -> usize {
-    let mut from_line = 0;
+    let lines: Vec<&str> = text
+        .lines()
+        .map(|l| l.split("//").next().unwrap_or(""))
+        .collect();
+    let (mut line, mut column) = (0, 0);
     for part in dotted.split('.') {
-        let found = text.lines().enumerate().skip(from_line).find(|(_, line)| {
-            let trimmed = line.trim_start();
-            trimmed
-                .strip_prefix(part)
-                .is_some_and(|rest| rest.trim_start().starts_with(':'))
+        let found = (line..lines.len()).find_map(|i| {
+            let from = if i == line { column } else { 0 };
+            lines
+                .get(i)
+                .and_then(|l| find_key(l, part, from))
+                .map(|end| (i, end))
         });
         match found {
-            Some((index, _)) => from_line = index,
+            Some((i, end)) => (line, column) = (i, end),
             None => return 0,
         }
     }
-    from_line + 1
+    line + 1
+}
+
+/// Byte offset just past the first whole-identifier `key` followed by `:` at or after `from`.
+fn find_key(line: &str, key: &str, from: usize) -> Option<usize> {
+    let is_ident = |c: char| c.is_alphanumeric() || c == '_';
+    let mut start = from;
+    while let Some(offset) = line.get(start..)?.find(key) {
+        let at = start + offset;
+        let end = at + key.len();
+        let before_ok = !line.get(..at)?.chars().next_back().is_some_and(is_ident);
+        if before_ok && line.get(end..)?.trim_start().starts_with(':') {
+            return Some(end);
+        }
+        start = end;
+    }
+    None
 }
 
 /// All configuration of a run.
@@ -269,6 +291,18 @@ mod tests {
         assert_eq!(field_line(text, "b.kp"), 6);
         assert_eq!(field_line(text, "a.kp"), 3);
         assert_eq!(field_line(text, "c.kp"), 0);
+        let one_line = "(\n a: (kp: 1.0, ki: 2.0),\n b: (kp: 3.0, ki: 4.0),\n)";
+        assert_eq!(field_line(one_line, "b.ki"), 3);
+        assert_eq!(field_line(one_line, "a.ki"), 2);
+        let expected = ControlConfig::DEFAULT_TEXT
+            .lines()
+            .position(|l| l.trim_start().starts_with("rotation_pid:"))
+            .expect("line")
+            + 1;
+        assert_eq!(
+            field_line(ControlConfig::DEFAULT_TEXT, "rotation_pid.kp"),
+            expected
+        );
     }
 
     #[test]

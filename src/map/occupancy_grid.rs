@@ -1836,12 +1836,14 @@ mod tests {
         assert_eq!(e.line(), Some(2));
     }
 
-    /// Every shipped `.map` under `$BOTLAB_SHARED_DATA` parses and is rewritten byte-identically.
+    /// Every `.map` shipped in the repository (`maps/`, `tests/data/`), or under
+    /// `$BOTLAB_SHARED_DATA` when set, parses and is rewritten byte-identically.
     #[test]
     fn shared_data_maps_parse_and_rewrite_identically() {
-        let Some(root) = std::env::var_os("BOTLAB_SHARED_DATA") else {
-            eprintln!("BOTLAB_SHARED_DATA not set: skipping shipped-map test");
-            return;
+        let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let roots: Vec<PathBuf> = match std::env::var_os("BOTLAB_SHARED_DATA") {
+            Some(root) => vec![PathBuf::from(root)],
+            None => vec![manifest.join("maps"), manifest.join("tests/data")],
         };
         fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
             let Ok(entries) = std::fs::read_dir(dir) else {
@@ -1857,7 +1859,14 @@ mod tests {
             }
         }
         let mut maps = Vec::new();
-        walk(Path::new(&root), &mut maps);
+        for root in &roots {
+            walk(root, &mut maps);
+        }
+        assert!(
+            maps.len() >= 10,
+            "expected the shipped maps, found {}",
+            maps.len()
+        );
         for path in &maps {
             let text = std::fs::read_to_string(path).unwrap();
             let g = load_map_file(path).unwrap_or_else(|e| panic!("{e}"));

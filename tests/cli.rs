@@ -1,0 +1,216 @@
+//! System test of the `botlab` binary: a successful `sim` run writes its outputs; every bad
+//! argument or input file is a clean error (non-zero exit, a message on stderr), never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+
+/// A new, empty folder under the system temp dir, unique per process and call.
+fn temp_dir(name: &str) -> PathBuf {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let dir = std::env::temp_dir().join(format!(
+        "botlab-cli-test-{}-{name}-{nanos}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir
+}
+
+fn botlab(args: &[&str], cwd: &Path) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .current_dir(cwd)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .expect("run the botlab binary")
+}
+
+/// Run `args`, require a clean failure and return stderr. `cwd` is a scratch folder so a run
+/// that wrongly starts cannot litter the repository with `botlab-out/`.
+fn expect_failure(args: &[&str], cwd: &Path) -> String {
+    let out = botlab(args, cwd);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!(
+        "botlab {args:?}: exit {:?}\n  stderr: {}",
+        out.status.code(),
+        stderr.trim()
+    );
+    assert!(
+        !out.status.success(),
+        "botlab {args:?} must fail; stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(
+        out.status.code().is_some(),
+        "botlab {args:?} must exit, not die from a signal"
+    );
+    assert!(
+        !stderr.trim().is_empty(),
+        "botlab {args:?}: an error message on stderr"
+    );
+    assert!(
+        !stderr.contains("panicked") && !stdout.contains("panicked"),
+        "botlab {args:?} panicked:\n{stderr}"
+    );
+    stderr
+}
+
+fn assert_contains(stderr: &str, needle: &str, what: &str) {
+    assert!(
+        stderr.contains(needle),
+        "{what}: stderr must contain `{needle}`:\n{stderr}"
+    );
+}
+
+#[test]
+fn sim_writes_summary_and_trajectory() {
+    let dir = temp_dir("ok");
+    let out_dir = dir.join("out");
+    let out_arg = out_dir.display().to_string();
+    let out = botlab(&["sim", "--out", &out_arg, "--max-sim-time", "60"], &dir);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("botlab sim: exit {:?}\n{stdout}", out.status.code());
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout:\n{stdout}\nstderr:\n{stderr}",
+        out.status.code()
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+
+    let summary_text = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&summary_text).expect("valid JSON");
+    assert_eq!(summary["outcome"], "succeeded", "{summary_text}");
+    let ticks = summary["ticks"].as_u64().expect("ticks is an integer");
+    assert!(ticks > 0, "{summary_text}");
+    assert_eq!(summary["collisions"].as_u64(), Some(0), "{summary_text}");
+    let sim_time = summary["sim_time_s"].as_f64().expect("sim_time_s");
+    assert!(sim_time > 0.0 && sim_time <= 60.0, "{summary_text}");
+
+    let trajectory = std::fs::read_to_string(out_dir.join("trajectory.csv")).expect("trajectory");
+    let mut lines = trajectory.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t,true_x,true_y,true_theta,est_x,est_y,est_theta,odom_x,odom_y,odom_theta"),
+        "trajectory header"
+    );
+    let rows = lines.count() as u64;
+    assert_eq!(
+        summary["trajectory_rows"].as_u64(),
+        Some(rows),
+        "summary counts the rows in the file"
+    );
+    assert_eq!(rows, ticks, "one row per tick");
+    println!("summary: ticks {ticks}, sim time {sim_time:.2} s, {rows} trajectory rows");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_arguments_are_clean_errors() {
+    let dir = temp_dir("args");
+    let out_arg = dir.join("out").display().to_string();
+    let cases: &[(&[&str], &[&str])] = &[
+        (&["sim", "--start", "1,2"], &["1,2"]),
+        (&["sim", "--start", "a,b,c"], &["a"]),
+        (&["sim", "--mission", "nope"], &["nope"]),
+        (&["sim", "--seed", "-1"], &["-1"]),
+        (&["sim", "--max-sim-time", "-5"], &["-5"]),
+        // With `=` clap hands the negative number to the runner, which must refuse it.
+        (&["sim", "--max-sim-time=-5"], &["max-sim-time"]),
+        (
+            &["sim", "--world", "/nonexistent.map"],
+            &["/nonexistent.map"],
+        ),
+        (&["sim", "--mission", "path"], &["--waypoints"]),
+        // Inside the left outer wall of the embedded world (its free space starts at x = -1.9).
+        (&["sim", "--start", "-1.97,0,0"], &["wall"]),
+    ];
+    for (args, needles) in cases {
+        let mut full: Vec<&str> = args.to_vec();
+        full.extend(["--out", &out_arg]);
+        let stderr = expect_failure(&full, &dir);
+        for needle in *needles {
+            assert_contains(&stderr, needle, &format!("{args:?}"));
+        }
+    }
+    assert!(
+        !dir.join("out").join("summary.json").exists(),
+        "no failed run wrote a summary"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn malformed_world_file_names_file_and_line() {
+    let dir = temp_dir("world");
+    let map = dir.join("bad.map");
+    // Header, row y=0, then row y=1 (line 3) with a cell that is not a number.
+    std::fs::write(
+        &map,
+        "-1 -1 4 4 0.5\n-127 -127 -127 -127\n-127 oops -127 -127\n-127 -127 -127 -127\n\
+         -127 -127 -127 -127\n",
+    )
+    .expect("write map");
+    let map_arg = map.display().to_string();
+    let out_arg = dir.join("out").display().to_string();
+    let stderr = expect_failure(&["sim", "--world", &map_arg, "--out", &out_arg], &dir);
+    assert_contains(&stderr, &format!("{map_arg}:3"), "bad cell on line 3");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn malformed_waypoints_file_names_file_and_line() {
+    let dir = temp_dir("waypoints");
+    let file = dir.join("bad.txt");
+    std::fs::write(&file, "# a path\n0.5 0\n0.5 nope\n").expect("write waypoints");
+    let file_arg = file.display().to_string();
+    let out_arg = dir.join("out").display().to_string();
+    let stderr = expect_failure(
+        &[
+            "sim",
+            "--mission",
+            "path",
+            "--waypoints",
+            &file_arg,
+            "--out",
+            &out_arg,
+        ],
+        &dir,
+    );
+    assert_contains(&stderr, &format!("{file_arg}:3"), "bad waypoint on line 3");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn config_with_unknown_field_names_file_and_line() {
+    let dir = temp_dir("config");
+    let config = dir.join("config");
+    botlab::config::ConfigSet::write_defaults(&config).expect("write defaults");
+    let control = config.join("control.ron");
+    let text = std::fs::read_to_string(&control).expect("read control.ron");
+    let edited = text.replacen("sensor_timeout_s", "sensor_timeuot_s", 1);
+    assert_ne!(edited, text, "the default control.ron has sensor_timeout_s");
+    let line = edited
+        .lines()
+        .position(|l| l.contains("sensor_timeuot_s"))
+        .expect("edited line")
+        + 1;
+    std::fs::write(&control, &edited).expect("write control.ron");
+    let config_arg = config.display().to_string();
+    let out_arg = dir.join("out").display().to_string();
+    let stderr = expect_failure(&["sim", "--config", &config_arg, "--out", &out_arg], &dir);
+    assert_contains(
+        &stderr,
+        &format!("{}:{line}:", control.display()),
+        "file and line of the unknown field",
+    );
+    assert_contains(&stderr, "sensor_timeuot_s", "the unknown field's name");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,197 @@
+//! System test of config hot reload: a saved valid edit of `control.ron` replaces the
+//! `ControlConfig` resource within a second; an invalid edit is rejected with the file, the
+//! line and the field, and the previous values stay in force.
+
+use bevy_ecs::world::World;
+use botlab::config::{ConfigError, ConfigSet, ConfigWatcher, ControlConfig, ReloadOutcome};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+const DEADLINE: Duration = Duration::from_secs(1);
+const POLL_EVERY: Duration = Duration::from_millis(20);
+
+fn temp_dir(name: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let dir = std::env::temp_dir().join(format!(
+        "botlab-reload-test-{}-{name}-{nanos}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir
+}
+
+/// Poll until `done` holds for the outcomes so far (or the deadline passes); returns them
+/// and the time it took.
+fn poll_until(
+    watcher: &mut ConfigWatcher,
+    world: &mut World,
+    done: impl Fn(&World, &[ReloadOutcome]) -> bool,
+) -> (Vec<ReloadOutcome>, Option<Duration>) {
+    let started = Instant::now();
+    let mut outcomes = Vec::new();
+    loop {
+        outcomes.extend(watcher.poll(world));
+        if done(world, &outcomes) {
+            return (outcomes, Some(started.elapsed()));
+        }
+        if started.elapsed() > DEADLINE {
+            return (outcomes, None);
+        }
+        std::thread::sleep(POLL_EVERY);
+    }
+}
+
+/// 1-based line of the first line containing `needle`.
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines()
+        .position(|l| l.contains(needle))
+        .unwrap_or_else(|| panic!("`{needle}` in the edited text"))
+        + 1
+}
+
+/// Save an invalid edit and return the one rejection it causes.
+fn reject(
+    watcher: &mut ConfigWatcher,
+    world: &mut World,
+    path: &Path,
+    text: &str,
+    what: &str,
+) -> ConfigError {
+    std::fs::write(path, text).expect("write control.ron");
+    let (outcomes, took) = poll_until(watcher, world, |_, o| !o.is_empty());
+    let took = took.unwrap_or_else(|| panic!("{what}: no reload outcome within {DEADLINE:?}"));
+    println!("{what}: {outcomes:?} after {} ms", took.as_millis());
+    // The rest of this save's events must not report it again.
+    std::thread::sleep(Duration::from_millis(100));
+    let mut later = watcher.poll(world);
+    let mut outcomes = outcomes;
+    outcomes.append(&mut later);
+    assert_eq!(outcomes.len(), 1, "{what}: reported once: {outcomes:?}");
+    match outcomes.remove(0) {
+        ReloadOutcome::Rejected(e) => e,
+        other => panic!("{what}: expected a rejection, got {other:?}"),
+    }
+}
+
+#[test]
+fn valid_edit_applies_and_invalid_edits_are_rejected() {
+    let dir = temp_dir("control");
+    ConfigSet::write_defaults(&dir).expect("write defaults");
+    let path = dir.join("control.ron");
+    let file = path.display().to_string();
+    let defaults = std::fs::read_to_string(&path).expect("read control.ron");
+    let mut watcher = ConfigWatcher::new(&dir).expect("watch the config dir");
+    let mut world = World::new();
+    let initial = ConfigSet::load(Some(&dir)).expect("defaults load").control;
+    assert_eq!(initial.rotation_pid.kp, 3.0, "default rotation kp");
+    world.insert_resource(initial.clone());
+
+    // Nothing changed yet: nothing to report.
+    assert!(watcher.poll(&mut world).is_empty());
+
+    // 1. A valid gain change.
+    let old = "rotation_pid: (kp: 3.0,";
+    assert!(defaults.contains(old), "default control.ron layout");
+    let edited = defaults.replacen(old, "rotation_pid: (kp: 2.5,", 1);
+    std::fs::write(&path, &edited).expect("write control.ron");
+    let (outcomes, took) = poll_until(&mut watcher, &mut world, |w, _| {
+        w.resource::<ControlConfig>().rotation_pid.kp != 3.0
+    });
+    let took = took.expect("the edit applied within 1 s");
+    println!(
+        "valid edit applied after {} ms: {outcomes:?}",
+        took.as_millis()
+    );
+    assert!(
+        outcomes.contains(&ReloadOutcome::Applied("control.ron")),
+        "{outcomes:?}"
+    );
+    assert!(
+        !outcomes
+            .iter()
+            .any(|o| matches!(o, ReloadOutcome::Rejected(_))),
+        "{outcomes:?}"
+    );
+    let applied = world.resource::<ControlConfig>().clone();
+    assert_eq!(applied.rotation_pid.kp, 2.5);
+    assert_eq!(
+        applied,
+        ControlConfig {
+            rotation_pid: botlab::algorithms::pid::PidGains {
+                kp: 2.5,
+                ..initial.rotation_pid
+            },
+            ..initial.clone()
+        },
+        "only the edited gain changed"
+    );
+
+    // 2. An unknown field (a typo of a key): a parse error at its line, naming it.
+    let typo = edited.replacen("mission_start_delay_s", "mission_start_dealy_s", 1);
+    let err = reject(&mut watcher, &mut world, &path, &typo, "unknown field");
+    println!("unknown field: {err}");
+    match &err {
+        ConfigError::Parse {
+            file: f,
+            line,
+            message,
+            ..
+        } => {
+            assert_eq!(f, &file, "{err}");
+            assert_eq!(*line, line_of(&typo, "mission_start_dealy_s"), "{err}");
+            assert!(message.contains("mission_start_dealy_s"), "{err}");
+        }
+        other => panic!("expected a parse error, got {other:?}"),
+    }
+    assert!(err.to_string().starts_with(&file), "{err}");
+    assert_eq!(
+        world.resource::<ControlConfig>(),
+        &applied,
+        "the previous values stay after an unknown field"
+    );
+
+    // 3. An out-of-range gain: a range error at the gain's line, naming the field.
+    let negative = edited.replacen("rotation_pid: (kp: 2.5,", "rotation_pid: (kp: -1.0,", 1);
+    let err = reject(&mut watcher, &mut world, &path, &negative, "out of range");
+    println!("out of range: {err}");
+    let expected_line = line_of(&negative, "kp: -1.0");
+    let range_line = match &err {
+        ConfigError::Range {
+            file: f,
+            line,
+            field,
+            ..
+        } => {
+            assert_eq!(f, &file, "{err}");
+            assert_eq!(field, "rotation_pid.kp", "{err}");
+            *line
+        }
+        other => panic!("expected a range error, got {other:?}"),
+    };
+    assert!(err.to_string().contains("rotation_pid.kp"), "{err}");
+    assert_eq!(
+        world.resource::<ControlConfig>(),
+        &applied,
+        "the previous values stay after an out-of-range value"
+    );
+
+    // 4. Fixing the file applies again.
+    std::fs::write(&path, &defaults).expect("write control.ron");
+    let (_, took) = poll_until(&mut watcher, &mut world, |w, _| {
+        w.resource::<ControlConfig>().rotation_pid.kp == 3.0
+    });
+    assert!(took.is_some(), "the restored defaults applied within 1 s");
+    assert_eq!(world.resource::<ControlConfig>(), &initial);
+    let _ = std::fs::remove_dir_all(&dir);
+
+    // Checked last so that a wrong line does not hide the checks above. The default layout
+    // writes each PID's gains inline, so `kp` is on the `rotation_pid: (...)` line.
+    assert_eq!(
+        range_line, expected_line,
+        "the out-of-range `rotation_pid.kp` must be reported at line {expected_line} of {file} \
+         (the `rotation_pid: (kp: -1.0, ...` line), not {range_line}"
+    );
+}

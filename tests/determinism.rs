@@ -1,0 +1,147 @@
+//! System test: one seed, one RNG, a fixed-step clock: the same seed must reproduce a run's
+//! trajectory file byte for byte, and a different seed must not.
+
+use botlab::resources::Clock;
+use botlab::runner::{Outcome, SimOptions, SimSetup, build_sim_app, run_until_done};
+use botlab::systems::{TRAJECTORY_HEADER, TrajectoryRecorder};
+use std::io::Write;
+use std::sync::{Arc, Mutex};
+
+/// An in-memory trajectory file the test can read back after the run.
+#[derive(Clone, Default)]
+struct SharedBuffer(Arc<Mutex<Vec<u8>>>);
+
+impl SharedBuffer {
+    fn bytes(&self) -> Vec<u8> {
+        self.0.lock().expect("buffer lock").clone()
+    }
+}
+
+impl Write for SharedBuffer {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().expect("buffer lock").extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+struct Run {
+    bytes: Vec<u8>,
+    rows_reported: u64,
+    ticks: u64,
+}
+
+fn run_square(seed: u64) -> Run {
+    let options = SimOptions {
+        seed,
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("embedded defaults load");
+    let buffer = SharedBuffer::default();
+    let recorder = TrajectoryRecorder::new(Box::new(buffer.clone()));
+    let mut app = build_sim_app(&setup, &options, recorder);
+    let (outcome, _, _) = run_until_done(
+        &mut app,
+        options.max_sim_time_s,
+        false,
+        None,
+        &|| false,
+        &mut |_| {},
+    );
+    assert_eq!(outcome, Outcome::Succeeded, "seed {seed}");
+    let mut recorder = app.world.resource_mut::<TrajectoryRecorder>();
+    recorder.flush().expect("no write error");
+    let rows_reported = recorder.rows;
+    Run {
+        bytes: buffer.bytes(),
+        rows_reported,
+        ticks: app.world.resource::<Clock>().tick,
+    }
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_bytes() {
+    let a = run_square(1);
+    let b = run_square(1);
+    let c = run_square(2);
+    println!(
+        "seed 1: {} bytes, {} rows; seed 1 again: {} bytes; seed 2: {} bytes, {} rows",
+        a.bytes.len(),
+        a.rows_reported,
+        b.bytes.len(),
+        c.bytes.len(),
+        c.rows_reported
+    );
+    assert!(a.bytes.len() > TRAJECTORY_HEADER.len() + 1, "rows written");
+    if a.bytes != b.bytes {
+        let first_diff = a
+            .bytes
+            .iter()
+            .zip(&b.bytes)
+            .position(|(x, y)| x != y)
+            .unwrap_or(a.bytes.len().min(b.bytes.len()));
+        let line = a.bytes[..first_diff]
+            .iter()
+            .filter(|&&c| c == b'\n')
+            .count()
+            + 1;
+        panic!(
+            "seed 1 twice: trajectories differ ({} vs {} bytes), first at byte {first_diff} \
+             (line {line})",
+            a.bytes.len(),
+            b.bytes.len()
+        );
+    }
+    assert_ne!(a.bytes, c.bytes, "seed 2 must give a different trajectory");
+}
+
+#[test]
+fn header_and_row_rate() {
+    let run = run_square(1);
+    let text = String::from_utf8(run.bytes).expect("UTF-8 CSV");
+    assert!(text.ends_with('\n'), "complete last line");
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(TRAJECTORY_HEADER), "header line");
+    let columns = TRAJECTORY_HEADER.split(',').count();
+    let mut times = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), columns, "row {}: `{line}`", i + 1);
+        for field in &fields {
+            let value: f64 = field
+                .parse()
+                .unwrap_or_else(|_| panic!("row {}: `{field}` is not a number", i + 1));
+            assert!(value.is_finite(), "row {}: `{line}`", i + 1);
+        }
+        times.push(fields[0].parse::<f64>().expect("t"));
+    }
+    assert_eq!(times.len() as u64, run.rows_reported, "rows counted");
+    assert_eq!(times.len() as u64, run.ticks, "one row per tick");
+    let first = times.first().copied().expect("rows");
+    assert!(first <= 0.1, "first row at t = {first} s");
+    let max_gap = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let min_gap = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::INFINITY, f64::min);
+    println!(
+        "{} rows over {:.3} s, consecutive t differences {min_gap:.4}..{max_gap:.4} s",
+        times.len(),
+        times.last().copied().unwrap_or(0.0) - first
+    );
+    assert!(
+        min_gap > 0.0,
+        "t strictly increases (min difference {min_gap} s)"
+    );
+    // At least 10 Hz; the 3-decimal rounding of t is allowed for.
+    assert!(
+        max_gap <= 0.1 + 1e-9,
+        "rows at >= 10 Hz: max difference {max_gap} s"
+    );
+}
