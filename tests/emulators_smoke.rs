@@ -549,3 +549,38 @@ fn lidar_emulator_requests_health_and_range_models() {
     );
     lidar.stop();
 }
+
+/// The code under test may close the port and open it again (reconnect after a loss): the
+/// emulators keep the pty alive and accept the new connection (serialport clears TIOCEXCL when
+/// a port is dropped, so this also works for non-root users).
+#[test]
+fn emulator_ports_can_be_reopened() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("spawn MBot emulator");
+    let path = mbot.port_path();
+    let mut decoder = FrameDecoder::new();
+    {
+        let mut port = open(&path);
+        let msgs = sync_and_drive(
+            &mut port,
+            &mut decoder,
+            0.1,
+            0.0,
+            Duration::from_millis(100),
+        );
+        assert!(!msgs.is_empty(), "no frames on the first connection");
+    }
+    let mut port = open(&path);
+    let msgs = read_for(
+        &mut port,
+        &mut FrameDecoder::new(),
+        Duration::from_millis(200),
+    );
+    assert!(msgs.len() >= 6, "{} frames after reopening", msgs.len());
+    // While one connection is open a second exclusive open is still refused (flock).
+    assert!(
+        serialport::new(&path, 115_200).open_native().is_err(),
+        "second concurrent open succeeded"
+    );
+    drop(port);
+    mbot.stop();
+}

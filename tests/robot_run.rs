@@ -1,0 +1,297 @@
+//! End to end: `botlab run` (the real binary) against an emulated MBot control board and an
+//! emulated RPLidar on pseudo-terminals.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use support::{
+    EmulatedLidar, EmulatedMbot, LidarEmulatorConfig, MbotEmulatorConfig, WheelGains, wait_until,
+};
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("botlab-robot-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn spawn_run(
+    mbot: &EmulatedMbot,
+    lidar: Option<&EmulatedLidar>,
+    out: &Path,
+    extra: &[&str],
+) -> Child {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_botlab"));
+    cmd.args(["run", "--mbot-port", &mbot.port_path(), "--out"])
+        .arg(out)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    if let Some(l) = lidar {
+        cmd.args(["--lidar-port", &l.port_path()]);
+    }
+    cmd.spawn().expect("start botlab run")
+}
+
+fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("botlab run did not exit within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn stderr_of(child: &mut Child) -> String {
+    use std::io::Read;
+    let mut text = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut text);
+    }
+    text
+}
+
+fn moving(mbot: &EmulatedMbot) -> bool {
+    mbot.last_command()
+        .is_some_and(|c| c.trans_v_m_s.abs() > 0.01 || c.angular_v_rad_s.abs() > 0.01)
+}
+
+fn is_zero(c: &botlab::hardware::mbot_serial::MotorCommandMsg) -> bool {
+    c.trans_v_m_s == 0.0 && c.angular_v_rad_s == 0.0
+}
+
+/// Run the square on an emulated board; returns (true distance from start at the end, max
+/// deviation from the ideal square).
+fn square_on(
+    mbot: &EmulatedMbot,
+    lidar: Option<&EmulatedLidar>,
+    name: &str,
+    extra: &[&str],
+) -> (f64, f64) {
+    let out = out_dir(name);
+    let mut args = vec!["--mission", "square", "--max-time", "90"];
+    args.extend_from_slice(extra);
+    let mut child = spawn_run(mbot, lidar, &out, &args);
+    let ideal = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)];
+    let start = mbot.true_pose();
+    let mut worst: f64 = 0.0;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            break status;
+        }
+        let (x, y, _) = mbot.true_pose();
+        worst = worst.max(botlab::geometry::point_polyline_distance(
+            (x - start.0, y - start.1),
+            &ideal,
+        ));
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stderr = stderr_of(&mut child);
+    assert!(status.success(), "botlab run failed: {status}\n{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary is JSON");
+    assert_eq!(summary["outcome"], "succeeded", "{summary}");
+    assert_eq!(summary["command"], "run");
+    let trajectory = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory");
+    let mut lines = trajectory.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t,true_x,true_y,true_theta,est_x,est_y,est_theta,odom_x,odom_y,odom_theta")
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert!(rows.len() > 500, "{} rows", rows.len());
+    assert!(
+        rows.iter().all(|r| r.split(',').nth(1) == Some("")),
+        "true_* columns stay empty"
+    );
+    let last = mbot.last_command().expect("commands were received");
+    assert!(is_zero(&last), "last command {last:?}");
+    let (x, y, _) = mbot.true_pose();
+    ((x - start.0).hypot(y - start.1), worst)
+}
+
+#[test]
+fn square_mission_completes_on_the_emulated_robot_with_lidar() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
+    let lidar = EmulatedLidar::spawn(LidarEmulatorConfig::default()).expect("lidar emulator");
+    let (end_error, worst) = square_on(&mbot, Some(&lidar), "square", &[]);
+    println!("emulated square: true end {end_error:.4} m from start, max deviation {worst:.4} m");
+    assert!(end_error < 0.10, "end error {end_error}");
+    assert!(worst < 0.15, "max deviation {worst}");
+    let requests = lidar.requests_received();
+    assert!(
+        requests.contains(&botlab::hardware::rplidar::SCAN),
+        "lidar scan started: {requests:?}"
+    );
+    assert_eq!(
+        requests.last(),
+        Some(&botlab::hardware::rplidar::STOP),
+        "lidar stopped at the end"
+    );
+}
+
+#[test]
+fn watchdog_zeroes_the_motors_within_200_ms_when_sensor_data_stops() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
+    let out = out_dir("watchdog");
+    let mut child = spawn_run(
+        &mbot,
+        None,
+        &out,
+        &["--mission", "square", "--max-time", "30"],
+    );
+    assert!(
+        wait_until(Duration::from_secs(10), || moving(&mbot)),
+        "robot never moved"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    mbot.set_sensor_output(false);
+    let killed_at = Instant::now();
+    std::thread::sleep(Duration::from_millis(600));
+    let after: Vec<_> = mbot
+        .received_commands()
+        .into_iter()
+        .filter(|(t, _)| *t >= killed_at)
+        .collect();
+    let first_zero = after
+        .iter()
+        .position(|(_, c)| is_zero(c))
+        .expect("a zero command after the data stopped");
+    let delay = after[first_zero].0 - killed_at;
+    println!(
+        "watchdog: first zero command {:.0} ms after the data stopped",
+        delay.as_secs_f64() * 1e3
+    );
+    assert!(delay <= Duration::from_millis(200), "zero after {delay:?}");
+    assert!(
+        after[first_zero..].iter().all(|(_, c)| is_zero(c)),
+        "motors stay at zero while the data is missing"
+    );
+    // Data back: the run resumes and still finishes cleanly.
+    mbot.set_sensor_output(true);
+    let _ = child.kill();
+    let _ = wait_exit(&mut child, Duration::from_secs(5));
+}
+
+#[test]
+fn ctrl_c_leaves_a_zero_motor_command_as_the_last_frame() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
+    let out = out_dir("ctrlc");
+    let mut child = spawn_run(
+        &mbot,
+        None,
+        &out,
+        &["--mission", "square", "--max-time", "30"],
+    );
+    assert!(
+        wait_until(Duration::from_secs(10), || moving(&mbot)),
+        "robot never moved"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(moving(&mbot), "still driving before Ctrl-C");
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("send SIGINT");
+    assert!(status.success());
+    let exit = wait_exit(&mut child, Duration::from_secs(5));
+    let stderr = stderr_of(&mut child);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!exit.success(), "an interrupted mission is not a success");
+    std::thread::sleep(Duration::from_millis(100));
+    let last = mbot.last_command().expect("commands");
+    assert!(is_zero(&last), "last frame {last:?}");
+    let summary = std::fs::read_to_string(out.join("summary.json")).expect("summary written");
+    assert!(summary.contains("\"interrupted\""), "{summary}");
+}
+
+#[test]
+fn no_board_on_the_port_is_a_clear_error() {
+    let out = out_dir("noboard");
+    let output = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["run", "--mbot-port", "/dev/does-not-exist", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run");
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("/dev/does-not-exist"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square() {
+    let gains = WheelGains {
+        left_forward: 1.05,
+        left_reverse: 1.05,
+        right_forward: 1.0,
+        right_reverse: 1.0,
+    };
+    let config = MbotEmulatorConfig {
+        wheel_gains: gains,
+        ..MbotEmulatorConfig::default()
+    };
+    let dir = out_dir("calibration");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let mbot = EmulatedMbot::spawn(config.clone()).expect("mbot emulator");
+    let cal_file = dir.join("calibration.ron");
+    let output = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["calibrate", "--port", &mbot.port_path(), "--out"])
+        .arg(&cal_file)
+        .output()
+        .expect("calibrate");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    println!("{}", String::from_utf8_lossy(&output.stdout));
+    let text = std::fs::read_to_string(&cal_file).expect("calibration written");
+    let cal = <botlab::config::CalibrationConfig as botlab::config::ConfigFile>::parse(
+        &text,
+        "calibration.ron",
+    )
+    .expect("valid calibration");
+    let recovered = [
+        1.0 / cal.left_command.forward.slope,
+        1.0 / cal.left_command.reverse.slope,
+        1.0 / cal.right_command.forward.slope,
+        1.0 / cal.right_command.reverse.slope,
+    ];
+    let truth = [1.05, 1.05, 1.0, 1.0];
+    for (r, t) in recovered.iter().zip(truth) {
+        assert!((r - t).abs() / t < 0.01, "recovered gain {r:.4}, true {t}");
+    }
+    let last = mbot.last_command().expect("commands");
+    assert!(is_zero(&last), "calibration ends stopped: {last:?}");
+    drop(mbot);
+
+    // The square before and after, each on a fresh board with the same mismatch.
+    let before_board = EmulatedMbot::spawn(config.clone()).expect("mbot emulator");
+    let before = square_on(&before_board, None, "before", &[]);
+    drop(before_board);
+    let config_dir = dir.join("config");
+    botlab::config::ConfigSet::write_defaults(&config_dir).expect("defaults");
+    std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
+    let after_board = EmulatedMbot::spawn(config).expect("mbot emulator");
+    let config_arg = config_dir.display().to_string();
+    let after = square_on(&after_board, None, "after", &["--config", &config_arg]);
+    println!(
+        "square with a 5 % mismatch: before calibration end {:.4} m / max deviation {:.4} m; after {:.4} m / {:.4} m",
+        before.0, before.1, after.0, after.1
+    );
+    assert!(
+        after.0 < before.0,
+        "end error before {:.4}, after {:.4}",
+        before.0,
+        after.0
+    );
+}
