@@ -570,6 +570,7 @@ pub fn run_robot(
     stop: &dyn Fn() -> bool,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(RunSummary, PathBuf), RunError> {
+    use crate::hardware::gripper_link::GripperLink;
     use crate::hardware::lidar_link::LidarLink;
     use crate::hardware::mbot_link::{MbotLink, MbotLinkConfig};
     use crate::hardware::port::serial_opener;
@@ -598,9 +599,6 @@ pub fn run_robot(
         }
         None => "none".to_string(),
     };
-    if options.gripper_port.is_some() {
-        tracing::warn!("--gripper-port: the forklift is not driven by any mission yet");
-    }
     let out_dir = options
         .out_dir
         .clone()
@@ -623,6 +621,11 @@ pub fn run_robot(
             options.lidar_spin_up,
         )
     });
+    // XL-320 factory settings: 1 Mbps, ID 1.
+    let gripper = options
+        .gripper_port
+        .as_ref()
+        .map(|port| GripperLink::spawn(serial_opener(port.clone(), 1_000_000), 1));
     let handle = mbot.handle();
     let waited = Instant::now();
     while handle.status().encoders.is_none() {
@@ -660,6 +663,7 @@ pub fn run_robot(
         links: HardwareLinks::new(
             handle,
             lidar.as_ref().map(LidarLink::handle),
+            gripper.as_ref().map(GripperLink::handle),
             Instant::now(),
         ),
     });
@@ -687,6 +691,9 @@ pub fn run_robot(
     mbot.shutdown();
     if let Some(l) = lidar {
         l.shutdown();
+    }
+    if let Some(g) = gripper {
+        g.shutdown();
     }
     let trajectory_path = out_dir.join("trajectory.csv");
     app.world

@@ -295,3 +295,34 @@ fn port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square(
         after.0
     );
 }
+
+#[test]
+fn mbot_monitor_prints_live_data_and_error_counts() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
+    let output = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args([
+            "mbot",
+            "monitor",
+            "--port",
+            &mbot.port_path(),
+            "--max-time",
+            "1",
+        ])
+        .output()
+        .expect("monitor");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let lines: Vec<&str> = stdout.lines().filter(|l| l.starts_with("up")).collect();
+    assert!(lines.len() >= 3, "{stdout}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.contains("enc L") && l.contains("gyro z") && l.contains("errors:"))
+    );
+    let last = mbot.last_command().expect("commands");
+    assert!(is_zero(&last), "monitor holds the motors at zero: {last:?}");
+}

@@ -10,7 +10,13 @@
 
 use std::path::{Path, PathBuf};
 
-const TRUTH_NAMES: [&str; 3] = ["TruePose", "SimWorld", "SimState"];
+const TRUTH_NAMES: [&str; 5] = [
+    "TruePose",
+    "SimWorld",
+    "SimState",
+    "SimForklift",
+    "SimControlBoard",
+];
 
 /// Allowed, relative to the crate root with `/` separators.
 fn allowed(relative: &str) -> bool {

@@ -1,6 +1,7 @@
 //! Pure algorithms on plain data. Nothing here knows about the ECS, the simulator or the
 //! hardware; each is unit-tested on its own.
 
+pub mod forklift;
 pub mod kinematics;
 pub mod least_squares;
 pub mod motion;

@@ -1,11 +1,13 @@
 //! Plain data attached to the robot entity. Units are in the names.
 
 mod commands;
+mod forklift;
 mod path;
 mod pose;
 mod sensors;
 
 pub use commands::*;
+pub use forklift::*;
 pub use path::*;
 pub use pose::*;
 pub use sensors::*;

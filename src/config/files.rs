@@ -1,6 +1,7 @@
 //! The configuration file types.
 
 use super::{Checker, ConfigFile};
+use crate::algorithms::forklift::ForkliftParams;
 use crate::algorithms::kinematics::DiffDriveGeometry;
 use crate::algorithms::least_squares::LinearFit;
 use crate::algorithms::motion::{RtrParams, VelocityLimits};
@@ -42,6 +43,9 @@ pub struct RobotConfig {
     pub control_rate_hz: f64,
     /// Lidar mounting pose.
     pub lidar_mount: LidarMount,
+    /// Forklift servo positions, timeout and overload limit.
+    #[serde(default)]
+    pub forklift: ForkliftParams,
 }
 
 impl RobotConfig {
@@ -86,6 +90,9 @@ impl ConfigFile for RobotConfig {
         c.range("lidar_mount.x_m", self.lidar_mount.x_m, -1.0, 1.0);
         c.range("lidar_mount.y_m", self.lidar_mount.y_m, -1.0, 1.0);
         c.range("lidar_mount.yaw_rad", self.lidar_mount.yaw_rad, -7.0, 7.0);
+        if let Err((field, message)) = self.forklift.check() {
+            c.require(&format!("forklift.{field}"), false, &message);
+        }
     }
 }
 

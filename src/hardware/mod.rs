@@ -11,4 +11,5 @@ pub mod port;
 pub mod rplidar;
 
 pub use plugin::{HardwareLinks, HardwarePlugin};
+pub mod gripper_link;
 pub mod rig;

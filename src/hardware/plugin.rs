@@ -2,6 +2,7 @@
 //! Sense copies what the link threads received into the sensor components (never blocking on
 //! a port); Actuate hands the velocity command to the MBot link.
 
+use super::gripper_link::GripperHandle;
 use super::lidar_link::{LidarHandle, clockwise_fraction};
 use super::mbot_link::MbotHandle;
 use crate::components::*;
@@ -19,6 +20,8 @@ pub struct HardwareLinks {
     pub mbot: MbotHandle,
     /// RPLidar, if connected.
     pub lidar: Option<LidarHandle>,
+    /// Forklift servo, if connected.
+    pub gripper: Option<GripperHandle>,
     /// Time zero of the schedule clock.
     pub started: Instant,
     /// Lidar rotation period assumed for per-beam timestamps, s.
@@ -31,10 +34,16 @@ pub struct HardwareLinks {
 
 impl HardwareLinks {
     /// Links with nothing copied yet.
-    pub fn new(mbot: MbotHandle, lidar: Option<LidarHandle>, started: Instant) -> Self {
+    pub fn new(
+        mbot: MbotHandle,
+        lidar: Option<LidarHandle>,
+        gripper: Option<GripperHandle>,
+        started: Instant,
+    ) -> Self {
         Self {
             mbot,
             lidar,
+            gripper,
             started,
             lidar_period_s: 1.0 / 5.5,
             seen_encoder_frames: 0,
@@ -54,9 +63,23 @@ pub struct HardwarePlugin {
 impl RobotPlugin for HardwarePlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(self.links.clone());
+        if self.links.gripper.is_some() {
+            let params = world.resource::<RobotConfig>().forklift;
+            let robots: Vec<Entity> = world
+                .query_filtered::<Entity, With<Robot>>()
+                .iter(world)
+                .collect();
+            for robot in robots {
+                world.entity_mut(robot).insert(ForkliftBundle::new(&params));
+            }
+        }
         schedule.add_systems((
-            hardware_sense_system.in_set(RobotSystems::Sense),
-            hardware_actuate_system.in_set(RobotSystems::Actuate),
+            (hardware_sense_system, hardware_forklift_sense_system)
+                .chain()
+                .in_set(RobotSystems::Sense),
+            (hardware_actuate_system, hardware_forklift_actuate_system)
+                .chain()
+                .in_set(RobotSystems::Actuate),
         ));
     }
 }
@@ -129,6 +152,36 @@ pub fn hardware_sense_system(
     links.seen_disconnects = status.disconnects;
     if let Some(rev) = lidar {
         links.seen_lidar_sequence = rev.sequence;
+    }
+}
+
+/// Sense: the forklift servo's newest reading (none while the servo does not answer, which
+/// the state machine turns into a fault after its timeout).
+pub fn hardware_forklift_sense_system(
+    links: Res<HardwareLinks>,
+    mut query: Query<&mut ForkliftFeedback, With<Robot>>,
+) {
+    let Some(gripper) = &links.gripper else {
+        return;
+    };
+    let status = gripper.status();
+    for mut feedback in &mut query {
+        if feedback.sequence != status.readings {
+            feedback.latest = status.feedback;
+            feedback.sequence = status.readings;
+        }
+    }
+}
+
+/// Actuate: goal and torque to the forklift link.
+pub fn hardware_forklift_actuate_system(
+    links: Res<HardwareLinks>,
+    query: Query<&ForkliftServoCommand, With<Robot>>,
+) {
+    if let Some(gripper) = &links.gripper {
+        for command in &query {
+            gripper.set_output(command.0);
+        }
     }
 }
 

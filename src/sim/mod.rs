@@ -7,6 +7,7 @@
 
 pub mod collision;
 pub mod control_board;
+pub mod forklift;
 pub mod lidar;
 pub mod motor;
 
@@ -42,6 +43,33 @@ pub struct SimState {
     lidar: lidar::SimLidar,
 }
 
+/// The simulated forklift servo (truth: its exact position and any obstruction).
+#[derive(Resource, Clone, Debug)]
+pub struct SimForklift(pub forklift::SimForkliftServo);
+
+/// Sense: move the simulated fork over the last period and report it like the servo would.
+pub fn sim_forklift_sense_system(
+    clock: Res<Clock>,
+    mut servo: ResMut<SimForklift>,
+    mut query: Query<&mut ForkliftFeedback, With<Robot>>,
+) {
+    servo.0.step(clock.period_s);
+    for mut feedback in &mut query {
+        feedback.latest = Some(servo.0.feedback());
+        feedback.sequence += 1;
+    }
+}
+
+/// Actuate: hand the goal and torque to the simulated servo.
+pub fn sim_forklift_actuate_system(
+    mut servo: ResMut<SimForklift>,
+    query: Query<&ForkliftServoCommand, With<Robot>>,
+) {
+    for command in &query {
+        servo.0.apply(&command.0);
+    }
+}
+
 /// Simulator totals for the summary.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
 pub struct SimStats {
@@ -71,12 +99,25 @@ impl RobotPlugin for SimPlugin {
             .query_filtered::<Entity, With<Robot>>()
             .iter(world)
             .collect();
+        let forklift = world.resource::<RobotConfig>().forklift;
         for robot in robots {
-            world.entity_mut(robot).insert(TruePose(self.start));
+            world
+                .entity_mut(robot)
+                .insert((TruePose(self.start), ForkliftBundle::new(&forklift)));
         }
+        world.insert_resource(SimForklift(forklift::SimForkliftServo::new(
+            forklift.lowered_position,
+        )));
         schedule.add_systems((
-            sim_sense_system.in_set(RobotSystems::Sense),
-            control_board::sim_control_board_system.in_set(RobotSystems::Actuate),
+            (sim_sense_system, sim_forklift_sense_system)
+                .chain()
+                .in_set(RobotSystems::Sense),
+            (
+                control_board::sim_control_board_system,
+                sim_forklift_actuate_system,
+            )
+                .chain()
+                .in_set(RobotSystems::Actuate),
         ));
     }
 }

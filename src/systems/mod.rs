@@ -2,6 +2,7 @@
 
 pub mod estimator;
 pub mod follower;
+pub mod forklift;
 pub mod mission;
 pub mod odometry;
 pub mod record;
@@ -59,7 +60,12 @@ impl RobotPlugin for CorePlugin {
                 .chain()
                 .in_set(RobotSystems::Estimate),
             mission::mission_system.in_set(RobotSystems::Plan),
-            follower::follow_path_system.in_set(RobotSystems::Control),
+            (
+                follower::follow_path_system,
+                forklift::forklift_control_system,
+            )
+                .chain()
+                .in_set(RobotSystems::Control),
             record::record_system.in_set(RobotSystems::Record),
         ));
     }

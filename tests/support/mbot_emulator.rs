@@ -505,8 +505,8 @@ impl Board {
                 self.reported = [e.left_ticks, e.right_ticks];
                 // Continuous positions are in un-flipped counts.
                 self.wheel_counts = [
-                    (e.left_ticks * pl.signum()) as f64,
-                    (e.right_ticks * pr.signum()) as f64,
+                    e.left_ticks.saturating_mul(pl.signum()) as f64,
+                    e.right_ticks.saturating_mul(pr.signum()) as f64,
                 ];
                 let mut s = lock(&self.shared);
                 s.stats.encoder_resets += 1;
@@ -576,8 +576,10 @@ impl Board {
         for i in 0..2 {
             self.wheel_counts[i] += dist[i] / mpc;
             let pol = self.cfg.encoder_polarity[i].signum();
-            ticks[i] = pol * (self.wheel_counts[i].floor() as i64);
-            deltas[i] = ticks[i] - self.reported[i];
+            // Float-to-int casts saturate; the arithmetic does too (host-chosen resets may
+            // sit at the extremes of i64).
+            ticks[i] = pol.saturating_mul(self.wheel_counts[i].floor() as i64);
+            deltas[i] = ticks[i].saturating_sub(self.reported[i]);
         }
         self.reported = ticks;
 

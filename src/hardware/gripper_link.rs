@@ -1,0 +1,296 @@
+//! The forklift servo link: a thread that owns the XL-320's port, reads its state at 20 Hz and
+//! writes goal and torque when Control changes them. A servo that stops answering is reported
+//! (the state machine faults on missing feedback) and the port is reopened.
+
+use super::dynamixel::Xl320;
+use super::port::{PortOpener, SerialStream};
+use crate::algorithms::forklift::{ForkliftOutput, ServoFeedback};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// What the link has read and been asked.
+#[derive(Clone, Debug, Default)]
+pub struct GripperStatus {
+    /// Newest reading.
+    pub feedback: Option<ServoFeedback>,
+    /// Readings so far.
+    pub readings: u64,
+    /// Failed transactions.
+    pub errors: u64,
+    /// Last error.
+    pub last_error: Option<String>,
+    /// Output last written to the servo.
+    pub applied: Option<ForkliftOutput>,
+}
+
+#[derive(Default)]
+struct Shared {
+    status: GripperStatus,
+    wanted: ForkliftOutput,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A cheap handle for systems.
+#[derive(Clone)]
+pub struct GripperHandle {
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl GripperHandle {
+    /// Latest status.
+    pub fn status(&self) -> GripperStatus {
+        lock(&self.shared).status.clone()
+    }
+
+    /// Ask for a goal and torque.
+    pub fn set_output(&self, output: ForkliftOutput) {
+        lock(&self.shared).wanted = output;
+    }
+}
+
+/// A running forklift link.
+pub struct GripperLink {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl GripperLink {
+    /// Start the link for servo `id`.
+    pub fn spawn(mut open: PortOpener, id: u8) -> Self {
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let shared = shared.clone();
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("gripper-link".into())
+                .spawn(move || run(&mut open, id, &shared, &stop))
+                .ok()
+        };
+        Self {
+            shared,
+            stop,
+            thread,
+        }
+    }
+
+    /// A handle for the schedule.
+    pub fn handle(&self) -> GripperHandle {
+        GripperHandle {
+            shared: self.shared.clone(),
+        }
+    }
+
+    /// Stop the thread. The servo keeps its last goal and torque: a raised load is not dropped.
+    pub fn shutdown(mut self) {
+        self.stop_thread();
+    }
+
+    fn stop_thread(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for GripperLink {
+    fn drop(&mut self) {
+        self.stop_thread();
+    }
+}
+
+const READ_PERIOD: Duration = Duration::from_millis(50);
+const ERRORS_BEFORE_REOPEN: u32 = 10;
+
+fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool) {
+    let mut servo: Option<Xl320<Box<dyn SerialStream>>> = None;
+    let mut consecutive_errors = 0;
+    while !stop.load(Ordering::SeqCst) {
+        let started = Instant::now();
+        let Some(s) = servo.as_mut() else {
+            match open() {
+                Ok(port) => {
+                    servo = Some(Xl320::new(port));
+                    consecutive_errors = 0;
+                }
+                Err(e) => report(shared, format!("forklift: cannot open the port: {e}")),
+            }
+            sleep_until(started + Duration::from_secs(1), stop);
+            continue;
+        };
+        let result = step(s, id, shared);
+        match result {
+            Ok(()) => consecutive_errors = 0,
+            Err(e) => {
+                consecutive_errors += 1;
+                report(shared, format!("forklift servo {id}: {e}"));
+                if consecutive_errors >= ERRORS_BEFORE_REOPEN {
+                    servo = None;
+                }
+            }
+        }
+        sleep_until(started + READ_PERIOD, stop);
+    }
+}
+
+fn step(
+    servo: &mut Xl320<Box<dyn SerialStream>>,
+    id: u8,
+    shared: &Mutex<Shared>,
+) -> Result<(), String> {
+    let state = servo.read_state(id).map_err(|e| e.to_string())?;
+    let feedback = ServoFeedback {
+        position: state.position,
+        load_permille: state.load.magnitude_permille,
+        hardware_error: state.hardware_error != 0,
+    };
+    let (wanted, applied) = {
+        let mut s = lock(shared);
+        s.status.feedback = Some(feedback);
+        s.status.readings += 1;
+        (s.wanted, s.status.applied)
+    };
+    if applied != Some(wanted) {
+        if applied.is_none_or(|a| a.torque_enabled != wanted.torque_enabled) {
+            servo
+                .set_torque(id, wanted.torque_enabled)
+                .map_err(|e| e.to_string())?;
+        }
+        if let Some(goal) = wanted.goal_position
+            && wanted.torque_enabled
+        {
+            servo
+                .set_goal_position(id, goal)
+                .map_err(|e| e.to_string())?;
+        }
+        lock(shared).status.applied = Some(wanted);
+    }
+    Ok(())
+}
+
+fn report(shared: &Mutex<Shared>, message: String) {
+    let mut s = lock(shared);
+    if s.status.last_error.as_deref() != Some(&message) {
+        tracing::error!("{message}");
+    }
+    s.status.errors += 1;
+    s.status.feedback = None;
+    s.status.last_error = Some(message);
+}
+
+fn sleep_until(deadline: Instant, stop: &AtomicBool) {
+    while !stop.load(Ordering::SeqCst) {
+        let now = Instant::now();
+        if now >= deadline {
+            return;
+        }
+        std::thread::sleep((deadline - now).min(Duration::from_millis(10)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hardware::dynamixel::tests::EmulatedXl320;
+    use std::sync::Arc as StdArc;
+
+    /// The in-memory servo shared between the test and the link thread.
+    #[derive(Clone)]
+    struct SharedServo(StdArc<Mutex<EmulatedXl320>>);
+
+    impl std::io::Read for SharedServo {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let r = self
+                .0
+                .lock()
+                .map_err(|_| std::io::Error::other("poisoned"))?
+                .read(buf);
+            if matches!(&r, Err(e) if e.kind() == std::io::ErrorKind::WouldBlock) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            r
+        }
+    }
+
+    impl std::io::Write for SharedServo {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0
+                .lock()
+                .map_err(|_| std::io::Error::other("poisoned"))?
+                .write(buf)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl SerialStream for SharedServo {
+        fn set_dtr(&mut self, _level: bool) -> Result<(), String> {
+            Err("no modem lines".into())
+        }
+        fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
+            Some(Box::new(self.clone()))
+        }
+    }
+
+    #[test]
+    fn link_reads_state_and_applies_goal_and_torque() {
+        let servo = SharedServo(StdArc::new(Mutex::new(EmulatedXl320::new(1))));
+        let port = servo.clone();
+        let link = GripperLink::spawn(Box::new(move || Ok(Box::new(port.clone()))), 1);
+        let handle = link.handle();
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while handle.status().feedback.is_none() {
+            assert!(
+                Instant::now() < deadline,
+                "no reading: {:?}",
+                handle.status()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(handle.status().feedback.map(|f| f.position), Some(512));
+        handle.set_output(ForkliftOutput {
+            goal_position: Some(800),
+            torque_enabled: true,
+        });
+        while handle.status().feedback.map(|f| f.position) != Some(800) {
+            assert!(
+                Instant::now() < deadline,
+                "goal not applied: {:?}",
+                handle.status()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        link.shutdown();
+    }
+
+    #[test]
+    fn a_mute_servo_is_reported_not_fatal() {
+        let mut emu = EmulatedXl320::new(1);
+        emu.mute = true;
+        let servo = SharedServo(StdArc::new(Mutex::new(emu)));
+        let port = servo.clone();
+        let link = GripperLink::spawn(Box::new(move || Ok(Box::new(port.clone()))), 1);
+        let handle = link.handle();
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while handle.status().errors == 0 {
+            assert!(Instant::now() < deadline, "no error reported");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert!(handle.status().feedback.is_none());
+        assert!(
+            handle
+                .status()
+                .last_error
+                .is_some_and(|e| e.contains("servo 1"))
+        );
+        link.shutdown();
+    }
+}
