@@ -1,5 +1,6 @@
 //! Plain 2-D geometry shared by every layer: poses in SE(2) and angle helpers.
 
+use glam::DVec2;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -24,9 +25,14 @@ impl Pose2 {
         }
     }
 
+    /// The position as a vector, metres.
+    pub fn position(&self) -> DVec2 {
+        DVec2::new(self.x_m, self.y_m)
+    }
+
     /// Euclidean distance between the positions of two poses, metres.
     pub fn distance_to(&self, other: &Pose2) -> f64 {
-        (self.x_m - other.x_m).hypot(self.y_m - other.y_m)
+        self.position().distance(other.position())
     }
 
     /// Absolute heading difference, radians in [0, pi].
@@ -68,14 +74,15 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
 
 /// Distance from point `p` to the segment `a`-`b`, metres.
 pub fn point_segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
-    let (abx, aby) = (b.0 - a.0, b.1 - a.1);
-    let len2 = abx * abx + aby * aby;
+    let (p, a, b) = (DVec2::from(p), DVec2::from(a), DVec2::from(b));
+    let ab = b - a;
+    let len2 = ab.length_squared();
     let t = if len2 > 0.0 {
-        (((p.0 - a.0) * abx + (p.1 - a.1) * aby) / len2).clamp(0.0, 1.0)
+        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
     } else {
         0.0
     };
-    (p.0 - (a.0 + t * abx)).hypot(p.1 - (a.1 + t * aby))
+    p.distance(a + t * ab)
 }
 
 /// Distance from a point to a polyline (open), metres; infinite for an empty polyline.

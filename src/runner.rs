@@ -259,6 +259,8 @@ pub struct RunSummary {
     pub distance_driven_m: f64,
     /// Distance by odometry, m.
     pub odometry_distance_m: f64,
+    /// Lidar revolutions received.
+    pub lidar_scans: u64,
     /// Start pose.
     pub start_pose: PoseRecord,
     /// Final true pose (sim only).
@@ -416,6 +418,7 @@ pub fn summarize(
         collisions: sim_stats.map(|s| s.collisions),
         distance_driven_m: sim_stats.map_or(stats.odometry_distance_m, |s| s.true_distance_m),
         odometry_distance_m: stats.odometry_distance_m,
+        lidar_scans: stats.lidar_scans,
         start_pose: start.into(),
         final_true_pose: truth.map(Into::into),
         final_estimated_pose: estimate.into(),

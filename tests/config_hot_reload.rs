@@ -195,3 +195,101 @@ fn valid_edit_applies_and_invalid_edits_are_rejected() {
          (the `rotation_pid: (kp: -1.0, ...` line), not {range_line}"
     );
 }
+
+/// The whole program: `botlab sim --realtime --config DIR` applies a saved gain within a
+/// second and reports a bad edit with file, line and field, keeping the old values.
+#[test]
+fn running_sim_applies_edits_and_rejects_bad_ones() {
+    use std::io::BufRead;
+    use std::sync::mpsc;
+    use std::time::{Duration, Instant};
+
+    let dir = std::env::temp_dir().join(format!("botlab-live-reload-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = dir.join("config");
+    botlab::config::ConfigSet::write_defaults(&config).expect("defaults");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["sim", "--realtime", "--max-sim-time", "4", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("start sim");
+    let (tx, rx) = mpsc::channel::<(Instant, String)>();
+    let stderr = child.stderr.take().expect("stderr");
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send((Instant::now(), line));
+        }
+    });
+    let wait_for =
+        |needle: &dyn Fn(&str) -> bool, timeout: Duration| -> Option<(Instant, String)> {
+            let deadline = Instant::now() + timeout;
+            while let Ok((t, line)) =
+                rx.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            {
+                if needle(&line) {
+                    return Some((t, line));
+                }
+            }
+            None
+        };
+    wait_for(&|l| l.starts_with("botlab sim:"), Duration::from_secs(10)).expect("sim started");
+    std::thread::sleep(Duration::from_millis(300));
+    let control = config.join("control.ron");
+    let text = std::fs::read_to_string(&control).expect("control.ron");
+    let edited = text.replacen("rotation_pid: (kp: 3.0", "rotation_pid: (kp: 2.5", 1);
+    assert_ne!(edited, text);
+    let saved = Instant::now();
+    std::fs::write(&control, &edited).expect("save");
+    let (t, line) = wait_for(
+        &|l| l.contains("applied control.ron"),
+        Duration::from_secs(2),
+    )
+    .expect("the edit was applied");
+    println!(
+        "applied {:.0} ms after the save: {line}",
+        (t - saved).as_secs_f64() * 1e3
+    );
+    assert!(t - saved < Duration::from_secs(1));
+
+    let bad = edited.replacen("rotation_pid: (kp: 2.5", "rotation_pid: (kp: -1.0", 1);
+    let bad_line = bad
+        .lines()
+        .position(|l| l.contains("kp: -1.0"))
+        .expect("line")
+        + 1;
+    let saved = Instant::now();
+    std::fs::write(&control, &bad).expect("save");
+    let (t, line) = wait_for(
+        &|l| l.contains("keeping the previous values"),
+        Duration::from_secs(2),
+    )
+    .expect("the bad edit was reported");
+    println!(
+        "rejected {:.0} ms after the save: {line}",
+        (t - saved).as_secs_f64() * 1e3
+    );
+    assert!(t - saved < Duration::from_secs(1));
+    assert!(line.contains(&format!("control.ron:{bad_line}")), "{line}");
+    assert!(line.contains("rotation_pid.kp"), "{line}");
+
+    let status = child.wait().expect("exit");
+    // 4 s is less than the square takes: the run ends on its time limit, cleanly.
+    assert_eq!(status.code(), Some(3), "timed out: {status}");
+    let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
+    assert!(
+        summary.contains("\"config_reloads_applied\": 1"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("\"config_reloads_rejected\": 1"),
+        "{summary}"
+    );
+    assert!(summary.contains("\"outcome\": \"timed-out\""), "{summary}");
+}

@@ -100,6 +100,16 @@ fn square_on(
     .expect("summary is JSON");
     assert_eq!(summary["outcome"], "succeeded", "{summary}");
     assert_eq!(summary["command"], "run");
+    if lidar.is_some() {
+        // 5.5 revolutions per second over a run of about 30 s.
+        let scans = summary["lidar_scans"].as_u64().unwrap_or(0);
+        let seconds = summary["sim_time_s"].as_f64().unwrap_or(0.0);
+        println!("lidar: {scans} revolutions in {seconds:.1} s");
+        assert!(
+            scans as f64 > 4.5 * (seconds - 2.0),
+            "{scans} scans in {seconds} s"
+        );
+    }
     let trajectory = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory");
     let mut lines = trajectory.lines();
     assert_eq!(

@@ -63,7 +63,7 @@ pub struct MbotStatus {
     pub watchdog_active: bool,
     /// Port losses.
     pub disconnects: u64,
-    /// Last port error.
+    /// Last port error (kept after a reconnect, for the record).
     pub last_error: Option<String>,
 }
 
@@ -209,7 +209,6 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
                         last_timesync = Instant::now();
                         let mut s = lock(shared);
                         s.status.connected = true;
-                        s.status.last_error = None;
                         port = Some(p);
                     }
                 }
@@ -324,4 +323,210 @@ fn absorb(shared: &Mutex<Shared>, messages: Vec<MbotMessage>, decoder: &FrameDec
         }
     }
     s.status.decoder = *decoder.stats();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hardware::mbot_serial::EncodersMsg;
+    use std::io::{ErrorKind, Read};
+
+    /// An in-memory board connection: the test feeds `inbox`, the link's frames land in
+    /// `written`; after `fail_after_writes` writes the "cable is pulled".
+    #[derive(Default)]
+    struct Wire {
+        inbox: Vec<u8>,
+        written: Vec<u8>,
+        writes: usize,
+        fail_after_writes: Option<usize>,
+    }
+
+    #[derive(Clone, Default)]
+    struct FakePort(Arc<Mutex<Wire>>);
+
+    impl Read for FakePort {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let mut w = self
+                .0
+                .lock()
+                .map_err(|_| std::io::Error::other("poisoned"))?;
+            if w.fail_after_writes.is_some_and(|n| w.writes >= n) {
+                return Err(std::io::Error::new(ErrorKind::BrokenPipe, "unplugged"));
+            }
+            if w.inbox.is_empty() {
+                drop(w);
+                std::thread::sleep(Duration::from_millis(1));
+                return Err(std::io::Error::new(ErrorKind::TimedOut, "no data"));
+            }
+            let n = buf.len().min(w.inbox.len());
+            buf[..n].copy_from_slice(&w.inbox[..n]);
+            w.inbox.drain(..n);
+            Ok(n)
+        }
+    }
+
+    impl Write for FakePort {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let mut w = self
+                .0
+                .lock()
+                .map_err(|_| std::io::Error::other("poisoned"))?;
+            if w.fail_after_writes.is_some_and(|n| w.writes >= n) {
+                return Err(std::io::Error::new(ErrorKind::BrokenPipe, "unplugged"));
+            }
+            w.writes += 1;
+            w.written.extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl SerialStream for FakePort {
+        fn set_dtr(&mut self, _level: bool) -> Result<(), String> {
+            Err("no modem lines".into())
+        }
+        fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
+            Some(Box::new(self.clone()))
+        }
+    }
+
+    fn motor_commands(bytes: &[u8]) -> Vec<(f32, f32)> {
+        FrameDecoder::new()
+            .push(bytes)
+            .into_iter()
+            .filter_map(|m| match m {
+                MbotMessage::MotorCommand(c) => Some((c.trans_v_m_s, c.angular_v_rad_s)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn encoder_frame(ticks: i64) -> Vec<u8> {
+        MbotMessage::Encoders(EncodersMsg {
+            utime_us: 1,
+            left_ticks: ticks,
+            right_ticks: ticks,
+            left_delta: 0,
+            right_delta: 0,
+        })
+        .encode()
+    }
+
+    fn wait(mut cond: impl FnMut() -> bool) {
+        let deadline = Instant::now() + Duration::from_secs(3);
+        while !cond() {
+            assert!(Instant::now() < deadline, "timed out");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    #[test]
+    fn lost_port_is_reported_and_reopened_and_restarts_from_a_stop() {
+        let first = FakePort::default();
+        first.0.lock().expect("lock").fail_after_writes = Some(30);
+        let second = FakePort::default();
+        let ports = Arc::new(Mutex::new(vec![second.clone(), first.clone()]));
+        let opener_ports = ports.clone();
+        let link = MbotLink::spawn(
+            Box::new(move || {
+                let p = opener_ports
+                    .lock()
+                    .map_err(|_| std::io::Error::other("poisoned"))?
+                    .pop()
+                    .ok_or_else(|| std::io::Error::other("no more ports"))?;
+                Ok(Box::new(p) as Box<dyn SerialStream>)
+            }),
+            MbotLinkConfig {
+                reconnect_period: Duration::from_millis(50),
+                ..MbotLinkConfig::default()
+            },
+        );
+        let handle = link.handle();
+        // Feed sensor frames on whichever wire is live and keep commanding motion.
+        let feeding = Arc::new(AtomicBool::new(true));
+        let feeder = {
+            let (first, second, feeding, handle) = (
+                first.clone(),
+                second.clone(),
+                feeding.clone(),
+                handle.clone(),
+            );
+            std::thread::spawn(move || {
+                let mut ticks = 0;
+                while feeding.load(Ordering::SeqCst) {
+                    ticks += 10;
+                    for wire in [&first, &second] {
+                        if let Ok(mut w) = wire.0.lock() {
+                            w.inbox.extend(encoder_frame(ticks));
+                        }
+                    }
+                    handle.set_velocity(0.2, 0.0);
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+        wait(|| handle.status().disconnects == 1);
+        let lost = handle.status();
+        assert!(
+            lost.last_error
+                .as_deref()
+                .is_some_and(|e| e.contains("unplugged")),
+            "{lost:?}"
+        );
+        let before_loss = motor_commands(&first.0.lock().expect("lock").written);
+        assert!(
+            before_loss.iter().any(|&(v, _)| v == 0.2),
+            "drove before the loss"
+        );
+        wait(|| {
+            handle.status().connected
+                && motor_commands(&second.0.lock().expect("lock").written).len() > 5
+        });
+        let after = motor_commands(&second.0.lock().expect("lock").written);
+        // The first frame on the new connection is the stop sent at connect.
+        assert_eq!(after.first(), Some(&(0.0, 0.0)));
+        feeding.store(false, Ordering::SeqCst);
+        let _ = feeder.join();
+        link.shutdown();
+        let all = motor_commands(&second.0.lock().expect("lock").written);
+        assert_eq!(all.last(), Some(&(0.0, 0.0)), "zero is the last frame");
+    }
+
+    #[test]
+    fn stale_command_is_replaced_by_zero() {
+        let port = FakePort::default();
+        let opener_port = port.clone();
+        let link = MbotLink::spawn(
+            Box::new(move || Ok(Box::new(opener_port.clone()) as Box<dyn SerialStream>)),
+            MbotLinkConfig::default(),
+        );
+        let handle = link.handle();
+        let stop = Arc::new(AtomicBool::new(false));
+        let feeder = {
+            let (port, stop) = (port.clone(), stop.clone());
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::SeqCst) {
+                    if let Ok(mut w) = port.0.lock() {
+                        w.inbox.extend(encoder_frame(0));
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+        wait(|| handle.status().encoders.is_some());
+        handle.set_velocity(0.3, 0.5);
+        std::thread::sleep(Duration::from_millis(60));
+        let sent = motor_commands(&port.0.lock().expect("lock").written);
+        assert!(sent.contains(&(0.3, 0.5)), "{sent:?}");
+        // No new command for longer than the watchdog: zeros follow.
+        std::thread::sleep(Duration::from_millis(300));
+        let sent = motor_commands(&port.0.lock().expect("lock").written);
+        assert_eq!(sent.last(), Some(&(0.0, 0.0)));
+        assert!(handle.status().watchdog_stops >= 1);
+        stop.store(true, Ordering::SeqCst);
+        let _ = feeder.join();
+        link.shutdown();
+    }
 }

@@ -75,6 +75,8 @@ pub struct RunStats {
     pub ticks: u64,
     /// Path length of the odometry pose, m.
     pub odometry_distance_m: f64,
+    /// Lidar revolutions received.
+    pub lidar_scans: u64,
     last_odometry: Option<Pose2>,
 }
 
@@ -84,9 +86,10 @@ pub fn record_system(
     clock: Res<Clock>,
     mut recorder: ResMut<TrajectoryRecorder>,
     mut stats: ResMut<RunStats>,
-    query: Query<(&EstimatedPose, &OdometryPose, Option<&TruePose>), With<Robot>>,
+    query: Query<(&EstimatedPose, &OdometryPose, &LidarScan, Option<&TruePose>), With<Robot>>,
 ) {
-    for (estimate, odometry, truth) in &query {
+    for (estimate, odometry, scan, truth) in &query {
+        stats.lidar_scans = scan.sequence;
         recorder.write_row(clock.now_s, truth.map(|t| t.0), estimate.0, odometry.0);
         if let Some(last) = stats.last_odometry {
             stats.odometry_distance_m += last.distance_to(&odometry.0);

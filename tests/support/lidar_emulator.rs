@@ -311,10 +311,10 @@ impl EmulatedLidar {
     /// Stops the thread and closes the pty. Re-raises a panic of the emulator thread.
     pub fn stop(mut self) {
         self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            if let Err(panic) = t.join() {
-                std::panic::resume_unwind(panic);
-            }
+        if let Some(t) = self.thread.take()
+            && let Err(panic) = t.join()
+        {
+            std::panic::resume_unwind(panic);
         }
     }
 }
@@ -385,12 +385,12 @@ impl Core {
                 lock(&self.shared).stats.bad_requests += 1;
                 self.parse_requests();
             }
-            if let Mode::Rebooting { until } = self.mode {
-                if Instant::now() >= until {
-                    self.mode = Mode::Idle;
-                    let banner = self.cfg.reset_banner.clone();
-                    self.link.queue(&banner);
-                }
+            if let Mode::Rebooting { until } = self.mode
+                && Instant::now() >= until
+            {
+                self.mode = Mode::Idle;
+                let banner = self.cfg.reset_banner.clone();
+                self.link.queue(&banner);
             }
             self.stream();
             if let Err(e) = self.link.pump() {

@@ -339,10 +339,10 @@ impl EmulatedMbot {
     /// Stops the thread and closes the pty. Re-raises a panic of the emulator thread.
     pub fn stop(mut self) {
         self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            if let Err(panic) = t.join() {
-                std::panic::resume_unwind(panic);
-            }
+        if let Some(t) = self.thread.take()
+            && let Err(panic) = t.join()
+        {
+            std::panic::resume_unwind(panic);
         }
     }
 }

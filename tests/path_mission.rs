@@ -1,0 +1,65 @@
+//! The `path` mission: pure pursuit through a waypoint file on the simulated robot.
+
+use bevy_ecs::prelude::*;
+use botlab::components::{EstimatedPose, Robot};
+use botlab::geometry::point_polyline_distance;
+use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+use botlab::sim::{SimStats, TruePose};
+use botlab::systems::{Mission, MissionKind, MissionStatus, TrajectoryRecorder};
+
+#[test]
+fn pure_pursuit_follows_a_waypoint_file_and_ends_on_the_last_point() {
+    let dir = std::env::temp_dir().join(format!("botlab-path-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("waypoints.txt");
+    // An S through the embedded world's middle room, ending facing +y.
+    std::fs::write(
+        &file,
+        "# x y [heading]\n0 0\n1.0 0\n1.5 0.5\n1.0 1.0\n0.5,1.0\n0.0 1.5 1.5707963\n",
+    )
+    .expect("write");
+    let options = SimOptions {
+        mission: MissionKind::Path,
+        waypoints: Some(file),
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("setup");
+    let path: Vec<(f64, f64)> = setup.waypoints.iter().map(|w| (w.x_m, w.y_m)).collect();
+    let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
+    let mut worst: f64 = 0.0;
+    let mut outcome = None;
+    for _ in 0..(120.0 / 0.02) as usize {
+        app.step();
+        let truth = app
+            .world
+            .query_filtered::<&TruePose, With<Robot>>()
+            .iter(&app.world)
+            .next()
+            .map(|t| t.0)
+            .expect("truth");
+        worst = worst.max(point_polyline_distance((truth.x_m, truth.y_m), &path));
+        let status = app.world.resource::<Mission>().status.clone();
+        if status.is_finished() {
+            outcome = Some(status);
+            break;
+        }
+    }
+    assert_eq!(outcome, Some(MissionStatus::Succeeded));
+    let estimate = app
+        .world
+        .query_filtered::<&EstimatedPose, With<Robot>>()
+        .iter(&app.world)
+        .next()
+        .map(|e| e.0)
+        .expect("estimate");
+    let last = setup.waypoints.last().expect("waypoints");
+    let end_error = (estimate.x_m - last.x_m).hypot(estimate.y_m - last.y_m);
+    let heading_error = botlab::geometry::wrap_angle(estimate.theta_rad - std::f64::consts::FRAC_PI_2).abs();
+    println!(
+        "path: max deviation {worst:.3} m, end {end_error:.4} m, heading {heading_error:.4} rad"
+    );
+    assert!(worst < 0.10, "max deviation {worst}");
+    assert!(end_error < 0.02, "end error {end_error}");
+    assert!(heading_error < 0.03, "heading error {heading_error}");
+    assert_eq!(app.world.resource::<SimStats>().collisions, 0);
+}
