@@ -14,7 +14,7 @@ use crate::components::*;
 use crate::config::{CalibrationConfig, ConfigSet, RobotConfig, WheelCommandCorrection};
 use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
-use crate::runner::insert_common;
+use crate::runner::{insert_common, insert_sim_config};
 use crate::schedule::{RobotApp, RobotSystems};
 use crate::sim::SimPlugin;
 use crate::systems::spawn_robot;
@@ -47,6 +47,33 @@ pub enum CalibrationError {
     Link(String),
 }
 
+/// The four fits, in the order left forward, left reverse, right forward, right reverse.
+const FIT_NAMES: [&str; 4] = [
+    "left forward",
+    "left reverse",
+    "right forward",
+    "right reverse",
+];
+
+/// A least-squares line through each wheel and direction's `(x, y)` points.
+fn fit_each(points: &[Vec<(f64, f64)>; 4]) -> Result<Vec<FitReport>, CalibrationError> {
+    FIT_NAMES
+        .iter()
+        .zip(points)
+        .map(|(name, pts)| {
+            let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+            let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+            let (fit, rms) = fit_line(&xs, &ys).ok_or(CalibrationError::NoFit(name))?;
+            Ok(FitReport {
+                name,
+                fit,
+                rms_residual: rms,
+                points: pts.len(),
+            })
+        })
+        .collect()
+}
+
 /// Duty forced onto the simulated motors, bypassing the control board's wheel loop.
 #[derive(Resource, Clone, Copy, Debug, Default)]
 struct ForcedDuty(f64, f64);
@@ -75,6 +102,7 @@ pub fn calibrate_sim(
     floor.cells.fill(-127);
     let mut app = RobotApp::new();
     insert_common(&mut app, configs, seed);
+    insert_sim_config(&mut app, configs);
     spawn_robot(&mut app.world, Pose2::default());
     app.add_plugin(&SimPlugin {
         world: floor,
@@ -125,24 +153,7 @@ pub fn calibrate_sim(
             app.step();
         }
     }
-    let names = [
-        "left forward",
-        "left reverse",
-        "right forward",
-        "right reverse",
-    ];
-    let mut reports = Vec::new();
-    for (name, pts) in names.iter().zip(&points) {
-        let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
-        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-        let (fit, rms) = fit_line(&xs, &ys).ok_or(CalibrationError::NoFit(name))?;
-        reports.push(FitReport {
-            name,
-            fit,
-            rms_residual: rms,
-            points: pts.len(),
-        });
-    }
+    let reports = fit_each(&points)?;
     let calibration = CalibrationConfig {
         motors: MotorCalibration {
             left: WheelCalibration {
@@ -221,27 +232,13 @@ pub fn calibrate_board(
         }
     }
     rig.drive(0.0, 0.0, 0.2).map_err(CalibrationError::Link)?;
-    let names = [
-        "left forward",
-        "left reverse",
-        "right forward",
-        "right reverse",
-    ];
-    let mut reports = Vec::new();
+    let reports = fit_each(&points)?;
     let mut corrections = Vec::new();
-    for (name, pts) in names.iter().zip(&points) {
-        let xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
-        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-        let (fit, rms) = fit_line(&xs, &ys).ok_or(CalibrationError::NoFit(name))?;
+    for report in &reports {
+        let fit = report.fit;
         if fit.slope.abs() < 1e-6 {
-            return Err(CalibrationError::NoFit(name));
+            return Err(CalibrationError::NoFit(report.name));
         }
-        reports.push(FitReport {
-            name,
-            fit,
-            rms_residual: rms,
-            points: pts.len(),
-        });
         // measured = g * commanded + o  =>  commanded = (desired - o) / g.
         corrections.push(LinearFit {
             slope: 1.0 / fit.slope,

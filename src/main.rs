@@ -358,7 +358,7 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
             }
         };
         println!(
-            "calibrating on {port}: the robot drives straight forward and back (about 1 m); keep clear"
+            "calibrating on {port}: the robot drives straight forward and back, up to 0.65 m from where it stands; keep 1 m clear ahead and behind"
         );
         let result = calibrate_board(&mut rig, &configs.robot, &configs.calibration, 1.0, 1.5);
         rig.shutdown();

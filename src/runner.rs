@@ -87,6 +87,24 @@ impl Default for SimOptions {
     }
 }
 
+/// The waypoints a mission needs (`path` needs a file; the others take none): one rule for
+/// `sim` and `run`.
+pub fn mission_waypoints(
+    mission: MissionKind,
+    file: Option<&Path>,
+) -> Result<Vec<Waypoint>, RunError> {
+    match (mission, file) {
+        (MissionKind::Path, Some(path)) => Ok(load_waypoints(path)?),
+        (MissionKind::Path, None) => Err(RunError::Invalid(
+            "--mission path needs --waypoints FILE".into(),
+        )),
+        (_, Some(_)) => Err(RunError::Invalid(
+            "--waypoints is only used by --mission path".into(),
+        )),
+        (_, None) => Ok(Vec::new()),
+    }
+}
+
 /// Inputs of a simulated run, loaded and checked.
 #[derive(Clone, Debug)]
 pub struct SimSetup {
@@ -117,20 +135,7 @@ impl SimSetup {
                 EMBEDDED_WORLD_NAME.to_string(),
             ),
         };
-        let waypoints = match (options.mission, &options.waypoints) {
-            (MissionKind::Path, Some(path)) => load_waypoints(path)?,
-            (MissionKind::Path, None) => {
-                return Err(RunError::Invalid(
-                    "--mission path needs --waypoints FILE".into(),
-                ));
-            }
-            (_, Some(_)) => {
-                return Err(RunError::Invalid(
-                    "--waypoints is only used by --mission path".into(),
-                ));
-            }
-            (_, None) => Vec::new(),
-        };
+        let waypoints = mission_waypoints(options.mission, options.waypoints.as_deref())?;
         let start = options.start;
         if disc_collides(&world, start.x_m, start.y_m, configs.robot.robot_radius_m) {
             return Err(RunError::Invalid(format!(
@@ -155,6 +160,7 @@ pub fn build_sim_app(
 ) -> RobotApp {
     let mut app = RobotApp::new();
     insert_common(&mut app, &setup.configs, options.seed);
+    insert_sim_config(&mut app, &setup.configs);
     app.world.insert_resource(recorder);
     app.world
         .insert_resource(Mission::new(options.mission, setup.waypoints.clone()));
@@ -169,15 +175,20 @@ pub fn build_sim_app(
     app
 }
 
-/// Config resources, the clock and the RNG.
+/// The robot's config resources, the clock and the RNG (what every robot has).
 pub fn insert_common(app: &mut RobotApp, configs: &ConfigSet, seed: u64) {
     app.world
         .insert_resource(Clock::new(configs.robot.control_period_s()));
     app.world.insert_resource(RobotRng::seeded(seed));
     app.world.insert_resource(configs.robot.clone());
     app.world.insert_resource(configs.control.clone());
-    app.world.insert_resource(configs.sim.clone());
     app.world.insert_resource(configs.calibration.clone());
+}
+
+/// The simulator's model (`sim.ron`): truth about the simulated robot, so only simulated
+/// worlds get it.
+pub fn insert_sim_config(app: &mut RobotApp, configs: &ConfigSet) {
+    app.world.insert_resource(configs.sim.clone());
 }
 
 /// How a run ended.
@@ -311,7 +322,8 @@ pub fn run_until_done(
     stop: &dyn Fn() -> bool,
     progress: &mut dyn FnMut(&str),
 ) -> (Outcome, u64, u64) {
-    let started = Instant::now();
+    let period = Duration::from_secs_f64(app.world.resource::<Clock>().period_s);
+    let mut next_tick = Instant::now();
     let (mut applied, mut rejected) = (0, 0);
     let mut next_progress_s = 10.0;
     loop {
@@ -346,10 +358,14 @@ pub fn run_until_done(
             return (Outcome::Interrupted, applied, rejected);
         }
         if realtime {
-            let clock = *app.world.resource::<Clock>();
-            let ahead = clock.tick as f64 * clock.period_s - started.elapsed().as_secs_f64();
-            if ahead > 0.0 {
-                std::thread::sleep(Duration::from_secs_f64(ahead));
+            // After a stall, skip the missed ticks rather than run them back to back: a burst
+            // would let the command ramp faster than the acceleration limits allow.
+            next_tick += period;
+            let now = Instant::now();
+            if next_tick > now {
+                std::thread::sleep(next_tick - now);
+            } else {
+                next_tick = now;
             }
         }
     }
@@ -491,11 +507,8 @@ pub fn run_sim(
         .out_dir
         .clone()
         .unwrap_or_else(|| default_out_dir("sim", options.seed));
-    std::fs::create_dir_all(&out_dir).map_err(|e| output_error(&out_dir, e))?;
+    let recorder = open_outputs(&out_dir)?;
     let trajectory_path = out_dir.join("trajectory.csv");
-    let file =
-        std::fs::File::create(&trajectory_path).map_err(|e| output_error(&trajectory_path, e))?;
-    let recorder = TrajectoryRecorder::new(Box::new(std::io::BufWriter::new(file)));
     let mut app = build_sim_app(&setup, options, recorder);
     let mut watcher = match &options.config_dir {
         Some(dir) if options.realtime => Some(
@@ -586,15 +599,7 @@ pub fn run_robot(
         )));
     }
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
-    let waypoints = match (options.mission, &options.waypoints) {
-        (MissionKind::Path, Some(path)) => load_waypoints(path)?,
-        (MissionKind::Path, None) => {
-            return Err(RunError::Invalid(
-                "--mission path needs --waypoints FILE".into(),
-            ));
-        }
-        (_, _) => Vec::new(),
-    };
+    let waypoints = mission_waypoints(options.mission, options.waypoints.as_deref())?;
     let map_name = match &options.map {
         Some(path) => {
             crate::map::load_map_file(path)?;
@@ -630,21 +635,9 @@ pub fn run_robot(
         .as_ref()
         .map(|port| GripperLink::spawn(serial_opener(port.clone(), 1_000_000), 1));
     let handle = mbot.handle();
-    let waited = Instant::now();
-    while handle.status().encoders.is_none() {
-        if waited.elapsed() > options.connect_timeout || stop() {
-            let last = handle
-                .status()
-                .last_error
-                .unwrap_or_else(|| "no frames".into());
-            mbot.shutdown();
-            return Err(RunError::Invalid(format!(
-                "no data from the MBot on {} within {:.1} s ({last})",
-                options.mbot_port,
-                options.connect_timeout.as_secs_f64()
-            )));
-        }
-        std::thread::sleep(Duration::from_millis(10));
+    if let Err(why) = handle.wait_for_data(&options.mbot_port, options.connect_timeout, stop) {
+        mbot.shutdown();
+        return Err(RunError::Invalid(why));
     }
     progress(&format!(
         "botlab run: mission {:?} on {}, outputs in {}",

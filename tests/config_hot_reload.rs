@@ -293,3 +293,45 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
     );
     assert!(summary.contains("\"outcome\": \"timed-out\""), "{summary}");
 }
+
+/// Fields the running robot is built from (encoder polarity, rates, lidar mount) are not
+/// changed under it: the reload is refused, naming the field, and asks for a restart.
+#[test]
+fn restart_only_robot_fields_are_refused_while_running() {
+    use botlab::config::{ConfigFile, RobotConfig};
+    let dir = temp_dir("robot");
+    ConfigSet::write_defaults(&dir).expect("defaults");
+    let mut world = World::new();
+    world.insert_resource(RobotConfig::embedded().expect("robot"));
+    let mut watcher = ConfigWatcher::new(&dir).expect("watch");
+    let path = dir.join("robot.ron");
+    let text = std::fs::read_to_string(&path).expect("robot.ron");
+    let flipped = text.replacen("left_encoder_polarity: 1", "left_encoder_polarity: -1", 1);
+    std::fs::write(&path, &flipped).expect("save");
+    let (outcomes, took) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+    assert!(took.is_some(), "no reaction to the edit");
+    let [
+        ReloadOutcome::Rejected(ConfigError::Range {
+            field,
+            line,
+            message,
+            ..
+        }),
+    ] = outcomes.as_slice()
+    else {
+        panic!("expected one refusal, got {outcomes:?}");
+    };
+    assert_eq!(field, "left_encoder_polarity");
+    assert_eq!(*line, line_of(&flipped, "left_encoder_polarity"));
+    assert!(message.contains("restart"), "{message}");
+    assert_eq!(world.resource::<RobotConfig>().left_encoder_polarity, 1);
+    // A live-safe field of the same file applies.
+    let radius = text.replacen("wheel_radius_m: 0.04185", "wheel_radius_m: 0.042", 1);
+    std::fs::write(&path, &radius).expect("save");
+    let (outcomes, _) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+    assert!(
+        matches!(outcomes.as_slice(), [ReloadOutcome::Applied("robot.ron")]),
+        "{outcomes:?}"
+    );
+    assert_eq!(world.resource::<RobotConfig>().wheel_radius_m, 0.042);
+}

@@ -54,7 +54,8 @@ fn pure_pursuit_follows_a_waypoint_file_and_ends_on_the_last_point() {
         .expect("estimate");
     let last = setup.waypoints.last().expect("waypoints");
     let end_error = (estimate.x_m - last.x_m).hypot(estimate.y_m - last.y_m);
-    let heading_error = botlab::geometry::wrap_angle(estimate.theta_rad - std::f64::consts::FRAC_PI_2).abs();
+    let heading_error =
+        botlab::geometry::wrap_angle(estimate.theta_rad - std::f64::consts::FRAC_PI_2).abs();
     println!(
         "path: max deviation {worst:.3} m, end {end_error:.4} m, heading {heading_error:.4} rad"
     );
@@ -62,4 +63,45 @@ fn pure_pursuit_follows_a_waypoint_file_and_ends_on_the_last_point() {
     assert!(end_error < 0.02, "end error {end_error}");
     assert!(heading_error < 0.03, "heading error {heading_error}");
     assert_eq!(app.world.resource::<SimStats>().collisions, 0);
+}
+
+/// A waypoint file that does not start at the robot: every waypoint is still visited (the
+/// follower must not cut to the last point).
+#[test]
+fn every_waypoint_is_visited_when_the_file_does_not_start_at_the_robot() {
+    let dir = std::env::temp_dir().join(format!("botlab-path2-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let file = dir.join("waypoints.txt");
+    std::fs::write(&file, "1 0\n1 1\n0 1\n").expect("write");
+    let options = SimOptions {
+        mission: MissionKind::Path,
+        waypoints: Some(file),
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("setup");
+    let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
+    let mut closest = [f64::INFINITY; 3];
+    for _ in 0..(120.0 / 0.02) as usize {
+        app.step();
+        let truth = app
+            .world
+            .query_filtered::<&TruePose, With<Robot>>()
+            .iter(&app.world)
+            .next()
+            .map(|t| t.0)
+            .expect("truth");
+        for (c, w) in closest.iter_mut().zip(&setup.waypoints) {
+            *c = c.min((truth.x_m - w.x_m).hypot(truth.y_m - w.y_m));
+        }
+        if app.world.resource::<Mission>().status.is_finished() {
+            break;
+        }
+    }
+    assert_eq!(
+        app.world.resource::<Mission>().status,
+        MissionStatus::Succeeded
+    );
+    println!("closest approach to each waypoint: {closest:.3?} m");
+    // Pure pursuit rounds corners by design; it must still pass each one closely.
+    assert!(closest.iter().all(|&c| c < 0.12), "{closest:?}");
 }

@@ -193,8 +193,19 @@ fn watchdog_zeroes_the_motors_within_200_ms_when_sensor_data_stops() {
 
 #[test]
 fn ctrl_c_leaves_a_zero_motor_command_as_the_last_frame() {
+    stop_by_signal("INT");
+}
+
+/// `systemctl stop` and a dropped ssh session send SIGTERM and SIGHUP: the same clean stop.
+#[test]
+fn sigterm_and_sighup_leave_a_zero_motor_command_as_the_last_frame() {
+    stop_by_signal("TERM");
+    stop_by_signal("HUP");
+}
+
+fn stop_by_signal(signal: &str) {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
-    let out = out_dir("ctrlc");
+    let out = out_dir(&format!("signal-{signal}"));
     let mut child = spawn_run(
         &mbot,
         None,
@@ -208,7 +219,7 @@ fn ctrl_c_leaves_a_zero_motor_command_as_the_last_frame() {
     std::thread::sleep(Duration::from_millis(500));
     assert!(moving(&mbot), "still driving before Ctrl-C");
     let status = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
         .expect("send SIGINT");
     assert!(status.success());
@@ -221,6 +232,18 @@ fn ctrl_c_leaves_a_zero_motor_command_as_the_last_frame() {
     assert!(is_zero(&last), "last frame {last:?}");
     let summary = std::fs::read_to_string(out.join("summary.json")).expect("summary written");
     assert!(summary.contains("\"interrupted\""), "{summary}");
+    let trajectory = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory");
+    assert!(trajectory.ends_with('\n'), "no row cut in half");
+    let rows = trajectory.lines().count() - 1;
+    assert!(
+        rows as u64 == summary_rows(&summary),
+        "every row is in the file"
+    );
+}
+
+fn summary_rows(summary: &str) -> u64 {
+    let value: serde_json::Value = serde_json::from_str(summary).expect("JSON");
+    value["trajectory_rows"].as_u64().expect("trajectory_rows")
 }
 
 #[test]

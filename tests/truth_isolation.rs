@@ -10,19 +10,23 @@
 
 use std::path::{Path, PathBuf};
 
-const TRUTH_NAMES: [&str; 5] = [
+const TRUTH_NAMES: [&str; 6] = [
     "TruePose",
     "SimWorld",
     "SimState",
     "SimForklift",
     "SimControlBoard",
+    // The simulator's model: true motor lines, gyro bias, noise. Its file type lives with the
+    // other config files, so `src/config/` may name it too.
+    "SimConfig",
 ];
 
 /// Allowed, relative to the crate root with `/` separators.
-fn allowed(relative: &str) -> bool {
+fn allowed(relative: &str, name: &str) -> bool {
     relative.starts_with("src/sim/")
         || relative == "src/systems/record.rs"
         || relative == "src/runner.rs"
+        || (name == "SimConfig" && relative.starts_with("src/config/"))
 }
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -89,19 +93,17 @@ fn ground_truth_is_read_only_by_the_simulator_and_the_outputs() {
             if glob_imports_sim(line) {
                 found.push("sim::*");
             }
+            found.retain(|name| !allowed(&relative, name));
             if found.is_empty() {
+                allowed_uses += 1;
                 continue;
             }
-            if allowed(&relative) {
-                allowed_uses += 1;
-            } else {
-                offences.push(format!(
-                    "{relative}:{}: {} in `{}`",
-                    index + 1,
-                    found.join(", "),
-                    line.trim()
-                ));
-            }
+            offences.push(format!(
+                "{relative}:{}: {} in `{}`",
+                index + 1,
+                found.join(", "),
+                line.trim()
+            ));
         }
     }
     println!(

@@ -10,7 +10,7 @@ use botlab::config::ConfigSet;
 use botlab::geometry::Pose2;
 use botlab::map::OccupancyGrid;
 use botlab::resources::Clock;
-use botlab::runner::insert_common;
+use botlab::runner::{insert_common, insert_sim_config};
 use botlab::schedule::RobotApp;
 use botlab::sim::{SimPlugin, SimState, SimStats, TruePose};
 use botlab::systems::spawn_robot;
@@ -64,6 +64,7 @@ fn step_response(name: &str, linear_m_s: f64, angular_rad_s: f64) -> (Response, 
     let configs = ConfigSet::load(None).expect("embedded defaults");
     let mut app = RobotApp::new();
     insert_common(&mut app, &configs, 1);
+    insert_sim_config(&mut app, &configs);
     let robot = spawn_robot(&mut app.world, Pose2::default());
     app.add_plugin(&SimPlugin {
         world: free_world(),

@@ -115,7 +115,8 @@ fn stop(target: (f64, f64), finished: bool) -> PursuitCommand {
 }
 
 /// The first point on the path, from segment `start` on, at `lookahead_m` from the robot;
-/// the last point when the whole rest of the path is closer.
+/// the last point when the whole rest of the path is closer; and when the robot is off the
+/// path by more than the lookahead, the end of its current segment (rejoin, never skip).
 fn lookahead_point(
     robot: (f64, f64),
     path: &[(f64, f64)],
@@ -142,7 +143,12 @@ fn lookahead_point(
             return (a.0 + t * dx, a.1 + t * dy);
         }
     }
-    path.last().copied().unwrap_or(robot)
+    let last = path.last().copied().unwrap_or(robot);
+    if (last.0 - robot.0).hypot(last.1 - robot.1) <= lookahead_m {
+        last
+    } else {
+        path.get(start + 1).copied().unwrap_or(last)
+    }
 }
 
 #[cfg(test)]
@@ -209,6 +215,18 @@ mod tests {
             &PARAMS,
         );
         assert!(empty.finished);
+    }
+
+    #[test]
+    fn far_from_the_path_it_heads_for_the_current_segment_not_the_end() {
+        let path = [(0.0, 1.0), (1.0, 1.0), (1.0, 2.0)];
+        let cmd = pure_pursuit(
+            &Pose2::default(),
+            &path,
+            &mut PursuitProgress::default(),
+            &PARAMS,
+        );
+        assert_eq!(cmd.target, (1.0, 1.0), "rejoins at the end of segment 0");
     }
 
     #[test]

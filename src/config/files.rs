@@ -94,6 +94,23 @@ impl ConfigFile for RobotConfig {
             c.require(&format!("forklift.{field}"), false, &message);
         }
     }
+
+    fn restart_only_change(&self, previous: &Self) -> Option<&'static str> {
+        // The clock, the link threads and the odometry reference are built from these.
+        if self.control_rate_hz != previous.control_rate_hz {
+            Some("control_rate_hz")
+        } else if self.encoder_counts_per_revolution != previous.encoder_counts_per_revolution {
+            Some("encoder_counts_per_revolution")
+        } else if self.left_encoder_polarity != previous.left_encoder_polarity {
+            Some("left_encoder_polarity")
+        } else if self.right_encoder_polarity != previous.right_encoder_polarity {
+            Some("right_encoder_polarity")
+        } else if self.lidar_mount != previous.lidar_mount {
+            Some("lidar_mount")
+        } else {
+            None
+        }
+    }
 }
 
 /// `control.ron`: gains and limits of every controller. Hot-reloadable.

@@ -102,6 +102,11 @@ pub trait ConfigFile: DeserializeOwned + Resource + Clone + Sized {
     /// Range checks.
     fn check(&self, checker: &mut Checker);
 
+    /// A field whose change cannot be applied to a running robot (hot reload refuses it).
+    fn restart_only_change(&self, _previous: &Self) -> Option<&'static str> {
+        None
+    }
+
     /// Parse and check `text`; `file` names the source in errors.
     fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
         let value: Self = ron::from_str(text).map_err(|e| ConfigError::Parse {

@@ -76,6 +76,9 @@ impl ConfigWatcher {
                 SimConfig::FILE_NAME => apply::<SimConfig>(world, &text, &file),
                 _ => apply::<CalibrationConfig>(world, &text, &file),
             };
+            let Some(outcome) = outcome else {
+                continue; // this run has no such resource (sim.ron on the robot)
+            };
             match &outcome {
                 ReloadOutcome::Applied(n) => tracing::info!("config: applied {n}"),
                 ReloadOutcome::Rejected(e) => {
@@ -96,12 +99,21 @@ const FILES: [&str; 4] = [
     CalibrationConfig::FILE_NAME,
 ];
 
-fn apply<T: ConfigFile>(world: &mut World, text: &str, file: &str) -> ReloadOutcome {
-    match T::parse(text, file) {
-        Ok(value) => {
-            world.insert_resource(value);
-            ReloadOutcome::Applied(T::FILE_NAME)
-        }
+fn apply<T: ConfigFile>(world: &mut World, text: &str, file: &str) -> Option<ReloadOutcome> {
+    let previous = world.get_resource::<T>()?;
+    Some(match T::parse(text, file) {
+        Ok(value) => match value.restart_only_change(previous) {
+            Some(field) => ReloadOutcome::Rejected(ConfigError::Range {
+                file: file.to_string(),
+                line: super::field_line(text, field),
+                field: field.to_string(),
+                message: "changes take effect only when botlab is restarted".into(),
+            }),
+            None => {
+                world.insert_resource(value);
+                ReloadOutcome::Applied(T::FILE_NAME)
+            }
+        },
         Err(e) => ReloadOutcome::Rejected(e),
-    }
+    })
 }

@@ -1,6 +1,7 @@
 //! The forklift servo link: a thread that owns the XL-320's port, reads its state at 20 Hz and
-//! writes goal and torque when Control changes them. A servo that stops answering is reported
-//! (the state machine faults on missing feedback) and the port is reopened.
+//! writes goal and torque when Control changes them (and again after every reopen). A servo
+//! that stops answering is reported (the state machine faults on missing feedback) and the
+//! port is reopened.
 
 use super::dynamixel::Xl320;
 use super::port::{PortOpener, SerialStream};
@@ -119,6 +120,8 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
                 Ok(port) => {
                     servo = Some(Xl320::new(port));
                     consecutive_errors = 0;
+                    // A servo that browned out powers up limp: send torque and goal again.
+                    lock(shared).status.applied = None;
                 }
                 Err(e) => report(shared, format!("forklift: cannot open the port: {e}")),
             }

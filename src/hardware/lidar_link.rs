@@ -158,6 +158,11 @@ fn run(
         lock(status).scanning = true;
         while !stop.load(Ordering::SeqCst) {
             match driver.read_revolutions() {
+                Ok(revolutions) if revolutions.is_empty() => {
+                    // Normally the read waited for the port's timeout; a hung-up port returns
+                    // at once, and this keeps that from spinning a core until NoData.
+                    std::thread::sleep(Duration::from_millis(2));
+                }
                 Ok(revolutions) => {
                     let now = Instant::now();
                     if let Some(revolution) = revolutions.into_iter().last() {

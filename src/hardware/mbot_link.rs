@@ -65,6 +65,8 @@ pub struct MbotStatus {
     pub disconnects: u64,
     /// Last port error (kept after a reconnect, for the record).
     pub last_error: Option<String>,
+    /// The link thread is running (false once it stopped, also after a panic).
+    pub running: bool,
 }
 
 impl MbotStatus {
@@ -101,6 +103,34 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 }
 
 impl MbotHandle {
+    /// Wait until the first encoder frame arrives. Err names why not: interrupted by `stop`,
+    /// or no data within `timeout` (with the port's last error).
+    pub fn wait_for_data(
+        &self,
+        port: &str,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<(), String> {
+        let waited = Instant::now();
+        while self.status().encoders.is_none() {
+            if stop() {
+                return Err("interrupted while waiting for the MBot".into());
+            }
+            if waited.elapsed() > timeout {
+                let why = self
+                    .status()
+                    .last_error
+                    .unwrap_or_else(|| "no frames".into());
+                return Err(format!(
+                    "no data from the MBot on {port} within {:.1} s ({why})",
+                    timeout.as_secs_f64()
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+
     /// Latest status.
     pub fn status(&self) -> MbotStatus {
         lock(&self.shared).status.clone()
@@ -179,8 +209,28 @@ fn motor_frame(linear: f32, angular: f32) -> Vec<u8> {
     .encode()
 }
 
+/// Owns the open port; whatever ends the thread (a stop, a panic), its last frame is zero.
+struct PortGuard<'a> {
+    port: Option<Box<dyn SerialStream>>,
+    shared: &'a Mutex<Shared>,
+}
+
+impl Drop for PortGuard<'_> {
+    fn drop(&mut self) {
+        if let Some(p) = self.port.as_mut() {
+            let _ = p.write_all(&motor_frame(0.0, 0.0)).and_then(|()| p.flush());
+            let mut s = lock(self.shared);
+            s.status.commands_sent += 1;
+            s.status.connected = false;
+        }
+        lock(self.shared).status.running = false;
+    }
+}
+
 fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, stop: &AtomicBool) {
-    let mut port: Option<Box<dyn SerialStream>> = None;
+    lock(shared).status.running = true;
+    let mut guard = PortGuard { port: None, shared };
+    let port = &mut guard.port;
     let mut decoder = FrameDecoder::new();
     let mut last_open_attempt: Option<Instant> = None;
     let mut last_timesync = Instant::now();
@@ -209,7 +259,7 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
                         last_timesync = Instant::now();
                         let mut s = lock(shared);
                         s.status.connected = true;
-                        port = Some(p);
+                        *port = Some(p);
                     }
                 }
                 Err(e) => {
@@ -225,7 +275,8 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
         };
         let mut lost: Option<String> = None;
         match p.read(&mut buf) {
-            Ok(0) => {}
+            // A serial port that was hung up reads as end of file, at once and forever.
+            Ok(0) => lost = Some("port hung up".into()),
             Ok(n) => {
                 last_byte = Instant::now();
                 let messages = decoder.push(buf.get(..n).unwrap_or(&[]));
@@ -288,21 +339,17 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
         }
         if let Some(message) = lost {
             tracing::error!("mbot: port lost: {message}; the robot stays stopped until it is back");
-            port = None;
+            *port = None;
             let mut s = lock(shared);
             s.status.connected = false;
             s.status.disconnects += 1;
             s.status.last_error = Some(message);
-            // Whatever was commanded before the loss must not resume by itself.
+            // Nothing commanded before the loss is sent after it: a new command must come.
             s.command = None;
             s.status.encoders = None;
         }
     }
-    // Last frame: zero.
-    if let Some(p) = port.as_mut() {
-        let _ = p.write_all(&motor_frame(0.0, 0.0)).and_then(|()| p.flush());
-        lock(shared).status.commands_sent += 1;
-    }
+    // Dropping the guard sends the last frame: zero.
 }
 
 fn absorb(shared: &Mutex<Shared>, messages: Vec<MbotMessage>, decoder: &FrameDecoder) {

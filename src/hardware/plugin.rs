@@ -10,6 +10,7 @@ use crate::config::{CalibrationConfig, RobotConfig};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use crate::systems::odometry::OdometryState;
+use crate::systems::{Mission, MissionStatus};
 use bevy_ecs::prelude::*;
 use std::time::Instant;
 
@@ -24,8 +25,10 @@ pub struct HardwareLinks {
     pub gripper: Option<GripperHandle>,
     /// Time zero of the schedule clock.
     pub started: Instant,
-    /// Lidar rotation period assumed for per-beam timestamps, s.
+    /// Lidar rotation period for per-beam timestamps, s: measured between revolutions
+    /// (starts at the RPLidar A1's nominal 5.5 Hz).
     pub lidar_period_s: f64,
+    last_lidar_received: Option<Instant>,
     seen_encoder_frames: u64,
     seen_imu_frames: u64,
     seen_lidar_sequence: u64,
@@ -46,6 +49,7 @@ impl HardwareLinks {
             gripper,
             started,
             lidar_period_s: 1.0 / 5.5,
+            last_lidar_received: None,
             seen_encoder_frames: 0,
             seen_imu_frames: 0,
             seen_lidar_sequence: 0,
@@ -89,6 +93,7 @@ pub fn hardware_sense_system(
     mut clock: ResMut<Clock>,
     mut links: ResMut<HardwareLinks>,
     robot: Res<RobotConfig>,
+    mission: Option<ResMut<Mission>>,
     mut query: Query<
         (
             &mut WheelEncoders,
@@ -102,6 +107,13 @@ pub fn hardware_sense_system(
     clock.tick += 1;
     clock.now_s = links.started.elapsed().as_secs_f64();
     let status = links.mbot.status();
+    if !status.running
+        && let Some(mut mission) = mission
+        && !mission.status.is_finished()
+    {
+        tracing::error!("mbot: the link thread stopped; failing the mission");
+        mission.status = MissionStatus::Failed("the MBot link thread stopped".into());
+    }
     let since_start = |t: Instant| t.saturating_duration_since(links.started).as_secs_f64();
     let lidar = links.lidar.as_ref().and_then(|l| l.status().latest);
     for (mut encoders, mut imu, mut scan, mut odometry) in &mut query {
@@ -121,6 +133,7 @@ pub fn hardware_sense_system(
         }
         if let Some((i, received)) = status.imu
             && status.imu_frames != links.seen_imu_frames
+            && i.gyro_deg_s[2].is_finite()
         {
             *imu = Imu {
                 gyro_z_rad_s: f64::from(i.gyro_deg_s[2]).to_radians(),
@@ -150,7 +163,17 @@ pub fn hardware_sense_system(
     links.seen_encoder_frames = status.encoder_frames;
     links.seen_imu_frames = status.imu_frames;
     links.seen_disconnects = status.disconnects;
-    if let Some(rev) = lidar {
+    if let Some(rev) = lidar
+        && rev.sequence != links.seen_lidar_sequence
+    {
+        if let Some(last) = links.last_lidar_received {
+            let measured = rev.received.saturating_duration_since(last).as_secs_f64();
+            // One revolution apart (not a gap after a restart): follow the real spin rate.
+            if (0.05..1.0).contains(&measured) && rev.sequence == links.seen_lidar_sequence + 1 {
+                links.lidar_period_s += 0.2 * (measured - links.lidar_period_s);
+            }
+        }
+        links.last_lidar_received = Some(rev.received);
         links.seen_lidar_sequence = rev.sequence;
     }
 }

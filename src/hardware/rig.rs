@@ -27,23 +27,14 @@ impl<'a> LinkRig<'a> {
             serial_opener(port.to_string(), 115_200),
             MbotLinkConfig {
                 command_period: period,
+                watchdog_timeout: Duration::from_secs_f64(configs.control.sensor_timeout_s),
                 ..MbotLinkConfig::default()
             },
         );
         let handle = link.handle();
-        let waited = Instant::now();
-        while handle.status().encoders.is_none() {
-            if waited.elapsed() > Duration::from_secs(3) || stop() {
-                let why = handle
-                    .status()
-                    .last_error
-                    .unwrap_or_else(|| "no frames".into());
-                link.shutdown();
-                return Err(format!(
-                    "no data from the MBot on {port} within 3 s ({why})"
-                ));
-            }
-            std::thread::sleep(Duration::from_millis(10));
+        if let Err(why) = handle.wait_for_data(port, Duration::from_secs(3), stop) {
+            link.shutdown();
+            return Err(why);
         }
         Ok(Self {
             link: Some(link),

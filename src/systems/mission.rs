@@ -95,7 +95,17 @@ pub fn mission_system(
                     MissionKind::Square => {
                         (Mission::square_corners(&start), FollowMode::PointToPoint)
                     }
-                    MissionKind::Path => (mission.waypoints.clone(), FollowMode::PurePursuit),
+                    MissionKind::Path => {
+                        // The path starts where the robot is, so the first waypoint is a
+                        // segment to follow rather than a point to cut towards.
+                        let mut waypoints = vec![Waypoint {
+                            x_m: start.x_m,
+                            y_m: start.y_m,
+                            heading_rad: None,
+                        }];
+                        waypoints.extend(mission.waypoints.iter().copied());
+                        (waypoints, FollowMode::PurePursuit)
+                    }
                 };
                 if waypoints.is_empty() {
                     mission.status = MissionStatus::Failed("no waypoints to follow".into());

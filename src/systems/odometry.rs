@@ -14,6 +14,8 @@ pub struct OdometryState {
     pub gyro_bias_rad_s: f64,
     /// Steps in which the gyro's heading was used.
     pub gyro_steps: u64,
+    /// Readings rejected as impossible jumps (corrupt counts, a restarted board).
+    pub encoder_jumps: u64,
 }
 
 impl OdometryState {
@@ -48,27 +50,40 @@ pub fn odometry_system(
             continue;
         }
         state.last_sequence = encoders.sequence;
-        let left = encoders.left_ticks * i64::from(robot.left_encoder_polarity);
-        let right = encoders.right_ticks * i64::from(robot.right_encoder_polarity);
+        let left = encoders
+            .left_ticks
+            .saturating_mul(i64::from(robot.left_encoder_polarity));
+        let right = encoders
+            .right_ticks
+            .saturating_mul(i64::from(robot.right_encoder_polarity));
         let Some((last_left, last_right, last_time)) =
             state.last.replace((left, right, encoders.time_s))
         else {
             continue; // first reading: the reference point
         };
-        let (dl_counts, dr_counts) = (left - last_left, right - last_right);
+        let (dl_counts, dr_counts) = (left.wrapping_sub(last_left), right.wrapping_sub(last_right));
         let dt = (encoders.time_s - last_time).max(0.0);
+        // Faster than 5 wheel turns per second (1.3 m/s on an MBot) is no real motion: a
+        // corrupt reading or restarted counters. Take it as the new reference, move nothing.
+        let limit = 5.0 * robot.encoder_counts_per_revolution * dt.max(robot.control_period_s());
+        if dl_counts.unsigned_abs() as f64 > limit || dr_counts.unsigned_abs() as f64 > limit {
+            state.encoder_jumps += 1;
+            tracing::warn!("odometry: encoder jump of ({dl_counts}, {dr_counts}) counts ignored");
+            continue;
+        }
+        let gyro_ok = imu.sequence > 0 && imu.gyro_z_rad_s.is_finite();
         let standing_still = dl_counts == 0
             && dr_counts == 0
             && command.linear_m_s == 0.0
             && command.angular_rad_s == 0.0;
-        if standing_still && imu.sequence > 0 {
+        if standing_still && gyro_ok {
             state.gyro_bias_rad_s +=
                 control.gyro_bias_learning_rate * (imu.gyro_z_rad_s - state.gyro_bias_rad_s);
         }
         let dl = dl_counts as f64 * metres_per_count;
         let dr = dr_counts as f64 * metres_per_count;
         wheel_pose.0 = wheel_odometry_step(wheel_pose.0, dl, dr, robot.track_width_m);
-        let gyro_dtheta = if imu.sequence > 0 {
+        let gyro_dtheta = if gyro_ok {
             (imu.gyro_z_rad_s - state.gyro_bias_rad_s) * dt
         } else {
             f64::NAN
@@ -85,5 +100,80 @@ pub fn odometry_system(
             state.gyro_steps += 1;
         }
         pose.0 = next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigFile;
+    use crate::geometry::Pose2;
+
+    fn world() -> (World, Schedule, Entity) {
+        let mut world = World::new();
+        world.insert_resource(RobotConfig::embedded().expect("robot"));
+        world.insert_resource(ControlConfig::embedded().expect("control"));
+        let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
+        let mut schedule = Schedule::default();
+        schedule.add_systems(odometry_system);
+        (world, schedule, robot)
+    }
+
+    fn feed(world: &mut World, robot: Entity, ticks: (i64, i64), gyro: f64, k: u64) {
+        let mut e = world.entity_mut(robot);
+        *e.get_mut::<WheelEncoders>().expect("encoders") = WheelEncoders {
+            left_ticks: ticks.0,
+            right_ticks: ticks.1,
+            time_s: k as f64 * 0.02,
+            sequence: k,
+        };
+        *e.get_mut::<Imu>().expect("imu") = Imu {
+            gyro_z_rad_s: gyro,
+            time_s: k as f64 * 0.02,
+            sequence: k,
+        };
+    }
+
+    #[test]
+    fn a_nan_gyro_reading_does_not_poison_the_bias() {
+        let (mut world, mut schedule, robot) = world();
+        for k in 1..=20 {
+            let gyro = if k == 10 { f64::NAN } else { 0.01 };
+            feed(&mut world, robot, (0, 0), gyro, k);
+            schedule.run(&mut world);
+        }
+        let state = world.get::<OdometryState>(robot).expect("state");
+        assert!(
+            state.gyro_bias_rad_s.is_finite() && state.gyro_bias_rad_s > 0.0,
+            "{state:?}"
+        );
+    }
+
+    #[test]
+    fn impossible_encoder_jumps_are_ignored_not_integrated() {
+        let (mut world, mut schedule, robot) = world();
+        feed(&mut world, robot, (0, 0), 0.0, 1);
+        schedule.run(&mut world);
+        feed(&mut world, robot, (i64::MAX, i64::MIN), 0.0, 2);
+        schedule.run(&mut world);
+        feed(&mut world, robot, (i64::MAX, i64::MIN), 0.0, 3);
+        schedule.run(&mut world);
+        let pose = world.get::<OdometryPose>(robot).expect("pose").0;
+        assert_eq!(pose, Pose2::default());
+        assert_eq!(
+            world
+                .get::<OdometryState>(robot)
+                .expect("state")
+                .encoder_jumps,
+            1
+        );
+        // Normal motion from the new reference integrates again.
+        feed(&mut world, robot, (i64::MAX, i64::MIN + 100), 0.0, 4);
+        schedule.run(&mut world);
+        feed(&mut world, robot, (i64::MAX, i64::MIN + 200), 0.0, 5);
+        schedule.run(&mut world);
+        let pose = world.get::<OdometryPose>(robot).expect("pose").0;
+        // The gyro saw no turn, so gyrodometry keeps the heading and only translates.
+        assert!(pose.x_m > 0.0 && pose.theta_rad == 0.0, "{pose:?}");
     }
 }

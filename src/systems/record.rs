@@ -11,8 +11,9 @@ use std::io::Write;
 pub const TRAJECTORY_HEADER: &str =
     "t,true_x,true_y,true_theta,est_x,est_y,est_theta,odom_x,odom_y,odom_theta";
 
-/// Streams one trajectory row per tick. Rows are written as they come (nothing is lost if the
-/// run stops early); the first write error is kept and reported, later rows are dropped.
+/// Streams one trajectory row per tick, flushed every 50 rows (one second at 50 Hz), so a run
+/// that is killed outright loses at most its last second; a normal end, Ctrl-C or SIGTERM
+/// flushes everything. The first write error is kept and reported, later rows are dropped.
 #[derive(Resource)]
 pub struct TrajectoryRecorder {
     writer: Box<dyn Write + Send + Sync>,
@@ -62,7 +63,14 @@ impl TrajectoryRecorder {
             est.x_m, est.y_m, est.theta_rad, odom.x_m, odom.y_m, odom.theta_rad
         );
         match result {
-            Ok(()) => self.rows += 1,
+            Ok(()) => {
+                self.rows += 1;
+                if self.rows.is_multiple_of(50)
+                    && let Err(e) = self.writer.flush()
+                {
+                    self.error = Some(e.to_string());
+                }
+            }
             Err(e) => self.error = Some(e.to_string()),
         }
     }
