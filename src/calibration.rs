@@ -20,7 +20,6 @@ use crate::sim::SimPlugin;
 use crate::systems::spawn_robot;
 use bevy_ecs::prelude::*;
 use serde::Serialize;
-use std::f64::consts::TAU;
 use std::fmt::Write as _;
 
 /// One fitted line with its residual.
@@ -117,11 +116,6 @@ pub fn calibrate_sim(
     let period = configs.robot.control_period_s();
     let settle_ticks = (1.0 / period).round() as usize;
     let measure_ticks = (1.0 / period).round() as usize;
-    let counts = configs.robot.encoder_counts_per_revolution;
-    let polarity = (
-        i64::from(configs.robot.left_encoder_polarity),
-        i64::from(configs.robot.right_encoder_polarity),
-    );
     let mut points: [Vec<(f64, f64)>; 4] = Default::default(); // (speed, duty) LF, LR, RF, RR
     for sign in [1.0, -1.0] {
         for &d in &SWEEP_DUTIES {
@@ -136,9 +130,11 @@ pub fn calibrate_sim(
             }
             let after = encoders(&mut app);
             let dt = after.time_s - before.time_s;
-            let speed = |a: i64, b: i64, p: i64| ((b - a) * p) as f64 / counts * TAU / dt;
-            let left = speed(before.left_ticks, after.left_ticks, polarity.0);
-            let right = speed(before.right_ticks, after.right_ticks, polarity.1);
+            let (left, right) = configs.robot.wheel_speeds_rad_s(
+                (before.left_ticks, before.right_ticks),
+                (after.left_ticks, after.right_ticks),
+                dt,
+            );
             let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
             // A wheel that did not turn (below its friction) tells nothing about the line.
             if left.abs() > 0.5 {
@@ -202,11 +198,6 @@ pub fn calibrate_board(
     measure_s: f64,
 ) -> Result<(CalibrationConfig, Vec<FitReport>), CalibrationError> {
     let geometry = robot.geometry();
-    let counts = robot.encoder_counts_per_revolution;
-    let polarity = (
-        i64::from(robot.left_encoder_polarity),
-        i64::from(robot.right_encoder_polarity),
-    );
     // (commanded wheel rad/s, measured wheel rad/s) for LF, LR, RF, RR.
     let mut points: [Vec<(f64, f64)>; 4] = Default::default();
     for &speed in &PORT_SPEEDS_M_S {
@@ -224,11 +215,11 @@ pub fn calibrate_board(
                     "encoder time did not advance".into(),
                 ));
             }
-            let measured = |a: i64, b: i64, p: i64| ((b - a) * p) as f64 / counts * TAU / dt;
+            let (left, right) = robot.wheel_speeds_rad_s((l0, r0), (l1, r1), dt);
             let commanded = geometry.body_to_wheels(v, 0.0);
             let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
-            points[li].push((commanded.left_rad_s, measured(l0, l1, polarity.0)));
-            points[ri].push((commanded.right_rad_s, measured(r0, r1, polarity.1)));
+            points[li].push((commanded.left_rad_s, left));
+            points[ri].push((commanded.right_rad_s, right));
         }
     }
     rig.drive(0.0, 0.0, 0.2).map_err(CalibrationError::Link)?;
@@ -282,6 +273,7 @@ pub fn calibration_ron(
 mod tests {
     use super::*;
     use crate::config::ConfigFile;
+    use std::f64::consts::TAU;
 
     /// A board whose wheels turn at `gain * commanded + offset`, integrated exactly.
     struct FakeBoard {

@@ -61,6 +61,36 @@ impl RobotConfig {
     pub fn control_period_s(&self) -> f64 {
         1.0 / self.control_rate_hz
     }
+
+    /// Encoder counts as the board reports them, turned so that forward counts up.
+    pub fn signed_ticks(&self, left_ticks: i64, right_ticks: i64) -> (i64, i64) {
+        (
+            left_ticks.saturating_mul(i64::from(self.left_encoder_polarity)),
+            right_ticks.saturating_mul(i64::from(self.right_encoder_polarity)),
+        )
+    }
+
+    /// Wheel rotation per encoder count, rad.
+    pub fn rad_per_count(&self) -> f64 {
+        std::f64::consts::TAU / self.encoder_counts_per_revolution
+    }
+
+    /// Mean wheel speeds (rad/s, forward positive) between two raw encoder readings `dt_s`
+    /// apart.
+    pub fn wheel_speeds_rad_s(
+        &self,
+        before: (i64, i64),
+        after: (i64, i64),
+        dt_s: f64,
+    ) -> (f64, f64) {
+        let (l0, r0) = self.signed_ticks(before.0, before.1);
+        let (l1, r1) = self.signed_ticks(after.0, after.1);
+        let per_count = self.rad_per_count() / dt_s;
+        (
+            l1.wrapping_sub(l0) as f64 * per_count,
+            r1.wrapping_sub(r0) as f64 * per_count,
+        )
+    }
 }
 
 impl ConfigFile for RobotConfig {

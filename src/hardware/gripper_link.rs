@@ -4,11 +4,11 @@
 //! port is reopened.
 
 use super::dynamixel::Xl320;
+use super::link_thread::{LinkThread, lock};
 use super::port::{PortOpener, SerialStream};
 use crate::algorithms::forklift::{ForkliftOutput, ServoFeedback};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// What the link has read and been asked.
@@ -32,10 +32,6 @@ struct Shared {
     wanted: ForkliftOutput,
 }
 
-fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
-}
-
 /// A cheap handle for systems.
 #[derive(Clone)]
 pub struct GripperHandle {
@@ -57,27 +53,25 @@ impl GripperHandle {
 /// A running forklift link.
 pub struct GripperLink {
     shared: Arc<Mutex<Shared>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    _thread: Option<LinkThread>,
 }
 
 impl GripperLink {
     /// Start the link for servo `id`.
     pub fn spawn(mut open: PortOpener, id: u8) -> Self {
         let shared = Arc::new(Mutex::new(Shared::default()));
-        let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let shared = shared.clone();
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("gripper-link".into())
-                .spawn(move || run(&mut open, id, &shared, &stop))
-                .ok()
+            LinkThread::spawn("gripper-link", move |stop| {
+                run(&mut open, id, &shared, stop)
+            })
         };
+        let thread = thread
+            .map_err(|e| lock(&shared).status.last_error = Some(format!("no link thread: {e}")))
+            .ok();
         Self {
             shared,
-            stop,
-            thread,
+            _thread: thread,
         }
     }
 
@@ -88,23 +82,9 @@ impl GripperLink {
         }
     }
 
-    /// Stop the thread. The servo keeps its last goal and torque: a raised load is not dropped.
-    pub fn shutdown(mut self) {
-        self.stop_thread();
-    }
-
-    fn stop_thread(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for GripperLink {
-    fn drop(&mut self) {
-        self.stop_thread();
-    }
+    /// Stop the thread (dropping the link does the same). The servo keeps its last goal and
+    /// torque: a raised load is not dropped.
+    pub fn shutdown(self) {}
 }
 
 const READ_PERIOD: Duration = Duration::from_millis(50);

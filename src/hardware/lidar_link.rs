@@ -2,11 +2,11 @@
 //! and hands the newest to the schedule; it restarts the lidar when data stops or the port
 //! is lost.
 
+use super::link_thread::{LinkThread, lock};
 use super::port::{PortOpener, SerialStream};
 use super::rplidar::{DriverConfig, Revolution, RplidarDriver, wrap_angle};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// A revolution and when its last sample arrived.
@@ -36,18 +36,13 @@ pub struct LidarStatus {
 /// A running lidar link; dropping it stops the lidar (STOP, motor off).
 pub struct LidarLink {
     status: Arc<Mutex<LidarStatus>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    _thread: Option<LinkThread>,
 }
 
 /// A cheap handle for systems.
 #[derive(Clone)]
 pub struct LidarHandle {
     status: Arc<Mutex<LidarStatus>>,
-}
-
-fn lock(m: &Mutex<LidarStatus>) -> MutexGuard<'_, LidarStatus> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl LidarHandle {
@@ -64,19 +59,18 @@ impl LidarLink {
     /// Start the link; `mount_yaw_rad` turns the lidar's clockwise angles into the robot frame.
     pub fn spawn(mut open: PortOpener, mount_yaw_rad: f32, spin_up: Duration) -> Self {
         let status = Arc::new(Mutex::new(LidarStatus::default()));
-        let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let status = status.clone();
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("lidar-link".into())
-                .spawn(move || run(&mut open, mount_yaw_rad, spin_up, &status, &stop))
-                .ok()
+            LinkThread::spawn("lidar-link", move |stop| {
+                run(&mut open, mount_yaw_rad, spin_up, &status, stop)
+            })
         };
+        let thread = thread
+            .map_err(|e| lock(&status).last_error = Some(format!("no link thread: {e}")))
+            .ok();
         Self {
             status,
-            stop,
-            thread,
+            _thread: thread,
         }
     }
 
@@ -87,23 +81,8 @@ impl LidarLink {
         }
     }
 
-    /// Stop the lidar and the thread.
-    pub fn shutdown(mut self) {
-        self.stop_thread();
-    }
-
-    fn stop_thread(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for LidarLink {
-    fn drop(&mut self) {
-        self.stop_thread();
-    }
+    /// Stop the lidar (STOP, motor off) and the thread; dropping the link does the same.
+    pub fn shutdown(self) {}
 }
 
 fn run(

@@ -3,6 +3,7 @@
 //! watchdog sends zero whenever the command or the sensor data is stale, a lost port is
 //! reopened while nothing moves, and shutting down sends a zero command as the last frame.
 
+use super::link_thread::{LinkThread, lock};
 use super::mbot_serial::{
     DecoderStats, EncodersMsg, FrameDecoder, ImuMsg, MbotMessage, MotorCommandMsg, OdometryMsg,
     Timesync,
@@ -10,8 +11,7 @@ use super::mbot_serial::{
 use super::port::{PortOpener, SerialStream, is_no_data};
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Link timing.
@@ -85,21 +85,13 @@ struct Shared {
 /// A running link. Dropping it stops the thread after a final zero command.
 pub struct MbotLink {
     shared: Arc<Mutex<Shared>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    _thread: Option<LinkThread>,
 }
 
 /// A cheap handle for systems: read the status, set the command.
 #[derive(Clone)]
 pub struct MbotHandle {
     shared: Arc<Mutex<Shared>>,
-}
-
-fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
-    // A panic elsewhere must not stop the robot from being stopped.
-    shared
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 impl MbotHandle {
@@ -148,22 +140,18 @@ impl MbotLink {
     /// Start the link thread; `open` is called to connect and again after a loss.
     pub fn spawn(mut open: PortOpener, config: MbotLinkConfig) -> Self {
         let shared = Arc::new(Mutex::new(Shared::default()));
-        let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let shared = shared.clone();
-            let stop = stop.clone();
-            std::thread::Builder::new()
-                .name("mbot-link".into())
-                .spawn(move || run(&mut open, &config, &shared, &stop))
-                .ok()
+            LinkThread::spawn("mbot-link", move |stop| {
+                run(&mut open, &config, &shared, stop)
+            })
         };
-        if thread.is_none() {
-            lock(&shared).status.last_error = Some("cannot start the link thread".into());
-        }
+        let thread = thread
+            .map_err(|e| lock(&shared).status.last_error = Some(format!("no link thread: {e}")))
+            .ok();
         Self {
             shared,
-            stop,
-            thread,
+            _thread: thread,
         }
     }
 
@@ -174,23 +162,8 @@ impl MbotLink {
         }
     }
 
-    /// Send a final zero command and stop the thread.
-    pub fn shutdown(mut self) {
-        self.stop_thread();
-    }
-
-    fn stop_thread(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
-    }
-}
-
-impl Drop for MbotLink {
-    fn drop(&mut self) {
-        self.stop_thread();
-    }
+    /// Send a final zero command and stop the thread (dropping the link does the same).
+    pub fn shutdown(self) {}
 }
 
 fn now_utime_us() -> u64 {

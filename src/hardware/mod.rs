@@ -4,6 +4,7 @@
 
 pub mod dynamixel;
 pub mod lidar_link;
+pub mod link_thread;
 pub mod mbot_link;
 pub mod mbot_serial;
 pub mod plugin;

@@ -6,7 +6,6 @@ use crate::components::*;
 use crate::config::{CalibrationConfig, ControlConfig, RobotConfig};
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
-use std::f64::consts::TAU;
 
 /// Wheel loops and the encoder reading they last saw.
 #[derive(Resource, Clone, Debug, Default)]
@@ -46,15 +45,9 @@ pub fn sim_control_board_system(
     let dt = clock.period_s;
     let board = &mut *board;
     for (command, encoders, mut wheel_command, mut duty) in &mut query {
-        let left = encoders.left_ticks * i64::from(robot.left_encoder_polarity);
-        let right = encoders.right_ticks * i64::from(robot.right_encoder_polarity);
-        let (last_left, last_right) = board
-            .last_ticks
-            .replace((left, right))
-            .unwrap_or((left, right));
-        let rad_per_count = TAU / robot.encoder_counts_per_revolution;
-        let measured_left = (left - last_left) as f64 * rad_per_count / dt;
-        let measured_right = (right - last_right) as f64 * rad_per_count / dt;
+        let ticks = (encoders.left_ticks, encoders.right_ticks);
+        let last = board.last_ticks.replace(ticks).unwrap_or(ticks);
+        let (measured_left, measured_right) = robot.wheel_speeds_rad_s(last, ticks, dt);
         let targets = robot
             .geometry()
             .body_to_wheels(command.linear_m_s, command.angular_rad_s);

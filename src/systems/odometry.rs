@@ -50,12 +50,7 @@ pub fn odometry_system(
             continue;
         }
         state.last_sequence = encoders.sequence;
-        let left = encoders
-            .left_ticks
-            .saturating_mul(i64::from(robot.left_encoder_polarity));
-        let right = encoders
-            .right_ticks
-            .saturating_mul(i64::from(robot.right_encoder_polarity));
+        let (left, right) = robot.signed_ticks(encoders.left_ticks, encoders.right_ticks);
         let Some((last_left, last_right, last_time)) =
             state.last.replace((left, right, encoders.time_s))
         else {
