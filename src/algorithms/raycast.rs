@@ -79,12 +79,12 @@ pub fn cast_ray(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use std::f64::consts::PI;
 
     /// 2 m x 2 m room of 0.05 m cells, origin (-1, -1), one-cell walls on the border.
-    fn room() -> OccupancyGrid {
+    pub(crate) fn room() -> OccupancyGrid {
         let mut grid = OccupancyGrid::new(-1.0, -1.0, 40, 40, 0.05);
         for i in 0..40 {
             grid.set(i, 0, 127);

@@ -84,6 +84,7 @@ impl SimLidar {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algorithms::raycast::tests::room;
     use rand::SeedableRng;
 
     fn model() -> LidarModel {
@@ -95,17 +96,6 @@ mod tests {
             max_range_m: 8.0,
             min_range_m: 0.1,
         }
-    }
-
-    fn room() -> OccupancyGrid {
-        let mut grid = OccupancyGrid::new(-1.0, -1.0, 40, 40, 0.05);
-        for i in 0..40 {
-            grid.set(i, 0, 127);
-            grid.set(i, 39, 127);
-            grid.set(0, i, 127);
-            grid.set(39, i, 127);
-        }
-        grid
     }
 
     #[test]
