@@ -307,25 +307,59 @@ fn port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square(
     assert!(is_zero(&last), "calibration ends stopped: {last:?}");
     drop(mbot);
 
-    // The square before and after, each on a fresh board with the same mismatch.
-    let before_board = EmulatedMbot::spawn(config.clone()).expect("mbot emulator");
-    let before = square_on(&before_board, None, "before", &[]);
-    drop(before_board);
+    // The square before and after, each on a fresh board with the same mismatch. The closed
+    // loop on encoder odometry already hides most of a wheel mismatch (the encoders see it), so
+    // the difference is a few millimetres against about 2 mm of run-to-run timing jitter:
+    // three runs of each, all at once, and their means compared.
     let config_dir = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config_dir).expect("defaults");
     std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
-    let after_board = EmulatedMbot::spawn(config).expect("mbot emulator");
     let config_arg = config_dir.display().to_string();
-    let after = square_on(&after_board, None, "after", &["--config", &config_arg]);
+    const RUNS: usize = 3;
+    let (before, after): (Vec<(f64, f64)>, Vec<(f64, f64)>) = std::thread::scope(|scope| {
+        let spawn = |name: String, extra: Vec<String>| {
+            let config = config.clone();
+            scope.spawn(move || {
+                let board = EmulatedMbot::spawn(config).expect("mbot emulator");
+                let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+                square_on(&board, None, &name, &extra)
+            })
+        };
+        let before: Vec<_> = (0..RUNS)
+            .map(|k| spawn(format!("before-{k}"), Vec::new()))
+            .collect();
+        let after: Vec<_> = (0..RUNS)
+            .map(|k| {
+                spawn(
+                    format!("after-{k}"),
+                    vec!["--config".into(), config_arg.clone()],
+                )
+            })
+            .collect();
+        let join = |handles: Vec<std::thread::ScopedJoinHandle<'_, (f64, f64)>>| {
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("square run"))
+                .collect::<Vec<_>>()
+        };
+        (join(before), join(after))
+    });
+    let mean = |runs: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64| {
+        runs.iter().map(pick).sum::<f64>() / runs.len() as f64
+    };
+    let (before_end, after_end) = (mean(&before, |r| r.0), mean(&after, |r| r.0));
+    let (before_dev, after_dev) = (mean(&before, |r| r.1), mean(&after, |r| r.1));
     println!(
-        "square with a 5 % mismatch: before calibration end {:.4} m / max deviation {:.4} m; after {:.4} m / {:.4} m",
-        before.0, before.1, after.0, after.1
+        "square with a 5 % mismatch, mean of {RUNS}: end error {:.4} m before calibration, {:.4} m after; max deviation {:.4} m before, {:.4} m after (runs before {before:.4?}, after {after:.4?})",
+        before_end, after_end, before_dev, after_dev
     );
     assert!(
-        after.0 < before.0,
-        "end error before {:.4}, after {:.4}",
-        before.0,
-        after.0
+        after_end < before_end,
+        "end error before {before_end:.4}, after {after_end:.4}"
+    );
+    assert!(
+        after_dev < before_dev,
+        "max deviation before {before_dev:.4}, after {after_dev:.4}"
     );
 }
 
