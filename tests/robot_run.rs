@@ -316,7 +316,9 @@ fn port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square(
     std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
     let config_arg = config_dir.display().to_string();
     const RUNS: usize = 3;
-    let (before, after): (Vec<(f64, f64)>, Vec<(f64, f64)>) = std::thread::scope(|scope| {
+    // (true end error, max deviation) per run.
+    type Runs = Vec<(f64, f64)>;
+    let (before, after): (Runs, Runs) = std::thread::scope(|scope| {
         let spawn = |name: String, extra: Vec<String>| {
             let config = config.clone();
             scope.spawn(move || {
