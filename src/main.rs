@@ -87,15 +87,8 @@ struct RunArgs {
     /// Serial port of the forklift servo.
     #[arg(long)]
     gripper_port: Option<String>,
-    /// Mission to run.
-    #[arg(long, value_enum, default_value = "square")]
-    mission: MissionKind,
-    /// Waypoint file for `--mission path`.
-    #[arg(long)]
-    waypoints: Option<PathBuf>,
-    /// Estimator that publishes the pose.
-    #[arg(long, value_enum, default_value = "odometry")]
-    estimator: EstimatorKind,
+    #[command(flatten)]
+    plan: MissionArgs,
     /// Known map (.map or ROS .yaml).
     #[arg(long)]
     map: Option<PathBuf>,
@@ -119,14 +112,9 @@ enum ConfigCommand {
     },
 }
 
+/// The mission and estimator choices, one list for `sim` and `run`.
 #[derive(clap::Args)]
-struct SimArgs {
-    /// World map (.map or ROS .yaml); default: the embedded rooms world.
-    #[arg(long)]
-    world: Option<PathBuf>,
-    /// Start pose X,Y,THETA in metres and radians.
-    #[arg(long, value_parser = parse_pose, default_value = "0,0,0", allow_hyphen_values = true)]
-    start: Pose2,
+struct MissionArgs {
     /// Mission to run.
     #[arg(long, value_enum, default_value = "square")]
     mission: MissionKind,
@@ -136,6 +124,18 @@ struct SimArgs {
     /// Estimator that publishes the pose.
     #[arg(long, value_enum, default_value = "odometry")]
     estimator: EstimatorKind,
+}
+
+#[derive(clap::Args)]
+struct SimArgs {
+    /// World map (.map or ROS .yaml); default: the embedded rooms world.
+    #[arg(long)]
+    world: Option<PathBuf>,
+    /// Start pose X,Y,THETA in metres and radians.
+    #[arg(long, value_parser = parse_pose, default_value = "0,0,0", allow_hyphen_values = true)]
+    start: Pose2,
+    #[command(flatten)]
+    plan: MissionArgs,
     /// Seed of the random number generator.
     #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     seed: u64,
@@ -211,9 +211,9 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let options = SimOptions {
         world: args.world,
         start: args.start,
-        mission: args.mission,
-        waypoints: args.waypoints,
-        estimator: args.estimator,
+        mission: args.plan.mission,
+        waypoints: args.plan.waypoints,
+        estimator: args.plan.estimator,
         seed: args.seed,
         max_sim_time_s: args.max_sim_time,
         realtime: args.realtime,
@@ -229,9 +229,9 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         mbot_port: args.mbot_port,
         lidar_port: args.lidar_port,
         gripper_port: args.gripper_port,
-        mission: args.mission,
-        waypoints: args.waypoints,
-        estimator: args.estimator,
+        mission: args.plan.mission,
+        waypoints: args.plan.waypoints,
+        estimator: args.plan.estimator,
         map: args.map,
         max_time_s: args.max_time,
         config_dir: args.config,

@@ -57,6 +57,21 @@ fn stderr_of(child: &mut Child) -> String {
     text
 }
 
+/// `botlab run --mission square` on `mbot`, returned once the robot is driving.
+fn start_square_and_wait_for_motion(mbot: &EmulatedMbot, out: &Path) -> Child {
+    let mut child = spawn_run(
+        mbot,
+        None,
+        out,
+        &["--mission", "square", "--max-time", "30"],
+    );
+    if !wait_until(Duration::from_secs(10), || moving(mbot)) {
+        let _ = child.kill();
+        panic!("robot never moved: {}", stderr_of(&mut child));
+    }
+    child
+}
+
 fn moving(mbot: &EmulatedMbot) -> bool {
     mbot.last_command()
         .is_some_and(|c| c.trans_v_m_s.abs() > 0.01 || c.angular_v_rad_s.abs() > 0.01)
@@ -152,16 +167,7 @@ fn square_mission_completes_on_the_emulated_robot_with_lidar() {
 fn watchdog_zeroes_the_motors_within_200_ms_when_sensor_data_stops() {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
     let out = out_dir("watchdog");
-    let mut child = spawn_run(
-        &mbot,
-        None,
-        &out,
-        &["--mission", "square", "--max-time", "30"],
-    );
-    assert!(
-        wait_until(Duration::from_secs(10), || moving(&mbot)),
-        "robot never moved"
-    );
+    let mut child = start_square_and_wait_for_motion(&mbot, &out);
     std::thread::sleep(Duration::from_millis(300));
     mbot.set_sensor_output(false);
     let killed_at = Instant::now();
@@ -206,16 +212,7 @@ fn sigterm_and_sighup_leave_a_zero_motor_command_as_the_last_frame() {
 fn stop_by_signal(signal: &str) {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot emulator");
     let out = out_dir(&format!("signal-{signal}"));
-    let mut child = spawn_run(
-        &mbot,
-        None,
-        &out,
-        &["--mission", "square", "--max-time", "30"],
-    );
-    assert!(
-        wait_until(Duration::from_secs(10), || moving(&mbot)),
-        "robot never moved"
-    );
+    let mut child = start_square_and_wait_for_motion(&mbot, &out);
     std::thread::sleep(Duration::from_millis(500));
     assert!(moving(&mbot), "still driving before Ctrl-C");
     let status = Command::new("kill")
