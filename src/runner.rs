@@ -471,11 +471,27 @@ pub fn default_out_dir(command: &str, seed: u64) -> PathBuf {
     candidate
 }
 
-/// Write `summary.json` into `out_dir`.
-pub fn write_summary(out_dir: &Path, summary: &RunSummary) -> Result<(), RunError> {
+/// Finish a run's outputs in `out_dir`: flush the rest of `trajectory.csv`, then summarise
+/// and write `summary.json`.
+pub fn finish_outputs(
+    app: &mut RobotApp,
+    out_dir: &Path,
+    labels: &RunLabels,
+    outcome: Outcome,
+    wall_time_s: f64,
+    reloads: (u64, u64),
+) -> Result<RunSummary, RunError> {
+    let trajectory_path = out_dir.join("trajectory.csv");
+    app.world
+        .resource_mut::<TrajectoryRecorder>()
+        .flush()
+        .map_err(|e| output_error(&trajectory_path, e))?;
+    let summary = summarize(app, labels, outcome, wall_time_s, reloads);
     let summary_path = out_dir.join("summary.json");
-    let json = serde_json::to_string_pretty(summary).map_err(|e| output_error(&summary_path, e))?;
-    std::fs::write(&summary_path, json + "\n").map_err(|e| output_error(&summary_path, e))
+    let json =
+        serde_json::to_string_pretty(&summary).map_err(|e| output_error(&summary_path, e))?;
+    std::fs::write(&summary_path, json + "\n").map_err(|e| output_error(&summary_path, e))?;
+    Ok(summary)
 }
 
 /// Create `out_dir` and a streaming trajectory recorder in it.
@@ -508,7 +524,6 @@ pub fn run_sim(
         .clone()
         .unwrap_or_else(|| default_out_dir("sim", options.seed));
     let recorder = open_outputs(&out_dir)?;
-    let trajectory_path = out_dir.join("trajectory.csv");
     let mut app = build_sim_app(&setup, options, recorder);
     let mut watcher = match &options.config_dir {
         Some(dir) if options.realtime => Some(
@@ -533,10 +548,6 @@ pub fn run_sim(
         progress,
     );
     let wall = started.elapsed().as_secs_f64();
-    app.world
-        .resource_mut::<TrajectoryRecorder>()
-        .flush()
-        .map_err(|e| output_error(&trajectory_path, e))?;
     let labels = RunLabels {
         command: "sim",
         mission: options.mission,
@@ -545,8 +556,14 @@ pub fn run_sim(
         world: &setup.world_name,
         start: options.start,
     };
-    let summary = summarize(&mut app, &labels, outcome, wall, (applied, rejected));
-    write_summary(&out_dir, &summary)?;
+    let summary = finish_outputs(
+        &mut app,
+        &out_dir,
+        &labels,
+        outcome,
+        wall,
+        (applied, rejected),
+    )?;
     Ok((summary, out_dir))
 }
 
@@ -691,11 +708,6 @@ pub fn run_robot(
     if let Some(g) = gripper {
         g.shutdown();
     }
-    let trajectory_path = out_dir.join("trajectory.csv");
-    app.world
-        .resource_mut::<TrajectoryRecorder>()
-        .flush()
-        .map_err(|e| output_error(&trajectory_path, e))?;
     let labels = RunLabels {
         command: "run",
         mission: options.mission,
@@ -704,7 +716,13 @@ pub fn run_robot(
         world: &map_name,
         start: Pose2::default(),
     };
-    let summary = summarize(&mut app, &labels, outcome, wall, (applied, rejected));
-    write_summary(&out_dir, &summary)?;
+    let summary = finish_outputs(
+        &mut app,
+        &out_dir,
+        &labels,
+        outcome,
+        wall,
+        (applied, rejected),
+    )?;
     Ok((summary, out_dir))
 }

@@ -182,50 +182,11 @@ fn sleep_until(deadline: Instant, stop: &AtomicBool) {
 mod tests {
     use super::*;
     use crate::hardware::dynamixel::tests::EmulatedXl320;
-    use std::sync::Arc as StdArc;
-
-    /// The in-memory servo shared between the test and the link thread.
-    #[derive(Clone)]
-    struct SharedServo(StdArc<Mutex<EmulatedXl320>>);
-
-    impl std::io::Read for SharedServo {
-        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-            let r = self
-                .0
-                .lock()
-                .map_err(|_| std::io::Error::other("poisoned"))?
-                .read(buf);
-            if matches!(&r, Err(e) if e.kind() == std::io::ErrorKind::WouldBlock) {
-                std::thread::sleep(Duration::from_millis(1));
-            }
-            r
-        }
-    }
-
-    impl std::io::Write for SharedServo {
-        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-            self.0
-                .lock()
-                .map_err(|_| std::io::Error::other("poisoned"))?
-                .write(buf)
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-
-    impl SerialStream for SharedServo {
-        fn set_dtr(&mut self, _level: bool) -> Result<(), String> {
-            Err("no modem lines".into())
-        }
-        fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
-            Some(Box::new(self.clone()))
-        }
-    }
+    use crate::hardware::port::MemoryPort;
 
     #[test]
     fn link_reads_state_and_applies_goal_and_torque() {
-        let servo = SharedServo(StdArc::new(Mutex::new(EmulatedXl320::new(1))));
+        let servo = MemoryPort::new(EmulatedXl320::new(1));
         let port = servo.clone();
         let link = GripperLink::spawn(Box::new(move || Ok(Box::new(port.clone()))), 1);
         let handle = link.handle();
@@ -258,7 +219,7 @@ mod tests {
     fn a_mute_servo_is_reported_not_fatal() {
         let mut emu = EmulatedXl320::new(1);
         emu.mute = true;
-        let servo = SharedServo(StdArc::new(Mutex::new(emu)));
+        let servo = MemoryPort::new(emu);
         let port = servo.clone();
         let link = GripperLink::spawn(Box::new(move || Ok(Box::new(port.clone()))), 1);
         let handle = link.handle();

@@ -349,6 +349,7 @@ fn absorb(shared: &Mutex<Shared>, messages: Vec<MbotMessage>, decoder: &FrameDec
 mod tests {
     use super::*;
     use crate::hardware::mbot_serial::EncodersMsg;
+    use crate::hardware::port::MemoryPort;
     use std::io::{ErrorKind, Read};
 
     /// An in-memory board connection: the test feeds `inbox`, the link's frames land in
@@ -361,41 +362,28 @@ mod tests {
         fail_after_writes: Option<usize>,
     }
 
-    #[derive(Clone, Default)]
-    struct FakePort(Arc<Mutex<Wire>>);
-
-    impl Read for FakePort {
+    impl Read for Wire {
         fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-            let mut w = self
-                .0
-                .lock()
-                .map_err(|_| std::io::Error::other("poisoned"))?;
-            if w.fail_after_writes.is_some_and(|n| w.writes >= n) {
+            if self.fail_after_writes.is_some_and(|n| self.writes >= n) {
                 return Err(std::io::Error::new(ErrorKind::BrokenPipe, "unplugged"));
             }
-            if w.inbox.is_empty() {
-                drop(w);
-                std::thread::sleep(Duration::from_millis(1));
+            if self.inbox.is_empty() {
                 return Err(std::io::Error::new(ErrorKind::TimedOut, "no data"));
             }
-            let n = buf.len().min(w.inbox.len());
-            buf[..n].copy_from_slice(&w.inbox[..n]);
-            w.inbox.drain(..n);
+            let n = buf.len().min(self.inbox.len());
+            buf[..n].copy_from_slice(&self.inbox[..n]);
+            self.inbox.drain(..n);
             Ok(n)
         }
     }
 
-    impl Write for FakePort {
+    impl Write for Wire {
         fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-            let mut w = self
-                .0
-                .lock()
-                .map_err(|_| std::io::Error::other("poisoned"))?;
-            if w.fail_after_writes.is_some_and(|n| w.writes >= n) {
+            if self.fail_after_writes.is_some_and(|n| self.writes >= n) {
                 return Err(std::io::Error::new(ErrorKind::BrokenPipe, "unplugged"));
             }
-            w.writes += 1;
-            w.written.extend_from_slice(buf);
+            self.writes += 1;
+            self.written.extend_from_slice(buf);
             Ok(buf.len())
         }
         fn flush(&mut self) -> std::io::Result<()> {
@@ -403,14 +391,7 @@ mod tests {
         }
     }
 
-    impl SerialStream for FakePort {
-        fn set_dtr(&mut self, _level: bool) -> Result<(), String> {
-            Err("no modem lines".into())
-        }
-        fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
-            Some(Box::new(self.clone()))
-        }
-    }
+    type FakePort = MemoryPort<Wire>;
 
     fn motor_commands(bytes: &[u8]) -> Vec<(f32, f32)> {
         FrameDecoder::new()
@@ -444,9 +425,9 @@ mod tests {
 
     #[test]
     fn lost_port_is_reported_and_reopened_and_restarts_from_a_stop() {
-        let first = FakePort::default();
-        first.0.lock().expect("lock").fail_after_writes = Some(30);
-        let second = FakePort::default();
+        let first = FakePort::new(Wire::default());
+        first.device().fail_after_writes = Some(30);
+        let second = FakePort::new(Wire::default());
         let ports = Arc::new(Mutex::new(vec![second.clone(), first.clone()]));
         let opener_ports = ports.clone();
         let link = MbotLink::spawn(
@@ -478,9 +459,7 @@ mod tests {
                 while feeding.load(Ordering::SeqCst) {
                     ticks += 10;
                     for wire in [&first, &second] {
-                        if let Ok(mut w) = wire.0.lock() {
-                            w.inbox.extend(encoder_frame(ticks));
-                        }
+                        wire.device().inbox.extend(encoder_frame(ticks));
                     }
                     handle.set_velocity(0.2, 0.0);
                     std::thread::sleep(Duration::from_millis(20));
@@ -495,28 +474,25 @@ mod tests {
                 .is_some_and(|e| e.contains("unplugged")),
             "{lost:?}"
         );
-        let before_loss = motor_commands(&first.0.lock().expect("lock").written);
+        let before_loss = motor_commands(&first.device().written);
         assert!(
             before_loss.iter().any(|&(v, _)| v == 0.2),
             "drove before the loss"
         );
-        wait(|| {
-            handle.status().connected
-                && motor_commands(&second.0.lock().expect("lock").written).len() > 5
-        });
-        let after = motor_commands(&second.0.lock().expect("lock").written);
+        wait(|| handle.status().connected && motor_commands(&second.device().written).len() > 5);
+        let after = motor_commands(&second.device().written);
         // The first frame on the new connection is the stop sent at connect.
         assert_eq!(after.first(), Some(&(0.0, 0.0)));
         feeding.store(false, Ordering::SeqCst);
         let _ = feeder.join();
         link.shutdown();
-        let all = motor_commands(&second.0.lock().expect("lock").written);
+        let all = motor_commands(&second.device().written);
         assert_eq!(all.last(), Some(&(0.0, 0.0)), "zero is the last frame");
     }
 
     #[test]
     fn stale_command_is_replaced_by_zero() {
-        let port = FakePort::default();
+        let port = FakePort::new(Wire::default());
         let opener_port = port.clone();
         let link = MbotLink::spawn(
             Box::new(move || Ok(Box::new(opener_port.clone()) as Box<dyn SerialStream>)),
@@ -528,9 +504,7 @@ mod tests {
             let (port, stop) = (port.clone(), stop.clone());
             std::thread::spawn(move || {
                 while !stop.load(Ordering::SeqCst) {
-                    if let Ok(mut w) = port.0.lock() {
-                        w.inbox.extend(encoder_frame(0));
-                    }
+                    port.device().inbox.extend(encoder_frame(0));
                     std::thread::sleep(Duration::from_millis(20));
                 }
             })
@@ -538,11 +512,11 @@ mod tests {
         wait(|| handle.status().encoders.is_some());
         handle.set_velocity(0.3, 0.5);
         std::thread::sleep(Duration::from_millis(60));
-        let sent = motor_commands(&port.0.lock().expect("lock").written);
+        let sent = motor_commands(&port.device().written);
         assert!(sent.contains(&(0.3, 0.5)), "{sent:?}");
         // No new command for longer than the watchdog: zeros follow.
         std::thread::sleep(Duration::from_millis(300));
-        let sent = motor_commands(&port.0.lock().expect("lock").written);
+        let sent = motor_commands(&port.device().written);
         assert_eq!(sent.last(), Some(&(0.0, 0.0)));
         assert!(handle.status().watchdog_stops >= 1);
         stop.store(true, Ordering::SeqCst);

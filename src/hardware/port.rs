@@ -54,3 +54,60 @@ pub fn is_no_data(e: &std::io::Error) -> bool {
             | std::io::ErrorKind::Interrupted
     )
 }
+
+/// An in-memory device behind a shared lock, as a [`SerialStream`] for link tests: the test
+/// keeps a clone to feed and inspect the device while the link thread owns the other.
+#[cfg(test)]
+pub(crate) struct MemoryPort<T>(pub std::sync::Arc<std::sync::Mutex<T>>);
+
+#[cfg(test)]
+impl<T> Clone for MemoryPort<T> {
+    fn clone(&self) -> Self {
+        Self(self.0.clone())
+    }
+}
+
+#[cfg(test)]
+impl<T> MemoryPort<T> {
+    /// A port on `device`.
+    pub fn new(device: T) -> Self {
+        Self(std::sync::Arc::new(std::sync::Mutex::new(device)))
+    }
+
+    /// Lock the device.
+    pub fn device(&self) -> std::sync::MutexGuard<'_, T> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+#[cfg(test)]
+impl<T: Read> Read for MemoryPort<T> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let result = self.device().read(buf);
+        if matches!(&result, Err(e) if is_no_data(e)) {
+            // Like a real port's read timeout: don't let the link spin.
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        result
+    }
+}
+
+#[cfg(test)]
+impl<T: Write> Write for MemoryPort<T> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.device().write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.device().flush()
+    }
+}
+
+#[cfg(test)]
+impl<T: Read + Write + Send + 'static> SerialStream for MemoryPort<T> {
+    fn set_dtr(&mut self, _level: bool) -> Result<(), String> {
+        Err("no modem lines".into())
+    }
+    fn try_clone_stream(&self) -> Option<Box<dyn SerialStream>> {
+        Some(Box::new(self.clone()))
+    }
+}

@@ -22,7 +22,6 @@ use std::fmt;
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use botlab::hardware::rplidar::{
@@ -34,7 +33,7 @@ use botlab::hardware::rplidar::{
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{PtyLink, gaussian, lock};
+use super::{EmulatorThread, PtyLink, gaussian, lock};
 
 /// A partial request with no new byte for this long is dropped.
 const PARTIAL_REQUEST_TIMEOUT: Duration = Duration::from_millis(50);
@@ -196,8 +195,7 @@ pub struct EmulatedLidar {
     path: String,
     shared: Arc<Mutex<Shared>>,
     paused: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    thread: EmulatorThread,
 }
 
 impl EmulatedLidar {
@@ -237,15 +235,12 @@ impl EmulatedLidar {
             last_rx: Instant::now(),
             mode: Mode::Idle,
         };
-        let thread = std::thread::Builder::new()
-            .name("emulated-lidar".into())
-            .spawn(move || core.run())?;
+        let thread = EmulatorThread::spawn("emulated-lidar", stop, move || core.run())?;
         Ok(EmulatedLidar {
             path,
             shared,
             paused,
-            stop,
-            thread: Some(thread),
+            thread,
         })
     }
 
@@ -309,22 +304,8 @@ impl EmulatedLidar {
     }
 
     /// Stops the thread and closes the pty. Re-raises a panic of the emulator thread.
-    pub fn stop(mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take()
-            && let Err(panic) = t.join()
-        {
-            std::panic::resume_unwind(panic);
-        }
-    }
-}
-
-impl Drop for EmulatedLidar {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+    pub fn stop(self) {
+        self.thread.stop();
     }
 }
 

@@ -24,7 +24,6 @@ use std::f64::consts::{PI, TAU};
 use std::io;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use botlab::hardware::mbot_serial::{
@@ -34,7 +33,7 @@ use botlab::hardware::mbot_serial::{
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{PtyLink, gaussian, lock};
+use super::{EmulatorThread, PtyLink, gaussian, lock};
 
 /// Standard gravity, m/s^2 (the IMU's z accelerometer reading at rest).
 const GRAVITY_M_S2: f32 = 9.806_65;
@@ -195,8 +194,7 @@ pub struct EmulatedMbot {
     path: String,
     shared: Arc<Mutex<Shared>>,
     sensor_output: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    thread: EmulatorThread,
 }
 
 impl EmulatedMbot {
@@ -228,15 +226,12 @@ impl EmulatedMbot {
             Arc::clone(&sensor_output),
             Arc::clone(&stop),
         );
-        let thread = std::thread::Builder::new()
-            .name("emulated-mbot".into())
-            .spawn(move || board.run())?;
+        let thread = EmulatorThread::spawn("emulated-mbot", stop, move || board.run())?;
         Ok(EmulatedMbot {
             path,
             shared,
             sensor_output,
-            stop,
-            thread: Some(thread),
+            thread,
         })
     }
 
@@ -337,22 +332,8 @@ impl EmulatedMbot {
     }
 
     /// Stops the thread and closes the pty. Re-raises a panic of the emulator thread.
-    pub fn stop(mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take()
-            && let Err(panic) = t.join()
-        {
-            std::panic::resume_unwind(panic);
-        }
-    }
-}
-
-impl Drop for EmulatedMbot {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+    pub fn stop(self) {
+        self.thread.stop();
     }
 }
 

@@ -55,6 +55,45 @@ pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
 }
 
 /// Locks a mutex, ignoring poisoning (a panicking emulator thread must not hide its state).
+/// An emulator's device thread: it runs until `stop` is set, which stopping or dropping does.
+pub(crate) struct EmulatorThread {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl EmulatorThread {
+    /// Run `body` on a thread named `name`; it must return once `stop` is set.
+    pub fn spawn(
+        name: &str,
+        stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+        body: impl FnOnce() + Send + 'static,
+    ) -> io::Result<Self> {
+        let thread = std::thread::Builder::new().name(name.into()).spawn(body)?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// Stop and join; re-raise a panic of the device thread, so a test sees it.
+    pub fn stop(mut self) {
+        if let Some(Err(panic)) = self.halt() {
+            std::panic::resume_unwind(panic);
+        }
+    }
+
+    fn halt(&mut self) -> Option<std::thread::Result<()>> {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.thread.take().map(std::thread::JoinHandle::join)
+    }
+}
+
+impl Drop for EmulatorThread {
+    fn drop(&mut self) {
+        let _ = self.halt();
+    }
+}
+
 pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
