@@ -5,7 +5,7 @@ use crate::components::*;
 use crate::config::{ConfigError, ConfigSet, ConfigWatcher, ReloadOutcome};
 use crate::geometry::Pose2;
 use crate::map::{MapError, OccupancyGrid};
-use crate::resources::{Clock, RobotRng};
+use crate::resources::{Clock, RunSeed};
 use crate::schedule::RobotApp;
 use crate::sim::{SimPlugin, SimStats, TruePose, collision::disc_collides};
 use crate::systems::*;
@@ -175,11 +175,11 @@ pub fn build_sim_app(
     app
 }
 
-/// The robot's config resources, the clock and the RNG (what every robot has).
+/// The robot's config resources, the clock and the run seed (what every robot has).
 pub fn insert_common(app: &mut RobotApp, configs: &ConfigSet, seed: u64) {
     app.world
         .insert_resource(Clock::new(configs.robot.control_period_s()));
-    app.world.insert_resource(RobotRng::seeded(seed));
+    app.world.insert_resource(RunSeed(seed));
     app.world.insert_resource(configs.robot.clone());
     app.world.insert_resource(configs.control.clone());
     app.world.insert_resource(configs.calibration.clone());

@@ -254,17 +254,17 @@ fn lidar_emulator_feeds_the_driver_full_revolutions() {
         "lidar: {} revolutions in {elapsed:.2} s ({:.2}/s), node counts {:?}",
         revs.len(),
         revs.len() as f64 / elapsed,
-        revs.iter().map(|r| r.node_count).collect::<Vec<_>>()
+        revs.iter().map(|r| r.node_count()).collect::<Vec<_>>()
     );
     assert!(revs.len() >= 3, "only {} revolutions", revs.len());
     for (i, r) in revs.iter().enumerate() {
         assert!(
-            (350..=370).contains(&r.node_count) && r.samples.len() >= 350,
+            (350..=370).contains(&r.node_count()) && r.returns().count() >= 350,
             "revolution {i}: {} nodes, {} samples",
-            r.node_count,
+            r.node_count(),
             r.samples.len()
         );
-        for s in &r.samples {
+        for s in r.returns() {
             assert!(
                 (2.0..=2.83).contains(&s.range_m),
                 "revolution {i}: range {} at {} rad",
@@ -532,10 +532,10 @@ fn lidar_emulator_requests_health_and_range_models() {
     }
     assert!(revs.len() >= 3, "{} revolutions", revs.len());
     for r in &revs {
-        assert_eq!(r.node_count, 360);
-        let valid = r.samples.len() as f64 / r.node_count as f64;
+        assert_eq!(r.node_count(), 360);
+        let valid = r.returns().count() as f64 / r.node_count() as f64;
         assert!((0.7..0.9).contains(&valid), "valid fraction {valid}");
-        assert!(r.samples.iter().all(|s| (s.range_m - 1.234).abs() < 1e-3));
+        assert!(r.returns().all(|s| (s.range_m - 1.234).abs() < 1e-3));
     }
     driver.stop().expect("stop");
     let stats = lidar.stats();

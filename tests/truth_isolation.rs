@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-const TRUTH_NAMES: [&str; 6] = [
+const TRUTH_NAMES: [&str; 8] = [
     "TruePose",
     "SimWorld",
     "SimState",
@@ -19,6 +19,10 @@ const TRUTH_NAMES: [&str; 6] = [
     // The simulator's model: true motor lines, gyro bias, noise. Its file type lives with the
     // other config files, so `src/config/` may name it too.
     "SimConfig",
+    // The simulated robot's true wheels, track and lidar mount (part of `SimConfig`).
+    "TrueGeometry",
+    // The simulator's random stream: an estimator drawing from it would change the world.
+    "SimRng",
 ];
 
 /// Allowed, relative to the crate root with `/` separators.
@@ -26,7 +30,7 @@ fn allowed(relative: &str, name: &str) -> bool {
     relative.starts_with("src/sim/")
         || relative == "src/systems/record.rs"
         || relative == "src/runner.rs"
-        || (name == "SimConfig" && relative.starts_with("src/config/"))
+        || (matches!(name, "SimConfig" | "TrueGeometry") && relative.starts_with("src/config/"))
 }
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

@@ -4,10 +4,12 @@ mod commands;
 mod forklift;
 mod path;
 mod pose;
+mod pose_history;
 mod sensors;
 
 pub use commands::*;
 pub use forklift::*;
 pub use path::*;
 pub use pose::*;
+pub use pose_history::*;
 pub use sensors::*;

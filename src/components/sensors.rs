@@ -25,23 +25,49 @@ pub struct Imu {
     pub sequence: u64,
 }
 
-/// One lidar revolution in the robot frame. Beam i has `angles_rad[i]` (CCW from the
-/// robot's nose), `ranges_m[i]` (<= 0: no return) and `times_s[i]`, its own acquisition time:
-/// a moving robot's scan is skewed, and consumers that care can undo it.
+/// One lidar revolution: the scan contract both plugins obey (the simulated lidar and the
+/// RPLidar assembler), and that every consumer may rely on.
+///
+/// Producers write:
+/// - the beams in **acquisition order**, the order the device measured them (clockwise seen
+///   from above for the RPLidar and the simulated one), and **every** beam, returns or not;
+/// - `angles_rad[i]`: the beam's direction in the **robot** frame (the lidar mount's yaw
+///   already applied), counter-clockwise from the robot's nose, wrapped to [-pi, pi);
+/// - `ranges_m[i]`: distance from the lidar's origin, m, finite and >= 0; `0.0` means no
+///   return;
+/// - `quality[i]`: the device's quality (RPLidar 0..63; the simulator: 0 for no return);
+/// - `times_s[i]`: the beam's acquisition time on the schedule clock, from the device's own
+///   timing (not derived from the angle), non-decreasing;
+/// - four vectors of the same length. [`LidarScan::check_contract`] checks all of this.
+///
+/// The lidar's origin in the robot frame is `RobotConfig::lidar_mount` (x, y, yaw): a beam's
+/// end point is the mount position plus `ranges_m[i]` along `angles_rad[i]`. A moving robot's
+/// scan is skewed; with `times_s` and the odometry history a consumer can undo it.
+///
+/// Consumers must never panic on arbitrary data: NaN, +-inf, negative or zero ranges, empty
+/// scans, vectors of mismatched lengths (use [`LidarScan::common_len`]). A beam is a return
+/// iff its range is finite and within the sensor's (min, max] ([`LidarScan::is_return`]);
+/// 0.0 is "no return"; NaN and negative values are ignored.
 #[derive(Component, Clone, Debug, Default, PartialEq)]
 pub struct LidarScan {
     /// Range per beam, m; 0 means no return.
     pub ranges_m: Vec<f32>,
-    /// Beam angle in the robot frame, rad, CCW.
+    /// Beam angle in the robot frame, rad, CCW from the nose, in [-pi, pi).
     pub angles_rad: Vec<f32>,
-    /// Acquisition time per beam on the schedule clock, s.
+    /// The device's quality per beam (RPLidar 0..63; 0 for the simulator's no-returns).
+    pub quality: Vec<u8>,
+    /// Acquisition time per beam on the schedule clock, s, non-decreasing.
     pub times_s: Vec<f64>,
     /// Increments with every completed revolution (0: none yet).
     pub sequence: u64,
 }
 
 impl LidarScan {
-    /// Number of beams.
+    /// Largest counter-clockwise step between consecutive beams still taken as clockwise
+    /// acquisition: the RPLidar's reported angles jitter by a fraction of a degree.
+    pub const ANGLE_JITTER_RAD: f32 = 0.5 * std::f32::consts::PI / 180.0;
+
+    /// Number of beams (of `ranges_m`).
     pub fn len(&self) -> usize {
         self.ranges_m.len()
     }
@@ -49,5 +75,149 @@ impl LidarScan {
     /// No beams.
     pub fn is_empty(&self) -> bool {
         self.ranges_m.is_empty()
+    }
+
+    /// The number of beams a consumer may read: the shortest of the four vectors.
+    pub fn common_len(&self) -> usize {
+        self.ranges_m
+            .len()
+            .min(self.angles_rad.len())
+            .min(self.quality.len())
+            .min(self.times_s.len())
+    }
+
+    /// Whether a range is a return of a sensor measuring in (min, max]: finite and in range.
+    /// 0.0 (no return), NaN, infinities and negative values are not.
+    pub fn is_return(range_m: f32, min_range_m: f32, max_range_m: f32) -> bool {
+        range_m.is_finite() && range_m > min_range_m && range_m <= max_range_m && range_m > 0.0
+    }
+
+    /// Check that this scan obeys the producers' side of the contract (see the type's doc):
+    /// equal lengths, angles finite in [-pi, pi) and advancing clockwise (at most one turn,
+    /// up to [`LidarScan::ANGLE_JITTER_RAD`] of jitter), ranges finite and >= 0, quality
+    /// <= 63, times finite and non-decreasing. The error names the first broken rule and
+    /// the beam.
+    pub fn check_contract(&self) -> Result<(), String> {
+        let n = self.ranges_m.len();
+        if self.angles_rad.len() != n || self.quality.len() != n || self.times_s.len() != n {
+            return Err(format!(
+                "lengths differ: {n} ranges, {} angles, {} qualities, {} times",
+                self.angles_rad.len(),
+                self.quality.len(),
+                self.times_s.len()
+            ));
+        }
+        let pi = std::f32::consts::PI;
+        let mut clockwise_travel = 0.0f64;
+        for i in 0..n {
+            let (a, r, q, t) = (
+                self.angles_rad[i],
+                self.ranges_m[i],
+                self.quality[i],
+                self.times_s[i],
+            );
+            if !(a.is_finite() && (-pi..pi).contains(&a)) {
+                return Err(format!("beam {i}: angle {a} rad is not in [-pi, pi)"));
+            }
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(format!("beam {i}: range {r} m is not finite and >= 0"));
+            }
+            if q > 63 {
+                return Err(format!("beam {i}: quality {q} > 63"));
+            }
+            if !t.is_finite() {
+                return Err(format!("beam {i}: time {t} s is not finite"));
+            }
+            if i == 0 {
+                continue;
+            }
+            if t < self.times_s[i - 1] {
+                return Err(format!(
+                    "beam {i}: time {t} s is before beam {}'s {} s",
+                    i - 1,
+                    self.times_s[i - 1]
+                ));
+            }
+            let step =
+                crate::geometry::wrap_angle(f64::from(a) - f64::from(self.angles_rad[i - 1]));
+            if step > f64::from(Self::ANGLE_JITTER_RAD) {
+                return Err(format!(
+                    "beam {i}: angle {a} rad is {step:.4} rad counter-clockwise of beam {}: \
+                     not in clockwise acquisition order",
+                    i - 1
+                ));
+            }
+            clockwise_travel -= step;
+        }
+        // One revolution turns less than a full circle between its first and last beam.
+        if clockwise_travel >= std::f64::consts::TAU {
+            return Err(format!(
+                "the beams turn {clockwise_travel:.3} rad clockwise: more than one revolution"
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scan(n: usize) -> LidarScan {
+        LidarScan {
+            ranges_m: vec![1.0; n],
+            angles_rad: (0..n)
+                .map(|i| crate::geometry::wrap_angle(-(i as f64) * 0.1) as f32)
+                .collect(),
+            quality: vec![47; n],
+            times_s: (0..n).map(|i| i as f64 * 0.001).collect(),
+            sequence: 1,
+        }
+    }
+
+    #[test]
+    fn the_contract_check_catches_each_broken_rule() {
+        assert_eq!(scan(60).check_contract(), Ok(()));
+        assert_eq!(LidarScan::default().check_contract(), Ok(()));
+        let broken: [(&str, fn(&mut LidarScan)); 8] = [
+            ("lengths", |s| {
+                s.quality.pop();
+            }),
+            ("angle", |s| s.angles_rad[3] = std::f32::consts::PI),
+            ("range", |s| s.ranges_m[3] = f32::NAN),
+            ("range", |s| s.ranges_m[3] = -1.0),
+            ("quality", |s| s.quality[3] = 64),
+            ("before", |s| s.times_s[3] = 0.0),
+            ("clockwise", |s| s.angles_rad.swap(3, 4)),
+            ("revolution", |s| {
+                *s = scan(70);
+            }),
+        ];
+        for (what, break_it) in broken {
+            let mut s = scan(60);
+            break_it(&mut s);
+            let err = s.check_contract().expect_err(what);
+            assert!(err.contains(what), "{what}: {err}");
+        }
+    }
+
+    #[test]
+    fn returns_are_finite_and_in_range() {
+        assert!(LidarScan::is_return(1.0, 0.15, 8.0));
+        assert!(LidarScan::is_return(8.0, 0.15, 8.0));
+        for r in [
+            0.0,
+            0.1,
+            8.01,
+            f32::NAN,
+            f32::INFINITY,
+            -1.0,
+            f32::NEG_INFINITY,
+        ] {
+            assert!(!LidarScan::is_return(r, 0.15, 8.0), "{r}");
+        }
+        let mut s = scan(5);
+        s.times_s.truncate(3);
+        assert_eq!(s.common_len(), 3);
     }
 }

@@ -315,8 +315,6 @@ pub struct MotorModel {
     pub time_constant_s: f64,
     /// No-load top speed, rad/s.
     pub max_speed_rad_s: f64,
-    /// True wheel radius over the configured one (1.0: exact).
-    pub radius_scale: f64,
 }
 
 /// Simulated gyro (z axis).
@@ -347,12 +345,31 @@ pub struct LidarModel {
     pub min_range_m: f64,
 }
 
+/// The simulated robot's true geometry. It differs from the nominal `robot.ron` as a real
+/// MBot's does (wheels a little unequal, the track not quite as measured, the lidar a few mm
+/// off), so that odometry computed with the nominal values drifts.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrueGeometry {
+    /// True left wheel radius, m.
+    pub left_wheel_radius_m: f64,
+    /// True right wheel radius, m.
+    pub right_wheel_radius_m: f64,
+    /// True distance between the wheels' contact points, m.
+    pub track_width_m: f64,
+    /// True lidar mounting pose.
+    pub lidar_mount: LidarMount,
+}
+
 /// `sim.ron`: the simulated robot's physics and sensor noise.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// Physics sub-steps per second.
     pub physics_rate_hz: f64,
+    /// The simulated robot's wheels, track and lidar mount. The simulator uses these, never
+    /// `robot.ron`'s geometry, for the physics and the lidar.
+    pub true_geometry: TrueGeometry,
     /// Left drive motor.
     pub left_motor: MotorModel,
     /// Right drive motor.
@@ -411,8 +428,39 @@ impl ConfigFile for SimConfig {
                 0.1,
                 1000.0,
             );
-            c.range(&format!("{name}.radius_scale"), m.radius_scale, 0.5, 1.5);
         }
+        let g = &self.true_geometry;
+        c.range(
+            "true_geometry.left_wheel_radius_m",
+            g.left_wheel_radius_m,
+            0.005,
+            0.5,
+        );
+        c.range(
+            "true_geometry.right_wheel_radius_m",
+            g.right_wheel_radius_m,
+            0.005,
+            0.5,
+        );
+        c.range("true_geometry.track_width_m", g.track_width_m, 0.02, 2.0);
+        c.range(
+            "true_geometry.lidar_mount.x_m",
+            g.lidar_mount.x_m,
+            -1.0,
+            1.0,
+        );
+        c.range(
+            "true_geometry.lidar_mount.y_m",
+            g.lidar_mount.y_m,
+            -1.0,
+            1.0,
+        );
+        c.range(
+            "true_geometry.lidar_mount.yaw_rad",
+            g.lidar_mount.yaw_rad,
+            -7.0,
+            7.0,
+        );
         c.range("slip_noise_std", self.slip_noise_std, 0.0, 1.0);
         c.range("gyro.bias_rad_s", self.gyro.bias_rad_s, -1.0, 1.0);
         c.range("gyro.noise_std_rad_s", self.gyro.noise_std_rad_s, 0.0, 1.0);

@@ -4,7 +4,8 @@
 
 use super::link_thread::{LinkThread, lock};
 use super::port::{PortOpener, SerialStream};
-use super::rplidar::{DriverConfig, Revolution, RplidarDriver, wrap_angle};
+use super::rplidar::{DriverConfig, Revolution, RplidarDriver};
+use crate::components::LidarScan;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -180,8 +181,59 @@ impl super::rplidar::MotorLine for DtrMotor {
     }
 }
 
-/// CW angle of a robot-frame sample, for spreading its acquisition time over the revolution.
-pub fn clockwise_fraction(angle_rad: f32, mount_yaw_rad: f32) -> f64 {
-    let cw = f64::from(wrap_angle(mount_yaw_rad - angle_rad));
-    cw.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU
+/// The `LidarScan` of one revolution (see the scan contract on `LidarScan`): every node in
+/// acquisition order, no-returns as 0.0 with their quality, and each beam's time from the
+/// device's timing. The A1 measures at a constant sample rate and streams the nodes as it
+/// measures them, so the nodes spread evenly by arrival order over the revolution's period:
+/// with `n` nodes, the last one was measured one sample (`period_s / n`) before the next
+/// revolution's start node completed it at `end_s`, and node `i` `n - i` samples before.
+pub fn revolution_scan(
+    revolution: &Revolution,
+    end_s: f64,
+    period_s: f64,
+    sequence: u64,
+) -> LidarScan {
+    let samples = &revolution.samples;
+    let n = samples.len();
+    let sample_s = if period_s.is_finite() && period_s > 0.0 && n > 0 {
+        period_s / n as f64
+    } else {
+        0.0
+    };
+    LidarScan {
+        ranges_m: samples.iter().map(|s| s.range_m).collect(),
+        angles_rad: samples.iter().map(|s| s.angle_rad).collect(),
+        quality: samples.iter().map(|s| s.quality).collect(),
+        times_s: (0..n).map(|i| end_s - (n - i) as f64 * sample_s).collect(),
+        sequence,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hardware::rplidar::LidarSample;
+
+    #[test]
+    fn beam_times_spread_by_arrival_over_the_period() {
+        let revolution = Revolution {
+            samples: (0..4)
+                .map(|i| LidarSample {
+                    angle_rad: -0.5 * i as f32,
+                    range_m: if i == 2 { 0.0 } else { 1.0 },
+                    quality: 10 * i as u8,
+                })
+                .collect(),
+        };
+        let scan = revolution_scan(&revolution, 10.0, 0.2, 7);
+        assert_eq!(scan.check_contract(), Ok(()));
+        assert_eq!(scan.times_s, [9.8, 9.85, 9.9, 9.95]);
+        assert_eq!(scan.ranges_m, [1.0, 1.0, 0.0, 1.0]);
+        assert_eq!(scan.quality, [0, 10, 20, 30]);
+        assert_eq!(scan.sequence, 7);
+        // A nonsense period gives one instant for all, never a panic or NaN.
+        let scan = revolution_scan(&revolution, 10.0, f64::NAN, 8);
+        assert!(scan.times_s.iter().all(|&t| t == 10.0));
+        assert!(revolution_scan(&Revolution::default(), 1.0, 0.2, 1).is_empty());
+    }
 }

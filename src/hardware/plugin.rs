@@ -3,7 +3,7 @@
 //! a port); Actuate hands the velocity command to the MBot link.
 
 use super::gripper_link::GripperHandle;
-use super::lidar_link::{LidarHandle, clockwise_fraction};
+use super::lidar_link::{LidarHandle, revolution_scan};
 use super::mbot_link::MbotHandle;
 use crate::components::*;
 use crate::config::{CalibrationConfig, RobotConfig};
@@ -92,7 +92,6 @@ impl RobotPlugin for HardwarePlugin {
 pub fn hardware_sense_system(
     mut clock: ResMut<Clock>,
     mut links: ResMut<HardwareLinks>,
-    robot: Res<RobotConfig>,
     mission: Option<ResMut<Mission>>,
     mut query: Query<
         (
@@ -145,19 +144,12 @@ pub fn hardware_sense_system(
             && rev.sequence != links.seen_lidar_sequence
         {
             let end = since_start(rev.received);
-            let yaw = robot.lidar_mount.yaw_rad as f32;
-            let samples = &rev.revolution.samples;
-            *scan = LidarScan {
-                ranges_m: samples.iter().map(|s| s.range_m).collect(),
-                angles_rad: samples.iter().map(|s| s.angle_rad).collect(),
-                times_s: samples
-                    .iter()
-                    .map(|s| {
-                        end - links.lidar_period_s * (1.0 - clockwise_fraction(s.angle_rad, yaw))
-                    })
-                    .collect(),
-                sequence: scan.sequence + 1,
-            };
+            *scan = revolution_scan(
+                &rev.revolution,
+                end,
+                links.lidar_period_s,
+                scan.sequence + 1,
+            );
         }
     }
     links.seen_encoder_frames = status.encoder_frames;

@@ -7,7 +7,8 @@
 //! * single-response payloads ([`DeviceInfo`], [`Health`], [`SampleRate`]),
 //! * the 5-byte standard scan node ([`ScanNode`]),
 //! * a streaming, resynchronising revolution assembler ([`ScanAssembler`]) that converts the
-//!   lidar's clockwise angles into counter-clockwise robot-frame angles,
+//!   lidar's clockwise angles into counter-clockwise robot-frame angles and keeps every node
+//!   in acquisition order (the scan contract of `LidarScan`),
 //! * a driver state machine ([`RplidarDriver`]) over any `Read + Write` byte stream, with the
 //!   A1's DTR motor line abstracted behind [`MotorLine`].
 //!
@@ -561,24 +562,35 @@ fn robot_angle(mount_yaw_rad: f32, angle_cw_rad: f64) -> f32 {
     a + 0.0
 }
 
-/// One sample of a revolution, in the robot frame.
+/// One sample (node) of a revolution, in the robot frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LidarSample {
     /// Counter-clockwise angle in `[-pi, pi)`, 0 = robot forward (after mount yaw).
     pub angle_rad: f32,
-    /// Range in metres (always > 0: zero-distance nodes are dropped).
+    /// Range in metres; 0.0 for a zero-distance node (no return).
     pub range_m: f32,
-    /// Quality 0..63.
+    /// Quality 0..63, as the device sent it (also for no-return nodes).
     pub quality: u8,
 }
 
-/// One complete 360-degree revolution.
+/// One complete 360-degree revolution: every node from one S=1 node up to the next, in the
+/// order the device measured and sent them (clockwise), no-return nodes included.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Revolution {
-    /// Valid samples, sorted by ascending CCW angle.
+    /// Every node's sample, in acquisition order.
     pub samples: Vec<LidarSample>,
-    /// Nodes received in this revolution, including zero-distance ones.
-    pub node_count: usize,
+}
+
+impl Revolution {
+    /// Nodes in this revolution, including zero-distance ones.
+    pub fn node_count(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// The samples with a return (range > 0).
+    pub fn returns(&self) -> impl Iterator<Item = &LidarSample> {
+        self.samples.iter().filter(|s| s.range_m > 0.0)
+    }
 }
 
 /// Counters of a [`ScanAssembler`].
@@ -588,7 +600,7 @@ pub struct AssemblerStats {
     pub nodes_ok: u64,
     /// Bytes dropped one at a time while resynchronising.
     pub resync_bytes_dropped: u64,
-    /// Valid nodes with distance 0 (no return), dropped from the output.
+    /// Valid nodes with distance 0 (no return), kept in the output with range 0.0.
     pub invalid_distance: u64,
     /// Revolutions emitted.
     pub revolutions: u64,
@@ -604,7 +616,8 @@ pub struct AssemblerStats {
 /// consumed as a node; one that fails drops its first byte (counted in
 /// [`AssemblerStats::resync_bytes_dropped`]) and is re-tested once the next byte arrives.
 /// Internal memory is bounded: at most 4 pending bytes and
-/// [`ScanAssembler::MAX_NODES_PER_REVOLUTION`] samples.
+/// [`ScanAssembler::MAX_NODES_PER_REVOLUTION`] samples. Revolutions keep every node in
+/// acquisition order (see [`Revolution`]).
 #[derive(Debug, Clone)]
 pub struct ScanAssembler {
     mount_yaw_rad: f32,
@@ -612,7 +625,6 @@ pub struct ScanAssembler {
     window_len: usize,
     in_revolution: bool,
     current: Vec<LidarSample>,
-    current_nodes: usize,
     stats: AssemblerStats,
 }
 
@@ -639,7 +651,6 @@ impl ScanAssembler {
             window_len: 0,
             in_revolution: false,
             current: Vec::new(),
-            current_nodes: 0,
             stats: AssemblerStats::default(),
         }
     }
@@ -665,19 +676,19 @@ impl ScanAssembler {
         self.window_len = 0;
         self.in_revolution = false;
         self.current.clear();
-        self.current_nodes = 0;
     }
 
-    /// Converts one node to a robot-frame sample (`None` for zero distance).
-    pub fn to_sample(&self, node: &ScanNode) -> Option<LidarSample> {
-        if node.distance_mm <= 0.0 {
-            return None;
-        }
-        Some(LidarSample {
+    /// Converts one node to a robot-frame sample (range 0.0 for a zero-distance node).
+    pub fn to_sample(&self, node: &ScanNode) -> LidarSample {
+        LidarSample {
             angle_rad: robot_angle(self.mount_yaw_rad, f64::from(node.angle_deg).to_radians()),
-            range_m: node.distance_mm / 1000.0,
+            range_m: if node.distance_mm > 0.0 {
+                node.distance_mm / 1000.0
+            } else {
+                0.0
+            },
             quality: node.quality,
-        })
+        }
     }
 
     /// Feeds bytes; returns every revolution completed by them, oldest first.
@@ -718,36 +729,28 @@ impl ScanAssembler {
             self.in_revolution = true;
         }
         let sample = self.to_sample(node);
-        if sample.is_none() {
+        if sample.range_m == 0.0 {
             self.stats.invalid_distance += 1;
         }
         if !self.in_revolution {
             self.stats.partial_nodes_discarded += 1;
             return finished;
         }
-        self.current_nodes += 1;
-        if self.current_nodes > Self::MAX_NODES_PER_REVOLUTION {
+        if self.current.len() >= Self::MAX_NODES_PER_REVOLUTION {
             self.stats.oversized_revolutions += 1;
             self.in_revolution = false;
             self.current.clear();
-            self.current_nodes = 0;
             return finished;
         }
-        if let Some(s) = sample {
-            self.current.push(s);
-        }
+        self.current.push(sample);
         finished
     }
 
     fn finish_revolution(&mut self) -> Revolution {
-        let mut samples = std::mem::replace(&mut self.current, Vec::with_capacity(1024));
-        samples.sort_by(|a, b| a.angle_rad.total_cmp(&b.angle_rad));
-        let node_count = std::mem::take(&mut self.current_nodes);
+        // Acquisition order is kept: consumers read each beam's time from its position.
+        let samples = std::mem::replace(&mut self.current, Vec::with_capacity(1024));
         self.stats.revolutions += 1;
-        Revolution {
-            samples,
-            node_count,
-        }
+        Revolution { samples }
     }
 }
 
@@ -1376,19 +1379,14 @@ mod tests {
         let mut current: Option<Revolution> = None;
         for n in nodes {
             if n.start {
-                if let Some(mut rev) = current.take() {
-                    rev.samples
-                        .sort_by(|a, b| a.angle_rad.total_cmp(&b.angle_rad));
+                if let Some(rev) = current.take() {
                     out.push(rev);
                 }
                 current = Some(Revolution::default());
             }
             if let Some(rev) = current.as_mut() {
-                rev.node_count += 1;
                 let node = ScanNode::decode(n.bytes()).expect("model nodes are valid");
-                if let Some(s) = conv.to_sample(&node) {
-                    rev.samples.push(s);
-                }
+                rev.samples.push(conv.to_sample(&node));
             }
         }
         out
@@ -1676,7 +1674,7 @@ mod tests {
     fn one_sample(yaw: f32, angle_deg_q6: u16) -> f32 {
         let a = ScanAssembler::new(yaw);
         let node = ScanNode::decode(encode_scan_node(false, 1, angle_deg_q6, 400)).unwrap();
-        a.to_sample(&node).unwrap().angle_rad
+        a.to_sample(&node).angle_rad
     }
 
     #[test]
@@ -1719,11 +1717,16 @@ mod tests {
     fn range_and_quality_conversion() {
         let a = ScanAssembler::default();
         let n = ScanNode::decode([0xBD, 0x41, 0x2D, 0x4A, 0x13]).unwrap();
-        let s = a.to_sample(&n).unwrap();
+        let s = a.to_sample(&n);
         assert_close(s.range_m, 1.2345);
         assert_eq!(s.quality, 47);
         let zero = ScanNode::decode(encode_scan_node(false, 5, 64, 0)).unwrap();
-        assert_eq!(a.to_sample(&zero), None);
+        assert_eq!(a.to_sample(&zero).range_m, 0.0);
+        assert_eq!(
+            a.to_sample(&zero).quality,
+            5,
+            "no-return nodes keep their quality"
+        );
     }
 
     // --- assembler -----------------------------------------------------------------------
@@ -1737,14 +1740,17 @@ mod tests {
         assert_eq!(revs.len(), 3);
         assert_eq!(revs, model_revolutions(&nodes, 0.0));
         for r in &revs {
-            assert_eq!(r.node_count, 360);
-            assert_eq!(r.samples.len(), 360 - 8); // i % 50 == 7 has distance 0
-            assert!(
-                r.samples
-                    .windows(2)
-                    .all(|w| w[0].angle_rad <= w[1].angle_rad)
-            );
-            assert!(r.samples.iter().all(|s| s.range_m > 0.0));
+            assert_eq!(r.node_count(), 360);
+            assert_eq!(r.returns().count(), 360 - 8); // i % 50 == 7 has distance 0
+            // Acquisition order: the robot-frame angle turns clockwise (decreases, wrapped).
+            assert!(r.samples.windows(2).all(|w| {
+                let step = f64::from(w[1].angle_rad) - f64::from(w[0].angle_rad);
+                crate::geometry::wrap_angle(step) < 0.0
+            }));
+            for (i, s) in r.samples.iter().enumerate() {
+                assert_eq!(s.range_m == 0.0, i % 50 == 7, "beam {i}");
+                assert_eq!(s.quality as usize, 10 + i % 50, "quality kept, beam {i}");
+            }
         }
         let st = a.stats();
         assert_eq!(st.revolutions, 3);
@@ -1767,7 +1773,7 @@ mod tests {
         assert_eq!(a.pending_bytes(), 3);
         let revs = a.push(l2);
         assert_eq!(revs.len(), 1);
-        assert_eq!(revs[0].node_count, 10);
+        assert_eq!(revs[0].node_count(), 10);
     }
 
     #[test]
@@ -1783,7 +1789,7 @@ mod tests {
     }
 
     #[test]
-    fn samples_sorted_by_ccw_angle() {
+    fn samples_keep_acquisition_order() {
         // Clockwise 10, 100, 200, 350 deg -> CCW -10, -100, 160, 10 deg.
         let mut nodes: Vec<RawNode> = [10u16, 100, 200, 350]
             .iter()
@@ -1807,9 +1813,9 @@ mod tests {
             .iter()
             .map(|s| s.angle_rad.to_degrees().round())
             .collect();
-        assert_eq!(deg, [-100.0, -10.0, 10.0, 160.0]);
+        assert_eq!(deg, [-10.0, -100.0, 160.0, 10.0]);
         let q: Vec<u8> = revs[0].samples.iter().map(|s| s.quality).collect();
-        assert_eq!(q, [1, 0, 3, 2]);
+        assert_eq!(q, [0, 1, 2, 3]);
     }
 
     #[test]
@@ -1840,7 +1846,7 @@ mod tests {
         assert!(is_subsequence(&expected[2..], &revs), "{st:?}");
         assert!(!revs.contains(&expected[1]));
         // Whatever was salvaged of revolution 1 sits between revolutions 0 and 2.
-        let salvaged: usize = revs[1..revs.len() - 2].iter().map(|r| r.node_count).sum();
+        let salvaged: usize = revs[1..revs.len() - 2].iter().map(|r| r.node_count()).sum();
         assert!(
             salvaged < 360 && salvaged > 300,
             "salvaged {salvaged}, {st:?}"
@@ -1848,7 +1854,7 @@ mod tests {
     }
 
     #[test]
-    fn zero_distance_dropped_and_counted() {
+    fn zero_distance_kept_as_no_return_and_counted() {
         let nodes = vec![
             RawNode {
                 start: true,
@@ -1884,8 +1890,10 @@ mod tests {
         let mut a = ScanAssembler::default();
         let revs = a.push(&stream(&nodes));
         assert_eq!(revs.len(), 2);
-        assert_eq!((revs[0].node_count, revs[0].samples.len()), (3, 1));
-        assert_eq!((revs[1].node_count, revs[1].samples.len()), (1, 0));
+        assert_eq!((revs[0].node_count(), revs[0].returns().count()), (3, 1));
+        assert_eq!((revs[1].node_count(), revs[1].returns().count()), (1, 0));
+        let ranges: Vec<f32> = revs[0].samples.iter().map(|s| s.range_m).collect();
+        assert_eq!(ranges, [0.0, 0.0, 0.002]);
         assert_eq!(a.stats().invalid_distance, 3);
     }
 
@@ -1904,7 +1912,7 @@ mod tests {
         let revs = a.push(&bytes);
         assert_eq!(a.stats().oversized_revolutions, 1);
         assert_eq!(revs.len(), 1);
-        assert_eq!(revs[0].node_count, 2);
+        assert_eq!(revs[0].node_count(), 2);
         assert!(a.current.capacity() <= 2 * ScanAssembler::MAX_NODES_PER_REVOLUTION);
     }
 
@@ -2499,14 +2507,10 @@ mod tests {
             );
             prop_assert_eq!(st.revolutions, revs.len() as u64);
             for r in &revs {
-                prop_assert!(r.samples.len() <= r.node_count);
-                prop_assert!(r.node_count <= ScanAssembler::MAX_NODES_PER_REVOLUTION);
-                for w in r.samples.windows(2) {
-                    prop_assert!(w[0].angle_rad <= w[1].angle_rad);
-                }
+                prop_assert!(r.node_count() <= ScanAssembler::MAX_NODES_PER_REVOLUTION);
                 for s in &r.samples {
                     prop_assert!((-PI32..PI32).contains(&s.angle_rad));
-                    prop_assert!(s.range_m > 0.0 && s.quality < 64);
+                    prop_assert!(s.range_m.is_finite() && s.range_m >= 0.0 && s.quality < 64);
                 }
             }
         }

@@ -1,5 +1,7 @@
 //! Simulated RPLidar: beams spread in time over each revolution, cast from the true pose at
-//! their own instant, so a moving robot's scan is skewed as on the real sensor.
+//! their own instant, so a moving robot's scan is skewed as on the real sensor. The scans obey
+//! the contract of [`LidarScan`]: clockwise acquisition order, every beam kept (0.0 and
+//! quality 0 for no return), robot-frame angles, each beam's own time.
 
 use crate::algorithms::raycast::cast_ray;
 use crate::components::LidarScan;
@@ -10,6 +12,10 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::f64::consts::TAU;
+
+/// Quality the simulated lidar reports for a return (the RPLidar's scale is 0..63; 47 is the
+/// protocol spec's worked example of a clean return).
+pub const RETURN_QUALITY: u8 = 47;
 
 /// Revolution in progress.
 #[derive(Clone, Debug, Default)]
@@ -64,8 +70,12 @@ impl SimLidar {
                 }
                 _ => 0.0,
             };
-            self.building.ranges_m.push(range as f32);
-            self.building.angles_rad.push(angle_robot as f32);
+            let range = range as f32;
+            self.building.ranges_m.push(range);
+            self.building
+                .quality
+                .push(if range > 0.0 { RETURN_QUALITY } else { 0 });
+            self.building.angles_rad.push(wrap_angle_f32(angle_robot));
             self.building.times_s.push(t);
             self.next_beam += 1;
             if self.next_beam >= beams {
@@ -78,6 +88,17 @@ impl SimLidar {
             }
         }
         finished
+    }
+}
+
+/// An angle wrapped to [-pi, pi) in f64, then as f32 still in [-pi, pi): rounding to f32 can
+/// land exactly on +pi (f32 pi > f64 pi), which is folded onto -pi.
+fn wrap_angle_f32(angle_rad: f64) -> f32 {
+    let a = wrap_angle(angle_rad) as f32;
+    if a >= std::f32::consts::PI {
+        a - std::f32::consts::TAU
+    } else {
+        a
     }
 }
 
@@ -126,6 +147,8 @@ mod tests {
             "beams spread in time"
         );
         assert!((scan.times_s[99] - scan.times_s[0] - 0.198).abs() < 1e-9);
+        assert_eq!(scan.check_contract(), Ok(()));
+        assert!(scan.quality.iter().all(|&q| q == RETURN_QUALITY));
     }
 
     #[test]
@@ -145,6 +168,8 @@ mod tests {
             .advance(0.2, &Pose2::default(), &room(), &m, &mount, &mut rng)
             .expect("one revolution");
         assert!(scan.ranges_m.iter().all(|&r| r == 0.0));
+        assert!(scan.quality.iter().all(|&q| q == 0));
+        assert_eq!(scan.check_contract(), Ok(()));
         let m = LidarModel {
             max_range_m: 0.5,
             ..model()

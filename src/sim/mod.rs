@@ -2,8 +2,11 @@
 //! grid world. It writes the same sensor components the hardware plugin writes and reads the
 //! same `VelocityCommand`; nothing above Sense and below Actuate knows which one is in.
 //!
-//! Ground truth (`TruePose`, `SimWorld`, `SimState`) is for the simulator, the outputs and the
-//! tests only: no estimator, planner or controller may read it.
+//! Ground truth (`TruePose`, `SimWorld`, `SimState`, `SimConfig`, `SimRng`) is for the
+//! simulator, the outputs and the tests only: no estimator, planner or controller may read it.
+//!
+//! The simulated robot's wheels, track and lidar mount are `SimConfig::true_geometry`, not
+//! `robot.ron`: the estimators' nominal geometry is a little wrong, as on a real robot.
 
 pub mod collision;
 pub mod control_board;
@@ -15,16 +18,33 @@ use crate::components::*;
 use crate::config::{RobotConfig, SimConfig};
 use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
-use crate::resources::{Clock, RobotRng};
+use crate::resources::{Clock, RunSeed, stream_rng};
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
 use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::f64::consts::TAU;
 
 /// The simulator's true pose of the robot. Outputs and tests only.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
 pub struct TruePose(pub Pose2);
+
+/// Name of the simulator's random stream (see [`stream_rng`]).
+pub const SIM_STREAM: &str = "sim";
+
+/// The simulator's own random stream (slip, gyro noise, lidar noise and dropouts), derived
+/// from the run's seed. No estimator draws from it, so what estimators do never changes the
+/// simulated world.
+#[derive(Resource, Debug)]
+pub struct SimRng(pub ChaCha8Rng);
+
+impl SimRng {
+    /// The simulator's stream of the run seeded with `seed`.
+    pub fn for_seed(seed: u64) -> Self {
+        Self(stream_rng(seed, SIM_STREAM))
+    }
+}
 
 /// The world the simulator ray-casts and collides against: cells with log-odds > 0 are walls.
 #[derive(Resource, Clone, Debug)]
@@ -81,7 +101,8 @@ pub struct SimStats {
     pub true_distance_m: f64,
 }
 
-/// The simulated robot in `world`, starting at `start`.
+/// The simulated robot in `world`, starting at `start`. Needs `SimConfig`, `RobotConfig`,
+/// `Clock` and `RunSeed` (seed 0 when absent) in the world and the robot entity spawned.
 pub struct SimPlugin {
     /// The world grid.
     pub world: OccupancyGrid,
@@ -92,6 +113,8 @@ pub struct SimPlugin {
 impl RobotPlugin for SimPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(SimWorld(self.world.clone()));
+        let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
+        world.insert_resource(SimRng::for_seed(seed));
         world.init_resource::<SimState>();
         world.init_resource::<SimStats>();
         world.init_resource::<control_board::SimControlBoard>();
@@ -132,7 +155,7 @@ pub fn sim_sense_system(
     world: Res<SimWorld>,
     mut state: ResMut<SimState>,
     mut stats: ResMut<SimStats>,
-    mut rng: ResMut<RobotRng>,
+    mut rng: ResMut<SimRng>,
     mut query: Query<
         (
             &MotorDuty,
@@ -152,6 +175,7 @@ pub fn sim_sense_system(
     let h = period / f64::from(substeps);
     let rng = &mut rng.0;
     let state = &mut *state;
+    let geometry = &sim.true_geometry;
     for (duty, mut truth, mut encoders, mut imu, mut scan) in &mut query {
         // Slip: this period's ground speed differs from the wheel's by a random fraction.
         let slip_left = 1.0 + sim.slip_noise_std * rng.sample::<f64, _>(StandardNormal);
@@ -164,11 +188,10 @@ pub fn sim_sense_system(
                 motor::step_speed(&sim.right_motor, state.right_speed_rad_s, duty.right, h);
             state.left_angle_rad += state.left_speed_rad_s * h;
             state.right_angle_rad += state.right_speed_rad_s * h;
-            let r = robot_config.wheel_radius_m;
-            let v_left = state.left_speed_rad_s * r * sim.left_motor.radius_scale * slip_left;
-            let v_right = state.right_speed_rad_s * r * sim.right_motor.radius_scale * slip_right;
+            let v_left = state.left_speed_rad_s * geometry.left_wheel_radius_m * slip_left;
+            let v_right = state.right_speed_rad_s * geometry.right_wheel_radius_m * slip_right;
             let v = 0.5 * (v_left + v_right);
-            let w = (v_right - v_left) / robot_config.track_width_m;
+            let w = (v_right - v_left) / geometry.track_width_m;
             let pose = truth.0;
             let mid = pose.theta_rad + 0.5 * w * h;
             let moved = Pose2::new(
@@ -201,7 +224,7 @@ pub fn sim_sense_system(
                 &truth.0,
                 &world.0,
                 &sim.lidar,
-                &robot_config.lidar_mount,
+                &geometry.lidar_mount,
                 rng,
             ) {
                 *scan = done;

@@ -44,7 +44,6 @@ mod tests {
             deadband_duty: 0.02,
             time_constant_s: 0.05,
             max_speed_rad_s: 14.0,
-            radius_scale: 1.0,
         }
     }
 

@@ -9,10 +9,11 @@ pub mod record;
 
 use crate::components::*;
 use crate::geometry::Pose2;
+use crate::resources::RunSeed;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
 
-pub use estimator::EstimatorKind;
+pub use estimator::{EstimateSteps, EstimatorKind};
 pub use mission::{Mission, MissionKind, MissionStatus};
 pub use record::{RunStats, TRAJECTORY_HEADER, TrajectoryRecorder};
 
@@ -34,6 +35,7 @@ pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
                 Path::default(),
                 PathProgress::default(),
                 odometry::OdometryState::default(),
+                OdometryHistory::default(),
                 follower::FollowerState::default(),
             ),
         ))
@@ -41,8 +43,9 @@ pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
 }
 
 /// The stack that is the same on the simulated and the real robot: estimation, missions,
-/// path following and recording. Needs the config resources, a `Clock`, a `Mission` and a
-/// `TrajectoryRecorder`.
+/// path following and recording. Needs the config resources, a `Clock`, a `Mission`, a
+/// `TrajectoryRecorder` and the `RunSeed` (0 when absent), from which it derives the
+/// estimator's own random stream (`EstimatorRng`).
 pub struct CorePlugin {
     /// Which estimator publishes `EstimatedPose`.
     pub estimator: EstimatorKind,
@@ -51,14 +54,12 @@ pub struct CorePlugin {
 impl RobotPlugin for CorePlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(self.estimator);
+        let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
+        world.insert_resource(self.estimator.rng(seed));
         world.init_resource::<RunStats>();
+        estimator::add_estimator_systems(schedule);
         schedule.add_systems((
-            (
-                odometry::odometry_system,
-                estimator::publish_estimate_system,
-            )
-                .chain()
-                .in_set(RobotSystems::Estimate),
+            odometry::odometry_system.in_set(EstimateSteps::Odometry),
             mission::mission_system.in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,

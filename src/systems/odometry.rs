@@ -25,8 +25,9 @@ impl OdometryState {
     }
 }
 
-/// Integrate every new encoder reading into `WheelOdometryPose` and `OdometryPose`.
-/// Runs in `Estimate`, before any estimator.
+/// Integrate every new encoder reading into `WheelOdometryPose` and `OdometryPose`, and
+/// append the resulting pose at the reading's time to `OdometryHistory`. Runs in `Estimate`,
+/// before any estimator.
 pub fn odometry_system(
     robot: Res<RobotConfig>,
     control: Res<ControlConfig>,
@@ -38,6 +39,7 @@ pub fn odometry_system(
             &mut OdometryState,
             &mut WheelOdometryPose,
             &mut OdometryPose,
+            &mut OdometryHistory,
         ),
         With<Robot>,
     >,
@@ -45,56 +47,64 @@ pub fn odometry_system(
     let metres_per_count = robot
         .geometry()
         .metres_per_count(robot.encoder_counts_per_revolution);
-    for (encoders, imu, command, mut state, mut wheel_pose, mut pose) in &mut query {
+    for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history) in &mut query {
         if encoders.sequence == state.last_sequence {
             continue;
         }
         state.last_sequence = encoders.sequence;
-        let (left, right) = robot.signed_ticks(encoders.left_ticks, encoders.right_ticks);
-        let Some((last_left, last_right, last_time)) =
-            state.last.replace((left, right, encoders.time_s))
-        else {
-            continue; // first reading: the reference point
-        };
-        let (dl_counts, dr_counts) = (left.wrapping_sub(last_left), right.wrapping_sub(last_right));
-        let dt = (encoders.time_s - last_time).max(0.0);
-        // Faster than 5 wheel turns per second (1.3 m/s on an MBot) is no real motion: a
-        // corrupt reading or restarted counters. Take it as the new reference, move nothing.
-        let limit = 5.0 * robot.encoder_counts_per_revolution * dt.max(robot.control_period_s());
-        if dl_counts.unsigned_abs() as f64 > limit || dr_counts.unsigned_abs() as f64 > limit {
-            state.encoder_jumps += 1;
-            tracing::warn!("odometry: encoder jump of ({dl_counts}, {dr_counts}) counts ignored");
-            continue;
+        'reading: {
+            let (left, right) = robot.signed_ticks(encoders.left_ticks, encoders.right_ticks);
+            let Some((last_left, last_right, last_time)) =
+                state.last.replace((left, right, encoders.time_s))
+            else {
+                break 'reading; // first reading: the reference point
+            };
+            let (dl_counts, dr_counts) =
+                (left.wrapping_sub(last_left), right.wrapping_sub(last_right));
+            let dt = (encoders.time_s - last_time).max(0.0);
+            // Faster than 5 wheel turns per second (1.3 m/s on an MBot) is no real motion: a
+            // corrupt reading or restarted counters. Take it as the new reference, move nothing.
+            let limit =
+                5.0 * robot.encoder_counts_per_revolution * dt.max(robot.control_period_s());
+            if dl_counts.unsigned_abs() as f64 > limit || dr_counts.unsigned_abs() as f64 > limit {
+                state.encoder_jumps += 1;
+                tracing::warn!(
+                    "odometry: encoder jump of ({dl_counts}, {dr_counts}) counts ignored"
+                );
+                break 'reading;
+            }
+            let gyro_ok = imu.sequence > 0 && imu.gyro_z_rad_s.is_finite();
+            let standing_still = dl_counts == 0
+                && dr_counts == 0
+                && command.linear_m_s == 0.0
+                && command.angular_rad_s == 0.0;
+            if standing_still && gyro_ok {
+                state.gyro_bias_rad_s +=
+                    control.gyro_bias_learning_rate * (imu.gyro_z_rad_s - state.gyro_bias_rad_s);
+            }
+            let dl = dl_counts as f64 * metres_per_count;
+            let dr = dr_counts as f64 * metres_per_count;
+            wheel_pose.0 = wheel_odometry_step(wheel_pose.0, dl, dr, robot.track_width_m);
+            let gyro_dtheta = if gyro_ok {
+                (imu.gyro_z_rad_s - state.gyro_bias_rad_s) * dt
+            } else {
+                f64::NAN
+            };
+            let (next, source) = gyrodometry_step(
+                pose.0,
+                dl,
+                dr,
+                robot.track_width_m,
+                gyro_dtheta,
+                control.gyrodometry_threshold_rad,
+            );
+            if source == crate::algorithms::odometry::HeadingSource::Gyro {
+                state.gyro_steps += 1;
+            }
+            pose.0 = next;
         }
-        let gyro_ok = imu.sequence > 0 && imu.gyro_z_rad_s.is_finite();
-        let standing_still = dl_counts == 0
-            && dr_counts == 0
-            && command.linear_m_s == 0.0
-            && command.angular_rad_s == 0.0;
-        if standing_still && gyro_ok {
-            state.gyro_bias_rad_s +=
-                control.gyro_bias_learning_rate * (imu.gyro_z_rad_s - state.gyro_bias_rad_s);
-        }
-        let dl = dl_counts as f64 * metres_per_count;
-        let dr = dr_counts as f64 * metres_per_count;
-        wheel_pose.0 = wheel_odometry_step(wheel_pose.0, dl, dr, robot.track_width_m);
-        let gyro_dtheta = if gyro_ok {
-            (imu.gyro_z_rad_s - state.gyro_bias_rad_s) * dt
-        } else {
-            f64::NAN
-        };
-        let (next, source) = gyrodometry_step(
-            pose.0,
-            dl,
-            dr,
-            robot.track_width_m,
-            gyro_dtheta,
-            control.gyrodometry_threshold_rad,
-        );
-        if source == crate::algorithms::odometry::HeadingSource::Gyro {
-            state.gyro_steps += 1;
-        }
-        pose.0 = next;
+        // Also on the first reading and after a rejected jump: the pose at that time.
+        history.push(encoders.time_s, pose.0);
     }
 }
 
@@ -170,5 +180,29 @@ mod tests {
         let pose = world.get::<OdometryPose>(robot).expect("pose").0;
         // The gyro saw no turn, so gyrodometry keeps the heading and only translates.
         assert!(pose.x_m > 0.0 && pose.theta_rad == 0.0, "{pose:?}");
+    }
+
+    #[test]
+    fn every_reading_goes_into_the_history() {
+        let (mut world, mut schedule, robot) = world();
+        for k in 1..=20 {
+            let ticks = (k as i64 * 60, k as i64 * 60);
+            feed(&mut world, robot, ticks, 0.0, k);
+            schedule.run(&mut world);
+            schedule.run(&mut world); // no new reading: nothing added
+        }
+        let history = world.get::<OdometryHistory>(robot).expect("history");
+        assert_eq!(history.len(), 20);
+        assert_eq!(history.span_s(), Some((0.02, 0.4)));
+        let latest = world.get::<OdometryPose>(robot).expect("pose").0;
+        assert_eq!(history.latest(), Some((0.4, latest)));
+        // Straight at constant speed: halfway in time is halfway in distance.
+        let start = history.pose_at(0.02).expect("oldest");
+        let half = history.pose_at(0.21).expect("inside");
+        assert!(
+            (half.x_m - 0.5 * (start.x_m + latest.x_m)).abs() < 1e-9,
+            "{half:?}"
+        );
+        assert!(latest.x_m > 0.05 && history.pose_at(0.41).is_none());
     }
 }
