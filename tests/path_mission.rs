@@ -97,3 +97,135 @@ fn every_waypoint_is_visited_when_the_file_does_not_start_at_the_robot() {
     // Pure pursuit rounds corners by design; it must still pass each one closely.
     assert!(closest.iter().all(|&c| c < 0.12), "{closest:?}");
 }
+
+/// What a `path` mission did on the simulator, seen through the truth.
+struct PathRun {
+    status: MissionStatus,
+    /// The polyline driven: the start (where the mission starts the path) and the file's points.
+    polyline: Vec<(f64, f64)>,
+    /// True positions, one per tick.
+    trace: Vec<(f64, f64)>,
+    true_distance_m: f64,
+    collisions: u64,
+}
+
+fn drive_path(name: &str, text: &str) -> PathRun {
+    let (mut app, setup) = path_app(name, text);
+    let mut polyline = vec![(0.0, 0.0)];
+    polyline.extend(setup.waypoints.iter().map(|w| (w.x_m, w.y_m)));
+    let mut trace = Vec::new();
+    for _ in 0..(120.0 / 0.02) as usize {
+        app.step();
+        let truth = true_pose(&mut app);
+        trace.push((truth.x_m, truth.y_m));
+        if app.world.resource::<Mission>().status.is_finished() {
+            break;
+        }
+    }
+    let stats = *app.world.resource::<SimStats>();
+    PathRun {
+        status: app.world.resource::<Mission>().status.clone(),
+        polyline,
+        trace,
+        true_distance_m: stats.true_distance_m,
+        collisions: stats.collisions,
+    }
+}
+
+impl PathRun {
+    /// How many of the file's waypoints the truth came within `bound_m` of, in order (one
+    /// only counts once the one before it was reached).
+    fn reached_in_order(&self, bound_m: f64) -> usize {
+        let waypoints = &self.polyline[1..];
+        let mut next = 0;
+        for &(x, y) in &self.trace {
+            while next < waypoints.len()
+                && (x - waypoints[next].0).hypot(y - waypoints[next].1) <= bound_m
+            {
+                next += 1;
+            }
+        }
+        next
+    }
+
+    fn worst_deviation(&self) -> f64 {
+        self.trace
+            .iter()
+            .map(|&p| point_polyline_distance(p, &self.polyline))
+            .fold(0.0, f64::max)
+    }
+
+    fn length(&self) -> f64 {
+        self.polyline
+            .windows(2)
+            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+            .sum()
+    }
+
+    /// Every waypoint within `bound_m` in order, the truth within `deviation_m` of the
+    /// polyline, the true distance driven within `length_slack` (fraction) of its length.
+    fn check(&self, bound_m: f64, deviation_m: f64, length_slack: f64) {
+        let worst = self.worst_deviation();
+        let length = self.length();
+        let closest: Vec<f64> = self.polyline[1..]
+            .iter()
+            .map(|w| {
+                self.trace
+                    .iter()
+                    .map(|p| (p.0 - w.0).hypot(p.1 - w.1))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        println!("closest approach to each waypoint: {closest:.3?} m");
+        let (end_x, end_y) = self.trace.last().copied().unwrap_or_default();
+        println!(
+            "{:?}: reached {}/{} in order, max deviation {worst:.3} m, driven {:.3} m of {length:.3} m, ends at ({end_x:.3}, {end_y:.3})",
+            self.status,
+            self.reached_in_order(bound_m),
+            self.polyline.len() - 1,
+            self.true_distance_m
+        );
+        assert_eq!(self.status, MissionStatus::Succeeded);
+        assert_eq!(self.reached_in_order(bound_m), self.polyline.len() - 1);
+        assert!(worst < deviation_m, "max deviation {worst}");
+        assert!(
+            (self.true_distance_m - length).abs() <= length_slack * length,
+            "drove {} m of a {length} m path",
+            self.true_distance_m
+        );
+        assert_eq!(self.collisions, 0);
+    }
+}
+
+/// The loop of issue 6: it ends where the robot starts, and used to "succeed" at once,
+/// having driven nothing.
+#[test]
+fn a_closed_loop_back_to_the_start_is_driven_whole() {
+    let run = drive_path("loop", "0.5 0\n0.5 0.5\n0 0.5\n0 0\n");
+    run.check(0.03, 0.05, 0.05);
+}
+
+/// A there-and-back visits the same point twice with a 180 degree reversal in between.
+#[test]
+fn there_and_back_turns_at_the_far_end() {
+    let run = drive_path("there-and-back", "1.0 0\n0 0\n");
+    run.check(0.03, 0.05, 0.05);
+}
+
+/// A figure eight crosses itself at the start: the crossing must not skip a lobe.
+#[test]
+fn a_figure_eight_is_driven_through_its_crossing() {
+    // Lemniscate of Gerono turned by -45 degrees, so that it leaves the start along the
+    // robot's heading (+x) and crosses the start again along +y.
+    let n = 32;
+    let (s, c) = (-std::f64::consts::FRAC_PI_4).sin_cos();
+    let text: String = (1..=n)
+        .map(|k| {
+            let t = std::f64::consts::TAU * f64::from(k) / f64::from(n);
+            let (x, y) = (0.8 * t.sin(), 0.8 * t.sin() * t.cos());
+            format!("{:.4} {:.4}\n", c * x - s * y, s * x + c * y)
+        })
+        .collect();
+    let run = drive_path("figure-eight", &text);
+    run.check(0.06, 0.06, 0.05);
+}

@@ -16,7 +16,8 @@ pub struct Waypoint {
 pub enum FollowMode {
     /// Stop, turn and drive straight to each waypoint in turn (rotate-translate-rotate).
     PointToPoint,
-    /// Pure pursuit through the waypoints without stopping; heading only at the last one.
+    /// Pure pursuit through the waypoints in order, stopping only at corners sharper than
+    /// the pursuit's turn-in-place angle; heading only at the last one.
     PurePursuit,
 }
 

@@ -14,6 +14,8 @@ pub struct FollowerState {
     waypoint: usize,
     rtr: RotateTranslateRotate,
     pursuit: PursuitProgress,
+    /// The path's points for pure pursuit, filled once per path (no allocation per tick).
+    points: Vec<(f64, f64)>,
     /// Pure pursuit is done; a final point-to-point approach is running.
     final_approach: bool,
     /// Ticks in which the command was zeroed because sensor data was stale.
@@ -43,6 +45,7 @@ pub fn follow_path_system(
             *state = FollowerState {
                 path_id: path.id,
                 stale_sensor_stops: state.stale_sensor_stops,
+                points: path.waypoints.iter().map(|w| (w.x_m, w.y_m)).collect(),
                 ..FollowerState::default()
             };
         }
@@ -121,10 +124,9 @@ fn step(
                 return (0.0, 0.0);
             }
             if !state.final_approach {
-                let points: Vec<(f64, f64)> =
-                    path.waypoints.iter().map(|w| (w.x_m, w.y_m)).collect();
-                let cmd = pure_pursuit(pose, &points, &mut state.pursuit, &control.pursuit);
-                state.waypoint = state.pursuit.segment.min(path.waypoints.len() - 1);
+                let cmd = pure_pursuit(pose, &state.points, &mut state.pursuit, &control.pursuit);
+                // The waypoint being driven to is the end of the current segment.
+                state.waypoint = (state.pursuit.segment + 1).min(path.waypoints.len() - 1);
                 if !cmd.finished {
                     return (cmd.linear_m_s, cmd.angular_rad_s);
                 }
