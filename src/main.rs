@@ -269,8 +269,13 @@ fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {
                 out_dir.display(),
                 out_dir.display()
             );
-            match summary.outcome {
-                Outcome::Succeeded => ExitCode::SUCCESS,
+            // The simulator's truth overrules a robot that believes it succeeded.
+            let truth_failed = summary.truth_check.as_ref().filter(|t| !t.passed);
+            if let Some(check) = truth_failed {
+                eprintln!("truth check failed: {}", check.reason);
+            }
+            match (&summary.outcome, truth_failed) {
+                (Outcome::Succeeded, None) => ExitCode::SUCCESS,
                 _ => ExitCode::from(3),
             }
         }

@@ -294,6 +294,8 @@ pub struct RunSummary {
     pub config_reloads_rejected: u64,
     /// Rows in trajectory.csv.
     pub trajectory_rows: u64,
+    /// The simulator's check of the run against its mission's goal (sim only).
+    pub truth_check: Option<crate::sim::truth_check::TruthCheck>,
 }
 
 /// What a run was asked to do, for its summary.
@@ -452,6 +454,7 @@ pub fn summarize(
         config_reloads_applied: reloads.0,
         config_reloads_rejected: reloads.1,
         trajectory_rows: rows,
+        truth_check: crate::sim::truth_check::truth_check_of(&mut app.world),
     }
 }
 

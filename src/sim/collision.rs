@@ -27,9 +27,66 @@ pub fn disc_collides(grid: &OccupancyGrid, x_m: f64, y_m: f64, radius_m: f64) ->
     false
 }
 
+/// At most one collision message per this much sim time, s.
+pub const COLLISION_LOG_INTERVAL_S: f64 = 1.0;
+
+/// Collisions logged as they happen, rate-limited: at most one message per
+/// [`COLLISION_LOG_INTERVAL_S`] of sim time; the ones in between are counted and the count
+/// goes with the next message.
+#[derive(Clone, Debug, Default)]
+pub struct CollisionLog {
+    last_logged_s: Option<f64>,
+    suppressed: u64,
+}
+
+impl CollisionLog {
+    /// Count a collision at `time_s`: Some(n) when it is to be logged now, `n` being the
+    /// collisions left unlogged since the last message; None when it is held back.
+    pub fn admit(&mut self, time_s: f64) -> Option<u64> {
+        match self.last_logged_s {
+            Some(last) if time_s - last < COLLISION_LOG_INTERVAL_S => {
+                self.suppressed += 1;
+                None
+            }
+            _ => {
+                self.last_logged_s = Some(time_s);
+                Some(std::mem::take(&mut self.suppressed))
+            }
+        }
+    }
+
+    /// Count a collision at sim time `time_s` with the robot at `(x_m, y_m)`, and warn of it
+    /// unless one was logged less than the interval ago.
+    pub fn record(&mut self, time_s: f64, x_m: f64, y_m: f64) {
+        if let Some(held_back) = self.admit(time_s) {
+            if held_back > 0 {
+                tracing::warn!(
+                    "collision at t = {time_s:.2} s, robot at ({x_m:.3}, {y_m:.3}) m ({held_back} more since the last message)"
+                );
+            } else {
+                tracing::warn!("collision at t = {time_s:.2} s, robot at ({x_m:.3}, {y_m:.3}) m");
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn collision_messages_are_rate_limited_and_count_the_rest() {
+        let mut log = CollisionLog::default();
+        assert_eq!(log.admit(2.0), Some(0), "the first is logged");
+        assert_eq!(log.admit(2.3), None);
+        assert_eq!(log.admit(2.9), None);
+        assert_eq!(
+            log.admit(3.0),
+            Some(2),
+            "a second later, with the two held back"
+        );
+        assert_eq!(log.admit(10.0), Some(0));
+    }
 
     #[test]
     fn touches_a_wall_only_within_the_radius() {

@@ -10,6 +10,7 @@ pub mod control_board;
 pub mod forklift;
 pub mod lidar;
 pub mod motor;
+pub mod truth_check;
 
 use crate::components::*;
 use crate::config::{RobotConfig, SimConfig};
@@ -40,6 +41,7 @@ pub struct SimState {
     left_angle_rad: f64,
     right_angle_rad: f64,
     in_contact: bool,
+    collision_log: collision::CollisionLog,
     lidar: lidar::SimLidar,
 }
 
@@ -190,6 +192,8 @@ pub fn sim_sense_system(
                 if !state.in_contact {
                     stats.collisions += 1;
                     state.in_contact = true;
+                    let time_s = t0 + f64::from(k) * h;
+                    state.collision_log.record(time_s, pose.x_m, pose.y_m);
                 }
             } else {
                 stats.true_distance_m += pose.distance_to(&moved);

@@ -63,6 +63,25 @@ impl Mission {
         }
     }
 
+    /// Where the mission should end, in the estimator's frame: the square's start pose (it
+    /// drives back to it), or the path's last waypoint with its heading when given. None until
+    /// the mission starts driving.
+    pub fn goal(&self) -> Option<Waypoint> {
+        let start = self.start_pose?;
+        let start_point = Waypoint {
+            x_m: start.x_m,
+            y_m: start.y_m,
+            heading_rad: Some(start.theta_rad),
+        };
+        Some(match self.kind {
+            MissionKind::Square => start_point,
+            MissionKind::Path => self.waypoints.last().copied().unwrap_or(Waypoint {
+                heading_rad: None,
+                ..start_point
+            }),
+        })
+    }
+
     /// The ideal square from `start` (corners, ending at the start): what `square` drives.
     pub fn square_corners(start: &Pose2) -> Vec<Waypoint> {
         [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
@@ -128,5 +147,44 @@ pub fn mission_system(
             }
             _ => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_goal_is_the_square_start_or_the_last_waypoint() {
+        let start = Pose2::new(1.0, 2.0, 0.5);
+        let mut square = Mission::new(MissionKind::Square, Vec::new());
+        assert_eq!(square.goal(), None, "no goal before the start");
+        square.start_pose = Some(start);
+        assert_eq!(
+            square.goal(),
+            Some(Waypoint {
+                x_m: 1.0,
+                y_m: 2.0,
+                heading_rad: Some(0.5)
+            })
+        );
+        let last = Waypoint {
+            x_m: 3.0,
+            y_m: -1.0,
+            heading_rad: None,
+        };
+        let mut path = Mission::new(
+            MissionKind::Path,
+            vec![
+                Waypoint {
+                    x_m: 0.0,
+                    y_m: 0.0,
+                    heading_rad: Some(1.0),
+                },
+                last,
+            ],
+        );
+        path.start_pose = Some(start);
+        assert_eq!(path.goal(), Some(last));
     }
 }
