@@ -10,14 +10,11 @@
 
 use crate::algorithms::least_squares::{LinearFit, fit_line};
 use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration};
+use crate::app::{AppBuilder, Platform};
 use crate::components::*;
 use crate::config::{CalibrationConfig, ConfigSet, RobotConfig, WheelCommandCorrection};
-use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
-use crate::runner::{insert_common, insert_sim_config};
 use crate::schedule::{RobotApp, RobotSystems};
-use crate::sim::SimPlugin;
-use crate::systems::spawn_robot;
 use bevy_ecs::prelude::*;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -99,14 +96,8 @@ pub fn calibrate_sim(
     // An open floor: 60 m square, no walls.
     let mut floor = OccupancyGrid::new(-30.0, -30.0, 1200, 1200, 0.05);
     floor.cells.fill(-127);
-    let mut app = RobotApp::new();
-    insert_common(&mut app, configs, seed);
-    insert_sim_config(&mut app, configs);
-    spawn_robot(&mut app.world, Pose2::default());
-    app.add_plugin(&SimPlugin {
-        world: floor,
-        start: Pose2::default(),
-    });
+    // The simulated robot alone: no core stack, the sweep drives the motors directly.
+    let mut app = AppBuilder::new(configs, seed).build(Platform::Sim { world: floor });
     app.world.init_resource::<ForcedDuty>();
     app.schedule.add_systems(
         force_duty

@@ -8,6 +8,7 @@
 #![allow(clippy::type_complexity)]
 
 pub mod algorithms;
+pub mod app;
 pub mod calibration;
 pub mod components;
 pub mod config;

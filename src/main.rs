@@ -1,10 +1,10 @@
 //! `botlab`: the MBot autonomy stack's command line.
 
+use botlab::app::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
 use botlab::geometry::Pose2;
-use botlab::runner::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -65,13 +65,16 @@ struct CalibrateTarget {
 struct CalibrateArgs {
     #[command(flatten)]
     target: CalibrateTarget,
-    /// Where to write the calibration RON (default: ./calibration.ron).
-    #[arg(long, default_value = "calibration.ron")]
-    out: PathBuf,
+    /// Write the calibration RON to FILE (default: only print the fit).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite an existing `--out` file.
+    #[arg(long)]
+    force: bool,
     /// Config folder to start from (robot geometry, present calibration).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Seed for `--sim`.
+    /// Seed of the simulator's noise for `--sim`.
     #[arg(long, default_value_t = 1)]
     seed: u64,
 }
@@ -101,6 +104,9 @@ struct RunArgs {
     /// Output folder; default: a new folder under ./botlab-out/.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write into a `--out` folder that is not empty.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Subcommand)]
@@ -109,6 +115,9 @@ enum ConfigCommand {
     Init {
         /// Target folder.
         dir: PathBuf,
+        /// Overwrite files that exist there.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -151,7 +160,14 @@ struct SimArgs {
     /// Output folder; default: a new folder under ./botlab-out/.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Write into a `--out` folder that is not empty.
+    #[arg(long)]
+    force: bool,
 }
+
+/// How long `run` and `mbot monitor` wait for a port that does not open or a board that
+/// does not answer.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
 
 fn parse_pose(text: &str) -> Result<Pose2, String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
@@ -192,18 +208,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args, &stop),
         Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
         Command::Calibrate(args) => calibrate(args, &stop),
-        Command::Config(ConfigCommand::Init { dir }) => {
-            match botlab::config::ConfigSet::write_defaults(&dir) {
-                Ok(()) => {
-                    println!("wrote the default config files into {}", dir.display());
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {}: {e}", dir.display());
-                    ExitCode::FAILURE
-                }
-            }
-        }
+        Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
     }
 }
 
@@ -219,8 +224,9 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         realtime: args.realtime,
         config_dir: args.config,
         out_dir: args.out,
+        force: args.force,
     };
-    let mut progress = |line: &str| eprintln!("{line}");
+    let mut progress = |line: &str| tracing::info!("{line}");
     report(run_sim(&options, stop, &mut progress))
 }
 
@@ -236,10 +242,11 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         max_time_s: args.max_time,
         config_dir: args.config,
         out_dir: args.out,
-        connect_timeout: Duration::from_secs(3),
+        force: args.force,
+        connect_timeout: CONNECT_TIMEOUT,
         lidar_spin_up: Duration::from_secs(1),
     };
-    let mut progress = |line: &str| eprintln!("{line}");
+    let mut progress = |line: &str| tracing::info!("{line}");
     report(run_robot(&options, stop, &mut progress))
 }
 
@@ -276,6 +283,23 @@ fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e}");
+            ExitCode::from(e.exit_status())
+        }
+    }
+}
+
+fn config_init(dir: &Path, force: bool) -> ExitCode {
+    match botlab::config::ConfigSet::write_defaults(dir, force) {
+        Ok(()) => {
+            println!("wrote the default config files into {}", dir.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            eprintln!("error: config init: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("error: config init {}: {e}", dir.display());
             ExitCode::FAILURE
         }
     }
@@ -290,10 +314,22 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
     );
     let handle = link.handle();
     let started = Instant::now();
+    let mut ever_open = false;
     println!("monitoring {port} (Ctrl-C to stop); the motors are held at zero");
     while !stop() && max_time.is_none_or(|t| started.elapsed().as_secs_f64() < t) {
         std::thread::sleep(Duration::from_millis(200));
         let s = handle.status();
+        ever_open |= s.connected || s.frames_seen();
+        let cause = s.last_error.as_deref().unwrap_or("no frames yet");
+        // A port that never opens will not start to: give up as `run` does.
+        if !ever_open && started.elapsed() >= CONNECT_TIMEOUT {
+            link.shutdown();
+            eprintln!(
+                "error: --port {port}: cannot open the port within {:.0} s: {cause}",
+                CONNECT_TIMEOUT.as_secs_f64()
+            );
+            return ExitCode::FAILURE;
+        }
         let enc = s
             .encoders
             .map(|(e, _)| {
@@ -312,8 +348,14 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
             .map(|o| format!("odo ({:+.3}, {:+.3}, {:+.3})", o.x_m, o.y_m, o.theta_rad))
             .unwrap_or_else(|| "odo -".into());
         let d = s.decoder;
+        // While the link is down, the line says why, so the cause does not scroll away.
+        let down_cause = if s.connected {
+            String::new()
+        } else {
+            format!(" | {cause}")
+        };
         println!(
-            "{} | {enc} | {imu} | {odo} | frames {} errors: len {} chk {} size {} topic {} timeout {}",
+            "{} | {enc} | {imu} | {odo} | frames {} errors: len {} chk {} size {} topic {} timeout {}{down_cause}",
             if s.connected { "up  " } else { "DOWN" },
             d.frames_ok,
             d.length_checksum_errors,
@@ -323,19 +365,32 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
             d.partial_timeouts
         );
     }
-    let connected = handle.status().frames_seen();
+    let status = handle.status();
     link.shutdown();
-    if connected {
+    if status.frames_seen() {
         ExitCode::SUCCESS
     } else {
-        eprintln!("error: no frames from the MBot on {port}");
+        let cause = status.last_error.as_deref().unwrap_or("no frames");
+        eprintln!("error: --port {port}: no frames from the MBot ({cause})");
         ExitCode::FAILURE
     }
 }
 
 fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    use botlab::app::{motor_fit_vs_truth, write_new_file};
     use botlab::calibration::{calibrate_board, calibrate_sim, calibration_ron};
     use botlab::config::ConfigSet;
+    // Refuse an existing file before driving anything.
+    if let Some(out) = &args.out
+        && out.exists()
+        && !args.force
+    {
+        eprintln!(
+            "error: --out: {} exists; pass --force to overwrite it",
+            out.display()
+        );
+        return ExitCode::from(2);
+    }
     let configs = match ConfigSet::load(args.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
@@ -346,14 +401,14 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let (result, how) = if args.target.sim {
         (
             calibrate_sim(&configs, args.seed),
-            "botlab calibrate --sim".to_string(),
+            format!("botlab calibrate --sim --seed {}", args.seed),
         )
     } else {
         let port = args.target.port.unwrap_or_default();
         let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, &configs, stop) {
             Ok(r) => r,
             Err(e) => {
-                eprintln!("error: {e}");
+                eprintln!("error: --port {port}: {e}");
                 return ExitCode::FAILURE;
             }
         };
@@ -364,29 +419,49 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         rig.shutdown();
         (result, format!("botlab calibrate --port {port}"))
     };
-    match result {
-        Ok((calibration, reports)) => {
-            for r in &reports {
-                println!(
-                    "{:<13} slope {:.5} intercept {:+.5}  rms residual {:.5} ({} points)",
-                    r.name, r.fit.slope, r.fit.intercept, r.rms_residual, r.points
-                );
-            }
-            let text = calibration_ron(&calibration, &how, &reports);
-            match std::fs::write(&args.out, text) {
-                Ok(()) => {
-                    println!("wrote {}", args.out.display());
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {}: {e}", args.out.display());
-                    ExitCode::FAILURE
-                }
-            }
-        }
+    let (calibration, reports) = match result {
+        Ok(fit) => fit,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            return ExitCode::FAILURE;
+        }
+    };
+    for r in &reports {
+        println!(
+            "{:<13} slope {:.5} intercept {:+.5}  rms residual {:.5} ({} points)",
+            r.name, r.fit.slope, r.fit.intercept, r.rms_residual, r.points
+        );
+    }
+    if args.target.sim {
+        println!("against the simulator's motor model (sim.ron):");
+        for c in motor_fit_vs_truth(&calibration, &configs.sim) {
+            println!(
+                "{:<13} slope {:.5} (true {:.5}, error {:.2} %)  intercept {:+.5} (true {:+.5}, error {:.2} %)",
+                c.name,
+                c.fitted.slope,
+                c.truth.slope,
+                100.0 * c.slope_relative_error(),
+                c.fitted.intercept,
+                c.truth.intercept,
+                100.0 * c.intercept_relative_error()
+            );
+        }
+    }
+    let text = calibration_ron(&calibration, &how, &reports);
+    match &args.out {
+        Some(out) => match write_new_file("--out", out, &text, args.force) {
+            Ok(()) => {
+                println!("wrote {}", out.display());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(e.exit_status())
+            }
+        },
+        None => {
+            println!("not written (pass --out FILE to write the calibration)");
+            ExitCode::SUCCESS
         }
     }
 }

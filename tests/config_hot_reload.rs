@@ -79,7 +79,7 @@ fn reject(
 #[test]
 fn valid_edit_applies_and_invalid_edits_are_rejected() {
     let dir = temp_dir("control");
-    ConfigSet::write_defaults(&dir).expect("write defaults");
+    ConfigSet::write_defaults(&dir, true).expect("write defaults");
     let path = dir.join("control.ron");
     let file = path.display().to_string();
     let defaults = std::fs::read_to_string(&path).expect("read control.ron");
@@ -207,7 +207,7 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
     let dir = std::env::temp_dir().join(format!("botlab-live-reload-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let config = dir.join("config");
-    botlab::config::ConfigSet::write_defaults(&config).expect("defaults");
+    botlab::config::ConfigSet::write_defaults(&config, true).expect("defaults");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
         .args(["sim", "--realtime", "--max-sim-time", "4", "--config"])
         .arg(&config)
@@ -300,7 +300,7 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
 fn restart_only_robot_fields_are_refused_while_running() {
     use botlab::config::{ConfigFile, RobotConfig};
     let dir = temp_dir("robot");
-    ConfigSet::write_defaults(&dir).expect("defaults");
+    ConfigSet::write_defaults(&dir, true).expect("defaults");
     let mut world = World::new();
     world.insert_resource(RobotConfig::embedded().expect("robot"));
     let mut watcher = ConfigWatcher::new(&dir).expect("watch");

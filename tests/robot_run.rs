@@ -309,7 +309,7 @@ fn port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square(
     // the difference is a few millimetres against about 2 mm of run-to-run timing jitter:
     // three runs of each, all at once, and their means compared.
     let config_dir = dir.join("config");
-    botlab::config::ConfigSet::write_defaults(&config_dir).expect("defaults");
+    botlab::config::ConfigSet::write_defaults(&config_dir, true).expect("defaults");
     std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
     let config_arg = config_dir.display().to_string();
     const RUNS: usize = 3;

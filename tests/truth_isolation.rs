@@ -5,8 +5,9 @@
 //! that read them would look perfect in simulation and fail on the real MBot, where they do not
 //! exist, and nothing else would catch it: the sim tests would only get better. So these names
 //! may appear only in the simulator itself (`src/sim/`), in the recorder that writes the truth
-//! columns of `trajectory.csv` (`src/systems/record.rs`) and in the runner that builds the
-//! simulated app and writes `summary.json` (`src/runner.rs`).
+//! columns of `trajectory.csv` (`src/systems/record.rs`) in the app builder that gives the
+//! simulator its model (`src/app/mod.rs`) and the outputs that write `summary.json`
+//! (`src/app/outputs.rs`).
 
 use std::path::{Path, PathBuf};
 
@@ -25,7 +26,8 @@ const TRUTH_NAMES: [&str; 6] = [
 fn allowed(relative: &str, name: &str) -> bool {
     relative.starts_with("src/sim/")
         || relative == "src/systems/record.rs"
-        || relative == "src/runner.rs"
+        || relative == "src/app/mod.rs"
+        || relative == "src/app/outputs.rs"
         || (name == "SimConfig" && relative.starts_with("src/config/"))
 }
 
@@ -118,7 +120,7 @@ fn ground_truth_is_read_only_by_the_simulator_and_the_outputs() {
     assert!(
         offences.is_empty(),
         "ground truth (TruePose, SimWorld, SimState) is named outside src/sim/, \
-         src/systems/record.rs and src/runner.rs; estimators, planners and controllers must \
+         src/systems/record.rs, src/app/mod.rs and src/app/outputs.rs; estimators, planners and controllers must \
          never read it:\n{}",
         offences.join("\n")
     );

@@ -5,15 +5,14 @@
 //! simulator (`SimState`) must follow the wheel targets (`WheelSpeedCommand`) of a body
 //! velocity step: settled to within 5 % in under 0.3 s, overshooting by at most 10 %.
 
+use bevy_ecs::prelude::{Entity, With};
+use botlab::app::{AppBuilder, Platform};
+use botlab::components::Robot;
 use botlab::components::{VelocityCommand, WheelSpeedCommand};
 use botlab::config::ConfigSet;
-use botlab::geometry::Pose2;
 use botlab::map::OccupancyGrid;
 use botlab::resources::Clock;
-use botlab::runner::{insert_common, insert_sim_config};
-use botlab::schedule::RobotApp;
-use botlab::sim::{SimPlugin, SimState, SimStats, TruePose};
-use botlab::systems::spawn_robot;
+use botlab::sim::{SimState, SimStats, TruePose};
 
 const SETTLE_BAND: f64 = 0.05;
 const SETTLE_BOUND_S: f64 = 0.3;
@@ -62,14 +61,14 @@ fn analyse(step_time_s: f64, target: f64, samples: &[(f64, f64)]) -> Response {
 /// Hold `command` for `STEP_DURATION_S` from rest; returns (left, right) responses.
 fn step_response(name: &str, linear_m_s: f64, angular_rad_s: f64) -> (Response, Response) {
     let configs = ConfigSet::load(None).expect("embedded defaults");
-    let mut app = RobotApp::new();
-    insert_common(&mut app, &configs, 1);
-    insert_sim_config(&mut app, &configs);
-    let robot = spawn_robot(&mut app.world, Pose2::default());
-    app.add_plugin(&SimPlugin {
+    let mut app = AppBuilder::new(&configs, 1).build(Platform::Sim {
         world: free_world(),
-        start: Pose2::default(),
     });
+    let robot = app
+        .world
+        .query_filtered::<Entity, With<Robot>>()
+        .single(&app.world)
+        .expect("one robot");
     app.world.entity_mut(robot).insert(VelocityCommand {
         linear_m_s,
         angular_rad_s,

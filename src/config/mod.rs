@@ -225,10 +225,10 @@ impl ConfigSet {
         })
     }
 
-    /// Write every default file into `dir` (for `botlab config init`).
-    pub fn write_defaults(dir: &Path) -> std::io::Result<()> {
-        std::fs::create_dir_all(dir)?;
-        for (name, text) in [
+    /// Write every default file into `dir` (for `botlab config init`). Unless `force`, refuse
+    /// (`AlreadyExists`, naming the files) before writing anything when a target file exists.
+    pub fn write_defaults(dir: &Path, force: bool) -> std::io::Result<()> {
+        let files = [
             (RobotConfig::FILE_NAME, RobotConfig::DEFAULT_TEXT),
             (ControlConfig::FILE_NAME, ControlConfig::DEFAULT_TEXT),
             (SimConfig::FILE_NAME, SimConfig::DEFAULT_TEXT),
@@ -236,7 +236,24 @@ impl ConfigSet {
                 CalibrationConfig::FILE_NAME,
                 CalibrationConfig::DEFAULT_TEXT,
             ),
-        ] {
+        ];
+        let existing: Vec<&str> = files
+            .iter()
+            .map(|(name, _)| *name)
+            .filter(|name| dir.join(name).exists())
+            .collect();
+        if !force && !existing.is_empty() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                format!(
+                    "{}: {} already there; pass --force to overwrite with the defaults",
+                    dir.display(),
+                    existing.join(", ")
+                ),
+            ));
+        }
+        std::fs::create_dir_all(dir)?;
+        for (name, text) in files {
             std::fs::write(dir.join(name), text)?;
         }
         Ok(())

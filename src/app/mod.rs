@@ -1,0 +1,191 @@
+//! Assembling and running a whole robot. One [`AppBuilder`] puts the core stack and a
+//! platform plugin (the simulator or the hardware; a replay plugin would be a third) into one
+//! world, for `botlab sim`, `botlab run`, `botlab calibrate --sim`, the tests and the benches.
+//!
+//! * [`options`]: what each command takes, checked ([`SimOptions`], [`RobotOptions`]).
+//! * [`run_loop`]: stepping until the mission ends ([`run_until_done`]).
+//! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
+//! * [`commands`]: the `sim` and `run` entry points.
+
+pub mod commands;
+pub mod options;
+pub mod outputs;
+pub mod run_loop;
+
+pub use commands::{run_robot, run_sim};
+pub use options::*;
+pub use outputs::*;
+pub use run_loop::run_until_done;
+
+use crate::config::{ConfigError, ConfigSet};
+use crate::geometry::Pose2;
+use crate::hardware::{HardwareLinks, HardwarePlugin};
+use crate::map::{MapError, OccupancyGrid};
+use crate::resources::{Clock, RobotRng};
+use crate::schedule::RobotApp;
+use crate::sim::SimPlugin;
+use crate::systems::{CorePlugin, EstimatorKind, Mission, TrajectoryRecorder, spawn_robot};
+use crate::waypoints::WaypointError;
+use thiserror::Error;
+
+/// Why a run could not start or finish.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Bad map.
+    #[error(transparent)]
+    Map(#[from] MapError),
+    /// Bad waypoint file.
+    #[error(transparent)]
+    Waypoints(#[from] WaypointError),
+    /// A command-line option has a value that cannot work (exit status 2).
+    #[error("{option}: {message}")]
+    Argument {
+        /// The option, e.g. `--start`.
+        option: &'static str,
+        /// What is wrong with its value.
+        message: String,
+    },
+    /// An output could not be written.
+    #[error("{what}: {message}")]
+    Output {
+        /// The option and folder (`--out DIR`) or the file.
+        what: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The robot did not answer or its link failed.
+    #[error("{0}")]
+    Device(String),
+}
+
+impl RunError {
+    /// A bad value of `option`.
+    pub fn argument(option: &'static str, message: impl Into<String>) -> Self {
+        Self::Argument {
+            option,
+            message: message.into(),
+        }
+    }
+
+    /// The process exit status for this error: 2 when the command line must change, 1 for
+    /// everything else (bad files, devices, outputs).
+    pub fn exit_status(&self) -> u8 {
+        match self {
+            Self::Argument { .. } => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// What supplies Sense and Actuate.
+pub enum Platform {
+    /// The simulated MBot in `world`; it gets the simulator's model (`sim.ron`) from the
+    /// builder's config set.
+    Sim {
+        /// The world grid.
+        world: OccupancyGrid,
+    },
+    /// The real MBot through its device links.
+    Hardware(HardwareLinks),
+}
+
+/// The core stack's parts: estimator, mission and the trajectory output.
+pub struct CoreStack {
+    /// Estimator that publishes the pose.
+    pub estimator: EstimatorKind,
+    /// The mission to drive.
+    pub mission: Mission,
+    /// Where `trajectory.csv` goes.
+    pub recorder: TrajectoryRecorder,
+}
+
+/// Assembles one robot app: configs, clock and RNG, the robot entity, optionally the core
+/// stack, and one platform plugin.
+pub struct AppBuilder<'a> {
+    configs: &'a ConfigSet,
+    seed: u64,
+    start: Pose2,
+    core: Option<CoreStack>,
+}
+
+impl<'a> AppBuilder<'a> {
+    /// A robot configured by `configs`, randomness seeded by `seed`, starting at the origin
+    /// with no core stack (only the platform: what calibration and board tests need).
+    pub fn new(configs: &'a ConfigSet, seed: u64) -> Self {
+        Self {
+            configs,
+            seed,
+            start: Pose2::default(),
+            core: None,
+        }
+    }
+
+    /// The start pose: the true pose in simulation and the estimator's initial pose.
+    pub fn start(mut self, start: Pose2) -> Self {
+        self.start = start;
+        self
+    }
+
+    /// Add the core stack (estimation, mission, control, recording).
+    pub fn core(mut self, core: CoreStack) -> Self {
+        self.core = Some(core);
+        self
+    }
+
+    /// The assembled app on `platform`, ready to step.
+    pub fn build(self, platform: Platform) -> RobotApp {
+        let configs = self.configs;
+        let mut app = RobotApp::new();
+        app.world
+            .insert_resource(Clock::new(configs.robot.control_period_s()));
+        app.world.insert_resource(RobotRng::seeded(self.seed));
+        app.world.insert_resource(configs.robot.clone());
+        app.world.insert_resource(configs.control.clone());
+        app.world.insert_resource(configs.calibration.clone());
+        let estimator = self.core.map(|core| {
+            app.world.insert_resource(core.recorder);
+            app.world.insert_resource(core.mission);
+            core.estimator
+        });
+        spawn_robot(&mut app.world, self.start);
+        if let Some(estimator) = estimator {
+            app.add_plugin(&CorePlugin { estimator });
+        }
+        match platform {
+            Platform::Sim { world } => {
+                // The simulator's model is truth about the simulated robot: only simulated
+                // worlds get it.
+                app.world.insert_resource(configs.sim.clone());
+                app.add_plugin(&SimPlugin {
+                    world,
+                    start: self.start,
+                });
+            }
+            Platform::Hardware(links) => {
+                app.add_plugin(&HardwarePlugin { links });
+            }
+        }
+        app
+    }
+}
+
+/// The simulated app of `setup` and `options` with the core stack: what `botlab sim` runs.
+pub fn build_sim_app(
+    setup: &SimSetup,
+    options: &SimOptions,
+    recorder: TrajectoryRecorder,
+) -> RobotApp {
+    AppBuilder::new(&setup.configs, options.seed)
+        .start(options.start)
+        .core(CoreStack {
+            estimator: options.estimator,
+            mission: Mission::new(options.mission, setup.waypoints.clone()),
+            recorder,
+        })
+        .build(Platform::Sim {
+            world: setup.world.clone(),
+        })
+}

@@ -1,0 +1,508 @@
+//! A run's output folder: `trajectory.csv`, `summary.json` and `config/` (the configuration
+//! the run used, so that `botlab sim --config OUT/config` reproduces it).
+
+use super::RunError;
+use crate::algorithms::least_squares::LinearFit;
+use crate::components::*;
+use crate::config::{CalibrationConfig, ConfigFile, ControlConfig, RobotConfig, SimConfig};
+use crate::geometry::Pose2;
+use crate::resources::Clock;
+use crate::schedule::RobotApp;
+use crate::sim::{SimStats, TruePose};
+use crate::systems::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+/// This build's version (`Cargo.toml`).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+/// The git commit this binary was built from (`git rev-parse --short HEAD` at build time;
+/// `unknown` without git).
+pub const GIT_COMMIT: &str = env!("BOTLAB_GIT_COMMIT");
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// The mission succeeded.
+    Succeeded,
+    /// The mission failed.
+    Failed(String),
+    /// Time ran out first.
+    TimedOut,
+    /// Stopped by the user.
+    Interrupted,
+}
+
+/// A pose for the summary.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PoseRecord {
+    /// m.
+    pub x_m: f64,
+    /// m.
+    pub y_m: f64,
+    /// rad.
+    pub theta_rad: f64,
+}
+
+impl From<Pose2> for PoseRecord {
+    fn from(p: Pose2) -> Self {
+        Self {
+            x_m: p.x_m,
+            y_m: p.y_m,
+            theta_rad: p.theta_rad,
+        }
+    }
+}
+
+/// Final errors of a simulated run (where the truth is known).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FinalErrors {
+    /// |estimate - truth|, m.
+    pub estimate_vs_truth_m: f64,
+    /// |estimate - truth| heading, rad.
+    pub estimate_vs_truth_rad: f64,
+    /// |odometry - truth|, m.
+    pub odometry_vs_truth_m: f64,
+    /// |wheel-only odometry - truth|, m.
+    pub wheel_odometry_vs_truth_m: f64,
+    /// |truth - start|, m.
+    pub truth_vs_start_m: f64,
+}
+
+/// `summary.json`, for `sim` and `run` alike (truth-based fields are absent on the robot).
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// `sim` or `run`.
+    pub command: &'static str,
+    /// botlab's version.
+    pub version: &'static str,
+    /// The git commit botlab was built from (`unknown` without git).
+    pub git_commit: &'static str,
+    /// The full command line (argv).
+    pub command_line: Vec<String>,
+    /// When the run started, UTC, RFC 3339.
+    pub started_at: String,
+    /// Mission.
+    pub mission: MissionKind,
+    /// Estimator.
+    pub estimator: EstimatorKind,
+    /// Seed.
+    pub seed: u64,
+    /// World (sim) or map (run).
+    pub world: String,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Time on the schedule clock, s.
+    pub sim_time_s: f64,
+    /// Wall time, s.
+    pub wall_time_s: f64,
+    /// Schedule time over wall time.
+    pub realtime_factor: f64,
+    /// Control ticks.
+    pub ticks: u64,
+    /// Wall contacts (sim only).
+    pub collisions: Option<u64>,
+    /// Distance driven: true in sim, by odometry on the robot, m.
+    pub distance_driven_m: f64,
+    /// Distance by odometry, m.
+    pub odometry_distance_m: f64,
+    /// Lidar revolutions received.
+    pub lidar_scans: u64,
+    /// Start pose.
+    pub start_pose: PoseRecord,
+    /// Final true pose (sim only).
+    pub final_true_pose: Option<PoseRecord>,
+    /// Final estimate.
+    pub final_estimated_pose: PoseRecord,
+    /// Final odometry.
+    pub final_odometry_pose: PoseRecord,
+    /// |estimate - start|, m.
+    pub estimate_vs_start_m: f64,
+    /// Final errors against the truth (sim only).
+    pub final_errors: Option<FinalErrors>,
+    /// Ticks in which gyrodometry used the gyro's heading.
+    pub gyro_heading_steps: u64,
+    /// Ticks stopped for stale sensor data.
+    pub stale_sensor_stops: u64,
+    /// Config reloads applied while running.
+    pub config_reloads_applied: u64,
+    /// Config reloads rejected.
+    pub config_reloads_rejected: u64,
+    /// Rows in trajectory.csv.
+    pub trajectory_rows: u64,
+}
+
+/// What a run was asked to do and when, for its summary.
+pub struct RunLabels<'a> {
+    /// `sim` or `run`.
+    pub command: &'static str,
+    /// Mission.
+    pub mission: MissionKind,
+    /// Estimator.
+    pub estimator: EstimatorKind,
+    /// Seed.
+    pub seed: u64,
+    /// World or map.
+    pub world: &'a str,
+    /// Start pose.
+    pub start: Pose2,
+    /// When the run started.
+    pub started_at: SystemTime,
+}
+
+/// Summarise a finished run.
+pub fn summarize(
+    app: &mut RobotApp,
+    labels: &RunLabels,
+    outcome: Outcome,
+    wall_time_s: f64,
+    reloads: (u64, u64),
+) -> RunSummary {
+    let clock = *app.world.resource::<Clock>();
+    let stats = *app.world.resource::<RunStats>();
+    let sim_stats = app.world.get_resource::<SimStats>().copied();
+    let rows = app.world.resource::<TrajectoryRecorder>().rows;
+    let (truth, estimate, odometry, wheel, gyro_steps, stale) = app
+        .world
+        .query::<(
+            Option<&TruePose>,
+            &EstimatedPose,
+            &OdometryPose,
+            &WheelOdometryPose,
+            &odometry::OdometryState,
+            &follower::FollowerState,
+        )>()
+        .iter(&app.world)
+        .next()
+        .map(|(t, e, o, w, s, f)| {
+            (
+                t.map(|t| t.0),
+                e.0,
+                o.0,
+                w.0,
+                s.gyro_steps,
+                f.stale_sensor_stops,
+            )
+        })
+        .unwrap_or_default();
+    let start = labels.start;
+    RunSummary {
+        command: labels.command,
+        version: VERSION,
+        git_commit: GIT_COMMIT,
+        command_line: std::env::args_os()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect(),
+        started_at: utc_rfc3339(labels.started_at),
+        mission: labels.mission,
+        estimator: labels.estimator,
+        seed: labels.seed,
+        world: labels.world.to_string(),
+        outcome,
+        sim_time_s: clock.now_s,
+        wall_time_s,
+        realtime_factor: if wall_time_s > 0.0 {
+            clock.now_s / wall_time_s
+        } else {
+            f64::INFINITY
+        },
+        ticks: clock.tick,
+        collisions: sim_stats.map(|s| s.collisions),
+        distance_driven_m: sim_stats.map_or(stats.odometry_distance_m, |s| s.true_distance_m),
+        odometry_distance_m: stats.odometry_distance_m,
+        lidar_scans: stats.lidar_scans,
+        start_pose: start.into(),
+        final_true_pose: truth.map(Into::into),
+        final_estimated_pose: estimate.into(),
+        final_odometry_pose: odometry.into(),
+        estimate_vs_start_m: estimate.distance_to(&start),
+        final_errors: truth.map(|truth| FinalErrors {
+            estimate_vs_truth_m: estimate.distance_to(&truth),
+            estimate_vs_truth_rad: estimate.heading_error_to(&truth),
+            odometry_vs_truth_m: odometry.distance_to(&truth),
+            wheel_odometry_vs_truth_m: wheel.distance_to(&truth),
+            truth_vs_start_m: truth.distance_to(&start),
+        }),
+        gyro_heading_steps: gyro_steps,
+        stale_sensor_stops: stale,
+        config_reloads_applied: reloads.0,
+        config_reloads_rejected: reloads.1,
+        trajectory_rows: rows,
+    }
+}
+
+/// `time` as an RFC 3339 UTC timestamp with milliseconds, e.g. `2026-03-01T09:05:07.250Z`
+/// (times before 1970 are written as the epoch).
+pub fn utc_rfc3339(time: SystemTime) -> String {
+    let since = time.duration_since(UNIX_EPOCH).unwrap_or_default();
+    let secs = since.as_secs();
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    let (year, month, day) = civil_from_days(days as i64);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{:03}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        since.subsec_millis()
+    )
+}
+
+/// Proleptic Gregorian (year, month, day) of `days` since 1970-01-01 (H. Hinnant's
+/// `civil_from_days`).
+fn civil_from_days(days: i64) -> (i64, u32, u32) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097); // [0, 146096]
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365; // [0, 399]
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100); // [0, 365]
+    let mp = (5 * doy + 2) / 153; // [0, 11], March-based
+    let day = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    (year, month, day)
+}
+
+/// A run's output folder, checked but not yet created.
+#[derive(Clone, Debug)]
+pub struct OutDir {
+    /// The folder.
+    pub path: PathBuf,
+    /// How errors name it: `--out DIR` when the user chose it.
+    label: String,
+}
+
+impl OutDir {
+    /// The folder a run writes into: `given` (`--out`), which must be absent, an empty folder,
+    /// or, with `force`, any folder; or a new folder under `./botlab-out/`. Nothing is created.
+    pub fn choose(
+        given: Option<&Path>,
+        force: bool,
+        command: &str,
+        seed: u64,
+    ) -> Result<Self, RunError> {
+        let Some(path) = given else {
+            let path = default_out_dir(command, seed);
+            let label = format!("output folder {}", path.display());
+            return Ok(Self { path, label });
+        };
+        let label = format!("--out {}", path.display());
+        if path.exists() {
+            if !path.is_dir() {
+                return Err(RunError::argument(
+                    "--out",
+                    format!("{} exists and is not a folder", path.display()),
+                ));
+            }
+            let mut entries = std::fs::read_dir(path).map_err(|e| RunError::Output {
+                what: label.clone(),
+                message: format!("cannot read: {e}"),
+            })?;
+            if entries.next().is_some() && !force {
+                return Err(RunError::argument(
+                    "--out",
+                    format!(
+                        "{} is not empty; pass --force to write into it anyway",
+                        path.display()
+                    ),
+                ));
+            }
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            label,
+        })
+    }
+
+    /// Create the folder, `trajectory.csv` (a streaming recorder) and `config/` holding the
+    /// run's configuration: the files of `config_dir` where it has them, the embedded default
+    /// text for the others.
+    pub fn create(&self, config_dir: Option<&Path>) -> Result<TrajectoryRecorder, RunError> {
+        let config_out = self.path.join("config");
+        std::fs::create_dir_all(&config_out).map_err(|e| self.error(None, e))?;
+        for (name, default_text) in CONFIG_FILES {
+            let source = config_dir.map(|d| d.join(name)).filter(|p| p.exists());
+            let target = config_out.join(name);
+            let copied = match &source {
+                Some(source) => std::fs::copy(source, &target).map(|_| ()),
+                None => std::fs::write(&target, default_text),
+            };
+            copied.map_err(|e| self.error(Some(&target), e))?;
+        }
+        let trajectory_path = self.path.join("trajectory.csv");
+        let file = std::fs::File::create(&trajectory_path)
+            .map_err(|e| self.error(Some(&trajectory_path), e))?;
+        Ok(TrajectoryRecorder::new(Box::new(std::io::BufWriter::new(
+            file,
+        ))))
+    }
+
+    /// An output error naming the folder's option and, if any, the file in it.
+    fn error(&self, file: Option<&Path>, e: impl std::fmt::Display) -> RunError {
+        let message = match file {
+            Some(file) => format!("{}: {e}", file.display()),
+            None => format!("cannot create the folder: {e}"),
+        };
+        RunError::Output {
+            what: self.label.clone(),
+            message,
+        }
+    }
+
+    /// Finish the outputs: flush the rest of `trajectory.csv`, then summarise and write
+    /// `summary.json`.
+    pub fn finish(
+        &self,
+        app: &mut RobotApp,
+        labels: &RunLabels,
+        outcome: Outcome,
+        wall_time_s: f64,
+        reloads: (u64, u64),
+    ) -> Result<RunSummary, RunError> {
+        let trajectory_path = self.path.join("trajectory.csv");
+        app.world
+            .resource_mut::<TrajectoryRecorder>()
+            .flush()
+            .map_err(|e| self.error(Some(&trajectory_path), e))?;
+        let summary = summarize(app, labels, outcome, wall_time_s, reloads);
+        let summary_path = self.path.join("summary.json");
+        let json = serde_json::to_string_pretty(&summary)
+            .map_err(|e| self.error(Some(&summary_path), e))?;
+        std::fs::write(&summary_path, json + "\n")
+            .map_err(|e| self.error(Some(&summary_path), e))?;
+        Ok(summary)
+    }
+}
+
+/// The config files a run reads, with their embedded default text.
+const CONFIG_FILES: [(&str, &str); 4] = [
+    (RobotConfig::FILE_NAME, RobotConfig::DEFAULT_TEXT),
+    (ControlConfig::FILE_NAME, ControlConfig::DEFAULT_TEXT),
+    (SimConfig::FILE_NAME, SimConfig::DEFAULT_TEXT),
+    (
+        CalibrationConfig::FILE_NAME,
+        CalibrationConfig::DEFAULT_TEXT,
+    ),
+];
+
+/// A new, unused output folder under `./botlab-out/`.
+pub fn default_out_dir(command: &str, seed: u64) -> PathBuf {
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let base = Path::new("botlab-out").join(format!("{command}-{secs}-seed{seed}"));
+    let mut candidate = base.clone();
+    let mut n = 2;
+    while candidate.exists() {
+        candidate = PathBuf::from(format!("{}-{n}", base.display()));
+        n += 1;
+    }
+    candidate
+}
+
+/// Write `text` to `path` (the value of `option`), refusing to replace an existing file
+/// unless `force`.
+pub fn write_new_file(
+    option: &'static str,
+    path: &Path,
+    text: &str,
+    force: bool,
+) -> Result<(), RunError> {
+    if path.exists() && !force {
+        return Err(RunError::argument(
+            option,
+            format!("{} exists; pass --force to overwrite it", path.display()),
+        ));
+    }
+    std::fs::write(path, text).map_err(|e| RunError::Output {
+        what: format!("{option} {}", path.display()),
+        message: e.to_string(),
+    })
+}
+
+/// One fitted motor line next to the simulator's true one.
+#[derive(Clone, Copy, Debug)]
+pub struct MotorFitVsTruth {
+    /// Which wheel and direction.
+    pub name: &'static str,
+    /// The calibration's line.
+    pub fitted: LinearFit,
+    /// The simulator's line.
+    pub truth: LinearFit,
+}
+
+impl MotorFitVsTruth {
+    /// |fitted - true| / |true| of the slope.
+    pub fn slope_relative_error(&self) -> f64 {
+        relative_error(self.fitted.slope, self.truth.slope)
+    }
+
+    /// |fitted - true| / |true| of the intercept.
+    pub fn intercept_relative_error(&self) -> f64 {
+        relative_error(self.fitted.intercept, self.truth.intercept)
+    }
+}
+
+fn relative_error(value: f64, truth: f64) -> f64 {
+    ((value - truth) / truth).abs()
+}
+
+/// A simulated calibration against the simulator's motor model (an output: it may read the
+/// truth), in the order left forward, left reverse, right forward, right reverse.
+pub fn motor_fit_vs_truth(
+    calibration: &CalibrationConfig,
+    truth: &SimConfig,
+) -> [MotorFitVsTruth; 4] {
+    let fitted = &calibration.motors;
+    let pair = |name, fitted, truth| MotorFitVsTruth {
+        name,
+        fitted,
+        truth,
+    };
+    [
+        pair(
+            "left forward",
+            fitted.left.forward,
+            truth.left_motor.forward,
+        ),
+        pair(
+            "left reverse",
+            fitted.left.reverse,
+            truth.left_motor.reverse,
+        ),
+        pair(
+            "right forward",
+            fitted.right.forward,
+            truth.right_motor.forward,
+        ),
+        pair(
+            "right reverse",
+            fitted.right.reverse,
+            truth.right_motor.reverse,
+        ),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn rfc3339_of_known_instants() {
+        let at = |secs: u64, millis: u64| {
+            utc_rfc3339(UNIX_EPOCH + Duration::from_secs(secs) + Duration::from_millis(millis))
+        };
+        assert_eq!(at(0, 0), "1970-01-01T00:00:00.000Z");
+        // 2000-02-29 (a leap day in a century leap year) 12:34:56.789.
+        assert_eq!(at(951_827_696, 789), "2000-02-29T12:34:56.789Z");
+        // The last second of 2026.
+        assert_eq!(at(1_798_761_599, 0), "2026-12-31T23:59:59.000Z");
+        assert_eq!(at(1_798_761_600, 0), "2027-01-01T00:00:00.000Z");
+        assert_eq!(
+            utc_rfc3339(UNIX_EPOCH - Duration::from_secs(5)),
+            "1970-01-01T00:00:00.000Z"
+        );
+    }
+}
