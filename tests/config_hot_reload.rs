@@ -239,7 +239,7 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
             }
             None
         };
-    wait_for(&|l| l.starts_with("botlab sim:"), Duration::from_secs(10)).expect("sim started");
+    wait_for(&|l| l.contains("botlab sim:"), Duration::from_secs(10)).expect("sim started");
     std::thread::sleep(Duration::from_millis(300));
     let control = config.join("control.ron");
     let text = std::fs::read_to_string(&control).expect("control.ron");

@@ -207,3 +207,31 @@ fn progress_and_log_lines_share_one_style() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn rerunning_into_the_same_folder_from_its_config_keeps_the_config() {
+    let dir = temp_dir("same");
+    let out = dir.join("out");
+    let out_arg = out.display().to_string();
+    let first = botlab(&["sim", "--max-sim-time", "2", "--out", &out_arg], &dir);
+    assert_eq!(first.status.code(), Some(3));
+    let config = out.join("config");
+    let before = read(&config.join("control.ron"));
+    let config_arg = config.display().to_string();
+    let again = botlab(
+        &[
+            "sim",
+            "--max-sim-time",
+            "2",
+            "--config",
+            &config_arg,
+            "--out",
+            &out_arg,
+            "--force",
+        ],
+        &dir,
+    );
+    assert_eq!(again.status.code(), Some(3));
+    assert_eq!(read(&config.join("control.ron")), before, "not truncated");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -324,6 +324,9 @@ impl OutDir {
             let source = config_dir.map(|d| d.join(name)).filter(|p| p.exists());
             let target = config_out.join(name);
             let copied = match &source {
+                // `--config OUT/config --out OUT --force`: copying a file onto itself would
+                // truncate it.
+                Some(source) if same_file(source, &target) => Ok(()),
                 Some(source) => std::fs::copy(source, &target).map(|_| ()),
                 None => std::fs::write(&target, default_text),
             };
@@ -371,6 +374,13 @@ impl OutDir {
         std::fs::write(&summary_path, json + "\n")
             .map_err(|e| self.error(Some(&summary_path), e))?;
         Ok(summary)
+    }
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
     }
 }
 
