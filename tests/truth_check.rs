@@ -95,7 +95,7 @@ fn the_square_into_a_wall_fails_the_truth_check_and_logs_the_collisions() {
     let stderr = stderr(&output);
     let verdicts: Vec<&str> = stderr
         .lines()
-        .filter(|l| l.starts_with("truth check failed: "))
+        .filter(|l| l.contains("truth check failed: "))
         .collect();
     assert_eq!(verdicts.len(), 1, "one line says why");
     assert!(verdicts[0].contains("collision"));
