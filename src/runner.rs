@@ -330,8 +330,9 @@ pub fn run_until_done(
         if let Some(w) = watcher.as_deref_mut() {
             for outcome in w.poll(&mut app.world) {
                 match outcome {
-                    ReloadOutcome::Applied(_) => applied += 1,
+                    ReloadOutcome::Applied { .. } => applied += 1,
                     ReloadOutcome::Rejected(_) => rejected += 1,
+                    ReloadOutcome::Unchanged(_) | ReloadOutcome::UnknownFile(_) => {}
                 }
             }
         }

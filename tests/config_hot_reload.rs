@@ -1,9 +1,12 @@
 //! System test of config hot reload: a saved valid edit of `control.ron` replaces the
 //! `ControlConfig` resource within a second; an invalid edit is rejected with the file, the
-//! line and the field, and the previous values stay in force.
+//! line and the field, and the previous values stay in force. An applied edit names the
+//! fields it changed, from what to what.
 
 use bevy_ecs::world::World;
-use botlab::config::{ConfigError, ConfigSet, ConfigWatcher, ControlConfig, ReloadOutcome};
+use botlab::config::{
+    ConfigError, ConfigSet, ConfigWatcher, ControlConfig, FieldChange, ReloadOutcome,
+};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -106,7 +109,14 @@ fn valid_edit_applies_and_invalid_edits_are_rejected() {
         took.as_millis()
     );
     assert!(
-        outcomes.contains(&ReloadOutcome::Applied("control.ron")),
+        outcomes.contains(&ReloadOutcome::Applied {
+            file: "control.ron",
+            changes: vec![FieldChange {
+                field: "rotation_pid.kp".into(),
+                from: "3.0".into(),
+                to: "2.5".into(),
+            }],
+        }),
         "{outcomes:?}"
     );
     assert!(
@@ -252,6 +262,10 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
         Duration::from_secs(2),
     )
     .expect("the edit was applied");
+    assert!(
+        line.contains("applied control.ron: rotation_pid.kp 3.0 -> 2.5"),
+        "the change is named: {line}"
+    );
     println!(
         "applied {:.0} ms after the save: {line}",
         (t - saved).as_secs_f64() * 1e3
@@ -330,8 +344,115 @@ fn restart_only_robot_fields_are_refused_while_running() {
     std::fs::write(&path, &radius).expect("save");
     let (outcomes, _) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
     assert!(
-        matches!(outcomes.as_slice(), [ReloadOutcome::Applied("robot.ron")]),
+        matches!(
+            outcomes.as_slice(),
+            [ReloadOutcome::Applied { file: "robot.ron", changes }]
+                if changes.len() == 1 && changes[0].to_string() == "wheel_radius_m 0.04185 -> 0.042"
+        ),
         "{outcomes:?}"
     );
     assert_eq!(world.resource::<RobotConfig>().wheel_radius_m, 0.042);
+}
+
+/// An applied reload lists every changed field in the file's order, from what to what; a save
+/// that changes no value (a comment) says so and replaces nothing.
+#[test]
+fn applied_reload_lists_the_changed_fields_and_a_comment_edit_changes_nothing() {
+    let dir = temp_dir("diff");
+    ConfigSet::write_defaults(&dir).expect("defaults");
+    let path = dir.join("control.ron");
+    let defaults = std::fs::read_to_string(&path).expect("control.ron");
+    let mut world = World::new();
+    world.insert_resource(ConfigSet::load(Some(&dir)).expect("load").control);
+    let mut watcher = ConfigWatcher::new(&dir).expect("watch");
+
+    // Two fields in two structs, written in the file in this order.
+    let edited = defaults
+        .replacen("max_linear_m_s: 0.3", "max_linear_m_s: 0.25", 1)
+        .replacen(
+            "translation_pid: (kp: 1.5,",
+            "translation_pid: (kp: 2.0,",
+            1,
+        );
+    assert_ne!(edited, defaults);
+    std::fs::write(&path, &edited).expect("save");
+    let (outcomes, took) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+    assert!(took.is_some(), "no reaction to the edit");
+    let [ReloadOutcome::Applied { file, changes }] = outcomes.as_slice() else {
+        panic!("expected one applied reload, got {outcomes:?}");
+    };
+    assert_eq!(*file, "control.ron");
+    let listed: Vec<String> = changes.iter().map(ToString::to_string).collect();
+    assert_eq!(
+        listed.join(", "),
+        "translation_pid.kp 1.5 -> 2.0, limits.max_linear_m_s 0.3 -> 0.25"
+    );
+    let applied = world.resource::<ControlConfig>().clone();
+    assert_eq!(applied.translation_pid.kp, 2.0);
+    assert_eq!(applied.limits.max_linear_m_s, 0.25);
+
+    // A comment and a blank line: the text differs, the values do not.
+    let commented = format!("// tuned on the lab floor\n\n{edited}");
+    std::fs::write(&path, &commented).expect("save");
+    let (outcomes, took) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+    assert!(took.is_some(), "no reaction to the comment");
+    assert_eq!(outcomes, [ReloadOutcome::Unchanged("control.ron")]);
+    assert_eq!(world.resource::<ControlConfig>(), &applied);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `botlab sim` logs a save that changed no value as such, not as an applied reload.
+#[test]
+fn running_sim_says_when_a_save_changed_nothing() {
+    use std::io::BufRead;
+    let dir = temp_dir("sim-nothing");
+    let config = dir.join("config");
+    ConfigSet::write_defaults(&config).expect("defaults");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["sim", "--realtime", "--max-sim-time", "2", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("start sim");
+    let stderr = child.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line);
+        }
+    });
+    let started = Instant::now();
+    let mut lines = Vec::new();
+    while !lines.iter().any(|l: &String| l.starts_with("botlab sim:")) {
+        let line = rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("sim started");
+        lines.push(line);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let control = config.join("control.ron");
+    let text = std::fs::read_to_string(&control).expect("control.ron");
+    std::fs::write(&control, format!("// only a comment\n{text}")).expect("save");
+    let status = child.wait().expect("exit");
+    lines.extend(rx.iter()); // ends when the pipe closes
+    let all = lines.join("\n");
+    assert!(
+        all.contains("config: control.ron saved, nothing changed"),
+        "after {:?}: {all}",
+        started.elapsed()
+    );
+    assert!(!all.contains("applied control.ron"), "{all}");
+    assert_eq!(status.code(), Some(3), "timed out: {status}");
+    let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
+    assert!(
+        summary.contains("\"config_reloads_applied\": 0"),
+        "{summary}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -96,6 +96,14 @@ impl RobotConfig {
 impl ConfigFile for RobotConfig {
     const FILE_NAME: &'static str = "robot.ron";
     const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/robot.ron");
+    // The clock, the link threads and the odometry reference are built from these.
+    const RESTART_ONLY: &'static [&'static str] = &[
+        "control_rate_hz",
+        "encoder_counts_per_revolution",
+        "left_encoder_polarity",
+        "right_encoder_polarity",
+        "lidar_mount",
+    ];
     fn check(&self, c: &mut Checker) {
         c.range("wheel_radius_m", self.wheel_radius_m, 0.005, 0.5);
         c.range("track_width_m", self.track_width_m, 0.02, 2.0);
@@ -122,23 +130,6 @@ impl ConfigFile for RobotConfig {
         c.range("lidar_mount.yaw_rad", self.lidar_mount.yaw_rad, -7.0, 7.0);
         if let Err((field, message)) = self.forklift.check() {
             c.require(&format!("forklift.{field}"), false, &message);
-        }
-    }
-
-    fn restart_only_change(&self, previous: &Self) -> Option<&'static str> {
-        // The clock, the link threads and the odometry reference are built from these.
-        if self.control_rate_hz != previous.control_rate_hz {
-            Some("control_rate_hz")
-        } else if self.encoder_counts_per_revolution != previous.encoder_counts_per_revolution {
-            Some("encoder_counts_per_revolution")
-        } else if self.left_encoder_polarity != previous.left_encoder_polarity {
-            Some("left_encoder_polarity")
-        } else if self.right_encoder_polarity != previous.right_encoder_polarity {
-            Some("right_encoder_polarity")
-        } else if self.lidar_mount != previous.lidar_mount {
-            Some("lidar_mount")
-        } else {
-            None
         }
     }
 }
@@ -175,6 +166,10 @@ impl ConfigFile for ControlConfig {
     const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/control.ron");
     fn check(&self, c: &mut Checker) {
         check_pid(c, "wheel.pid", &self.wheel.pid);
+        // Without feed-forward the wheel loop's PID alone drives the motors.
+        if !self.wheel.feed_forward {
+            check_drives(c, "wheel.pid", &self.wheel.pid);
+        }
         c.range(
             "wheel.speed_filter_time_constant_s",
             self.wheel.speed_filter_time_constant_s,
@@ -188,29 +183,31 @@ impl ConfigFile for ControlConfig {
             1.0,
         );
         check_pid(c, "translation_pid", &self.translation_pid);
+        check_drives(c, "translation_pid", &self.translation_pid);
         check_pid(c, "rotation_pid", &self.rotation_pid);
+        check_drives(c, "rotation_pid", &self.rotation_pid);
         c.range(
             "limits.max_linear_m_s",
             self.limits.max_linear_m_s,
-            0.0,
+            MIN_SPEED,
             2.0,
         );
         c.range(
             "limits.max_angular_rad_s",
             self.limits.max_angular_rad_s,
-            0.0,
+            MIN_SPEED,
             20.0,
         );
         c.range(
             "limits.max_linear_accel_m_s2",
             self.limits.max_linear_accel_m_s2,
-            0.01,
+            MIN_SPEED,
             20.0,
         );
         c.range(
             "limits.max_angular_accel_rad_s2",
             self.limits.max_angular_accel_rad_s2,
-            0.01,
+            MIN_SPEED,
             200.0,
         );
         c.range(
@@ -235,7 +232,7 @@ impl ConfigFile for ControlConfig {
         c.range(
             "pursuit.cruise_speed_m_s",
             self.pursuit.cruise_speed_m_s,
-            0.0,
+            MIN_SPEED,
             2.0,
         );
         c.range(
@@ -262,7 +259,13 @@ impl ConfigFile for ControlConfig {
             0.0,
             std::f64::consts::PI,
         );
-        c.range("pursuit.rotate_gain", self.pursuit.rotate_gain, 0.0, 20.0);
+        // Beyond `rotate_in_place_angle_rad` the robot only turns, at this gain: 0 never turns.
+        c.range(
+            "pursuit.rotate_gain",
+            self.pursuit.rotate_gain,
+            MIN_GAIN,
+            20.0,
+        );
         c.range(
             "gyrodometry_threshold_rad",
             self.gyrodometry_threshold_rad,
@@ -283,6 +286,26 @@ impl ConfigFile for ControlConfig {
         );
         c.range("sensor_timeout_s", self.sensor_timeout_s, 0.01, 5.0);
     }
+}
+
+/// The smallest speed, acceleration or speed limit accepted, (m or rad)/s(^2): at 0 the robot
+/// never moves and every mission times out.
+const MIN_SPEED: f64 = 0.01;
+
+/// The smallest gain accepted where a gain of 0 would leave the robot standing.
+const MIN_GAIN: f64 = 0.01;
+
+/// A PID whose proportional and integral gains are both 0 outputs nothing on a standing robot
+/// (the derivative of a constant error is 0), so the robot would never move.
+fn check_drives(c: &mut Checker, name: &str, pid: &PidGains) {
+    c.require(
+        &format!("{name}.kp"),
+        pid.kp >= MIN_GAIN || pid.ki >= MIN_GAIN,
+        &format!(
+            "kp {} and ki {}: one of them must be at least {MIN_GAIN}, or the robot never moves",
+            pid.kp, pid.ki
+        ),
+    );
 }
 
 fn check_pid(c: &mut Checker, name: &str, pid: &PidGains) {

@@ -4,15 +4,23 @@
 //! key), has its defaults embedded in the binary, and is range-checked after parsing. Errors name
 //! the file, the line and the field.
 
+mod diff;
 mod files;
+mod parse;
+mod registry;
 mod watcher;
 
+pub use diff::{FieldChange, field_changes};
 pub use files::*;
+pub use registry::{CONFIG_FILES, ConfigEntry, ConfigSet, is_editor_temp_file};
 pub use watcher::{ConfigWatcher, ReloadOutcome};
 
+pub(crate) use parse::field_line;
+
 use bevy_ecs::prelude::Resource;
+use serde::Serialize;
 use serde::de::DeserializeOwned;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use thiserror::Error;
 
 /// A configuration file could not be used.
@@ -94,7 +102,7 @@ impl Checker {
 }
 
 /// A configuration file type.
-pub trait ConfigFile: DeserializeOwned + Resource + Clone + Sized {
+pub trait ConfigFile: DeserializeOwned + Serialize + Resource + Clone + Sized {
     /// File name inside the config directory, e.g. `control.ron`.
     const FILE_NAME: &'static str;
     /// The embedded default text.
@@ -102,19 +110,13 @@ pub trait ConfigFile: DeserializeOwned + Resource + Clone + Sized {
     /// Range checks.
     fn check(&self, checker: &mut Checker);
 
-    /// A field whose change cannot be applied to a running robot (hot reload refuses it).
-    fn restart_only_change(&self, _previous: &Self) -> Option<&'static str> {
-        None
-    }
+    /// Dotted fields (or their parents, e.g. `lidar_mount`) that a running robot is built
+    /// from: a hot reload that changes one is refused. Every other field is live-editable.
+    const RESTART_ONLY: &'static [&'static str] = &[];
 
     /// Parse and check `text`; `file` names the source in errors.
     fn parse(text: &str, file: &str) -> Result<Self, ConfigError> {
-        let value: Self = ron::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.to_string(),
-            line: e.span.start.line,
-            column: e.span.start.col,
-            message: e.code.to_string(),
-        })?;
+        let value: Self = parse::parse_ron(text, file)?;
         let mut checker = Checker::default();
         value.check(&mut checker);
         checker.finish().map_err(|e| ConfigError::Range {
@@ -146,100 +148,6 @@ pub trait ConfigFile: DeserializeOwned + Resource + Clone + Sized {
             }
             _ => Self::embedded(),
         }
-    }
-}
-
-/// 1-based line of the last component of a dotted field path, searching after its parents
-/// (on the same line too: gains are often written `pid: (kp: 1.0, ki: 0.0, ...)`); 0 when not
-/// found (the value came from a default).
-fn field_line(text: &str, dotted: &str) -> usize {
-    let lines: Vec<&str> = text
-        .lines()
-        .map(|l| l.split("//").next().unwrap_or(""))
-        .collect();
-    let (mut line, mut column) = (0, 0);
-    for part in dotted.split('.') {
-        let found = (line..lines.len()).find_map(|i| {
-            let from = if i == line { column } else { 0 };
-            lines
-                .get(i)
-                .and_then(|l| find_key(l, part, from))
-                .map(|end| (i, end))
-        });
-        match found {
-            Some((i, end)) => (line, column) = (i, end),
-            None => return 0,
-        }
-    }
-    line + 1
-}
-
-/// Byte offset just past the first whole-identifier `key` followed by `:` at or after `from`.
-fn find_key(line: &str, key: &str, from: usize) -> Option<usize> {
-    let is_ident = |c: char| c.is_alphanumeric() || c == '_';
-    let mut start = from;
-    while let Some(offset) = line.get(start..)?.find(key) {
-        let at = start + offset;
-        let end = at + key.len();
-        let before_ok = !line.get(..at)?.chars().next_back().is_some_and(is_ident);
-        if before_ok && line.get(end..)?.trim_start().starts_with(':') {
-            return Some(end);
-        }
-        start = end;
-    }
-    None
-}
-
-/// All configuration of a run.
-#[derive(Clone, Debug)]
-pub struct ConfigSet {
-    /// Robot geometry and sensors.
-    pub robot: RobotConfig,
-    /// Controller gains and limits.
-    pub control: ControlConfig,
-    /// Simulator model.
-    pub sim: SimConfig,
-    /// Motor feed-forward calibration.
-    pub calibration: CalibrationConfig,
-    /// Where the files came from (None: embedded defaults).
-    pub dir: Option<PathBuf>,
-}
-
-impl ConfigSet {
-    /// Load every file from `dir` (falling back to the embedded default per file).
-    pub fn load(dir: Option<&Path>) -> Result<Self, ConfigError> {
-        if let Some(d) = dir
-            && !d.is_dir()
-        {
-            return Err(ConfigError::Read {
-                file: d.display().to_string(),
-                message: "not a directory".into(),
-            });
-        }
-        Ok(Self {
-            robot: RobotConfig::load(dir)?,
-            control: ControlConfig::load(dir)?,
-            sim: SimConfig::load(dir)?,
-            calibration: CalibrationConfig::load(dir)?,
-            dir: dir.map(Path::to_path_buf),
-        })
-    }
-
-    /// Write every default file into `dir` (for `botlab config init`).
-    pub fn write_defaults(dir: &Path) -> std::io::Result<()> {
-        std::fs::create_dir_all(dir)?;
-        for (name, text) in [
-            (RobotConfig::FILE_NAME, RobotConfig::DEFAULT_TEXT),
-            (ControlConfig::FILE_NAME, ControlConfig::DEFAULT_TEXT),
-            (SimConfig::FILE_NAME, SimConfig::DEFAULT_TEXT),
-            (
-                CalibrationConfig::FILE_NAME,
-                CalibrationConfig::DEFAULT_TEXT,
-            ),
-        ] {
-            std::fs::write(dir.join(name), text)?;
-        }
-        Ok(())
     }
 }
 
@@ -316,26 +224,53 @@ mod tests {
         assert!(err.to_string().contains("/definitely/not/here"));
     }
 
+    #[test]
+    fn type_errors_name_the_field_and_what_was_found() {
+        let text = ControlConfig::DEFAULT_TEXT.replacen(
+            "translation_pid: (kp: 1.5,",
+            "translation_pid: (kp: \"fast\",",
+            1,
+        );
+        let err = ControlConfig::parse(&text, "control.ron").expect_err("a string gain");
+        let line = text
+            .lines()
+            .position(|l| l.contains("\"fast\""))
+            .expect("line")
+            + 1;
+        let column = text
+            .lines()
+            .nth(line - 1)
+            .and_then(|l| l.find('"'))
+            .expect("quote")
+            + 1;
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "control.ron:{line}:{column}: field `translation_pid.kp`: expected a float, got a \
+                 string \"fast\""
+            )
+        );
+    }
+
     proptest! {
         #[test]
         fn arbitrary_text_never_panics_any_parser(text in ".{0,400}") {
-            let _ = RobotConfig::parse(&text, "robot.ron");
-            let _ = ControlConfig::parse(&text, "control.ron");
-            let _ = SimConfig::parse(&text, "sim.ron");
-            let _ = CalibrationConfig::parse(&text, "calibration.ron");
+            for entry in CONFIG_FILES {
+                let _ = (entry.validate)(&text, entry.file_name);
+            }
         }
 
         #[test]
         fn mutated_defaults_never_panic(position in 0usize..4000, byte in any::<u8>()) {
-            for default in [RobotConfig::DEFAULT_TEXT, ControlConfig::DEFAULT_TEXT, SimConfig::DEFAULT_TEXT] {
+            for default in CONFIG_FILES.iter().map(|e| e.default_text) {
                 let mut bytes = default.as_bytes().to_vec();
                 if let Some(b) = bytes.get_mut(position % default.len().max(1)) {
                     *b = byte;
                 }
                 let text = String::from_utf8_lossy(&bytes);
-                let _ = RobotConfig::parse(&text, "robot.ron");
-                let _ = ControlConfig::parse(&text, "control.ron");
-                let _ = SimConfig::parse(&text, "sim.ron");
+                for entry in CONFIG_FILES {
+                    let _ = (entry.validate)(&text, entry.file_name);
+                }
             }
         }
     }

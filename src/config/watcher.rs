@@ -1,10 +1,13 @@
 //! Hot reload: watch the config directory and replace a config resource when its file is
-//! saved with valid content. An invalid edit is reported once and the old values stay.
+//! saved with valid content. An invalid edit is reported once and the old values stay; an
+//! applied one is logged with the fields it changed.
 
-use super::{CalibrationConfig, ConfigError, ConfigFile, ControlConfig, RobotConfig, SimConfig};
+use super::parse::field_position;
+use super::registry::{CONFIG_FILES, ConfigEntry, is_editor_temp_file};
+use super::{ConfigError, ConfigFile, FieldChange, field_changes, field_line};
 use bevy_ecs::world::World;
 use notify::{RecommendedWatcher, RecursiveMode, Watcher};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, channel};
 
@@ -12,9 +15,18 @@ use std::sync::mpsc::{Receiver, channel};
 #[derive(Debug, Clone, PartialEq)]
 pub enum ReloadOutcome {
     /// The file was valid and its resource replaced.
-    Applied(&'static str),
+    Applied {
+        /// The file's name, e.g. `control.ron`.
+        file: &'static str,
+        /// The fields that changed, in the order they appear in the file.
+        changes: Vec<FieldChange>,
+    },
+    /// The file was saved with a different text but the same values (a comment, a layout).
+    Unchanged(&'static str),
     /// The file was invalid; the previous values stay in force.
     Rejected(ConfigError),
+    /// A file in the config directory that is no config file (reported once, never parsed).
+    UnknownFile(PathBuf),
 }
 
 /// Watches a config directory (outside the schedule: the watcher's channel is not `Sync`).
@@ -24,6 +36,8 @@ pub struct ConfigWatcher {
     events: Receiver<notify::Result<notify::Event>>,
     /// Last text seen per file, so touching a file without changing it does nothing.
     last_text: BTreeMap<&'static str, String>,
+    /// Unknown files already reported.
+    reported_unknown: BTreeSet<PathBuf>,
 }
 
 impl ConfigWatcher {
@@ -33,9 +47,9 @@ impl ConfigWatcher {
         let mut watcher = notify::recommended_watcher(tx)?;
         watcher.watch(dir, RecursiveMode::NonRecursive)?;
         let mut last_text = BTreeMap::new();
-        for name in FILES {
-            if let Ok(text) = std::fs::read_to_string(dir.join(name)) {
-                last_text.insert(name, text);
+        for entry in CONFIG_FILES {
+            if let Ok(text) = std::fs::read_to_string(dir.join(entry.file_name)) {
+                last_text.insert(entry.file_name, text);
             }
         }
         Ok(Self {
@@ -43,77 +57,109 @@ impl ConfigWatcher {
             _watcher: watcher,
             events,
             last_text,
+            reported_unknown: BTreeSet::new(),
         })
     }
 
     /// Apply every change that arrived since the last call. Never blocks.
     pub fn poll(&mut self, world: &mut World) -> Vec<ReloadOutcome> {
-        let mut changed: Vec<&'static str> = Vec::new();
+        let mut changed: Vec<&'static ConfigEntry> = Vec::new();
+        let mut outcomes = Vec::new();
         while let Ok(event) = self.events.try_recv() {
             let Ok(event) = event else { continue };
             for path in &event.paths {
-                let name = path.file_name().and_then(|n| n.to_str());
-                if let Some(known) = FILES.iter().find(|f| Some(**f) == name)
-                    && !changed.contains(known)
+                let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+                    continue;
+                };
+                if let Some(entry) = ConfigEntry::named(name) {
+                    if !changed.iter().any(|c| c.file_name == entry.file_name) {
+                        changed.push(entry);
+                    }
+                } else if !is_editor_temp_file(name)
+                    && path.is_file()
+                    && self.reported_unknown.insert(path.clone())
                 {
-                    changed.push(known);
+                    tracing::warn!(
+                        "config: {}: not a config file, ignored (known: {})",
+                        path.display(),
+                        ConfigEntry::known_names()
+                    );
+                    outcomes.push(ReloadOutcome::UnknownFile(path.clone()));
                 }
             }
         }
-        let mut outcomes = Vec::new();
-        for name in changed {
-            let path = self.dir.join(name);
+        for entry in changed {
+            let path = self.dir.join(entry.file_name);
             let Ok(text) = std::fs::read_to_string(&path) else {
                 continue; // mid-save or removed: wait for the next event
             };
-            if self.last_text.get(name) == Some(&text) {
+            if self.last_text.get(entry.file_name) == Some(&text) {
                 continue;
             }
             let file = path.display().to_string();
-            let outcome = match name {
-                RobotConfig::FILE_NAME => apply::<RobotConfig>(world, &text, &file),
-                ControlConfig::FILE_NAME => apply::<ControlConfig>(world, &text, &file),
-                SimConfig::FILE_NAME => apply::<SimConfig>(world, &text, &file),
-                _ => apply::<CalibrationConfig>(world, &text, &file),
-            };
-            let Some(outcome) = outcome else {
+            let Some(outcome) = (entry.reload)(world, &text, &file) else {
                 continue; // this run has no such resource (sim.ron on the robot)
             };
             match &outcome {
-                ReloadOutcome::Applied(n) => tracing::info!("config: applied {n}"),
+                ReloadOutcome::Applied { file, changes } => {
+                    let list: Vec<String> = changes.iter().map(ToString::to_string).collect();
+                    tracing::info!("config: applied {file}: {}", list.join(", "));
+                }
+                ReloadOutcome::Unchanged(file) => {
+                    tracing::info!("config: {file} saved, nothing changed")
+                }
                 ReloadOutcome::Rejected(e) => {
                     tracing::error!("config: {e}; keeping the previous values")
                 }
+                ReloadOutcome::UnknownFile(_) => {}
             }
-            self.last_text.insert(name, text);
+            self.last_text.insert(entry.file_name, text);
             outcomes.push(outcome);
         }
         outcomes
     }
 }
 
-const FILES: [&str; 4] = [
-    RobotConfig::FILE_NAME,
-    ControlConfig::FILE_NAME,
-    SimConfig::FILE_NAME,
-    CalibrationConfig::FILE_NAME,
-];
-
-fn apply<T: ConfigFile>(world: &mut World, text: &str, file: &str) -> Option<ReloadOutcome> {
+/// Parse `text` as `T`, refuse changes of restart-only fields, and replace the world's `T`.
+/// None when the world has no `T`.
+pub(crate) fn reload<T: ConfigFile>(
+    world: &mut World,
+    text: &str,
+    file: &str,
+) -> Option<ReloadOutcome> {
     let previous = world.get_resource::<T>()?;
-    Some(match T::parse(text, file) {
-        Ok(value) => match value.restart_only_change(previous) {
-            Some(field) => ReloadOutcome::Rejected(ConfigError::Range {
-                file: file.to_string(),
-                line: super::field_line(text, field),
-                field: field.to_string(),
-                message: "changes take effect only when botlab is restarted".into(),
-            }),
-            None => {
-                world.insert_resource(value);
-                ReloadOutcome::Applied(T::FILE_NAME)
-            }
-        },
-        Err(e) => ReloadOutcome::Rejected(e),
+    let value = match T::parse(text, file) {
+        Ok(value) => value,
+        Err(e) => return Some(ReloadOutcome::Rejected(e)),
+    };
+    let mut changes = field_changes(previous, &value);
+    let restart_only = changes.iter().find(|c| {
+        T::RESTART_ONLY.iter().any(|r| {
+            c.field == *r
+                || c.field
+                    .strip_prefix(r)
+                    .is_some_and(|rest| rest.starts_with(['.', '[']))
+        })
+    });
+    if let Some(change) = restart_only {
+        return Some(ReloadOutcome::Rejected(ConfigError::Range {
+            file: file.to_string(),
+            line: field_line(text, &change.field),
+            field: change.field.clone(),
+            message: format!(
+                "{} -> {}: changes take effect only when botlab is restarted",
+                change.from, change.to
+            ),
+        }));
+    }
+    if changes.is_empty() {
+        return Some(ReloadOutcome::Unchanged(T::FILE_NAME));
+    }
+    // In the order the fields appear in the file (a default value, line 0, goes last).
+    changes.sort_by_key(|c| field_position(text, &c.field).unwrap_or((usize::MAX, 0)));
+    world.insert_resource(value);
+    Some(ReloadOutcome::Applied {
+        file: T::FILE_NAME,
+        changes,
     })
 }
