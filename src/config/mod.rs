@@ -179,6 +179,19 @@ mod tests {
     }
 
     #[test]
+    fn nested_unknown_field_is_named_by_its_dotted_path() {
+        let text = ControlConfig::DEFAULT_TEXT.replacen("pid: (kp: 0.02,", "pid: (kpp: 0.02,", 1);
+        let err = ControlConfig::parse(&text, "control.ron").expect_err("typo must fail");
+        let message = err.to_string();
+        let line = text.lines().position(|l| l.contains("kpp")).expect("line") + 1;
+        assert!(
+            message.starts_with(&format!("control.ron:{line}:")),
+            "{message}"
+        );
+        assert!(message.contains("field `wheel.pid.kpp`"), "{message}");
+    }
+
+    #[test]
     fn out_of_range_value_names_file_line_and_field() {
         let text = RobotConfig::DEFAULT_TEXT.replacen(
             "wheel_radius_m: 0.04185",

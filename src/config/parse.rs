@@ -40,7 +40,7 @@ pub(crate) fn parse_ron<T: DeserializeOwned>(text: &str, file: &str) -> Result<T
         Ok(value) => value,
         Err(code) => {
             let error = deserializer.span_error(code);
-            return Err(parse_error(error, field_path(track.path())));
+            return Err(parse_error(error, field_path(&track.path())));
         }
     };
     deserializer
@@ -49,11 +49,24 @@ pub(crate) fn parse_ron<T: DeserializeOwned>(text: &str, file: &str) -> Result<T
     Ok(value)
 }
 
-/// The dotted path, or None at the top level (the error is not about one field).
-fn field_path(path: serde_path_to_error::Path) -> Option<String> {
-    let dotted = path.to_string();
-    // `?` marks a key serde could not name (an unknown field: RON's message names it).
-    (dotted != "." && !dotted.contains('?')).then_some(dotted)
+/// The dotted path of the field being read (`wheel.pid.kp`, `list[2]`), or None at the top
+/// level. A key serde could not name ends the path at its parent.
+fn field_path(path: &serde_path_to_error::Path) -> Option<String> {
+    use serde_path_to_error::Segment;
+    let mut dotted = String::new();
+    for segment in path {
+        match segment {
+            Segment::Seq { index } => dotted.push_str(&format!("[{index}]")),
+            Segment::Map { key } | Segment::Enum { variant: key } => {
+                if !dotted.is_empty() {
+                    dotted.push('.');
+                }
+                dotted.push_str(key);
+            }
+            Segment::Unknown => break,
+        }
+    }
+    (!dotted.is_empty()).then_some(dotted)
 }
 
 /// The kind of value a RON type error expected, in words; None for other errors.
