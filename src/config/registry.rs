@@ -104,7 +104,8 @@ config_files! {
 }
 
 /// Editor temp and backup files that appear beside a file being saved (vim's `.swp` and its
-/// `4913` write probe, `~` backups, emacs lock and autosave files): not config files.
+/// `4913` write probe, `~` backups, emacs lock and autosave files, kate's and JetBrains' safe
+/// writes): not config files.
 pub fn is_editor_temp_file(name: &str) -> bool {
     name.ends_with(".swp")
         || name.ends_with(".swx")
@@ -112,6 +113,9 @@ pub fn is_editor_temp_file(name: &str) -> bool {
         || name.ends_with('~')
         || name.starts_with(".#")
         || (name.starts_with('#') && name.ends_with('#'))
+        || name.ends_with(".kate-swp")
+        || name.ends_with("___jb_tmp___")
+        || name.ends_with("___jb_old___")
         || name == "4913"
 }
 
