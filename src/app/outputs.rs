@@ -4,7 +4,7 @@
 use super::RunError;
 use crate::algorithms::least_squares::LinearFit;
 use crate::components::*;
-use crate::config::{CalibrationConfig, ConfigFile, ControlConfig, RobotConfig, SimConfig};
+use crate::config::{CalibrationConfig, SimConfig};
 use crate::geometry::Pose2;
 use crate::resources::Clock;
 use crate::schedule::RobotApp;
@@ -323,7 +323,8 @@ impl OutDir {
     pub fn create(&self, config_dir: Option<&Path>) -> Result<TrajectoryRecorder, RunError> {
         let config_out = self.path.join("config");
         std::fs::create_dir_all(&config_out).map_err(|e| self.error(None, e))?;
-        for (name, default_text) in CONFIG_FILES {
+        for entry in crate::config::CONFIG_FILES {
+            let (name, default_text) = (entry.file_name, entry.default_text);
             let source = config_dir.map(|d| d.join(name)).filter(|p| p.exists());
             let target = config_out.join(name);
             let copied = match &source {
@@ -386,17 +387,6 @@ fn same_file(a: &Path, b: &Path) -> bool {
         _ => false,
     }
 }
-
-/// The config files a run reads, with their embedded default text.
-const CONFIG_FILES: [(&str, &str); 4] = [
-    (RobotConfig::FILE_NAME, RobotConfig::DEFAULT_TEXT),
-    (ControlConfig::FILE_NAME, ControlConfig::DEFAULT_TEXT),
-    (SimConfig::FILE_NAME, SimConfig::DEFAULT_TEXT),
-    (
-        CalibrationConfig::FILE_NAME,
-        CalibrationConfig::DEFAULT_TEXT,
-    ),
-];
 
 /// A new, unused output folder under `./botlab-out/`.
 pub fn default_out_dir(command: &str, seed: u64) -> PathBuf {
