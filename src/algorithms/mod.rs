@@ -1,12 +1,15 @@
 //! Pure algorithms on plain data. Nothing here knows about the ECS, the simulator or the
 //! hardware; each is unit-tested on its own.
 
+pub mod distance_transform;
 pub mod forklift;
 pub mod kinematics;
 pub mod least_squares;
+pub mod mapping;
 pub mod motion;
 pub mod odometry;
 pub mod pid;
 pub mod pure_pursuit;
+pub mod ray_walk;
 pub mod raycast;
 pub mod wheel_control;

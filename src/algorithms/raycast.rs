@@ -1,9 +1,13 @@
-//! Ray casting through an occupancy grid (Amanatides & Woo voxel traversal).
+//! Ray casting through an occupancy grid, for the simulated lidar: the shared ray walker
+//! ([`crate::algorithms::ray_walk`]) up to the first occupied cell.
 
+use crate::algorithms::ray_walk::walk_segment;
 use crate::map::OccupancyGrid;
+use std::ops::ControlFlow;
 
 /// Distance (m) from `(x_m, y_m)` along `angle_rad` to the first occupied cell, if one lies
-/// within `max_range_m`. Cells outside the grid are free space (no return).
+/// within `max_range_m`: where the ray enters that cell (0 when it starts inside one). Cells
+/// outside the grid are free space (no return).
 pub fn cast_ray(
     grid: &OccupancyGrid,
     x_m: f64,
@@ -11,71 +15,18 @@ pub fn cast_ray(
     angle_rad: f64,
     max_range_m: f64,
 ) -> Option<f64> {
-    let res = grid.resolution_m;
-    // Work in cell units.
-    let gx = (x_m - grid.origin_x_m) / res;
-    let gy = (y_m - grid.origin_y_m) / res;
     let (dy, dx) = angle_rad.sin_cos();
-    let max_t = max_range_m / res;
-    let mut cx = gx.floor() as i64;
-    let mut cy = gy.floor() as i64;
-    if grid.is_occupied(cx, cy) {
-        return Some(0.0);
-    }
-    let step_x: i64 = if dx > 0.0 { 1 } else { -1 };
-    let step_y: i64 = if dy > 0.0 { 1 } else { -1 };
-    let t_delta_x = if dx != 0.0 {
-        (1.0 / dx).abs()
-    } else {
-        f64::INFINITY
-    };
-    let t_delta_y = if dy != 0.0 {
-        (1.0 / dy).abs()
-    } else {
-        f64::INFINITY
-    };
-    let mut t_max_x = if dx > 0.0 {
-        (cx as f64 + 1.0 - gx) * t_delta_x
-    } else if dx < 0.0 {
-        (gx - cx as f64) * t_delta_x
-    } else {
-        f64::INFINITY
-    };
-    let mut t_max_y = if dy > 0.0 {
-        (cy as f64 + 1.0 - gy) * t_delta_y
-    } else if dy < 0.0 {
-        (gy - cy as f64) * t_delta_y
-    } else {
-        f64::INFINITY
-    };
-    let (w, h) = (grid.width as i64, grid.height as i64);
-    loop {
-        let t = if t_max_x < t_max_y {
-            cx += step_x;
-            let t = t_max_x;
-            t_max_x += t_delta_x;
-            t
+    let end = (x_m + max_range_m * dx, y_m + max_range_m * dy);
+    let mut hit = None;
+    let _ = walk_segment(grid.geometry(), (x_m, y_m), end, |cell| {
+        if grid.cells.get(cell.index).is_some_and(|&v| v > 0) {
+            hit = Some(cell.entry_m);
+            ControlFlow::Break(())
         } else {
-            cy += step_y;
-            let t = t_max_y;
-            t_max_y += t_delta_y;
-            t
-        };
-        if t > max_t {
-            return None;
+            ControlFlow::Continue(())
         }
-        // Leaving the grid moving away from it: nothing more to hit.
-        if (cx < 0 && step_x < 0)
-            || (cx >= w && step_x > 0)
-            || (cy < 0 && step_y < 0)
-            || (cy >= h && step_y > 0)
-        {
-            return None;
-        }
-        if grid.is_occupied(cx, cy) {
-            return Some(t * res);
-        }
-    }
+    });
+    hit
 }
 
 #[cfg(test)]

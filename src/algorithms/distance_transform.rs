@@ -1,0 +1,271 @@
+//! Exact Euclidean distance transform of a grid (Felzenszwalb & Huttenlocher, "Distance
+//! Transforms of Sampled Functions", 2012): the distance from every cell centre to the nearest
+//! obstacle cell centre, in linear time.
+//!
+//! Two separable passes: along each column, the distance in cells to the nearest obstacle in
+//! that column (two sweeps, done row by row so that memory is read in order); then along each
+//! row, the lower envelope of the parabolas `(x - q)^2 + column_distance(q)^2`, which gives the
+//! exact squared distance. Squared distances are integers (u32), so the result is exact for any
+//! grid the map readers accept.
+//!
+//! Used for the particle filter's likelihood field and the planner's obstacle distance grid.
+
+use crate::map::Grid;
+
+/// Marks "no obstacle in reach" in the squared-distance passes.
+const NONE: u32 = u32::MAX;
+/// Marks a column with no obstacle in the row pass.
+const NO_HEIGHT: u64 = u64::MAX;
+
+/// Reusable buffers for [`DistanceTransform::compute`]: once grown to a grid's size, a
+/// recompute allocates nothing.
+#[derive(Clone, Debug, Default)]
+pub struct DistanceTransform {
+    /// Per cell: distance in cells to the nearest obstacle in its column, or `NONE`.
+    column: Vec<u32>,
+    /// One row of squared column distances (the parabolas' heights), or `NO_HEIGHT`.
+    heights: Vec<u64>,
+    /// Positions of the parabolas in the lower envelope.
+    vertices: Vec<u32>,
+    /// Boundaries between the envelope's parabolas (`bounds[k]..bounds[k + 1]` is parabola k's).
+    bounds: Vec<f64>,
+}
+
+impl DistanceTransform {
+    /// An empty workspace; it grows on first use.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Writes into `out` (given `grid`'s geometry) the Euclidean distance, m, from each cell
+    /// centre to the nearest cell centre where `is_obstacle` holds: 0 on obstacles,
+    /// `f32::INFINITY` everywhere when there is none.
+    pub fn compute<T>(
+        &mut self,
+        grid: &Grid<T>,
+        is_obstacle: impl Fn(&T) -> bool,
+        out: &mut Grid<f32>,
+    ) {
+        self.compute_clamped(grid, is_obstacle, f32::INFINITY, out);
+    }
+
+    /// [`DistanceTransform::compute`] with every distance capped at `max_distance_m` (a
+    /// likelihood field needs no more; a NaN cap counts as no cap).
+    pub fn compute_clamped<T>(
+        &mut self,
+        grid: &Grid<T>,
+        is_obstacle: impl Fn(&T) -> bool,
+        max_distance_m: f32,
+        out: &mut Grid<f32>,
+    ) {
+        let geometry = *grid.geometry();
+        let (width, height) = (geometry.width, geometry.height);
+        let n = width * height;
+        let cap = if max_distance_m.is_nan() {
+            f32::INFINITY
+        } else {
+            max_distance_m
+        };
+        out.reshape(geometry, cap);
+        if n == 0 {
+            return;
+        }
+        self.column.clear();
+        self.column.resize(n, NONE);
+        // Column pass, upward: distance to the nearest obstacle at or below. A grid whose cells
+        // vector is short reads missing cells as free.
+        for y in 0..height {
+            let row = y * width;
+            for x in 0..width {
+                let obstacle = grid.cells.get(row + x).is_some_and(&is_obstacle);
+                self.column[row + x] = if obstacle {
+                    0
+                } else if y == 0 {
+                    NONE
+                } else {
+                    self.column[row - width + x].saturating_add(1)
+                };
+            }
+        }
+        // Column pass, downward: or above.
+        for y in (0..height.saturating_sub(1)).rev() {
+            let (below, above) = self.column.split_at_mut((y + 1) * width);
+            let row = &mut below[y * width..];
+            for (c, &up) in row.iter_mut().zip(above[..width].iter()) {
+                *c = (*c).min(up.saturating_add(1));
+            }
+        }
+        // Row pass: lower envelope of parabolas per row.
+        self.heights.resize(width, NO_HEIGHT);
+        self.vertices.resize(width, 0);
+        self.bounds.resize(width + 1, 0.0);
+        let res = geometry.resolution_m as f32;
+        for y in 0..height {
+            let row = y * width;
+            for (h, &c) in self.heights.iter_mut().zip(&self.column[row..row + width]) {
+                *h = if c == NONE {
+                    NO_HEIGHT
+                } else {
+                    u64::from(c) * u64::from(c)
+                };
+            }
+            let out_row = &mut out.cells[row..row + width];
+            let Some(count) = lower_envelope(&self.heights, &mut self.vertices, &mut self.bounds)
+            else {
+                continue; // No obstacle reaches this row: it stays at the cap (infinity).
+            };
+            let mut k = 0;
+            for (x, d) in out_row.iter_mut().enumerate() {
+                while k + 1 < count && self.bounds[k + 1] < x as f64 {
+                    k += 1;
+                }
+                let q = self.vertices[k] as usize;
+                let dx = x.abs_diff(q) as u64;
+                let squared = dx * dx + self.heights[q];
+                *d = ((squared as f64).sqrt() as f32 * res).min(cap);
+            }
+        }
+    }
+}
+
+/// Builds the lower envelope of the parabolas `(x - q)^2 + heights[q]` over the `q` with
+/// `heights[q] != NO_HEIGHT`; returns their number, or `None` when there are none. Parabola `k` is
+/// centred at `vertices[k]` and lowest on `[bounds[k], bounds[k + 1]]`.
+fn lower_envelope(heights: &[u64], vertices: &mut [u32], bounds: &mut [f64]) -> Option<usize> {
+    let mut k: Option<usize> = None;
+    for (q, &hq) in heights.iter().enumerate() {
+        if hq == NO_HEIGHT {
+            continue;
+        }
+        let Some(mut top) = k else {
+            vertices[0] = q as u32;
+            bounds[0] = f64::NEG_INFINITY;
+            bounds[1] = f64::INFINITY;
+            k = Some(0);
+            continue;
+        };
+        let fq = hq as f64 + (q as f64) * (q as f64);
+        loop {
+            let p = vertices[top] as usize;
+            let fp = heights[p] as f64 + (p as f64) * (p as f64);
+            // Where parabola q starts to lie below parabola p.
+            let s = (fq - fp) / (2.0 * (q as f64 - p as f64));
+            // bounds[0] is -infinity, so this never pops the last parabola.
+            if top > 0 && s <= bounds[top] {
+                top -= 1;
+                continue;
+            }
+            top += 1;
+            vertices[top] = q as u32;
+            bounds[top] = s;
+            bounds[top + 1] = f64::INFINITY;
+            break;
+        }
+        k = Some(top);
+    }
+    k.map(|top| top + 1)
+}
+
+/// The distance grid of `grid` (see [`DistanceTransform::compute`]), allocating a fresh
+/// workspace and output; use a kept [`DistanceTransform`] to recompute without allocating.
+pub fn distance_transform<T>(grid: &Grid<T>, is_obstacle: impl Fn(&T) -> bool) -> Grid<f32> {
+    let mut out = Grid::filled(*grid.geometry(), 0.0);
+    DistanceTransform::new().compute(grid, is_obstacle, &mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::{GridGeometry, OccupancyGrid};
+    use proptest::prelude::*;
+
+    fn brute_force(grid: &Grid<bool>) -> Vec<f32> {
+        let obstacles: Vec<(usize, usize)> = grid
+            .iter_cells()
+            .filter(|(_, o)| **o)
+            .map(|(xy, _)| xy)
+            .collect();
+        grid.iter_cells()
+            .map(|((x, y), _)| {
+                obstacles
+                    .iter()
+                    .map(|&(ox, oy)| {
+                        let (dx, dy) = (x as f64 - ox as f64, y as f64 - oy as f64);
+                        (dx * dx + dy * dy).sqrt() * grid.resolution_m
+                    })
+                    .fold(f64::INFINITY, f64::min) as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn distances_on_a_small_map() {
+        let mut g = OccupancyGrid::new(0.0, 0.0, 5, 4, 0.5);
+        g.set(1, 1, 100);
+        g.set(4, 3, 5);
+        g.set(2, 2, -100); // free: not an obstacle
+        let d = distance_transform(&g, |&v| v > 0);
+        assert_eq!(d.geometry, g.geometry);
+        assert_eq!(d.get(1, 1), 0.0);
+        assert_eq!(d.get(4, 3), 0.0);
+        assert_eq!(d.get(1, 3), 1.0); // two cells up
+        assert_eq!(d.get(3, 0), (5.0f32).sqrt() * 0.5); // (2, 1) away from (1, 1)
+        assert_eq!(d.get(4, 1), 1.0); // two cells below (4, 3)
+    }
+
+    #[test]
+    fn no_obstacle_is_infinite_and_clamping_caps() {
+        let g: Grid<u8> = Grid::new(0.0, 0.0, 6, 3, 0.1);
+        let d = distance_transform(&g, |&v| v != 0);
+        assert!(d.iter().all(|v| v.is_infinite()));
+        let mut with_one = g.clone();
+        with_one.set(0, 0, 1);
+        let mut ws = DistanceTransform::new();
+        let mut out = Grid::filled(GridGeometry::new(0.0, 0.0, 1, 1, 1.0), 0.0);
+        ws.compute_clamped(&with_one, |&v| v != 0, 0.25, &mut out);
+        assert_eq!(out.geometry, g.geometry);
+        assert!((out.get(2, 0) - 0.2).abs() < 1e-6);
+        assert_eq!(out.get(5, 2), 0.25);
+        assert_eq!(out.get(3, 0), 0.25);
+        // Empty and short grids do not panic.
+        let empty: Grid<u8> = Grid::new(0.0, 0.0, 0, 4, 0.1);
+        ws.compute(&empty, |&v| v != 0, &mut out);
+        assert!(out.cells.is_empty());
+        let mut short = with_one.clone();
+        short.cells.truncate(4);
+        ws.compute(&short, |&v| v != 0, &mut out);
+        assert_eq!(out.cells.len(), 18);
+        assert_eq!(out.get(0, 0), 0.0);
+    }
+
+    proptest! {
+        /// Random grids of random density against brute force, recomputed in one workspace
+        /// whose buffers carry the previous grid's values.
+        #[test]
+        fn matches_brute_force(
+            grids in proptest::collection::vec(
+                (1usize..24, 1usize..24, 0.0f64..0.5, any::<u64>()), 1..4),
+        ) {
+            let mut ws = DistanceTransform::new();
+            let mut out = Grid::filled(GridGeometry::new(0.0, 0.0, 1, 1, 1.0), 0.0);
+            for (w, h, density, seed) in grids {
+                use rand::{RngExt, SeedableRng};
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+                let mut g: Grid<bool> = Grid::new(1.0, -2.0, w, h, 0.05);
+                for c in g.cells.iter_mut() {
+                    *c = rng.random_bool(density);
+                }
+                ws.compute(&g, |&o| o, &mut out);
+                let want = brute_force(&g);
+                prop_assert_eq!(out.cells.len(), want.len());
+                for (i, (&got, &want)) in out.cells.iter().zip(&want).enumerate() {
+                    prop_assert!(
+                        got == want || (got - want).abs() <= 1e-6 * want,
+                        "cell {} of {}x{}: {} vs {}", i, w, h, got, want
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,539 @@
+//! Occupancy mapping: one lidar scan integrated into a log-odds [`OccupancyGrid`].
+//!
+//! Each beam is traced from the lidar's origin at the robot pose of the beam's own time (so a
+//! scan taken while moving is not smeared) to its endpoint with the shared ray walker: the cells
+//! it crosses get the miss increment (free), the endpoint's cell the hit increment (occupied).
+//! As in the BotLab report and its reference code, every beam updates its cells on its own: a
+//! cell crossed by several beams of one scan gets several misses (near the robot, where beams
+//! crowd, free space firms up faster; a cell is never both hit and missed by one beam).
+
+use crate::algorithms::ray_walk::walk_segment;
+use crate::config::LidarMount;
+use crate::geometry::{Pose2, wrap_angle};
+use crate::map::OccupancyGrid;
+use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
+
+/// A return's endpoint is taken this far beyond the measured range, m, so that a range that
+/// ends exactly on a wall's face (as a ray cast gives) marks the wall, not the free cell in
+/// front of it, whatever the rounding of the endpoint. Far below any lidar's resolution.
+const ENDPOINT_NUDGE_M: f64 = 1e-6;
+
+/// Mapper parameters (the Map stage's part of `slam.ron`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MappingParams {
+    /// Log-odds added to a beam's endpoint cell, >= 0.
+    pub hit_log_odds: i8,
+    /// Log-odds subtracted from each cell a beam crosses before its endpoint, >= 0.
+    pub miss_log_odds: i8,
+    /// Ranges at or below this (but above 0) are ignored: too close to trust, m.
+    pub min_range_m: f64,
+    /// Ranges beyond this are treated as no return, m.
+    pub max_range_m: f64,
+    /// A no-return beam marks free the cells up to this distance; 0 disables, m.
+    pub no_return_free_range_m: f64,
+}
+
+impl Default for MappingParams {
+    /// BotLab's hit and miss odds (3 and 1), the simulated RPLidar's range limits, and no
+    /// free marking from no-return beams.
+    fn default() -> Self {
+        MappingParams {
+            hit_log_odds: 3,
+            miss_log_odds: 1,
+            min_range_m: 0.15,
+            max_range_m: 8.0,
+            no_return_free_range_m: 0.0,
+        }
+    }
+}
+
+impl MappingParams {
+    /// Checks the values; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.hit_log_odds < 0 {
+            return Err(format!(
+                "hit_log_odds must be >= 0, found {}",
+                self.hit_log_odds
+            ));
+        }
+        if self.miss_log_odds < 0 {
+            return Err(format!(
+                "miss_log_odds must be >= 0, found {}",
+                self.miss_log_odds
+            ));
+        }
+        for (name, v) in [
+            ("min_range_m", self.min_range_m),
+            ("max_range_m", self.max_range_m),
+            ("no_return_free_range_m", self.no_return_free_range_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be a finite number >= 0, found {v}"));
+            }
+        }
+        if self.max_range_m <= self.min_range_m {
+            return Err(format!(
+                "max_range_m ({}) must be greater than min_range_m ({})",
+                self.max_range_m, self.min_range_m
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The robot pose (odometry or estimate, in the map's frame) at each beam of a scan.
+#[derive(Clone, Copy, Debug)]
+pub enum BeamPoses<'a> {
+    /// Every beam from one pose (a robot at rest, or no correction wanted).
+    Fixed(Pose2),
+    /// One pose per beam.
+    PerBeam(&'a [Pose2]),
+    /// The poses at two instants, interpolated at each beam's time (clamped to the interval):
+    /// the usual moving-scan correction, from the pose history at the first and last beam.
+    Interpolated {
+        /// Time of `start`, s (the scan's schedule clock).
+        start_s: f64,
+        /// Pose at `start_s`.
+        start: Pose2,
+        /// Time of `end`, s.
+        end_s: f64,
+        /// Pose at `end_s`.
+        end: Pose2,
+        /// Each beam's time, s.
+        times_s: &'a [f64],
+    },
+}
+
+impl BeamPoses<'_> {
+    /// How many beams these poses cover.
+    fn len(&self) -> usize {
+        match self {
+            BeamPoses::Fixed(_) => usize::MAX,
+            BeamPoses::PerBeam(poses) => poses.len(),
+            BeamPoses::Interpolated { times_s, .. } => times_s.len(),
+        }
+    }
+
+    /// The pose of beam `i` (`i < self.len()`).
+    fn pose(&self, i: usize) -> Pose2 {
+        match *self {
+            BeamPoses::Fixed(pose) => pose,
+            BeamPoses::PerBeam(poses) => poses[i],
+            BeamPoses::Interpolated {
+                start_s,
+                start,
+                end_s,
+                end,
+                times_s,
+            } => {
+                let span = end_s - start_s;
+                let fraction = (times_s[i] - start_s) / span;
+                // NaN (a zero span or bad times) falls back to the start pose.
+                let fraction = if fraction.is_finite() {
+                    fraction.clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                interpolate(&start, &end, fraction)
+            }
+        }
+    }
+}
+
+/// Pose a fraction `u` of the way from `a` to `b`: positions linearly, heading along the
+/// shorter arc.
+// Private until `Pose2::interpolate` lands in geometry.rs.
+fn interpolate(a: &Pose2, b: &Pose2, u: f64) -> Pose2 {
+    Pose2 {
+        x_m: a.x_m + u * (b.x_m - a.x_m),
+        y_m: a.y_m + u * (b.y_m - a.y_m),
+        theta_rad: wrap_angle(a.theta_rad + u * wrap_angle(b.theta_rad - a.theta_rad)),
+    }
+}
+
+/// What [`integrate_scan`] did with the beams.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ScanIntegration {
+    /// Beams with a return: free along the ray, occupied at the end.
+    pub returns: usize,
+    /// No-return beams (0.0 or beyond max range), free up to `no_return_free_range_m`.
+    pub no_returns: usize,
+    /// Beams ignored: NaN, infinite, negative, at or below min range, or a non-finite pose.
+    pub ignored: usize,
+}
+
+/// Integrates one scan into `grid`. `ranges_m[i]` and `angles_rad[i]` are beam i's range and
+/// direction in the robot frame (the scan contract of `LidarScan`); the beam starts at the
+/// lidar's origin (`mount`) seen from `poses`' pose of beam i. Mismatched lengths use the
+/// shortest. Bad beams and poses are skipped, never a panic; only cells inside the grid change,
+/// by saturating additions. Allocates nothing.
+pub fn integrate_scan(
+    grid: &mut OccupancyGrid,
+    ranges_m: &[f32],
+    angles_rad: &[f32],
+    mount: &LidarMount,
+    poses: BeamPoses<'_>,
+    params: &MappingParams,
+) -> ScanIntegration {
+    let beams = ranges_m.len().min(angles_rad.len()).min(poses.len());
+    let hit = params.hit_log_odds.max(0);
+    let miss = params.miss_log_odds.max(0);
+    let geometry = *grid.geometry();
+    let cells = &mut grid.cells;
+    let mut outcome = ScanIntegration::default();
+    for i in 0..beams {
+        let range = f64::from(ranges_m[i]);
+        let angle = f64::from(angles_rad[i]);
+        let pose = poses.pose(i);
+        let usable = range.is_finite()
+            && range >= 0.0
+            && angle.is_finite()
+            && pose.x_m.is_finite()
+            && pose.y_m.is_finite()
+            && pose.theta_rad.is_finite();
+        let is_return = range > params.min_range_m && range <= params.max_range_m;
+        let is_no_return = range == 0.0 || range > params.max_range_m;
+        if !usable || !(is_return || is_no_return) {
+            outcome.ignored += 1;
+            continue;
+        }
+        let origin = pose.transform_point(mount.x_m, mount.y_m);
+        let (sin, cos) = (pose.theta_rad + angle).sin_cos();
+        if is_return {
+            outcome.returns += 1;
+            let reach = range + ENDPOINT_NUDGE_M;
+            let end = (origin.0 + reach * cos, origin.1 + reach * sin);
+            let _ = walk_segment(&geometry, origin, end, |cell| {
+                if let Some(c) = cells.get_mut(cell.index) {
+                    *c = if cell.is_end {
+                        c.saturating_add(hit)
+                    } else {
+                        c.saturating_sub(miss)
+                    };
+                }
+                ControlFlow::Continue(())
+            });
+        } else {
+            outcome.no_returns += 1;
+            let free = params.no_return_free_range_m;
+            if free > 0.0 {
+                let end = (origin.0 + free * cos, origin.1 + free * sin);
+                let _ = walk_segment(&geometry, origin, end, |cell| {
+                    if let Some(c) = cells.get_mut(cell.index) {
+                        *c = c.saturating_sub(miss);
+                    }
+                    ControlFlow::Continue(())
+                });
+            }
+        }
+    }
+    outcome
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algorithms::raycast::{cast_ray, tests::room};
+    use crate::map::CellClass;
+    use proptest::prelude::*;
+    use std::f64::consts::PI;
+
+    const NO_MOUNT: LidarMount = LidarMount {
+        x_m: 0.0,
+        y_m: 0.0,
+        yaw_rad: 0.0,
+    };
+
+    fn params() -> MappingParams {
+        MappingParams {
+            hit_log_odds: 5,
+            miss_log_odds: 2,
+            min_range_m: 0.1,
+            max_range_m: 3.0,
+            no_return_free_range_m: 0.0,
+        }
+    }
+
+    /// 4 m x 4 m of 0.1 m cells centred on the origin, all unknown.
+    fn empty() -> OccupancyGrid {
+        OccupancyGrid::new(-2.0, -2.0, 40, 40, 0.1)
+    }
+
+    fn changed(g: &OccupancyGrid) -> Vec<((usize, usize), i8)> {
+        g.iter_cells()
+            .filter(|(_, v)| **v != 0)
+            .map(|(xy, v)| (xy, *v))
+            .collect()
+    }
+
+    #[test]
+    fn one_beam_frees_the_ray_and_marks_the_end() {
+        let mut g = empty();
+        // From (0.05, 0.05) (cell (20, 20)) along +x for 1.0 m: ends in cell (30, 20).
+        let out = integrate_scan(
+            &mut g,
+            &[1.0],
+            &[0.0],
+            &NO_MOUNT,
+            BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0)),
+            &params(),
+        );
+        assert_eq!(
+            out,
+            ScanIntegration {
+                returns: 1,
+                no_returns: 0,
+                ignored: 0
+            }
+        );
+        let want: Vec<_> = (20..30)
+            .map(|x| ((x, 20), -2))
+            .chain([((30, 20), 5)])
+            .collect();
+        assert_eq!(changed(&g), want);
+    }
+
+    #[test]
+    fn beam_starts_at_the_mount_and_turns_with_the_pose() {
+        let mut g = empty();
+        let mount = LidarMount {
+            x_m: 0.5,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        // Robot at (0.05, 0.05) facing +y: the lidar is at (0.05, 0.55); a beam to the robot's
+        // left (+pi/2 in the robot frame) points to -x.
+        integrate_scan(
+            &mut g,
+            &[0.5],
+            &[(PI / 2.0) as f32],
+            &mount,
+            BeamPoses::Fixed(Pose2::new(0.05, 0.05, PI / 2.0)),
+            &params(),
+        );
+        let want: Vec<_> = [((15, 25), 5)]
+            .into_iter()
+            .chain((16..21).map(|x| ((x, 25), -2)))
+            .collect();
+        assert_eq!(changed(&g), want);
+    }
+
+    #[test]
+    fn no_returns_and_bad_beams() {
+        let mut g = empty();
+        let pose = BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0));
+        // No return and beyond max range, free marking disabled: nothing changes.
+        let out = integrate_scan(&mut g, &[0.0, 3.5], &[0.0, 1.0], &NO_MOUNT, pose, &params());
+        assert_eq!((out.no_returns, out.ignored), (2, 0));
+        assert!(changed(&g).is_empty());
+        // Enabled: free up to 0.5 m, nothing occupied.
+        let free = MappingParams {
+            no_return_free_range_m: 0.5,
+            ..params()
+        };
+        integrate_scan(&mut g, &[0.0], &[0.0], &NO_MOUNT, pose, &free);
+        let want: Vec<_> = (20..26).map(|x| ((x, 20), -2)).collect();
+        assert_eq!(changed(&g), want);
+        let before = g.clone();
+        integrate_scan(&mut g, &[5.0], &[(PI / 2.0) as f32], &NO_MOUNT, pose, &free);
+        assert_eq!(
+            changed(&g).len(),
+            before.iter().filter(|v| **v != 0).count() + 5
+        );
+        // NaN, infinities, negative, too close, NaN angle, NaN pose: ignored.
+        let before = g.clone();
+        let out = integrate_scan(
+            &mut g,
+            &[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 0.05, 1.0],
+            &[0.0, 0.0, 0.0, 0.0, 0.0, f32::NAN],
+            &NO_MOUNT,
+            pose,
+            &params(),
+        );
+        assert_eq!(out.ignored, 6);
+        let nan_pose = BeamPoses::Fixed(Pose2 {
+            x_m: f64::NAN,
+            y_m: 0.0,
+            theta_rad: 0.0,
+        });
+        assert_eq!(
+            integrate_scan(&mut g, &[1.0], &[0.0], &NO_MOUNT, nan_pose, &params()).ignored,
+            1
+        );
+        assert_eq!(g, before);
+        // Mismatched lengths: the shortest wins; empty scans do nothing.
+        let out = integrate_scan(&mut g, &[1.0, 1.0, 1.0], &[0.0], &NO_MOUNT, pose, &params());
+        assert_eq!(out.returns, 1);
+        let out = integrate_scan(&mut g, &[], &[], &NO_MOUNT, pose, &params());
+        assert_eq!(out, ScanIntegration::default());
+    }
+
+    #[test]
+    fn each_beam_uses_its_own_pose() {
+        let p = params();
+        // Two beams straight up (robot facing +x, beam at +pi/2), 0.5 m, taken while the robot
+        // moved 1 m along x: their endpoints are 1 m apart.
+        let up = (PI / 2.0) as f32;
+        let start = Pose2::new(-0.45, 0.05, 0.0);
+        let end = Pose2::new(0.55, 0.05, 0.0);
+        let mut interpolated = empty();
+        integrate_scan(
+            &mut interpolated,
+            &[0.5, 0.5, 0.5],
+            &[up, up, up],
+            &NO_MOUNT,
+            BeamPoses::Interpolated {
+                start_s: 10.0,
+                start,
+                end_s: 10.2,
+                end,
+                times_s: &[10.0, 10.1, 10.2],
+            },
+            &p,
+        );
+        let hits: Vec<_> = interpolated
+            .iter_cells()
+            .filter(|(_, v)| **v > 0)
+            .map(|(xy, _)| xy)
+            .collect();
+        assert_eq!(hits, vec![(15, 25), (20, 25), (25, 25)]);
+        let mut per_beam = empty();
+        let mid = Pose2::new(0.05, 0.05, 0.0);
+        integrate_scan(
+            &mut per_beam,
+            &[0.5, 0.5, 0.5],
+            &[up, up, up],
+            &NO_MOUNT,
+            BeamPoses::PerBeam(&[start, mid, end]),
+            &p,
+        );
+        assert_eq!(per_beam, interpolated);
+        // Heading interpolates along the shorter arc across +-pi.
+        let q = interpolate(
+            &Pose2::new(0.0, 0.0, PI - 0.1),
+            &Pose2::new(2.0, 0.0, -PI + 0.1),
+            0.5,
+        );
+        assert!((q.x_m - 1.0).abs() < 1e-12);
+        assert!((q.theta_rad.abs() - PI).abs() < 1e-9, "{}", q.theta_rad);
+    }
+
+    #[test]
+    fn log_odds_saturate() {
+        let mut g = empty();
+        let pose = BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0));
+        let strong = MappingParams {
+            hit_log_odds: 100,
+            miss_log_odds: 100,
+            ..params()
+        };
+        for _ in 0..3 {
+            integrate_scan(&mut g, &[1.0], &[0.0], &NO_MOUNT, pose, &strong);
+        }
+        assert_eq!(g.get(30, 20), 127);
+        assert_eq!(g.get(25, 20), -128);
+    }
+
+    #[test]
+    fn a_scan_of_the_room_maps_its_walls() {
+        let world = room();
+        let pose = Pose2::new(0.13, -0.21, 0.4);
+        let beams = 360;
+        let angles: Vec<f32> = (0..beams)
+            .map(|i| wrap_angle(-(i as f64) * 2.0 * PI / beams as f64) as f32)
+            .collect();
+        let ranges: Vec<f32> = angles
+            .iter()
+            .map(|&a| {
+                cast_ray(
+                    &world,
+                    pose.x_m,
+                    pose.y_m,
+                    pose.theta_rad + f64::from(a),
+                    5.0,
+                )
+                .map_or(0.0, |r| r as f32)
+            })
+            .collect();
+        let mut map = OccupancyGrid::new(-1.0, -1.0, 40, 40, 0.05);
+        let p = MappingParams {
+            max_range_m: 5.0,
+            ..params()
+        };
+        let out = integrate_scan(
+            &mut map,
+            &ranges,
+            &angles,
+            &NO_MOUNT,
+            BeamPoses::Fixed(pose),
+            &p,
+        );
+        assert_eq!(out.returns, beams);
+        for ((x, y), &v) in map.iter_cells() {
+            let (x, y) = (x as i64, y as i64);
+            match CellClass::of(v) {
+                CellClass::Occupied => assert!(world.is_occupied(x, y), "({x}, {y})"),
+                CellClass::Free => assert!(!world.is_occupied(x, y), "({x}, {y})"),
+                CellClass::Unknown => {}
+            }
+        }
+        // Every interior cell next to the robot is free; most wall cells are seen.
+        assert!(map.get(22, 15) < 0);
+        let walls_seen = map.iter().filter(|&&v| v > 0).count();
+        assert!(walls_seen > 100, "{walls_seen}");
+    }
+
+    proptest! {
+        /// Arbitrary scans and poses never panic, keep the grid's shape, and change only cells
+        /// within reach of some beam origin.
+        #[test]
+        fn arbitrary_scans_are_safe(
+            ranges in proptest::collection::vec(
+                prop_oneof![any::<f32>(), -1.0f32..5.0, Just(0.0f32), Just(f32::NAN), Just(f32::INFINITY)],
+                0..40),
+            angles in proptest::collection::vec(any::<f32>(), 0..40),
+            poses in proptest::collection::vec(
+                (prop_oneof![-3.0f64..3.0, any::<f64>()], -3.0f64..3.0, any::<f64>()), 0..40),
+            interpolate_poses in any::<bool>(),
+            times in proptest::collection::vec(prop_oneof![0.0f64..1.0, any::<f64>()], 0..40),
+            hit in any::<i8>(), miss in any::<i8>(), free in prop_oneof![Just(0.0f64), 0.0f64..2.0, any::<f64>()],
+        ) {
+            let mut g = OccupancyGrid::new(-1.0, -1.0, 20, 20, 0.1);
+            let before = g.clone();
+            let poses: Vec<Pose2> = poses.iter().map(|&(x, y, t)| Pose2 { x_m: x, y_m: y, theta_rad: t }).collect();
+            let beam_poses = if interpolate_poses && poses.len() >= 2 {
+                BeamPoses::Interpolated { start_s: 0.0, start: poses[0], end_s: 1.0, end: poses[1], times_s: &times }
+            } else {
+                BeamPoses::PerBeam(&poses)
+            };
+            let p = MappingParams { hit_log_odds: hit, miss_log_odds: miss, min_range_m: 0.1, max_range_m: 3.0, no_return_free_range_m: free };
+            let mount = LidarMount { x_m: 0.1, y_m: -0.05, yaw_rad: 0.0 };
+            let out = integrate_scan(&mut g, &ranges, &angles, &mount, beam_poses, &p);
+            let beams = ranges.len().min(angles.len()).min(match beam_poses {
+                BeamPoses::Interpolated { .. } => times.len(),
+                _ => poses.len(),
+            });
+            prop_assert_eq!(out.returns + out.no_returns + out.ignored, beams);
+            prop_assert_eq!(g.geometry, before.geometry);
+            prop_assert_eq!(g.cells.len(), 400);
+            let reach = 3.0f64.max(if free.is_finite() { free } else { 0.0 }) + 0.2;
+            let origins: Vec<(f64, f64)> = (0..beams)
+                .map(|i| beam_poses.pose(i).transform_point(0.1, -0.05))
+                .collect();
+            for ((x, y), &v) in g.iter_cells() {
+                if v != 0 {
+                    let (cx, cy) = g.cell_center(x as i64, y as i64);
+                    prop_assert!(
+                        origins.iter().any(|o| (o.0 - cx).hypot(o.1 - cy) <= reach),
+                        "cell ({}, {}) changed out of reach", x, y
+                    );
+                    // Negative increments are clamped to 0: a cell only moves the expected way.
+                    if hit <= 0 { prop_assert!(v <= 0); }
+                    if miss <= 0 { prop_assert!(v >= 0); }
+                }
+            }
+        }
+    }
+}

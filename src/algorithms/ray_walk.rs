@@ -1,0 +1,367 @@
+//! The one ray walker: every grid cell a segment passes through, in order (Amanatides & Woo
+//! voxel traversal from a real-valued start to a real-valued end).
+//!
+//! Shared by the simulated lidar's ray cast ([`crate::algorithms::raycast`]) and the occupancy
+//! mapper ([`crate::algorithms::mapping`]).
+
+use crate::map::GridGeometry;
+use std::ops::ControlFlow;
+
+/// One cell visited by [`walk_segment`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellVisit {
+    /// Cell column, inside the grid.
+    pub x: usize,
+    /// Cell row, inside the grid.
+    pub y: usize,
+    /// Row-major index of the cell, `y * width + x`.
+    pub index: usize,
+    /// Distance along the segment from its start at which the segment enters this cell, m
+    /// (0 for the start cell; where the segment enters the grid if it starts outside).
+    pub entry_m: f64,
+    /// Whether this is the cell of the segment's end point (never when the end is outside the
+    /// grid).
+    pub is_end: bool,
+}
+
+/// Calls `visit` for every cell of `geometry` that the segment from `start` to `end` (world
+/// coordinates, m) passes through, from the start cell to the end cell, each cell once (an
+/// end point on a cell side counts in the cell the segment is heading into);
+/// consecutive cells share a side (4-connected: a segment through a cell corner visits one of
+/// the two side cells). Cells outside the grid are skipped: the segment is clipped to the grid
+/// first, so a segment from far away costs no more than its part inside. `visit` stops the
+/// walk early by returning [`ControlFlow::Break`], which is returned.
+///
+/// Non-finite coordinates or an empty grid visit nothing. Allocates nothing.
+pub fn walk_segment(
+    geometry: &GridGeometry,
+    start: (f64, f64),
+    end: (f64, f64),
+    mut visit: impl FnMut(CellVisit) -> ControlFlow<()>,
+) -> ControlFlow<()> {
+    let (width, height) = (geometry.width, geometry.height);
+    if width == 0 || height == 0 {
+        return ControlFlow::Continue(());
+    }
+    // Work in cell units: cell (x, y) is [x, x + 1) x [y, y + 1).
+    let (x0, y0) = geometry.world_to_grid(start.0, start.1);
+    let (x1, y1) = geometry.world_to_grid(end.0, end.1);
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    if !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite()) {
+        return ControlFlow::Continue(());
+    }
+    // Clip the parameter range [0, 1] to the grid's box (Liang & Barsky).
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+        if p == 0.0 {
+            if q_low < 0.0 || q_high < 0.0 {
+                return ControlFlow::Continue(());
+            }
+        } else {
+            let (a, b) = (-q_low / p, q_high / p);
+            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+            t0 = t0.max(enter);
+            t1 = t1.min(exit);
+        }
+    }
+    if t0 > t1 {
+        return ControlFlow::Continue(());
+    }
+    // A point on a cell side belongs to the cell the segment goes on into, so that the start
+    // and end cells do not depend on the direction: a beam ending exactly on a wall's face ends
+    // in the wall, whichever side it comes from. Clamping keeps a point clipped onto the far
+    // edge (x = width) in the last cell.
+    let cell = |t: f64, origin: f64, d: f64, n: usize| {
+        let p = origin + t * d;
+        let c = if d < 0.0 { p.ceil() - 1.0 } else { p.floor() };
+        (c.max(0.0) as usize).min(n - 1)
+    };
+    let (mut cx, mut cy) = (cell(t0, x0, dx, width), cell(t0, y0, dy, height));
+    let (end_x, end_y) = (cell(t1, x0, dx, width), cell(t1, y0, dy, height));
+    // The end point is inside the grid unless it was clipped away.
+    let end_inside = t1 >= 1.0;
+    // Counting the steps left on each axis makes the walk end exactly at the end cell, whatever
+    // the rounding of the crossing parameters.
+    let mut steps_x = cx.abs_diff(end_x);
+    let mut steps_y = cy.abs_diff(end_y);
+    let step_right = dx > 0.0;
+    let step_up = dy > 0.0;
+    // Parameter t (0 at start, 1 at end) of the next vertical / horizontal cell side.
+    let side = |c: usize, up: bool| c as f64 + if up { 1.0 } else { 0.0 };
+    let t_delta_x = (1.0 / dx).abs();
+    let t_delta_y = (1.0 / dy).abs();
+    let mut t_max_x = if dx != 0.0 {
+        (side(cx, step_right) - x0) / dx
+    } else {
+        f64::INFINITY
+    };
+    let mut t_max_y = if dy != 0.0 {
+        (side(cy, step_up) - y0) / dy
+    } else {
+        f64::INFINITY
+    };
+    let length_m = (dx * dx + dy * dy).sqrt() * geometry.resolution_m;
+    let mut index = cy * width + cx;
+    let mut t = t0;
+    loop {
+        let last = steps_x == 0 && steps_y == 0;
+        visit(CellVisit {
+            x: cx,
+            y: cy,
+            index,
+            entry_m: t * length_m,
+            is_end: last && end_inside,
+        })?;
+        if steps_y == 0 || (steps_x > 0 && t_max_x < t_max_y) {
+            if steps_x == 0 {
+                return ControlFlow::Continue(());
+            }
+            steps_x -= 1;
+            t = t_max_x;
+            t_max_x += t_delta_x;
+            if step_right {
+                cx += 1;
+                index += 1;
+            } else {
+                cx -= 1;
+                index -= 1;
+            }
+        } else {
+            steps_y -= 1;
+            t = t_max_y;
+            t_max_y += t_delta_y;
+            if step_up {
+                cy += 1;
+                index += width;
+            } else {
+                cy -= 1;
+                index -= width;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::collections::HashSet;
+
+    fn visits(g: &GridGeometry, a: (f64, f64), b: (f64, f64)) -> Vec<CellVisit> {
+        let mut out = Vec::new();
+        let _ = walk_segment(g, a, b, |v| {
+            out.push(v);
+            ControlFlow::Continue(())
+        });
+        out
+    }
+
+    /// Distance from point p to the square of cell (x, y) in cell units.
+    fn cell_distance(p: (f64, f64), x: usize, y: usize) -> f64 {
+        let nx = p.0.clamp(x as f64, x as f64 + 1.0);
+        let ny = p.1.clamp(y as f64, y as f64 + 1.0);
+        ((nx - p.0).powi(2) + (ny - p.1).powi(2)).sqrt()
+    }
+
+    /// The cell a segment in direction `d` is in just after passing `p` (on one axis).
+    fn heading_cell(p: f64, d: f64, n: usize) -> usize {
+        let c = if d < 0.0 { p.ceil() - 1.0 } else { p.floor() };
+        (c.max(0.0) as usize).min(n - 1)
+    }
+
+    /// Every point of a dense sampling of the open segment lies in a visited cell (on a side or
+    /// corner: in one of the cells it touches), and strictly inside points in their own cell.
+    fn check_sampled(
+        a: (f64, f64),
+        b: (f64, f64),
+        v: &[CellVisit],
+        inside: impl Fn((f64, f64)) -> bool,
+    ) -> Result<(), TestCaseError> {
+        let seen: HashSet<_> = v.iter().map(|c| (c.x, c.y)).collect();
+        for i in 0..4000 {
+            let t = (i as f64 + 0.5) / 4000.0;
+            let p = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+            if !inside(p) {
+                continue;
+            }
+            prop_assert!(
+                v.iter().any(|c| cell_distance(p, c.x, c.y) <= 1e-9),
+                "sampled point {:?} in no visited cell",
+                p
+            );
+            let off_sides = |x: f64| (x - x.round()).abs() > 1e-9;
+            if off_sides(p.0) && off_sides(p.1) {
+                let cell = (p.0.floor() as usize, p.1.floor() as usize);
+                prop_assert!(seen.contains(&cell), "sampled cell {:?} missed", cell);
+            }
+        }
+        Ok(())
+    }
+
+    /// Distance from segment a-b to the square of cell (x, y): 0 if the segment meets the
+    /// square, else the least distance between an end and the square or a corner and the
+    /// segment.
+    fn segment_cell_distance(a: (f64, f64), b: (f64, f64), x: usize, y: usize) -> f64 {
+        let (lo, hi) = ((x as f64, y as f64), (x as f64 + 1.0, y as f64 + 1.0));
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        let mut meets = true;
+        for (p, o, l, h) in [(b.0 - a.0, a.0, lo.0, hi.0), (b.1 - a.1, a.1, lo.1, hi.1)] {
+            if p == 0.0 {
+                meets &= o >= l && o <= h;
+            } else {
+                let (e, x) = ((l - o) / p, (h - o) / p);
+                t0 = t0.max(e.min(x));
+                t1 = t1.min(e.max(x));
+            }
+        }
+        if meets && t0 <= t1 {
+            return 0.0;
+        }
+        let corners = [lo, (hi.0, lo.1), hi, (lo.0, hi.1)];
+        corners
+            .iter()
+            .map(|&c| crate::geometry::point_segment_distance(c, a, b))
+            .chain([cell_distance(a, x, y), cell_distance(b, x, y)])
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn axis_aligned_diagonal_and_reverse() {
+        let g = GridGeometry::new(0.0, 0.0, 10, 10, 1.0);
+        let xs: Vec<_> = visits(&g, (0.5, 2.5), (4.5, 2.5))
+            .iter()
+            .map(|v| (v.x, v.y, v.entry_m))
+            .collect();
+        assert_eq!(
+            xs,
+            vec![
+                (0, 2, 0.0),
+                (1, 2, 0.5),
+                (2, 2, 1.5),
+                (3, 2, 2.5),
+                (4, 2, 3.5)
+            ]
+        );
+        let down: Vec<_> = visits(&g, (3.5, 7.5), (3.5, 5.5))
+            .iter()
+            .map(|v| (v.x, v.y, v.index))
+            .collect();
+        assert_eq!(down, vec![(3, 7, 73), (3, 6, 63), (3, 5, 53)]);
+        // A diagonal through cell corners is still 4-connected.
+        let diag = visits(&g, (0.5, 0.5), (2.5, 2.5));
+        assert_eq!(diag.len(), 5);
+        assert_eq!((diag[0].x, diag[0].y), (0, 0));
+        assert_eq!((diag[4].x, diag[4].y), (2, 2));
+        // Zero length: the start cell only.
+        assert_eq!(visits(&g, (1.2, 1.7), (1.2, 1.7)).len(), 1);
+    }
+
+    #[test]
+    fn clips_to_the_grid_and_stops_early() {
+        let g = GridGeometry::new(-1.0, -1.0, 4, 4, 0.5);
+        // From outside, through, and out again: only the four inside cells of row 1.
+        let v = visits(&g, (-3.0, -0.25), (3.0, -0.25));
+        let cells: Vec<_> = v.iter().map(|v| (v.x, v.y)).collect();
+        assert_eq!(cells, vec![(0, 1), (1, 1), (2, 1), (3, 1)]);
+        assert!((v[0].entry_m - 2.0).abs() < 1e-12);
+        assert!((v[3].entry_m - 3.5).abs() < 1e-12);
+        // Reverse direction, entering on the far edge.
+        let v = visits(&g, (3.0, -0.25), (-3.0, -0.25));
+        let cells: Vec<_> = v.iter().map(|v| (v.x, v.y)).collect();
+        assert_eq!(cells, vec![(3, 1), (2, 1), (1, 1), (0, 1)]);
+        // Missing the grid, NaN, infinities and huge values visit nothing.
+        assert!(visits(&g, (-3.0, 5.0), (3.0, 5.0)).is_empty());
+        assert!(visits(&g, (f64::NAN, 0.0), (0.0, 0.0)).is_empty());
+        assert!(visits(&g, (0.0, 0.0), (f64::INFINITY, 0.0)).is_empty());
+        assert!(visits(&g, (-1e308, 0.0), (1e308, 0.0)).is_empty());
+        assert_eq!(visits(&g, (-1e12, -0.25), (1e12, -0.25)).len(), 4);
+        assert!(
+            visits(
+                &GridGeometry::new(0.0, 0.0, 0, 3, 1.0),
+                (0.1, 0.1),
+                (2.0, 2.0)
+            )
+            .is_empty()
+        );
+        // Stop early.
+        let mut n = 0;
+        let r = walk_segment(&g, (-0.9, -0.9), (0.9, 0.9), |_| {
+            n += 1;
+            if n == 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
+        assert_eq!((r, n), (ControlFlow::Break(()), 2));
+    }
+
+    proptest! {
+        /// Inside the grid: 4-connected, from the start cell to the end cell, no cell twice,
+        /// every cell near the segment, and every cell of a dense sampling visited; entry
+        /// distances non-decreasing and within the segment.
+        #[test]
+        fn visits_exactly_the_cells_of_the_segment(
+            ax in 0.0f64..12.0, ay in 0.0f64..9.0, bx in 0.0f64..12.0, by in 0.0f64..9.0,
+            snap in 0u8..4,
+        ) {
+            // Sometimes put the ends on cell sides or corners, the hard cases.
+            let (ax, ay, bx, by) = match snap {
+                0 => (ax.round(), ay, bx, by.round()),
+                1 => (ax.round(), ay.round(), bx.round(), by.round()),
+                _ => (ax, ay, bx, by),
+            };
+            let g = GridGeometry::new(-2.0, 3.0, 12, 9, 0.25);
+            let world = |x: f64, y: f64| (-2.0 + x * 0.25, 3.0 + y * 0.25);
+            let (a, b) = ((ax.min(11.999), ay.min(8.999)), (bx.min(11.999), by.min(8.999)));
+            let v = visits(&g, world(a.0, a.1), world(b.0, b.1));
+            prop_assert!(!v.is_empty());
+            let d = (b.0 - a.0, b.1 - a.1);
+            prop_assert_eq!((v[0].x, v[0].y), (heading_cell(a.0, d.0, 12), heading_cell(a.1, d.1, 9)));
+            let last = v[v.len() - 1];
+            prop_assert_eq!((last.x, last.y), (heading_cell(b.0, d.0, 12), heading_cell(b.1, d.1, 9)));
+            prop_assert!(last.is_end);
+            prop_assert!(v[..v.len() - 1].iter().all(|c| !c.is_end));
+            let length_m = ((b.0 - a.0).hypot(b.1 - a.1)) * 0.25;
+            let mut seen = HashSet::new();
+            for (i, c) in v.iter().enumerate() {
+                prop_assert_eq!(c.index, c.y * 12 + c.x);
+                prop_assert!(seen.insert((c.x, c.y)), "cell {:?} twice", (c.x, c.y));
+                prop_assert!(segment_cell_distance(a, b, c.x, c.y) < 1e-6, "cell {:?} off the segment", (c.x, c.y));
+                prop_assert!(c.entry_m >= -1e-9 && c.entry_m <= length_m + 1e-9);
+                if i > 0 {
+                    let p = v[i - 1];
+                    prop_assert_eq!(p.x.abs_diff(c.x) + p.y.abs_diff(c.y), 1);
+                    prop_assert!(c.entry_m >= p.entry_m - 1e-9);
+                    // The entry point lies on the side shared with the previous cell.
+                    let t = if length_m > 0.0 { c.entry_m / length_m } else { 0.0 };
+                    let e = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+                    prop_assert!(cell_distance(e, c.x, c.y) < 1e-6 && cell_distance(e, p.x, p.y) < 1e-6);
+                }
+            }
+            check_sampled(a, b, &v, |_| true)?;
+        }
+
+        /// Anywhere (ends far outside too): the visited cells are the inside cells of a dense
+        /// sampling of the segment, never outside the grid, in order along the segment.
+        #[test]
+        fn clipped_segments_visit_the_inside_cells(
+            ax in -20.0f64..20.0, ay in -20.0f64..20.0, bx in -20.0f64..20.0, by in -20.0f64..20.0,
+        ) {
+            let g = GridGeometry::new(0.0, 0.0, 8, 6, 1.0);
+            let v = visits(&g, (ax, ay), (bx, by));
+            let seen: HashSet<_> = v.iter().map(|c| (c.x, c.y)).collect();
+            prop_assert_eq!(seen.len(), v.len());
+            for c in &v {
+                prop_assert!(c.x < 8 && c.y < 6);
+                prop_assert!(segment_cell_distance((ax, ay), (bx, by), c.x, c.y) < 1e-6);
+            }
+            for w in v.windows(2) {
+                prop_assert_eq!(w[0].x.abs_diff(w[1].x) + w[0].y.abs_diff(w[1].y), 1);
+            }
+            let end_inside = bx >= 0.0 && by >= 0.0 && bx < 8.0 && by < 6.0;
+            prop_assert!(v.iter().all(|c| !c.is_end) || end_inside);
+            check_sampled((ax, ay), (bx, by), &v, |p| p.0 >= 0.0 && p.1 >= 0.0 && p.0 < 8.0 && p.1 < 6.0)?;
+        }
+    }
+}
