@@ -21,6 +21,35 @@ const MOUNT: LidarMount = LidarMount {
     yaw_rad: 0.0,
 };
 
+/// This thread's on-CPU time, ns (Linux), so that the figures can be checked on a machine
+/// shared with other work, where criterion's wall-clock times include waiting for a core.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// Median on-CPU time per call of `f` over 21 batches of `per_batch` calls, printed.
+fn report_cpu_time(name: &str, per_batch: u32, mut f: impl FnMut()) {
+    let mut per_call_us: Vec<f64> = Vec::new();
+    for _ in 0..21 {
+        let Some(start) = thread_cpu_ns() else {
+            return;
+        };
+        for _ in 0..per_batch {
+            f();
+        }
+        let Some(end) = thread_cpu_ns() else {
+            return;
+        };
+        per_call_us.push((end - start) as f64 / 1e3 / f64::from(per_batch));
+    }
+    per_call_us.sort_by(f64::total_cmp);
+    println!(
+        "{name}: median on-CPU time {:.1} us per call",
+        per_call_us[10]
+    );
+}
+
 fn world(name: &str) -> OccupancyGrid {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("maps")
@@ -65,6 +94,23 @@ fn bench_mapping(
     let times: Vec<f64> = (0..BEAMS)
         .map(|i| i as f64 / (BEAMS as f64 * 5.5))
         .collect();
+    let poses = BeamPoses::Interpolated {
+        start_s: 0.0,
+        start: pose,
+        end_s: times[BEAMS - 1],
+        end,
+        times_s: &times,
+    };
+    report_cpu_time(name, 200, || {
+        black_box(integrate_scan(
+            &mut map,
+            black_box(ranges),
+            angles,
+            &MOUNT,
+            poses,
+            &params,
+        ));
+    });
     c.bench_function(name, |b| {
         b.iter(|| {
             black_box(integrate_scan(
@@ -131,6 +177,9 @@ fn distance_transform(c: &mut Criterion) {
     assert_eq!((square.width, square.height), (200, 200));
     let mut workspace = DistanceTransform::new();
     let mut out = Grid::filled(*square.geometry(), 0.0f32);
+    report_cpu_time("distance_transform_200x200_drive_square", 20, || {
+        workspace.compute(black_box(&square), |&v| v > 0, &mut out);
+    });
     c.bench_function("distance_transform_200x200_drive_square", |b| {
         b.iter(|| workspace.compute(black_box(&square), |&v| v > 0, &mut out))
     });

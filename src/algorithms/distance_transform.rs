@@ -25,10 +25,8 @@ pub struct DistanceTransform {
     column: Vec<u32>,
     /// One row of squared column distances (the parabolas' heights), or `NO_HEIGHT`.
     heights: Vec<u64>,
-    /// Positions of the parabolas in the lower envelope.
+    /// Positions of the parabolas in the lower envelope of a row, left to right.
     vertices: Vec<u32>,
-    /// Boundaries between the envelope's parabolas (`bounds[k]..bounds[k + 1]` is parabola k's).
-    bounds: Vec<f64>,
 }
 
 impl DistanceTransform {
@@ -98,8 +96,7 @@ impl DistanceTransform {
         // Row pass: lower envelope of parabolas per row.
         self.heights.resize(width, NO_HEIGHT);
         self.vertices.resize(width, 0);
-        self.bounds.resize(width + 1, 0.0);
-        let res = geometry.resolution_m as f32;
+        let res = geometry.resolution_m;
         for y in 0..height {
             let row = y * width;
             for (h, &c) in self.heights.iter_mut().zip(&self.column[row..row + width]) {
@@ -110,60 +107,58 @@ impl DistanceTransform {
                 };
             }
             let out_row = &mut out.cells[row..row + width];
-            let Some(count) = lower_envelope(&self.heights, &mut self.vertices, &mut self.bounds)
-            else {
+            let count = lower_envelope(&self.heights, &mut self.vertices);
+            if count == 0 {
                 continue; // No obstacle reaches this row: it stays at the cap (infinity).
+            }
+            let heights = &self.heights;
+            let vertices = &self.vertices[..count];
+            let parabola = |k: usize, x: usize| {
+                let q = vertices[k] as usize;
+                let dx = x.abs_diff(q) as u64;
+                dx * dx + heights[q]
             };
             let mut k = 0;
             for (x, d) in out_row.iter_mut().enumerate() {
-                while k + 1 < count && self.bounds[k + 1] < x as f64 {
+                // The envelope's parabolas take over from left to right.
+                while k + 1 < count && parabola(k + 1, x) <= parabola(k, x) {
                     k += 1;
                 }
-                let q = self.vertices[k] as usize;
-                let dx = x.abs_diff(q) as u64;
-                let squared = dx * dx + self.heights[q];
-                *d = ((squared as f64).sqrt() as f32 * res).min(cap);
+                *d = ((parabola(k, x) as f64).sqrt() * res).min(f64::from(cap)) as f32;
             }
         }
     }
 }
 
 /// Builds the lower envelope of the parabolas `(x - q)^2 + heights[q]` over the `q` with
-/// `heights[q] != NO_HEIGHT`; returns their number, or `None` when there are none. Parabola `k` is
-/// centred at `vertices[k]` and lowest on `[bounds[k], bounds[k + 1]]`.
-fn lower_envelope(heights: &[u64], vertices: &mut [u32], bounds: &mut [f64]) -> Option<usize> {
-    let mut k: Option<usize> = None;
+/// `heights[q] != NO_HEIGHT`, their vertices left to right in `vertices`; returns how many.
+///
+/// Integer arithmetic throughout: parabola q (right of p, right of r) hides p when q takes over
+/// from p no later than p takes over from r, `s(q, p) <= s(p, r)` with `s(a, b) = (F(a) - F(b)) / 2(a - b)`
+/// and `F(a) = heights[a] + a^2`; cross-multiplied, this needs no division and is exact.
+fn lower_envelope(heights: &[u64], vertices: &mut [u32]) -> usize {
+    let big = |a: usize| heights[a] as i128 + (a as i128) * (a as i128);
+    let mut count = 0usize;
     for (q, &hq) in heights.iter().enumerate() {
         if hq == NO_HEIGHT {
             continue;
         }
-        let Some(mut top) = k else {
-            vertices[0] = q as u32;
-            bounds[0] = f64::NEG_INFINITY;
-            bounds[1] = f64::INFINITY;
-            k = Some(0);
-            continue;
-        };
-        let fq = hq as f64 + (q as f64) * (q as f64);
-        loop {
-            let p = vertices[top] as usize;
-            let fp = heights[p] as f64 + (p as f64) * (p as f64);
-            // Where parabola q starts to lie below parabola p.
-            let s = (fq - fp) / (2.0 * (q as f64 - p as f64));
-            // bounds[0] is -infinity, so this never pops the last parabola.
-            if top > 0 && s <= bounds[top] {
-                top -= 1;
-                continue;
+        let fq = big(q);
+        while count >= 2 {
+            let p = vertices[count - 1] as usize;
+            let r = vertices[count - 2] as usize;
+            let (fp, fr) = (big(p), big(r));
+            // s(q, p) <= s(p, r): p is nowhere lowest any more.
+            if (fq - fp) * (p - r) as i128 <= (fp - fr) * (q - p) as i128 {
+                count -= 1;
+            } else {
+                break;
             }
-            top += 1;
-            vertices[top] = q as u32;
-            bounds[top] = s;
-            bounds[top + 1] = f64::INFINITY;
-            break;
         }
-        k = Some(top);
+        vertices[count] = q as u32;
+        count += 1;
     }
-    k.map(|top| top + 1)
+    count
 }
 
 /// The distance grid of `grid` (see [`DistanceTransform::compute`]), allocating a fresh

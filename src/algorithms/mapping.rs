@@ -153,6 +153,12 @@ fn interpolate(a: &Pose2, b: &Pose2, u: f64) -> Pose2 {
     }
 }
 
+/// `(sin, cos)` of an angle, computed in f32.
+fn unit(angle_rad: f64) -> (f64, f64) {
+    let (sin, cos) = (angle_rad as f32).sin_cos();
+    (f64::from(sin), f64::from(cos))
+}
+
 /// What [`integrate_scan`] did with the beams.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ScanIntegration {
@@ -199,8 +205,14 @@ pub fn integrate_scan(
             outcome.ignored += 1;
             continue;
         }
-        let origin = pose.transform_point(mount.x_m, mount.y_m);
-        let (sin, cos) = (pose.theta_rad + angle).sin_cos();
+        // f32 sines are plenty here (under a micrometre at 8 m) and cost half of f64 ones,
+        // which would otherwise take a third of a scan's time.
+        let (heading_sin, heading_cos) = unit(pose.theta_rad);
+        let origin = (
+            pose.x_m + heading_cos * mount.x_m - heading_sin * mount.y_m,
+            pose.y_m + heading_sin * mount.x_m + heading_cos * mount.y_m,
+        );
+        let (sin, cos) = unit(pose.theta_rad + angle);
         if is_return {
             outcome.returns += 1;
             let reach = range + ENDPOINT_NUDGE_M;

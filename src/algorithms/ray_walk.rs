@@ -103,42 +103,56 @@ pub fn walk_segment(
     let length_m = (dx * dx + dy * dy).sqrt() * geometry.resolution_m;
     let mut index = cy * width + cx;
     let mut t = t0;
-    loop {
-        let last = steps_x == 0 && steps_y == 0;
+    // An axis with no steps left never steps again.
+    if steps_x == 0 {
+        t_max_x = f64::INFINITY;
+    }
+    if steps_y == 0 {
+        t_max_y = f64::INFINITY;
+    }
+    let (dir_x, dir_index_x) = if step_right { (1, 1) } else { (-1, -1) };
+    let (dir_y, dir_index_y) = if step_up {
+        (1, width as isize)
+    } else {
+        (-1, -(width as isize))
+    };
+    let total = steps_x + steps_y;
+    for step in 0..=total {
         visit(CellVisit {
             x: cx,
             y: cy,
             index,
             entry_m: t * length_m,
-            is_end: last && end_inside,
+            is_end: step == total && end_inside,
         })?;
-        if steps_y == 0 || (steps_x > 0 && t_max_x < t_max_y) {
-            if steps_x == 0 {
-                return ControlFlow::Continue(());
-            }
-            steps_x -= 1;
-            t = t_max_x;
-            t_max_x += t_delta_x;
-            if step_right {
-                cx += 1;
-                index += 1;
-            } else {
-                cx -= 1;
-                index -= 1;
-            }
-        } else {
-            steps_y -= 1;
-            t = t_max_y;
-            t_max_y += t_delta_y;
-            if step_up {
-                cy += 1;
-                index += width;
-            } else {
-                cy -= 1;
-                index -= width;
-            }
+        if step == total {
+            break;
         }
+        // Next cell: across the nearer cell side (a tie, a corner, goes along y first).
+        // Written as selects, not branches: which side comes next is unpredictable.
+        let go_x = t_max_x < t_max_y;
+        t = if go_x { t_max_x } else { t_max_y };
+        steps_x -= usize::from(go_x);
+        steps_y -= usize::from(!go_x);
+        cx = cx.wrapping_add_signed(if go_x { dir_x } else { 0 });
+        cy = cy.wrapping_add_signed(if go_x { 0 } else { dir_y });
+        index = index.wrapping_add_signed(if go_x { dir_index_x } else { dir_index_y });
+        t_max_x = if !go_x {
+            t_max_x
+        } else if steps_x == 0 {
+            f64::INFINITY
+        } else {
+            t_max_x + t_delta_x
+        };
+        t_max_y = if go_x {
+            t_max_y
+        } else if steps_y == 0 {
+            f64::INFINITY
+        } else {
+            t_max_y + t_delta_y
+        };
     }
+    ControlFlow::Continue(())
 }
 
 #[cfg(test)]
