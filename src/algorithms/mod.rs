@@ -6,6 +6,7 @@ pub mod kinematics;
 pub mod least_squares;
 pub mod motion;
 pub mod odometry;
+pub mod particle_filter;
 pub mod pid;
 pub mod pure_pursuit;
 pub mod raycast;
