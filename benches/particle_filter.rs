@@ -50,11 +50,28 @@ fn scene() -> Scene {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(MAP);
     let grid = load_map_file(&path).expect("the shared world loads");
     let distances = brute_force_distances(&grid);
-    // The free cell farthest from every wall.
-    let best = (0..distances.len())
-        .max_by(|&a, &b| distances[a].total_cmp(&distances[b]))
-        .expect("non-empty map");
-    let (cx, cy) = grid.cell_center((best % grid.width) as i64, (best / grid.width) as i64);
+    // A free pose inside the walls: of the cells on a coarse lattice with 0.3 m clearance,
+    // the one whose scan has the most returns (then the most clearance).
+    let cast = |x: f64, y: f64, theta: f64, i: usize| {
+        let a = wrap_angle(-(i as f64) * std::f64::consts::TAU / BEAMS as f64);
+        cast_ray(&grid, x, y, theta + a, 12.0)
+    };
+    let (mut best, mut best_key) = ((0.0, 0.0), (0usize, 0.0f32));
+    for cy in (0..grid.height).step_by(10) {
+        for cx in (0..grid.width).step_by(10) {
+            let clearance = distances[cy * grid.width + cx];
+            if clearance < 0.3 {
+                continue;
+            }
+            let (x, y) = grid.cell_center(cx as i64, cy as i64);
+            let returns = (0..BEAMS).filter(|&i| cast(x, y, 0.3, i).is_some()).count();
+            if (returns, clearance) > best_key {
+                best_key = (returns, clearance);
+                best = (x, y);
+            }
+        }
+    }
+    let (cx, cy) = best;
     let pose = Pose2::new(cx, cy, 0.3);
     let params = SensorModelParams {
         beam_stride: 1,
