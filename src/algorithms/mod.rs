@@ -8,6 +8,7 @@ pub mod least_squares;
 pub mod mapping;
 pub mod motion;
 pub mod odometry;
+pub mod particle_filter;
 pub mod pid;
 pub mod pure_pursuit;
 pub mod ray_walk;
