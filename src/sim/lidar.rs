@@ -8,6 +8,7 @@ use crate::components::LidarScan;
 use crate::config::{LidarModel, LidarMount};
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::OccupancyGrid;
+use crate::sim::metrics::SimLidarCoverage;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -16,6 +17,10 @@ use std::f64::consts::TAU;
 /// Quality the simulated lidar reports for a return (the RPLidar's scale is 0..63; 47 is the
 /// protocol spec's worked example of a clean return).
 pub const RETURN_QUALITY: u8 = 47;
+
+/// How far past the entry point a hit is looked up, in cells: the ray enters the wall cell
+/// exactly on its boundary, where rounding could pick the free cell before it.
+const ENDPOINT_NUDGE_CELLS: f64 = 1e-3;
 
 /// Revolution in progress.
 #[derive(Clone, Debug, Default)]
@@ -38,6 +43,23 @@ impl SimLidar {
         mount: &LidarMount,
         rng: &mut ChaCha8Rng,
     ) -> Option<LidarScan> {
+        self.advance_recording(until_s, pose, world, model, mount, rng, None)
+    }
+
+    /// [`SimLidar::advance`], also marking in `coverage` (over `world`'s cells) the wall cell
+    /// each reported return truly ended on (the cell hit, not the noisy endpoint; dropped and
+    /// out-of-range beams mark nothing).
+    #[allow(clippy::too_many_arguments)]
+    pub fn advance_recording(
+        &mut self,
+        until_s: f64,
+        pose: &Pose2,
+        world: &OccupancyGrid,
+        model: &LidarModel,
+        mount: &LidarMount,
+        rng: &mut ChaCha8Rng,
+        mut coverage: Option<&mut SimLidarCoverage>,
+    ) -> Option<LidarScan> {
         let beams = model.beams_per_revolution.max(1);
         let beam_period = 1.0 / (model.rotation_rate_hz * f64::from(beams));
         let mut finished = None;
@@ -50,13 +72,8 @@ impl SimLidar {
             let cw = f64::from(self.next_beam) * TAU / f64::from(beams);
             let angle_robot = wrap_angle(mount.yaw_rad - cw);
             let (sx, sy) = pose.transform_point(mount.x_m, mount.y_m);
-            let hit = cast_ray(
-                world,
-                sx,
-                sy,
-                pose.theta_rad + angle_robot,
-                model.max_range_m,
-            );
+            let heading = pose.theta_rad + angle_robot;
+            let hit = cast_ray(world, sx, sy, heading, model.max_range_m);
             let dropped =
                 model.dropout_probability > 0.0 && rng.random_bool(model.dropout_probability);
             let range = match hit {
@@ -70,6 +87,14 @@ impl SimLidar {
                 }
                 _ => 0.0,
             };
+            if range > 0.0
+                && let (Some(coverage), Some(true_range)) = (coverage.as_deref_mut(), hit)
+            {
+                // The ray enters the wall cell at `true_range`: a hair further is inside it.
+                let inside = true_range + ENDPOINT_NUDGE_CELLS * world.resolution_m;
+                let (dy, dx) = heading.sin_cos();
+                coverage.mark_point(world, sx + inside * dx, sy + inside * dy);
+            }
             let range = range as f32;
             self.building.ranges_m.push(range);
             self.building
@@ -178,5 +203,55 @@ mod tests {
             .advance(0.2, &Pose2::default(), &room(), &m, &mount, &mut rng)
             .expect("one revolution");
         assert!(scan.ranges_m.iter().all(|&r| r == 0.0));
+    }
+
+    #[test]
+    fn coverage_marks_the_wall_cells_the_returns_ended_on() {
+        let mount = LidarMount {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let world = room();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut coverage = SimLidarCoverage::for_world(&world);
+        let scan = SimLidar::default()
+            .advance_recording(
+                0.2,
+                &Pose2::default(),
+                &world,
+                &model(),
+                &mount,
+                &mut rng,
+                Some(&mut coverage),
+            )
+            .expect("one revolution");
+        assert!(scan.ranges_m.iter().all(|&r| r > 0.0));
+        // Straight ahead the beam enters the east wall (column 39) in row 20.
+        assert!(coverage.is_seen(39, 20));
+        assert!(!coverage.is_seen(38, 20), "the free cell before the wall");
+        let marked: Vec<(i64, i64)> = (0..40)
+            .flat_map(|y| (0..40).map(move |x| (x, y)))
+            .filter(|&(x, y)| coverage.is_seen(x, y))
+            .collect();
+        assert!(marked.iter().all(|&(x, y)| world.is_occupied(x, y)));
+        // 100 beams over the four walls: few share a cell (only near the corners).
+        assert!(marked.len() > 80, "{} cells", marked.len());
+
+        let dropped = LidarModel {
+            dropout_probability: 1.0,
+            ..model()
+        };
+        let mut none = SimLidarCoverage::for_world(&world);
+        SimLidar::default().advance_recording(
+            0.2,
+            &Pose2::default(),
+            &world,
+            &dropped,
+            &mount,
+            &mut rng,
+            Some(&mut none),
+        );
+        assert_eq!(none.count(), 0, "dropped beams saw nothing");
     }
 }

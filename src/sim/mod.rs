@@ -11,8 +11,15 @@
 pub mod collision;
 pub mod control_board;
 pub mod forklift;
+pub mod kidnap;
 pub mod lidar;
+pub mod metrics;
 pub mod motor;
+
+pub use kidnap::Kidnap;
+pub use metrics::{
+    MapAgreement, SimLidarCoverage, TruthMetrics, TruthMetricsReport, map_agreement,
+};
 
 use crate::components::*;
 use crate::config::{RobotConfig, SimConfig};
@@ -103,6 +110,10 @@ pub struct SimStats {
 
 /// The simulated robot in `world`, starting at `start`. Needs `SimConfig`, `RobotConfig`,
 /// `Clock` and `RunSeed` (seed 0 when absent) in the world and the robot entity spawned.
+///
+/// Also measures the run against the truth: [`TruthMetrics`] (updated in Record) and the
+/// lidar's [`SimLidarCoverage`] (for [`map_agreement`]). A [`Kidnap`] resource in the world
+/// is carried out at its time (check it first with [`Kidnap::check`]).
 pub struct SimPlugin {
     /// The world grid.
     pub world: OccupancyGrid,
@@ -117,6 +128,9 @@ impl RobotPlugin for SimPlugin {
         world.insert_resource(SimRng::for_seed(seed));
         world.init_resource::<SimState>();
         world.init_resource::<SimStats>();
+        world.init_resource::<TruthMetrics>();
+        world.init_resource::<kidnap::KidnapDone>();
+        world.insert_resource(SimLidarCoverage::for_world(&self.world));
         world.init_resource::<control_board::SimControlBoard>();
         let robots: Vec<Entity> = world
             .query_filtered::<Entity, With<Robot>>()
@@ -132,9 +146,14 @@ impl RobotPlugin for SimPlugin {
             forklift.lowered_position,
         )));
         schedule.add_systems((
-            (sim_sense_system, sim_forklift_sense_system)
+            (
+                sim_sense_system,
+                kidnap::sim_kidnap_system,
+                sim_forklift_sense_system,
+            )
                 .chain()
                 .in_set(RobotSystems::Sense),
+            metrics::truth_metrics_system.in_set(RobotSystems::Record),
             (
                 control_board::sim_control_board_system,
                 sim_forklift_actuate_system,
@@ -156,6 +175,7 @@ pub fn sim_sense_system(
     mut state: ResMut<SimState>,
     mut stats: ResMut<SimStats>,
     mut rng: ResMut<SimRng>,
+    mut coverage: ResMut<SimLidarCoverage>,
     mut query: Query<
         (
             &MotorDuty,
@@ -219,13 +239,14 @@ pub fn sim_sense_system(
                 truth.0 = moved;
                 state.in_contact = false;
             }
-            if let Some(done) = state.lidar.advance(
+            if let Some(done) = state.lidar.advance_recording(
                 t0 + f64::from(k) * h,
                 &truth.0,
                 &world.0,
                 &sim.lidar,
                 &geometry.lidar_mount,
                 rng,
+                Some(&mut coverage),
             ) {
                 *scan = done;
             }

@@ -1,0 +1,142 @@
+//! The simulator's truth metrics and kidnapping, through a whole simulated World: the square
+//! mission in the embedded world with the odometry estimator, kidnapped at t = 5 s.
+
+use botlab::components::*;
+use botlab::geometry::Pose2;
+use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+use botlab::schedule::RobotApp;
+use botlab::sim::{Kidnap, SimLidarCoverage, SimWorld, TruePose, TruthMetrics, map_agreement};
+use botlab::systems::TrajectoryRecorder;
+
+/// Poses of one tick, read after the whole schedule ran.
+#[derive(Clone, Copy, Debug)]
+struct Tick {
+    time_s: f64,
+    truth: Pose2,
+    odometry: Pose2,
+}
+
+fn read_tick(app: &mut RobotApp) -> Tick {
+    let mut query = app.world.query::<(&TruePose, &OdometryPose)>();
+    let (truth, odometry) = query.single(&app.world).expect("one robot");
+    let (truth, odometry) = (truth.0, odometry.0);
+    Tick {
+        time_s: app.world.resource::<botlab::resources::Clock>().now_s,
+        truth,
+        odometry,
+    }
+}
+
+fn app_with(kidnap: Option<Kidnap>) -> RobotApp {
+    let options = SimOptions::default();
+    let setup = SimSetup::load(&options).expect("embedded defaults");
+    let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
+    if let Some(kidnap) = kidnap {
+        kidnap
+            .check(&setup.world, setup.configs.robot.robot_radius_m)
+            .expect("a free pose of the embedded world");
+        app.world.insert_resource(kidnap);
+    }
+    app
+}
+
+/// Into the right-hand room of the embedded world, facing away.
+const KIDNAP: Kidnap = Kidnap {
+    at_s: 5.0,
+    pose: Pose2 {
+        x_m: 3.2,
+        y_m: -0.5,
+        theta_rad: 2.0,
+    },
+};
+
+#[test]
+fn a_kidnap_moves_only_the_truth_and_the_metrics_see_the_estimate_lost() {
+    let mut app = app_with(Some(KIDNAP));
+    let mut ticks = Vec::new();
+    for _ in 0..400 {
+        app.step();
+        ticks.push(read_tick(&mut app));
+    }
+    // The first tick at or after 5 s (within rounding of the 20 ms clock).
+    let k = ticks
+        .iter()
+        .position(|t| t.time_s >= KIDNAP.at_s - 1e-9)
+        .expect("ran past 5 s");
+    let (before, at) = (ticks[k - 1], ticks[k]);
+    assert!((at.time_s - 5.0).abs() < 1e-9, "{}", at.time_s);
+    assert!(before.truth.distance_to(&KIDNAP.pose) > 1.0, "{before:?}");
+    assert_eq!(at.truth, KIDNAP.pose, "the truth is where it was put");
+    assert!(
+        before.odometry.distance_to(&ticks[0].odometry) > 0.3,
+        "the robot was driving: {before:?}"
+    );
+    // After it the robot drives on from there (the mission does not know).
+    assert!(ticks[399].truth.distance_to(&KIDNAP.pose) < 1.0);
+    // Odometry sees no jump: no step between ticks larger than the driving speed allows.
+    let biggest_step = ticks
+        .windows(2)
+        .map(|w| w[0].odometry.distance_to(&w[1].odometry))
+        .fold(0.0, f64::max);
+    assert!(
+        biggest_step < 0.01,
+        "odometry moved {biggest_step} m in one tick"
+    );
+    assert!(
+        at.odometry.distance_to(&before.odometry) < 0.01,
+        "no jump at the kidnap"
+    );
+
+    let report = app.world.resource::<TruthMetrics>().report();
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&report).unwrap_or_default()
+    );
+    assert_eq!(
+        report.first_lock_s,
+        Some(0.02),
+        "odometry starts at the truth"
+    );
+    assert_eq!(report.kidnap_s, Some(at.time_s));
+    assert!(report.lost_after_kidnap);
+    assert_eq!(report.relock_s, None);
+    assert!(!report.locked_at_end);
+    assert_eq!(report.estimate.samples, 400);
+    // Before the kidnap the estimate stayed locked: the "stays locked" span ends there.
+    let locked_max = report.locked_position_max_m.expect("locked ticks");
+    assert!(locked_max < TruthMetrics::LOCK_POSITION_M, "{locked_max}");
+    assert_eq!(report.unlocked_ticks_after_lock, 0);
+    // Overall the error includes the kidnap: more than the jump, at the kidnap tick.
+    let jump = before.truth.distance_to(&KIDNAP.pose);
+    let max = report.estimate.position_max_m.expect("samples");
+    assert!(max > jump - 0.1, "{max} vs {jump}");
+    assert!(report.odometry.position_max_m.expect("samples") > jump - 0.1);
+}
+
+#[test]
+fn without_a_kidnap_the_odometry_run_stays_locked_and_the_lidar_coverage_is_walls() {
+    let mut app = app_with(None);
+    for _ in 0..500 {
+        app.step();
+    }
+    let report = app.world.resource::<TruthMetrics>().report();
+    assert_eq!(report.kidnap_s, None);
+    assert!(!report.lost_after_kidnap);
+    assert!(report.locked_at_end);
+    let rms = report.estimate.position_rms_m.expect("samples");
+    assert!(rms > 0.0 && rms < 0.05, "odometry over 10 s: {rms} m RMS");
+    // The odometry estimator publishes the odometry pose: the two agree.
+    assert_eq!(report.estimate, report.odometry);
+
+    let world = &app.world.resource::<SimWorld>().0;
+    let coverage = app.world.resource::<SimLidarCoverage>();
+    let seen = coverage.count();
+    assert!(seen > 300, "{seen} wall cells seen in 10 s");
+    let agreement = map_agreement(world, coverage, world);
+    assert_eq!(
+        agreement.seen_wall_cells, seen as u64,
+        "only walls are marked"
+    );
+    assert_eq!(agreement.seen_walls_occupied_fraction, Some(1.0));
+    assert_eq!(agreement.built_free_truly_free_fraction, Some(1.0));
+}
