@@ -7,6 +7,8 @@
 //!
 //! * [`EmulatedMbot`]: the MBot control board (W23 firmware behaviour, `shared/specs/mbot-serial.md`).
 //! * [`EmulatedLidar`]: an RPLidar A1 in standard scan mode (`shared/specs/rplidar.md`).
+//! * [`WorldLidar`]: ranges for the emulated lidar cast into a world map from the emulated
+//!   MBot's true pose.
 //!
 //! Use from an integration test with `mod support;`.
 
@@ -17,11 +19,13 @@
 
 pub mod lidar_emulator;
 pub mod mbot_emulator;
+pub mod world_lidar;
 
 pub use lidar_emulator::{EmulatedLidar, LidarEmulatorConfig, LidarEmulatorStats, RangeModel};
 pub use mbot_emulator::{
     EmulatedMbot, MbotEmulatorConfig, MbotEmulatorStats, MbotTrueState, WheelGains,
 };
+pub use world_lidar::{A1_MAX_RANGE_M, ServedBeam, WorldLidar, march_to_wall};
 
 use std::collections::VecDeque;
 use std::io::{self, ErrorKind, Read, Write};
