@@ -193,5 +193,18 @@ fn square_run_sees_the_world_from_the_true_pose() {
         checked += 1;
     }
     assert!(checked > 100, "{checked} beams checked");
+
+    // The walls served are recorded for map agreement: only walls, many of them, and the
+    // world agrees with itself over them (a built map from the run goes here).
+    let coverage = seen.coverage();
+    let agreement = seen.map_agreement(world);
+    println!("{agreement:?}");
+    assert!(
+        coverage.count() > 300,
+        "{} wall cells seen",
+        coverage.count()
+    );
+    assert_eq!(agreement.seen_wall_cells, coverage.count() as u64);
+    assert_eq!(agreement.seen_walls_occupied_fraction, Some(1.0));
     lidar.stop();
 }

@@ -9,7 +9,8 @@
 //!     range: world.range_model_for(&mbot),
 //!     ..LidarEmulatorConfig::default()
 //! })?;
-//! // ... run, then world.served() lists what was sent, with the true pose of each node.
+//! // ... run, then world.served() lists what was sent, with the true pose of each node,
+//! // and world.map_agreement(&built) compares a map built on the robot with the world.
 //! ```
 //!
 //! Frames: the emulated MBot's true pose starts at (0, 0, 0) in its own frame; `start` is where
@@ -24,6 +25,7 @@ use botlab::algorithms::raycast::cast_ray;
 use botlab::config::LidarMount;
 use botlab::geometry::Pose2;
 use botlab::map::OccupancyGrid;
+use botlab::sim::{MapAgreement, SimLidarCoverage, map_agreement};
 
 use super::{EmulatedMbot, RangeModel, lock};
 
@@ -51,6 +53,7 @@ pub struct WorldLidar {
     mount: LidarMount,
     max_range_m: f64,
     served: Mutex<(Vec<ServedBeam>, u64)>,
+    coverage: Mutex<SimLidarCoverage>,
 }
 
 impl WorldLidar {
@@ -63,11 +66,12 @@ impl WorldLidar {
         max_range_m: f64,
     ) -> Arc<Self> {
         Arc::new(Self {
-            world,
             start,
             mount,
             max_range_m,
             served: Mutex::new((Vec::new(), 0)),
+            coverage: Mutex::new(SimLidarCoverage::for_world(&world)),
+            world,
         })
     }
 
@@ -112,6 +116,9 @@ impl WorldLidar {
         RangeModel::function(move |angle_cw_deg| {
             let robot_pose = me.world_pose(true_pose());
             let range_m = me.range_at(&robot_pose, angle_cw_deg);
+            if let Some(r) = range_m {
+                me.mark_endpoint(&robot_pose, angle_cw_deg, r);
+            }
             me.log(ServedBeam {
                 robot_pose,
                 angle_cw_deg,
@@ -126,6 +133,26 @@ impl WorldLidar {
     pub fn range_model_for(self: &Arc<Self>, mbot: &Arc<EmulatedMbot>) -> RangeModel {
         let mbot = Arc::clone(mbot);
         self.range_model(move || mbot.true_pose())
+    }
+
+    /// Mark the wall cell a return ended on: the ray enters it at `range_m`, so a hair
+    /// further is inside it (as the simulator's coverage does).
+    fn mark_endpoint(&self, robot_pose: &Pose2, angle_cw_deg: f64, range_m: f64) {
+        let ((x, y), heading) = self.beam(robot_pose, angle_cw_deg);
+        let inside = range_m + 1e-3 * self.world.resolution_m;
+        let (dy, dx) = heading.sin_cos();
+        lock(&self.coverage).mark_point(&self.world, x + inside * dx, y + inside * dy);
+    }
+
+    /// The world's wall cells the served returns ended on (the walls a mapper could have seen).
+    pub fn coverage(&self) -> SimLidarCoverage {
+        lock(&self.coverage).clone()
+    }
+
+    /// How `built` (e.g. the run's `map.map`) agrees with the world, over the walls served so
+    /// far (see [`botlab::sim::map_agreement`]).
+    pub fn map_agreement(&self, built: &OccupancyGrid) -> MapAgreement {
+        map_agreement(&self.world, &lock(&self.coverage), built)
     }
 
     fn log(&self, beam: ServedBeam) {
