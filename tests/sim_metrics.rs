@@ -140,3 +140,81 @@ fn without_a_kidnap_the_odometry_run_stays_locked_and_the_lidar_coverage_is_wall
     assert_eq!(agreement.seen_walls_occupied_fraction, Some(1.0));
     assert_eq!(agreement.built_free_truly_free_fraction, Some(1.0));
 }
+
+/// What the estimators can read of one tick.
+#[derive(Clone, Debug, PartialEq)]
+struct Sensed {
+    encoders: WheelEncoders,
+    imu: Imu,
+    scan: LidarScan,
+    odometry: OdometryPose,
+    estimate: EstimatedPose,
+}
+
+fn sensed(app: &mut RobotApp) -> Sensed {
+    let mut query = app.world.query::<(
+        &WheelEncoders,
+        &Imu,
+        &LidarScan,
+        &OdometryPose,
+        &EstimatedPose,
+    )>();
+    let (encoders, imu, scan, odometry, estimate) = query.single(&app.world).expect("one robot");
+    Sensed {
+        encoders: *encoders,
+        imu: *imu,
+        scan: scan.clone(),
+        odometry: *odometry,
+        estimate: *estimate,
+    }
+}
+
+#[test]
+fn nobody_is_told_of_the_kidnap_only_the_lidar_sees_it() {
+    let mut plain = app_with(None);
+    let mut kidnapped = app_with(Some(KIDNAP));
+    // Through the kidnap tick (t = 5.00 s, tick 250) everything the robot reads is the same.
+    for tick in 1..=250 {
+        plain.step();
+        kidnapped.step();
+        assert_eq!(sensed(&mut plain), sensed(&mut kidnapped), "tick {tick}");
+    }
+    assert_eq!(read_tick(&mut kidnapped).truth, KIDNAP.pose);
+    assert_ne!(read_tick(&mut plain).truth, KIDNAP.pose);
+    // The next lidar revolution is of the other room.
+    let scan_before = sensed(&mut kidnapped).scan.sequence;
+    let mut next = None;
+    for _ in 0..20 {
+        plain.step();
+        kidnapped.step();
+        let (a, b) = (sensed(&mut plain), sensed(&mut kidnapped));
+        if b.scan.sequence > scan_before {
+            next = Some((a.scan, b.scan));
+            break;
+        }
+    }
+    let (plain_scan, kidnapped_scan) = next.expect("a revolution within 0.4 s");
+    let differing = plain_scan
+        .ranges_m
+        .iter()
+        .zip(&kidnapped_scan.ranges_m)
+        .filter(|(a, b)| (*a - *b).abs() > 0.1)
+        .count();
+    assert!(differing > 100, "{differing} of 360 beams differ");
+}
+
+#[test]
+fn kidnap_poses_in_walls_or_outside_the_embedded_world_are_refused() {
+    let setup = SimSetup::load(&SimOptions::default()).expect("embedded defaults");
+    let radius = setup.configs.robot.robot_radius_m;
+    let at = |x, y| Kidnap {
+        at_s: 5.0,
+        pose: Pose2::new(x, y, 0.0),
+    };
+    assert_eq!(KIDNAP.check(&setup.world, radius), Ok(()));
+    // The wall between the big room and the right-hand one runs along x = 2.5.
+    let e = at(2.52, -1.0).check(&setup.world, radius).unwrap_err();
+    assert!(e.contains("inside a wall"), "{e}");
+    let e = at(10.0, 0.0).check(&setup.world, radius).unwrap_err();
+    assert!(e.contains("outside the world"), "{e}");
+}
