@@ -534,9 +534,11 @@ mod tests {
     #[test]
     fn a_shifted_map_agrees_less() {
         let w = world();
-        let mut shifted = world();
         // The same picture two cells to the right: the wall lands on free world cells.
-        shifted.origin_x_m += 0.10;
+        let mut geometry = *w.geometry();
+        geometry.origin_x_m += 0.10;
+        let shifted =
+            OccupancyGrid::from_cells(geometry, w.cells.clone()).expect("same cell count");
         let a = map_agreement(&w, &all_seen(&w), &shifted);
         assert_eq!(a.seen_walls_occupied, 0);
         assert_eq!(a.seen_walls_occupied_fraction, Some(0.0));
