@@ -133,6 +133,28 @@ struct MissionArgs {
     /// Estimator that publishes the pose.
     #[arg(long, value_enum, default_value = "odometry")]
     estimator: EstimatorKind,
+    /// How `--estimator mcl` starts: at the start pose, or spread over the map's free
+    /// cells (the mission then waits, turning in place, until the filter has converged).
+    #[arg(long, value_enum, default_value = "pose")]
+    init: InitArg,
+}
+
+/// `--init`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum InitArg {
+    /// At the start pose.
+    Pose,
+    /// Uniformly over the known map's free cells.
+    Global,
+}
+
+impl From<InitArg> for botlab::components::FilterInit {
+    fn from(init: InitArg) -> Self {
+        match init {
+            InitArg::Pose => Self::AtStart,
+            InitArg::Global => Self::Global,
+        }
+    }
 }
 
 #[derive(clap::Args)]
@@ -160,6 +182,12 @@ struct SimArgs {
     /// Output folder; default: a new folder under ./botlab-out/.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// The robot's known map for `--estimator mcl` (.map or ROS .yaml).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// At simulated time T move the true robot to X,Y,THETA without telling anyone.
+    #[arg(long, value_parser = botlab::sim::Kidnap::parse, allow_hyphen_values = true, value_name = "T,X,Y,THETA")]
+    kidnap: Option<botlab::sim::Kidnap>,
     /// Write into a `--out` folder that is not empty.
     #[arg(long)]
     force: bool,
@@ -225,6 +253,9 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         config_dir: args.config,
         out_dir: args.out,
         force: args.force,
+        map: args.map,
+        init: args.plan.init.into(),
+        kidnap: args.kidnap,
     };
     let mut progress = |line: &str| tracing::info!("{line}");
     report(run_sim(&options, stop, &mut progress))
@@ -243,6 +274,7 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         config_dir: args.config,
         out_dir: args.out,
         force: args.force,
+        init: args.plan.init.into(),
         connect_timeout: CONNECT_TIMEOUT,
         lidar_spin_up: Duration::from_secs(1),
     };

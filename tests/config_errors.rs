@@ -82,7 +82,13 @@ fn the_registry_lists_every_file_once_and_init_writes_each_one() {
     let names: Vec<&str> = CONFIG_FILES.iter().map(|e| e.file_name).collect();
     assert_eq!(
         names,
-        ["robot.ron", "control.ron", "sim.ron", "calibration.ron"]
+        [
+            "robot.ron",
+            "control.ron",
+            "sim.ron",
+            "calibration.ron",
+            "slam.ron"
+        ]
     );
     let dir = temp_dir("init");
     ConfigSet::write_defaults(&dir, false).expect("config init");
@@ -166,7 +172,7 @@ fn sim_warns_about_an_unknown_file_naming_it_and_the_known_names() {
     assert_eq!(warnings.len(), 1, "one warning: {stderr}");
     assert!(warnings[0].contains("contrl.ron"), "{stderr}");
     assert!(
-        warnings[0].contains("robot.ron, control.ron, sim.ron, calibration.ron"),
+        warnings[0].contains("robot.ron, control.ron, sim.ron, calibration.ron, slam.ron"),
         "{stderr}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -144,7 +144,13 @@ fn a_rerun_from_the_copied_config_folder_reproduces_the_trajectory() {
     names.sort();
     assert_eq!(
         names,
-        ["calibration.ron", "control.ron", "robot.ron", "sim.ron"],
+        [
+            "calibration.ron",
+            "control.ron",
+            "robot.ron",
+            "sim.ron",
+            "slam.ron"
+        ],
         "every config file the run used"
     );
     assert_eq!(read(&copied.join("control.ron")), edited, "the user's file");

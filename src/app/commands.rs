@@ -1,6 +1,8 @@
 //! The `botlab sim` and `botlab run` entry points: check, assemble, run, write outputs.
 
-use super::options::{RobotOptions, SimOptions, SimSetup, check_time_limit, mission_waypoints};
+use super::options::{
+    RobotOptions, SimOptions, SimSetup, check_estimator_map, check_time_limit, mission_waypoints,
+};
 use super::outputs::{OutDir, RunLabels, RunSummary};
 use super::run_loop::run_until_done;
 use super::{AppBuilder, CoreStack, Platform, RunError, build_sim_app};
@@ -89,11 +91,9 @@ pub fn run_robot(
     check_time_limit("--max-time", options.max_time_s)?;
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
     let waypoints = mission_waypoints(options.mission, options.waypoints.as_deref())?;
+    let known_map = check_estimator_map(options.estimator, options.map.as_deref(), options.init)?;
     let map_name = match &options.map {
-        Some(path) => {
-            crate::map::load_map_file(path)?;
-            path.display().to_string()
-        }
+        Some(path) => path.display().to_string(),
         None => "none".to_string(),
     };
     let out = OutDir::choose(options.out_dir.as_deref(), options.force, "run", 0)?;
@@ -160,6 +160,8 @@ pub fn run_robot(
             estimator: options.estimator,
             mission: Mission::new(options.mission, waypoints),
             recorder,
+            known_map,
+            init: options.init,
         })
         .build(Platform::Hardware(links));
     let mut watcher = match &options.config_dir {

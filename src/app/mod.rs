@@ -17,6 +17,7 @@ pub use options::*;
 pub use outputs::*;
 pub use run_loop::run_until_done;
 
+use crate::components::FilterInit;
 use crate::config::{ConfigError, ConfigSet};
 use crate::geometry::Pose2;
 use crate::hardware::{HardwareLinks, HardwarePlugin};
@@ -24,6 +25,7 @@ use crate::map::{MapError, OccupancyGrid};
 use crate::resources::{Clock, RunSeed};
 use crate::schedule::RobotApp;
 use crate::sim::SimPlugin;
+use crate::systems::localization::{localization_components, slam_map_geometry};
 use crate::systems::{CorePlugin, EstimatorKind, Mission, TrajectoryRecorder, spawn_robot};
 use crate::waypoints::WaypointError;
 use thiserror::Error;
@@ -100,6 +102,10 @@ pub struct CoreStack {
     pub mission: Mission,
     /// Where `trajectory.csv` goes.
     pub recorder: TrajectoryRecorder,
+    /// The robot's known map (`mcl`), never the simulator's world object.
+    pub known_map: Option<OccupancyGrid>,
+    /// How a particle filter starts.
+    pub init: FilterInit,
 }
 
 /// Assembles one robot app: configs, clock and RNG, the robot entity, optionally the core
@@ -145,12 +151,30 @@ impl<'a> AppBuilder<'a> {
         app.world.insert_resource(configs.robot.clone());
         app.world.insert_resource(configs.control.clone());
         app.world.insert_resource(configs.calibration.clone());
+        app.world.insert_resource(configs.slam.clone());
+        // SLAM's map takes the world's geometry in simulation (so maps and the truth compare
+        // cell for cell), `slam.ron`'s around the start on the robot.
+        let slam_geometry = match &platform {
+            Platform::Sim { world } => *world.geometry(),
+            Platform::Hardware(_) => slam_map_geometry(&configs.slam, &self.start),
+        };
+        let robot = spawn_robot(&mut app.world, self.start);
         let estimator = self.core.map(|core| {
             app.world.insert_resource(core.recorder);
             app.world.insert_resource(core.mission);
+            if matches!(core.estimator, EstimatorKind::Slam | EstimatorKind::Mcl) {
+                let known = (core.estimator == EstimatorKind::Mcl)
+                    .then_some(core.known_map)
+                    .flatten();
+                let init = match core.estimator {
+                    EstimatorKind::Mcl => core.init,
+                    _ => FilterInit::AtStart,
+                };
+                let parts = localization_components(&configs.slam, known, slam_geometry, init);
+                app.world.entity_mut(robot).insert(parts);
+            }
             core.estimator
         });
-        spawn_robot(&mut app.world, self.start);
         if let Some(estimator) = estimator {
             app.add_plugin(&CorePlugin { estimator });
         }
@@ -178,14 +202,20 @@ pub fn build_sim_app(
     options: &SimOptions,
     recorder: TrajectoryRecorder,
 ) -> RobotApp {
-    AppBuilder::new(&setup.configs, options.seed)
+    let mut app = AppBuilder::new(&setup.configs, options.seed)
         .start(options.start)
         .core(CoreStack {
             estimator: options.estimator,
             mission: Mission::new(options.mission, setup.waypoints.clone()),
             recorder,
+            known_map: setup.known_map.clone(),
+            init: options.init,
         })
         .build(Platform::Sim {
             world: setup.world.clone(),
-        })
+        });
+    if let Some(kidnap) = options.kidnap {
+        app.world.insert_resource(kidnap);
+    }
+    app
 }

@@ -2,11 +2,12 @@
 //! bad value into an error naming its option.
 
 use super::RunError;
-use crate::components::Waypoint;
+use crate::components::{FilterInit, Waypoint};
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
 use crate::sim::collision::disc_collides;
+use crate::sim::kidnap::Kidnap;
 use crate::systems::{EstimatorKind, MissionKind};
 use crate::waypoints::load_waypoints;
 use std::path::{Path, PathBuf};
@@ -42,6 +43,13 @@ pub struct SimOptions {
     pub out_dir: Option<PathBuf>,
     /// Reuse a non-empty output directory.
     pub force: bool,
+    /// The robot's known map for `--estimator mcl` (the world may be the same file, but the
+    /// robot gets its own copy).
+    pub map: Option<PathBuf>,
+    /// How the particle filter starts (`mcl`).
+    pub init: FilterInit,
+    /// Move the true robot at a time, unannounced.
+    pub kidnap: Option<Kidnap>,
 }
 
 impl Default for SimOptions {
@@ -58,6 +66,9 @@ impl Default for SimOptions {
             config_dir: None,
             out_dir: None,
             force: false,
+            map: None,
+            init: FilterInit::AtStart,
+            kidnap: None,
         }
     }
 }
@@ -87,6 +98,8 @@ pub struct RobotOptions {
     pub out_dir: Option<PathBuf>,
     /// Reuse a non-empty output directory.
     pub force: bool,
+    /// How the particle filter starts (`mcl`).
+    pub init: FilterInit,
     /// How long to wait for the first data from the MBot.
     pub connect_timeout: Duration,
     /// Lidar motor spin-up wait.
@@ -171,6 +184,31 @@ pub struct SimSetup {
     pub world_name: String,
     /// Waypoints for a `path` mission.
     pub waypoints: Vec<Waypoint>,
+    /// The robot's known map (`mcl`).
+    pub known_map: Option<OccupancyGrid>,
+}
+
+/// The map rules of the estimators, one for `sim` and `run`: `mcl` needs `--map`, which
+/// only `mcl` uses; `--init global` is `mcl`'s.
+pub fn check_estimator_map(
+    estimator: EstimatorKind,
+    map: Option<&Path>,
+    init: FilterInit,
+) -> Result<Option<OccupancyGrid>, RunError> {
+    if init == FilterInit::Global && estimator != EstimatorKind::Mcl {
+        return Err(RunError::argument(
+            "--init",
+            "`global` needs --estimator mcl (a known map to spread the particles over)",
+        ));
+    }
+    match (estimator, map) {
+        (EstimatorKind::Mcl, Some(path)) => Ok(Some(crate::map::load_map_file(path)?)),
+        (EstimatorKind::Mcl, None) => Err(RunError::argument(
+            "--estimator",
+            "`mcl` needs --map FILE (the known map)",
+        )),
+        (_, _) => Ok(None),
+    }
 }
 
 impl SimSetup {
@@ -192,11 +230,19 @@ impl SimSetup {
             options.start,
             configs.robot.robot_radius_m,
         )?;
+        let known_map =
+            check_estimator_map(options.estimator, options.map.as_deref(), options.init)?;
+        if let Some(kidnap) = &options.kidnap {
+            kidnap
+                .check(&world, configs.robot.robot_radius_m)
+                .map_err(|message| RunError::argument("--kidnap", message))?;
+        }
         Ok(Self {
             configs,
             world,
             world_name,
             waypoints,
+            known_map,
         })
     }
 }

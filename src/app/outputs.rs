@@ -133,6 +133,30 @@ pub struct RunSummary {
     pub trajectory_rows: u64,
     /// The simulator's check of the run against its mission's goal (sim only).
     pub truth_check: Option<crate::sim::truth_check::TruthCheck>,
+    /// Estimate and odometry errors against the truth over the whole run: RMS, maxima, the
+    /// time of first lock (within 10 cm and 5 degrees) and relock after a kidnap (sim only).
+    pub truth_metrics: Option<crate::sim::TruthMetricsReport>,
+    /// How the map SLAM built agrees with the world (sim with `--estimator slam` only).
+    pub map_agreement: Option<crate::sim::MapAgreement>,
+    /// The particle filter's state at the end (slam, mcl).
+    pub localization: Option<LocalizationSummary>,
+}
+
+/// The particle filter at the end of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct LocalizationSummary {
+    /// Filter updates (scans after enough motion).
+    pub updates: u64,
+    /// Particles at the end.
+    pub particles: usize,
+    /// Converged at the end.
+    pub converged: bool,
+    /// First convergence, s (the filter's own view; `truth_metrics` has the true lock).
+    pub first_converged_s: Option<f64>,
+    /// Best cluster's position and heading standard deviations, m and rad.
+    pub std_xy_m: f64,
+    /// See `std_xy_m`.
+    pub std_theta_rad: f64,
 }
 
 /// What a run was asked to do and when, for its summary.
@@ -232,7 +256,61 @@ pub fn summarize(
         config_reloads_rejected: reloads.1,
         trajectory_rows: rows,
         truth_check: crate::sim::truth_check::truth_check_of(&mut app.world),
+        truth_metrics: app
+            .world
+            .get_resource::<crate::sim::TruthMetrics>()
+            .map(crate::sim::TruthMetrics::report),
+        map_agreement: built_map_agreement(app),
+        localization: localization_summary(app),
     }
+}
+
+fn built_map_agreement(app: &mut RobotApp) -> Option<crate::sim::MapAgreement> {
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+        return None;
+    }
+    let world = app.world.get_resource::<crate::sim::SimWorld>()?.0.clone();
+    let coverage = app
+        .world
+        .get_resource::<crate::sim::SimLidarCoverage>()?
+        .clone();
+    let built = app
+        .world
+        .query::<&RobotMap>()
+        .iter(&app.world)
+        .next()?
+        .grid
+        .clone();
+    Some(crate::sim::map_agreement(&world, &coverage, &built))
+}
+
+fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
+    let (filter, status) = app
+        .world
+        .query::<(&ParticleFilter, &LocalizationStatus)>()
+        .iter(&app.world)
+        .next()?;
+    Some(LocalizationSummary {
+        updates: filter.updates,
+        particles: status.particles,
+        converged: status.converged,
+        first_converged_s: status.first_converged_s,
+        std_xy_m: status.std_xy_m,
+        std_theta_rad: status.std_theta_rad,
+    })
+}
+
+/// With SLAM, the built map as `map.map` (botlab format) and `map.pgm` + `map.yaml` (ROS).
+fn write_built_map(app: &mut RobotApp, dir: &Path) -> Result<(), crate::map::MapError> {
+    let Some(map) = app.world.query::<&RobotMap>().iter(&app.world).next() else {
+        return Ok(());
+    };
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+        return Ok(());
+    }
+    let grid = map.grid.clone();
+    crate::map::save_map_file(&grid, &dir.join("map.map"))?;
+    crate::map::save_map_file(&grid, &dir.join("map.yaml"))
 }
 
 /// `time` as an RFC 3339 UTC timestamp with milliseconds, e.g. `2026-03-01T09:05:07.250Z`
@@ -371,6 +449,7 @@ impl OutDir {
             .resource_mut::<TrajectoryRecorder>()
             .flush()
             .map_err(|e| self.error(Some(&trajectory_path), e))?;
+        write_built_map(app, &self.path).map_err(|e| self.error(None, e))?;
         let summary = summarize(app, labels, outcome, wall_time_s, reloads);
         let summary_path = self.path.join("summary.json");
         let json = serde_json::to_string_pretty(&summary)

@@ -2,6 +2,7 @@
 
 mod commands;
 mod forklift;
+mod localization;
 mod path;
 mod pose;
 mod pose_history;
@@ -9,6 +10,7 @@ mod sensors;
 
 pub use commands::*;
 pub use forklift::*;
+pub use localization::*;
 pub use path::*;
 pub use pose::*;
 pub use pose_history::*;

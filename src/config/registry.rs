@@ -2,7 +2,9 @@
 //! below: `ConfigSet`, loading, `config init`, the watcher and the tests all read from here.
 
 use super::watcher::{ReloadOutcome, reload};
-use super::{CalibrationConfig, ConfigError, ConfigFile, ControlConfig, RobotConfig, SimConfig};
+use super::{
+    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, RobotConfig, SimConfig, SlamConfig,
+};
 use bevy_ecs::world::World;
 use std::path::{Path, PathBuf};
 
@@ -101,6 +103,8 @@ config_files! {
     sim: SimConfig,
     /// Motor feed-forward calibration.
     calibration: CalibrationConfig,
+    /// Mapping, the particle filter, SLAM and MCL.
+    slam: SlamConfig,
 }
 
 /// Editor temp and backup files that appear beside a file being saved (vim's `.swp` and its

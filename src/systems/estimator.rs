@@ -16,6 +16,10 @@ use bevy_ecs::schedule::SystemSet;
 pub enum EstimatorKind {
     /// Gyrodometry dead reckoning.
     Odometry,
+    /// Particle-filter SLAM: localize against the map being built, then update it.
+    Slam,
+    /// Monte Carlo localization on a known map (`--map`).
+    Mcl,
 }
 
 impl EstimatorKind {
@@ -23,6 +27,8 @@ impl EstimatorKind {
     pub fn name(self) -> &'static str {
         match self {
             EstimatorKind::Odometry => "odometry",
+            EstimatorKind::Slam => "slam",
+            EstimatorKind::Mcl => "mcl",
         }
     }
 
@@ -54,11 +60,24 @@ pub fn add_estimator_systems(schedule: &mut Schedule) {
             .chain()
             .in_set(RobotSystems::Estimate),
     );
-    schedule.add_systems(
+    use super::localization::*;
+    schedule.add_systems((
         odometry_estimator_system
             .run_if(resource_equals(EstimatorKind::Odometry))
             .in_set(EstimateSteps::Estimator),
-    );
+        (
+            pf_action_system,
+            pf_sensor_system,
+            pf_resample_system,
+            pf_publish_system,
+        )
+            .chain()
+            .run_if(particle_filter_selected)
+            .in_set(EstimateSteps::Estimator),
+        slam_mapping_system
+            .run_if(slam_selected)
+            .in_set(RobotSystems::Map),
+    ));
 }
 
 /// The odometry estimator: the gyrodometry pose is the estimate.

@@ -3,6 +3,7 @@
 pub mod estimator;
 pub mod follower;
 pub mod forklift;
+pub mod localization;
 pub mod mission;
 pub mod odometry;
 pub mod record;

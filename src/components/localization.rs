@@ -1,0 +1,148 @@
+use crate::algorithms::distance_transform::DistanceTransform;
+use crate::algorithms::particle_filter::{
+    LikelihoodField, ParticleSet, PoseEstimate, RecoveryAverages, ScanEndpoints,
+};
+use crate::geometry::Pose2;
+use crate::map::{Grid, OccupancyGrid};
+use bevy_ecs::prelude::Component;
+
+/// The robot's own map, in the estimator's frame: the known map (`mcl`) or the one being
+/// built (`slam`). Never the simulator's world, even when it came from the same file.
+#[derive(Component, Clone, Debug)]
+pub struct RobotMap {
+    /// Log-odds cells.
+    pub grid: OccupancyGrid,
+    /// Bumped on every change, so derived grids know when to recompute.
+    pub revision: u64,
+}
+
+/// The likelihood field of `RobotMap` (distance transform, then the sensor model's table),
+/// with the buffers reused between recomputations.
+#[derive(Component, Default)]
+pub struct MapLikelihood {
+    /// The field; `None` until the map holds an obstacle.
+    pub field: Option<LikelihoodField>,
+    /// The `RobotMap` revision it was computed from.
+    pub revision: u64,
+    /// Metres from each cell to the nearest obstacle.
+    pub distances: Option<Grid<f32>>,
+    /// Distance-transform workspace.
+    pub transform: DistanceTransform,
+}
+
+/// How the filter started.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FilterInit {
+    /// Around the start pose (SLAM, MCL with `--init pose`).
+    AtStart,
+    /// Uniformly over the map's free cells (MCL with `--init global`).
+    Global,
+}
+
+/// What the filter did with this tick's data, for the systems after it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FilterStep {
+    /// No new scan this tick.
+    #[default]
+    NoScan,
+    /// A new scan, but the robot had not moved enough to update the filter.
+    ScanOnly,
+    /// A new scan after enough motion: action, sensor and resampling ran.
+    Updated,
+}
+
+/// The particle filter of the `slam` and `mcl` estimators: particles (contiguous, in one
+/// component: resampling replaces the whole set every scan), the odometry they were last
+/// moved to, and the reused per-scan buffers.
+#[derive(Component)]
+pub struct ParticleFilter {
+    /// The particles.
+    pub particles: ParticleSet,
+    /// Augmented-MCL likelihood averages.
+    pub recovery: RecoveryAverages,
+    /// How it starts.
+    pub init: FilterInit,
+    /// Odometry pose (and its time) the particles were last moved to.
+    pub last_odometry: Option<(f64, Pose2)>,
+    /// Sequence number of the last scan looked at.
+    pub last_scan_sequence: u64,
+    /// What happened this tick.
+    pub step: FilterStep,
+    /// Time the current scan is referred to (its last beam), s.
+    pub scan_time_s: f64,
+    /// Odometry pose at `scan_time_s`.
+    pub scan_odometry: Pose2,
+    /// The latest estimate and the odometry pose it refers to.
+    pub estimate: Option<(PoseEstimate, Pose2)>,
+    /// Filter updates run.
+    pub updates: u64,
+    /// Scans the sensor model skipped because the map held no obstacle yet.
+    pub scans_without_map: u64,
+    /// Free-cell centres of a known map, for global starts and random injection.
+    pub free_cells: Vec<[f32; 2]>,
+    /// Cell side of `free_cells`, m.
+    pub free_cell_size_m: f32,
+    /// Per-beam robot poses (odometry frame) of the current scan.
+    pub beam_odometry: Vec<Pose2>,
+    /// Scan ranges and angles referred to `scan_time_s` (moving-scan correction).
+    pub deskewed_ranges_m: Vec<f32>,
+    /// See `deskewed_ranges_m`.
+    pub deskewed_angles_rad: Vec<f32>,
+    /// Beam endpoints for the sensor model.
+    pub endpoints: ScanEndpoints,
+    /// Per-beam map-frame poses for the mapper.
+    pub beam_map_poses: Vec<Pose2>,
+}
+
+impl ParticleFilter {
+    /// A filter that starts at the first scan.
+    pub fn new(init: FilterInit) -> Self {
+        Self {
+            particles: ParticleSet::new(),
+            recovery: RecoveryAverages::default(),
+            init,
+            last_odometry: None,
+            last_scan_sequence: 0,
+            step: FilterStep::NoScan,
+            scan_time_s: 0.0,
+            scan_odometry: Pose2::default(),
+            estimate: None,
+            updates: 0,
+            scans_without_map: 0,
+            free_cells: Vec::new(),
+            free_cell_size_m: 0.0,
+            beam_odometry: Vec::new(),
+            deskewed_ranges_m: Vec::new(),
+            deskewed_angles_rad: Vec::new(),
+            endpoints: ScanEndpoints::default(),
+            beam_map_poses: Vec::new(),
+        }
+    }
+
+    /// The map-frame pose corresponding to odometry pose `odometry`: the latest estimate
+    /// carried forward by the odometry since (None before the first estimate).
+    pub fn map_pose_of(&self, odometry: &Pose2) -> Option<Pose2> {
+        self.estimate
+            .as_ref()
+            .map(|(estimate, at)| estimate.pose.compose(&at.between(odometry)))
+    }
+}
+
+/// Whether the estimator knows where it is, for missions that must not drive on a guess.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub struct LocalizationStatus {
+    /// The estimate is trustworthy (best cluster tight and heavy enough).
+    pub converged: bool,
+    /// The mission must wait for convergence before it drives (MCL with `--init global`).
+    pub required: bool,
+    /// Position standard deviation of the best cluster, m.
+    pub std_xy_m: f64,
+    /// Heading standard deviation of the best cluster, rad.
+    pub std_theta_rad: f64,
+    /// Share of the weight in the best cluster.
+    pub cluster_weight: f64,
+    /// Particles in the filter.
+    pub particles: usize,
+    /// First time the filter converged, s.
+    pub first_converged_s: Option<f64>,
+}

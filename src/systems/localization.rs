@@ -1,0 +1,383 @@
+//! The `slam` and `mcl` estimators: a particle filter (action model, sensor model,
+//! resampling: three chained systems over one `ParticleFilter` component) publishing
+//! `EstimatedPose`, and for SLAM the occupancy mapper in the Map stage. The algorithms are
+//! plain functions in `crate::algorithms::{particle_filter, mapping, distance_transform}`.
+
+use crate::algorithms::mapping::{BeamPoses, integrate_scan};
+use crate::algorithms::particle_filter::{
+    FreeCells, LikelihoodField, OdometryMotion, apply_action_model, estimate_pose, init_around,
+    init_global, moved_enough, resample_if_needed, sensor_update, sensor_update_parallel,
+};
+use crate::components::*;
+use crate::config::{RobotConfig, SlamConfig};
+use crate::geometry::Pose2;
+use crate::map::{Grid, OccupancyGrid};
+use crate::resources::{Clock, EstimatorRng};
+use crate::systems::EstimatorKind;
+use bevy_ecs::prelude::*;
+
+/// Run condition: the selected estimator is a particle filter.
+pub fn particle_filter_selected(kind: Res<EstimatorKind>) -> bool {
+    matches!(*kind, EstimatorKind::Slam | EstimatorKind::Mcl)
+}
+
+/// Run condition: SLAM is selected (the map is built).
+pub fn slam_selected(kind: Res<EstimatorKind>) -> bool {
+    *kind == EstimatorKind::Slam
+}
+
+/// The free cells' centres of `grid` (log-odds below 0), for global starts and injection.
+pub fn free_cell_centres(grid: &OccupancyGrid) -> Vec<[f32; 2]> {
+    let g = grid.geometry();
+    let mut out = Vec::new();
+    for y in 0..g.height as i64 {
+        for x in 0..g.width as i64 {
+            if grid.get(x, y) < 0 {
+                let (cx, cy) = grid.cell_center(x, y);
+                out.push([cx as f32, cy as f32]);
+            }
+        }
+    }
+    out
+}
+
+/// Recompute `likelihood` from `map` when the map changed (obstacles: log-odds above
+/// `obstacle_log_odds`). Reuses the distance grid and the transform's workspace.
+pub fn refresh_likelihood(likelihood: &mut MapLikelihood, map: &RobotMap, config: &SlamConfig) {
+    if likelihood.field.is_some() && likelihood.revision == map.revision {
+        return;
+    }
+    let threshold = config.localization.obstacle_log_odds;
+    let g = *map.grid.geometry();
+    let distances = likelihood
+        .distances
+        .get_or_insert_with(|| Grid::filled(g, f32::INFINITY));
+    // Distances beyond the hit term's reach all score the same: cap them.
+    let cap = (config.filter.sensor.sigma_hit_m * 8.0) as f32;
+    likelihood
+        .transform
+        .compute_clamped(&map.grid, |&v| v > threshold, cap, distances);
+    likelihood.revision = map.revision;
+    let any_obstacle = distances.cells.contains(&0.0);
+    // The transform measures centre to centre, but a beam ends on an obstacle cell's face,
+    // half a cell before its centre: measured from the face, a true endpoint scores best
+    // instead of one pushed half a cell into the wall.
+    let half_cell = (0.5 * g.resolution_m) as f32;
+    for d in &mut distances.cells {
+        *d = (*d - half_cell).max(0.0);
+    }
+    likelihood.field = if any_obstacle {
+        LikelihoodField::new(
+            &distances.cells,
+            g.width,
+            g.height,
+            g.origin_x_m,
+            g.origin_y_m,
+            g.resolution_m,
+            &config.filter.sensor,
+        )
+        .ok()
+    } else {
+        None
+    };
+}
+
+/// Action model: on a new scan, refer it to its last beam's time and move the particles by
+/// the odometry since their last update (when the robot moved far enough). The first scan
+/// starts the filter.
+pub fn pf_action_system(
+    config: Res<SlamConfig>,
+    mut rng: ResMut<EstimatorRng>,
+    mut query: Query<
+        (
+            &LidarScan,
+            &OdometryHistory,
+            &OdometryPose,
+            &mut ParticleFilter,
+        ),
+        With<Robot>,
+    >,
+) {
+    for (scan, history, odometry, mut filter) in &mut query {
+        let filter = &mut *filter;
+        filter.step = FilterStep::NoScan;
+        if scan.sequence == 0 || scan.sequence == filter.last_scan_sequence {
+            continue;
+        }
+        filter.last_scan_sequence = scan.sequence;
+        let beams = scan.common_len();
+        let scan_time = scan.times_s[..beams]
+            .iter()
+            .rev()
+            .copied()
+            .find(|t| t.is_finite());
+        let Some(scan_time) = scan_time else {
+            continue;
+        };
+        let scan_odometry = history
+            .pose_at_clamped(scan_time)
+            .map_or(odometry.0, |(pose, _)| pose);
+        filter.scan_time_s = scan_time;
+        filter.scan_odometry = scan_odometry;
+        filter.beam_odometry.clear();
+        for &t in &scan.times_s[..beams] {
+            let pose = history
+                .pose_at_clamped(t)
+                .map_or(scan_odometry, |(pose, _)| pose);
+            filter.beam_odometry.push(pose);
+        }
+        let l = &config.localization;
+        match filter.last_odometry {
+            None => {
+                match filter.init {
+                    FilterInit::AtStart => init_around(
+                        &mut filter.particles,
+                        &scan_odometry,
+                        l.start_std_xy_m,
+                        l.start_std_theta_rad,
+                        l.tracking_particles,
+                        &mut rng.0,
+                    ),
+                    FilterInit::Global => {
+                        let free = FreeCells {
+                            centres_m: &filter.free_cells,
+                            cell_size_m: filter.free_cell_size_m,
+                        };
+                        init_global(&mut filter.particles, &free, l.global_particles, &mut rng.0);
+                    }
+                }
+                filter.last_odometry = Some((scan_time, scan_odometry));
+                if filter.init == FilterInit::AtStart {
+                    // The start pose is known: the first estimate is the start itself.
+                    if let Some(e) = estimate_pose(&mut filter.particles, &config.filter.estimate) {
+                        filter.estimate = Some((e, scan_odometry));
+                    }
+                }
+                filter.step = FilterStep::Updated;
+            }
+            Some((_, last)) => {
+                if !moved_enough(&last, &scan_odometry, &config.filter.action) {
+                    filter.step = FilterStep::ScanOnly;
+                    continue;
+                }
+                if let Some(motion) = OdometryMotion::between(
+                    &last,
+                    &scan_odometry,
+                    config.filter.action.in_place_translation_m,
+                ) {
+                    apply_action_model(
+                        &mut filter.particles,
+                        &motion,
+                        &config.filter.action,
+                        &mut rng.0,
+                    );
+                }
+                filter.last_odometry = Some((scan_time, scan_odometry));
+                filter.step = FilterStep::Updated;
+            }
+        }
+    }
+}
+
+/// Sensor model: weigh the particles by the likelihood field of the robot's map, with every
+/// beam referred to the scan's time through the odometry at its own time.
+pub fn pf_sensor_system(
+    config: Res<SlamConfig>,
+    robot: Res<RobotConfig>,
+    kind: Res<EstimatorKind>,
+    mut query: Query<(&LidarScan, &MapLikelihood, &mut ParticleFilter), With<Robot>>,
+) {
+    for (scan, likelihood, mut filter) in &mut query {
+        let filter = &mut *filter;
+        if filter.step != FilterStep::Updated {
+            continue;
+        }
+        let Some(field) = &likelihood.field else {
+            filter.scans_without_map += 1;
+            continue;
+        };
+        deskew(scan, &robot, filter);
+        field.prepare_scan(
+            &mut filter.endpoints,
+            &filter.deskewed_ranges_m,
+            &filter.deskewed_angles_rad,
+            &robot.lidar_mount,
+        );
+        let update = if config.localization.parallel_sensor_model {
+            sensor_update_parallel(&mut filter.particles, field, &filter.endpoints)
+        } else {
+            sensor_update(&mut filter.particles, field, &filter.endpoints)
+        };
+        // Random injection is for a lost robot on a known map; SLAM's map follows the filter.
+        if *kind == EstimatorKind::Mcl
+            && let Some(mean) = update.mean_beam_likelihood
+        {
+            filter.recovery.observe(mean, &config.filter.resampling);
+        }
+        filter.updates += 1;
+    }
+}
+
+/// Refer every beam of `scan` to the robot's pose at the scan's last beam: its endpoint seen
+/// from the odometry pose at its own time, expressed as range and angle from the lidar at
+/// the scan's time. No-return and bad beams are copied unchanged (the sensor model skips
+/// them).
+fn deskew(scan: &LidarScan, robot: &RobotConfig, filter: &mut ParticleFilter) {
+    let n = scan.common_len().min(filter.beam_odometry.len());
+    let (mx, my) = (robot.lidar_mount.x_m, robot.lidar_mount.y_m);
+    filter.deskewed_ranges_m.clear();
+    filter.deskewed_angles_rad.clear();
+    for i in 0..n {
+        let (r, a) = (scan.ranges_m[i], scan.angles_rad[i]);
+        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
+            filter.deskewed_ranges_m.push(r);
+            filter.deskewed_angles_rad.push(a);
+            continue;
+        }
+        let relative = filter.scan_odometry.between(&filter.beam_odometry[i]);
+        let (s, c) = f64::from(a).sin_cos();
+        let (ex, ey) = (mx + f64::from(r) * c, my + f64::from(r) * s);
+        let (qx, qy) = relative.transform_point(ex, ey);
+        let (dx, dy) = (qx - mx, qy - my);
+        filter.deskewed_ranges_m.push(dx.hypot(dy) as f32);
+        filter.deskewed_angles_rad.push(dy.atan2(dx) as f32);
+    }
+}
+
+/// Resampling (low variance, KLD-adaptive count, augmented-MCL injection on a known map),
+/// then the estimate and the localization status.
+pub fn pf_resample_system(
+    config: Res<SlamConfig>,
+    clock: Res<Clock>,
+    kind: Res<EstimatorKind>,
+    mut rng: ResMut<EstimatorRng>,
+    mut query: Query<(&mut ParticleFilter, &mut LocalizationStatus), With<Robot>>,
+) {
+    for (mut filter, mut status) in &mut query {
+        let filter = &mut *filter;
+        if filter.step != FilterStep::Updated || filter.updates == 0 {
+            continue;
+        }
+        let free = FreeCells {
+            centres_m: &filter.free_cells,
+            cell_size_m: filter.free_cell_size_m,
+        };
+        let free = (*kind == EstimatorKind::Mcl && !filter.free_cells.is_empty()).then_some(&free);
+        resample_if_needed(
+            &mut filter.particles,
+            &config.filter.resampling,
+            &filter.recovery,
+            free,
+            &mut rng.0,
+        );
+        if let Some(e) = estimate_pose(&mut filter.particles, &config.filter.estimate) {
+            let l = &config.localization;
+            status.std_xy_m = e.covariance[0][0].max(e.covariance[1][1]).max(0.0).sqrt();
+            status.std_theta_rad = e.covariance[2][2].max(0.0).sqrt();
+            status.cluster_weight = e.cluster_weight;
+            status.converged = status.std_xy_m <= l.converged_std_xy_m
+                && status.std_theta_rad <= l.converged_std_theta_rad
+                && e.cluster_weight >= l.converged_cluster_weight;
+            if status.converged && status.first_converged_s.is_none() {
+                status.first_converged_s = Some(clock.now_s);
+                tracing::info!(
+                    "localization converged at t = {:.1} s: ({:+.3}, {:+.3}, {:+.3})",
+                    clock.now_s,
+                    e.pose.x_m,
+                    e.pose.y_m,
+                    e.pose.theta_rad
+                );
+            }
+            filter.estimate = Some((e, filter.scan_odometry));
+        }
+        status.particles = filter.particles.len();
+    }
+}
+
+/// Publish the filter's estimate carried forward by the odometry since its scan (the filter
+/// runs at the lidar's rate, the controllers at the control rate).
+pub fn pf_publish_system(
+    mut query: Query<(&OdometryPose, &ParticleFilter, &mut EstimatedPose), With<Robot>>,
+) {
+    for (odometry, filter, mut estimate) in &mut query {
+        if let Some(pose) = filter.map_pose_of(&odometry.0) {
+            estimate.0 = pose;
+        }
+    }
+}
+
+/// SLAM's Map stage: integrate each new scan into the robot's map from the localized pose of
+/// each beam (moving-scan correction), then refresh the likelihood field.
+pub fn slam_mapping_system(
+    config: Res<SlamConfig>,
+    robot: Res<RobotConfig>,
+    mut query: Query<
+        (
+            &LidarScan,
+            &mut ParticleFilter,
+            &mut RobotMap,
+            &mut MapLikelihood,
+        ),
+        With<Robot>,
+    >,
+) {
+    for (scan, mut filter, mut map, mut likelihood) in &mut query {
+        let filter = &mut *filter;
+        if filter.step == FilterStep::NoScan || filter.estimate.is_none() {
+            continue;
+        }
+        filter.beam_map_poses.clear();
+        for i in 0..filter.beam_odometry.len() {
+            let odometry = filter.beam_odometry[i];
+            let pose = filter.map_pose_of(&odometry).unwrap_or(odometry);
+            filter.beam_map_poses.push(pose);
+        }
+        let n = scan.common_len().min(filter.beam_map_poses.len());
+        integrate_scan(
+            &mut map.grid,
+            &scan.ranges_m[..n],
+            &scan.angles_rad[..n],
+            &robot.lidar_mount,
+            BeamPoses::PerBeam(&filter.beam_map_poses[..n]),
+            &config.mapping,
+        );
+        map.revision += 1;
+        refresh_likelihood(&mut likelihood, &map, &config);
+    }
+}
+
+/// The components a particle-filter estimator needs on the robot: the map (`known` for MCL,
+/// an empty one of `geometry` for SLAM), its likelihood field and the filter.
+pub fn localization_components(
+    config: &SlamConfig,
+    known: Option<OccupancyGrid>,
+    empty_geometry: crate::map::GridGeometry,
+    init: FilterInit,
+) -> (RobotMap, MapLikelihood, ParticleFilter, LocalizationStatus) {
+    let grid = known.unwrap_or_else(|| Grid::filled(empty_geometry, 0));
+    let map = RobotMap { grid, revision: 1 };
+    let mut likelihood = MapLikelihood::default();
+    refresh_likelihood(&mut likelihood, &map, config);
+    let mut filter = ParticleFilter::new(init);
+    filter.free_cells = free_cell_centres(&map.grid);
+    filter.free_cell_size_m = map.grid.geometry().resolution_m as f32;
+    let status = LocalizationStatus {
+        required: init == FilterInit::Global,
+        ..LocalizationStatus::default()
+    };
+    (map, likelihood, filter, status)
+}
+
+/// The geometry of the map SLAM builds on the robot: `slam.ron`'s size, centred on `start`.
+pub fn slam_map_geometry(config: &SlamConfig, start: &Pose2) -> crate::map::GridGeometry {
+    let m = &config.map;
+    let width = (m.width_m / m.resolution_m).round().max(1.0) as usize;
+    let height = (m.height_m / m.resolution_m).round().max(1.0) as usize;
+    crate::map::GridGeometry::new(
+        start.x_m - 0.5 * width as f64 * m.resolution_m,
+        start.y_m - 0.5 * height as f64 * m.resolution_m,
+        width,
+        height,
+        m.resolution_m,
+    )
+}
