@@ -35,6 +35,24 @@ enum Command {
     /// Configuration files.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Time the filter stages and the mapper on this machine against the lidar rate.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Map (.map or ROS .yaml); default: the embedded rooms world.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Particle count.
+    #[arg(long, default_value_t = 1000, allow_negative_numbers = true)]
+    particles: usize,
+    /// Run the sensor model in parallel on N threads (default: one thread, sequential).
+    #[arg(long, allow_negative_numbers = true)]
+    threads: Option<usize>,
+    /// Print one JSON document instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Subcommand)]
@@ -209,7 +227,35 @@ fn main() -> ExitCode {
         Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
         Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
+        Command::Bench(args) => bench(args),
     }
+}
+
+fn bench(args: BenchArgs) -> ExitCode {
+    let options = botlab::app::bench::BenchOptions {
+        map: args.map,
+        particles: args.particles,
+        threads: args.threads,
+    };
+    let report = match botlab::app::bench::run_bench(&options) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+    };
+    if args.json {
+        match serde_json::to_string_pretty(&report) {
+            Ok(text) => println!("{text}"),
+            Err(e) => {
+                eprintln!("error: bench report: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        print!("{}", report.table());
+    }
+    ExitCode::SUCCESS
 }
 
 fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {

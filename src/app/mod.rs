@@ -7,6 +7,7 @@
 //! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
 //! * [`commands`]: the `sim` and `run` entry points.
 
+pub mod bench;
 pub mod commands;
 pub mod options;
 pub mod outputs;

@@ -1,0 +1,530 @@
+//! `botlab bench`: times the particle filter's stages, the mapper and the distance transform
+//! in the running binary, so that a user sees on their own computer (the robot's Pi) whether
+//! SLAM keeps up with the lidar.
+//!
+//! The scene: a map (the embedded world by default), a 360-beam scan cast into it from the
+//! free cell farthest from any obstacle, and particles drawn around that pose with a
+//! realistic spread. Every stage runs the algorithm functions of [`crate::algorithms`] with
+//! their default parameters, repeated until it has taken [`TARGET_TIME_PER_STAGE`] (at least
+//! [`MIN_REPEATS`] times), after one untimed warm-up run that grows the reusable buffers.
+//! Precise, comparable figures come from the criterion benches in `benches/`; this command
+//! answers "does it fit here?".
+
+use super::{EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, RunError};
+use crate::algorithms::distance_transform::DistanceTransform;
+use crate::algorithms::mapping::{BeamPoses, MappingParams, integrate_scan};
+use crate::algorithms::particle_filter::{
+    ActionModelParams, LikelihoodField, OdometryMotion, ParticleSet, RecoveryAverages,
+    ResamplingParams, ScanEndpoints, SensorModelParams, SensorUpdate, apply_action_model,
+    init_around, resample_if_needed, sensor_update, sensor_update_parallel,
+};
+use crate::algorithms::raycast::cast_ray;
+use crate::config::LidarMount;
+use crate::geometry::{Pose2, wrap_angle};
+use crate::map::{Grid, MapError, OccupancyGrid};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Beams in the benchmark scan (one RPLidar A1 revolution at 1 degree).
+pub const SCAN_BEAMS: usize = 360;
+/// The RPLidar's scan rate, Hz: one filter update and one map update per scan.
+pub const LIDAR_RATE_HZ: f64 = 5.5;
+/// Each stage is repeated until its timed runs add up to this...
+pub const TARGET_TIME_PER_STAGE: Duration = Duration::from_millis(200);
+/// ... and at least this many times.
+pub const MIN_REPEATS: usize = 5;
+/// Most timed runs of one stage (bounds the memory of the samples for very fast stages).
+const MAX_REPEATS: usize = 200_000;
+/// Most particles accepted: beyond this the buffers alone need gigabytes.
+pub const MAX_PARTICLES: usize = 10_000_000;
+/// Most threads accepted for `--threads`.
+pub const MAX_THREADS: usize = 1024;
+/// Particle spread around the scan pose: a filter that is tracking, not lost.
+const SPREAD_XY_M: f64 = 0.10;
+const SPREAD_THETA_DEG: f64 = 5.0;
+/// Rays cast from a candidate scan pose to tell whether walls enclose it.
+const PROBE_BEAMS: usize = 36;
+/// Seed of the particle and noise streams: the same scene on every run.
+const SEED: u64 = 1;
+
+/// What `botlab bench` takes from the command line.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Map file (None: the embedded world).
+    pub map: Option<PathBuf>,
+    /// Particle count, >= 1.
+    pub particles: usize,
+    /// Threads for the parallel sensor model; None: the sequential one on this thread.
+    pub threads: Option<usize>,
+}
+
+/// Minimum and median of one stage's timed runs, microseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StageTiming {
+    /// Fastest run, us.
+    pub min: f64,
+    /// Median run, us.
+    pub median: f64,
+    /// Number of timed runs.
+    pub repeats: usize,
+}
+
+impl StageTiming {
+    /// The timing of `samples_us` (sorted here); `None` if there are none.
+    fn of(samples_us: &mut [f64]) -> Option<Self> {
+        samples_us.sort_by(f64::total_cmp);
+        let n = samples_us.len();
+        let median = match n {
+            0 => return None,
+            _ if n % 2 == 1 => samples_us[n / 2],
+            _ => 0.5 * (samples_us[n / 2 - 1] + samples_us[n / 2]),
+        };
+        Some(Self {
+            min: samples_us[0],
+            median,
+            repeats: n,
+        })
+    }
+}
+
+/// The result of `botlab bench`, as its `--json` document.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// Where the map came from.
+    pub map: String,
+    /// Particle count.
+    pub particles: usize,
+    /// Beams in the scan.
+    pub beams: usize,
+    /// Where the scan was taken, (x, y) in m (heading 0).
+    pub scan_position_m: [f64; 2],
+    /// Beams of the scan with a return.
+    pub scan_returns: usize,
+    /// Beams the sensor model scores per particle (returns, subsampled by `beam_stride`).
+    pub sensor_beams_used: usize,
+    /// Threads that ran the sensor model.
+    pub threads: usize,
+    /// Whether the sensor model ran the rayon variant (`--threads`) or the sequential one.
+    pub sensor_parallel: bool,
+    /// Likelihood-field sensor model: scan preparation and scoring of every particle.
+    pub sensor_model_us: StageTiming,
+    /// Odometry action model on every particle.
+    pub action_model_us: StageTiming,
+    /// Resampling (forced, KLD bins counted, count kept).
+    pub resample_us: StageTiming,
+    /// Action model, sensor model and resampling of one scan.
+    pub full_update_us: StageTiming,
+    /// Integrating the scan into a log-odds grid of the map's size.
+    pub mapping_us: StageTiming,
+    /// Euclidean distance transform of the map.
+    pub distance_transform_us: StageTiming,
+}
+
+impl BenchReport {
+    /// Median full update as a fraction of the lidar period (of one core when single-threaded).
+    pub fn full_update_load(&self) -> f64 {
+        self.full_update_us.median * 1e-6 * LIDAR_RATE_HZ
+    }
+
+    /// Median SLAM step per scan (filter update, map update and a new distance transform for
+    /// the likelihood field) as a fraction of the lidar period.
+    pub fn slam_load(&self) -> f64 {
+        (self.full_update_us.median + self.mapping_us.median + self.distance_transform_us.median)
+            * 1e-6
+            * LIDAR_RATE_HZ
+    }
+
+    /// The human-readable table, with the budget against the lidar rate.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        let sensor = if self.sensor_parallel {
+            format!("rayon, {} threads", self.threads)
+        } else {
+            "one thread".to_string()
+        };
+        let _ = writeln!(
+            out,
+            "botlab bench on {}: {} particles, sensor model on {sensor}",
+            self.map, self.particles
+        );
+        let _ = writeln!(
+            out,
+            "scan from ({:.2}, {:.2}) m: {} beams, {} returns, {} scored by the sensor model",
+            self.scan_position_m[0],
+            self.scan_position_m[1],
+            self.beams,
+            self.scan_returns,
+            self.sensor_beams_used
+        );
+        let _ = writeln!(
+            out,
+            "{:<20} {:>12} {:>12} {:>8}",
+            "stage", "min (us)", "median (us)", "repeats"
+        );
+        for (name, t) in self.stages() {
+            let _ = writeln!(
+                out,
+                "{:<20} {:>12.1} {:>12.1} {:>8}",
+                name, t.min, t.median, t.repeats
+            );
+        }
+        let period_ms = 1e3 / LIDAR_RATE_HZ;
+        let of_what = if self.threads > 1 {
+            format!("of the lidar period on {} threads", self.threads)
+        } else {
+            "of one core".to_string()
+        };
+        let _ = writeln!(
+            out,
+            "budget: full update {:.1} us per scan = {:.2} % {of_what} at the lidar's {LIDAR_RATE_HZ} Hz (period {period_ms:.1} ms)",
+            self.full_update_us.median,
+            100.0 * self.full_update_load(),
+        );
+        let _ = writeln!(
+            out,
+            "        SLAM step (full update + mapping + distance transform) = {:.2} % {of_what}: {}",
+            100.0 * self.slam_load(),
+            if self.slam_load() <= 1.0 {
+                "fits the lidar rate"
+            } else {
+                "does NOT fit the lidar rate"
+            }
+        );
+        out
+    }
+
+    /// Every stage with its name, in table order.
+    pub fn stages(&self) -> [(&'static str, StageTiming); 6] {
+        [
+            ("sensor_model", self.sensor_model_us),
+            ("action_model", self.action_model_us),
+            ("resample", self.resample_us),
+            ("full_update", self.full_update_us),
+            ("mapping", self.mapping_us),
+            ("distance_transform", self.distance_transform_us),
+        ]
+    }
+}
+
+/// Checks the options, builds the scene and times every stage.
+pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
+    if options.particles == 0 || options.particles > MAX_PARTICLES {
+        return Err(RunError::argument(
+            "--particles",
+            format!(
+                "must be between 1 and {MAX_PARTICLES}, got {}",
+                options.particles
+            ),
+        ));
+    }
+    let pool = match options.threads {
+        None => None,
+        Some(n) if n == 0 || n > MAX_THREADS => {
+            return Err(RunError::argument(
+                "--threads",
+                format!("must be between 1 and {MAX_THREADS}, got {n}"),
+            ));
+        }
+        Some(n) => Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| {
+                    RunError::argument("--threads", format!("cannot start {n} threads: {e}"))
+                })?,
+        ),
+    };
+    let (map, map_name) = match &options.map {
+        Some(path) => (crate::map::load_map_file(path)?, path.display().to_string()),
+        None => (
+            crate::map::parse_map(EMBEDDED_WORLD_TEXT, EMBEDDED_WORLD_NAME)?,
+            EMBEDDED_WORLD_NAME.to_string(),
+        ),
+    };
+    let scene = Scene::new(&map, &map_name)?;
+    let sensor = SensorRunner {
+        pool: pool.as_ref(),
+    };
+    let count = options.particles;
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED);
+
+    // The particles before the motion (around the prior pose) and after it (around the scan
+    // pose), so that a full update ends where the scan was taken.
+    let spread_theta = SPREAD_THETA_DEG.to_radians();
+    let mut before_motion = ParticleSet::with_capacity(count);
+    init_around(
+        &mut before_motion,
+        &scene.prior,
+        SPREAD_XY_M,
+        spread_theta,
+        count,
+        &mut rng,
+    );
+    let mut at_scan = ParticleSet::with_capacity(count);
+    init_around(
+        &mut at_scan,
+        &scene.pose,
+        SPREAD_XY_M,
+        spread_theta,
+        count,
+        &mut rng,
+    );
+
+    let action = ActionModelParams::default();
+    let motion = OdometryMotion::between(&scene.prior, &scene.pose, action.in_place_translation_m)
+        .ok_or_else(|| MapError::Format {
+            file: map_name.clone(),
+            line: None,
+            message: "the map's geometry gives no finite pose to cast a scan from".into(),
+        })?;
+    // Forced resampling at a kept count: the worst case, and the stage measures N particles.
+    let resampling = ResamplingParams {
+        ess_threshold_fraction: 1.0,
+        min_particles: count,
+        max_particles: count,
+        ..ResamplingParams::default()
+    };
+    let recovery = RecoveryAverages::default();
+    let mut beams = ScanEndpoints::default();
+
+    let sensor_model_us = time_stage(
+        &mut (at_scan.clone(), &mut beams),
+        // Fresh weights each run: repeated updates without resampling would drive them to
+        // the floor, where subnormal arithmetic makes the stage slower than in a filter.
+        |(set, _)| set.clone_from(&at_scan),
+        |(set, beams)| {
+            scene.prepare_scan(beams);
+            black_box(sensor.update(set, &scene.field, beams));
+        },
+    );
+    let action_model_us = time_stage(
+        &mut (at_scan.clone(), &mut rng),
+        |_| {},
+        |(set, rng)| apply_action_model(set, &motion, &action, *rng),
+    );
+    let mut weighted = at_scan.clone();
+    scene.prepare_scan(&mut beams);
+    sensor.update(&mut weighted, &scene.field, &beams);
+    let resample_us = time_stage(
+        &mut (weighted.clone(), &mut rng),
+        |(set, _)| {
+            *set = weighted.clone();
+            set.reserve(count);
+        },
+        |(set, rng)| {
+            black_box(resample_if_needed(set, &resampling, &recovery, None, *rng));
+        },
+    );
+    let full_update_us = time_stage(
+        &mut (before_motion.clone(), &mut rng, &mut beams),
+        |(set, _, _)| {
+            *set = before_motion.clone();
+            set.reserve(count);
+        },
+        |(set, rng, beams)| {
+            apply_action_model(set, &motion, &action, *rng);
+            scene.prepare_scan(beams);
+            sensor.update(set, &scene.field, beams);
+            black_box(resample_if_needed(set, &resampling, &recovery, None, *rng));
+        },
+    );
+    let mapping = MappingParams::default();
+    let mut built = OccupancyGrid::filled(*map.geometry(), 0);
+    let mapping_us = time_stage(
+        &mut built,
+        |_| {},
+        |grid| {
+            black_box(integrate_scan(
+                grid,
+                &scene.ranges_m,
+                &scene.angles_rad,
+                &scene.mount,
+                BeamPoses::Fixed(scene.pose),
+                &mapping,
+            ));
+        },
+    );
+    let mut workspace = DistanceTransform::new();
+    let mut distances = Grid::filled(*map.geometry(), 0.0f32);
+    let distance_transform_us = time_stage(
+        &mut (&mut workspace, &mut distances),
+        |_| {},
+        |(workspace, distances)| {
+            workspace.compute(&map, |&v| v > 0, distances);
+            black_box(&distances.cells);
+        },
+    );
+
+    Ok(BenchReport {
+        map: map_name,
+        particles: count,
+        beams: SCAN_BEAMS,
+        scan_position_m: [scene.pose.x_m, scene.pose.y_m],
+        scan_returns: scene.ranges_m.iter().filter(|&&r| r > 0.0).count(),
+        sensor_beams_used: beams.len(),
+        threads: options.threads.unwrap_or(1),
+        sensor_parallel: pool.is_some(),
+        sensor_model_us,
+        action_model_us,
+        resample_us,
+        full_update_us,
+        mapping_us,
+        distance_transform_us,
+    })
+}
+
+/// The sequential sensor model, or the parallel one in a chosen pool.
+struct SensorRunner<'a> {
+    pool: Option<&'a rayon::ThreadPool>,
+}
+
+impl SensorRunner<'_> {
+    fn update(
+        &self,
+        set: &mut ParticleSet,
+        field: &LikelihoodField,
+        beams: &ScanEndpoints,
+    ) -> SensorUpdate {
+        match self.pool {
+            None => sensor_update(set, field, beams),
+            Some(pool) => pool.install(|| sensor_update_parallel(set, field, beams)),
+        }
+    }
+}
+
+/// The map, its likelihood field and the scan cast into it.
+struct Scene {
+    field: LikelihoodField,
+    /// Where the scan was taken (robot pose; the lidar sits on the axle centre).
+    pose: Pose2,
+    /// The odometry pose one action-model step before `pose`.
+    prior: Pose2,
+    mount: LidarMount,
+    ranges_m: Vec<f32>,
+    angles_rad: Vec<f32>,
+}
+
+impl Scene {
+    /// Picks the scan pose: of the free cells (cells the map calls free, else any cell that
+    /// is not occupied), the one with the largest clearance that is enclosed, i.e. whose
+    /// [`PROBE_BEAMS`] probe rays all hit a wall within range; if none is, the one whose probe
+    /// has the most returns (then the largest clearance). A built map also calls free the
+    /// cells its lidar saw through doorways, and those, outside the walls, have the most
+    /// clearance of all; they are not where a robot takes its scans.
+    fn new(map: &OccupancyGrid, map_name: &str) -> Result<Self, RunError> {
+        let no_pose = |message: &str| MapError::Format {
+            file: map_name.to_string(),
+            line: None,
+            message: message.to_string(),
+        };
+        let distances = crate::algorithms::distance_transform::distance_transform(map, |&v| v > 0);
+        let max_range_m = MappingParams::default().max_range_m;
+        let candidates = |accept: fn(i8) -> bool| -> Vec<usize> {
+            let mut cells: Vec<usize> = (0..map.cells.len())
+                .filter(|&i| accept(map.cells[i]))
+                .collect();
+            cells.sort_by(|&a, &b| distances.cells[b].total_cmp(&distances.cells[a]));
+            cells
+        };
+        let mut cells = candidates(|v| v < 0);
+        if cells.is_empty() {
+            cells = candidates(|v| v == 0);
+        }
+        let mut best: Option<(usize, usize)> = None;
+        for &i in &cells {
+            let (cx, cy) = map.geometry().cell_at(i);
+            let (x, y) = map.cell_center(cx as i64, cy as i64);
+            let returns = (0..PROBE_BEAMS)
+                .filter(|&k| {
+                    let a = k as f64 * std::f64::consts::TAU / PROBE_BEAMS as f64;
+                    cast_ray(map, x, y, a, max_range_m).is_some()
+                })
+                .count();
+            // Cells come in order of falling clearance: only more returns beat the best.
+            if best.is_none_or(|(_, r)| returns > r) {
+                best = Some((i, returns));
+            }
+            if returns == PROBE_BEAMS {
+                break;
+            }
+        }
+        let (index, _) = best.ok_or_else(|| no_pose("no free cell to cast a scan from"))?;
+        let (cx, cy) = map.geometry().cell_at(index);
+        let (x, y) = map.cell_center(cx as i64, cy as i64);
+        let pose = Pose2::new(x, y, 0.0);
+        let step = ActionModelParams::default().update_min_distance_m;
+        let prior = Pose2::new(x - step, y, 0.0);
+        let params = SensorModelParams::default();
+        let field = LikelihoodField::new(
+            &distances.cells,
+            map.width,
+            map.height,
+            map.origin_x_m,
+            map.origin_y_m,
+            map.resolution_m,
+            &params,
+        )
+        .map_err(|e| no_pose(&e.to_string()))?;
+        // Clockwise acquisition order, as the RPLidar and the simulated lidar emit beams; the
+        // range limit is the mapper's (the simulated RPLidar's).
+        let angles_rad: Vec<f32> = (0..SCAN_BEAMS)
+            .map(|i| wrap_angle(-(i as f64) * std::f64::consts::TAU / SCAN_BEAMS as f64) as f32)
+            .collect();
+        let ranges_m = angles_rad
+            .iter()
+            .map(|&a| cast_ray(map, x, y, f64::from(a), max_range_m).unwrap_or(0.0) as f32)
+            .collect();
+        Ok(Self {
+            field,
+            pose,
+            prior,
+            mount: LidarMount {
+                x_m: 0.0,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+            },
+            ranges_m,
+            angles_rad,
+        })
+    }
+
+    fn prepare_scan(&self, beams: &mut ScanEndpoints) {
+        self.field
+            .prepare_scan(beams, &self.ranges_m, &self.angles_rad, &self.mount);
+    }
+}
+
+/// Runs `stage` once untimed, then times it (with an untimed `reset` before each run) until
+/// the runs add up to [`TARGET_TIME_PER_STAGE`] and number at least [`MIN_REPEATS`].
+fn time_stage<S>(
+    state: &mut S,
+    mut reset: impl FnMut(&mut S),
+    mut stage: impl FnMut(&mut S),
+) -> StageTiming {
+    reset(state);
+    stage(state);
+    let mut samples_us = Vec::new();
+    let mut total = Duration::ZERO;
+    while samples_us.len() < MIN_REPEATS
+        || (total < TARGET_TIME_PER_STAGE && samples_us.len() < MAX_REPEATS)
+    {
+        reset(state);
+        let started = Instant::now();
+        stage(state);
+        let elapsed = started.elapsed();
+        total += elapsed;
+        // Nanosecond steps: the clock resolves no finer.
+        samples_us.push((elapsed.as_secs_f64() * 1e9).round() / 1e3);
+    }
+    // At least MIN_REPEATS samples were taken.
+    StageTiming::of(&mut samples_us).unwrap_or(StageTiming {
+        min: 0.0,
+        median: 0.0,
+        repeats: 0,
+    })
+}
