@@ -119,7 +119,11 @@ fn table_names_every_stage_and_the_budget() {
         stdout.contains("5.5 Hz") && stdout.contains("%"),
         "{stdout}"
     );
-    assert!(stdout.contains("rayon, 1 threads"), "{stdout}");
+    let header = stdout.lines().next().unwrap_or("");
+    assert!(
+        header.ends_with("sensor model on rayon, 1 thread"),
+        "{stdout}"
+    );
 }
 
 /// Whether `table` has a row starting with `stage` followed by two numbers.

@@ -49,6 +49,8 @@ const SPREAD_XY_M: f64 = 0.10;
 const SPREAD_THETA_DEG: f64 = 5.0;
 /// Rays cast from a candidate scan pose to tell whether walls enclose it.
 const PROBE_BEAMS: usize = 36;
+/// Most candidate cells probed (in order of clearance): bounds the start-up on huge open maps.
+const MAX_PROBED_CELLS: usize = 20_000;
 /// Seed of the particle and noise streams: the same scene on every run.
 const SEED: u64 = 1;
 
@@ -143,9 +145,10 @@ impl BenchReport {
     pub fn table(&self) -> String {
         let mut out = String::new();
         let sensor = if self.sensor_parallel {
-            format!("rayon, {} threads", self.threads)
+            let plural = if self.threads == 1 { "" } else { "s" };
+            format!("rayon, {} thread{plural}", self.threads)
         } else {
-            "one thread".to_string()
+            "one thread, sequential".to_string()
         };
         let _ = writeln!(
             out,
@@ -411,9 +414,9 @@ struct Scene {
 
 impl Scene {
     /// Picks the scan pose: of the free cells (cells the map calls free, else any cell that
-    /// is not occupied), the one with the largest clearance that is enclosed, i.e. whose
-    /// [`PROBE_BEAMS`] probe rays all hit a wall within range; if none is, the one whose probe
-    /// has the most returns (then the largest clearance). A built map also calls free the
+    /// is not occupied; the [`MAX_PROBED_CELLS`] with most clearance), the one with the
+    /// largest clearance that is enclosed, i.e. whose [`PROBE_BEAMS`] probe rays all hit a
+    /// wall within range; if none is, the one whose probe has the most returns (then the largest clearance). A built map also calls free the
     /// cells its lidar saw through doorways, and those, outside the walls, have the most
     /// clearance of all; they are not where a robot takes its scans.
     fn new(map: &OccupancyGrid, map_name: &str) -> Result<Self, RunError> {
@@ -436,7 +439,7 @@ impl Scene {
             cells = candidates(|v| v == 0);
         }
         let mut best: Option<(usize, usize)> = None;
-        for &i in &cells {
+        for &i in cells.iter().take(MAX_PROBED_CELLS) {
             let (cx, cy) = map.geometry().cell_at(i);
             let (x, y) = map.cell_center(cx as i64, cy as i64);
             let returns = (0..PROBE_BEAMS)
@@ -527,4 +530,52 @@ fn time_stage<S>(
         median: 0.0,
         repeats: 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timing_takes_min_and_median_of_odd_and_even_counts() {
+        let t = StageTiming::of(&mut [5.0, 1.0, 3.0]).expect("samples");
+        assert_eq!((t.min, t.median, t.repeats), (1.0, 3.0, 3));
+        let t = StageTiming::of(&mut [4.0, 1.0, 2.0, 10.0]).expect("samples");
+        assert_eq!((t.min, t.median, t.repeats), (1.0, 3.0, 4));
+        assert!(StageTiming::of(&mut []).is_none());
+    }
+
+    #[test]
+    fn scan_pose_is_inside_the_walls_not_in_seen_free_space_outside() {
+        // A 3 m x 3 m walled room in a 10 m x 10 m map, with free cells marked outside too
+        // (as a built map has, seen through a doorway) far from every wall.
+        let mut map = OccupancyGrid::new(0.0, 0.0, 200, 200, 0.05);
+        for i in 0..60 {
+            for (x, y) in [(i, 0), (i, 59), (0, i), (59, i)] {
+                map.set(x, y, 127);
+            }
+        }
+        for y in 1..59 {
+            for x in 1..59 {
+                map.set(x, y, -100);
+            }
+        }
+        for y in 150..200 {
+            for x in 150..200 {
+                map.set(x, y, -100);
+            }
+        }
+        let scene = Scene::new(&map, "room").expect("a pose");
+        assert!(
+            scene.pose.x_m > 0.05 && scene.pose.x_m < 2.95,
+            "{:?}",
+            scene.pose
+        );
+        assert!(scene.pose.y_m > 0.05 && scene.pose.y_m < 2.95);
+        // The room's centre has the largest clearance inside.
+        assert!((scene.pose.x_m - 1.5).abs() < 0.1 && (scene.pose.y_m - 1.5).abs() < 0.1);
+        assert!(scene.ranges_m.iter().all(|&r| r > 1.3 && r < 2.2));
+        assert_eq!(scene.ranges_m.len(), SCAN_BEAMS);
+        assert_eq!(scene.angles_rad.len(), SCAN_BEAMS);
+    }
 }
