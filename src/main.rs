@@ -244,18 +244,27 @@ fn bench(args: BenchArgs) -> ExitCode {
             return ExitCode::from(e.exit_status());
         }
     };
-    if args.json {
+    let text = if args.json {
         match serde_json::to_string_pretty(&report) {
-            Ok(text) => println!("{text}"),
+            Ok(json) => json + "\n",
             Err(e) => {
                 eprintln!("error: bench report: {e}");
                 return ExitCode::FAILURE;
             }
         }
     } else {
-        print!("{}", report.table());
+        report.table()
+    };
+    // A reader that stops early (`| head`) is not an error worth a panic.
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: bench: cannot write the report: {e}");
+            ExitCode::FAILURE
+        }
     }
-    ExitCode::SUCCESS
 }
 
 fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {

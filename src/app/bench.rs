@@ -367,7 +367,8 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
         map: map_name,
         particles: count,
         beams: SCAN_BEAMS,
-        scan_position_m: [scene.pose.x_m, scene.pose.y_m],
+        // Millimetres: the cell centre without float noise in the document.
+        scan_position_m: [scene.pose.x_m, scene.pose.y_m].map(|v| (v * 1e3).round() / 1e3),
         scan_returns: scene.ranges_m.iter().filter(|&&r| r > 0.0).count(),
         sensor_beams_used: beams.len(),
         threads: options.threads.unwrap_or(1),
