@@ -18,7 +18,7 @@ pub use options::*;
 pub use outputs::*;
 pub use run_loop::run_until_done;
 
-use crate::components::FilterInit;
+use crate::components::{EstimatedPose, FilterInit};
 use crate::config::{ConfigError, ConfigSet};
 use crate::geometry::Pose2;
 use crate::hardware::{HardwareLinks, HardwarePlugin};
@@ -172,6 +172,20 @@ impl<'a> AppBuilder<'a> {
                     _ => FilterInit::AtStart,
                 };
                 let parts = localization_components(&configs.slam, known, slam_geometry, init);
+                if init == FilterInit::Global {
+                    // A global start knows nothing of the start pose: until the filter has a
+                    // cluster, the estimate is the middle of the map's free cells.
+                    let free = &parts.2.free_cells;
+                    let n = free.len().max(1) as f64;
+                    let (sx, sy) = free.iter().fold((0.0, 0.0), |(x, y), c| {
+                        (x + f64::from(c[0]), y + f64::from(c[1]))
+                    });
+                    app.world.entity_mut(robot).insert(EstimatedPose(Pose2::new(
+                        sx / n,
+                        sy / n,
+                        0.0,
+                    )));
+                }
                 app.world.entity_mut(robot).insert(parts);
             }
             core.estimator

@@ -649,6 +649,11 @@ pub struct LocalizationParams {
     pub converged_std_theta_rad: f64,
     /// ... and at least this share of the weight in the best cluster.
     pub converged_cluster_weight: f64,
+    /// On a known map the filter counts as lost (not converged), however tight its cluster,
+    /// while augmented MCL's injection probability (1 - w_fast / w_slow: the scans fit worse
+    /// than they used to) is above this: a kidnapped robot stops and turns instead of
+    /// driving on a confident wrong pose.
+    pub lost_injection_probability: f64,
     /// A filter that has not converged this long after the start ends the run, s.
     pub convergence_timeout_s: f64,
     /// Turn rate while waiting for convergence (the robot turns in place to gather scans), rad/s.
@@ -728,6 +733,12 @@ impl ConfigFile for SlamConfig {
         c.range(
             "localization.converged_cluster_weight",
             l.converged_cluster_weight,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "localization.lost_injection_probability",
+            l.lost_injection_probability,
             0.0,
             1.0,
         );

@@ -275,9 +275,12 @@ pub fn pf_resample_system(
             status.std_xy_m = e.covariance[0][0].max(e.covariance[1][1]).max(0.0).sqrt();
             status.std_theta_rad = e.covariance[2][2].max(0.0).sqrt();
             status.cluster_weight = e.cluster_weight;
+            let lost = *kind == EstimatorKind::Mcl
+                && filter.recovery.injection_probability() > l.lost_injection_probability;
             status.converged = status.std_xy_m <= l.converged_std_xy_m
                 && status.std_theta_rad <= l.converged_std_theta_rad
-                && e.cluster_weight >= l.converged_cluster_weight;
+                && e.cluster_weight >= l.converged_cluster_weight
+                && !lost;
             if status.converged && status.first_converged_s.is_none() {
                 status.first_converged_s = Some(clock.now_s);
                 tracing::info!(
@@ -380,4 +383,42 @@ pub fn slam_map_geometry(config: &SlamConfig, start: &Pose2) -> crate::map::Grid
         height,
         m.resolution_m,
     )
+}
+
+/// Control stage, after the path follower: while the mission waits for the estimator
+/// (`Localizing`), or a robot that must know where it is has lost its lock, turn in place to
+/// gather scans instead of driving on a guess.
+pub fn localize_turn_system(
+    clock: Res<Clock>,
+    control: Res<crate::config::ControlConfig>,
+    slam: Option<Res<SlamConfig>>,
+    mission: Res<crate::systems::Mission>,
+    mut query: Query<(&LocalizationStatus, &mut VelocityCommand), With<Robot>>,
+) {
+    use crate::systems::MissionStatus;
+    for (status, mut command) in &mut query {
+        let lost = status.required && !status.converged;
+        let turn = match mission.status {
+            MissionStatus::Localizing => true,
+            MissionStatus::Running => lost,
+            _ => false,
+        };
+        if !turn {
+            continue;
+        }
+        let rate = slam
+            .as_ref()
+            .map_or(0.8, |s| s.localization.localize_turn_rate_rad_s);
+        let (linear_m_s, angular_rad_s) = crate::algorithms::motion::limit_velocity(
+            (command.linear_m_s, command.angular_rad_s),
+            (0.0, rate),
+            &control.limits,
+            clock.period_s,
+        );
+        *command = VelocityCommand {
+            linear_m_s,
+            angular_rad_s,
+            time_s: clock.now_s,
+        };
+    }
 }

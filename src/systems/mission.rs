@@ -22,6 +22,8 @@ pub enum MissionKind {
 pub enum MissionStatus {
     /// Waiting for the start delay (the gyro bias is learned meanwhile).
     Waiting,
+    /// Waiting for the estimator to converge (MCL with `--init global`), turning in place.
+    Localizing,
     /// Driving.
     Running,
     /// Done.
@@ -103,12 +105,49 @@ impl Mission {
 pub fn mission_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
+    slam: Option<Res<crate::config::SlamConfig>>,
     mut mission: ResMut<Mission>,
-    mut query: Query<(&EstimatedPose, &mut Path, &PathProgress), With<Robot>>,
+    mut query: Query<
+        (
+            &EstimatedPose,
+            &mut Path,
+            &PathProgress,
+            Option<&LocalizationStatus>,
+        ),
+        With<Robot>,
+    >,
 ) {
-    for (estimate, mut path, progress) in &mut query {
+    for (estimate, mut path, progress, localization) in &mut query {
+        // A robot that must know where it is first waits for its estimator, never driving
+        // on a guess.
+        let must_localize = localization.is_some_and(|l| l.required && !l.converged);
+        if must_localize
+            && matches!(
+                mission.status,
+                MissionStatus::Waiting | MissionStatus::Localizing
+            )
+        {
+            if clock.now_s >= control.mission_start_delay_s {
+                mission.status = MissionStatus::Localizing;
+            }
+            let timeout = slam
+                .as_ref()
+                .map_or(60.0, |s| s.localization.convergence_timeout_s);
+            if clock.now_s >= timeout {
+                let l = localization.copied().unwrap_or_default();
+                mission.status = MissionStatus::Failed(format!(
+                    "localization did not converge within {timeout:.0} s (best cluster: \
+                     position std {:.3} m, heading std {:.3} rad, weight {:.2}; \
+                     {} particles): not driving on a guess",
+                    l.std_xy_m, l.std_theta_rad, l.cluster_weight, l.particles
+                ));
+            }
+            continue;
+        }
         match mission.status {
-            MissionStatus::Waiting if clock.now_s >= control.mission_start_delay_s => {
+            MissionStatus::Waiting | MissionStatus::Localizing
+                if clock.now_s >= control.mission_start_delay_s =>
+            {
                 let start = estimate.0;
                 let (waypoints, mode) = match mission.kind {
                     MissionKind::Square => {

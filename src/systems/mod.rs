@@ -64,6 +64,7 @@ impl RobotPlugin for CorePlugin {
             mission::mission_system.in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,
+                localization::localize_turn_system,
                 forklift::forklift_control_system,
             )
                 .chain()
