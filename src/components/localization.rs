@@ -24,6 +24,8 @@ pub struct MapLikelihood {
     pub field: Option<LikelihoodField>,
     /// The `RobotMap` revision it was computed from.
     pub revision: u64,
+    /// The obstacle cells on the field's (finer) grid.
+    pub obstacles: Option<Grid<bool>>,
     /// Metres from each cell to the nearest obstacle.
     pub distances: Option<Grid<f32>>,
     /// Distance-transform workspace.

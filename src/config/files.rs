@@ -662,6 +662,9 @@ pub struct LocalizationParams {
     pub obstacle_log_odds: i8,
     /// Use the rayon-parallel sensor model (identical results whatever the thread count).
     pub parallel_sensor_model: bool,
+    /// The likelihood field splits each map cell this many times per side (1: the map's
+    /// cells), so that a particle's score varies within a cell.
+    pub likelihood_upsample: u32,
 }
 
 /// The map SLAM builds when there is no world to copy the geometry from (on the robot).
@@ -753,6 +756,12 @@ impl ConfigFile for SlamConfig {
             l.localize_turn_rate_rad_s,
             0.05,
             10.0,
+        );
+        c.range(
+            "localization.likelihood_upsample",
+            f64::from(l.likelihood_upsample),
+            1.0,
+            8.0,
         );
         c.range("map.width_m", self.map.width_m, 0.5, 1000.0);
         c.range("map.height_m", self.map.height_m, 0.5, 1000.0);

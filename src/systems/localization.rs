@@ -49,31 +49,57 @@ pub fn refresh_likelihood(likelihood: &mut MapLikelihood, map: &RobotMap, config
     }
     let threshold = config.localization.obstacle_log_odds;
     let g = *map.grid.geometry();
+    // The field is looked up at the cell of each beam endpoint: on the map's own cells a
+    // particle anywhere in a cell scores the same, and the estimate wanders by up to half a
+    // cell. A finer field (each map cell split `upsample` times per side) measures distances
+    // to the obstacle cells' faces more finely.
+    let f = config.localization.likelihood_upsample.max(1) as usize;
+    let fine = crate::map::GridGeometry::new(
+        g.origin_x_m,
+        g.origin_y_m,
+        g.width * f,
+        g.height * f,
+        g.resolution_m / f as f64,
+    );
+    let obstacles = likelihood
+        .obstacles
+        .get_or_insert_with(|| Grid::filled(fine, false));
+    if *obstacles.geometry() != fine {
+        obstacles.reshape(fine, false);
+    }
+    let mut any_obstacle = false;
+    for y in 0..fine.height {
+        let row = (y / f) * g.width;
+        for x in 0..fine.width {
+            let occupied = map.grid.cells[row + x / f] > threshold;
+            any_obstacle |= occupied;
+            obstacles.cells[y * fine.width + x] = occupied;
+        }
+    }
     let distances = likelihood
         .distances
-        .get_or_insert_with(|| Grid::filled(g, f32::INFINITY));
+        .get_or_insert_with(|| Grid::filled(fine, f32::INFINITY));
     // Distances beyond the hit term's reach all score the same: cap them.
     let cap = (config.filter.sensor.sigma_hit_m * 8.0) as f32;
     likelihood
         .transform
-        .compute_clamped(&map.grid, |&v| v > threshold, cap, distances);
+        .compute_clamped(obstacles, |&o| o, cap, distances);
     likelihood.revision = map.revision;
-    let any_obstacle = distances.cells.contains(&0.0);
     // The transform measures centre to centre, but a beam ends on an obstacle cell's face,
-    // half a cell before its centre: measured from the face, a true endpoint scores best
-    // instead of one pushed half a cell into the wall.
-    let half_cell = (0.5 * g.resolution_m) as f32;
+    // half a (fine) cell before its centre: measured from the face, a true endpoint scores
+    // best instead of one pushed into the wall.
+    let half_cell = (0.5 * fine.resolution_m) as f32;
     for d in &mut distances.cells {
         *d = (*d - half_cell).max(0.0);
     }
     likelihood.field = if any_obstacle {
         LikelihoodField::new(
             &distances.cells,
-            g.width,
-            g.height,
-            g.origin_x_m,
-            g.origin_y_m,
-            g.resolution_m,
+            fine.width,
+            fine.height,
+            fine.origin_x_m,
+            fine.origin_y_m,
+            fine.resolution_m,
             &config.filter.sensor,
         )
         .ok()

@@ -183,9 +183,11 @@ pub fn apply_action_model(
         let new_x = f64::from(*x) + trans * c;
         let new_y = f64::from(*y) + trans * s;
         let new_theta = heading + rot2;
-        if new_x.is_finite() && new_y.is_finite() && new_theta.is_finite() {
-            *x = new_x as f32;
-            *y = new_y as f32;
+        // Finite in f64 is not enough: a huge motion overflows the f32 particle to infinity.
+        let (fx, fy) = (new_x as f32, new_y as f32);
+        if fx.is_finite() && fy.is_finite() && new_theta.is_finite() {
+            *x = fx;
+            *y = fy;
             *theta = wrap_angle_f32(wrap_angle(new_theta) as f32);
         }
     }
