@@ -105,9 +105,9 @@ struct RunArgs {
     /// Serial port of the RPLidar (e.g. /dev/ttyUSB0).
     #[arg(long)]
     lidar_port: Option<String>,
-    /// Serial port of the forklift servo.
-    #[arg(long)]
-    gripper_port: Option<String>,
+    /// Serial port of the forklift's servo (Dynamixel XL-320).
+    #[arg(long, alias = "gripper-port")]
+    forklift_port: Option<String>,
     #[command(flatten)]
     plan: MissionArgs,
     /// Known map (.map or ROS .yaml).
@@ -320,7 +320,7 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let options = RobotOptions {
         mbot_port: args.mbot_port,
         lidar_port: args.lidar_port,
-        gripper_port: args.gripper_port,
+        forklift_port: args.forklift_port,
         mission: args.plan.mission,
         waypoints: args.plan.waypoints,
         estimator: args.plan.estimator,

@@ -446,3 +446,16 @@ fn calibrate_sim_prints_the_fit_against_the_truth_and_writes_only_with_out() {
         .expect("a loadable calibration");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The device is the forklift everywhere: `run --help` names `--forklift-port`, not a
+/// gripper, and the old spelling still parses.
+#[test]
+fn the_forklift_is_called_the_forklift() {
+    let help = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["run", "--help"])
+        .output()
+        .expect("run --help");
+    let text = String::from_utf8_lossy(&help.stdout);
+    assert!(text.contains("--forklift-port"), "{text}");
+    assert!(!text.to_lowercase().contains("gripper"), "{text}");
+}

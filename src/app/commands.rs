@@ -116,7 +116,7 @@ pub fn run_robot(
     });
     // XL-320 factory settings: 1 Mbps, ID 1.
     let gripper = options
-        .gripper_port
+        .forklift_port
         .as_ref()
         .map(|port| GripperLink::spawn(serial_opener(port.clone(), 1_000_000), 1));
     let shutdown = |mbot: MbotLink, lidar: Option<LidarLink>, gripper: Option<GripperLink>| {

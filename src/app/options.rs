@@ -81,7 +81,7 @@ pub struct RobotOptions {
     /// RPLidar serial port.
     pub lidar_port: Option<String>,
     /// Forklift servo serial port.
-    pub gripper_port: Option<String>,
+    pub forklift_port: Option<String>,
     /// Mission.
     pub mission: MissionKind,
     /// Waypoint file for the `path` mission.
