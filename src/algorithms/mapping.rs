@@ -1,18 +1,18 @@
 //! Occupancy mapping: one lidar scan integrated into a log-odds [`OccupancyGrid`].
 //!
 //! Each beam is traced from the lidar's origin at the robot pose of the beam's own time (so a
-//! scan taken while moving is not smeared) to its endpoint with the shared ray walker: the cells
+//! scan taken while moving is not smeared) to its endpoint with the ray walker (its mapper
+//! form, `mark_segment`, same clipping and stepping rule in integer arithmetic): the cells
 //! it crosses get the miss increment (free), the endpoint's cell the hit increment (occupied).
 //! As in the BotLab report and its reference code, every beam updates its cells on its own: a
 //! cell crossed by several beams of one scan gets several misses (near the robot, where beams
 //! crowd, free space firms up faster; a cell is never both hit and missed by one beam).
 
-use crate::algorithms::ray_walk::walk_segment;
+use crate::algorithms::ray_walk::mark_segment;
 use crate::config::LidarMount;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::OccupancyGrid;
 use serde::{Deserialize, Serialize};
-use std::ops::ControlFlow;
 
 /// A return's endpoint is taken this far beyond the measured range, m, so that a range that
 /// ends exactly on a wall's face (as a ray cast gives) marks the wall, not the free cell in
@@ -187,7 +187,7 @@ pub fn integrate_scan(
     let hit = params.hit_log_odds.max(0);
     let miss = params.miss_log_odds.max(0);
     let geometry = *grid.geometry();
-    let cells = &mut grid.cells;
+    let cells = grid.cells.as_mut_slice();
     let mut outcome = ScanIntegration::default();
     for i in 0..beams {
         let range = f64::from(ranges_m[i]);
@@ -217,27 +217,13 @@ pub fn integrate_scan(
             outcome.returns += 1;
             let reach = range + ENDPOINT_NUDGE_M;
             let end = (origin.0 + reach * cos, origin.1 + reach * sin);
-            let _ = walk_segment(&geometry, origin, end, |cell| {
-                if let Some(c) = cells.get_mut(cell.index) {
-                    *c = if cell.is_end {
-                        c.saturating_add(hit)
-                    } else {
-                        c.saturating_sub(miss)
-                    };
-                }
-                ControlFlow::Continue(())
-            });
+            mark_segment(&geometry, cells, origin, end, miss, Some(hit));
         } else {
             outcome.no_returns += 1;
             let free = params.no_return_free_range_m;
             if free > 0.0 {
                 let end = (origin.0 + free * cos, origin.1 + free * sin);
-                let _ = walk_segment(&geometry, origin, end, |cell| {
-                    if let Some(c) = cells.get_mut(cell.index) {
-                        *c = c.saturating_sub(miss);
-                    }
-                    ControlFlow::Continue(())
-                });
+                mark_segment(&geometry, cells, origin, end, miss, None);
             }
         }
     }

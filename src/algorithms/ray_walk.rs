@@ -24,6 +24,54 @@ pub struct CellVisit {
     pub is_end: bool,
 }
 
+/// A segment in cell units (cell (x, y) is [x, x + 1) x [y, y + 1)) with the parameter range
+/// `[t0, t1]` of its part inside the grid.
+struct Clipped {
+    x0: f64,
+    y0: f64,
+    dx: f64,
+    dy: f64,
+    t0: f64,
+    t1: f64,
+}
+
+/// The segment from `start` to `end` (world, m) in cell units, clipped to the grid's box
+/// (Liang & Barsky); `None` for an empty grid, non-finite coordinates or a segment that misses.
+#[inline]
+fn clip(geometry: &GridGeometry, start: (f64, f64), end: (f64, f64)) -> Option<Clipped> {
+    let (width, height) = (geometry.width, geometry.height);
+    if width == 0 || height == 0 {
+        return None;
+    }
+    let (x0, y0) = geometry.world_to_grid(start.0, start.1);
+    let (x1, y1) = geometry.world_to_grid(end.0, end.1);
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    if !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite()) {
+        return None;
+    }
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+        if p == 0.0 {
+            if q_low < 0.0 || q_high < 0.0 {
+                return None;
+            }
+        } else {
+            let (a, b) = (-q_low / p, q_high / p);
+            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+            t0 = t0.max(enter);
+            t1 = t1.min(exit);
+        }
+    }
+    (t0 <= t1).then_some(Clipped {
+        x0,
+        y0,
+        dx,
+        dy,
+        t0,
+        t1,
+    })
+}
+
 /// Calls `visit` for every cell of `geometry` that the segment from `start` to `end` (world
 /// coordinates, m) passes through, from the start cell to the end cell, each cell once (an
 /// end point on a cell side counts in the cell the segment is heading into);
@@ -40,33 +88,17 @@ pub fn walk_segment(
     mut visit: impl FnMut(CellVisit) -> ControlFlow<()>,
 ) -> ControlFlow<()> {
     let (width, height) = (geometry.width, geometry.height);
-    if width == 0 || height == 0 {
+    let Some(Clipped {
+        x0,
+        y0,
+        dx,
+        dy,
+        t0,
+        t1,
+    }) = clip(geometry, start, end)
+    else {
         return ControlFlow::Continue(());
-    }
-    // Work in cell units: cell (x, y) is [x, x + 1) x [y, y + 1).
-    let (x0, y0) = geometry.world_to_grid(start.0, start.1);
-    let (x1, y1) = geometry.world_to_grid(end.0, end.1);
-    let (dx, dy) = (x1 - x0, y1 - y0);
-    if !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite()) {
-        return ControlFlow::Continue(());
-    }
-    // Clip the parameter range [0, 1] to the grid's box (Liang & Barsky).
-    let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
-        if p == 0.0 {
-            if q_low < 0.0 || q_high < 0.0 {
-                return ControlFlow::Continue(());
-            }
-        } else {
-            let (a, b) = (-q_low / p, q_high / p);
-            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
-            t0 = t0.max(enter);
-            t1 = t1.min(exit);
-        }
-    }
-    if t0 > t1 {
-        return ControlFlow::Continue(());
-    }
+    };
     // A point on a cell side belongs to the cell the segment goes on into, so that the start
     // and end cells do not depend on the direction: a beam ending exactly on a wall's face ends
     // in the wall, whichever side it comes from. Clamping keeps a point clipped onto the far
@@ -153,6 +185,117 @@ pub fn walk_segment(
         };
     }
     ControlFlow::Continue(())
+}
+
+/// Fraction bits of the fixed-point cell coordinates of [`mark_segment`]: 2^-16 of a cell
+/// (under a micrometre at 5 cm cells).
+const FIXED_BITS: u32 = 16;
+/// Largest grid side [`mark_segment`] walks in fixed point: coordinates and their products
+/// then fit an i64 exactly. Larger grids use [`walk_segment`].
+const FIXED_MAX_CELLS: usize = 1 << 15;
+
+/// The occupancy mapper's walk, specialised: the cells [`walk_segment`] visits from `start` to
+/// `end` get `saturating_sub(miss)`, except the end cell (when the segment ends inside the
+/// grid), which gets `saturating_add(hit)` if `hit` is given (else the miss). `cells` is the
+/// row-major grid of `geometry`; cells beyond its length are skipped. Negative `miss` or
+/// `hit` count as 0.
+///
+/// The same clipping and stepping rule as [`walk_segment`], but in integer arithmetic on the
+/// end points rounded to 2^-16 of a cell, so each step is a compare, two selects and adds,
+/// and a saturating byte update: the visited cells are exactly those of the rounded segment
+/// (they can differ from [`walk_segment`]'s only where the segment passes within 2^-16 of a
+/// cell corner). Non-finite coordinates or an empty grid change nothing. Allocates nothing.
+pub fn mark_segment(
+    geometry: &GridGeometry,
+    cells: &mut [i8],
+    start: (f64, f64),
+    end: (f64, f64),
+    miss: i8,
+    hit: Option<i8>,
+) {
+    let (miss, hit) = (miss.max(0), hit.map(|h| h.max(0)));
+    let (width, height) = (geometry.width, geometry.height);
+    if width >= FIXED_MAX_CELLS || height >= FIXED_MAX_CELLS {
+        let _ = walk_segment(geometry, start, end, |cell| {
+            if let Some(c) = cells.get_mut(cell.index) {
+                *c = match hit {
+                    Some(hit) if cell.is_end => c.saturating_add(hit),
+                    _ => c.saturating_sub(miss),
+                };
+            }
+            ControlFlow::Continue(())
+        });
+        return;
+    }
+    let Some(Clipped {
+        x0,
+        y0,
+        dx,
+        dy,
+        t0,
+        t1,
+    }) = clip(geometry, start, end)
+    else {
+        return;
+    };
+    let one = 1i64 << FIXED_BITS;
+    // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
+    // then belongs to the cell above it (`>>`, a floor), which is the cell the segment heads
+    // into, as in `walk_segment`. Returns the fixed-point start and end, the start cell and the
+    // cell count, all in the mirrored frame.
+    let axis = |origin: f64, d: f64, n: usize| {
+        let limit = n as i64 * one;
+        let fixed = |t: f64| {
+            // Rounds half up for p >= -0.5; anything lower is clamped to 0 anyway.
+            let p = ((origin + t * d) * one as f64 + 0.5) as i64;
+            let p = p.clamp(0, limit);
+            if d < 0.0 { limit - p } else { p }
+        };
+        let (a, b) = (fixed(t0), fixed(t1));
+        let last = n as i64 - 1;
+        let (ca, cb) = ((a >> FIXED_BITS).min(last), (b >> FIXED_BITS).min(last));
+        (a, b - a, ca, cb - ca)
+    };
+    let (ax, dxf, cx, steps_x) = axis(x0, dx, width);
+    let (ay, dyf, cy, steps_y) = axis(y0, dy, height);
+    // Back to grid cells and index steps.
+    let start_x = if dx < 0.0 { width as i64 - 1 - cx } else { cx };
+    let start_y = if dy < 0.0 { height as i64 - 1 - cy } else { cy };
+    let step_x: isize = if dx < 0.0 { -1 } else { 1 };
+    let step_y: isize = if dy < 0.0 {
+        -(width as isize)
+    } else {
+        width as isize
+    };
+    // The next vertical side is crossed at t = (side_x - ax) / dxf, the next horizontal one at
+    // (side_y - ay) / dyf; cross-multiplied by dxf * dyf they compare exactly as integers:
+    // x goes first iff `err_x < err_y`, kept as one difference `err_y - err_x`. A zero-length
+    // axis never goes (its error stays at 0 against a positive other, or both are 0 and no
+    // step is left).
+    let err_x = (((cx + 1) << FIXED_BITS) - ax) * dyf;
+    let err_y = (((cy + 1) << FIXED_BITS) - ay) * dxf;
+    let mut x_first_by = err_y - err_x;
+    let (inc_x, inc_y) = (one * dyf, one * dxf);
+    let mut index = (start_y as usize * width + start_x as usize) as isize;
+    // `saturating_sub(miss)` for miss >= 0 as a max and a plain subtraction: fewer operations.
+    let floor = i8::MIN + miss;
+    // In exact arithmetic the first `steps_x + steps_y` crossings are exactly the sides between
+    // the start and end cells; a tie (a corner) goes along y first, as in `walk_segment`.
+    for _ in 0..steps_x + steps_y {
+        if let Some(c) = cells.get_mut(index as usize) {
+            *c = (*c).max(floor) - miss;
+        }
+        let go_x = x_first_by > 0;
+        x_first_by += if go_x { -inc_x } else { inc_y };
+        index += if go_x { step_x } else { step_y };
+    }
+    if let Some(c) = cells.get_mut(index as usize) {
+        *c = match hit {
+            // The end point is inside the grid unless it was clipped away.
+            Some(hit) if t1 >= 1.0 => c.saturating_add(hit),
+            _ => (*c).max(floor) - miss,
+        };
+    }
 }
 
 #[cfg(test)]
@@ -310,6 +453,67 @@ mod tests {
         assert_eq!((r, n), (ControlFlow::Break(()), 2));
     }
 
+    /// What [`mark_segment`] should do, by [`walk_segment`].
+    fn mark_by_walk(
+        g: &GridGeometry,
+        cells: &mut [i8],
+        a: (f64, f64),
+        b: (f64, f64),
+        miss: i8,
+        hit: Option<i8>,
+    ) {
+        let _ = walk_segment(g, a, b, |v| {
+            let c = &mut cells[v.index];
+            *c = match hit {
+                Some(hit) if v.is_end => c.saturating_add(hit),
+                _ => c.saturating_sub(miss),
+            };
+            ControlFlow::Continue(())
+        });
+    }
+
+    /// Whether the segment (cell units) passes within `tolerance` of a cell corner, where the
+    /// rounding of either walk may pick the other side cell.
+    fn passes_near_a_corner(a: (f64, f64), b: (f64, f64), w: usize, h: usize) -> bool {
+        (0..=w).any(|x| {
+            (0..=h)
+                .any(|y| crate::geometry::point_segment_distance((x as f64, y as f64), a, b) < 1e-4)
+        })
+    }
+
+    #[test]
+    fn mark_segment_on_known_cells() {
+        let g = GridGeometry::new(0.0, 0.0, 10, 10, 1.0);
+        let mut cells = vec![0i8; 100];
+        mark_segment(&g, &mut cells, (0.5, 2.5), (4.5, 2.5), 1, Some(3));
+        assert_eq!(&cells[20..26], &[-1, -1, -1, -1, 3, 0]);
+        // Reverse, ending on a cell side: the end is the cell the segment heads into.
+        let mut cells = vec![0i8; 100];
+        mark_segment(&g, &mut cells, (4.5, 2.5), (2.0, 2.5), 1, Some(3));
+        assert_eq!(&cells[20..26], &[0, 3, -1, -1, -1, 0]);
+        // No hit: the end cell gets the miss too; clipped away: no hit either.
+        let mut cells = vec![0i8; 100];
+        mark_segment(&g, &mut cells, (3.5, 7.5), (3.5, 5.5), 2, None);
+        assert_eq!(
+            (cells[73], cells[63], cells[53], cells[43]),
+            (-2, -2, -2, 0)
+        );
+        let mut cells = vec![0i8; 100];
+        mark_segment(&g, &mut cells, (7.5, 0.5), (12.0, 0.5), 1, Some(3));
+        assert_eq!(&cells[7..10], &[-1, -1, -1]);
+        // Nothing for bad or missing segments, an empty grid or a short cell slice.
+        let before = cells.clone();
+        mark_segment(&g, &mut cells, (f64::NAN, 0.0), (1.0, 1.0), 1, Some(3));
+        mark_segment(&g, &mut cells, (-1e308, 0.5), (1e308, 0.5), 1, Some(3));
+        mark_segment(&g, &mut cells, (-3.0, 11.0), (13.0, 11.0), 1, Some(3));
+        let empty = GridGeometry::new(0.0, 0.0, 0, 3, 1.0);
+        mark_segment(&empty, &mut cells, (0.1, 0.1), (2.0, 2.0), 1, Some(3));
+        assert_eq!(cells, before);
+        let mut short = vec![0i8; 5];
+        mark_segment(&g, &mut short, (0.5, 0.5), (9.5, 0.5), 1, Some(3));
+        assert_eq!(short, vec![-1; 5]);
+    }
+
     proptest! {
         /// Inside the grid: 4-connected, from the start cell to the end cell, no cell twice,
         /// every cell near the segment, and every cell of a dense sampling visited; entry
@@ -376,6 +580,33 @@ mod tests {
             let end_inside = bx >= 0.0 && by >= 0.0 && bx < 8.0 && by < 6.0;
             prop_assert!(v.iter().all(|c| !c.is_end) || end_inside);
             check_sampled((ax, ay), (bx, by), &v, |p| p.0 >= 0.0 && p.1 >= 0.0 && p.0 < 8.0 && p.1 < 6.0)?;
+        }
+
+        /// The specialised mapper walk changes exactly the cells [`walk_segment`] visits, by
+        /// the same saturating updates, inside and across the grid's edges, wherever the
+        /// segment does not pass so close to a cell corner that rounding decides the side.
+        #[test]
+        fn mark_segment_matches_walk_segment(
+            ax in -4.0f64..16.0, ay in -4.0f64..13.0, bx in -4.0f64..16.0, by in -4.0f64..13.0,
+            snap in 0u8..4,
+            initial in proptest::collection::vec(any::<i8>(), 108),
+            miss in 0i8..=127, hit in proptest::option::of(0i8..=127),
+        ) {
+            // Sometimes put the ends on cell sides (corners are excluded below).
+            let (ax, ay, bx, by) = match snap {
+                0 => (ax.round(), ay, bx, by.round()),
+                1 => (ax, ay.round(), bx.round(), by),
+                _ => (ax, ay, bx, by),
+            };
+            prop_assume!(!passes_near_a_corner((ax, ay), (bx, by), 12, 9));
+            let g = GridGeometry::new(-2.0, 3.0, 12, 9, 0.25);
+            let world = |x: f64, y: f64| (-2.0 + x * 0.25, 3.0 + y * 0.25);
+            let (a, b) = (world(ax, ay), world(bx, by));
+            let mut want = initial.clone();
+            mark_by_walk(&g, &mut want, a, b, miss, hit);
+            let mut got = initial;
+            mark_segment(&g, &mut got, a, b, miss, hit);
+            prop_assert_eq!(got, want);
         }
     }
 }
