@@ -27,6 +27,8 @@ pub struct DistanceTransform {
     heights: Vec<u64>,
     /// Positions of the parabolas in the lower envelope of a row, left to right.
     vertices: Vec<u32>,
+    /// One row of exact squared distances, in cells^2, before the square root.
+    squared: Vec<f64>,
 }
 
 impl DistanceTransform {
@@ -71,18 +73,42 @@ impl DistanceTransform {
         self.column.clear();
         self.column.resize(n, NONE);
         // Column pass, upward: distance to the nearest obstacle at or below. A grid whose cells
-        // vector is short reads missing cells as free.
+        // vector is short reads missing cells as free. Row by row, branch-free, so that a whole
+        // row is one vectorised loop.
         for y in 0..height {
             let row = y * width;
-            for x in 0..width {
-                let obstacle = grid.cells.get(row + x).is_some_and(&is_obstacle);
-                self.column[row + x] = if obstacle {
-                    0
-                } else if y == 0 {
-                    NONE
-                } else {
-                    self.column[row - width + x].saturating_add(1)
-                };
+            let (done, rest) = self.column.split_at_mut(row);
+            let out = &mut rest[..width];
+            let below = if y == 0 {
+                None
+            } else {
+                Some(&done[row - width..])
+            };
+            match (grid.cells.get(row..row + width), below) {
+                (Some(cells), Some(below)) => {
+                    for ((c, v), &b) in out.iter_mut().zip(cells).zip(below) {
+                        *c = if is_obstacle(v) {
+                            0
+                        } else {
+                            b.saturating_add(1)
+                        };
+                    }
+                }
+                (Some(cells), None) => {
+                    for (c, v) in out.iter_mut().zip(cells) {
+                        *c = if is_obstacle(v) { 0 } else { NONE };
+                    }
+                }
+                (None, below) => {
+                    for (x, c) in out.iter_mut().enumerate() {
+                        let obstacle = grid.cells.get(row + x).is_some_and(&is_obstacle);
+                        *c = if obstacle {
+                            0
+                        } else {
+                            below.map_or(NONE, |b| b[x].saturating_add(1))
+                        };
+                    }
+                }
             }
         }
         // Column pass, downward: or above.
@@ -96,7 +122,9 @@ impl DistanceTransform {
         // Row pass: lower envelope of parabolas per row.
         self.heights.resize(width, NO_HEIGHT);
         self.vertices.resize(width, 0);
+        self.squared.resize(width, 0.0);
         let res = geometry.resolution_m;
+        let small = width <= 1 << 20 && height <= 1 << 20;
         for y in 0..height {
             let row = y * width;
             for (h, &c) in self.heights.iter_mut().zip(&self.column[row..row + width]) {
@@ -107,7 +135,7 @@ impl DistanceTransform {
                 };
             }
             let out_row = &mut out.cells[row..row + width];
-            let count = lower_envelope(&self.heights, &mut self.vertices);
+            let count = lower_envelope(&self.heights, &mut self.vertices, small);
             if count == 0 {
                 continue; // No obstacle reaches this row: it stays at the cap (infinity).
             }
@@ -119,12 +147,17 @@ impl DistanceTransform {
                 dx * dx + heights[q]
             };
             let mut k = 0;
-            for (x, d) in out_row.iter_mut().enumerate() {
+            for (x, d2) in self.squared.iter_mut().enumerate() {
                 // The envelope's parabolas take over from left to right.
                 while k + 1 < count && parabola(k + 1, x) <= parabola(k, x) {
                     k += 1;
                 }
-                *d = ((parabola(k, x) as f64).sqrt() * res).min(f64::from(cap)) as f32;
+                *d2 = parabola(k, x) as f64;
+            }
+            // Apart, so that the square roots run vectorised.
+            let cap = f64::from(cap);
+            for (d, &d2) in out_row.iter_mut().zip(&self.squared) {
+                *d = (d2.sqrt() * res).min(cap) as f32;
             }
         }
     }
@@ -136,20 +169,49 @@ impl DistanceTransform {
 /// Integer arithmetic throughout: parabola q (right of p, right of r) hides p when q takes over
 /// from p no later than p takes over from r, `s(q, p) <= s(p, r)` with `s(a, b) = (F(a) - F(b)) / 2(a - b)`
 /// and `F(a) = heights[a] + a^2`; cross-multiplied, this needs no division and is exact.
-fn lower_envelope(heights: &[u64], vertices: &mut [u32]) -> usize {
-    let big = |a: usize| heights[a] as i128 + (a as i128) * (a as i128);
+/// `small` says that rows and column heights are at most 2^20 cells: then F(a) < 2^41 and
+/// the cross products stay under 2^62, so i64 is exact (and much faster than i128).
+fn lower_envelope(heights: &[u64], vertices: &mut [u32], small: bool) -> usize {
+    if small {
+        envelope_in(
+            heights,
+            vertices,
+            |h, a| h as i64 + (a as i64) * (a as i64),
+            |d| d as i64,
+        )
+    } else {
+        envelope_in(
+            heights,
+            vertices,
+            |h, a| h as i128 + (a as i128) * (a as i128),
+            |d| d as i128,
+        )
+    }
+}
+
+/// [`lower_envelope`] in integer type `T`: `big(h, a)` is `h + a^2`, `wide(d)` a distance.
+#[inline(always)]
+fn envelope_in<T>(
+    heights: &[u64],
+    vertices: &mut [u32],
+    big: impl Fn(u64, usize) -> T,
+    wide: impl Fn(usize) -> T,
+) -> usize
+where
+    T: Copy + PartialOrd + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
+{
     let mut count = 0usize;
     for (q, &hq) in heights.iter().enumerate() {
         if hq == NO_HEIGHT {
             continue;
         }
-        let fq = big(q);
+        let fq = big(hq, q);
         while count >= 2 {
             let p = vertices[count - 1] as usize;
             let r = vertices[count - 2] as usize;
-            let (fp, fr) = (big(p), big(r));
+            let (fp, fr) = (big(heights[p], p), big(heights[r], r));
             // s(q, p) <= s(p, r): p is nowhere lowest any more.
-            if (fq - fp) * (p - r) as i128 <= (fp - fr) * (q - p) as i128 {
+            if (fq - fp) * wide(p - r) <= (fp - fr) * wide(q - p) {
                 count -= 1;
             } else {
                 break;
