@@ -20,6 +20,35 @@ use std::path::Path;
 const BEAMS: usize = 360;
 const MAP: &str = "maps/drive_square_10mx10m_5cm.map";
 
+/// This thread's on-CPU time, ns (Linux), so that the figures can be checked on a machine
+/// shared with other work, where criterion's wall-clock times include waiting for a core.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// Median on-CPU time per call of `f` over 21 batches of `per_batch` calls, printed.
+fn report_cpu_time(name: &str, per_batch: u32, mut f: impl FnMut()) {
+    let mut per_call_us: Vec<f64> = Vec::new();
+    for _ in 0..21 {
+        let Some(start) = thread_cpu_ns() else {
+            return;
+        };
+        for _ in 0..per_batch {
+            f();
+        }
+        let Some(end) = thread_cpu_ns() else {
+            return;
+        };
+        per_call_us.push((end - start) as f64 / 1e3 / f64::from(per_batch));
+    }
+    per_call_us.sort_by(f64::total_cmp);
+    println!(
+        "{name}: median on-CPU time {:.1} us per call",
+        per_call_us[10]
+    );
+}
+
 /// Brute-force distance (m) from each cell centre to the nearest occupied cell centre.
 fn brute_force_distances(grid: &OccupancyGrid) -> Vec<f32> {
     let occupied: Vec<(i64, i64)> = (0..grid.height as i64)
@@ -192,6 +221,9 @@ fn sensor_model(c: &mut Criterion) {
     let mut group = c.benchmark_group("sensor_model_360_beams");
     for count in [1_000, 10_000] {
         let mut set = particles_around(&s.pose, count, 1);
+        report_cpu_time(&format!("sensor_model_360_beams/soa/{count}"), 10, || {
+            black_box(sensor_update(&mut set, &s.field, &s.beams));
+        });
         group.bench_function(BenchmarkId::new("soa", count), |b| {
             b.iter(|| black_box(sensor_update(&mut set, &s.field, &s.beams)))
         });
@@ -227,6 +259,13 @@ fn resampling(c: &mut Criterion) {
     sensor_update(&mut weighted, &s.field, &s.beams);
     let mut group = c.benchmark_group("resample_10000");
     let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut set = weighted.clone();
+    set.reserve(count);
+    report_cpu_time("resample_10000/soa_systematic", 20, || {
+        // Resampling makes the weights uniform: each call starts from the weighted set.
+        set.clone_from(&weighted);
+        systematic_resample(&mut set, count, &mut rng);
+    });
     group.bench_function("soa_systematic", |b| {
         b.iter_batched_ref(
             || {

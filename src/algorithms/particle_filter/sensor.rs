@@ -107,16 +107,23 @@ pub enum LikelihoodFieldError {
     },
 }
 
+/// Widest border of [`LikelihoodField`]'s table, cells.
+const MAX_PAD_CELLS: usize = 256;
+
 /// Per-cell beam log-likelihoods, row-major (x fastest, row 0 at the bottom) with a border
-/// of one cell on every side that holds the outside-the-map value, so a lookup is a clamp
-/// and a load, with no branch.
+/// of `pad` cells on every side that holds the outside-the-map value, so a lookup is a clamp
+/// and a load, with no branch. The border is as wide as the longest beam (up to 256 cells):
+/// then no endpoint of a particle inside the map falls off the table, and `score` checks that
+/// once per particle instead of clamping every beam.
 #[derive(Clone, Debug)]
 pub struct LikelihoodField {
     table: Vec<f32>,
-    /// Row length of `table`: width + 2.
+    /// Border width, cells (>= 1).
+    pad: usize,
+    /// Row length of `table`: width + 2 pad.
     stride: usize,
-    width: usize,
-    height: usize,
+    /// Rows of `table`: height + 2 pad.
+    rows: usize,
     origin_x_m: f64,
     origin_y_m: f64,
     resolution_m: f64,
@@ -149,8 +156,8 @@ impl LikelihoodField {
             && origin_y_m.is_finite()
             && resolution_m.is_finite()
             && resolution_m > 0.0)
-            || width >= i32::MAX as usize - 2
-            || height >= i32::MAX as usize - 2
+            || width >= i32::MAX as usize - 2 * MAX_PAD_CELLS - 2
+            || height >= i32::MAX as usize - 2 * MAX_PAD_CELLS - 2
         {
             return Err(LikelihoodFieldError::BadGeometry {
                 origin_x_m,
@@ -169,10 +176,17 @@ impl LikelihoodField {
         };
         let far = sanitise(params.log_likelihood_at(f64::INFINITY));
         let outside = sanitise(params.outside_log_likelihood.unwrap_or(far)) as f32;
-        let stride = width + 2;
-        let mut table = vec![outside; stride * (height + 2)];
+        // The longest beam (plus a lidar mount offset) in cells, and a cell of margin.
+        let reach = (params.max_range_m + 0.5) / resolution_m + 2.0;
+        let pad = if reach.is_finite() && reach > 1.0 {
+            (reach.ceil() as usize).min(MAX_PAD_CELLS)
+        } else {
+            1
+        };
+        let (stride, rows) = (width + 2 * pad, height + 2 * pad);
+        let mut table = vec![outside; stride * rows];
         for (row, distances) in distances_m.chunks_exact(width.max(1)).enumerate() {
-            let out = &mut table[(row + 1) * stride + 1..][..width];
+            let out = &mut table[(row + pad) * stride + pad..][..width];
             for (cell, &d) in out.iter_mut().zip(distances) {
                 *cell = if d.is_finite() && d >= 0.0 {
                     sanitise(params.log_likelihood_at(f64::from(d))) as f32
@@ -183,9 +197,9 @@ impl LikelihoodField {
         }
         Ok(Self {
             table,
+            pad,
             stride,
-            width,
-            height,
+            rows,
             origin_x_m,
             origin_y_m,
             resolution_m,
@@ -200,18 +214,18 @@ impl LikelihoodField {
 
     /// Per-beam log-likelihood of a world point (m).
     pub fn log_likelihood_at(&self, x_m: f64, y_m: f64) -> f32 {
-        let fx = ((x_m - self.origin_x_m) / self.resolution_m) as f32 + 1.0;
-        let fy = ((y_m - self.origin_y_m) / self.resolution_m) as f32 + 1.0;
+        let fx = ((x_m - self.origin_x_m) / self.resolution_m) as f32 + self.pad as f32;
+        let fy = ((y_m - self.origin_y_m) / self.resolution_m) as f32 + self.pad as f32;
         self.lookup(fx, fy)
     }
 
     /// Table value at padded cell coordinates. `as i32` truncates towards zero and saturates
-    /// (NaN gives 0): with the one-cell offset every point left of or below the map lands in
-    /// the border, which holds the outside value.
+    /// (NaN gives 0): with the offset of `pad` >= 1 cells every point left of or below the
+    /// map lands in the border, which holds the outside value.
     #[inline(always)]
     fn lookup(&self, fx: f32, fy: f32) -> f32 {
-        let ix = (fx as i32).clamp(0, self.width as i32 + 1) as usize;
-        let iy = (fy as i32).clamp(0, self.height as i32 + 1) as usize;
+        let ix = (fx as i32).clamp(0, self.stride as i32 - 1) as usize;
+        let iy = (fy as i32).clamp(0, self.rows as i32 - 1) as usize;
         self.table[iy * self.stride + ix]
     }
 
@@ -229,6 +243,7 @@ impl LikelihoodField {
     ) {
         out.xs_cells.clear();
         out.ys_cells.clear();
+        out.reach_cells = 0.0;
         let inv_res = 1.0 / self.resolution_m;
         let (min_r, max_r) = (self.params.min_range_m, self.params.max_range_m);
         let (mx, my) = (mount.x_m, mount.y_m);
@@ -243,29 +258,62 @@ impl LikelihoodField {
                 continue;
             }
             let (s, c) = a.sin_cos();
-            out.xs_cells.push(((mx + r * c) * inv_res) as f32);
-            out.ys_cells.push(((my + r * s) * inv_res) as f32);
+            let (ex, ey) = (
+                ((mx + r * c) * inv_res) as f32,
+                ((my + r * s) * inv_res) as f32,
+            );
+            out.xs_cells.push(ex);
+            out.ys_cells.push(ey);
+            out.reach_cells = out.reach_cells.max(ex.abs() + ey.abs());
         }
     }
 
     /// Summed per-beam log-likelihood of the scan seen from pose (x, y, theta) (m, m, rad).
-    /// One sin/cos per pose; per beam one rotation, translation, clamp and load. Four
+    /// One sin/cos per pose; per beam one rotation, translation and load (and a clamp only
+    /// for a particle whose scan may leave the table). Four
     /// accumulators in a fixed order: the result depends on the pose and scan only.
     #[inline]
     pub fn score(&self, beams: &ScanEndpoints, x_m: f32, y_m: f32, theta_rad: f32) -> f32 {
         let (s, c) = theta_rad.sin_cos();
-        let px = ((f64::from(x_m) - self.origin_x_m) / self.resolution_m) as f32 + 1.0;
-        let py = ((f64::from(y_m) - self.origin_y_m) / self.resolution_m) as f32 + 1.0;
+        let pad = self.pad as f32;
+        let px = ((f64::from(x_m) - self.origin_x_m) / self.resolution_m) as f32 + pad;
+        let py = ((f64::from(y_m) - self.origin_y_m) / self.resolution_m) as f32 + pad;
         let n = beams.xs_cells.len().min(beams.ys_cells.len());
         let (bx, by) = (&beams.xs_cells[..n], &beams.ys_cells[..n]);
         let mut acc = [0.0f32; 4];
         let mut bx4 = bx.chunks_exact(4);
         let mut by4 = by.chunks_exact(4);
-        for (qx, qy) in (&mut bx4).zip(&mut by4) {
-            for lane in 0..4 {
-                let fx = px + c * qx[lane] - s * qy[lane];
-                let fy = py + s * qx[lane] + c * qy[lane];
-                acc[lane] += self.lookup(fx, fy);
+        // Every endpoint lies within `reach_cells` (L1, so whatever the heading; the margin of
+        // 2 covers f32 rounding) of (px, py). When that whole square is on the table, which
+        // the wide border makes the rule for particles inside the map, no beam needs a clamp.
+        // NaN positions or headings fail the test.
+        let reach = beams.reach_cells + 2.0;
+        let on_table = s.is_finite()
+            && c.is_finite()
+            && px - reach >= 0.0
+            && py - reach >= 0.0
+            && px + reach < self.stride as f32
+            && py + reach < self.rows as f32;
+        if on_table {
+            for (qx, qy) in (&mut bx4).zip(&mut by4) {
+                for lane in 0..4 {
+                    let fx = px + c * qx[lane] - s * qy[lane];
+                    let fy = py + s * qx[lane] + c * qy[lane];
+                    // SAFETY: `on_table` holds, so fx and fy are finite and in
+                    // [0, stride) x [0, rows), well inside i32: the conversion is exact
+                    // truncation, the same cell as `lookup` gives.
+                    let (ix, iy): (i32, i32) =
+                        unsafe { (fx.to_int_unchecked(), fy.to_int_unchecked()) };
+                    acc[lane] += self.table[iy as usize * self.stride + ix as usize];
+                }
+            }
+        } else {
+            for (qx, qy) in (&mut bx4).zip(&mut by4) {
+                for lane in 0..4 {
+                    let fx = px + c * qx[lane] - s * qy[lane];
+                    let fy = py + s * qx[lane] + c * qy[lane];
+                    acc[lane] += self.lookup(fx, fy);
+                }
             }
         }
         for (&ex, &ey) in bx4.remainder().iter().zip(by4.remainder()) {
@@ -280,6 +328,8 @@ impl LikelihoodField {
 pub struct ScanEndpoints {
     xs_cells: Vec<f32>,
     ys_cells: Vec<f32>,
+    /// The largest `|x| + |y|` of the endpoints, cells: no rotation moves one farther.
+    reach_cells: f32,
 }
 
 impl ScanEndpoints {
@@ -495,6 +545,69 @@ pub(crate) mod tests {
                 best > other + 10.0,
                 "offset ({dx}, {dy}, {dt}): {best} vs {other}"
             );
+        }
+    }
+
+    /// `score` as the clamped per-beam lookup everywhere, in the same summation order.
+    fn clamped_score(field: &LikelihoodField, beams: &ScanEndpoints, pose: (f32, f32, f32)) -> f32 {
+        let (s, c) = pose.2.sin_cos();
+        let pad = field.pad as f32;
+        let px = ((f64::from(pose.0) - field.origin_x_m) / field.resolution_m) as f32 + pad;
+        let py = ((f64::from(pose.1) - field.origin_y_m) / field.resolution_m) as f32 + pad;
+        let mut acc = [0.0f32; 4];
+        let four = beams.len() / 4 * 4;
+        for i in 0..beams.len() {
+            let (ex, ey) = (beams.xs_cells[i], beams.ys_cells[i]);
+            acc[if i < four { i % 4 } else { 0 }] +=
+                field.lookup(px + c * ex - s * ey, py + s * ex + c * ey);
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
+    }
+
+    #[test]
+    fn unclamped_scores_equal_clamped_ones_everywhere() {
+        use rand::{RngExt, SeedableRng};
+        let grid = asymmetric_room();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        // A long range (beams off the map from everywhere) and a short one (a narrow border).
+        for max_range_m in [12.0, 1.5] {
+            let params = SensorModelParams {
+                beam_stride: 1,
+                max_range_m,
+                ..Default::default()
+            };
+            let field = field_of(&grid, &params);
+            let (ranges, angles) = cast_scan(&grid, (0.1, -0.2, 0.3), 358);
+            let mut beams = ScanEndpoints::default();
+            field.prepare_scan(&mut beams, &ranges, &angles, &NO_MOUNT);
+            assert!(beams.len() > 300 && beams.len() % 4 != 0, "{}", beams.len());
+            let mut poses: Vec<(f32, f32, f32)> = (0..2000)
+                .map(|_| {
+                    (
+                        rng.random_range(-30.0..30.0),
+                        rng.random_range(-30.0..30.0),
+                        rng.random_range(-7.0..7.0),
+                    )
+                })
+                .collect();
+            poses.extend([
+                (f32::NAN, 0.0, 0.0),
+                (0.0, f32::INFINITY, 0.0),
+                (0.0, 0.0, f32::NAN),
+                (0.0, 0.0, f32::INFINITY),
+                (1e30, -1e30, 0.0),
+            ]);
+            for pose in poses {
+                let (fast, clamped) = (
+                    field.score(&beams, pose.0, pose.1, pose.2),
+                    clamped_score(&field, &beams, pose),
+                );
+                assert_eq!(
+                    fast.to_bits(),
+                    clamped.to_bits(),
+                    "{pose:?}: {fast} vs {clamped}"
+                );
+            }
         }
     }
 
