@@ -27,20 +27,27 @@ fn thread_cpu_ns() -> Option<u64> {
     text.split_whitespace().next()?.parse().ok()
 }
 
-/// Median on-CPU time per call of `f` over 21 batches of `per_batch` calls, printed.
-fn report_cpu_time(name: &str, per_batch: u32, mut f: impl FnMut()) {
+/// Median on-CPU time per call of `f` over 21 batches, printed. The kernel advances this
+/// figure only at scheduler ticks (milliseconds), so each batch runs, in rounds of
+/// `per_round` calls, for at least 100 ms of CPU time: the tick then blurs it by under 5 %.
+fn report_cpu_time(name: &str, per_round: u32, mut f: impl FnMut()) {
     let mut per_call_us: Vec<f64> = Vec::new();
     for _ in 0..21 {
         let Some(start) = thread_cpu_ns() else {
             return;
         };
-        for _ in 0..per_batch {
-            f();
+        let (mut end, mut calls) = (start, 0u64);
+        while end - start < 100_000_000 {
+            for _ in 0..per_round {
+                f();
+            }
+            calls += u64::from(per_round);
+            let Some(now) = thread_cpu_ns() else {
+                return;
+            };
+            end = now;
         }
-        let Some(end) = thread_cpu_ns() else {
-            return;
-        };
-        per_call_us.push((end - start) as f64 / 1e3 / f64::from(per_batch));
+        per_call_us.push((end - start) as f64 / 1e3 / calls as f64);
     }
     per_call_us.sort_by(f64::total_cmp);
     println!(
@@ -265,6 +272,11 @@ fn resampling(c: &mut Criterion) {
         // Resampling makes the weights uniform: each call starts from the weighted set.
         set.clone_from(&weighted);
         systematic_resample(&mut set, count, &mut rng);
+    });
+    // What the restoring copy alone costs, to subtract from the figure above.
+    report_cpu_time("resample_10000/restoring_copy_alone", 20, || {
+        set.clone_from(&weighted);
+        black_box(&mut set);
     });
     group.bench_function("soa_systematic", |b| {
         b.iter_batched_ref(
