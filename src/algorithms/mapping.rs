@@ -142,6 +142,36 @@ impl BeamPoses<'_> {
     }
 }
 
+impl BeamPoses<'_> {
+    /// The pose of beam `i` as [`BeamPoses::pose`] gives it, but with the heading unwrapped
+    /// (for sines and cosines only) and the heading change `turn_rad` (the wrapped difference
+    /// of `end` and `start`, computed once per scan) given: no `rem_euclid` per beam.
+    fn unwrapped_pose(&self, i: usize, turn_rad: f64) -> Pose2 {
+        match *self {
+            BeamPoses::Interpolated {
+                start_s,
+                start,
+                end_s,
+                end,
+                times_s,
+            } => {
+                let fraction = (times_s[i] - start_s) / (end_s - start_s);
+                let u = if fraction.is_finite() {
+                    fraction.clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                Pose2 {
+                    x_m: start.x_m + u * (end.x_m - start.x_m),
+                    y_m: start.y_m + u * (end.y_m - start.y_m),
+                    theta_rad: start.theta_rad + u * turn_rad,
+                }
+            }
+            _ => self.pose(i),
+        }
+    }
+}
+
 /// Pose a fraction `u` of the way from `a` to `b`: positions linearly, heading along the
 /// shorter arc.
 // Private until `Pose2::interpolate` lands in geometry.rs.
@@ -189,10 +219,14 @@ pub fn integrate_scan(
     let geometry = *grid.geometry();
     let cells = grid.cells.as_mut_slice();
     let mut outcome = ScanIntegration::default();
+    let turn_rad = match poses {
+        BeamPoses::Interpolated { start, end, .. } => wrap_angle(end.theta_rad - start.theta_rad),
+        _ => 0.0,
+    };
     for i in 0..beams {
         let range = f64::from(ranges_m[i]);
         let angle = f64::from(angles_rad[i]);
-        let pose = poses.pose(i);
+        let pose = poses.unwrapped_pose(i, turn_rad);
         let usable = range.is_finite()
             && range >= 0.0
             && angle.is_finite()

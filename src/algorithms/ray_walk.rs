@@ -204,7 +204,8 @@ const FIXED_MAX_CELLS: usize = 1 << 15;
 /// end points rounded to 2^-16 of a cell, so each step is a compare, two selects and adds,
 /// and a saturating byte update: the visited cells are exactly those of the rounded segment
 /// (they can differ from [`walk_segment`]'s only where the segment passes within 2^-16 of a
-/// cell corner). Non-finite coordinates or an empty grid change nothing. Allocates nothing.
+/// cell corner, or, with a resolution that is not a power of two, for an end point exactly on
+/// the grid's edge, where the two conversions to cells may round apart). Non-finite coordinates or an empty grid change nothing. Allocates nothing.
 pub fn mark_segment(
     geometry: &GridGeometry,
     cells: &mut [i8],
@@ -227,17 +228,40 @@ pub fn mark_segment(
         });
         return;
     }
-    let Some(Clipped {
-        x0,
-        y0,
-        dx,
-        dy,
-        t0,
-        t1,
-    }) = clip(geometry, start, end)
-    else {
+    // `clip` with one reciprocal of the resolution instead of four divisions; the rounding to
+    // 2^-16 of a cell below absorbs the last-bit differences.
+    let inv_res = 1.0 / geometry.resolution_m;
+    let (x0, y0) = (
+        (start.0 - geometry.origin_x_m) * inv_res,
+        (start.1 - geometry.origin_y_m) * inv_res,
+    );
+    let (dx, dy) = (
+        (end.0 - geometry.origin_x_m) * inv_res - x0,
+        (end.1 - geometry.origin_y_m) * inv_res - y0,
+    );
+    if width == 0
+        || height == 0
+        || !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite())
+    {
         return;
-    };
+    }
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+        if p == 0.0 {
+            if q_low < 0.0 || q_high < 0.0 {
+                return;
+            }
+        } else {
+            // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1 exactly.
+            let (a, b) = (-q_low / p, q_high / p);
+            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+            t0 = t0.max(enter);
+            t1 = t1.min(exit);
+        }
+    }
+    if t0 > t1 {
+        return;
+    }
     let one = 1i64 << FIXED_BITS;
     // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
     // then belongs to the cell above it (`>>`, a floor), which is the cell the segment heads
