@@ -205,7 +205,8 @@ const FIXED_MAX_CELLS: usize = 1 << 15;
 /// and a saturating byte update: the visited cells are exactly those of the rounded segment
 /// (they can differ from [`walk_segment`]'s only where the segment passes within 2^-16 of a
 /// cell corner, or, with a resolution that is not a power of two, for an end point exactly on
-/// the grid's edge, where the two conversions to cells may round apart). Non-finite coordinates or an empty grid change nothing. Allocates nothing.
+/// the grid's edge, where the two conversions to cells may round apart). Non-finite
+/// coordinates or an empty grid change nothing. Allocates nothing.
 pub fn mark_segment(
     geometry: &GridGeometry,
     cells: &mut [i8],
@@ -215,8 +216,7 @@ pub fn mark_segment(
     hit: Option<i8>,
 ) {
     let (miss, hit) = (miss.max(0), hit.map(|h| h.max(0)));
-    let (width, height) = (geometry.width, geometry.height);
-    if width >= FIXED_MAX_CELLS || height >= FIXED_MAX_CELLS {
+    if !fits_fixed_point(geometry) {
         let _ = walk_segment(geometry, start, end, |cell| {
             if let Some(c) = cells.get_mut(cell.index) {
                 *c = match hit {
@@ -228,84 +228,171 @@ pub fn mark_segment(
         });
         return;
     }
-    // `clip` with one reciprocal of the resolution instead of four divisions; the rounding to
-    // 2^-16 of a cell below absorbs the last-bit differences.
-    let inv_res = 1.0 / geometry.resolution_m;
-    let (x0, y0) = (
-        (start.0 - geometry.origin_x_m) * inv_res,
-        (start.1 - geometry.origin_y_m) * inv_res,
-    );
-    let (dx, dy) = (
-        (end.0 - geometry.origin_x_m) * inv_res - x0,
-        (end.1 - geometry.origin_y_m) * inv_res - y0,
-    );
-    if width == 0
-        || height == 0
-        || !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite())
-    {
-        return;
+    if let Some(plan) = SegmentPlan::new(geometry, 1.0 / geometry.resolution_m, start, end) {
+        plan.apply(cells, miss, hit);
     }
-    let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
-        if p == 0.0 {
-            if q_low < 0.0 || q_high < 0.0 {
-                return;
+}
+
+/// Whether [`SegmentPlan`] can walk `geometry` (in fixed point, exactly).
+fn fits_fixed_point(geometry: &GridGeometry) -> bool {
+    geometry.width < FIXED_MAX_CELLS && geometry.height < FIXED_MAX_CELLS
+}
+
+/// One segment of [`mark_segment`], clipped and set up for the walk.
+#[derive(Clone, Copy)]
+struct SegmentPlan {
+    start_index: isize,
+    steps: Steps,
+    end_inside: bool,
+}
+
+impl SegmentPlan {
+    /// The plan of the segment from `start` to `end` (world, m) on `geometry`, which must
+    /// pass [`fits_fixed_point`]; `inv_res` is `1 / geometry.resolution_m`. `None` when
+    /// nothing of it is in the grid (or coordinates are not finite).
+    #[inline]
+    fn new(
+        geometry: &GridGeometry,
+        inv_res: f64,
+        start: (f64, f64),
+        end: (f64, f64),
+    ) -> Option<Self> {
+        let (width, height) = (geometry.width, geometry.height);
+        // `clip` with one reciprocal of the resolution instead of four divisions; the rounding to
+        // 2^-16 of a cell below absorbs the last-bit differences.
+        let (x0, y0) = (
+            (start.0 - geometry.origin_x_m) * inv_res,
+            (start.1 - geometry.origin_y_m) * inv_res,
+        );
+        let (dx, dy) = (
+            (end.0 - geometry.origin_x_m) * inv_res - x0,
+            (end.1 - geometry.origin_y_m) * inv_res - y0,
+        );
+        if width == 0
+            || height == 0
+            || !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite())
+        {
+            return None;
+        }
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+            if p == 0.0 {
+                if q_low < 0.0 || q_high < 0.0 {
+                    return None;
+                }
+            } else {
+                // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1 exactly.
+                let (a, b) = (-q_low / p, q_high / p);
+                let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+                t0 = t0.max(enter);
+                t1 = t1.min(exit);
             }
+        }
+        if t0 > t1 {
+            return None;
+        }
+        let one = 1i64 << FIXED_BITS;
+        // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
+        // then belongs to the cell above it (`>>`, a floor), which is the cell the segment heads
+        // into, as in `walk_segment`. Returns the fixed-point start and end, the start cell and the
+        // cell count, all in the mirrored frame.
+        let axis = |origin: f64, d: f64, n: usize| {
+            let limit = n as i64 * one;
+            let fixed = |t: f64| {
+                // Rounds half up for p >= -0.5; anything lower is clamped to 0 anyway.
+                let p = ((origin + t * d) * one as f64 + 0.5) as i64;
+                let p = p.clamp(0, limit);
+                if d < 0.0 { limit - p } else { p }
+            };
+            let (a, b) = (fixed(t0), fixed(t1));
+            let last = n as i64 - 1;
+            let (ca, cb) = ((a >> FIXED_BITS).min(last), (b >> FIXED_BITS).min(last));
+            (a, b - a, ca, cb - ca)
+        };
+        let (ax, dxf, cx, steps_x) = axis(x0, dx, width);
+        let (ay, dyf, cy, steps_y) = axis(y0, dy, height);
+        // Back to grid cells and index steps.
+        let start_x = if dx < 0.0 { width as i64 - 1 - cx } else { cx };
+        let start_y = if dy < 0.0 { height as i64 - 1 - cy } else { cy };
+        let step_x: isize = if dx < 0.0 { -1 } else { 1 };
+        let step_y: isize = if dy < 0.0 {
+            -(width as isize)
         } else {
-            // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1 exactly.
-            let (a, b) = (-q_low / p, q_high / p);
-            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
-            t0 = t0.max(enter);
-            t1 = t1.min(exit);
+            width as isize
+        };
+        // The next vertical side is crossed at t = (side_x - ax) / dxf, the next horizontal one at
+        // (side_y - ay) / dyf; cross-multiplied by dxf * dyf they compare exactly as integers:
+        // x goes first iff `err_x < err_y`, kept as one difference `err_y - err_x`. A zero-length
+        // axis never goes (its error stays at 0 against a positive other, or both are 0 and no
+        // step is left).
+        let err_x = (((cx + 1) << FIXED_BITS) - ax) * dyf;
+        let err_y = (((cy + 1) << FIXED_BITS) - ay) * dxf;
+        let x_first_by = err_y - err_x;
+        let (inc_x, inc_y) = (one * dyf, one * dxf);
+        let start_index = (start_y as usize * width + start_x as usize) as isize;
+        // In exact arithmetic the first `steps_x + steps_y` crossings are exactly the sides between
+        // the start and end cells; a tie (a corner) goes along y first, as in `walk_segment`.
+        let steps = Steps {
+            count: (steps_x + steps_y) as usize,
+            x_first_by,
+            inc_x,
+            inc_y,
+            step_x,
+            step_y,
+        };
+        Some(SegmentPlan {
+            start_index,
+            steps,
+            // The end point is inside the grid unless it was clipped away.
+            end_inside: t1 >= 1.0,
+        })
+    }
+
+    /// Applies the plan to `cells`: `saturating_sub(miss)` along the walk, and at the end cell
+    /// `saturating_add(hit)` if given and the segment ends inside the grid. `miss` and `hit`
+    /// must be >= 0.
+    #[inline]
+    fn apply(&self, cells: &mut [i8], miss: i8, hit: Option<i8>) {
+        // `saturating_sub(miss)` for miss >= 0 as a max and a plain subtraction: fewer
+        // operations.
+        let floor = i8::MIN + miss;
+        let index = miss_along(cells, self.start_index, self.steps, floor, miss);
+        if let Some(c) = cells.get_mut(index as usize) {
+            *c = match hit {
+                Some(hit) if self.end_inside => c.saturating_add(hit),
+                _ => (*c).max(floor) - miss,
+            };
         }
     }
-    if t0 > t1 {
-        return;
-    }
-    let one = 1i64 << FIXED_BITS;
-    // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
-    // then belongs to the cell above it (`>>`, a floor), which is the cell the segment heads
-    // into, as in `walk_segment`. Returns the fixed-point start and end, the start cell and the
-    // cell count, all in the mirrored frame.
-    let axis = |origin: f64, d: f64, n: usize| {
-        let limit = n as i64 * one;
-        let fixed = |t: f64| {
-            // Rounds half up for p >= -0.5; anything lower is clamped to 0 anyway.
-            let p = ((origin + t * d) * one as f64 + 0.5) as i64;
-            let p = p.clamp(0, limit);
-            if d < 0.0 { limit - p } else { p }
-        };
-        let (a, b) = (fixed(t0), fixed(t1));
-        let last = n as i64 - 1;
-        let (ca, cb) = ((a >> FIXED_BITS).min(last), (b >> FIXED_BITS).min(last));
-        (a, b - a, ca, cb - ca)
-    };
-    let (ax, dxf, cx, steps_x) = axis(x0, dx, width);
-    let (ay, dyf, cy, steps_y) = axis(y0, dy, height);
-    // Back to grid cells and index steps.
-    let start_x = if dx < 0.0 { width as i64 - 1 - cx } else { cx };
-    let start_y = if dy < 0.0 { height as i64 - 1 - cy } else { cy };
-    let step_x: isize = if dx < 0.0 { -1 } else { 1 };
-    let step_y: isize = if dy < 0.0 {
-        -(width as isize)
-    } else {
-        width as isize
-    };
-    // The next vertical side is crossed at t = (side_x - ax) / dxf, the next horizontal one at
-    // (side_y - ay) / dyf; cross-multiplied by dxf * dyf they compare exactly as integers:
-    // x goes first iff `err_x < err_y`, kept as one difference `err_y - err_x`. A zero-length
-    // axis never goes (its error stays at 0 against a positive other, or both are 0 and no
-    // step is left).
-    let err_x = (((cx + 1) << FIXED_BITS) - ax) * dyf;
-    let err_y = (((cy + 1) << FIXED_BITS) - ay) * dxf;
-    let mut x_first_by = err_y - err_x;
-    let (inc_x, inc_y) = (one * dyf, one * dxf);
-    let mut index = (start_y as usize * width + start_x as usize) as isize;
-    // `saturating_sub(miss)` for miss >= 0 as a max and a plain subtraction: fewer operations.
-    let floor = i8::MIN + miss;
-    // In exact arithmetic the first `steps_x + steps_y` crossings are exactly the sides between
-    // the start and end cells; a tie (a corner) goes along y first, as in `walk_segment`.
-    for _ in 0..steps_x + steps_y {
+}
+
+/// The stepping state of [`mark_segment`]'s walk.
+#[derive(Clone, Copy)]
+struct Steps {
+    /// Cells to step over after the first.
+    count: usize,
+    /// `err_y - err_x`: x goes next iff positive.
+    x_first_by: i64,
+    inc_x: i64,
+    inc_y: i64,
+    step_x: isize,
+    step_y: isize,
+}
+
+/// The hot loop of [`mark_segment`]: misses the start cell and the `count - 1` cells after it
+/// along the walk, returns the index of the cell after them (the end cell). Kept apart so
+/// that its few values stay in registers.
+#[inline(never)]
+fn miss_along(cells: &mut [i8], mut index: isize, steps: Steps, floor: i8, miss: i8) -> isize {
+    let Steps {
+        count,
+        mut x_first_by,
+        inc_x,
+        inc_y,
+        step_x,
+        step_y,
+    } = steps;
+    for _ in 0..count {
         if let Some(c) = cells.get_mut(index as usize) {
             *c = (*c).max(floor) - miss;
         }
@@ -313,13 +400,7 @@ pub fn mark_segment(
         x_first_by += if go_x { -inc_x } else { inc_y };
         index += if go_x { step_x } else { step_y };
     }
-    if let Some(c) = cells.get_mut(index as usize) {
-        *c = match hit {
-            // The end point is inside the grid unless it was clipped away.
-            Some(hit) if t1 >= 1.0 => c.saturating_add(hit),
-            _ => (*c).max(floor) - miss,
-        };
-    }
+    index
 }
 
 #[cfg(test)]
