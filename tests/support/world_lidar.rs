@@ -136,12 +136,22 @@ impl WorldLidar {
     }
 
     /// Mark the wall cell a return ended on: the ray enters it at `range_m`, so a hair
-    /// further is inside it (as the simulator's coverage does).
+    /// further is inside it (as the simulator's coverage does). A ray that clips a wall
+    /// cell's corner leaves it again within that hair; then the point a hair before is tried
+    /// (still the cell the ray entered when it grazed in), and a point in no wall is not marked.
     fn mark_endpoint(&self, robot_pose: &Pose2, angle_cw_deg: f64, range_m: f64) {
         let ((x, y), heading) = self.beam(robot_pose, angle_cw_deg);
-        let inside = range_m + 1e-3 * self.world.resolution_m;
         let (dy, dx) = heading.sin_cos();
-        lock(&self.coverage).mark_point(&self.world, x + inside * dx, y + inside * dy);
+        let hair = 1e-3 * self.world.resolution_m;
+        for r in [range_m + hair, range_m + 1e-6, range_m - 1e-6] {
+            let (px, py) = (x + r * dx, y + r * dy);
+            if let Some((cx, cy)) = self.world.cell_of(px, py)
+                && self.world.get(cx, cy) > 0
+            {
+                lock(&self.coverage).mark_point(&self.world, px, py);
+                return;
+            }
+        }
     }
 
     /// The world's wall cells the served returns ended on (the walls a mapper could have seen).
