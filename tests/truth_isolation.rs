@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-const TRUTH_NAMES: [&str; 8] = [
+const TRUTH_NAMES: [&str; 10] = [
     "TruePose",
     "SimWorld",
     "SimState",
@@ -24,6 +24,9 @@ const TRUTH_NAMES: [&str; 8] = [
     "TrueGeometry",
     // The simulator's random stream: an estimator drawing from it would change the world.
     "SimRng",
+    // Errors against the truth, and which wall cells the true beams hit.
+    "TruthMetrics",
+    "SimLidarCoverage",
 ];
 
 /// Allowed, relative to the crate root with `/` separators.

@@ -31,7 +31,7 @@ pub struct SimOptions {
     pub waypoints: Option<PathBuf>,
     /// Estimator.
     pub estimator: EstimatorKind,
-    /// Seed of the one RNG.
+    /// The run seed: every random stream (simulator, estimators) is derived from it.
     pub seed: u64,
     /// Stop after this much simulated time, s.
     pub max_sim_time_s: f64,
