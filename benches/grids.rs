@@ -21,41 +21,9 @@ const MOUNT: LidarMount = LidarMount {
     yaw_rad: 0.0,
 };
 
-/// This thread's on-CPU time, ns (Linux), so that the figures can be checked on a machine
-/// shared with other work, where criterion's wall-clock times include waiting for a core.
-fn thread_cpu_ns() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    text.split_whitespace().next()?.parse().ok()
-}
-
-/// Median on-CPU time per call of `f` over 21 batches, printed. The kernel advances this
-/// figure only at scheduler ticks (milliseconds), so each batch runs, in rounds of
-/// `per_round` calls, for at least 100 ms of CPU time: the tick then blurs it by under 5 %.
-fn report_cpu_time(name: &str, per_round: u32, mut f: impl FnMut()) {
-    let mut per_call_us: Vec<f64> = Vec::new();
-    for _ in 0..21 {
-        let Some(start) = thread_cpu_ns() else {
-            return;
-        };
-        let (mut end, mut calls) = (start, 0u64);
-        while end - start < 100_000_000 {
-            for _ in 0..per_round {
-                f();
-            }
-            calls += u64::from(per_round);
-            let Some(now) = thread_cpu_ns() else {
-                return;
-            };
-            end = now;
-        }
-        per_call_us.push((end - start) as f64 / 1e3 / calls as f64);
-    }
-    per_call_us.sort_by(f64::total_cmp);
-    println!(
-        "{name}: median on-CPU time {:.1} us per call",
-        per_call_us[10]
-    );
-}
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+use cpu_time::report_cpu_time;
 
 fn world(name: &str) -> OccupancyGrid {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
