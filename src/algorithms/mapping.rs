@@ -136,7 +136,7 @@ impl BeamPoses<'_> {
                 } else {
                     0.0
                 };
-                interpolate(&start, &end, fraction)
+                start.interpolate(&end, fraction)
             }
         }
     }
@@ -169,17 +169,6 @@ impl BeamPoses<'_> {
             }
             _ => self.pose(i),
         }
-    }
-}
-
-/// Pose a fraction `u` of the way from `a` to `b`: positions linearly, heading along the
-/// shorter arc.
-// Private until `Pose2::interpolate` lands in geometry.rs.
-fn interpolate(a: &Pose2, b: &Pose2, u: f64) -> Pose2 {
-    Pose2 {
-        x_m: a.x_m + u * (b.x_m - a.x_m),
-        y_m: a.y_m + u * (b.y_m - a.y_m),
-        theta_rad: wrap_angle(a.theta_rad + u * wrap_angle(b.theta_rad - a.theta_rad)),
     }
 }
 
@@ -443,11 +432,14 @@ mod tests {
         );
         assert_eq!(per_beam, interpolated);
         // Heading interpolates along the shorter arc across +-pi.
-        let q = interpolate(
-            &Pose2::new(0.0, 0.0, PI - 0.1),
-            &Pose2::new(2.0, 0.0, -PI + 0.1),
-            0.5,
-        );
+        let q = BeamPoses::Interpolated {
+            start_s: 0.0,
+            start: Pose2::new(0.0, 0.0, PI - 0.1),
+            end_s: 1.0,
+            end: Pose2::new(2.0, 0.0, -PI + 0.1),
+            times_s: &[0.5],
+        }
+        .pose(0);
         assert!((q.x_m - 1.0).abs() < 1e-12);
         assert!((q.theta_rad.abs() - PI).abs() < 1e-9, "{}", q.theta_rad);
     }

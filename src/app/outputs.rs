@@ -269,19 +269,11 @@ fn built_map_agreement(app: &mut RobotApp) -> Option<crate::sim::MapAgreement> {
     if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
         return None;
     }
-    let world = app.world.get_resource::<crate::sim::SimWorld>()?.0.clone();
-    let coverage = app
-        .world
-        .get_resource::<crate::sim::SimLidarCoverage>()?
-        .clone();
-    let built = app
-        .world
-        .query::<&RobotMap>()
-        .iter(&app.world)
-        .next()?
-        .grid
-        .clone();
-    Some(crate::sim::map_agreement(&world, &coverage, &built))
+    let mut maps = app.world.query::<&RobotMap>();
+    let built = &maps.iter(&app.world).next()?.grid;
+    let world = &app.world.get_resource::<crate::sim::SimWorld>()?.0;
+    let coverage = app.world.get_resource::<crate::sim::SimLidarCoverage>()?;
+    Some(crate::sim::map_agreement(world, coverage, built))
 }
 
 fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
@@ -302,15 +294,15 @@ fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
 
 /// With SLAM, the built map as `map.map` (botlab format) and `map.pgm` + `map.yaml` (ROS).
 fn write_built_map(app: &mut RobotApp, dir: &Path) -> Result<(), crate::map::MapError> {
-    let Some(map) = app.world.query::<&RobotMap>().iter(&app.world).next() else {
-        return Ok(());
-    };
     if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
         return Ok(());
     }
-    let grid = map.grid.clone();
-    crate::map::save_map_file(&grid, &dir.join("map.map"))?;
-    crate::map::save_map_file(&grid, &dir.join("map.yaml"))
+    let mut maps = app.world.query::<&RobotMap>();
+    let Some(map) = maps.iter(&app.world).next() else {
+        return Ok(());
+    };
+    crate::map::save_map_file(&map.grid, &dir.join("map.map"))?;
+    crate::map::save_map_file(&map.grid, &dir.join("map.yaml"))
 }
 
 /// `time` as an RFC 3339 UTC timestamp with milliseconds, e.g. `2026-03-01T09:05:07.250Z`
