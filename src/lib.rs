@@ -15,6 +15,7 @@ pub mod config;
 pub mod geometry;
 pub mod hardware;
 pub mod map;
+pub mod missions;
 pub mod resources;
 pub mod runner;
 pub mod schedule;

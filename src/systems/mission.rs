@@ -1,8 +1,10 @@
-//! Plan stage: missions turn a goal into a `Path` for the follower.
+//! Plan stage: the mission's state machine (`crate::missions`) turns a goal into a `Path` for
+//! the follower.
 
 use crate::components::*;
 use crate::config::ControlConfig;
 use crate::geometry::Pose2;
+use crate::missions::{MissionBehaviour, MissionInputs, MissionStep, PathMission, SquareMission};
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
 
@@ -39,69 +41,92 @@ impl MissionStatus {
     }
 }
 
-/// The running mission.
-#[derive(Resource, Clone, Debug)]
+/// The running mission: what every mission shares (status, start pose, the latest path's id)
+/// around the mission's own state machine.
+#[derive(Resource)]
 pub struct Mission {
     /// Which mission.
     pub kind: MissionKind,
-    /// Waypoints of a `path` mission, in the estimator's frame.
-    pub waypoints: Vec<Waypoint>,
     /// Status.
     pub status: MissionStatus,
     /// The estimated pose when the mission started driving.
     pub start_pose: Option<Pose2>,
+    behaviour: Box<dyn MissionBehaviour>,
     path_id: u64,
 }
 
+impl std::fmt::Debug for Mission {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mission")
+            .field("kind", &self.kind)
+            .field("status", &self.status)
+            .field("start_pose", &self.start_pose)
+            .finish_non_exhaustive()
+    }
+}
+
 impl Mission {
-    /// A mission that has not started.
+    /// A `square` or `path` mission that has not started (`waypoints` are the path's).
     pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>) -> Self {
+        let behaviour: Box<dyn MissionBehaviour> = match kind {
+            MissionKind::Square => Box::new(SquareMission::default()),
+            MissionKind::Path => Box::new(PathMission::new(waypoints)),
+        };
+        Self::with_behaviour(kind, behaviour)
+    }
+
+    /// A mission of `kind` run by `behaviour`.
+    pub fn with_behaviour(kind: MissionKind, behaviour: Box<dyn MissionBehaviour>) -> Self {
         Self {
             kind,
-            waypoints,
             status: MissionStatus::Waiting,
             start_pose: None,
+            behaviour,
             path_id: 0,
         }
     }
 
-    /// Where the mission should end, in the estimator's frame: the square's start pose (it
-    /// drives back to it), or the path's last waypoint with its heading when given. None until
-    /// the mission starts driving.
+    /// Where the mission should end, in the estimator's frame (e.g. the square's start pose,
+    /// or the path's last waypoint). None until the mission starts driving.
     pub fn goal(&self) -> Option<Waypoint> {
-        let start = self.start_pose?;
-        let start_point = Waypoint {
-            x_m: start.x_m,
-            y_m: start.y_m,
-            heading_rad: Some(start.theta_rad),
-        };
-        Some(match self.kind {
-            MissionKind::Square => start_point,
-            MissionKind::Path => self.waypoints.last().copied().unwrap_or(Waypoint {
-                heading_rad: None,
-                ..start_point
-            }),
-        })
+        self.behaviour.goal()
+    }
+
+    /// Mission-specific results for the summary.
+    pub fn report(&self) -> Option<serde_json::Value> {
+        self.behaviour.report()
     }
 
     /// The ideal square from `start` (corners, ending at the start): what `square` drives.
     pub fn square_corners(start: &Pose2) -> Vec<Waypoint> {
-        [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)]
-            .iter()
-            .enumerate()
-            .map(|(i, &(lx, ly))| {
-                let (x_m, y_m) = start.transform_point(lx, ly);
-                Waypoint {
-                    x_m,
-                    y_m,
-                    heading_rad: (i == 3).then_some(start.theta_rad),
-                }
-            })
-            .collect()
+        SquareMission::corners(start)
+    }
+
+    /// Apply a mission's answer: a new path for the follower, or a new status.
+    fn apply(&mut self, step: MissionStep, path: &mut Path, now_s: f64) {
+        let mut give = |waypoints: Vec<Waypoint>, mode: FollowMode, id: &mut u64| {
+            *id += 1;
+            *path = Path {
+                waypoints,
+                mode,
+                id: *id,
+            };
+        };
+        match step {
+            MissionStep::Continue => {}
+            MissionStep::Follow { waypoints, mode } => give(waypoints, mode, &mut self.path_id),
+            MissionStep::Hold => give(Vec::new(), FollowMode::PointToPoint, &mut self.path_id),
+            MissionStep::Succeeded => self.status = MissionStatus::Succeeded,
+            MissionStep::Failed(reason) => {
+                tracing::warn!("mission {:?} failed at {now_s:.1} s: {reason}", self.kind);
+                self.status = MissionStatus::Failed(reason);
+            }
+        }
     }
 }
 
-/// Start the mission after the start delay and watch the follower finish it.
+/// Start the mission after the start delay (and, where the estimator must converge first,
+/// after it has), then step the mission's state machine each tick.
 pub fn mission_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
@@ -113,11 +138,15 @@ pub fn mission_system(
             &mut Path,
             &PathProgress,
             Option<&LocalizationStatus>,
+            Option<&RobotMap>,
         ),
         With<Robot>,
     >,
 ) {
-    for (estimate, mut path, progress, localization) in &mut query {
+    for (estimate, mut path, progress, localization, map) in &mut query {
+        if mission.status.is_finished() {
+            continue;
+        }
         // A robot that must know where it is first waits for its estimator, never driving
         // on a guess.
         let must_localize = localization.is_some_and(|l| l.required && !l.converged);
@@ -149,40 +178,22 @@ pub fn mission_system(
                 if clock.now_s >= control.mission_start_delay_s =>
             {
                 let start = estimate.0;
-                let (waypoints, mode) = match mission.kind {
-                    MissionKind::Square => {
-                        (Mission::square_corners(&start), FollowMode::PointToPoint)
-                    }
-                    MissionKind::Path => {
-                        // The path starts where the robot is, so the first waypoint is a
-                        // segment to follow rather than a point to cut towards.
-                        let mut waypoints = vec![Waypoint {
-                            x_m: start.x_m,
-                            y_m: start.y_m,
-                            heading_rad: None,
-                        }];
-                        waypoints.extend(mission.waypoints.iter().copied());
-                        (waypoints, FollowMode::PurePursuit)
-                    }
-                };
-                if waypoints.is_empty() {
-                    mission.status = MissionStatus::Failed("no waypoints to follow".into());
-                    continue;
-                }
-                mission.path_id += 1;
-                *path = Path {
-                    waypoints,
-                    mode,
-                    id: mission.path_id,
-                };
                 mission.start_pose = Some(start);
                 mission.status = MissionStatus::Running;
+                let step = mission.behaviour.start(start);
+                mission.apply(step, &mut path, clock.now_s);
             }
-            MissionStatus::Running
-                if progress.path_id == mission.path_id
-                    && progress.status == PathStatus::Finished =>
-            {
-                mission.status = MissionStatus::Succeeded;
+            MissionStatus::Running => {
+                let current = progress.path_id == mission.path_id && mission.path_id > 0;
+                let inputs = MissionInputs {
+                    now_s: clock.now_s,
+                    estimate: estimate.0,
+                    path_status: current.then_some(progress.status),
+                    path_waypoint: if current { progress.waypoint } else { 0 },
+                    map: map.map(|m| &m.grid),
+                };
+                let step = mission.behaviour.update(&inputs);
+                mission.apply(step, &mut path, clock.now_s);
             }
             _ => {}
         }
@@ -194,36 +205,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_goal_is_the_square_start_or_the_last_waypoint() {
-        let start = Pose2::new(1.0, 2.0, 0.5);
+    fn the_goal_comes_from_the_mission() {
         let mut square = Mission::new(MissionKind::Square, Vec::new());
         assert_eq!(square.goal(), None, "no goal before the start");
-        square.start_pose = Some(start);
+        let mut path = Path::default();
+        let start = Pose2::new(1.0, 2.0, 0.5);
+        let step = square.behaviour.start(start);
+        square.apply(step, &mut path, 0.0);
+        assert_eq!(path.id, 1);
+        assert_eq!(path.waypoints.len(), 4);
+        assert_eq!(square.goal().map(|g| (g.x_m, g.y_m)), Some((1.0, 2.0)));
+        square.apply(MissionStep::Hold, &mut path, 0.0);
         assert_eq!(
-            square.goal(),
-            Some(Waypoint {
-                x_m: 1.0,
-                y_m: 2.0,
-                heading_rad: Some(0.5)
-            })
+            (path.id, path.waypoints.len()),
+            (2, 0),
+            "hold: an empty new path"
         );
-        let last = Waypoint {
-            x_m: 3.0,
-            y_m: -1.0,
-            heading_rad: None,
-        };
-        let mut path = Mission::new(
-            MissionKind::Path,
-            vec![
-                Waypoint {
-                    x_m: 0.0,
-                    y_m: 0.0,
-                    heading_rad: Some(1.0),
-                },
-                last,
-            ],
-        );
-        path.start_pose = Some(start);
-        assert_eq!(path.goal(), Some(last));
+        square.apply(MissionStep::Failed("x".into()), &mut path, 0.0);
+        assert_eq!(square.status, MissionStatus::Failed("x".into()));
     }
 }

@@ -1,0 +1,73 @@
+//! Missions as state machines. Each mission is its own type holding its own state; the Plan
+//! stage's `mission_system` handles what every mission shares (the start delay, waiting for the
+//! estimator, the status) and asks the mission what to do next. A new mission adds a type here
+//! and a [`MissionKind`](crate::systems::MissionKind) value, not another arm in the system.
+
+mod path;
+mod square;
+
+pub use path::PathMission;
+pub use square::SquareMission;
+
+use crate::components::{FollowMode, PathStatus, Waypoint};
+use crate::geometry::Pose2;
+use crate::map::OccupancyGrid;
+
+/// What a mission sees each tick. Only estimator outputs and the robot's own map: a mission
+/// never sees the simulator's truth.
+#[derive(Clone, Copy, Debug)]
+pub struct MissionInputs<'a> {
+    /// Run time, seconds.
+    pub now_s: f64,
+    /// The estimated pose.
+    pub estimate: Pose2,
+    /// How the follower is doing on the mission's latest path (None: no path given yet, or
+    /// the follower has not picked up the latest one).
+    pub path_status: Option<PathStatus>,
+    /// Index of the waypoint the follower drives to on the latest path.
+    pub path_waypoint: usize,
+    /// The map the robot knows: the one SLAM builds, or the one given with `--map`.
+    pub map: Option<&'a OccupancyGrid>,
+}
+
+impl MissionInputs<'_> {
+    /// The follower finished the mission's latest path.
+    pub fn path_finished(&self) -> bool {
+        self.path_status == Some(PathStatus::Finished)
+    }
+}
+
+/// A mission's answer for this tick.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MissionStep {
+    /// Keep going as before.
+    Continue,
+    /// Drive this new path (replacing the current one).
+    Follow {
+        /// Waypoints in the estimator's frame.
+        waypoints: Vec<Waypoint>,
+        /// How to drive them.
+        mode: FollowMode,
+    },
+    /// Stop where the robot is (an empty path) and keep going.
+    Hold,
+    /// Done.
+    Succeeded,
+    /// Cannot be done, and why.
+    Failed(String),
+}
+
+/// One mission's state machine.
+pub trait MissionBehaviour: Send + Sync + 'static {
+    /// Called once when the mission starts driving, at the estimated `start` pose.
+    fn start(&mut self, start: Pose2) -> MissionStep;
+    /// Called every Plan tick after the start.
+    fn update(&mut self, inputs: &MissionInputs) -> MissionStep;
+    /// Where the mission should end, in the estimator's frame (None: not known yet). The
+    /// simulator's truth check compares the true end pose with it.
+    fn goal(&self) -> Option<Waypoint>;
+    /// Mission-specific results for `summary.json` (e.g. explored area), if any.
+    fn report(&self) -> Option<serde_json::Value> {
+        None
+    }
+}
