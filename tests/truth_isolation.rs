@@ -8,7 +8,22 @@
 //! columns of `trajectory.csv` (`src/systems/record.rs`) in the app builder that gives the
 //! simulator its model (`src/app/mod.rs`) and the outputs that write `summary.json`
 //! (`src/app/outputs.rs`).
+//!
+//! Those file exemptions are wide, so a second test checks what actually runs: it builds the
+//! simulated app with every estimator and asks bevy_ecs for each scheduled system's data
+//! access. Only the simulator's own systems and the trajectory recorder may read or write a
+//! truth component or resource.
 
+use bevy_ecs::component::ComponentId;
+use bevy_ecs::system::SystemAccess;
+use botlab::components::FilterInit;
+use botlab::config::SimConfig;
+use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+use botlab::sim::control_board::SimControlBoard;
+use botlab::sim::{
+    SimForklift, SimLidarCoverage, SimRng, SimState, SimWorld, TruePose, TruthMetrics,
+};
+use botlab::systems::{EstimatorKind, TrajectoryRecorder};
 use std::path::{Path, PathBuf};
 
 const TRUTH_NAMES: [&str; 10] = [
@@ -102,6 +117,9 @@ fn ground_truth_is_read_only_by_the_simulator_and_the_outputs() {
             if glob_imports_sim(line) {
                 found.push("sim::*");
             }
+            if found.is_empty() {
+                continue;
+            }
             found.retain(|name| !allowed(&relative, name));
             if found.is_empty() {
                 allowed_uses += 1;
@@ -141,4 +159,147 @@ fn the_identifier_match_is_whole_words() {
     assert!(!mentions("let my_SimState = 1;", "SimState"));
     assert!(glob_imports_sim("use crate::sim :: *;"));
     assert!(!glob_imports_sim("use crate::sim::SimPlugin;"));
+}
+
+/// The truth types' ids in `world` (those the app registered).
+fn truth_ids(world: &bevy_ecs::world::World) -> Vec<(&'static str, ComponentId)> {
+    let ids = [
+        ("TruePose", world.component_id::<TruePose>()),
+        ("SimWorld", world.component_id::<SimWorld>()),
+        ("SimState", world.component_id::<SimState>()),
+        ("SimForklift", world.component_id::<SimForklift>()),
+        ("SimControlBoard", world.component_id::<SimControlBoard>()),
+        ("SimConfig", world.component_id::<SimConfig>()),
+        ("SimRng", world.component_id::<SimRng>()),
+        ("TruthMetrics", world.component_id::<TruthMetrics>()),
+        ("SimLidarCoverage", world.component_id::<SimLidarCoverage>()),
+    ];
+    ids.into_iter()
+        .filter_map(|(name, id)| id.map(|id| (name, id)))
+        .collect()
+}
+
+/// Systems that may touch the truth: the simulator's, and the recorder's truth columns.
+fn may_touch_truth(system: &str) -> bool {
+    system.starts_with("botlab::sim::") || system.starts_with("botlab::systems::record::")
+}
+
+/// Systems of `app`'s schedule that access the truth: (allowed ones, offences).
+fn truth_access(app: &botlab::schedule::RobotApp) -> (Vec<String>, Vec<String>) {
+    let truth = truth_ids(&app.world);
+    assert!(
+        truth.len() >= 5,
+        "the simulated app registers the truth types ({} found)",
+        truth.len()
+    );
+    let mut checked = 0;
+    let mut touching = Vec::new();
+    let mut offences = Vec::new();
+    for (_, system) in app
+        .schedule
+        .systems_with_access()
+        .expect("the schedule ran once")
+    {
+        let name = system.system().name().to_string();
+        assert!(
+            name.contains("::"),
+            "system names need bevy_ecs's `debug` feature (a dev-dependency): {name}"
+        );
+        checked += 1;
+        let names: Vec<&str> = match system.access() {
+            SystemAccess::None => Vec::new(),
+            SystemAccess::Exclusive => vec!["the whole World (exclusive)"],
+            SystemAccess::Shared(set) => {
+                let access = set.combined_access();
+                if access.has_read_all() || access.has_write_all() {
+                    vec!["every component (a read-all query)"]
+                } else {
+                    truth
+                        .iter()
+                        .filter(|(_, id)| access.has_read(*id) || access.has_write(*id))
+                        .map(|(n, _)| *n)
+                        .collect()
+                }
+            }
+        };
+        if names.is_empty() {
+            continue;
+        }
+        if may_touch_truth(&name) {
+            touching.push(name);
+        } else {
+            offences.push(format!("{name}: {}", names.join(", ")));
+        }
+    }
+    assert!(checked >= 15, "only {checked} systems");
+    (touching, offences)
+}
+
+fn sim_app(estimator: EstimatorKind) -> botlab::schedule::RobotApp {
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/obstacle_slam_10mx10m_5cm.map");
+    let (known_map, init) = match estimator {
+        EstimatorKind::Mcl => (Some(map.clone()), FilterInit::Global),
+        _ => (None, FilterInit::AtStart),
+    };
+    let options = SimOptions {
+        world: Some(map),
+        estimator,
+        map: known_map,
+        init,
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("shared world and embedded config");
+    build_sim_app(&setup, &options, TrajectoryRecorder::discard())
+}
+
+#[test]
+fn no_scheduled_system_outside_the_simulator_reads_the_truth() {
+    for estimator in [
+        EstimatorKind::Odometry,
+        EstimatorKind::Slam,
+        EstimatorKind::Mcl,
+    ] {
+        let mut app = sim_app(estimator);
+        // The schedule knows each system's access once it has been initialised.
+        app.step();
+        let (touching, offences) = truth_access(&app);
+        // The check must see the simulator's systems touch the truth, or it proves nothing.
+        assert!(
+            touching.iter().any(|n| n.starts_with("botlab::sim::")),
+            "{estimator:?}: no simulator system found touching the truth: {touching:?}"
+        );
+        assert!(
+            offences.is_empty(),
+            "{estimator:?}: systems outside the simulator access the ground truth:\n{}",
+            offences.join("\n")
+        );
+    }
+}
+
+#[test]
+fn the_access_check_catches_a_system_that_reads_the_true_pose() {
+    use bevy_ecs::prelude::*;
+    fn peeking_controller(poses: Query<&TruePose>) {
+        let _ = poses.iter().count();
+    }
+    fn peeking_planner(world: Option<Res<SimWorld>>) {
+        let _ = world.is_some();
+    }
+    let mut app = sim_app(EstimatorKind::Odometry);
+    app.schedule
+        .add_systems((peeking_controller, peeking_planner));
+    app.step();
+    let (_, offences) = truth_access(&app);
+    assert_eq!(offences.len(), 2, "{offences:?}");
+    for (system, truth) in [
+        ("peeking_controller", "TruePose"),
+        ("peeking_planner", "SimWorld"),
+    ] {
+        assert!(
+            offences
+                .iter()
+                .any(|o| o.contains(system) && o.contains(truth)),
+            "{system} reading {truth} not caught: {offences:?}"
+        );
+    }
 }
