@@ -3,6 +3,7 @@
 
 pub mod distance_transform;
 pub mod forklift;
+pub mod frontiers;
 pub mod kinematics;
 pub mod least_squares;
 pub mod mapping;
