@@ -10,6 +10,7 @@ pub mod motion;
 pub mod odometry;
 pub mod particle_filter;
 pub mod pid;
+pub mod planning;
 pub mod pure_pursuit;
 pub mod ray_walk;
 pub mod raycast;

@@ -1,0 +1,434 @@
+//! A* on a [`PlanningGrid`]: 8-connected, no corner cutting, octile heuristic, step costs that
+//! grow near obstacles; the cell path shortened into few safe straight segments.
+
+use super::planning_grid::{BLOCKED, PlanningGrid};
+use super::shortening::shorten;
+use std::collections::BinaryHeap;
+use std::f32::consts::SQRT_2;
+
+/// Why there is no path. Every case but [`NoPath::Unreachable`] is decided from the
+/// precomputed grid without a search.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum NoPath {
+    /// The start is outside the map (or not a finite point).
+    #[error("the start is outside the map")]
+    StartOutside,
+    /// The goal is outside the map (or not a finite point).
+    #[error("the goal is outside the map")]
+    GoalOutside,
+    /// The start cell is not safe: an obstacle lies within the robot radius.
+    #[error("the start is not safe (an obstacle within the robot radius)")]
+    StartUnsafe,
+    /// The goal cell is not safe.
+    #[error("the goal is not safe (an obstacle within the robot radius)")]
+    GoalUnsafe,
+    /// Start and goal lie in different connected regions of safe cells.
+    #[error("the goal cannot be reached: it is in another region of safe cells")]
+    Unreachable,
+}
+
+/// A planned path.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PlannedPath {
+    /// The waypoints, m: the start point, the corners, the goal point. Each straight segment
+    /// stays in safe cells.
+    pub waypoints: Vec<[f64; 2]>,
+    /// Cells of the grid path before shortening (start and goal cells included).
+    pub grid_cells: usize,
+    /// Cells the search expanded.
+    pub expanded: usize,
+}
+
+impl PlannedPath {
+    /// Length of the polyline, m.
+    pub fn length_m(&self) -> f64 {
+        self.waypoints
+            .windows(2)
+            .map(|s| (s[1][0] - s[0][0]).hypot(s[1][1] - s[0][1]))
+            .sum()
+    }
+
+    /// The waypoints as poses `[x, y, theta]`: each heading along the segment that leaves the
+    /// waypoint, the last along the segment that arrives (0 for a single point).
+    pub fn poses(&self) -> Vec<[f64; 3]> {
+        let heading = |a: [f64; 2], b: [f64; 2]| (b[1] - a[1]).atan2(b[0] - a[0]);
+        let n = self.waypoints.len();
+        (0..n)
+            .map(|i| {
+                let p = self.waypoints[i];
+                let theta = match (i + 1 < n, i > 0) {
+                    (true, _) => heading(p, self.waypoints[i + 1]),
+                    (false, true) => heading(self.waypoints[i - 1], p),
+                    (false, false) => 0.0,
+                };
+                [p[0], p[1], theta]
+            })
+            .collect()
+    }
+}
+
+/// Search state of one cell; valid only when `stamp` is the planner's current generation.
+#[derive(Clone, Copy, Debug, Default)]
+struct CellState {
+    stamp: u32,
+    closed: bool,
+    parent: u32,
+    /// Cost from the start, cells.
+    g: f32,
+}
+
+/// The A* planner. It owns its buffers (per-cell search state stamped with a generation, the
+/// open list, the cell path, the shortening's candidates), so planning again and again on a
+/// map allocates only the returned waypoints.
+#[derive(Clone, Debug, Default)]
+pub struct Planner {
+    cells: Vec<CellState>,
+    generation: u32,
+    /// Open list; see [`open_key`].
+    open: BinaryHeap<(u64, u32)>,
+    path: Vec<u32>,
+    /// Cost from the start to each cell of `path`, m.
+    path_costs_m: Vec<f64>,
+    candidates: Vec<([f64; 2], f64)>,
+}
+
+/// Heap key: the lowest f first and, among equal f, the highest g (the node nearest the goal),
+/// which keeps A* from widening over the many equally short paths of an open grid. For
+/// non-negative floats the bit patterns order as the values.
+fn open_key(f: f32, g: f32) -> u64 {
+    (u64::from(!f.to_bits()) << 32) | u64::from(g.to_bits())
+}
+
+impl Planner {
+    /// A planner with empty buffers; they grow on first use.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Plans on `grid` from the point `start` to the point `goal` (m, map frame).
+    ///
+    /// A start or goal outside the map, in an unsafe cell or in another connected region
+    /// answers at once; otherwise A* finds the cheapest grid path (steps of 1 or sqrt 2 cells,
+    /// each weighted by the entered cell's step cost, no diagonal past an unsafe cell), which is
+    /// then shortened into straight segments that stay in safe cells.
+    pub fn plan(
+        &mut self,
+        grid: &PlanningGrid,
+        start: [f64; 2],
+        goal: [f64; 2],
+    ) -> Result<PlannedPath, NoPath> {
+        let geometry = grid.geometry();
+        let start_cell = geometry
+            .cell_of(start[0], start[1])
+            .ok_or(NoPath::StartOutside)?;
+        let goal_cell = geometry
+            .cell_of(goal[0], goal[1])
+            .ok_or(NoPath::GoalOutside)?;
+        let start_region = grid
+            .region(start_cell.0, start_cell.1)
+            .ok_or(NoPath::StartUnsafe)?;
+        let goal_region = grid
+            .region(goal_cell.0, goal_cell.1)
+            .ok_or(NoPath::GoalUnsafe)?;
+        if start_region != goal_region {
+            return Err(NoPath::Unreachable);
+        }
+        let padded = |(x, y): (i64, i64)| grid.padded(x, y).ok_or(NoPath::Unreachable);
+        let expanded = self.search(grid, padded(start_cell)?, padded(goal_cell)?)?;
+        let mut path = PlannedPath {
+            waypoints: Vec::new(),
+            grid_cells: self.path.len(),
+            expanded,
+        };
+        shorten(
+            grid,
+            &self.path,
+            &self.path_costs_m,
+            start,
+            goal,
+            &mut self.candidates,
+            &mut path.waypoints,
+        );
+        Ok(path)
+    }
+
+    /// A* from padded cell `start` to `goal`; the cell path goes into `self.path`. Returns
+    /// the number of expanded cells.
+    fn search(&mut self, grid: &PlanningGrid, start: usize, goal: usize) -> Result<usize, NoPath> {
+        let costs = grid.step_costs();
+        let stride = grid.stride();
+        if self.cells.len() != costs.len() {
+            self.cells.clear();
+            self.cells.resize(costs.len(), CellState::default());
+            self.generation = 0;
+        }
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            // Wrapped: old stamps could look current.
+            self.cells.fill(CellState::default());
+            self.generation = 1;
+        }
+        let generation = self.generation;
+        let (goal_x, goal_y) = (goal % stride, goal / stride);
+        let heuristic = |cell: usize| {
+            let dx = (cell % stride).abs_diff(goal_x) as f32;
+            let dy = (cell / stride).abs_diff(goal_y) as f32;
+            dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
+        };
+        self.open.clear();
+        self.cells[start] = CellState {
+            stamp: generation,
+            closed: false,
+            parent: start as u32,
+            g: 0.0,
+        };
+        self.open
+            .push((open_key(heuristic(start), 0.0), start as u32));
+        let mut expanded = 0;
+        while let Some((_, cell)) = self.open.pop() {
+            let cell = cell as usize;
+            let state = &mut self.cells[cell];
+            if state.closed {
+                continue; // A stale entry: the cell was reached more cheaply since.
+            }
+            state.closed = true;
+            expanded += 1;
+            if cell == goal {
+                self.trace_back(start, goal, grid.geometry().resolution_m);
+                return Ok(expanded);
+            }
+            let g = state.g;
+            // The padding is blocked, so a safe cell's neighbours are all in range.
+            let (left, right, down, up) = (cell - 1, cell + 1, cell - stride, cell + stride);
+            let open = [left, right, down, up].map(|n| costs[n] != BLOCKED);
+            let mut relax = |n: usize, length: f32| {
+                let step = costs[n];
+                if step == BLOCKED {
+                    return;
+                }
+                let g_new = g + length * step;
+                let s = &mut self.cells[n];
+                if s.stamp != generation {
+                    *s = CellState {
+                        stamp: generation,
+                        closed: false,
+                        parent: cell as u32,
+                        g: g_new,
+                    };
+                } else if s.closed || g_new >= s.g {
+                    return;
+                } else {
+                    s.g = g_new;
+                    s.parent = cell as u32;
+                }
+                self.open
+                    .push((open_key(g_new + heuristic(n), g_new), n as u32));
+            };
+            relax(left, 1.0);
+            relax(right, 1.0);
+            relax(down, 1.0);
+            relax(up, 1.0);
+            // No corner cutting: a diagonal step needs both cells beside it open.
+            if open[0] && open[2] {
+                relax(down - 1, SQRT_2);
+            }
+            if open[1] && open[2] {
+                relax(down + 1, SQRT_2);
+            }
+            if open[0] && open[3] {
+                relax(up - 1, SQRT_2);
+            }
+            if open[1] && open[3] {
+                relax(up + 1, SQRT_2);
+            }
+        }
+        // Unreachable within one region; kept as an answer rather than a panic.
+        Err(NoPath::Unreachable)
+    }
+
+    /// Fills `self.path` with the cells from `start` to `goal` along the parents, and
+    /// `self.path_costs_m` with their costs from the start (m, on cells of `resolution_m`).
+    fn trace_back(&mut self, start: usize, goal: usize, resolution_m: f64) {
+        self.path.clear();
+        self.path_costs_m.clear();
+        let mut cell = goal;
+        loop {
+            self.path.push(cell as u32);
+            self.path_costs_m
+                .push(f64::from(self.cells[cell].g) * resolution_m);
+            if cell == start {
+                break;
+            }
+            cell = self.cells[cell].parent as usize;
+        }
+        self.path.reverse();
+        self.path_costs_m.reverse();
+    }
+
+    /// The grid path of the last successful plan, as cells (x, y) from start to goal.
+    pub fn last_grid_path(&self, grid: &PlanningGrid) -> Vec<(usize, usize)> {
+        let stride = grid.stride().max(1);
+        self.path
+            .iter()
+            .map(|&p| {
+                let p = p as usize;
+                (
+                    (p % stride).saturating_sub(1),
+                    (p / stride).saturating_sub(1),
+                )
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{PlannerParams, path_is_safe};
+    use super::*;
+    use crate::map::OccupancyGrid;
+
+    fn open_params() -> PlannerParams {
+        PlannerParams {
+            unknown_is_obstacle: false,
+            ..PlannerParams::default()
+        }
+    }
+
+    /// A 4 m x 2 m room, 5 cm cells, with a wall from the bottom up to y = 1.4 m at x = 2 m.
+    fn wall_room() -> OccupancyGrid {
+        let mut map = OccupancyGrid::new(0.0, 0.0, 80, 40, 0.05);
+        map.fill(-100);
+        for y in 0..28 {
+            map.set(40, y, 100);
+        }
+        map
+    }
+
+    #[test]
+    fn plans_around_a_wall_with_few_safe_waypoints() {
+        let map = wall_room();
+        let grid = PlanningGrid::new(&map, &open_params());
+        let mut planner = Planner::new();
+        let (start, goal) = ([0.5, 0.5], [3.5, 0.5]);
+        let path = planner
+            .plan(&grid, start, goal)
+            .expect("a path over the wall");
+        assert_eq!(path.waypoints.first(), Some(&start));
+        assert_eq!(path.waypoints.last(), Some(&goal));
+        assert!(path_is_safe(&grid, &path.waypoints));
+        assert!(path.waypoints.len() <= 5, "{:?}", path.waypoints);
+        // Every way over the wall crosses the wall's column (x in [2.0, 2.05) m) in a safe
+        // cell, at y >= 1.5 m: a polyline's highest point is a vertex, and its length is at
+        // least that of the two straight legs over the crossing.
+        assert!(
+            path.waypoints.iter().any(|p| p[1] >= 1.5),
+            "{:?}",
+            path.waypoints
+        );
+        let shortest =
+            (2.0 - start[0]).hypot(1.5 - start[1]) + (goal[0] - 2.05).hypot(1.5 - goal[1]);
+        assert!(path.length_m() >= shortest);
+        assert!(
+            path.length_m() <= 1.1 * shortest,
+            "{} vs {shortest}",
+            path.length_m()
+        );
+        let poses = path.poses();
+        assert_eq!(poses.len(), path.waypoints.len());
+        assert!(poses[0][2] > 0.0, "first leg heads up: {poses:?}");
+        // Same answer again from the reused buffers.
+        assert_eq!(planner.plan(&grid, start, goal), Ok(path.clone()));
+        let cells = planner.last_grid_path(&grid);
+        assert_eq!(cells.len(), path.grid_cells);
+        assert_eq!(cells.first(), Some(&(10, 10)));
+        assert_eq!(cells.last(), Some(&(70, 10)));
+    }
+
+    #[test]
+    fn failures_are_answered_without_a_search() {
+        let mut map = wall_room();
+        for y in 28..40 {
+            map.set(40, y, 100); // the wall now closes the room off
+        }
+        let grid = PlanningGrid::new(&map, &open_params());
+        let mut planner = Planner::new();
+        let plan = |planner: &mut Planner, s, g| planner.plan(&grid, s, g);
+        assert_eq!(
+            plan(&mut planner, [0.5, 0.5], [3.5, 0.5]),
+            Err(NoPath::Unreachable)
+        );
+        assert_eq!(
+            plan(&mut planner, [-0.5, 0.5], [3.5, 0.5]),
+            Err(NoPath::StartOutside)
+        );
+        assert_eq!(
+            plan(&mut planner, [0.5, 0.5], [4.5, 0.5]),
+            Err(NoPath::GoalOutside)
+        );
+        assert_eq!(
+            plan(&mut planner, [2.0, 0.5], [0.5, 0.5]),
+            Err(NoPath::StartUnsafe)
+        );
+        assert_eq!(
+            plan(&mut planner, [0.5, 0.5], [2.06, 0.5]),
+            Err(NoPath::GoalUnsafe)
+        );
+        assert_eq!(
+            plan(&mut planner, [f64::NAN, 0.5], [0.5, 0.5]),
+            Err(NoPath::StartOutside)
+        );
+        assert_eq!(
+            plan(&mut planner, [0.5, 0.5], [0.5, f64::INFINITY]),
+            Err(NoPath::GoalOutside)
+        );
+        // Start and goal in one cell: a two-point path.
+        let path = plan(&mut planner, [0.5, 0.5], [0.51, 0.52]).expect("same cell");
+        assert_eq!(path.waypoints, vec![[0.5, 0.5], [0.51, 0.52]]);
+        assert_eq!(path.grid_cells, 1);
+    }
+
+    #[test]
+    fn clearance_cost_keeps_paths_off_walls_where_there_is_room() {
+        // A corridor 1 m wide: a straight run along it, start and goal near one side.
+        let mut map = OccupancyGrid::new(0.0, 0.0, 100, 22, 0.05);
+        map.fill(-100);
+        for x in 0..100 {
+            map.set(x, 0, 100);
+            map.set(x, 21, 100);
+        }
+        let (start, goal) = ([0.3, 0.2], [4.7, 0.2]);
+        let near_wall = |params: &PlannerParams| {
+            let grid = PlanningGrid::new(&map, params);
+            let path = Planner::new().plan(&grid, start, goal).expect("a path");
+            path.waypoints.iter().map(|p| p[1]).fold(0.0, f64::max)
+        };
+        // Without clearance cost the straight line along the wall is cheapest; with it the
+        // path moves away from the wall on the long run.
+        let plain = near_wall(&PlannerParams {
+            clearance_cost: 0.0,
+            ..open_params()
+        });
+        let kept = near_wall(&open_params());
+        assert!(plain < 0.21, "{plain}");
+        assert!(kept > 0.3, "{kept}");
+    }
+
+    #[test]
+    fn generation_wrap_does_not_confuse_the_search() {
+        let map = wall_room();
+        let grid = PlanningGrid::new(&map, &open_params());
+        let mut planner = Planner::new();
+        let first = planner.plan(&grid, [0.5, 0.5], [3.5, 0.5]).expect("path");
+        planner.generation = u32::MAX - 1;
+        for _ in 0..3 {
+            assert_eq!(
+                planner.plan(&grid, [0.5, 0.5], [3.5, 0.5]),
+                Ok(first.clone())
+            );
+        }
+        // A different map size resizes the buffers.
+        let small = OccupancyGrid::new(0.0, 0.0, 10, 10, 0.05).map(|_| -100i8);
+        let small_grid = PlanningGrid::new(&small, &open_params());
+        assert!(planner.plan(&small_grid, [0.2, 0.2], [0.3, 0.3]).is_ok());
+    }
+}

@@ -1,0 +1,330 @@
+//! What the planner precomputes once per map: which cells are safe for the robot, what it costs
+//! to enter each, and which safe cells can reach which (connected-region labels).
+
+use super::obstacle_distance::ObstacleDistanceGrid;
+use crate::map::{GridGeometry, OccupancyGrid};
+
+/// The planner's parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannerParams {
+    /// A cell is safe only if no obstacle cell centre lies within this distance of its centre, m.
+    pub robot_radius_m: f64,
+    /// Paths keep this much room beyond the robot radius where there is some: entering a cell
+    /// closer than `robot_radius_m + clearance_m` to an obstacle costs more, m.
+    pub clearance_m: f64,
+    /// Extra cost of a step into a cell right at the robot radius, as a share of the step's
+    /// length, falling linearly to 0 at `clearance_m` beyond. A path then costs at most
+    /// `1 + clearance_cost` times its length, so the cheapest path is at most that many times
+    /// longer than the shortest.
+    pub clearance_cost: f64,
+    /// Unknown cells (and the outside of the map) are obstacles ([`super::is_obstacle`]).
+    pub unknown_is_obstacle: bool,
+}
+
+impl Default for PlannerParams {
+    /// The reference A* test's radius (0.1 m) and `planner.ron`'s defaults.
+    fn default() -> Self {
+        Self {
+            robot_radius_m: 0.1,
+            clearance_m: 0.3,
+            clearance_cost: 0.25,
+            unknown_is_obstacle: true,
+        }
+    }
+}
+
+/// Cell of the padded grid that marks "not traversable" in [`PlanningGrid::step_cost`].
+pub(crate) const BLOCKED: f32 = 0.0;
+/// Region label of an unsafe cell.
+const NO_REGION: u32 = 0;
+
+/// A map prepared for planning: the obstacle distance grid, safety, step costs and
+/// connected-region labels. Rebuild it (reusing its buffers) whenever the map changes; plan on
+/// it as often as needed with a [`super::Planner`].
+///
+/// The per-cell arrays are padded with one blocked cell on every side, so that the search
+/// reads neighbours without bounds checks: padded index `(y + 1) * stride + (x + 1)`.
+#[derive(Clone, Debug, Default)]
+pub struct PlanningGrid {
+    params: PlannerParams,
+    obstacles: ObstacleDistanceGrid,
+    /// Safe iff the obstacle distance is above this, m (see [`unsafe_distance_limit_m`]).
+    safe_above_m: f32,
+    /// Per padded cell: the cost multiplier of entering it (>= 1), or [`BLOCKED`].
+    step_cost: Vec<f32>,
+    /// Per padded cell: its connected region (1, 2, ...), or [`NO_REGION`] if unsafe.
+    region: Vec<u32>,
+    /// Padded row length, `width + 2`.
+    stride: usize,
+    /// Number of regions.
+    regions: u32,
+    /// Breadth-first queue of the labelling, kept for the next rebuild.
+    queue: Vec<u32>,
+}
+
+impl PlanningGrid {
+    /// `map` prepared for planning with `params`.
+    pub fn new(map: &OccupancyGrid, params: &PlannerParams) -> Self {
+        let mut grid = Self::default();
+        grid.rebuild(map, params);
+        grid
+    }
+
+    /// Prepares `map` with `params`, reusing this grid's buffers (no allocation once they are
+    /// large enough).
+    pub fn rebuild(&mut self, map: &OccupancyGrid, params: &PlannerParams) {
+        self.params = *params;
+        self.obstacles.compute(map, params.unknown_is_obstacle);
+        self.safe_above_m = unsafe_distance_limit_m(params.robot_radius_m, map.resolution_m);
+        self.fill_step_costs();
+        self.label_regions();
+    }
+
+    fn fill_step_costs(&mut self) {
+        let distance = &self.obstacles.distance_m;
+        let (width, height) = (distance.width, distance.height);
+        self.stride = width + 2;
+        self.step_cost.clear();
+        self.step_cost.resize(self.stride * (height + 2), BLOCKED);
+        let safe_above = self.safe_above_m;
+        let radius = self.params.robot_radius_m as f32;
+        let clearance = self.params.clearance_m as f32;
+        let weight = self.params.clearance_cost as f32;
+        // Cost 1 + weight * (1 - room / clearance) for room in [0, clearance), else 1.
+        let per_metre = if clearance > 0.0 {
+            weight / clearance
+        } else {
+            0.0
+        };
+        let weight = if clearance > 0.0 { weight } else { 0.0 };
+        for (y, row) in distance.cells.chunks(width.max(1)).enumerate().take(height) {
+            let start = (y + 1) * self.stride + 1;
+            for (cost, &d) in self.step_cost[start..start + width].iter_mut().zip(row) {
+                let room = (d - radius).max(0.0);
+                let extra = (weight - per_metre * room).max(0.0);
+                *cost = if d > safe_above { 1.0 + extra } else { BLOCKED };
+            }
+        }
+    }
+
+    /// Labels the 4-connected components of the safe cells. 8-connected moves without corner
+    /// cutting connect exactly the same cells: a diagonal step needs both cells beside it safe,
+    /// and those are a 4-connected detour.
+    fn label_regions(&mut self) {
+        self.region.clear();
+        self.region.resize(self.step_cost.len(), NO_REGION);
+        self.regions = 0;
+        let stride = self.stride;
+        for seed in 0..self.step_cost.len() {
+            if self.step_cost[seed] == BLOCKED || self.region[seed] != NO_REGION {
+                continue;
+            }
+            self.regions += 1;
+            let label = self.regions;
+            self.region[seed] = label;
+            self.queue.clear();
+            self.queue.push(seed as u32);
+            let mut next = 0;
+            while let Some(&cell) = self.queue.get(next) {
+                next += 1;
+                let cell = cell as usize;
+                // The padding is blocked, so the neighbours of a safe cell are all in range.
+                for n in [cell - 1, cell + 1, cell - stride, cell + stride] {
+                    if self.step_cost[n] != BLOCKED && self.region[n] == NO_REGION {
+                        self.region[n] = label;
+                        self.queue.push(n as u32);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The parameters this grid was built with.
+    pub fn params(&self) -> &PlannerParams {
+        &self.params
+    }
+
+    /// The map's geometry.
+    pub fn geometry(&self) -> &GridGeometry {
+        self.obstacles.distance_m.geometry()
+    }
+
+    /// The obstacle distance grid.
+    pub fn obstacles(&self) -> &ObstacleDistanceGrid {
+        &self.obstacles
+    }
+
+    /// Whether cell (x, y) is safe (false outside the map).
+    pub fn is_safe(&self, x: i64, y: i64) -> bool {
+        self.padded(x, y)
+            .is_some_and(|i| self.step_cost[i] != BLOCKED)
+    }
+
+    /// The connected region of cell (x, y): `Some(label)` for a safe cell (cells with the same
+    /// label reach each other), `None` for an unsafe cell or outside the map.
+    pub fn region(&self, x: i64, y: i64) -> Option<u32> {
+        self.padded(x, y)
+            .map(|i| self.region[i])
+            .filter(|&r| r != NO_REGION)
+    }
+
+    /// Number of connected regions of safe cells.
+    pub fn region_count(&self) -> u32 {
+        self.regions
+    }
+
+    /// Padded index of cell (x, y), or `None` outside the map.
+    pub(crate) fn padded(&self, x: i64, y: i64) -> Option<usize> {
+        self.geometry()
+            .in_bounds(x, y)
+            .then(|| (y as usize + 1) * self.stride + x as usize + 1)
+    }
+
+    /// Padded row length.
+    pub(crate) fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// Step cost multipliers of the padded cells ([`BLOCKED`] where not traversable).
+    pub(crate) fn step_costs(&self) -> &[f32] {
+        &self.step_cost
+    }
+}
+
+/// The obstacle distance, m, at or below which a cell is unsafe for `robot_radius_m` on cells
+/// of `resolution_m`, placed between two possible cell distances so that no rounding can move
+/// a cell across it.
+///
+/// The reference test calls a cell unsafe when an obstacle cell at offset (dx, dy) has
+/// `sqrt(dx^2 + dy^2) * res <= radius`, in f64. Distances between cell centres are square
+/// roots of integers `n`; the largest `n` meeting that test is found with the test's own
+/// arithmetic, and the limit is the midpoint between `sqrt(n)` and `sqrt(n + 1)` cells (the
+/// distance grid stores f32, which would put a distance of exactly the radius, 0.1 m, just
+/// above 0.1).
+pub fn unsafe_distance_limit_m(robot_radius_m: f64, resolution_m: f64) -> f32 {
+    let within = |n: u64| (n as f64).sqrt() * resolution_m <= robot_radius_m;
+    if !within(0) {
+        // A negative or NaN radius: only obstacle cells themselves are unsafe.
+        return (0.5 * resolution_m) as f32;
+    }
+    let ratio = robot_radius_m / resolution_m;
+    // Start near the answer and step to it exactly (the estimate is off by rounding only).
+    let mut n = if ratio.is_finite() {
+        (ratio * ratio).min(1e15) as u64
+    } else {
+        return f32::INFINITY;
+    };
+    while n > 0 && !within(n) {
+        n -= 1;
+    }
+    while within(n + 1) {
+        n += 1;
+    }
+    (((n as f64).sqrt() + ((n + 1) as f64).sqrt()) * 0.5 * resolution_m) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reference test's safety rule (spec section 2, step 4), with the obstacle rule of
+    /// the planner: no obstacle cell within the radius.
+    fn reference_safe(map: &OccupancyGrid, params: &PlannerParams, x: i64, y: i64) -> bool {
+        let res = map.resolution_m;
+        let k = (params.robot_radius_m / res).ceil() as i64;
+        for dy in -k..=k {
+            for dx in -k..=k {
+                if ((dx * dx + dy * dy) as f64).sqrt() * res > params.robot_radius_m {
+                    continue;
+                }
+                let (cx, cy) = (x + dx, y + dy);
+                let obstacle = if map.in_bounds(cx, cy) {
+                    super::super::is_obstacle(map.get(cx, cy), params.unknown_is_obstacle)
+                } else {
+                    params.unknown_is_obstacle
+                };
+                if obstacle {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    #[test]
+    fn limit_sits_between_cell_distances() {
+        // 0.1 m on 5 cm cells: 2 cells is unsafe, sqrt(5) cells is safe.
+        let limit = unsafe_distance_limit_m(0.1, 0.05);
+        assert!(
+            limit > 0.1f32 && limit < (5f64.sqrt() * 0.05) as f32,
+            "{limit}"
+        );
+        assert!(unsafe_distance_limit_m(0.0, 0.05) < 0.05);
+        assert!(unsafe_distance_limit_m(-1.0, 0.05) < 0.05);
+        assert!(unsafe_distance_limit_m(f64::NAN, 0.05) < 0.05);
+        assert_eq!(unsafe_distance_limit_m(1.0, 0.0), f32::INFINITY);
+        // 0.12 m: sqrt(5) * 0.05 = 0.1118 is within, sqrt(8) * 0.05 = 0.141 is not.
+        let limit = unsafe_distance_limit_m(0.12, 0.05);
+        assert!(limit > 0.1118 && limit < 0.12, "{limit}");
+    }
+
+    #[test]
+    fn safety_matches_the_reference_rule_and_regions_split() {
+        // A wall across the middle with a gap of `gap` cells.
+        for (gap, connected) in [(3, false), (5, true)] {
+            let mut map = OccupancyGrid::new(0.0, 0.0, 21, 15, 0.05);
+            map.fill(-100);
+            for x in 0..21 {
+                if !(8..8 + gap).contains(&x) {
+                    map.set(x, 7, 100);
+                }
+            }
+            map.set(2, 12, 0); // one unknown cell
+            for unknown_is_obstacle in [true, false] {
+                let params = PlannerParams {
+                    unknown_is_obstacle,
+                    ..PlannerParams::default()
+                };
+                let grid = PlanningGrid::new(&map, &params);
+                for y in -1..16 {
+                    for x in -1..22 {
+                        let want = map.in_bounds(x, y) && reference_safe(&map, &params, x, y);
+                        assert_eq!(grid.is_safe(x, y), want, "gap {gap} ({x}, {y})");
+                        assert_eq!(grid.region(x, y).is_some(), want);
+                    }
+                }
+                let (below, above) = (grid.region(10, 2), grid.region(10, 12));
+                assert!(below.is_some() && above.is_some());
+                assert_eq!(below == above, connected, "gap {gap}");
+                assert_eq!(grid.region_count(), if connected { 1 } else { 2 });
+            }
+        }
+    }
+
+    #[test]
+    fn step_costs_grow_near_obstacles() {
+        let mut map = OccupancyGrid::new(0.0, 0.0, 30, 5, 0.05);
+        map.fill(-100);
+        for y in 0..5 {
+            map.set(0, y, 100);
+        }
+        let params = PlannerParams {
+            unknown_is_obstacle: false,
+            ..PlannerParams::default()
+        };
+        let grid = PlanningGrid::new(&map, &params);
+        let cost = |x: i64| grid.step_costs()[grid.padded(x, 2).unwrap()];
+        assert_eq!(cost(2), BLOCKED);
+        // 3 cells = 0.15 m from the wall: 0.05 m of room of 0.3 m.
+        assert!((cost(3) - (1.0 + 0.25 * (1.0 - 0.05 / 0.3)) as f32).abs() < 1e-6);
+        assert!(cost(3) > cost(4) && cost(4) > cost(5));
+        assert_eq!(cost(8), 1.0); // 0.4 m: all the room it wants
+        assert_eq!(cost(29), 1.0);
+        // Rebuilding for a smaller map reuses the grid.
+        let small = OccupancyGrid::new(0.0, 0.0, 2, 2, 0.05);
+        let mut grid = grid;
+        grid.rebuild(&small, &PlannerParams::default());
+        assert_eq!(grid.region_count(), 0);
+        assert!(!grid.is_safe(0, 0));
+    }
+}
