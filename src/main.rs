@@ -1,6 +1,7 @@
 //! `botlab`: the MBot autonomy stack's command line.
 
 use botlab::app::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
+use botlab::components::Waypoint;
 use botlab::geometry::Pose2;
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
@@ -148,6 +149,9 @@ struct MissionArgs {
     /// Waypoint file for `--mission path`.
     #[arg(long)]
     waypoints: Option<PathBuf>,
+    /// Goal X,Y[,THETA] of `--mission goto` (metres, radians), in the map's frame.
+    #[arg(long, value_parser = parse_goal, allow_hyphen_values = true)]
+    goal: Option<Waypoint>,
     /// Estimator that publishes the pose.
     #[arg(long, value_enum, default_value = "odometry")]
     estimator: EstimatorKind,
@@ -233,6 +237,29 @@ fn parse_pose(text: &str) -> Result<Pose2, String> {
     ))
 }
 
+fn parse_goal(text: &str) -> Result<Waypoint, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let number = |s: &str, name: &str| {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
+    };
+    match parts.as_slice() {
+        [x, y] => Ok(Waypoint {
+            x_m: number(x, "X")?,
+            y_m: number(y, "Y")?,
+            heading_rad: None,
+        }),
+        [x, y, theta] => Ok(Waypoint {
+            x_m: number(x, "X")?,
+            y_m: number(y, "Y")?,
+            heading_rad: Some(number(theta, "THETA")?),
+        }),
+        _ => Err(format!("expected X,Y or X,Y,THETA, got `{text}`")),
+    }
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -301,6 +328,7 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         start: args.start,
         mission: args.plan.mission,
         waypoints: args.plan.waypoints,
+        goal: args.plan.goal,
         estimator: args.plan.estimator,
         seed: args.seed,
         max_sim_time_s: args.max_sim_time,
@@ -323,6 +351,7 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         forklift_port: args.forklift_port,
         mission: args.plan.mission,
         waypoints: args.plan.waypoints,
+        goal: args.plan.goal,
         estimator: args.plan.estimator,
         map: args.map,
         max_time_s: args.max_time,

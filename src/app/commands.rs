@@ -90,7 +90,12 @@ pub fn run_robot(
     let started_at = SystemTime::now();
     check_time_limit("--max-time", options.max_time_s)?;
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
-    let waypoints = mission_waypoints(options.mission, options.waypoints.as_deref())?;
+    let waypoints = mission_waypoints(
+        options.mission,
+        options.waypoints.as_deref(),
+        options.goal,
+        options.estimator,
+    )?;
     let known_map = check_estimator_map(options.estimator, options.map.as_deref(), options.init)?;
     let map_name = match &options.map {
         Some(path) => path.display().to_string(),
@@ -158,7 +163,7 @@ pub fn run_robot(
         .start(Pose2::default())
         .core(CoreStack {
             estimator: options.estimator,
-            mission: Mission::new(options.mission, waypoints),
+            mission: Mission::new(options.mission, waypoints, &configs),
             recorder,
             known_map,
             init: options.init,

@@ -221,7 +221,7 @@ pub fn build_sim_app(
         .start(options.start)
         .core(CoreStack {
             estimator: options.estimator,
-            mission: Mission::new(options.mission, setup.waypoints.clone()),
+            mission: Mission::new(options.mission, setup.waypoints.clone(), &setup.configs),
             recorder,
             known_map: setup.known_map.clone(),
             init: options.init,

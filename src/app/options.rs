@@ -29,6 +29,8 @@ pub struct SimOptions {
     pub mission: MissionKind,
     /// Waypoint file for the `path` mission.
     pub waypoints: Option<PathBuf>,
+    /// Goal of the `goto` mission, estimator frame.
+    pub goal: Option<Waypoint>,
     /// Estimator.
     pub estimator: EstimatorKind,
     /// The run seed: every random stream (simulator, estimators) is derived from it.
@@ -59,6 +61,7 @@ impl Default for SimOptions {
             start: Pose2::default(),
             mission: MissionKind::Square,
             waypoints: None,
+            goal: None,
             estimator: EstimatorKind::Odometry,
             seed: 1,
             max_sim_time_s: 120.0,
@@ -86,6 +89,8 @@ pub struct RobotOptions {
     pub mission: MissionKind,
     /// Waypoint file for the `path` mission.
     pub waypoints: Option<PathBuf>,
+    /// Goal of the `goto` mission, estimator frame.
+    pub goal: Option<Waypoint>,
     /// Estimator.
     pub estimator: EstimatorKind,
     /// Known map (for map-based estimators).
@@ -118,12 +123,38 @@ pub fn check_time_limit(option: &'static str, seconds: f64) -> Result<(), RunErr
     }
 }
 
-/// The waypoints a mission needs (`path` needs a file; the others take none): one rule for
-/// `sim` and `run`.
+/// The waypoints a mission needs: `path` needs a file, `goto` its `--goal` (returned as the
+/// one waypoint), the others take neither. One rule for `sim` and `run`.
 pub fn mission_waypoints(
     mission: MissionKind,
     file: Option<&Path>,
+    goal: Option<Waypoint>,
+    estimator: EstimatorKind,
 ) -> Result<Vec<Waypoint>, RunError> {
+    if goal.is_some() && mission != MissionKind::Goto {
+        return Err(RunError::argument(
+            "--goal",
+            format!(
+                "only used by --mission goto, not --mission {}",
+                mission_name(mission)
+            ),
+        ));
+    }
+    match (mission, estimator) {
+        (MissionKind::Explore, e) if e != EstimatorKind::Slam => {
+            return Err(RunError::argument(
+                "--mission",
+                "`explore` maps the world as it goes: it needs --estimator slam",
+            ));
+        }
+        (MissionKind::Goto, EstimatorKind::Odometry) => {
+            return Err(RunError::argument(
+                "--mission",
+                "`goto` plans on the robot's map: it needs --estimator slam, or mcl with --map",
+            ));
+        }
+        _ => {}
+    }
     match (mission, file) {
         (MissionKind::Path, Some(path)) => Ok(load_waypoints(path)?),
         (MissionKind::Path, None) => Err(RunError::argument(
@@ -137,6 +168,13 @@ pub fn mission_waypoints(
                 mission_name(mission)
             ),
         )),
+        (MissionKind::Goto, None) => match goal {
+            Some(goal) => Ok(vec![goal]),
+            None => Err(RunError::argument(
+                "--mission",
+                "`goto` needs --goal X,Y[,THETA]",
+            )),
+        },
         (_, None) => Ok(Vec::new()),
     }
 }
@@ -223,7 +261,12 @@ impl SimSetup {
                 EMBEDDED_WORLD_NAME.to_string(),
             ),
         };
-        let waypoints = mission_waypoints(options.mission, options.waypoints.as_deref())?;
+        let waypoints = mission_waypoints(
+            options.mission,
+            options.waypoints.as_deref(),
+            options.goal,
+            options.estimator,
+        )?;
         check_start(
             &world,
             &world_name,

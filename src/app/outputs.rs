@@ -140,6 +140,13 @@ pub struct RunSummary {
     pub map_agreement: Option<crate::sim::MapAgreement>,
     /// The particle filter's state at the end (slam, mcl).
     pub localization: Option<LocalizationSummary>,
+    /// What the mission itself reports (e.g. `explore`: explored area, return-home error).
+    pub mission_report: Option<serde_json::Value>,
+    /// How much of the world's free space reachable from the start the built map has mapped
+    /// (sim with `--estimator slam` only).
+    pub exploration_coverage: Option<crate::sim::ExplorationCoverage>,
+    /// The true robot's closest approach to a wall, centre to wall (sim only).
+    pub wall_clearance: Option<crate::sim::WallClearanceReport>,
 }
 
 /// The particle filter at the end of a run.
@@ -255,12 +262,21 @@ pub fn summarize(
         config_reloads_applied: reloads.0,
         config_reloads_rejected: reloads.1,
         trajectory_rows: rows,
+        mission_report: app
+            .world
+            .get_resource::<crate::systems::Mission>()
+            .and_then(crate::systems::Mission::report),
         truth_check: crate::sim::truth_check::truth_check_of(&mut app.world),
         truth_metrics: app
             .world
             .get_resource::<crate::sim::TruthMetrics>()
             .map(crate::sim::TruthMetrics::report),
         map_agreement: built_map_agreement(app),
+        exploration_coverage: built_map_coverage(app, [start.x_m, start.y_m]),
+        wall_clearance: app
+            .world
+            .get_resource::<crate::sim::WallClearance>()
+            .and_then(|c| c.min),
         localization: localization_summary(app),
     }
 }
@@ -274,6 +290,19 @@ fn built_map_agreement(app: &mut RobotApp) -> Option<crate::sim::MapAgreement> {
     let world = &app.world.get_resource::<crate::sim::SimWorld>()?.0;
     let coverage = app.world.get_resource::<crate::sim::SimLidarCoverage>()?;
     Some(crate::sim::map_agreement(world, coverage, built))
+}
+
+fn built_map_coverage(
+    app: &mut RobotApp,
+    start: [f64; 2],
+) -> Option<crate::sim::ExplorationCoverage> {
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+        return None;
+    }
+    let mut maps = app.world.query::<&RobotMap>();
+    let built = &maps.iter(&app.world).next()?.grid;
+    let world = &app.world.get_resource::<crate::sim::SimWorld>()?.0;
+    Some(crate::sim::exploration_coverage(world, start, built))
 }
 
 fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {

@@ -189,3 +189,16 @@ impl ConfigSet {
         Ok(())
     }
 }
+
+impl ConfigSet {
+    /// The planner's parameters for missions that plan (`goto`, `explore`): the robot's
+    /// radius from `robot.ron` plus a safety margin, so that the few centimetres a followed
+    /// path is cut by pure pursuit and the half cell a wall may reach into its cell never
+    /// bring the robot's disc to a wall.
+    pub fn planner_params(&self) -> crate::algorithms::planning::PlannerParams {
+        crate::algorithms::planning::PlannerParams {
+            robot_radius_m: self.robot.robot_radius_m + 0.08,
+            ..Default::default()
+        }
+    }
+}

@@ -3,9 +3,15 @@
 //! estimator, the status) and asks the mission what to do next. A new mission adds a type here
 //! and a [`MissionKind`](crate::systems::MissionKind) value, not another arm in the system.
 
+mod explore;
+mod goto;
+mod navigator;
 mod path;
 mod square;
 
+pub use explore::{ExploreMission, ExploreParams, ExploreReport};
+pub use goto::{GotoMission, ReplanParams};
+pub use navigator::{NavigationError, Navigator};
 pub use path::PathMission;
 pub use square::SquareMission;
 

@@ -382,6 +382,169 @@ pub fn map_agreement(
     out
 }
 
+/// How much of the world's free space a built map has mapped (exploration's measure).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct ExplorationCoverage {
+    /// World free cells connected to the start cell through free cells (4-neighbourhood: a
+    /// wall drawn as a diagonal line of cells is closed, though an 8-neighbour step would
+    /// pass between its cells).
+    pub reachable_free_cells: u64,
+    /// Of those, cells the built map knows (free or occupied, not unknown): explored.
+    pub reachable_free_known: u64,
+    /// `reachable_free_known / reachable_free_cells`: exploration's coverage.
+    pub reachable_free_known_fraction: Option<f64>,
+    /// Of the reachable free cells, those the built map calls free (the rest of the known
+    /// ones are mostly cells next to a wall that the wall's beam endpoints marked).
+    pub reachable_free_mapped: u64,
+    /// `reachable_free_mapped / reachable_free_cells`.
+    pub reachable_free_mapped_fraction: Option<f64>,
+    /// The reachable free area, m^2.
+    pub reachable_free_area_m2: f64,
+}
+
+/// Of the world's free cells that can be reached from `start` (m), the share `built` calls
+/// free. Reachable means connected through free world cells (4-neighbourhood); a cell counts
+/// as mapped when the built map's cell under its centre is free.
+pub fn exploration_coverage(
+    world: &OccupancyGrid,
+    start: [f64; 2],
+    built: &OccupancyGrid,
+) -> ExplorationCoverage {
+    let mut out = ExplorationCoverage::default();
+    let Some((sx, sy)) = world.cell_of(start[0], start[1]) else {
+        return out;
+    };
+    let (w, h) = (world.width, world.height);
+    let mut seen = vec![false; w * h];
+    let mut queue = vec![(sx, sy)];
+    if world.is_occupied(sx, sy) {
+        return out;
+    }
+    seen[sy as usize * w + sx as usize] = true;
+    while let Some((x, y)) = queue.pop() {
+        out.reachable_free_cells += 1;
+        let (cx, cy) = world.cell_center(x, y);
+        let value = built
+            .cell_of(cx, cy)
+            .map_or(0, |(bx, by)| built.get(bx, by));
+        out.reachable_free_known += u64::from(value != 0);
+        out.reachable_free_mapped += u64::from(value < 0);
+        for (dx, dy) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+            let (nx, ny) = (x + dx, y + dy);
+            if !world.in_bounds(nx, ny) || world.is_occupied(nx, ny) {
+                continue;
+            }
+            let i = ny as usize * w + nx as usize;
+            if !seen[i] {
+                seen[i] = true;
+                queue.push((nx, ny));
+            }
+        }
+    }
+    out.reachable_free_mapped_fraction =
+        fraction(out.reachable_free_mapped, out.reachable_free_cells);
+    out.reachable_free_known_fraction =
+        fraction(out.reachable_free_known, out.reachable_free_cells);
+    out.reachable_free_area_m2 = out.reachable_free_cells as f64 * world.resolution_m.powi(2);
+    out
+}
+
+/// The true robot's closest approach to a wall: distance from its centre to the nearest point
+/// of a wall cell (a square), over the run.
+#[derive(Resource, Clone, Debug)]
+pub struct WallClearance {
+    /// Per world cell: distance from its centre to the nearest wall cell centre, m.
+    centre_distance_m: crate::map::Grid<f32>,
+    /// The closest approach so far, m, when and where.
+    pub min: Option<WallClearanceReport>,
+}
+
+/// The closest approach of the true robot to a wall.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct WallClearanceReport {
+    /// Robot centre to the nearest wall point, m.
+    pub min_distance_m: f64,
+    /// When, s.
+    pub time_s: f64,
+    /// Where the robot was, m.
+    pub x_m: f64,
+    /// See `x_m`.
+    pub y_m: f64,
+}
+
+impl WallClearance {
+    /// Distances within this are measured exactly against the wall squares, m; beyond, the
+    /// robot is far from every wall and the tick is skipped.
+    const EXACT_WITHIN_M: f64 = 0.5;
+
+    /// For `world`.
+    pub fn for_world(world: &OccupancyGrid) -> Self {
+        Self {
+            centre_distance_m: crate::algorithms::distance_transform::distance_transform(
+                world,
+                |&v| v > 0,
+            ),
+            min: None,
+        }
+    }
+
+    /// Exact distance from (x, y) to the nearest wall square of `world` within
+    /// [`Self::EXACT_WITHIN_M`] (None: none that near).
+    pub fn distance_at(&self, world: &OccupancyGrid, x_m: f64, y_m: f64) -> Option<f64> {
+        let (cx, cy) = world.cell_of(x_m, y_m)?;
+        let res = world.resolution_m;
+        let near = f64::from(self.centre_distance_m.get(cx, cy));
+        // A wall square whose centre is more than half a diagonal beyond the limit is beyond it.
+        if near > Self::EXACT_WITHIN_M + res {
+            return None;
+        }
+        let r = (Self::EXACT_WITHIN_M / res).ceil() as i64 + 1;
+        let mut best: Option<f64> = None;
+        for y in cy - r..=cy + r {
+            for x in cx - r..=cx + r {
+                if !world.is_occupied(x, y) {
+                    continue;
+                }
+                let (lx, ly) = world.cell_lower_left(x, y);
+                let dx = (lx - x_m).max(0.0).max(x_m - (lx + res));
+                let dy = (ly - y_m).max(0.0).max(y_m - (ly + res));
+                let d = dx.hypot(dy);
+                if best.is_none_or(|b| d < b) {
+                    best = Some(d);
+                }
+            }
+        }
+        best
+    }
+
+    /// Add the true pose at `time_s`.
+    pub fn update(&mut self, world: &OccupancyGrid, time_s: f64, truth: &Pose2) {
+        let Some(d) = self.distance_at(world, truth.x_m, truth.y_m) else {
+            return;
+        };
+        if self.min.is_none_or(|m| d < m.min_distance_m) {
+            self.min = Some(WallClearanceReport {
+                min_distance_m: d,
+                time_s,
+                x_m: truth.x_m,
+                y_m: truth.y_m,
+            });
+        }
+    }
+}
+
+/// Record: the true robot's closest approach to a wall.
+pub fn wall_clearance_system(
+    clock: Res<Clock>,
+    world: Res<super::SimWorld>,
+    mut clearance: ResMut<WallClearance>,
+    query: Query<&TruePose, With<Robot>>,
+) {
+    for truth in &query {
+        clearance.update(&world.0, clock.now_s, &truth.0);
+    }
+}
+
 fn fraction(part: u64, whole: u64) -> Option<f64> {
     (whole > 0).then(|| part as f64 / whole as f64)
 }
@@ -389,6 +552,7 @@ fn fraction(part: u64, whole: u64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::map::GridGeometry;
     use std::f64::consts::PI;
 
     #[test]
@@ -569,5 +733,51 @@ mod tests {
         }
         let a = map_agreement(&w, &all_seen(&w), &wrong);
         assert_eq!(a.built_free_truly_free, 0, "{a:?}");
+    }
+
+    #[test]
+    fn exploration_coverage_counts_the_start_region_only() {
+        // Two rooms split by a wall; the built map knows three columns of the left one. The
+        // diagonal wall in the right room closes its corner cell (0.95, 0.45).
+        let mut world = OccupancyGrid::filled(GridGeometry::new(0.0, 0.0, 10, 5, 0.1), -127);
+        for y in 0..5 {
+            world.set(5, y, 127);
+        }
+        world.set(9, 3, 127);
+        world.set(8, 4, 127);
+        let mut built = OccupancyGrid::filled(*world.geometry(), 0);
+        for y in 0..5 {
+            for x in 0..3 {
+                built.set(x, y, -50);
+            }
+            built.set(4, y, 20); // next to the wall, marked occupied: known, not free
+        }
+        let c = exploration_coverage(&world, [0.15, 0.25], &built);
+        assert_eq!(c.reachable_free_cells, 25);
+        assert_eq!(c.reachable_free_mapped, 15);
+        assert_eq!(c.reachable_free_mapped_fraction, Some(0.6));
+        assert_eq!(c.reachable_free_known, 20);
+        let right = exploration_coverage(&world, [0.65, 0.25], &built);
+        // 4 x 5 cells, two of them wall, and the corner (9, 4) they close off.
+        assert_eq!(
+            right.reachable_free_cells, 17,
+            "the closed corner is not reachable"
+        );
+        assert_eq!(right.reachable_free_known, 0);
+    }
+
+    #[test]
+    fn wall_clearance_is_the_distance_to_the_wall_square() {
+        let mut world = OccupancyGrid::filled(GridGeometry::new(0.0, 0.0, 20, 20, 0.05), -127);
+        world.set(10, 10, 127); // the square [0.50, 0.55] x [0.50, 0.55]
+        let mut c = WallClearance::for_world(&world);
+        let d = c.distance_at(&world, 0.40, 0.52).expect("near");
+        assert!((d - 0.10).abs() < 1e-9, "{d}");
+        let corner = c.distance_at(&world, 0.62, 0.62).expect("near");
+        assert!((corner - 0.07f64.hypot(0.07)).abs() < 1e-9, "{corner}");
+        c.update(&world, 1.0, &Pose2::new(0.40, 0.52, 0.0));
+        c.update(&world, 2.0, &Pose2::new(0.30, 0.52, 0.0));
+        let m = c.min.expect("measured");
+        assert!((m.min_distance_m - 0.10).abs() < 1e-9 && m.time_s == 1.0);
     }
 }

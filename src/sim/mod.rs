@@ -19,7 +19,8 @@ pub mod truth_check;
 
 pub use kidnap::Kidnap;
 pub use metrics::{
-    MapAgreement, SimLidarCoverage, TruthMetrics, TruthMetricsReport, map_agreement,
+    ExplorationCoverage, MapAgreement, SimLidarCoverage, TruthMetrics, TruthMetricsReport,
+    WallClearance, WallClearanceReport, exploration_coverage, map_agreement,
 };
 
 use crate::components::*;
@@ -133,6 +134,7 @@ impl RobotPlugin for SimPlugin {
         world.init_resource::<TruthMetrics>();
         world.init_resource::<kidnap::KidnapDone>();
         world.insert_resource(SimLidarCoverage::for_world(&self.world));
+        world.insert_resource(WallClearance::for_world(&self.world));
         world.init_resource::<control_board::SimControlBoard>();
         let robots: Vec<Entity> = world
             .query_filtered::<Entity, With<Robot>>()
@@ -155,7 +157,11 @@ impl RobotPlugin for SimPlugin {
             )
                 .chain()
                 .in_set(RobotSystems::Sense),
-            metrics::truth_metrics_system.in_set(RobotSystems::Record),
+            (
+                metrics::truth_metrics_system,
+                metrics::wall_clearance_system,
+            )
+                .in_set(RobotSystems::Record),
             (
                 control_board::sim_control_board_system,
                 sim_forklift_actuate_system,

@@ -2,9 +2,13 @@
 //! the follower.
 
 use crate::components::*;
+use crate::config::ConfigSet;
 use crate::config::ControlConfig;
 use crate::geometry::Pose2;
-use crate::missions::{MissionBehaviour, MissionInputs, MissionStep, PathMission, SquareMission};
+use crate::missions::{
+    ExploreMission, ExploreParams, GotoMission, MissionBehaviour, MissionInputs, MissionStep,
+    PathMission, ReplanParams, SquareMission,
+};
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
 
@@ -16,6 +20,12 @@ pub enum MissionKind {
     Square,
     /// Follow the waypoints of `--waypoints` with pure pursuit.
     Path,
+    /// Plan on the robot's map (`--map` with `mcl`, or the one `slam` builds) and drive to
+    /// `--goal`, replanning as the map changes.
+    Goto,
+    /// Map the whole world (`--estimator slam`): drive to frontiers until none is left, then
+    /// back to the start pose.
+    Explore,
 }
 
 /// How the mission is doing.
@@ -66,11 +76,23 @@ impl std::fmt::Debug for Mission {
 }
 
 impl Mission {
-    /// A `square` or `path` mission that has not started (`waypoints` are the path's).
-    pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>) -> Self {
+    /// A mission that has not started. `waypoints` are the path's (`path`), or the goal
+    /// (`goto`, one waypoint); `configs` give the planner's parameters.
+    pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>, configs: &ConfigSet) -> Self {
+        let planner = configs.planner_params();
+        let replan = ReplanParams::default();
         let behaviour: Box<dyn MissionBehaviour> = match kind {
             MissionKind::Square => Box::new(SquareMission::default()),
             MissionKind::Path => Box::new(PathMission::new(waypoints)),
+            MissionKind::Goto => match waypoints.first() {
+                Some(&goal) => Box::new(GotoMission::new(goal, planner, replan)),
+                None => Box::new(PathMission::new(Vec::new())),
+            },
+            MissionKind::Explore => Box::new(ExploreMission::new(
+                ExploreParams::default(),
+                planner,
+                replan,
+            )),
         };
         Self::with_behaviour(kind, behaviour)
     }
@@ -206,7 +228,8 @@ mod tests {
 
     #[test]
     fn the_goal_comes_from_the_mission() {
-        let mut square = Mission::new(MissionKind::Square, Vec::new());
+        let configs = ConfigSet::load(None).expect("embedded defaults");
+        let mut square = Mission::new(MissionKind::Square, Vec::new(), &configs);
         assert_eq!(square.goal(), None, "no goal before the start");
         let mut path = Path::default();
         let start = Pose2::new(1.0, 2.0, 0.5);

@@ -1,0 +1,178 @@
+//! Planning and replanning towards one goal on the robot's own map: shared by `goto`, `explore`
+//! and the way home.
+
+use crate::algorithms::planning::{
+    NoPath, PlannedPath, Planner, PlannerParams, PlanningGrid, path_is_safe,
+};
+use crate::components::{FollowMode, Waypoint};
+use crate::geometry::Pose2;
+use crate::map::OccupancyGrid;
+
+/// Why no path could be given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum NavigationError {
+    /// The robot is not on a safe cell and none is near.
+    #[error("the robot is not on a safe cell and no safe cell is within reach")]
+    NoSafeStart,
+    /// The planner found no path.
+    #[error("{0}")]
+    NoPath(NoPath),
+}
+
+/// One planning grid and one planner with their buffers, and the path being driven.
+#[derive(Clone, Debug, Default)]
+pub struct Navigator {
+    params: PlannerParams,
+    grid: PlanningGrid,
+    planner: Planner,
+    /// The path given to the follower (map frame), if any.
+    path: Option<Vec<[f64; 2]>>,
+    /// A map has been given.
+    has_grid: bool,
+}
+
+impl Navigator {
+    /// A navigator planning with `params`.
+    pub fn new(params: PlannerParams) -> Self {
+        Self {
+            params,
+            ..Self::default()
+        }
+    }
+
+    /// Rebuild the planning grid from `map` (reusing its buffers).
+    pub fn update_map(&mut self, map: &OccupancyGrid) {
+        self.grid.rebuild(map, &self.params);
+        self.has_grid = true;
+    }
+
+    /// The current planning grid (None before the first map).
+    pub fn grid(&self) -> Option<&PlanningGrid> {
+        self.has_grid.then_some(&self.grid)
+    }
+
+    /// Whether the path being driven still stays in safe cells on the current grid.
+    pub fn path_still_safe(&self) -> bool {
+        let Some(path) = &self.path else {
+            return false;
+        };
+        let mut points = Vec::with_capacity(path.len());
+        // The robot itself may stand on a cell that became unsafe (it drove close to a wall
+        // the map only now shows): judge the path from its next waypoint on.
+        points.extend(path.iter().skip(1).copied());
+        if points.is_empty() {
+            return true;
+        }
+        path_is_safe(&self.grid, &points)
+    }
+
+    /// The nearest safe cell centre to `point` within `reach_m`, in `region` when given.
+    pub fn nearest_safe_point(
+        &self,
+        point: [f64; 2],
+        reach_m: f64,
+        region: Option<u32>,
+    ) -> Option<[f64; 2]> {
+        let g = self.grid.geometry();
+        let (cx, cy) = g.cell_of(point[0], point[1]).or_else(|| {
+            // A point just outside the map still has a nearest cell inside it.
+            let (fx, fy) = g.world_to_grid(point[0], point[1]);
+            let x = (fx.floor() as i64).clamp(0, g.width as i64 - 1);
+            let y = (fy.floor() as i64).clamp(0, g.height as i64 - 1);
+            fx.is_finite().then_some((x, y))
+        })?;
+        let r = (reach_m / g.resolution_m).ceil() as i64;
+        let mut best: Option<(i64, (i64, i64))> = None;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let d2 = dx * dx + dy * dy;
+                if d2 > r * r || best.is_some_and(|(b, _)| b <= d2) {
+                    continue;
+                }
+                let (x, y) = (cx + dx, cy + dy);
+                match self.grid.region(x, y) {
+                    Some(found) if region.is_none_or(|want| want == found) => {
+                        best = Some((d2, (x, y)));
+                    }
+                    _ => {}
+                }
+            }
+        }
+        best.map(|(_, (x, y))| {
+            let (px, py) = g.cell_center(x, y);
+            [px, py]
+        })
+    }
+
+    /// The region of the cell under `point` (None: unsafe or outside).
+    pub fn region_at(&self, point: [f64; 2]) -> Option<u32> {
+        let g = self.grid.geometry();
+        let (x, y) = g.cell_of(point[0], point[1])?;
+        self.grid.region(x, y)
+    }
+
+    /// Where planning starts from the robot at `robot`: its own cell when safe, else the
+    /// nearest safe cell within `reach_m` (the robot first backs onto it).
+    pub fn safe_start(&self, robot: [f64; 2], reach_m: f64) -> Option<[f64; 2]> {
+        if self.region_at(robot).is_some() {
+            return Some(robot);
+        }
+        self.nearest_safe_point(robot, reach_m, None)
+    }
+
+    /// Plan from `robot` to `goal` (map frame) without giving the path to the follower.
+    pub fn plan(
+        &mut self,
+        robot: [f64; 2],
+        goal: [f64; 2],
+        start_reach_m: f64,
+    ) -> Result<PlannedPath, NavigationError> {
+        let start = self
+            .safe_start(robot, start_reach_m)
+            .ok_or(NavigationError::NoSafeStart)?;
+        let mut path = self
+            .planner
+            .plan(&self.grid, start, goal)
+            .map_err(NavigationError::NoPath)?;
+        if start != robot {
+            path.waypoints.insert(0, robot);
+        }
+        Ok(path)
+    }
+
+    /// Remember `path` as the one being driven and turn it into the follower's waypoints,
+    /// ending with `final_heading_rad` when given.
+    pub fn follow(
+        &mut self,
+        path: &PlannedPath,
+        robot: &Pose2,
+        final_heading_rad: Option<f64>,
+    ) -> (Vec<Waypoint>, FollowMode) {
+        let mut points = path.waypoints.clone();
+        if points.first() != Some(&[robot.x_m, robot.y_m]) {
+            points.insert(0, [robot.x_m, robot.y_m]);
+        }
+        let n = points.len();
+        let waypoints = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| Waypoint {
+                x_m: p[0],
+                y_m: p[1],
+                heading_rad: if i + 1 == n { final_heading_rad } else { None },
+            })
+            .collect();
+        self.path = Some(points);
+        (waypoints, FollowMode::PurePursuit)
+    }
+
+    /// Forget the path being driven.
+    pub fn clear_path(&mut self) {
+        self.path = None;
+    }
+
+    /// The path being driven (map frame), if any.
+    pub fn path(&self) -> Option<&[[f64; 2]]> {
+        self.path.as_deref()
+    }
+}
