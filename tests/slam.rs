@@ -1,5 +1,6 @@
-//! System test of SLAM (`botlab sim --estimator slam`): on the drive_square world's tour
-//! (maps/tour_drive_square.txt), seeds 1 to 5, the estimate's position RMS error against the
+//! System test of SLAM (`botlab sim --estimator slam`): on the drive_square and obstacle_slam
+//! worlds' tours (maps/tour_drive_square.txt, maps/tour_obstacle_slam.txt), seeds 1 to 5, the
+//! estimate's position RMS error against the
 //! truth is at most 3 cm and its heading RMS at most 1.5 degrees, and the built map agrees
 //! with the world (of the world's wall cells the lidar saw, at least 95 % occupied in the
 //! built map; at least 98 % of the built map's free cells free in the world). The simulated
@@ -36,14 +37,32 @@ fn number(v: &serde_json::Value, path: &[&str]) -> f64 {
 
 #[test]
 fn slam_tours_drive_square_within_3_cm_and_the_map_agrees_with_the_world() {
+    tour_within_bounds(
+        "drive_square",
+        "maps/drive_square_10mx10m_5cm.map",
+        "maps/tour_drive_square.txt",
+    );
+}
+
+#[test]
+fn slam_tours_obstacle_slam_within_3_cm_and_the_map_agrees_with_the_world() {
+    tour_within_bounds(
+        "obstacle_slam",
+        "maps/obstacle_slam_10mx10m_5cm.map",
+        "maps/tour_obstacle_slam.txt",
+    );
+}
+
+/// SLAM along `tour` in `world`, seeds 1 to 5: the issue's bounds.
+fn tour_within_bounds(name: &str, world: &str, tour: &str) {
     for seed in 1..=5 {
-        let dir = temp_dir(&format!("seed{seed}"));
+        let dir = temp_dir(&format!("{name}-seed{seed}"));
         let out = dir.join("out");
         let output = Command::new(BIN)
             .args(["sim", "--estimator", "slam", "--mission", "path", "--seed"])
             .arg(seed.to_string())
-            .args(["--world", &repo("maps/drive_square_10mx10m_5cm.map")])
-            .args(["--waypoints", &repo("maps/tour_drive_square.txt")])
+            .args(["--world", &repo(world)])
+            .args(["--waypoints", &repo(tour)])
             .arg("--out")
             .arg(&out)
             .output()
@@ -59,7 +78,7 @@ fn slam_tours_drive_square_within_3_cm_and_the_map_agrees_with_the_world() {
         let free = number(&s, &["map_agreement", "built_free_truly_free_fraction"]);
         let seen = number(&s, &["map_agreement", "seen_wall_cells"]);
         println!(
-            "seed {seed}: position RMS {rms:.4} m (odometry {odometry:.4} m), heading RMS \
+            "{name} seed {seed}: position RMS {rms:.4} m (odometry {odometry:.4} m), heading RMS \
              {heading:.3} deg, walls {walls:.4} of {seen}, free {free:.4}"
         );
         assert!(rms <= 0.03, "seed {seed}: position RMS {rms} m");

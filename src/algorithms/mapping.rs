@@ -33,6 +33,15 @@ pub struct MappingParams {
     pub max_range_m: f64,
     /// A no-return beam marks free the cells up to this distance; 0 disables, m.
     pub no_return_free_range_m: f64,
+    /// The hit is marked this far beyond the measured range (the cells before it are free), m.
+    /// With zero-mean range noise half the returns from a surface end short of it: where the
+    /// surface lies near a cell boundary, the cell in front of it collects as many hits as
+    /// misses, turns occupied, and the wall grows a cell towards the robot. The likelihood field
+    /// is flat inside that thickened wall (5 cm of free play per wall), so SLAM localizes against
+    /// it loosely and builds the next walls from the drifted pose. About twice the range noise
+    /// puts nearly every return from a surface into the cell behind it.
+    #[serde(default)]
+    pub hit_depth_m: f64,
 }
 
 impl Default for MappingParams {
@@ -45,6 +54,7 @@ impl Default for MappingParams {
             min_range_m: 0.15,
             max_range_m: 8.0,
             no_return_free_range_m: 0.0,
+            hit_depth_m: 0.0,
         }
     }
 }
@@ -68,6 +78,7 @@ impl MappingParams {
             ("min_range_m", self.min_range_m),
             ("max_range_m", self.max_range_m),
             ("no_return_free_range_m", self.no_return_free_range_m),
+            ("hit_depth_m", self.hit_depth_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be a finite number >= 0, found {v}"));
@@ -205,6 +216,11 @@ pub fn integrate_scan(
     let beams = ranges_m.len().min(angles_rad.len()).min(poses.len());
     let hit = params.hit_log_odds.max(0);
     let miss = params.miss_log_odds.max(0);
+    let hit_depth = if params.hit_depth_m.is_finite() {
+        params.hit_depth_m.max(0.0)
+    } else {
+        0.0
+    };
     let geometry = *grid.geometry();
     let cells = grid.cells.as_mut_slice();
     let mut outcome = ScanIntegration::default();
@@ -238,7 +254,7 @@ pub fn integrate_scan(
         let (sin, cos) = unit(pose.theta_rad + angle);
         if is_return {
             outcome.returns += 1;
-            let reach = range + ENDPOINT_NUDGE_M;
+            let reach = range + hit_depth + ENDPOINT_NUDGE_M;
             let end = (origin.0 + reach * cos, origin.1 + reach * sin);
             mark_segment(&geometry, cells, origin, end, miss, Some(hit));
         } else {
@@ -274,6 +290,7 @@ mod tests {
             min_range_m: 0.1,
             max_range_m: 3.0,
             no_return_free_range_m: 0.0,
+            hit_depth_m: 0.0,
         }
     }
 
@@ -314,6 +331,43 @@ mod tests {
             .chain([((30, 20), 5)])
             .collect();
         assert_eq!(changed(&g), want);
+    }
+
+    #[test]
+    fn a_hit_depth_keeps_short_returns_out_of_the_cell_before_the_wall() {
+        // A wall face at x = 1.0 m (the boundary of cells 29 and 30), seen from (0.05, 0.05)
+        // along +x: true range 0.95 m. Range noise makes returns 1 cm short and 1 cm long.
+        let ranges = [0.94f32, 0.96];
+        let angles = [0.0f32, 0.0];
+        let pose = BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0));
+        // At the endpoint: the short return hits cell 29, which then holds as many hits as
+        // misses and turns occupied: the wall grows a cell towards the robot.
+        let mut at_endpoint = empty();
+        integrate_scan(
+            &mut at_endpoint,
+            &ranges,
+            &angles,
+            &NO_MOUNT,
+            pose,
+            &params(),
+        );
+        assert!(at_endpoint.get(29, 20) > 0, "{}", at_endpoint.get(29, 20));
+        // 2 cm deeper: both hits in cell 30, cell 29 free.
+        let deep = MappingParams {
+            hit_depth_m: 0.02,
+            ..params()
+        };
+        let mut g = empty();
+        integrate_scan(&mut g, &ranges, &angles, &NO_MOUNT, pose, &deep);
+        assert_eq!(g.get(30, 20), 10);
+        assert_eq!(g.get(29, 20), -4);
+        assert_eq!(g.get(31, 20), 0);
+        // A negative depth is refused by name.
+        let bad = MappingParams {
+            hit_depth_m: -0.01,
+            ..params()
+        };
+        assert!(bad.validate().unwrap_err().contains("hit_depth_m"));
     }
 
     #[test]
@@ -523,6 +577,7 @@ mod tests {
             interpolate_poses in any::<bool>(),
             times in proptest::collection::vec(prop_oneof![0.0f64..1.0, any::<f64>()], 0..40),
             hit in any::<i8>(), miss in any::<i8>(), free in prop_oneof![Just(0.0f64), 0.0f64..2.0, any::<f64>()],
+            depth in prop_oneof![Just(0.0f64), 0.0f64..0.1, any::<f64>()],
         ) {
             let mut g = OccupancyGrid::new(-1.0, -1.0, 20, 20, 0.1);
             let before = g.clone();
@@ -532,7 +587,7 @@ mod tests {
             } else {
                 BeamPoses::PerBeam(&poses)
             };
-            let p = MappingParams { hit_log_odds: hit, miss_log_odds: miss, min_range_m: 0.1, max_range_m: 3.0, no_return_free_range_m: free };
+            let p = MappingParams { hit_log_odds: hit, miss_log_odds: miss, min_range_m: 0.1, max_range_m: 3.0, no_return_free_range_m: free, hit_depth_m: depth };
             let mount = LidarMount { x_m: 0.1, y_m: -0.05, yaw_rad: 0.0 };
             let out = integrate_scan(&mut g, &ranges, &angles, &mount, beam_poses, &p);
             let beams = ranges.len().min(angles.len()).min(match beam_poses {

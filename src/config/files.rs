@@ -660,6 +660,9 @@ pub struct LocalizationParams {
     pub localize_turn_rate_rad_s: f64,
     /// Map cells with log-odds above this are obstacles for the likelihood field.
     pub obstacle_log_odds: i8,
+    /// `sigma_hit_m` of the likelihood field of a known map (`--estimator mcl --map`), m;
+    /// SLAM's own map uses `filter.sensor.sigma_hit_m`.
+    pub known_map_sigma_hit_m: f64,
     /// Use the rayon-parallel sensor model (identical results whatever the thread count).
     pub parallel_sensor_model: bool,
     /// The likelihood field splits each map cell this many times per side (1: the map's
@@ -738,6 +741,12 @@ impl ConfigFile for SlamConfig {
             l.converged_cluster_weight,
             0.0,
             1.0,
+        );
+        c.range(
+            "localization.known_map_sigma_hit_m",
+            l.known_map_sigma_hit_m,
+            1e-4,
+            10.0,
         );
         c.range(
             "localization.lost_injection_probability",

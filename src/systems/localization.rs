@@ -5,8 +5,9 @@
 
 use crate::algorithms::mapping::{BeamPoses, integrate_scan};
 use crate::algorithms::particle_filter::{
-    FreeCells, LikelihoodField, OdometryMotion, apply_action_model, estimate_pose, init_around,
-    init_global, moved_enough, resample_if_needed, sensor_update, sensor_update_parallel,
+    FreeCells, LikelihoodField, OdometryMotion, SensorModelParams, apply_action_model,
+    estimate_pose, init_around, init_global, moved_enough, resample_if_needed, sensor_update,
+    sensor_update_parallel,
 };
 use crate::components::*;
 use crate::config::{RobotConfig, SlamConfig};
@@ -42,8 +43,14 @@ pub fn free_cell_centres(grid: &OccupancyGrid) -> Vec<[f32; 2]> {
 }
 
 /// Recompute `likelihood` from `map` when the map changed (obstacles: log-odds above
-/// `obstacle_log_odds`). Reuses the distance grid and the transform's workspace.
-pub fn refresh_likelihood(likelihood: &mut MapLikelihood, map: &RobotMap, config: &SlamConfig) {
+/// `obstacle_log_odds`), with the sensor model `params`. Reuses the distance grid and the
+/// transform's workspace.
+pub fn refresh_likelihood(
+    likelihood: &mut MapLikelihood,
+    map: &RobotMap,
+    config: &SlamConfig,
+    params: &SensorModelParams,
+) {
     if likelihood.field.is_some() && likelihood.revision == map.revision {
         return;
     }
@@ -80,7 +87,7 @@ pub fn refresh_likelihood(likelihood: &mut MapLikelihood, map: &RobotMap, config
         .distances
         .get_or_insert_with(|| Grid::filled(fine, f32::INFINITY));
     // Distances beyond the hit term's reach all score the same: cap them.
-    let cap = (config.filter.sensor.sigma_hit_m * 8.0) as f32;
+    let cap = (params.sigma_hit_m * 8.0) as f32;
     likelihood
         .transform
         .compute_clamped(obstacles, |&o| o, cap, distances);
@@ -100,7 +107,7 @@ pub fn refresh_likelihood(likelihood: &mut MapLikelihood, map: &RobotMap, config
             fine.origin_x_m,
             fine.origin_y_m,
             fine.resolution_m,
-            &config.filter.sensor,
+            params,
         )
         .ok()
     } else {
@@ -371,7 +378,7 @@ pub fn slam_mapping_system(
             &config.mapping,
         );
         map.revision += 1;
-        refresh_likelihood(&mut likelihood, &map, &config);
+        refresh_likelihood(&mut likelihood, &map, &config, &config.filter.sensor);
     }
 }
 
@@ -383,10 +390,16 @@ pub fn localization_components(
     empty_geometry: crate::map::GridGeometry,
     init: FilterInit,
 ) -> (RobotMap, MapLikelihood, ParticleFilter, LocalizationStatus) {
+    // A known map was built elsewhere (another run, another mapper): its walls are not where
+    // this lidar's own mapper puts them to the range noise, so its field is wider.
+    let mut params = config.filter.sensor;
+    if known.is_some() {
+        params.sigma_hit_m = config.localization.known_map_sigma_hit_m;
+    }
     let grid = known.unwrap_or_else(|| Grid::filled(empty_geometry, 0));
     let map = RobotMap { grid, revision: 1 };
     let mut likelihood = MapLikelihood::default();
-    refresh_likelihood(&mut likelihood, &map, config);
+    refresh_likelihood(&mut likelihood, &map, config, &params);
     let mut filter = ParticleFilter::new(init);
     filter.free_cells = free_cell_centres(&map.grid);
     filter.free_cell_size_m = map.grid.geometry().resolution_m as f32;
