@@ -1,7 +1,7 @@
 //! End to end: `botlab run` against the emulated MBot and an emulated RPLidar whose ranges are
 //! cast into a world (the embedded rooms world, `maps/rooms.map`) at the emulated robot's true
 //! pose. Checks that the scans arrive and that what the lidar served is the world seen from
-//! where the robot truly was.
+//! where the robot truly was, and that SLAM on the robot maps that world.
 
 mod support;
 
@@ -207,4 +207,57 @@ fn square_run_sees_the_world_from_the_true_pose() {
     assert_eq!(agreement.seen_wall_cells, coverage.count() as u64);
     assert_eq!(agreement.seen_walls_occupied_fraction, Some(1.0));
     lidar.stop();
+}
+
+/// `botlab run --estimator slam` on the square: the map built on the robot agrees with the
+/// world the emulated lidar cast its ranges into (the bounds: at least 95 % of the
+/// wall cells served occupied, at least 98 % of the built free cells free in the world).
+#[test]
+fn slam_on_the_robot_builds_a_map_that_agrees_with_the_world() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let world = botlab::map::load_map_file(&root.join("maps/rooms.map")).expect("rooms world");
+    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
+    let mount = configs.robot.lidar_mount;
+    let mbot = Arc::new(EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot"));
+    let seen = WorldLidar::new(world, Pose2::default(), mount, A1_MAX_RANGE_M);
+    let lidar = EmulatedLidar::spawn(LidarEmulatorConfig {
+        range: seen.range_model_for(&mbot),
+        ..LidarEmulatorConfig::default()
+    })
+    .expect("lidar");
+
+    let out = out_dir("slam");
+    let (ok, stderr) = run_botlab(
+        &mbot,
+        &lidar,
+        &out,
+        &[
+            "--mission",
+            "square",
+            "--estimator",
+            "slam",
+            "--max-time",
+            "90",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(ok, "botlab run failed:\n{stderr}");
+    lidar.set_streaming_paused(true);
+    std::thread::sleep(Duration::from_millis(50));
+    let built = botlab::map::load_map_file(&out.join("map.map")).expect("map.map loads");
+    let agreement = seen.map_agreement(&built);
+    println!("{agreement:?}");
+    assert!(
+        agreement.seen_wall_cells > 300,
+        "{} wall cells seen",
+        agreement.seen_wall_cells
+    );
+    let walls = agreement.seen_walls_occupied_fraction.unwrap_or(0.0);
+    let free = agreement.built_free_truly_free_fraction.unwrap_or(0.0);
+    assert!(walls >= 0.95, "seen walls occupied {walls}");
+    assert!(free >= 0.98, "built free truly free {free}");
+    lidar.stop();
+    if std::env::var_os("BOTLAB_KEEP_OUT").is_none() {
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
