@@ -92,3 +92,13 @@ fn explore(world: Option<&str>, label: &str) {
 fn explores_the_convex_world() {
     explore(Some("maps/convex_10mx10m_5cm.map"), "convex");
 }
+
+#[test]
+fn explores_the_obstacle_slam_world() {
+    explore(Some("maps/obstacle_slam_10mx10m_5cm.map"), "obstacle_slam");
+}
+
+#[test]
+fn explores_the_embedded_default_world() {
+    explore(None, "rooms");
+}

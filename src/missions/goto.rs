@@ -28,12 +28,18 @@ impl Default for ReplanParams {
     }
 }
 
-/// Drives to one goal.
+/// Drives to one goal. It plans on the known part of the map first; when the goal lies beyond
+/// it (a map being built), it plans optimistically through unknown cells and replans as the
+/// map fills in and shows the path unsafe.
 #[derive(Clone, Debug)]
 pub struct GotoMission {
     goal: Waypoint,
     replan: ReplanParams,
     navigator: Navigator,
+    /// The same planner with unknown cells traversable.
+    optimistic: Navigator,
+    /// The path being driven came from `optimistic`.
+    driving_optimistic: bool,
     last_replan_s: f64,
     /// Best distance to the goal so far and when it was reached.
     progress: (f64, f64),
@@ -46,6 +52,11 @@ impl GotoMission {
             goal,
             replan,
             navigator: Navigator::new(planner),
+            optimistic: Navigator::new(PlannerParams {
+                unknown_is_obstacle: false,
+                ..planner
+            }),
+            driving_optimistic: false,
             last_replan_s: f64::NEG_INFINITY,
             progress: (f64::INFINITY, 0.0),
         }
@@ -59,7 +70,12 @@ impl MissionBehaviour for GotoMission {
     }
 
     fn update(&mut self, inputs: &MissionInputs) -> MissionStep {
-        if inputs.path_finished() && self.navigator.path().is_some() {
+        let driving = if self.driving_optimistic {
+            &self.optimistic
+        } else {
+            &self.navigator
+        };
+        if inputs.path_finished() && driving.path().is_some() {
             return MissionStep::Succeeded;
         }
         let Some(map) = inputs.map else {
@@ -81,25 +97,41 @@ impl MissionBehaviour for GotoMission {
         }
         self.last_replan_s = inputs.now_s;
         self.navigator.update_map(map);
-        if self.navigator.path().is_some() && self.navigator.path_still_safe() {
+        self.optimistic.update_map(map);
+        // An optimistic path is replaced as soon as the known map reaches the goal.
+        let known_reaches_goal = self.driving_optimistic
+            && self
+                .navigator
+                .plan(robot, goal, self.replan.start_reach_m)
+                .is_ok();
+        let driving = if self.driving_optimistic {
+            &self.optimistic
+        } else {
+            &self.navigator
+        };
+        if driving.path().is_some() && driving.path_still_safe() && !known_reaches_goal {
             return MissionStep::Continue;
         }
-        match self.navigator.plan(robot, goal, self.replan.start_reach_m) {
+        let reach = self.replan.start_reach_m;
+        let (planned, optimistic) = match self.navigator.plan(robot, goal, reach) {
+            Ok(path) => (Ok(path), false),
+            Err(known) => match self.optimistic.plan(robot, goal, reach) {
+                Ok(path) => (Ok(path), true),
+                Err(_) => (Err(known), false),
+            },
+        };
+        match planned {
             Ok(path) => {
-                let (waypoints, mode) =
-                    self.navigator
-                        .follow(&path, &inputs.estimate, self.goal.heading_rad);
-                MissionStep::Follow { waypoints, mode }
-            }
-            // On a map being built the goal may lie in what is still unknown: wait for more
-            // of the map while the old path (if any) is driven.
-            Err(e) if inputs.now_s - self.progress.1 <= self.replan.progress_timeout_s => {
-                tracing::debug!("goto: no plan yet: {e}");
-                if self.navigator.path().is_some() {
-                    MissionStep::Continue
+                self.driving_optimistic = optimistic;
+                let (navigator, other) = if optimistic {
+                    (&mut self.optimistic, &mut self.navigator)
                 } else {
-                    MissionStep::Hold
-                }
+                    (&mut self.navigator, &mut self.optimistic)
+                };
+                other.clear_path();
+                let (waypoints, mode) =
+                    navigator.follow(&path, &inputs.estimate, self.goal.heading_rad);
+                MissionStep::Follow { waypoints, mode }
             }
             Err(e) => MissionStep::Failed(format!("no path to the goal: {e}")),
         }

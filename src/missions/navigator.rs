@@ -141,7 +141,10 @@ impl Navigator {
     }
 
     /// Remember `path` as the one being driven and turn it into the follower's waypoints,
-    /// ending with `final_heading_rad` when given.
+    /// ending with `final_heading_rad` when given. The follower drives them point to point
+    /// (turning in place at each corner): the planner checked the straight segments, and pure
+    /// pursuit would round the corners, cutting them by up to its lookahead, towards the very
+    /// walls the corners go around.
     pub fn follow(
         &mut self,
         path: &PlannedPath,
@@ -163,7 +166,7 @@ impl Navigator {
             })
             .collect();
         self.path = Some(points);
-        (waypoints, FollowMode::PurePursuit)
+        (waypoints, FollowMode::PointToPoint)
     }
 
     /// Forget the path being driven.
