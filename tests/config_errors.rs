@@ -87,7 +87,8 @@ fn the_registry_lists_every_file_once_and_init_writes_each_one() {
             "control.ron",
             "sim.ron",
             "calibration.ron",
-            "slam.ron"
+            "slam.ron",
+            "planner.ron"
         ]
     );
     let dir = temp_dir("init");
@@ -172,7 +173,8 @@ fn sim_warns_about_an_unknown_file_naming_it_and_the_known_names() {
     assert_eq!(warnings.len(), 1, "one warning: {stderr}");
     assert!(warnings[0].contains("contrl.ron"), "{stderr}");
     assert!(
-        warnings[0].contains("robot.ron, control.ron, sim.ron, calibration.ron, slam.ron"),
+        warnings[0]
+            .contains("robot.ron, control.ron, sim.ron, calibration.ron, slam.ron, planner.ron"),
         "{stderr}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -147,6 +147,7 @@ fn a_rerun_from_the_copied_config_folder_reproduces_the_trajectory() {
         [
             "calibration.ron",
             "control.ron",
+            "planner.ron",
             "robot.ron",
             "sim.ron",
             "slam.ron"

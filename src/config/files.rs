@@ -768,3 +768,37 @@ impl ConfigFile for SlamConfig {
         c.range("map.resolution_m", self.map.resolution_m, 0.005, 1.0);
     }
 }
+
+/// `planner.ron`: the A* planner's costs and obstacle rule. The robot radius comes from
+/// `robot.ron` for missions and from `--robot-radius` for `botlab plan` and `astar-test`.
+#[derive(Resource, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// Room beyond the robot radius that paths keep where there is some, m.
+    pub clearance_m: f64,
+    /// Extra cost of a step right at the robot radius, as a share of its length.
+    pub clearance_cost: f64,
+    /// Unknown cells and the outside of the map are obstacles.
+    pub unknown_is_obstacle: bool,
+}
+
+impl PlannerConfig {
+    /// The planner's parameters for a robot of `robot_radius_m`.
+    pub fn params(&self, robot_radius_m: f64) -> crate::algorithms::planning::PlannerParams {
+        crate::algorithms::planning::PlannerParams {
+            robot_radius_m,
+            clearance_m: self.clearance_m,
+            clearance_cost: self.clearance_cost,
+            unknown_is_obstacle: self.unknown_is_obstacle,
+        }
+    }
+}
+
+impl ConfigFile for PlannerConfig {
+    const FILE_NAME: &'static str = "planner.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/planner.ron");
+    fn check(&self, c: &mut Checker) {
+        c.range("clearance_m", self.clearance_m, 0.0, 5.0);
+        c.range("clearance_cost", self.clearance_cost, 0.0, 1.0);
+    }
+}

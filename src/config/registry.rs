@@ -3,7 +3,8 @@
 
 use super::watcher::{ReloadOutcome, reload};
 use super::{
-    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, RobotConfig, SimConfig, SlamConfig,
+    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, PlannerConfig, RobotConfig,
+    SimConfig, SlamConfig,
 };
 use bevy_ecs::world::World;
 use std::path::{Path, PathBuf};
@@ -105,6 +106,8 @@ config_files! {
     calibration: CalibrationConfig,
     /// Mapping, the particle filter, SLAM and MCL.
     slam: SlamConfig,
+    /// The A* planner.
+    planner: PlannerConfig,
 }
 
 /// Editor temp and backup files that appear beside a file being saved (vim's `.swp` and its
