@@ -37,6 +37,57 @@ enum Command {
     Config(ConfigCommand),
     /// Time the filter stages and the mapper on this machine against the lidar rate.
     Bench(BenchArgs),
+    /// Plan a path with A* on a map file.
+    Plan(PlanArgs),
+    /// Run the BotLab A* test suite: every case of a poses file on a map.
+    AstarTest(AstarTestArgs),
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// Map (.map or ROS .yaml).
+    #[arg(long)]
+    map: PathBuf,
+    /// Start X,Y in metres.
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    start: [f64; 2],
+    /// Goal X,Y in metres.
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    goal: [f64; 2],
+    /// Robot radius, m: a cell is safe only with no obstacle within it.
+    #[arg(long, default_value_t = botlab::app::plan_cmd::DEFAULT_ROBOT_RADIUS_M, allow_negative_numbers = true)]
+    robot_radius: f64,
+    /// Write the path as a waypoint file (for `sim --mission path --waypoints FILE`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite an existing `--out` file.
+    #[arg(long)]
+    force: bool,
+    /// Config folder (planner.ron); default: the embedded defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct AstarTestArgs {
+    /// Map (.map or ROS .yaml).
+    #[arg(long)]
+    map: PathBuf,
+    /// Poses file: N, then N lines `sx sy gx gy flag`.
+    #[arg(long)]
+    poses: PathBuf,
+    /// Robot radius, m.
+    #[arg(long, default_value_t = botlab::app::plan_cmd::DEFAULT_ROBOT_RADIUS_M, allow_negative_numbers = true)]
+    robot_radius: f64,
+    /// Planning calls per case, each timed.
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
+    repeats: usize,
+    /// Print one JSON document instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Config folder (planner.ron); default: the embedded defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -233,6 +284,20 @@ fn parse_pose(text: &str) -> Result<Pose2, String> {
     ))
 }
 
+fn parse_point(text: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts.as_slice() else {
+        return Err(format!("expected X,Y (two numbers), got `{text}`"));
+    };
+    let number = |s: &str, name: &str| {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
+    };
+    Ok([number(x, "X")?, number(y, "Y")?])
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -256,6 +321,120 @@ fn main() -> ExitCode {
         Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
         Command::Bench(args) => bench(args),
+        Command::Plan(args) => plan(args),
+        Command::AstarTest(args) => astar_test(args),
+    }
+}
+
+/// Writes `text` to stdout; a reader that stops early (`| head`) is not an error.
+fn print_out(text: &str) -> ExitCode {
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: cannot write to stdout: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn plan(args: PlanArgs) -> ExitCode {
+    use botlab::app::plan_cmd::{PlanOptions, run_plan};
+    // Refuse an existing file before any work.
+    if let Some(out) = &args.out
+        && out.exists()
+        && !args.force
+    {
+        eprintln!(
+            "error: --out: {} exists; pass --force to overwrite it",
+            out.display()
+        );
+        return ExitCode::from(2);
+    }
+    let options = PlanOptions {
+        map: args.map.clone(),
+        start: args.start,
+        goal: args.goal,
+        robot_radius_m: args.robot_radius,
+        config_dir: args.config,
+    };
+    let report = match run_plan(&options) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+    };
+    let (start, goal) = (args.start, args.goal);
+    let path = match &report.outcome {
+        Ok(path) => path,
+        Err(reason) => {
+            print_out(&format!(
+                "no path from ({}, {}) to ({}, {}): {reason} (planned in {:.1} us)\n",
+                start[0], start[1], goal[0], goal[1], report.plan_micros
+            ));
+            return ExitCode::from(3);
+        }
+    };
+    let header = format!(
+        "botlab plan --map {} --start {},{} --goal {},{} --robot-radius {}: {} waypoints, {:.3} m",
+        args.map.display(),
+        start[0],
+        start[1],
+        goal[0],
+        goal[1],
+        args.robot_radius,
+        path.waypoints.len(),
+        path.length_m()
+    );
+    let mut text = format!(
+        "path of {} waypoints, {:.3} m (grid path {} cells, {} expanded); planned in {:.1} us, map prepared in {:.1} us\n",
+        path.waypoints.len(),
+        path.length_m(),
+        path.grid_cells,
+        path.expanded,
+        report.plan_micros,
+        report.prepare_micros
+    );
+    for [x, y, theta] in path.poses() {
+        text.push_str(&format!("{x:.4} {y:.4} {theta:.4}\n"));
+    }
+    if let (Some(out), Some(file)) = (&args.out, report.waypoint_file(&header)) {
+        if let Err(e) = botlab::app::write_new_file("--out", out, &file, args.force) {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+        text.push_str(&format!("wrote {}\n", out.display()));
+    }
+    print_out(&text)
+}
+
+fn astar_test(args: AstarTestArgs) -> ExitCode {
+    use botlab::app::plan_cmd::{AstarTestOptions, astar_json, astar_table, run_astar_test};
+    let options = AstarTestOptions {
+        map: args.map.clone(),
+        poses: args.poses,
+        robot_radius_m: args.robot_radius,
+        repeats: args.repeats,
+        config_dir: args.config,
+    };
+    let results = match run_astar_test(&options) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+    };
+    let text = if args.json {
+        astar_json(&results)
+    } else {
+        astar_table(&args.map.display().to_string(), &results)
+    };
+    match print_out(&text) {
+        code if code != ExitCode::SUCCESS => code,
+        _ if results.iter().all(|r| r.correct()) => ExitCode::SUCCESS,
+        _ => ExitCode::from(3),
     }
 }
 

@@ -6,11 +6,13 @@
 //! * [`run_loop`]: stepping until the mission ends ([`run_until_done`]).
 //! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
 //! * [`commands`]: the `sim` and `run` entry points.
+//! * [`plan_cmd`]: `plan` and `astar-test`, the A* planner on a map file.
 
 pub mod bench;
 pub mod commands;
 pub mod options;
 pub mod outputs;
+pub mod plan_cmd;
 pub mod run_loop;
 
 pub use commands::{run_robot, run_sim};

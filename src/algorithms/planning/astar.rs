@@ -169,10 +169,11 @@ impl Planner {
             self.generation = 1;
         }
         let generation = self.generation;
-        let (goal_x, goal_y) = (goal % stride, goal / stride);
-        let heuristic = |cell: usize| {
-            let dx = (cell % stride).abs_diff(goal_x) as f32;
-            let dy = (cell / stride).abs_diff(goal_y) as f32;
+        let (goal_x, goal_y) = ((goal % stride) as f32, (goal / stride) as f32);
+        // Octile distance to the goal, cells; from coordinates, so that no neighbour costs a
+        // division.
+        let heuristic = |x: f32, y: f32| {
+            let (dx, dy) = ((x - goal_x).abs(), (y - goal_y).abs());
             dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
         };
         self.open.clear();
@@ -182,8 +183,11 @@ impl Planner {
             parent: start as u32,
             g: 0.0,
         };
-        self.open
-            .push((open_key(heuristic(start), 0.0), start as u32));
+        let start_xy = ((start % stride) as f32, (start / stride) as f32);
+        self.open.push((
+            open_key(heuristic(start_xy.0, start_xy.1), 0.0),
+            start as u32,
+        ));
         let mut expanded = 0;
         while let Some((_, cell)) = self.open.pop() {
             let cell = cell as usize;
@@ -198,10 +202,11 @@ impl Planner {
                 return Ok(expanded);
             }
             let g = state.g;
+            let (x, y) = ((cell % stride) as f32, (cell / stride) as f32);
             // The padding is blocked, so a safe cell's neighbours are all in range.
             let (left, right, down, up) = (cell - 1, cell + 1, cell - stride, cell + stride);
             let open = [left, right, down, up].map(|n| costs[n] != BLOCKED);
-            let mut relax = |n: usize, length: f32| {
+            let mut relax = |n: usize, nx: f32, ny: f32, length: f32| {
                 let step = costs[n];
                 if step == BLOCKED {
                     return;
@@ -222,24 +227,24 @@ impl Planner {
                     s.parent = cell as u32;
                 }
                 self.open
-                    .push((open_key(g_new + heuristic(n), g_new), n as u32));
+                    .push((open_key(g_new + heuristic(nx, ny), g_new), n as u32));
             };
-            relax(left, 1.0);
-            relax(right, 1.0);
-            relax(down, 1.0);
-            relax(up, 1.0);
+            relax(left, x - 1.0, y, 1.0);
+            relax(right, x + 1.0, y, 1.0);
+            relax(down, x, y - 1.0, 1.0);
+            relax(up, x, y + 1.0, 1.0);
             // No corner cutting: a diagonal step needs both cells beside it open.
             if open[0] && open[2] {
-                relax(down - 1, SQRT_2);
+                relax(down - 1, x - 1.0, y - 1.0, SQRT_2);
             }
             if open[1] && open[2] {
-                relax(down + 1, SQRT_2);
+                relax(down + 1, x + 1.0, y - 1.0, SQRT_2);
             }
             if open[0] && open[3] {
-                relax(up - 1, SQRT_2);
+                relax(up - 1, x - 1.0, y + 1.0, SQRT_2);
             }
             if open[1] && open[3] {
-                relax(up + 1, SQRT_2);
+                relax(up + 1, x + 1.0, y + 1.0, SQRT_2);
             }
         }
         // Unreachable within one region; kept as an answer rather than a panic.

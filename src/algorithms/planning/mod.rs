@@ -12,6 +12,8 @@
 mod astar;
 mod obstacle_distance;
 mod planning_grid;
+#[cfg(test)]
+mod properties;
 mod shortening;
 
 pub use astar::{NoPath, PlannedPath, Planner};
