@@ -5,10 +5,13 @@ use super::planning_grid::{BLOCKED, PlanningGrid};
 use crate::algorithms::ray_walk::walk_segment;
 use std::ops::ControlFlow;
 
+/// A segment's run through a cell shorter than this, m, passes through a cell corner.
+const CORNER_M: f64 = 1e-9;
+
 /// Whether the straight segment from `a` to `b` (m) stays in safe cells of `grid`: both ends
-/// in the map and every cell the segment passes through safe (the ray walker's cells). A cell
-/// the segment only touches at its end point (an end on a cell side, reached from across it)
-/// does not count.
+/// in the map and every cell the segment passes through safe (the ray walker's cells, and at
+/// a pass through a cell corner both cells beside it). A cell the segment only touches at its
+/// end point (an end on a cell side, reached from across it) does not count.
 pub fn segment_is_safe(grid: &PlanningGrid, a: [f64; 2], b: [f64; 2]) -> bool {
     segment_cost_m(grid, a, b).is_some()
 }
@@ -21,21 +24,43 @@ pub fn segment_cost_m(grid: &PlanningGrid, a: [f64; 2], b: [f64; 2]) -> Option<f
     let end_cell = geometry.cell_of(b[0], b[1])?;
     let costs = grid.step_costs();
     let stride = grid.stride();
+    let open = |x: usize, y: usize| {
+        costs
+            .get((y + 1) * stride + x + 1)
+            .is_some_and(|&c| c != BLOCKED)
+    };
     // Cost so far, and where the current cell was entered with its step cost.
     let (mut cost, mut entered_m, mut step) = (0.0, 0.0, 0.0);
+    // The two cells before, to catch a pass through a cell corner.
+    let (mut before, mut last): (Option<(usize, usize)>, Option<(usize, usize)>) = (None, None);
     let walk = walk_segment(geometry, (a[0], a[1]), (b[0], b[1]), |visit| {
         if visit.is_end && (visit.x as i64, visit.y as i64) != end_cell {
             return ControlFlow::Continue(());
         }
-        let padded = (visit.y + 1) * stride + visit.x + 1;
-        match costs.get(padded) {
-            Some(&c) if c != BLOCKED => {
-                cost += (visit.entry_m - entered_m) * step;
-                (entered_m, step) = (visit.entry_m, f64::from(c));
-                ControlFlow::Continue(())
-            }
-            _ => ControlFlow::Break(()),
+        if !open(visit.x, visit.y) {
+            return ControlFlow::Break(());
         }
+        // Through a corner (or within rounding of one) the walker visits one of the two cells
+        // beside it for no length; the segment touches both, so both must be safe, as for a
+        // diagonal step.
+        if let (Some(two_back), Some(one_back)) = (before, last)
+            && visit.x.abs_diff(two_back.0) == 1
+            && visit.y.abs_diff(two_back.1) == 1
+            && visit.entry_m - entered_m <= CORNER_M
+        {
+            let other = (
+                two_back.0 + visit.x - one_back.0,
+                two_back.1 + visit.y - one_back.1,
+            );
+            if !open(other.0, other.1) {
+                return ControlFlow::Break(());
+            }
+        }
+        cost += (visit.entry_m - entered_m) * step;
+        let c = costs[(visit.y + 1) * stride + visit.x + 1];
+        (entered_m, step) = (visit.entry_m, f64::from(c));
+        (before, last) = (last, Some((visit.x, visit.y)));
+        ControlFlow::Continue(())
     });
     let length_m = (b[0] - a[0]).hypot(b[1] - a[1]);
     walk.is_continue()
