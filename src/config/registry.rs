@@ -3,7 +3,8 @@
 
 use super::watcher::{ReloadOutcome, reload};
 use super::{
-    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, RobotConfig, SimConfig, SlamConfig,
+    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, PlannerConfig, RobotConfig,
+    SimConfig, SlamConfig,
 };
 use bevy_ecs::world::World;
 use std::path::{Path, PathBuf};
@@ -105,6 +106,8 @@ config_files! {
     calibration: CalibrationConfig,
     /// Mapping, the particle filter, SLAM and MCL.
     slam: SlamConfig,
+    /// The A* planner.
+    planner: PlannerConfig,
 }
 
 /// Editor temp and backup files that appear beside a file being saved (vim's `.swp` and its
@@ -191,14 +194,10 @@ impl ConfigSet {
 }
 
 impl ConfigSet {
-    /// The planner's parameters for missions that plan (`goto`, `explore`): the robot's
-    /// radius from `robot.ron` plus a safety margin, so that the few centimetres a followed
-    /// path is cut by pure pursuit and the half cell a wall may reach into its cell never
-    /// bring the robot's disc to a wall.
+    /// The planner's parameters for missions that plan (`goto`, `explore`): `planner.ron`'s,
+    /// for robot.ron's radius plus `planner.ron`'s safety margin.
     pub fn planner_params(&self) -> crate::algorithms::planning::PlannerParams {
-        crate::algorithms::planning::PlannerParams {
-            robot_radius_m: self.robot.robot_radius_m + 0.08,
-            ..Default::default()
-        }
+        self.planner
+            .params(self.robot.robot_radius_m + self.planner.mission_safety_margin_m)
     }
 }

@@ -17,7 +17,8 @@ use crate::geometry::Pose2;
 use crate::map::{CellClass, OccupancyGrid};
 
 /// Exploration's own parameters.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ExploreParams {
     /// Frontiers with fewer cells are ignored.
     pub min_frontier_cells: usize,

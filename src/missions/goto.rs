@@ -8,7 +8,8 @@ use crate::components::Waypoint;
 use crate::geometry::Pose2;
 
 /// How `goto` and `explore` replan.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ReplanParams {
     /// Rebuild the planning grid from the map this often, s.
     pub period_s: f64,

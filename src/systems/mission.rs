@@ -6,8 +6,8 @@ use crate::config::ConfigSet;
 use crate::config::ControlConfig;
 use crate::geometry::Pose2;
 use crate::missions::{
-    ExploreMission, ExploreParams, GotoMission, MissionBehaviour, MissionInputs, MissionStep,
-    PathMission, ReplanParams, SquareMission,
+    ExploreMission, GotoMission, MissionBehaviour, MissionInputs, MissionStep, PathMission,
+    SquareMission,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -80,7 +80,7 @@ impl Mission {
     /// (`goto`, one waypoint); `configs` give the planner's parameters.
     pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>, configs: &ConfigSet) -> Self {
         let planner = configs.planner_params();
-        let replan = ReplanParams::default();
+        let replan = configs.planner.replan;
         let behaviour: Box<dyn MissionBehaviour> = match kind {
             MissionKind::Square => Box::new(SquareMission::default()),
             MissionKind::Path => Box::new(PathMission::new(waypoints)),
@@ -89,7 +89,7 @@ impl Mission {
                 None => Box::new(PathMission::new(Vec::new())),
             },
             MissionKind::Explore => Box::new(ExploreMission::new(
-                ExploreParams::default(),
+                configs.planner.exploration,
                 planner,
                 replan,
             )),
