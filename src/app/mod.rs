@@ -12,6 +12,7 @@ pub mod bench;
 pub mod commands;
 pub mod options;
 pub mod outputs;
+pub mod pictures;
 pub mod plan_cmd;
 pub mod run_loop;
 

@@ -7,6 +7,7 @@ pub mod localization;
 pub mod mission;
 pub mod odometry;
 pub mod record;
+pub mod run_series;
 
 use crate::components::*;
 use crate::geometry::Pose2;
@@ -58,6 +59,7 @@ impl RobotPlugin for CorePlugin {
         let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
         world.insert_resource(self.estimator.rng(seed));
         world.init_resource::<RunStats>();
+        world.init_resource::<run_series::RunSeries>();
         estimator::add_estimator_systems(schedule);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
@@ -69,7 +71,7 @@ impl RobotPlugin for CorePlugin {
             )
                 .chain()
                 .in_set(RobotSystems::Control),
-            record::record_system.in_set(RobotSystems::Record),
+            (record::record_system, run_series::run_series_system).in_set(RobotSystems::Record),
         ));
     }
 }
