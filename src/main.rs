@@ -466,10 +466,19 @@ fn astar_test(args: AstarTestArgs) -> ExitCode {
 }
 
 fn bench(args: BenchArgs) -> ExitCode {
+    // The embedded slam.ron: the settings a run without --config uses.
+    let slam = match botlab::config::ConfigSet::load(None) {
+        Ok(configs) => configs.slam,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let options = botlab::app::bench::BenchOptions {
         map: args.map,
         particles: args.particles,
         threads: args.threads,
+        slam,
     };
     let report = match botlab::app::bench::run_bench(&options) {
         Ok(r) => r,

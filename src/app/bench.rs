@@ -12,11 +12,11 @@
 
 use super::{EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, RunError};
 use crate::algorithms::distance_transform::DistanceTransform;
-use crate::algorithms::mapping::{BeamPoses, MappingParams, integrate_scan};
+use crate::algorithms::mapping::{BeamPoses, integrate_scan};
 use crate::algorithms::particle_filter::{
-    ActionModelParams, LikelihoodField, OdometryMotion, ParticleSet, RecoveryAverages,
-    ResamplingParams, ScanEndpoints, SensorModelParams, SensorUpdate, apply_action_model,
-    init_around, resample_if_needed, sensor_update, sensor_update_parallel,
+    LikelihoodField, OdometryMotion, ParticleSet, RecoveryAverages, ResamplingParams,
+    ScanEndpoints, SensorUpdate, apply_action_model, init_around, resample_if_needed,
+    sensor_update, sensor_update_parallel,
 };
 use crate::algorithms::raycast::cast_ray;
 use crate::config::LidarMount;
@@ -63,6 +63,8 @@ pub struct BenchOptions {
     pub particles: usize,
     /// Threads for the parallel sensor model; None: the sequential one on this thread.
     pub threads: Option<usize>,
+    /// The filter's and the mapper's settings (`slam.ron`: beam stride, sigma, noise, odds).
+    pub slam: crate::config::SlamConfig,
 }
 
 /// Minimum and median of one stage's timed runs, microseconds.
@@ -249,7 +251,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
             EMBEDDED_WORLD_NAME.to_string(),
         ),
     };
-    let scene = Scene::new(&map, &map_name)?;
+    let scene = Scene::new(&map, &map_name, &options.slam)?;
     let sensor = SensorRunner {
         pool: pool.as_ref(),
     };
@@ -278,7 +280,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
         &mut rng,
     );
 
-    let action = ActionModelParams::default();
+    let action = options.slam.filter.action;
     let motion = OdometryMotion::between(&scene.prior, &scene.pose, action.in_place_translation_m)
         .ok_or_else(|| MapError::Format {
             file: map_name.clone(),
@@ -290,7 +292,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
         ess_threshold_fraction: 1.0,
         min_particles: count,
         max_particles: count,
-        ..ResamplingParams::default()
+        ..options.slam.filter.resampling
     };
     let recovery = RecoveryAverages::default();
     let mut beams = ScanEndpoints::default();
@@ -336,7 +338,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
             black_box(resample_if_needed(set, &resampling, &recovery, None, *rng));
         },
     );
-    let mapping = MappingParams::default();
+    let mapping = options.slam.mapping.clone();
     let mut built = OccupancyGrid::filled(*map.geometry(), 0);
     let mapping_us = time_stage(
         &mut built,
@@ -420,14 +422,18 @@ impl Scene {
     /// wall within range; if none is, the one whose probe has the most returns (then the largest clearance). A built map also calls free the
     /// cells its lidar saw through doorways, and those, outside the walls, have the most
     /// clearance of all; they are not where a robot takes its scans.
-    fn new(map: &OccupancyGrid, map_name: &str) -> Result<Self, RunError> {
+    fn new(
+        map: &OccupancyGrid,
+        map_name: &str,
+        slam: &crate::config::SlamConfig,
+    ) -> Result<Self, RunError> {
         let no_pose = |message: &str| MapError::Format {
             file: map_name.to_string(),
             line: None,
             message: message.to_string(),
         };
         let distances = crate::algorithms::distance_transform::distance_transform(map, |&v| v > 0);
-        let max_range_m = MappingParams::default().max_range_m;
+        let max_range_m = slam.mapping.max_range_m;
         let candidates = |accept: fn(i8) -> bool| -> Vec<usize> {
             let mut cells: Vec<usize> = (0..map.cells.len())
                 .filter(|&i| accept(map.cells[i]))
@@ -461,9 +467,9 @@ impl Scene {
         let (cx, cy) = map.geometry().cell_at(index);
         let (x, y) = map.cell_center(cx as i64, cy as i64);
         let pose = Pose2::new(x, y, 0.0);
-        let step = ActionModelParams::default().update_min_distance_m;
+        let step = slam.filter.action.update_min_distance_m;
         let prior = Pose2::new(x - step, y, 0.0);
-        let params = SensorModelParams::default();
+        let params = slam.filter.sensor;
         let field = LikelihoodField::new(
             &distances.cells,
             map.width,
@@ -566,7 +572,8 @@ mod tests {
                 map.set(x, y, -100);
             }
         }
-        let scene = Scene::new(&map, "room").expect("a pose");
+        let slam = crate::config::ConfigSet::load(None).expect("embedded").slam;
+        let scene = Scene::new(&map, "room", &slam).expect("a pose");
         assert!(
             scene.pose.x_m > 0.05 && scene.pose.x_m < 2.95,
             "{:?}",
