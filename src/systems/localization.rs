@@ -432,6 +432,7 @@ pub fn localize_turn_system(
     control: Res<crate::config::ControlConfig>,
     slam: Option<Res<SlamConfig>>,
     mission: Res<crate::systems::Mission>,
+    mut last_turn: Local<Option<(f64, f64)>>,
     mut query: Query<(&LocalizationStatus, &mut VelocityCommand), With<Robot>>,
 ) {
     use crate::systems::MissionStatus;
@@ -443,17 +444,23 @@ pub fn localize_turn_system(
             _ => false,
         };
         if !turn {
+            *last_turn = None;
             continue;
         }
         let rate = slam
             .as_ref()
             .map_or(0.8, |s| s.localization.localize_turn_rate_rad_s);
+        // Ramp from this system's own last command: the follower writes a fresh (often zero)
+        // command every tick, and ramping from that would never get past one tick's
+        // acceleration.
+        let from = last_turn.unwrap_or((command.linear_m_s, command.angular_rad_s));
         let (linear_m_s, angular_rad_s) = crate::algorithms::motion::limit_velocity(
-            (command.linear_m_s, command.angular_rad_s),
+            from,
             (0.0, rate),
             &control.limits,
             clock.period_s,
         );
+        *last_turn = Some((linear_m_s, angular_rad_s));
         *command = VelocityCommand {
             linear_m_s,
             angular_rad_s,
