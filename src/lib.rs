@@ -16,6 +16,8 @@ pub mod geometry;
 pub mod hardware;
 pub mod map;
 pub mod missions;
+pub mod recording;
+pub mod replay;
 pub mod resources;
 pub mod runner;
 pub mod schedule;

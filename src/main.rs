@@ -1,6 +1,9 @@
 //! `botlab`: the MBot autonomy stack's command line.
 
-use botlab::app::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
+use botlab::app::{
+    Outcome, RecordFlags, ReplayOptions, RobotOptions, RunError, RunSummary, SimOptions,
+    run_replay, run_robot, run_sim,
+};
 use botlab::geometry::Pose2;
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
@@ -27,6 +30,8 @@ enum Command {
     Sim(SimArgs),
     /// Run a mission on the real MBot, headless.
     Run(RunArgs),
+    /// Run the core again on a recording's sensor inputs (`run.mcap`).
+    Replay(ReplayArgs),
     /// Talk to the MBot control board directly.
     #[command(subcommand)]
     Mbot(MbotCommand),
@@ -125,6 +130,54 @@ struct RunArgs {
     /// Write into a `--out` folder that is not empty.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    record: RecordArgs,
+}
+
+/// Recording and live view, one set of flags for `sim`, `run` and `replay`.
+#[derive(clap::Args)]
+struct RecordArgs {
+    /// Do not write `run.mcap`.
+    #[arg(long)]
+    no_record: bool,
+    /// Serve the channels live over the Foxglove WebSocket protocol.
+    #[arg(long)]
+    live: bool,
+    /// Where `--live` listens: HOST or HOST:PORT.
+    #[arg(long, value_parser = botlab::recording::parse_live_addr, default_value = "127.0.0.1:8765", value_name = "ADDR")]
+    live_addr: (String, u16),
+}
+
+impl RecordArgs {
+    fn flags(self) -> RecordFlags {
+        RecordFlags {
+            record: !self.no_record,
+            live: self.live.then_some(self.live_addr),
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`).
+    file: PathBuf,
+    /// Estimator (default: the recorded run's).
+    #[arg(long, value_enum)]
+    estimator: Option<EstimatorKind>,
+    /// Known map for `--estimator mcl` (.map or ROS .yaml).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Config folder (default: the configuration stored in the recording).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder; default: a new folder under ./botlab-out/.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write into a `--out` folder that is not empty.
+    #[arg(long)]
+    force: bool,
+    #[command(flatten)]
+    record: RecordArgs,
 }
 
 #[derive(Subcommand)]
@@ -209,6 +262,8 @@ struct SimArgs {
     /// Write into a `--out` folder that is not empty.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    record: RecordArgs,
 }
 
 /// How long `run` and `mbot monitor` wait for a port that does not open or a board that
@@ -252,6 +307,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Sim(args) => sim(args, &stop),
         Command::Run(args) => run(args, &stop),
+        Command::Replay(args) => replay(args, &stop),
         Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
         Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
@@ -311,6 +367,7 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         map: args.map,
         init: args.plan.init.into(),
         kidnap: args.kidnap,
+        recording: args.record.flags(),
     };
     let mut progress = |line: &str| tracing::info!("{line}");
     report(run_sim(&options, stop, &mut progress))
@@ -332,9 +389,24 @@ fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         init: args.plan.init.into(),
         connect_timeout: CONNECT_TIMEOUT,
         lidar_spin_up: Duration::from_secs(1),
+        recording: args.record.flags(),
     };
     let mut progress = |line: &str| tracing::info!("{line}");
     report(run_robot(&options, stop, &mut progress))
+}
+
+fn replay(args: ReplayArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    let options = ReplayOptions {
+        file: args.file,
+        estimator: args.estimator,
+        map: args.map,
+        config_dir: args.config,
+        out_dir: args.out,
+        force: args.force,
+        recording: args.record.flags(),
+    };
+    let mut progress = |line: &str| tracing::info!("{line}");
+    report(run_replay(&options, stop, &mut progress))
 }
 
 fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {

@@ -1,11 +1,11 @@
 //! Assembling and running a whole robot. One [`AppBuilder`] puts the core stack and a
-//! platform plugin (the simulator or the hardware; a replay plugin would be a third) into one
+//! platform plugin (the simulator, the hardware or a recording's replay) into one
 //! world, for `botlab sim`, `botlab run`, `botlab calibrate --sim`, the tests and the benches.
 //!
 //! * [`options`]: what each command takes, checked ([`SimOptions`], [`RobotOptions`]).
 //! * [`run_loop`]: stepping until the mission ends ([`run_until_done`]).
 //! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
-//! * [`commands`]: the `sim` and `run` entry points.
+//! * [`commands`]: the `sim`, `run` and `replay` entry points.
 
 pub mod bench;
 pub mod commands;
@@ -13,7 +13,7 @@ pub mod options;
 pub mod outputs;
 pub mod run_loop;
 
-pub use commands::{run_robot, run_sim};
+pub use commands::{run_replay, run_robot, run_sim};
 pub use options::*;
 pub use outputs::*;
 pub use run_loop::run_until_done;
@@ -22,11 +22,14 @@ use crate::components::{EstimatedPose, FilterInit};
 use crate::config::{ConfigError, ConfigSet};
 use crate::geometry::Pose2;
 use crate::hardware::{HardwareLinks, HardwarePlugin};
-use crate::map::{MapError, OccupancyGrid};
+use crate::map::{GridGeometry, MapError, OccupancyGrid};
+use crate::recording::Recorder;
+use crate::replay::{ReplayFeed, ReplayPlugin};
 use crate::resources::{Clock, RunSeed};
 use crate::schedule::RobotApp;
 use crate::sim::SimPlugin;
 use crate::systems::localization::{localization_components, slam_map_geometry};
+use crate::systems::recording::RecordingPlugin;
 use crate::systems::{CorePlugin, EstimatorKind, Mission, TrajectoryRecorder, spawn_robot};
 use crate::waypoints::WaypointError;
 use thiserror::Error;
@@ -62,6 +65,9 @@ pub enum RunError {
     /// The robot did not answer or its link failed.
     #[error("{0}")]
     Device(String),
+    /// A recording cannot be replayed.
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
 }
 
 impl RunError {
@@ -93,6 +99,14 @@ pub enum Platform {
     },
     /// The real MBot through its device links.
     Hardware(HardwareLinks),
+    /// A recording's sensor inputs (`botlab replay`); SLAM's map takes `slam_geometry`, the
+    /// geometry the recorded run's map had.
+    Replay {
+        /// The recorded ticks.
+        feed: ReplayFeed,
+        /// The recorded run's SLAM map geometry.
+        slam_geometry: GridGeometry,
+    },
 }
 
 /// The core stack's parts: estimator, mission and the trajectory output.
@@ -158,6 +172,7 @@ impl<'a> AppBuilder<'a> {
         let slam_geometry = match &platform {
             Platform::Sim { world } => *world.geometry(),
             Platform::Hardware(_) => slam_map_geometry(&configs.slam, &self.start),
+            Platform::Replay { slam_geometry, .. } => *slam_geometry,
         };
         let robot = spawn_robot(&mut app.world, self.start);
         let estimator = self.core.map(|core| {
@@ -206,8 +221,29 @@ impl<'a> AppBuilder<'a> {
             Platform::Hardware(links) => {
                 app.add_plugin(&HardwarePlugin { links });
             }
+            Platform::Replay { feed, .. } => {
+                app.world.insert_resource(feed);
+                app.add_plugin(&ReplayPlugin);
+            }
         }
         app
+    }
+}
+
+/// Record `app`'s channels into `recorder` (its file and/or live view) from the next tick on.
+pub fn attach_recorder(app: &mut RobotApp, recorder: Recorder) {
+    app.world.insert_resource(recorder);
+    app.add_plugin(&RecordingPlugin);
+}
+
+/// Close the app's recorder, if it has one: the MCAP file gets its summary and index.
+pub fn close_recorder(app: &mut RobotApp) -> Result<(), RunError> {
+    match app.world.remove_resource::<Recorder>() {
+        Some(recorder) => recorder.close().map_err(|e| RunError::Output {
+            what: "--out".into(),
+            message: e.to_string(),
+        }),
+        None => Ok(()),
     }
 }
 

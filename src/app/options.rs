@@ -50,6 +50,8 @@ pub struct SimOptions {
     pub init: FilterInit,
     /// Move the true robot at a time, unannounced.
     pub kidnap: Option<Kidnap>,
+    /// `run.mcap` and the live view.
+    pub recording: RecordFlags,
 }
 
 impl Default for SimOptions {
@@ -69,8 +71,58 @@ impl Default for SimOptions {
             map: None,
             init: FilterInit::AtStart,
             kidnap: None,
+            recording: RecordFlags::default(),
         }
     }
+}
+
+/// `--no-record`, `--live` and `--live-addr`, one meaning for `sim`, `run` and `replay`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RecordFlags {
+    /// Write `run.mcap` into the output folder (off with `--no-record`).
+    pub record: bool,
+    /// Serve the channels live on `host:port` (`--live`).
+    pub live: Option<(String, u16)>,
+}
+
+impl Default for RecordFlags {
+    fn default() -> Self {
+        Self {
+            record: true,
+            live: None,
+        }
+    }
+}
+
+impl RecordFlags {
+    /// What to open for a run writing into `out_dir`.
+    pub fn options(&self, out_dir: &Path) -> crate::recording::RecordingOptions {
+        crate::recording::RecordingOptions {
+            file: self
+                .record
+                .then(|| out_dir.join(crate::recording::RECORDING_FILE)),
+            live: self.live.clone(),
+        }
+    }
+}
+
+/// Everything `botlab replay` takes from the command line.
+#[derive(Clone, Debug)]
+pub struct ReplayOptions {
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`).
+    pub file: PathBuf,
+    /// Estimator (None: the recorded run's).
+    pub estimator: Option<EstimatorKind>,
+    /// Known map for `mcl`.
+    pub map: Option<PathBuf>,
+    /// Config folder (None: the configuration stored in the recording).
+    pub config_dir: Option<PathBuf>,
+    /// Output folder (None: a new folder under ./botlab-out/).
+    pub out_dir: Option<PathBuf>,
+    /// Reuse a non-empty output folder.
+    pub force: bool,
+    /// `run.mcap` of the replay and the live view.
+    pub recording: RecordFlags,
 }
 
 /// Everything `botlab run` takes from the command line.
@@ -104,6 +156,8 @@ pub struct RobotOptions {
     pub connect_timeout: Duration,
     /// Lidar motor spin-up wait.
     pub lidar_spin_up: Duration,
+    /// `run.mcap` and the live view.
+    pub recording: RecordFlags,
 }
 
 /// A time limit must be a positive number of seconds.

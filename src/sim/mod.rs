@@ -15,6 +15,7 @@ pub mod kidnap;
 pub mod lidar;
 pub mod metrics;
 pub mod motor;
+pub mod recording;
 pub mod truth_check;
 
 pub use kidnap::Kidnap;
@@ -156,6 +157,9 @@ impl RobotPlugin for SimPlugin {
                 .chain()
                 .in_set(RobotSystems::Sense),
             metrics::truth_metrics_system.in_set(RobotSystems::Record),
+            recording::record_true_pose_system
+                .run_if(resource_exists::<crate::recording::Recorder>)
+                .in_set(RobotSystems::Record),
             (
                 control_board::sim_control_board_system,
                 sim_forklift_actuate_system,

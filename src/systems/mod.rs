@@ -7,6 +7,7 @@ pub mod localization;
 pub mod mission;
 pub mod odometry;
 pub mod record;
+pub mod recording;
 
 use crate::components::*;
 use crate::geometry::Pose2;

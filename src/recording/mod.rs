@@ -1,0 +1,428 @@
+//! `run.mcap` and the live view. A [`Recorder`] resource owns a Foxglove context with one
+//! channel per topic and its sinks: the MCAP file, the WebSocket server, or both. The
+//! Record-stage systems ([`crate::systems::recording`], and the simulator's truth channel in
+//! [`crate::sim::recording`]) log into it, stamped with the run's clock.
+//!
+//! Topics, in Foxglove's well-known schemas where one fits: `/scan` (LaserScan), `/map`
+//! (Grid), `/pose`, `/odom`, `/true_pose` (PoseInFrame), `/particles`, `/path`
+//! (PosesInFrame), `/tf` (FrameTransforms); JSON with a JSON schema for `/cmd_vel`,
+//! `/wheel_speeds` and the raw sensor inputs of [`raw`] that replay reads back.
+
+pub mod messages;
+pub mod raw;
+
+use foxglove::{
+    ChannelBuilder, Context, Encode, McapWriter, McapWriterHandle, PartialMetadata, RawChannel,
+    Schema, WebSocketServer, WebSocketServerHandle,
+};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// File name of the recording in the output folder.
+pub const RECORDING_FILE: &str = "run.mcap";
+/// Name of the metadata record with the run's labels (seed, start pose, estimator...).
+pub const RUN_METADATA: &str = "botlab/run";
+/// Name of the metadata record holding each config file's text, by file name.
+pub const CONFIG_METADATA: &str = "botlab/config";
+/// Version of the recording layout, in [`RUN_METADATA`] as `format`.
+pub const FORMAT: &str = "botlab-recording/1";
+
+/// Where a run's channels go.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordingOptions {
+    /// Write this MCAP file (None: `--no-record`).
+    pub file: Option<PathBuf>,
+    /// Serve the channels over the Foxglove WebSocket protocol on `host:port` (`--live`).
+    pub live: Option<(String, u16)>,
+}
+
+impl RecordingOptions {
+    /// Whether anything is recorded or served.
+    pub fn is_enabled(&self) -> bool {
+        self.file.is_some() || self.live.is_some()
+    }
+}
+
+/// Parse `--live-addr`: `HOST:PORT` or `HOST` (port 8765, the Foxglove default).
+pub fn parse_live_addr(text: &str) -> Result<(String, u16), String> {
+    let (host, port) = match text.rsplit_once(':') {
+        Some((host, port)) if !host.is_empty() && !port.is_empty() => {
+            let port = port
+                .parse::<u16>()
+                .map_err(|_| format!("port `{port}` is not a number in 0..=65535"))?;
+            (host.trim_start_matches('[').trim_end_matches(']'), port)
+        }
+        _ => (text, DEFAULT_LIVE_PORT),
+    };
+    if host.is_empty() {
+        return Err(format!("expected HOST or HOST:PORT, got `{text}`"));
+    }
+    Ok((host.to_string(), port))
+}
+
+/// The Foxglove app's default WebSocket port.
+pub const DEFAULT_LIVE_PORT: u16 = 8765;
+
+/// Why recording could not start or finish.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The MCAP file.
+    #[error("{file}: {message}")]
+    File {
+        /// The file.
+        file: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The live-view server.
+    #[error("--live-addr {addr}: {message}")]
+    Live {
+        /// `host:port`.
+        addr: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// One channel and the encoding of its messages.
+pub struct Topic {
+    channel: Arc<RawChannel>,
+}
+
+impl Topic {
+    /// A channel of a Foxglove schema type.
+    fn typed<T: Encode>(context: &Arc<Context>, topic: &str) -> Self {
+        Self::build(
+            ChannelBuilder::new(topic)
+                .context(context)
+                .schema(T::get_schema())
+                .message_encoding(T::get_message_encoding()),
+        )
+    }
+
+    /// A JSON channel with the given JSON schema.
+    fn json(context: &Arc<Context>, topic: &str, schema_name: &str, schema: String) -> Self {
+        Self::build(
+            ChannelBuilder::new(topic)
+                .context(context)
+                .schema(Schema::new(schema_name, "jsonschema", schema.into_bytes()))
+                .message_encoding("json"),
+        )
+    }
+
+    fn build(builder: ChannelBuilder) -> Self {
+        // A topic's name is unique in its own new context: building cannot fail.
+        let channel = builder
+            .build_raw()
+            .expect("a fresh context has no channel of this topic");
+        Self { channel }
+    }
+
+    /// Whether anyone (the file, a live client) takes this channel's messages.
+    pub fn is_wanted(&self) -> bool {
+        self.channel.has_sinks()
+    }
+
+    /// The channel's topic.
+    pub fn topic(&self) -> &str {
+        self.channel.topic()
+    }
+}
+
+/// The run's channels, its sinks and the reused encode buffer.
+#[derive(bevy_ecs::prelude::Resource)]
+pub struct Recorder {
+    context: Arc<Context>,
+    mcap: Option<McapWriterHandle<BufWriter<File>>>,
+    server: Option<WebSocketServerHandle>,
+    file: Option<PathBuf>,
+    buffer: Vec<u8>,
+    /// Messages that failed to encode (kept, not fatal: the run goes on).
+    pub encode_errors: u64,
+    /// The topics.
+    pub topics: Topics,
+    /// When each rate-limited topic was last written.
+    pub last_written: LastWritten,
+}
+
+/// Every topic of a recording.
+pub struct Topics {
+    /// LaserScan of each revolution.
+    pub scan: Topic,
+    /// The robot's map, at most 1 Hz.
+    pub map: Topic,
+    /// The estimate.
+    pub pose: Topic,
+    /// The odometry pose.
+    pub odom: Topic,
+    /// The simulator's truth (simulated runs only).
+    pub true_pose: Topic,
+    /// Particles (subsampled, rate-limited).
+    pub particles: Topic,
+    /// The path the follower drives.
+    pub path: Topic,
+    /// The body velocity command.
+    pub cmd_vel: Topic,
+    /// Commanded and measured wheel speeds.
+    pub wheel_speeds: Topic,
+    /// map → odom → base_link → laser.
+    pub tf: Topic,
+    /// Raw: the clock every tick.
+    pub raw_clock: Topic,
+    /// Raw: encoder readings.
+    pub raw_encoders: Topic,
+    /// Raw: gyro readings.
+    pub raw_imu: Topic,
+    /// Raw: lidar revolutions with per-beam times.
+    pub raw_scan: Topic,
+}
+
+/// Rate limiting and change tracking of the topics that are not written every tick.
+#[derive(Clone, Debug, Default)]
+pub struct LastWritten {
+    /// `/map`: time and map revision.
+    pub map: Option<(f64, u64)>,
+    /// `/particles`: time.
+    pub particles_s: Option<f64>,
+    /// `/path`: time and path id.
+    pub path: Option<(f64, u64)>,
+    /// Sequence numbers of the last encoder, gyro and scan readings written.
+    pub encoders_sequence: u64,
+    /// See `encoders_sequence`.
+    pub imu_sequence: u64,
+    /// See `encoders_sequence`.
+    pub scan_sequence: u64,
+    /// The last encoder reading (ticks, time), for measured wheel speeds.
+    pub encoders: Option<(i64, i64, f64)>,
+    /// The last measured wheel speeds, rad/s.
+    pub measured_rad_s: (f64, f64),
+}
+
+impl Topics {
+    fn new(context: &Arc<Context>) -> Self {
+        use foxglove::messages::{FrameTransforms, Grid, LaserScan, PoseInFrame, PosesInFrame};
+        Self {
+            scan: Topic::typed::<LaserScan>(context, "/scan"),
+            map: Topic::typed::<Grid>(context, "/map"),
+            pose: Topic::typed::<PoseInFrame>(context, "/pose"),
+            odom: Topic::typed::<PoseInFrame>(context, "/odom"),
+            true_pose: Topic::typed::<PoseInFrame>(context, "/true_pose"),
+            particles: Topic::typed::<PosesInFrame>(context, "/particles"),
+            path: Topic::typed::<PosesInFrame>(context, "/path"),
+            cmd_vel: Topic::json(
+                context,
+                "/cmd_vel",
+                "botlab.VelocityCommand",
+                raw::json_schema("VelocityCommand", &["linear_m_s", "angular_rad_s"], &[]),
+            ),
+            wheel_speeds: Topic::json(
+                context,
+                "/wheel_speeds",
+                "botlab.WheelSpeeds",
+                raw::json_schema(
+                    "WheelSpeeds",
+                    &[
+                        "commanded_left_rad_s",
+                        "commanded_right_rad_s",
+                        "measured_left_rad_s",
+                        "measured_right_rad_s",
+                    ],
+                    &[],
+                ),
+            ),
+            tf: Topic::typed::<FrameTransforms>(context, "/tf"),
+            raw_clock: Topic::json(
+                context,
+                raw::CLOCK_TOPIC,
+                "botlab.RawClock",
+                raw::json_schema("RawClock", &["tick", "now_s"], &[]),
+            ),
+            raw_encoders: Topic::json(
+                context,
+                raw::ENCODERS_TOPIC,
+                "botlab.RawEncoders",
+                raw::json_schema(
+                    "RawEncoders",
+                    &["tick", "left_ticks", "right_ticks", "time_s", "sequence"],
+                    &[],
+                ),
+            ),
+            raw_imu: Topic::json(
+                context,
+                raw::IMU_TOPIC,
+                "botlab.RawImu",
+                raw::json_schema(
+                    "RawImu",
+                    &["tick", "gyro_z_rad_s", "time_s", "sequence"],
+                    &[],
+                ),
+            ),
+            raw_scan: Topic::json(
+                context,
+                raw::SCAN_TOPIC,
+                "botlab.RawScan",
+                raw::json_schema(
+                    "RawScan",
+                    &["tick", "sequence"],
+                    &["ranges_m", "angles_rad", "quality", "times_s"],
+                ),
+            ),
+        }
+    }
+}
+
+impl Recorder {
+    /// Open the sinks of `options` and advertise every topic. `run_metadata` (the run's
+    /// labels) and `configs` (config file name → text) go into the file as metadata.
+    pub fn open(
+        options: &RecordingOptions,
+        run_metadata: BTreeMap<String, String>,
+        configs: BTreeMap<String, String>,
+    ) -> Result<Self, RecordingError> {
+        let context = Context::new();
+        let mcap = match &options.file {
+            Some(file) => {
+                let error = |e: &dyn std::fmt::Display| RecordingError::File {
+                    file: file.display().to_string(),
+                    message: e.to_string(),
+                };
+                let writer = File::create(file).map_err(|e| error(&e))?;
+                let handle = McapWriter::new()
+                    .context(&context)
+                    .create(BufWriter::new(writer))
+                    .map_err(|e| error(&e))?;
+                handle
+                    .write_metadata(RUN_METADATA, run_metadata)
+                    .map_err(|e| error(&e))?;
+                handle
+                    .write_metadata(CONFIG_METADATA, configs)
+                    .map_err(|e| error(&e))?;
+                Some(handle)
+            }
+            None => None,
+        };
+        let server = match &options.live {
+            Some((host, port)) => Some(
+                WebSocketServer::new()
+                    .name("botlab")
+                    .context(&context)
+                    .bind(host.clone(), *port)
+                    .start_blocking()
+                    .map_err(|e| RecordingError::Live {
+                        addr: format!("{host}:{port}"),
+                        message: e.to_string(),
+                    })?,
+            ),
+            None => None,
+        };
+        let topics = Topics::new(&context);
+        Ok(Self {
+            context,
+            mcap,
+            server,
+            file: options.file.clone(),
+            buffer: Vec::with_capacity(64 * 1024),
+            encode_errors: 0,
+            topics,
+            last_written: LastWritten::default(),
+        })
+    }
+
+    /// The live-view server's port (useful with port 0), if serving.
+    pub fn live_port(&self) -> Option<u16> {
+        self.server.as_ref().map(WebSocketServerHandle::port)
+    }
+
+    /// The MCAP file, if writing one.
+    pub fn file(&self) -> Option<&Path> {
+        self.file.as_deref()
+    }
+
+    /// Log a Foxglove-schema message on `topic` (chosen from `self.topics` by `pick`) at
+    /// run time `t_s`, encoded into the reused buffer.
+    pub fn log<T: Encode>(&mut self, pick: fn(&Topics) -> &Topic, message: &T, t_s: f64) {
+        let topic = pick(&self.topics);
+        if !topic.is_wanted() {
+            return;
+        }
+        self.buffer.clear();
+        match message.encode(&mut self.buffer) {
+            Ok(()) => topic.channel.log_with_meta(
+                &self.buffer,
+                PartialMetadata::with_log_time(messages::nanos(t_s)),
+            ),
+            Err(_) => self.encode_errors += 1,
+        }
+    }
+
+    /// Log a JSON message on `topic` at run time `t_s`.
+    pub fn log_json<T: serde::Serialize>(
+        &mut self,
+        pick: fn(&Topics) -> &Topic,
+        message: &T,
+        t_s: f64,
+    ) {
+        let topic = pick(&self.topics);
+        if !topic.is_wanted() {
+            return;
+        }
+        self.buffer.clear();
+        match serde_json::to_writer(&mut self.buffer, message) {
+            Ok(()) => topic.channel.log_with_meta(
+                &self.buffer,
+                PartialMetadata::with_log_time(messages::nanos(t_s)),
+            ),
+            Err(_) => self.encode_errors += 1,
+        }
+    }
+
+    /// Whether a topic has takers (skip building messages nobody reads).
+    pub fn wants(&self, pick: fn(&Topics) -> &Topic) -> bool {
+        pick(&self.topics).is_wanted()
+    }
+
+    /// Stop serving and write the file's summary and index.
+    pub fn close(self) -> Result<(), RecordingError> {
+        if let Some(server) = self.server {
+            server.stop().wait_blocking();
+        }
+        if let Some(handle) = self.mcap {
+            let file = self.file.unwrap_or_default();
+            let writer = handle.close().map_err(|e| RecordingError::File {
+                file: file.display().to_string(),
+                message: e.to_string(),
+            })?;
+            writer
+                .into_inner()
+                .map_err(|e| e.into_error())
+                .and_then(|f| f.sync_all())
+                .map_err(|e| RecordingError::File {
+                    file: file.display().to_string(),
+                    message: e.to_string(),
+                })?;
+        }
+        drop(self.context);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn live_addresses_parse_or_say_why_not() {
+        assert_eq!(
+            parse_live_addr("127.0.0.1:9000"),
+            Ok(("127.0.0.1".into(), 9000))
+        );
+        assert_eq!(parse_live_addr("0.0.0.0"), Ok(("0.0.0.0".into(), 8765)));
+        assert_eq!(parse_live_addr("[::1]:8766"), Ok(("::1".into(), 8766)));
+        let err = parse_live_addr("localhost:http").unwrap_err();
+        assert!(err.contains("`http`"), "{err}");
+        assert!(parse_live_addr("").is_err());
+    }
+}

@@ -1,0 +1,279 @@
+//! Record stage: the core's channels of `run.mcap` and the live view (see
+//! [`crate::recording`]). Runs only when a [`Recorder`] is in the world. The simulator's
+//! truth channel is the simulator's own ([`crate::sim::recording`]).
+
+use crate::components::*;
+use crate::config::RobotConfig;
+use crate::recording::messages::{
+    MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, pose_in_frame, pose3, tf_chain, timestamp,
+};
+use crate::recording::raw::{RawClock, RawEncoders, RawImu, RawScan};
+use crate::recording::{Recorder, Topics};
+use crate::resources::Clock;
+use crate::schedule::{RobotPlugin, RobotSystems};
+use bevy_ecs::prelude::*;
+use foxglove::messages::{FrameTransforms, LaserScan, PosesInFrame};
+use std::borrow::Cow;
+
+/// The map is written at most this often, s (and only when it changed).
+pub const MAP_PERIOD_S: f64 = 1.0;
+/// The particles are written at most this often, s.
+pub const PARTICLES_PERIOD_S: f64 = 0.2;
+/// At most this many particles are written (evenly strided through the set).
+pub const MAX_PARTICLES: usize = 300;
+/// The path is written when it changes and again this often (for late live viewers), s.
+pub const PATH_PERIOD_S: f64 = 5.0;
+
+/// The core's recording systems; needs a [`Recorder`] resource (they skip without one).
+pub struct RecordingPlugin;
+
+impl RobotPlugin for RecordingPlugin {
+    fn build(&self, world: &mut World, schedule: &mut Schedule) {
+        world.init_resource::<ScanMessage>();
+        schedule.add_systems(
+            (
+                record_sensors_system,
+                record_estimate_system,
+                record_plan_system,
+            )
+                .chain()
+                .run_if(resource_exists::<Recorder>)
+                .in_set(RobotSystems::Record),
+        );
+    }
+}
+
+/// The LaserScan message, refilled in place every revolution.
+#[derive(Resource, Default)]
+pub struct ScanMessage(pub LaserScan);
+
+/// `/raw/*` (what Sense produced this tick) and `/scan`.
+pub fn record_sensors_system(
+    clock: Res<Clock>,
+    robot: Res<RobotConfig>,
+    mut recorder: ResMut<Recorder>,
+    mut scan_message: ResMut<ScanMessage>,
+    query: Query<(&WheelEncoders, &Imu, &LidarScan), With<Robot>>,
+) {
+    let t = clock.now_s;
+    let recorder = &mut *recorder;
+    recorder.log_json(
+        |t: &Topics| &t.raw_clock,
+        &RawClock {
+            tick: clock.tick,
+            now_s: t,
+        },
+        t,
+    );
+    for (encoders, imu, scan) in &query {
+        if encoders.sequence != recorder.last_written.encoders_sequence {
+            recorder.last_written.encoders_sequence = encoders.sequence;
+            recorder.log_json(
+                |t: &Topics| &t.raw_encoders,
+                &RawEncoders {
+                    tick: clock.tick,
+                    left_ticks: encoders.left_ticks,
+                    right_ticks: encoders.right_ticks,
+                    time_s: encoders.time_s,
+                    sequence: encoders.sequence,
+                },
+                t,
+            );
+            let now = (encoders.left_ticks, encoders.right_ticks, encoders.time_s);
+            if let Some((l, r, before_s)) = recorder.last_written.encoders.replace(now) {
+                let dt = encoders.time_s - before_s;
+                if dt > 0.0 {
+                    recorder.last_written.measured_rad_s =
+                        robot.wheel_speeds_rad_s((l, r), (now.0, now.1), dt);
+                }
+            }
+        }
+        if imu.sequence != recorder.last_written.imu_sequence {
+            recorder.last_written.imu_sequence = imu.sequence;
+            recorder.log_json(
+                |t: &Topics| &t.raw_imu,
+                &RawImu {
+                    tick: clock.tick,
+                    gyro_z_rad_s: imu.gyro_z_rad_s,
+                    time_s: imu.time_s,
+                    sequence: imu.sequence,
+                },
+                t,
+            );
+        }
+        if scan.sequence != recorder.last_written.scan_sequence {
+            recorder.last_written.scan_sequence = scan.sequence;
+            recorder.log_json(
+                |t: &Topics| &t.raw_scan,
+                &RawScan {
+                    tick: clock.tick,
+                    sequence: scan.sequence,
+                    ranges_m: Cow::Borrowed(&scan.ranges_m),
+                    angles_rad: Cow::Borrowed(&scan.angles_rad),
+                    quality: Cow::Borrowed(&scan.quality),
+                    times_s: Cow::Borrowed(&scan.times_s),
+                },
+                t,
+            );
+            if recorder.wants(|t: &Topics| &t.scan) {
+                let scan_time = scan.times_s.last().copied().unwrap_or(t);
+                fill_laser_scan(
+                    &mut scan_message.0,
+                    scan_time,
+                    &scan.ranges_m,
+                    &scan.angles_rad,
+                    &scan.quality,
+                    robot.lidar_mount.yaw_rad,
+                );
+                recorder.log(|t: &Topics| &t.scan, &scan_message.0, t);
+            }
+        }
+    }
+}
+
+/// `/pose`, `/odom`, `/tf`, `/particles` and `/map`.
+pub fn record_estimate_system(
+    clock: Res<Clock>,
+    robot: Res<RobotConfig>,
+    mut recorder: ResMut<Recorder>,
+    query: Query<
+        (
+            &EstimatedPose,
+            &OdometryPose,
+            Option<&ParticleFilter>,
+            Option<&RobotMap>,
+        ),
+        With<Robot>,
+    >,
+) {
+    let t = clock.now_s;
+    let recorder = &mut *recorder;
+    for (estimate, odometry, filter, map) in &query {
+        recorder.log(
+            |t: &Topics| &t.pose,
+            &pose_in_frame(t, MAP_FRAME, &estimate.0),
+            t,
+        );
+        recorder.log(
+            |t: &Topics| &t.odom,
+            &pose_in_frame(t, ODOM_FRAME, &odometry.0),
+            t,
+        );
+        if recorder.wants(|t: &Topics| &t.tf) {
+            let transforms = FrameTransforms {
+                transforms: tf_chain(t, &estimate.0, &odometry.0, &robot.lidar_mount).to_vec(),
+            };
+            recorder.log(|t: &Topics| &t.tf, &transforms, t);
+        }
+        if let Some(filter) = filter {
+            let due = recorder
+                .last_written
+                .particles_s
+                .is_none_or(|last| t - last >= PARTICLES_PERIOD_S);
+            let particles = &filter.particles;
+            if due && !particles.is_empty() && recorder.wants(|t: &Topics| &t.particles) {
+                recorder.last_written.particles_s = Some(t);
+                let stride = particles.len().div_ceil(MAX_PARTICLES);
+                let poses = (0..particles.len())
+                    .step_by(stride)
+                    .map(|i| {
+                        pose3(&crate::geometry::Pose2::new(
+                            f64::from(particles.xs()[i]),
+                            f64::from(particles.ys()[i]),
+                            f64::from(particles.thetas()[i]),
+                        ))
+                    })
+                    .collect();
+                let message = PosesInFrame {
+                    timestamp: Some(timestamp(t)),
+                    frame_id: MAP_FRAME.to_string(),
+                    poses,
+                };
+                recorder.log(|t: &Topics| &t.particles, &message, t);
+            }
+        }
+        if let Some(map) = map {
+            let due = recorder.last_written.map.is_none_or(|(last, revision)| {
+                revision != map.revision && t - last >= MAP_PERIOD_S
+            });
+            if due && recorder.wants(|t: &Topics| &t.map) {
+                recorder.last_written.map = Some((t, map.revision));
+                recorder.log(
+                    |t: &Topics| &t.map,
+                    &grid_message(t, MAP_FRAME, &map.grid),
+                    t,
+                );
+            }
+        }
+    }
+}
+
+/// A `/cmd_vel` message.
+#[derive(serde::Serialize)]
+struct CmdVel {
+    linear_m_s: f64,
+    angular_rad_s: f64,
+}
+
+/// A `/wheel_speeds` message: the board's targets and the speeds the encoders measured.
+#[derive(serde::Serialize)]
+struct WheelSpeeds {
+    commanded_left_rad_s: f64,
+    commanded_right_rad_s: f64,
+    measured_left_rad_s: f64,
+    measured_right_rad_s: f64,
+}
+
+/// `/path`, `/cmd_vel` and `/wheel_speeds`.
+pub fn record_plan_system(
+    clock: Res<Clock>,
+    mut recorder: ResMut<Recorder>,
+    query: Query<(&Path, &VelocityCommand, &WheelSpeedCommand), With<Robot>>,
+) {
+    let t = clock.now_s;
+    let recorder = &mut *recorder;
+    for (path, command, wheels) in &query {
+        let due = recorder
+            .last_written
+            .path
+            .is_none_or(|(last, id)| id != path.id || t - last >= PATH_PERIOD_S);
+        if due && recorder.wants(|t: &Topics| &t.path) {
+            recorder.last_written.path = Some((t, path.id));
+            let message = PosesInFrame {
+                timestamp: Some(timestamp(t)),
+                frame_id: MAP_FRAME.to_string(),
+                poses: path
+                    .waypoints
+                    .iter()
+                    .map(|w| {
+                        pose3(&crate::geometry::Pose2::new(
+                            w.x_m,
+                            w.y_m,
+                            w.heading_rad.unwrap_or(0.0),
+                        ))
+                    })
+                    .collect(),
+            };
+            recorder.log(|t: &Topics| &t.path, &message, t);
+        }
+        recorder.log_json(
+            |t: &Topics| &t.cmd_vel,
+            &CmdVel {
+                linear_m_s: command.linear_m_s,
+                angular_rad_s: command.angular_rad_s,
+            },
+            t,
+        );
+        let (measured_left, measured_right) = recorder.last_written.measured_rad_s;
+        recorder.log_json(
+            |t: &Topics| &t.wheel_speeds,
+            &WheelSpeeds {
+                commanded_left_rad_s: wheels.left_rad_s,
+                commanded_right_rad_s: wheels.right_rad_s,
+                measured_left_rad_s: measured_left,
+                measured_right_rad_s: measured_right,
+            },
+            t,
+        );
+    }
+}

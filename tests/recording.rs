@@ -1,0 +1,262 @@
+//! `run.mcap` (issue 9): a short `botlab sim --estimator slam` run writes a recording whose
+//! summary lists every channel with messages on each, in Foxglove's schemas, stamped with the
+//! run's clock; `/pose` holds the estimate that `trajectory.csv` holds; `--no-record` writes
+//! none; `--live` serves the same channels to a WebSocket client.
+
+use botlab::recording::{Recorder, RecordingOptions};
+use foxglove::Decode;
+use foxglove::messages::PoseInFrame;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "botlab-recording-test-{}-{name}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir
+}
+
+fn sim(out: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(BIN)
+        .args([
+            "sim",
+            "--estimator",
+            "slam",
+            "--max-sim-time",
+            "16",
+            "--seed",
+            "2",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run botlab")
+}
+
+/// Topic → (schema name, message count) from the file's summary.
+fn channel_counts(bytes: &[u8]) -> BTreeMap<String, (String, u64)> {
+    let summary = mcap::read::Summary::read(bytes)
+        .expect("readable")
+        .expect("the file has a summary");
+    let stats = summary.stats.expect("the summary has statistics");
+    summary
+        .channels
+        .values()
+        .map(|c| {
+            let schema = c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default();
+            let count = stats
+                .channel_message_counts
+                .get(&c.id)
+                .copied()
+                .unwrap_or(0);
+            (c.topic.clone(), (schema, count))
+        })
+        .collect()
+}
+
+#[test]
+fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
+    let dir = temp_dir("slam");
+    let out = dir.join("out");
+    let output = sim(&out, &[]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    // A mission cut short by --max-sim-time exits 3; any other failure is a bug.
+    assert!(
+        matches!(output.status.code(), Some(0 | 3)),
+        "{:?}\n{stderr}",
+        output.status
+    );
+    let bytes = std::fs::read(out.join("run.mcap")).expect("run.mcap is written");
+    let channels = channel_counts(&bytes);
+    let expected = [
+        ("/scan", "foxglove.LaserScan"),
+        ("/map", "foxglove.Grid"),
+        ("/pose", "foxglove.PoseInFrame"),
+        ("/odom", "foxglove.PoseInFrame"),
+        ("/true_pose", "foxglove.PoseInFrame"),
+        ("/particles", "foxglove.PosesInFrame"),
+        ("/path", "foxglove.PosesInFrame"),
+        ("/cmd_vel", "botlab.VelocityCommand"),
+        ("/wheel_speeds", "botlab.WheelSpeeds"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/raw/clock", "botlab.RawClock"),
+        ("/raw/encoders", "botlab.RawEncoders"),
+        ("/raw/imu", "botlab.RawImu"),
+        ("/raw/scan", "botlab.RawScan"),
+    ];
+    for (topic, schema) in expected {
+        let (found_schema, count) = channels
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic} missing; channels: {channels:?}"));
+        assert_eq!(found_schema, schema, "{topic}");
+        assert!(*count >= 1, "{topic} has no messages");
+    }
+    // 16 s at 50 Hz: one clock, pose and odometry message per tick; the map at most 1 Hz.
+    let ticks = channels["/raw/clock"].1;
+    assert_eq!(ticks, 800, "{channels:?}");
+    assert_eq!(channels["/pose"].1, ticks);
+    assert!(channels["/map"].1 <= 17, "{:?}", channels["/map"]);
+
+    // Timestamps are the run's clock, and /pose is the estimate trajectory.csv holds.
+    let mut poses = Vec::new();
+    for message in mcap::MessageStream::new(&bytes).expect("stream") {
+        let message = message.expect("message");
+        if message.channel.topic == "/pose" {
+            let pose = PoseInFrame::decode(&message.data[..]).expect("a PoseInFrame");
+            poses.push((message.log_time, pose));
+        }
+    }
+    assert_eq!(poses[0].0, 20_000_000, "tick 1 is at 20 ms");
+    assert_eq!(poses.last().map(|p| p.0), Some(16_000_000_000));
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory");
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), poses.len());
+    for (row, (_, pose)) in rows.iter().zip(&poses).step_by(97) {
+        let fields: Vec<f64> = row
+            .split(',')
+            .map(|f| f.parse().unwrap_or(f64::NAN))
+            .collect();
+        let position = pose.pose.and_then(|p| p.position).expect("position");
+        assert!((position.x - fields[4]).abs() < 1e-6, "{row}");
+        assert!((position.y - fields[5]).abs() < 1e-6, "{row}");
+    }
+    // The run's labels and configuration ride along for replay.
+    let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+    let names: Vec<&str> = summary
+        .metadata_indexes
+        .iter()
+        .map(|m| m.name.as_str())
+        .collect();
+    assert!(
+        names.contains(&"botlab/run") && names.contains(&"botlab/config"),
+        "{names:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn no_record_writes_no_recording() {
+    let dir = temp_dir("no-record");
+    let out = dir.join("out");
+    let output = Command::new(BIN)
+        .args(["sim", "--max-sim-time", "1", "--no-record", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run botlab");
+    assert!(matches!(output.status.code(), Some(0 | 3)), "{output:?}");
+    assert!(out.join("trajectory.csv").exists());
+    assert!(!out.join("run.mcap").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bad_live_address_is_an_argument_error() {
+    let output = Command::new(BIN)
+        .args(["sim", "--live", "--live-addr", "127.0.0.1:http"])
+        .output()
+        .expect("run botlab");
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("--live-addr") && stderr.contains("`http`"),
+        "{stderr}"
+    );
+}
+
+/// A WebSocket client of the Foxglove protocol subscribes to `/pose` and receives estimates.
+#[test]
+fn a_live_client_subscribes_and_receives_the_pose() {
+    use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+    use botlab::systems::TrajectoryRecorder;
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+
+    let options = SimOptions::default();
+    let setup = SimSetup::load(&options).expect("setup");
+    let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
+    let recorder = Recorder::open(
+        &RecordingOptions {
+            file: None,
+            live: Some(("127.0.0.1".into(), 0)),
+        },
+        BTreeMap::new(),
+        BTreeMap::new(),
+    )
+    .expect("the server starts");
+    let port = recorder.live_port().expect("serving");
+    botlab::app::attach_recorder(&mut app, recorder);
+
+    let mut request = format!("ws://127.0.0.1:{port}")
+        .into_client_request()
+        .expect("request");
+    request.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        "foxglove.sdk.v1".parse().expect("header"),
+    );
+    let (mut socket, _) = tungstenite::connect(request).expect("connect");
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
+        tcp.set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .expect("timeout");
+    }
+    // Wait for /pose to be advertised, subscribe, then run ticks until estimates arrive.
+    let pose_channel = loop {
+        let message = socket.read().expect("server message");
+        let Message::Text(text) = message else {
+            continue;
+        };
+        let json: serde_json::Value = serde_json::from_str(&text).expect("json");
+        if json["op"] != "advertise" {
+            continue;
+        }
+        let channels = json["channels"].as_array().cloned().unwrap_or_default();
+        if let Some(c) = channels.iter().find(|c| c["topic"] == "/pose") {
+            assert_eq!(c["schemaName"], "foxglove.PoseInFrame");
+            break c["id"].as_u64().expect("channel id");
+        }
+    };
+    let subscribe = serde_json::json!({
+        "op": "subscribe",
+        "subscriptions": [{ "id": 7, "channelId": pose_channel }],
+    });
+    socket
+        .send(Message::Text(subscribe.to_string().into()))
+        .expect("subscribe");
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_ref() {
+        tcp.set_read_timeout(Some(std::time::Duration::from_millis(200)))
+            .expect("timeout");
+    }
+    let mut received = Vec::new();
+    let started = std::time::Instant::now();
+    while received.len() < 3 {
+        assert!(
+            started.elapsed().as_secs() < 20,
+            "no /pose messages arrived"
+        );
+        // Step while waiting: the subscription takes effect asynchronously.
+        app.step();
+        if let Ok(Message::Binary(data)) = socket.read() {
+            // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
+            if data.first() == Some(&1) && data.len() > 13 {
+                let subscription = u32::from_le_bytes(data[1..5].try_into().unwrap());
+                let time = u64::from_le_bytes(data[5..13].try_into().unwrap());
+                let pose = PoseInFrame::decode(&data[13..]).expect("a PoseInFrame");
+                assert_eq!(subscription, 7);
+                assert_eq!(pose.frame_id, "map");
+                received.push(time);
+            }
+        }
+    }
+    assert!(received.windows(2).all(|w| w[0] < w[1]), "{received:?}");
+    botlab::app::close_recorder(&mut app).expect("close");
+}
