@@ -10,6 +10,10 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+use cpu_time::thread_cpu_ns;
+
 fn run(setup: &SimSetup, options: &SimOptions, record: Option<&std::path::Path>) {
     let mut app = build_sim_app(setup, options, TrajectoryRecorder::discard());
     if let Some(file) = record {
@@ -46,23 +50,39 @@ fn recording_overhead(c: &mut Criterion) {
     let file = dir.join(RECORDING_FILE);
     // Interleaved timing of both variants first, so that a machine shared with other work
     // slows both alike; the ratio is the figure the README quotes.
-    let (mut plain, mut recorded) = (Vec::new(), Vec::new());
-    for _ in 0..7 {
-        let t = Instant::now();
-        run(&setup, &options, None);
-        plain.push(t.elapsed().as_secs_f64());
-        let t = Instant::now();
-        run(&setup, &options, Some(&file));
-        recorded.push(t.elapsed().as_secs_f64());
+    // Wall time and this thread's on-CPU time (the recording is written on this thread; the
+    // on-CPU figure leaves out waiting for a core on a shared machine).
+    let time = |record: Option<&std::path::Path>| {
+        let (wall, cpu) = (Instant::now(), thread_cpu_ns().unwrap_or(0));
+        run(&setup, &options, record);
+        let cpu_s = thread_cpu_ns().unwrap_or(0).saturating_sub(cpu) as f64 / 1e9;
+        (wall.elapsed().as_secs_f64(), cpu_s)
+    };
+    let (mut plain, mut recorded) = ((Vec::new(), Vec::new()), (Vec::new(), Vec::new()));
+    for _ in 0..9 {
+        let (wall, cpu) = time(None);
+        plain.0.push(wall);
+        plain.1.push(cpu);
+        let (wall, cpu) = time(Some(&file));
+        recorded.0.push(wall);
+        recorded.1.push(cpu);
     }
-    plain.sort_by(f64::total_cmp);
-    recorded.sort_by(f64::total_cmp);
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
     let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
+    let (pw, rw) = (median(&mut plain.0), median(&mut recorded.0));
+    let (pc, rc) = (median(&mut plain.1), median(&mut recorded.1));
     println!(
-        "square mission, slam: median {:.1} ms without recording, {:.1} ms with ({:+.1} %), run.mcap {:.1} MB",
-        plain[3] * 1e3,
-        recorded[3] * 1e3,
-        100.0 * (recorded[3] / plain[3] - 1.0),
+        "square mission, slam, medians of 9 interleaved runs: wall {:.1} ms without recording, \
+         {:.1} ms with ({:+.1} %); on-CPU {:.1} ms, {:.1} ms ({:+.1} %); run.mcap {:.1} MB",
+        pw * 1e3,
+        rw * 1e3,
+        100.0 * (rw / pw - 1.0),
+        pc * 1e3,
+        rc * 1e3,
+        100.0 * (rc / pc - 1.0),
         size as f64 / 1e6
     );
     let mut group = c.benchmark_group("recording");

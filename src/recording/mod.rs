@@ -395,14 +395,12 @@ impl Recorder {
                 file: file.display().to_string(),
                 message: e.to_string(),
             })?;
-            writer
-                .into_inner()
-                .map_err(|e| e.into_error())
-                .and_then(|f| f.sync_all())
-                .map_err(|e| RecordingError::File {
-                    file: file.display().to_string(),
-                    message: e.to_string(),
-                })?;
+            // Flushed to the OS, not synced to the disk: an fsync would cost a run's wall
+            // time for a guarantee against power loss only.
+            writer.into_inner().map_err(|e| RecordingError::File {
+                file: file.display().to_string(),
+                message: e.into_error().to_string(),
+            })?;
         }
         drop(self.context);
         Ok(())
