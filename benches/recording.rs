@@ -10,6 +10,8 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
+// Only `thread_cpu_ns` of the shared helper is used here.
+#[allow(dead_code)]
 #[path = "common/cpu_time.rs"]
 mod cpu_time;
 use cpu_time::thread_cpu_ns;
