@@ -1,0 +1,103 @@
+//! Recording overhead (issue 9 asks for < 10 % of run time): the same simulated square mission
+//! with the SLAM estimator, without and with `run.mcap` (every channel, written to a file in
+//! the temp folder, closed at the end).
+
+use botlab::recording::{RECORDING_FILE, Recorder, RecordingOptions};
+use botlab::runner::{SimOptions, SimSetup, build_sim_app, run_until_done};
+use botlab::systems::{EstimatorKind, TrajectoryRecorder};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::collections::BTreeMap;
+use std::hint::black_box;
+use std::time::Instant;
+
+// Only `thread_cpu_ns` of the shared helper is used here.
+#[allow(dead_code)]
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+use cpu_time::thread_cpu_ns;
+
+fn run(setup: &SimSetup, options: &SimOptions, record: Option<&std::path::Path>) {
+    let mut app = build_sim_app(setup, options, TrajectoryRecorder::discard());
+    if let Some(file) = record {
+        let recorder = Recorder::open(
+            &RecordingOptions {
+                file: Some(file.to_path_buf()),
+                live: None,
+            },
+            BTreeMap::new(),
+            BTreeMap::new(),
+        )
+        .expect("the recording opens");
+        botlab::app::attach_recorder(&mut app, recorder);
+    }
+    black_box(run_until_done(
+        &mut app,
+        120.0,
+        false,
+        None,
+        &|| false,
+        &mut |_| {},
+    ));
+    botlab::app::close_recorder(&mut app).expect("the recording closes");
+}
+
+fn recording_overhead(c: &mut Criterion) {
+    let options = SimOptions {
+        estimator: EstimatorKind::Slam,
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("embedded defaults load");
+    let dir = std::env::temp_dir().join(format!("botlab-bench-recording-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let file = dir.join(RECORDING_FILE);
+    // Interleaved timing of both variants first, so that a machine shared with other work
+    // slows both alike; the ratio is the figure the README quotes.
+    // Wall time and this thread's on-CPU time (the recording is written on this thread; the
+    // on-CPU figure leaves out waiting for a core on a shared machine).
+    let time = |record: Option<&std::path::Path>| {
+        let (wall, cpu) = (Instant::now(), thread_cpu_ns().unwrap_or(0));
+        run(&setup, &options, record);
+        let cpu_s = thread_cpu_ns().unwrap_or(0).saturating_sub(cpu) as f64 / 1e9;
+        (wall.elapsed().as_secs_f64(), cpu_s)
+    };
+    let (mut plain, mut recorded) = ((Vec::new(), Vec::new()), (Vec::new(), Vec::new()));
+    for _ in 0..9 {
+        let (wall, cpu) = time(None);
+        plain.0.push(wall);
+        plain.1.push(cpu);
+        let (wall, cpu) = time(Some(&file));
+        recorded.0.push(wall);
+        recorded.1.push(cpu);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
+    let (pw, rw) = (median(&mut plain.0), median(&mut recorded.0));
+    let (pc, rc) = (median(&mut plain.1), median(&mut recorded.1));
+    println!(
+        "square mission, slam, medians of 9 interleaved runs: wall {:.1} ms without recording, \
+         {:.1} ms with ({:+.1} %); on-CPU {:.1} ms, {:.1} ms ({:+.1} %); run.mcap {:.1} MB",
+        pw * 1e3,
+        rw * 1e3,
+        100.0 * (rw / pw - 1.0),
+        pc * 1e3,
+        rc * 1e3,
+        100.0 * (rc / pc - 1.0),
+        size as f64 / 1e6
+    );
+    let mut group = c.benchmark_group("recording");
+    group.sample_size(10);
+    group.bench_function("square_slam_no_record", |b| {
+        b.iter(|| run(&setup, &options, None))
+    });
+    group.bench_function("square_slam_record", |b| {
+        b.iter(|| run(&setup, &options, Some(&file)))
+    });
+    group.finish();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+criterion_group!(benches, recording_overhead);
+criterion_main!(benches);
