@@ -13,6 +13,7 @@ use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration};
 use crate::app::{AppBuilder, Platform};
 use crate::components::*;
 use crate::config::{CalibrationConfig, ConfigSet, RobotConfig, WheelCommandCorrection};
+use crate::hardware::board::BoardGeneration;
 use crate::map::OccupancyGrid;
 use crate::schedule::{RobotApp, RobotSystems};
 use bevy_ecs::prelude::*;
@@ -121,11 +122,14 @@ pub fn calibrate_sim(
             }
             let after = encoders(&mut app);
             let dt = after.time_s - before.time_s;
-            let (left, right) = configs.robot.wheel_speeds_rad_s(
-                (before.left_ticks, before.right_ticks),
-                (after.left_ticks, after.right_ticks),
-                dt,
-            );
+            let (left, right) = configs
+                .robot
+                .encoder(crate::sim::SIM_BOARD)
+                .wheel_speeds_rad_s(
+                    (before.left_ticks, before.right_ticks),
+                    (after.left_ticks, after.right_ticks),
+                    dt,
+                );
             let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
             // A wheel that did not turn (below its friction) tells nothing about the line.
             if left.abs() > 0.5 {
@@ -174,6 +178,8 @@ pub trait VelocityRig {
     fn drive(&mut self, linear_m_s: f64, angular_rad_s: f64, seconds: f64) -> Result<(), String>;
     /// Newest cumulative encoder counts (left, right) and their time, s.
     fn encoders(&mut self) -> Result<(i64, i64, f64), String>;
+    /// The control board's firmware generation (which encoder section of `robot.ron` applies).
+    fn board(&self) -> BoardGeneration;
 }
 
 /// Straight-line wheel surface speeds of the `--port` sequence, m/s; each is driven forward
@@ -189,6 +195,7 @@ pub fn calibrate_board(
     measure_s: f64,
 ) -> Result<(CalibrationConfig, Vec<FitReport>), CalibrationError> {
     let geometry = robot.geometry();
+    let encoder = *robot.encoder(rig.board());
     // (commanded wheel rad/s, measured wheel rad/s) for LF, LR, RF, RR.
     let mut points: [Vec<(f64, f64)>; 4] = Default::default();
     for &speed in &PORT_SPEEDS_M_S {
@@ -206,7 +213,7 @@ pub fn calibrate_board(
                     "encoder time did not advance".into(),
                 ));
             }
-            let (left, right) = robot.wheel_speeds_rad_s((l0, r0), (l1, r1), dt);
+            let (left, right) = encoder.wheel_speeds_rad_s((l0, r0), (l1, r1), dt);
             let commanded = geometry.body_to_wheels(v, 0.0);
             let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
             points[li].push((commanded.left_rad_s, left));
@@ -283,9 +290,10 @@ mod tests {
             };
             let l = actual(wheels.left_rad_s, self.gains[0], self.gains[1]);
             let r = actual(wheels.right_rad_s, self.gains[2], self.gains[3]);
-            let per_rad = self.robot.encoder_counts_per_revolution / TAU;
-            self.ticks.0 += l * seconds * per_rad;
-            self.ticks.1 += r * seconds * per_rad;
+            let encoder = self.robot.encoder(self.board());
+            let per_rad = encoder.counts_per_revolution / TAU;
+            self.ticks.0 += l * seconds * per_rad * f64::from(encoder.left_polarity);
+            self.ticks.1 += r * seconds * per_rad * f64::from(encoder.right_polarity);
             self.time_s += seconds;
             Ok(())
         }
@@ -295,6 +303,10 @@ mod tests {
                 self.ticks.1.floor() as i64,
                 self.time_s,
             ))
+        }
+        fn board(&self) -> BoardGeneration {
+            // Mirrored slots: the right count falls forward, which the fit must undo.
+            BoardGeneration::Current
         }
     }
 

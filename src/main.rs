@@ -2,6 +2,7 @@
 
 use botlab::app::{Outcome, RobotOptions, RunError, RunSummary, SimOptions, run_robot, run_sim};
 use botlab::geometry::Pose2;
+use botlab::hardware::board::BoardChoice;
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -65,6 +66,12 @@ enum MbotCommand {
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long)]
         max_time: Option<f64>,
+        /// Control-board firmware generation: w23, current, or auto (detect).
+        #[arg(long, default_value = "auto")]
+        board: BoardChoice,
+        /// The board's console port (CDC 0, e.g. /dev/mbot_tty): print its boot banner.
+        #[arg(long)]
+        console: Option<String>,
     },
 }
 
@@ -74,6 +81,9 @@ struct CalibrateTarget {
     /// Serial port of the real control board.
     #[arg(long, group = "target")]
     port: Option<String>,
+    /// Control-board firmware generation for `--port`: w23, current, or auto (detect).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
     /// Calibrate the simulated robot.
     #[arg(long, group = "target")]
     sim: bool,
@@ -102,6 +112,9 @@ struct RunArgs {
     /// Serial port of the MBot control board (e.g. /dev/ttyACM1).
     #[arg(long)]
     mbot_port: String,
+    /// Control-board firmware generation: w23, current, or auto (detect from its stream).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
     /// Serial port of the RPLidar (e.g. /dev/ttyUSB0).
     #[arg(long)]
     lidar_port: Option<String>,
@@ -252,7 +265,12 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Sim(args) => sim(args, &stop),
         Command::Run(args) => run(args, &stop),
-        Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
+        Command::Mbot(MbotCommand::Monitor {
+            port,
+            max_time,
+            board,
+            console,
+        }) => monitor(&port, max_time, board, console.as_deref(), &stop),
         Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
         Command::Bench(args) => bench(args),
@@ -319,6 +337,7 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
 fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let options = RobotOptions {
         mbot_port: args.mbot_port,
+        board: args.board,
         lidar_port: args.lidar_port,
         forklift_port: args.forklift_port,
         mission: args.plan.mission,
@@ -397,20 +416,56 @@ fn config_init(dir: &Path, force: bool) -> ExitCode {
     }
 }
 
-fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCode {
+fn monitor(
+    port: &str,
+    max_time: Option<f64>,
+    board: BoardChoice,
+    console: Option<&str>,
+    stop: &dyn Fn() -> bool,
+) -> ExitCode {
     use botlab::hardware::mbot_link::{MbotLink, MbotLinkConfig};
     use botlab::hardware::port::serial_opener;
+    let banner = match console.map(botlab::hardware::console::BannerReader::open) {
+        Some(Ok(reader)) => Some(reader),
+        Some(Err(e)) => {
+            eprintln!("error: --console: {e}");
+            return ExitCode::FAILURE;
+        }
+        None => None,
+    };
     let link = MbotLink::spawn(
         serial_opener(port.to_string(), 115_200),
-        MbotLinkConfig::default(),
+        MbotLinkConfig {
+            board,
+            ..MbotLinkConfig::default()
+        },
     );
     let handle = link.handle();
     let started = Instant::now();
     let mut ever_open = false;
+    let mut printed_generation = None;
+    let mut printed_banner = false;
     println!("monitoring {port} (Ctrl-C to stop); the motors are held at zero");
     while !stop() && max_time.is_none_or(|t| started.elapsed().as_secs_f64() < t) {
         std::thread::sleep(Duration::from_millis(200));
         let s = handle.status();
+        if let Some(b) = banner.as_ref().and_then(|b| b.banner())
+            && !printed_banner
+        {
+            println!("console banner: {b}");
+            printed_banner = true;
+        }
+        if let Some(why) = &s.board_error {
+            link.shutdown();
+            eprintln!("error: --port {port}: {why}");
+            return ExitCode::FAILURE;
+        }
+        if s.generation != printed_generation {
+            if let Some(g) = s.generation {
+                println!("board firmware: {g}");
+            }
+            printed_generation = s.generation;
+        }
         ever_open |= s.connected || s.frames_seen();
         let cause = s.last_error.as_deref().unwrap_or("no frames yet");
         // A port that never opens will not start to: give up as `run` does.
@@ -433,7 +488,7 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
             .unwrap_or_else(|| "enc -".into());
         let imu = s
             .imu
-            .map(|(i, _)| format!("gyro z {:+8.2} deg/s", i.gyro_deg_s[2]))
+            .map(|(i, _)| format!("gyro z {:+8.2} deg/s", i.gyro_z_rad_s.to_degrees()))
             .unwrap_or_else(|| "gyro -".into());
         let odo = s
             .odometry
@@ -497,7 +552,8 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         )
     } else {
         let port = args.target.port.unwrap_or_default();
-        let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, &configs, stop) {
+        let board = args.target.board;
+        let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, board, &configs, stop) {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("error: --port {port}: {e}");

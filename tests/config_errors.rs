@@ -104,7 +104,7 @@ fn the_registry_lists_every_file_once_and_init_writes_each_one() {
     assert!((control.type_name)().ends_with("ControlConfig"));
     assert!(control.restart_only.is_empty(), "control.ron is all live");
     let robot = ConfigEntry::named("robot.ron").expect("robot.ron");
-    assert!(robot.restart_only.contains(&"left_encoder_polarity"));
+    assert!(robot.restart_only.contains(&"encoders"));
     assert!(ConfigEntry::named("controls.ron").is_none());
     assert!(
         ConfigSet::unknown_files(&dir).is_empty(),
@@ -213,10 +213,10 @@ fn a_wrong_typed_value_names_its_dotted_field_in_every_file_and_depth() {
         ),
         (
             "robot.ron",
-            "left_encoder_polarity: 1",
-            "left_encoder_polarity: \"one\"",
+            "left_polarity: 1",
+            "left_polarity: \"one\"",
             "\"one\"",
-            "left_encoder_polarity",
+            "encoders.w23.left_polarity",
             "an integer",
             "a string \"one\"",
         ),

@@ -320,7 +320,8 @@ fn restart_only_robot_fields_are_refused_while_running() {
     let mut watcher = ConfigWatcher::new(&dir).expect("watch");
     let path = dir.join("robot.ron");
     let text = std::fs::read_to_string(&path).expect("robot.ron");
-    let flipped = text.replacen("left_encoder_polarity: 1", "left_encoder_polarity: -1", 1);
+    // The first `left_polarity` is the W23 board's.
+    let flipped = text.replacen("left_polarity: 1", "left_polarity: -1", 1);
     std::fs::write(&path, &flipped).expect("save");
     let (outcomes, took) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
     assert!(took.is_some(), "no reaction to the edit");
@@ -335,10 +336,14 @@ fn restart_only_robot_fields_are_refused_while_running() {
     else {
         panic!("expected one refusal, got {outcomes:?}");
     };
-    assert_eq!(field, "left_encoder_polarity");
-    assert_eq!(*line, line_of(&flipped, "left_encoder_polarity"));
+    assert_eq!(field, "encoders.w23.left_polarity");
+    assert_eq!(*line, line_of(&flipped, "left_polarity"));
     assert!(message.contains("restart"), "{message}");
-    assert_eq!(world.resource::<RobotConfig>().left_encoder_polarity, 1);
+    let board = botlab::hardware::board::BoardGeneration::W23;
+    assert_eq!(
+        world.resource::<RobotConfig>().encoder(board).left_polarity,
+        1
+    );
     // A live-safe field of the same file applies.
     let radius = text.replacen("wheel_radius_m: 0.04185", "wheel_radius_m: 0.042", 1);
     std::fs::write(&path, &radius).expect("save");

@@ -150,7 +150,7 @@ fn mbot_emulator_streams_at_50hz_and_follows_commands() {
         .collect();
     let (a, b) = (settled[0], settled[settled.len() - 1]);
     let dt = (b.utime_us - a.utime_us) as f64 / 1e6;
-    let expected = 0.2 / (std::f64::consts::TAU * 0.04185) * 3744.0;
+    let expected = 0.2 / (std::f64::consts::TAU * 0.04185) * 1560.0;
     for (name, ticks) in [
         ("left", (b.left_ticks - a.left_ticks) as f64),
         ("right", (b.right_ticks - a.right_ticks) as f64),
@@ -176,8 +176,12 @@ fn mbot_emulator_streams_at_50hz_and_follows_commands() {
     // Commands were received and the plant moved forward.
     let cmds = mbot.received_commands();
     assert_eq!(cmds.len(), 1);
-    assert_eq!(cmds[0].1, command);
-    assert_eq!(mbot.last_command(), Some(command));
+    assert_eq!(cmds[0].1.velocity(), Some((0.2, 0.0)));
+    assert_eq!(cmds[0].1.payload_len, 16);
+    assert_eq!(
+        mbot.last_command().and_then(|c| c.velocity()),
+        Some((0.2, 0.0))
+    );
     assert!(mbot.frames_received_ok() >= 2);
     assert_eq!(mbot.decode_errors(), 0);
     let (x, y, theta) = mbot.true_pose();
@@ -369,9 +373,9 @@ fn mbot_emulator_gain_mismatch_resets_and_seeded_noise() {
     );
     let imu = mbot.last_imu().expect("imu");
     assert!(
-        (f64::from(imu.gyro_deg_s[2]) - expected_rate.to_degrees()).abs() < 0.1,
+        (f64::from(imu.gyro_z_deg_s) - expected_rate.to_degrees()).abs() < 0.1,
         "gyro z {} deg/s",
-        imu.gyro_deg_s[2]
+        imu.gyro_z_deg_s
     );
     let odo = mbot.last_odometry().expect("odometry");
     assert!(
@@ -582,5 +586,128 @@ fn emulator_ports_can_be_reopened() {
         "second concurrent open succeeded"
     );
     drop(port);
+    mbot.stop();
+}
+
+/// The current-generation board: seven frames per tick in the spec's order at 25 Hz, the
+/// right slot mirrored, and the 1 s timesync watchdog: motors and stream stop, and resume on
+/// the next timesync.
+#[test]
+fn current_board_emulator_streams_mirrored_counts_and_stops_without_timesyncs() {
+    use botlab::hardware::mbot_serial::FrameDecoderOf;
+    use botlab::hardware::mbot_serial_current::{Current, CurrentMessage, Twist2dMsg};
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::current()).expect("spawn MBot emulator");
+    let mut port = open(&mbot.port_path());
+    let mut decoder = FrameDecoderOf::<Current>::new();
+    let read = |port: &mut TTYPort, decoder: &mut FrameDecoderOf<Current>, d: Duration| {
+        let deadline = Instant::now() + d;
+        let mut out = Vec::new();
+        let mut buf = [0u8; 1024];
+        while Instant::now() < deadline {
+            match port.read(&mut buf) {
+                Ok(n) => out.extend(
+                    decoder
+                        .push(&buf[..n])
+                        .into_iter()
+                        .map(|m| (Instant::now(), m)),
+                ),
+                Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => {}
+                Err(e) => panic!("reading the MBot pty failed: {e}"),
+            }
+        }
+        out
+    };
+    let sync = |port: &mut TTYPort| {
+        port.write_all(
+            &CurrentMessage::Timesync {
+                utime_us: wall_clock_us() as i64,
+            }
+            .encode(),
+        )
+        .expect("timesync")
+    };
+    assert!(read(&mut port, &mut decoder, Duration::from_millis(100)).is_empty());
+    sync(&mut port);
+    port.write_all(
+        &CurrentMessage::VelocityCommand(Twist2dMsg {
+            vx_m_s: 0.2,
+            ..Twist2dMsg::default()
+        })
+        .encode(),
+    )
+    .expect("command");
+    // Keep syncing every 250 ms for 1 s.
+    let mut msgs = Vec::new();
+    for _ in 0..4 {
+        msgs.extend(read(&mut port, &mut decoder, Duration::from_millis(250)));
+        sync(&mut port);
+    }
+    assert_eq!(decoder.stats().message_checksum_errors, 0);
+    let topics: Vec<u16> = msgs.iter().map(|(_, m)| m.topic()).collect();
+    let start = topics.iter().position(|&t| t == 221).expect("encoders");
+    for tick in topics[start..].chunks(7).filter(|c| c.len() == 7) {
+        assert_eq!(tick, [221, 210, 220, 234, 232, 223, 233]);
+    }
+    let encoders: Vec<_> = msgs
+        .iter()
+        .filter_map(|(_, m)| match m {
+            CurrentMessage::Encoders(e) => Some(*e),
+            _ => None,
+        })
+        .collect();
+    println!("{} encoder frames in 1 s", encoders.len());
+    assert!(
+        (20..=27).contains(&encoders.len()),
+        "{} ticks",
+        encoders.len()
+    );
+    let (a, b) = (encoders[encoders.len() / 2], encoders[encoders.len() - 1]);
+    let dt = (b.utime_us - a.utime_us) as f64 / 1e6;
+    let expected = 0.2 / (std::f64::consts::TAU * 0.04185) * 3744.0;
+    let left = (b.ticks[0] - a.ticks[0]) as f64 / dt;
+    let right = (b.ticks[1] - a.ticks[1]) as f64 / dt;
+    println!("left {left:.0} counts/s, right {right:.0} counts/s, expected +-{expected:.0}");
+    assert!((left - expected).abs() < 0.05 * expected, "left {left}");
+    assert!(
+        (right + expected).abs() < 0.05 * expected,
+        "right is mirrored: {right}"
+    );
+    // ticks exclude this message's delta.
+    for w in encoders.windows(2) {
+        assert_eq!(
+            w[1].ticks[0],
+            w[0].ticks[0] + i64::from(w[0].delta_ticks[0])
+        );
+    }
+    assert!(mbot.true_state().wheel_speed_m_s[0] > 0.15);
+    // No more timesyncs: after 1 s the board stops its motors and its stream.
+    let last_sync = Instant::now();
+    let tail = read(&mut port, &mut decoder, Duration::from_millis(1600));
+    let last_frame = tail
+        .last()
+        .map(|(t, _)| t.duration_since(last_sync))
+        .expect("frames");
+    println!("last frame {last_frame:?} after the last timesync");
+    assert!(
+        (Duration::from_millis(900)..Duration::from_millis(1150)).contains(&last_frame),
+        "stream stopped {last_frame:?} after the last sync"
+    );
+    assert_eq!(mbot.stats().sync_timeouts, 1);
+    assert!(
+        mbot.true_state().wheel_speed_m_s[0].abs() < 0.01,
+        "motors stopped"
+    );
+    // A timesync resumes both, with the held command.
+    sync(&mut port);
+    let resumed = read(&mut port, &mut decoder, Duration::from_millis(500));
+    assert!(
+        resumed.len() >= 7,
+        "{} frames after the sync",
+        resumed.len()
+    );
+    assert!(
+        mbot.true_state().wheel_speed_m_s[0] > 0.15,
+        "held command applied again"
+    );
     mbot.stop();
 }

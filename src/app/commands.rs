@@ -101,6 +101,7 @@ pub fn run_robot(
     let link_config = MbotLinkConfig {
         command_period: Duration::from_secs_f64(configs.robot.control_period_s()),
         watchdog_timeout: Duration::from_secs_f64(configs.control.sensor_timeout_s),
+        board: options.board,
         ..MbotLinkConfig::default()
     };
     let mbot = MbotLink::spawn(
@@ -130,10 +131,13 @@ pub fn run_robot(
         }
     };
     let handle = mbot.handle();
-    if let Err(why) = handle.wait_for_data(&options.mbot_port, options.connect_timeout, stop) {
-        shutdown(mbot, lidar, gripper);
-        return Err(RunError::Device(why));
-    }
+    let board = match handle.wait_for_data(&options.mbot_port, options.connect_timeout, stop) {
+        Ok(board) => board,
+        Err(why) => {
+            shutdown(mbot, lidar, gripper);
+            return Err(RunError::Device(why));
+        }
+    };
     let recorder = match out.create(options.config_dir.as_deref()) {
         Ok(r) => r,
         Err(e) => {
@@ -142,7 +146,7 @@ pub fn run_robot(
         }
     };
     progress(&format!(
-        "botlab run: mission {:?} on {}, outputs in {}",
+        "botlab run: mission {:?} on {} ({board} firmware), outputs in {}",
         options.mission,
         options.mbot_port,
         out.path.display()
@@ -152,6 +156,7 @@ pub fn run_robot(
         handle,
         lidar.as_ref().map(LidarLink::handle),
         gripper.as_ref().map(GripperLink::handle),
+        board,
         Instant::now(),
     );
     let mut app = AppBuilder::new(&configs, 0)

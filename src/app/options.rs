@@ -78,6 +78,8 @@ impl Default for SimOptions {
 pub struct RobotOptions {
     /// MBot control board serial port.
     pub mbot_port: String,
+    /// `--board`: which firmware generation to expect (default: detect).
+    pub board: crate::hardware::board::BoardChoice,
     /// RPLidar serial port.
     pub lidar_port: Option<String>,
     /// Forklift servo serial port.

@@ -8,6 +8,7 @@ use crate::algorithms::motion::{RtrParams, VelocityLimits};
 use crate::algorithms::pid::PidGains;
 use crate::algorithms::pure_pursuit::PurePursuitParams;
 use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration, WheelLoopGains};
+use crate::hardware::board::BoardGeneration;
 use bevy_ecs::prelude::Resource;
 use serde::{Deserialize, Serialize};
 
@@ -31,12 +32,9 @@ pub struct RobotConfig {
     pub wheel_radius_m: f64,
     /// Distance between the wheels, m.
     pub track_width_m: f64,
-    /// Encoder counts per wheel revolution (gear ratio x counts per motor revolution).
-    pub encoder_counts_per_revolution: f64,
-    /// +1 or -1: sign that makes the left count grow when driving forward.
-    pub left_encoder_polarity: i8,
-    /// +1 or -1 for the right encoder.
-    pub right_encoder_polarity: i8,
+    /// Encoder resolution and sign per control-board firmware generation: `botlab run`
+    /// takes the section of the board it detects; the simulator models a `current` board.
+    pub encoders: BoardEncoders,
     /// Radius of the robot's footprint, m.
     pub robot_radius_m: f64,
     /// Control board loop rate, Hz (the schedule's tick rate).
@@ -62,17 +60,49 @@ impl RobotConfig {
         1.0 / self.control_rate_hz
     }
 
+    /// The encoders of a board of generation `board`.
+    pub fn encoder(&self, board: BoardGeneration) -> &EncoderSpec {
+        match board {
+            BoardGeneration::W23 => &self.encoders.w23,
+            BoardGeneration::Current => &self.encoders.current,
+        }
+    }
+}
+
+/// One board generation's encoders.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderSpec {
+    /// Counts per wheel revolution (gear ratio x counts per motor revolution).
+    pub counts_per_revolution: f64,
+    /// +1 or -1: the sign that makes the left count grow when driving forward.
+    pub left_polarity: i8,
+    /// +1 or -1 for the right encoder.
+    pub right_polarity: i8,
+}
+
+/// `robot.ron` `encoders`: one section per firmware generation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoardEncoders {
+    /// ROB550 W23 firmware.
+    pub w23: EncoderSpec,
+    /// Current mbot_firmware.
+    pub current: EncoderSpec,
+}
+
+impl EncoderSpec {
     /// Encoder counts as the board reports them, turned so that forward counts up.
     pub fn signed_ticks(&self, left_ticks: i64, right_ticks: i64) -> (i64, i64) {
         (
-            left_ticks.saturating_mul(i64::from(self.left_encoder_polarity)),
-            right_ticks.saturating_mul(i64::from(self.right_encoder_polarity)),
+            left_ticks.saturating_mul(i64::from(self.left_polarity)),
+            right_ticks.saturating_mul(i64::from(self.right_polarity)),
         )
     }
 
     /// Wheel rotation per encoder count, rad.
     pub fn rad_per_count(&self) -> f64 {
-        std::f64::consts::TAU / self.encoder_counts_per_revolution
+        std::f64::consts::TAU / self.counts_per_revolution
     }
 
     /// Mean wheel speeds (rad/s, forward positive) between two raw encoder readings `dt_s`
@@ -91,38 +121,37 @@ impl RobotConfig {
             r1.wrapping_sub(r0) as f64 * per_count,
         )
     }
+
+    fn check(&self, c: &mut Checker, section: &str) {
+        c.range(
+            &format!("{section}.counts_per_revolution"),
+            self.counts_per_revolution,
+            1.0,
+            1e7,
+        );
+        c.require(
+            &format!("{section}.left_polarity"),
+            matches!(self.left_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+        c.require(
+            &format!("{section}.right_polarity"),
+            matches!(self.right_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+    }
 }
 
 impl ConfigFile for RobotConfig {
     const FILE_NAME: &'static str = "robot.ron";
     const DEFAULT_TEXT: &'static str = include_str!("../../assets/config/robot.ron");
     // The clock, the link threads and the odometry reference are built from these.
-    const RESTART_ONLY: &'static [&'static str] = &[
-        "control_rate_hz",
-        "encoder_counts_per_revolution",
-        "left_encoder_polarity",
-        "right_encoder_polarity",
-        "lidar_mount",
-    ];
+    const RESTART_ONLY: &'static [&'static str] = &["control_rate_hz", "encoders", "lidar_mount"];
     fn check(&self, c: &mut Checker) {
         c.range("wheel_radius_m", self.wheel_radius_m, 0.005, 0.5);
         c.range("track_width_m", self.track_width_m, 0.02, 2.0);
-        c.range(
-            "encoder_counts_per_revolution",
-            self.encoder_counts_per_revolution,
-            1.0,
-            1e7,
-        );
-        c.require(
-            "left_encoder_polarity",
-            matches!(self.left_encoder_polarity, -1 | 1),
-            "must be 1 or -1",
-        );
-        c.require(
-            "right_encoder_polarity",
-            matches!(self.right_encoder_polarity, -1 | 1),
-            "must be 1 or -1",
-        );
+        self.encoders.w23.check(c, "encoders.w23");
+        self.encoders.current.check(c, "encoders.current");
         c.range("robot_radius_m", self.robot_radius_m, 0.01, 2.0);
         c.range("control_rate_hz", self.control_rate_hz, 1.0, 2000.0);
         c.range("lidar_mount.x_m", self.lidar_mount.x_m, -1.0, 1.0);

@@ -3,18 +3,19 @@
 //! watchdog sends zero whenever the command or the sensor data is stale, a lost port is
 //! reopened while nothing moves, and shutting down sends a zero command as the last frame.
 
+use super::board::{BoardChoice, BoardGeneration, GenerationDetector, KeepAlive};
 use super::link_thread::{LinkThread, lock};
 use super::mbot_serial::{
-    DecoderStats, EncodersMsg, FrameDecoder, ImuMsg, MbotMessage, MotorCommandMsg, OdometryMsg,
-    Timesync,
+    AnyTopic, DecodeError, DecoderStats, FrameDecoderOf, MbotMessage, RawFrame,
 };
+use super::mbot_serial_current::CurrentMessage;
 use super::port::{PortOpener, SerialStream, is_no_data};
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-/// Link timing.
+/// Link timing and which board to expect.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MbotLinkConfig {
     /// Motor command period (the board's control rate).
@@ -25,6 +26,8 @@ pub struct MbotLinkConfig {
     pub frame_timeout: Duration,
     /// Wait between attempts to reopen a lost port.
     pub reconnect_period: Duration,
+    /// `--board`: detect the firmware generation, or refuse any but one.
+    pub board: BoardChoice,
 }
 
 impl Default for MbotLinkConfig {
@@ -34,29 +37,65 @@ impl Default for MbotLinkConfig {
             watchdog_timeout: Duration::from_millis(150),
             frame_timeout: Duration::from_millis(100),
             reconnect_period: Duration::from_secs(1),
+            board: BoardChoice::Auto,
         }
     }
+}
+
+/// Encoder counts as the board sent them (raw: before the configured polarity).
+/// Current generation: slot 0 is left, slot 1 right.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EncoderReading {
+    /// Board clock plus sync offset, us.
+    pub utime_us: u64,
+    pub left_ticks: i64,
+    pub right_ticks: i64,
+    /// Counts since the board's previous tick.
+    pub left_delta: i32,
+    pub right_delta: i32,
+}
+
+/// The IMU value botlab uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ImuReading {
+    pub utime_us: u64,
+    /// Yaw rate, rad/s, counter-clockwise positive (W23 sends deg/s: converted).
+    pub gyro_z_rad_s: f32,
+}
+
+/// The board's own odometry (for display only).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OdometryReading {
+    pub x_m: f32,
+    pub y_m: f32,
+    pub theta_rad: f32,
 }
 
 /// What the link has received and done; a snapshot is cheap to take.
 #[derive(Clone, Debug, Default)]
 pub struct MbotStatus {
+    /// The board's firmware generation, once detected on this connection.
+    pub generation: Option<BoardGeneration>,
+    /// Why the link refuses to command this board (wrong `--board`, unrecognised stream).
+    pub board_error: Option<String>,
     /// Newest encoder frame and when it arrived.
-    pub encoders: Option<(EncodersMsg, Instant)>,
+    pub encoders: Option<(EncoderReading, Instant)>,
     /// Encoder frames received.
     pub encoder_frames: u64,
     /// Newest IMU frame and when it arrived.
-    pub imu: Option<(ImuMsg, Instant)>,
+    pub imu: Option<(ImuReading, Instant)>,
     /// IMU frames received.
     pub imu_frames: u64,
     /// Newest odometry frame from the board.
-    pub odometry: Option<OdometryMsg>,
+    pub odometry: Option<OdometryReading>,
     /// Port open.
     pub connected: bool,
     /// Decoder counters (checksum errors, resyncs...).
     pub decoder: DecoderStats,
     /// Motor command frames written.
     pub commands_sent: u64,
+    /// Timesync frames written.
+    pub timesyncs_sent: u64,
     /// Times the watchdog zeroed the motors.
     pub watchdog_stops: u64,
     /// Watchdog holding the motors at zero now.
@@ -95,24 +134,36 @@ pub struct MbotHandle {
 }
 
 impl MbotHandle {
-    /// Wait until the first encoder frame arrives. Err names why not: interrupted by `stop`,
-    /// or no data within `timeout` (with the port's last error).
+    /// Wait until the board's generation is known and its first encoder frame arrived. Err
+    /// names why not: interrupted by `stop`, a board the link refuses, or no data within
+    /// `timeout` (with the port's last error).
     pub fn wait_for_data(
         &self,
         port: &str,
         timeout: Duration,
         stop: &dyn Fn() -> bool,
-    ) -> Result<(), String> {
+    ) -> Result<BoardGeneration, String> {
         let waited = Instant::now();
-        while self.status().encoders.is_none() {
+        loop {
+            let status = self.status();
+            if let Some(why) = status.board_error {
+                return Err(format!("{port}: {why}"));
+            }
+            if let (Some(generation), Some(_)) = (status.generation, status.encoders) {
+                return Ok(generation);
+            }
             if stop() {
                 return Err("interrupted while waiting for the MBot".into());
             }
             if waited.elapsed() > timeout {
-                let why = self
-                    .status()
-                    .last_error
-                    .unwrap_or_else(|| "no frames".into());
+                let why = match (status.generation, status.last_error) {
+                    (Some(g), _) => format!("a {g} board, but no encoder frames"),
+                    (None, Some(e)) => e,
+                    (None, None) if status.decoder.frames_ok > 0 => {
+                        "frames arrived, none that names the firmware generation".into()
+                    }
+                    (None, None) => "no frames".into(),
+                };
                 return Err(format!(
                     "no data from the MBot on {port} within {:.1} s ({why})",
                     timeout.as_secs_f64()
@@ -120,7 +171,6 @@ impl MbotHandle {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        Ok(())
     }
 
     /// Latest status.
@@ -173,16 +223,8 @@ fn now_utime_us() -> u64 {
         .unwrap_or(0)
 }
 
-fn motor_frame(linear: f32, angular: f32) -> Vec<u8> {
-    MbotMessage::MotorCommand(MotorCommandMsg {
-        utime_us: now_utime_us(),
-        trans_v_m_s: linear,
-        angular_v_rad_s: angular,
-    })
-    .encode()
-}
-
-/// Owns the open port; whatever ends the thread (a stop, a panic), its last frame is zero.
+/// Owns the open port; whatever ends the thread (a stop, a panic), its last frame is zero
+/// (in the board's own language: nothing is sent to a board whose generation is unknown).
 struct PortGuard<'a> {
     port: Option<Box<dyn SerialStream>>,
     shared: &'a Mutex<Shared>,
@@ -190,13 +232,50 @@ struct PortGuard<'a> {
 
 impl Drop for PortGuard<'_> {
     fn drop(&mut self) {
+        let generation = {
+            let s = lock(self.shared);
+            s.status
+                .generation
+                .filter(|_| s.status.board_error.is_none())
+        };
         if let Some(p) = self.port.as_mut() {
-            let _ = p.write_all(&motor_frame(0.0, 0.0)).and_then(|()| p.flush());
-            let mut s = lock(self.shared);
-            s.status.commands_sent += 1;
-            s.status.connected = false;
+            if let Some(g) = generation {
+                let zero = g.velocity_frame(now_utime_us(), 0.0, 0.0);
+                let _ = p.write_all(&zero).and_then(|()| p.flush());
+                lock(self.shared).status.commands_sent += 1;
+            }
+            lock(self.shared).status.connected = false;
         }
         lock(self.shared).status.running = false;
+    }
+}
+
+/// Per-connection protocol state.
+struct Session {
+    decoder: FrameDecoderOf<AnyTopic>,
+    detector: GenerationDetector,
+    /// Frames the generation's decoder refused (unknown topic, wrong size), on top of the
+    /// framing counters.
+    refused: DecoderStats,
+}
+
+impl Session {
+    fn new() -> Self {
+        Self {
+            decoder: FrameDecoderOf::new(),
+            detector: GenerationDetector::default(),
+            refused: DecoderStats::default(),
+        }
+    }
+
+    fn stats(&self) -> DecoderStats {
+        let mut d = *self.decoder.stats();
+        d.frames_ok = d
+            .frames_ok
+            .saturating_sub(self.refused.unknown_topic + self.refused.wrong_length);
+        d.unknown_topic += self.refused.unknown_topic;
+        d.wrong_length += self.refused.wrong_length;
+        d
     }
 }
 
@@ -204,9 +283,11 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
     lock(shared).status.running = true;
     let mut guard = PortGuard { port: None, shared };
     let port = &mut guard.port;
-    let mut decoder = FrameDecoder::new();
+    let mut session = Session::new();
     let mut last_open_attempt: Option<Instant> = None;
-    let mut last_timesync = Instant::now();
+    let clock = Instant::now();
+    // Until the generation is known, sync at the faster (current-board) rate.
+    let mut keep_alive = KeepAlive::new(BoardGeneration::Current.timesync_period());
     let mut last_command_sent = Instant::now();
     let mut last_byte = Instant::now();
     let mut buf = [0u8; 512];
@@ -220,18 +301,22 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
             last_open_attempt = Some(Instant::now());
             match open() {
                 Ok(mut p) => {
-                    // The board runs nothing until its first timesync; start it and stop it.
-                    let mut hello = MbotMessage::Timesync(Timesync {
-                        utime_us: now_utime_us(),
-                    })
-                    .encode();
-                    hello.extend(motor_frame(0.0, 0.0));
+                    // The current board talks only while DTR is asserted; a pty has no DTR.
+                    let _ = p.set_dtr(true);
+                    // Both generations start streaming on a timesync, and nothing else may
+                    // be sent until the stream names the generation.
+                    let hello = BoardGeneration::Current.timesync_frame(now_utime_us());
                     if p.write_all(&hello).and_then(|()| p.flush()).is_ok() {
-                        tracing::info!("mbot: connected");
-                        decoder = FrameDecoder::new();
-                        last_timesync = Instant::now();
+                        tracing::info!(
+                            "mbot: connected; waiting for the board to name its firmware"
+                        );
+                        session = Session::new();
+                        keep_alive = KeepAlive::new(BoardGeneration::Current.timesync_period());
+                        keep_alive.sent(clock.elapsed());
                         let mut s = lock(shared);
                         s.status.connected = true;
+                        s.status.generation = None;
+                        s.status.timesyncs_sent += 1;
                         *port = Some(p);
                     }
                 }
@@ -247,23 +332,46 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
             continue;
         };
         let mut lost: Option<String> = None;
+        let mut frames = Vec::new();
         match p.read(&mut buf) {
             // A serial port that was hung up reads as end of file, at once and forever.
             Ok(0) => lost = Some("port hung up".into()),
             Ok(n) => {
                 last_byte = Instant::now();
-                let messages = decoder.push(buf.get(..n).unwrap_or(&[]));
-                absorb(shared, messages, &decoder);
+                frames = session.decoder.push(buf.get(..n).unwrap_or(&[]));
             }
             Err(e) if is_no_data(&e) => {}
             Err(e) => lost = Some(e.to_string()),
         }
-        if decoder.has_partial() && last_byte.elapsed() > config.frame_timeout {
-            let messages = decoder.expire_partial();
-            absorb(shared, messages, &decoder);
+        if session.decoder.has_partial() && last_byte.elapsed() > config.frame_timeout {
+            frames.extend(session.decoder.expire_partial());
         }
+        let newly_detected = absorb(shared, config.board, &mut session, frames);
+        if let Some(g) = newly_detected {
+            keep_alive.set_period(g.timesync_period());
+            // First command on this connection: stop, in the board's own language.
+            match p
+                .write_all(&g.velocity_frame(now_utime_us(), 0.0, 0.0))
+                .and_then(|()| p.flush())
+            {
+                Ok(()) => {
+                    last_command_sent = Instant::now();
+                    lock(shared).status.commands_sent += 1;
+                }
+                Err(e) => lost = Some(e.to_string()),
+            }
+        }
+        let generation = {
+            let s = lock(shared);
+            s.status
+                .generation
+                .filter(|_| s.status.board_error.is_none())
+        };
         // Command, or zero when the command or the sensor data is stale.
-        if lost.is_none() && last_command_sent.elapsed() >= config.command_period {
+        if let Some(g) = generation
+            && lost.is_none()
+            && last_command_sent.elapsed() >= config.command_period
+        {
             let frame = {
                 let mut s = lock(shared);
                 let sensors_fresh = s
@@ -274,9 +382,9 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
                 let command = s
                     .command
                     .filter(|(_, _, t)| t.elapsed() <= config.watchdog_timeout);
-                let (frame, stopped) = match command {
-                    Some((v, w, _)) if sensors_fresh => (motor_frame(v, w), false),
-                    _ => (motor_frame(0.0, 0.0), true),
+                let ((v, w), stopped) = match command {
+                    Some((v, w, _)) if sensors_fresh => ((v, w), false),
+                    _ => ((0.0, 0.0), true),
                 };
                 if stopped && !s.status.watchdog_active && s.command.is_some() {
                     s.status.watchdog_stops += 1;
@@ -290,7 +398,7 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
                     );
                 }
                 s.status.watchdog_active = stopped;
-                frame
+                g.velocity_frame(now_utime_us(), v, w)
             };
             match p.write_all(&frame).and_then(|()| p.flush()) {
                 Ok(()) => {
@@ -300,15 +408,14 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
                 Err(e) => lost = Some(e.to_string()),
             }
         }
-        if lost.is_none() && last_timesync.elapsed() >= Duration::from_secs(1) {
-            let frame = MbotMessage::Timesync(Timesync {
-                utime_us: now_utime_us(),
-            })
-            .encode();
-            if let Err(e) = p.write_all(&frame) {
-                lost = Some(e.to_string());
+        if lost.is_none() && keep_alive.due(clock.elapsed()) {
+            // Same bytes in both generations.
+            let frame = BoardGeneration::Current.timesync_frame(now_utime_us());
+            match p.write_all(&frame).and_then(|()| p.flush()) {
+                Ok(()) => lock(shared).status.timesyncs_sent += 1,
+                Err(e) => lost = Some(e.to_string()),
             }
-            last_timesync = Instant::now();
+            keep_alive.sent(clock.elapsed());
         }
         if let Some(message) = lost {
             tracing::error!("mbot: port lost: {message}; the robot stays stopped until it is back");
@@ -320,35 +427,149 @@ fn run(open: &mut PortOpener, config: &MbotLinkConfig, shared: &Mutex<Shared>, s
             // Nothing commanded before the loss is sent after it: a new command must come.
             s.command = None;
             s.status.encoders = None;
+            // A reconnected port may be another board: detect again.
+            s.status.generation = None;
         }
     }
     // Dropping the guard sends the last frame: zero.
 }
 
-fn absorb(shared: &Mutex<Shared>, messages: Vec<MbotMessage>, decoder: &FrameDecoder) {
+/// Classify (until the generation is known) and decode `frames` into the status. Returns the
+/// generation when this call detected it.
+fn absorb(
+    shared: &Mutex<Shared>,
+    choice: BoardChoice,
+    session: &mut Session,
+    frames: Vec<RawFrame>,
+) -> Option<BoardGeneration> {
     let now = Instant::now();
     let mut s = lock(shared);
-    for message in messages {
-        match message {
-            MbotMessage::Encoders(e) => {
-                s.status.encoders = Some((e, now));
-                s.status.encoder_frames += 1;
-            }
-            MbotMessage::Imu(i) => {
-                s.status.imu = Some((i, now));
-                s.status.imu_frames += 1;
-            }
-            MbotMessage::Odometry(o) => s.status.odometry = Some(o),
-            _ => {}
+    let mut detected = None;
+    for frame in frames {
+        if s.status.board_error.is_some() {
+            break;
+        }
+        let generation = match s.status.generation {
+            Some(g) => g,
+            None => match session.detector.push(&frame) {
+                Some(g) => match choice {
+                    BoardChoice::Only(want) if want != g => {
+                        let why = format!(
+                            "--board {want}, but the board speaks the {g} firmware (it sent topic {} with {} bytes); nothing was sent but timesyncs",
+                            frame.topic,
+                            frame.payload.len()
+                        );
+                        tracing::error!("mbot: {why}");
+                        s.status.board_error = Some(why);
+                        break;
+                    }
+                    _ => {
+                        tracing::info!("mbot: {g} firmware detected");
+                        s.status.generation = Some(g);
+                        detected = Some(g);
+                        g
+                    }
+                },
+                None if session.detector.gave_up() => {
+                    let why = format!(
+                        "unrecognised stream: {} frames, none of either MBot firmware generation: {}",
+                        session.detector.frames(),
+                        session.detector.describe()
+                    );
+                    tracing::error!("mbot: {why}");
+                    s.status.board_error = Some(why);
+                    break;
+                }
+                None => continue,
+            },
+        };
+        let decoded = match generation {
+            BoardGeneration::W23 => MbotMessage::decode_payload(frame.topic, &frame.payload)
+                .map(|m| absorb_w23(&mut s.status, m, now)),
+            BoardGeneration::Current => CurrentMessage::decode_payload(frame.topic, &frame.payload)
+                .map(|m| absorb_current(&mut s.status, m, now)),
+        };
+        match decoded {
+            Ok(()) => {}
+            Err(DecodeError::UnknownTopic { .. }) => session.refused.unknown_topic += 1,
+            Err(DecodeError::WrongLength { .. }) => session.refused.wrong_length += 1,
         }
     }
-    s.status.decoder = *decoder.stats();
+    s.status.decoder = session.stats();
+    detected
+}
+
+fn absorb_w23(status: &mut MbotStatus, message: MbotMessage, now: Instant) {
+    match message {
+        MbotMessage::Encoders(e) => {
+            let reading = EncoderReading {
+                utime_us: e.utime_us,
+                left_ticks: e.left_ticks,
+                right_ticks: e.right_ticks,
+                left_delta: i32::from(e.left_delta),
+                right_delta: i32::from(e.right_delta),
+            };
+            status.encoders = Some((reading, now));
+            status.encoder_frames += 1;
+        }
+        MbotMessage::Imu(i) => {
+            let reading = ImuReading {
+                utime_us: i.utime_us,
+                gyro_z_rad_s: i.gyro_deg_s[2].to_radians(),
+            };
+            status.imu = Some((reading, now));
+            status.imu_frames += 1;
+        }
+        MbotMessage::Odometry(o) => {
+            status.odometry = Some(OdometryReading {
+                x_m: o.x_m,
+                y_m: o.y_m,
+                theta_rad: o.theta_rad,
+            })
+        }
+        _ => {}
+    }
+}
+
+fn absorb_current(status: &mut MbotStatus, message: CurrentMessage, now: Instant) {
+    let utime = |t: i64| u64::try_from(t).unwrap_or(0);
+    match message {
+        CurrentMessage::Encoders(e) => {
+            let [left_ticks, right_ticks, _] = e.ticks;
+            let [left_delta, right_delta, _] = e.delta_ticks;
+            let reading = EncoderReading {
+                utime_us: utime(e.utime_us),
+                left_ticks,
+                right_ticks,
+                left_delta,
+                right_delta,
+            };
+            status.encoders = Some((reading, now));
+            status.encoder_frames += 1;
+        }
+        CurrentMessage::Imu(i) => {
+            let reading = ImuReading {
+                utime_us: utime(i.utime_us),
+                gyro_z_rad_s: i.gyro_rad_s[2],
+            };
+            status.imu = Some((reading, now));
+            status.imu_frames += 1;
+        }
+        CurrentMessage::Odometry(o) => {
+            status.odometry = Some(OdometryReading {
+                x_m: o.x_m,
+                y_m: o.y_m,
+                theta_rad: o.theta_rad,
+            })
+        }
+        _ => {}
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hardware::mbot_serial::EncodersMsg;
+    use crate::hardware::mbot_serial::{EncodersMsg, FrameDecoder};
     use crate::hardware::port::MemoryPort;
     use std::io::{ErrorKind, Read};
 

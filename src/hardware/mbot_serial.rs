@@ -363,6 +363,56 @@ impl MbotMessage {
     }
 }
 
+/// What a [`FrameDecoder`] needs from a firmware generation: the payload length of each
+/// topic it knows, and how to turn a checked payload into a message.
+pub trait Protocol {
+    /// The messages of this generation.
+    type Message;
+    /// Payload length of a known topic, `None` for any topic of any length.
+    fn expected_payload_len(topic: u16) -> Option<usize>;
+    /// Decode a checksum-verified payload.
+    fn decode_payload(topic: u16, payload: &[u8]) -> Result<Self::Message, DecodeError>;
+}
+
+/// The W23 generation's topics and payloads ([`MbotMessage`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct W23;
+
+impl Protocol for W23 {
+    type Message = MbotMessage;
+    fn expected_payload_len(topic: u16) -> Option<usize> {
+        expected_payload_len(topic)
+    }
+    fn decode_payload(topic: u16, payload: &[u8]) -> Result<MbotMessage, DecodeError> {
+        MbotMessage::decode_payload(topic, payload)
+    }
+}
+
+/// A well-formed frame of any topic, payload not interpreted: what the generation detector
+/// and a link that speaks more than one generation read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawFrame {
+    pub topic: u16,
+    pub payload: Vec<u8>,
+}
+
+/// Frames of any topic and length (both generations share the framing).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AnyTopic;
+
+impl Protocol for AnyTopic {
+    type Message = RawFrame;
+    fn expected_payload_len(_topic: u16) -> Option<usize> {
+        None
+    }
+    fn decode_payload(topic: u16, payload: &[u8]) -> Result<RawFrame, DecodeError> {
+        Ok(RawFrame {
+            topic,
+            payload: payload.to_vec(),
+        })
+    }
+}
+
 /// Frame an arbitrary payload. Refuses payloads of 255 bytes or more, which
 /// the reference firmware cannot frame correctly.
 pub fn encode_frame(topic: u16, payload: &[u8]) -> Result<Vec<u8>, EncodeError> {
@@ -373,7 +423,7 @@ pub fn encode_frame(topic: u16, payload: &[u8]) -> Result<Vec<u8>, EncodeError> 
 }
 
 /// Frame without the length check; callers guarantee `payload.len() <= 254`.
-fn build_frame(topic: u16, payload: &[u8]) -> Vec<u8> {
+pub(crate) fn build_frame(topic: u16, payload: &[u8]) -> Vec<u8> {
     let len = payload.len();
     // Masks, not `% 255` as in the reference encoder (see the spec's bug notes).
     let len_lo = (len & 0xFF) as u8;
@@ -421,39 +471,44 @@ pub struct DecoderStats {
 /// the next byte, so a real frame starting inside a bad one is still found.
 /// Memory is bounded by [`MAX_FRAME_LEN`] bytes regardless of input.
 #[derive(Debug, Clone)]
-pub struct FrameDecoder {
+pub struct FrameDecoderOf<P: Protocol> {
     /// Unconsumed input. Between calls it is empty or holds exactly one
     /// incomplete candidate frame (starting with `SYNC`), so it stays
     /// shorter than `MAX_FRAME_LEN`.
     buf: Vec<u8>,
     stats: DecoderStats,
+    protocol: std::marker::PhantomData<P>,
 }
 
-impl Default for FrameDecoder {
+/// The W23 decoder.
+pub type FrameDecoder = FrameDecoderOf<W23>;
+
+impl<P: Protocol> Default for FrameDecoderOf<P> {
     fn default() -> Self {
         Self::new()
     }
 }
 
 /// Outcome of one parsing step at the front of the buffer.
-enum Step {
+enum Step<M> {
     /// The front is an incomplete candidate frame (or the buffer is empty).
     NeedMore,
     /// Bytes were dropped or skipped; look again.
     Continue,
-    Message(MbotMessage),
+    Message(M),
 }
 
-impl FrameDecoder {
+impl<P: Protocol> FrameDecoderOf<P> {
     pub fn new() -> Self {
         Self {
             buf: Vec::with_capacity(MAX_FRAME_LEN),
             stats: DecoderStats::default(),
+            protocol: std::marker::PhantomData,
         }
     }
 
     /// Feed received bytes; returns the messages completed by them, in order.
-    pub fn push(&mut self, mut bytes: &[u8]) -> Vec<MbotMessage> {
+    pub fn push(&mut self, mut bytes: &[u8]) -> Vec<P::Message> {
         let mut out = Vec::new();
         while !bytes.is_empty() {
             let room = MAX_FRAME_LEN.saturating_sub(self.buf.len());
@@ -477,7 +532,7 @@ impl FrameDecoder {
     /// `partial_timeouts`) and re-parses the rest of the buffered bytes, which
     /// may contain complete frames (returned) or the start of another frame
     /// (kept). Does nothing if no partial frame is pending.
-    pub fn expire_partial(&mut self) -> Vec<MbotMessage> {
+    pub fn expire_partial(&mut self) -> Vec<P::Message> {
         let mut out = Vec::new();
         if self.has_partial() {
             self.stats.partial_timeouts = self.stats.partial_timeouts.saturating_add(1);
@@ -502,7 +557,7 @@ impl FrameDecoder {
         &self.stats
     }
 
-    fn parse(&mut self, out: &mut Vec<MbotMessage>) {
+    fn parse(&mut self, out: &mut Vec<P::Message>) {
         loop {
             match self.step() {
                 Step::NeedMore => return,
@@ -512,7 +567,7 @@ impl FrameDecoder {
         }
     }
 
-    fn step(&mut self) -> Step {
+    fn step(&mut self) -> Step<P::Message> {
         let Some(&first) = self.buf.first() else {
             return Step::NeedMore;
         };
@@ -549,7 +604,7 @@ impl FrameDecoder {
             return Step::NeedMore;
         };
         let topic = u16::from(topic_lo) | (u16::from(topic_hi) << 8);
-        let expected = expected_payload_len(topic);
+        let expected = P::expected_payload_len(topic);
         // Reject early rather than wait for a payload of the wrong size.
         if expected.is_some_and(|n| n != payload_len) {
             bump(&mut self.stats.wrong_length, 1);
@@ -566,21 +621,21 @@ impl FrameDecoder {
             bump(&mut self.stats.message_checksum_errors, 1);
             return self.reject();
         }
-        if expected.is_none() {
-            bump(&mut self.stats.unknown_topic, 1);
-            self.discard(frame_len);
-            return Step::Continue;
-        }
         let payload = frame
             .get(HEADER_LEN..HEADER_LEN + payload_len)
             .unwrap_or_default();
-        match MbotMessage::decode_payload(topic, payload) {
+        match P::decode_payload(topic, payload) {
             Ok(msg) => {
                 bump(&mut self.stats.frames_ok, 1);
                 self.buf.drain(..frame_len);
                 Step::Message(msg)
             }
-            Err(_) => {
+            Err(DecodeError::UnknownTopic { .. }) => {
+                bump(&mut self.stats.unknown_topic, 1);
+                self.discard(frame_len);
+                Step::Continue
+            }
+            Err(DecodeError::WrongLength { .. }) => {
                 bump(&mut self.stats.wrong_length, 1);
                 self.reject()
             }
@@ -589,7 +644,7 @@ impl FrameDecoder {
 
     /// Drop only the sync byte of a bad candidate and hunt on from the next
     /// byte: a real frame may start inside the rejected one (rules 1, 2, 5).
-    fn reject(&mut self) -> Step {
+    fn reject(&mut self) -> Step<P::Message> {
         self.discard(1);
         Step::Continue
     }

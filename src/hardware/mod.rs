@@ -2,11 +2,14 @@
 //! each a plain type over any `Read + Write` byte stream, and the hardware plugin that writes
 //! the same sensor components as the simulator and reads the same command components.
 
+pub mod board;
+pub mod console;
 pub mod dynamixel;
 pub mod lidar_link;
 pub mod link_thread;
 pub mod mbot_link;
 pub mod mbot_serial;
+pub mod mbot_serial_current;
 pub mod plugin;
 pub mod port;
 pub mod rplidar;

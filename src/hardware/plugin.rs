@@ -2,6 +2,7 @@
 //! Sense copies what the link threads received into the sensor components (never blocking on
 //! a port); Actuate hands the velocity command to the MBot link.
 
+use super::board::BoardGeneration;
 use super::gripper_link::GripperHandle;
 use super::lidar_link::{LidarHandle, revolution_scan};
 use super::mbot_link::MbotHandle;
@@ -23,6 +24,8 @@ pub struct HardwareLinks {
     pub lidar: Option<LidarHandle>,
     /// Forklift servo, if connected.
     pub gripper: Option<GripperHandle>,
+    /// The control board's firmware generation, detected at connect.
+    pub board: BoardGeneration,
     /// Time zero of the schedule clock.
     pub started: Instant,
     /// Lidar rotation period for per-beam timestamps, s: measured between revolutions
@@ -41,12 +44,14 @@ impl HardwareLinks {
         mbot: MbotHandle,
         lidar: Option<LidarHandle>,
         gripper: Option<GripperHandle>,
+        board: BoardGeneration,
         started: Instant,
     ) -> Self {
         Self {
             mbot,
             lidar,
             gripper,
+            board,
             started,
             lidar_period_s: 1.0 / 5.5,
             last_lidar_received: None,
@@ -67,6 +72,7 @@ pub struct HardwarePlugin {
 impl RobotPlugin for HardwarePlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(self.links.clone());
+        world.insert_resource(self.links.board);
         if self.links.gripper.is_some() {
             let params = world.resource::<RobotConfig>().forklift;
             let robots: Vec<Entity> = world
@@ -132,10 +138,10 @@ pub fn hardware_sense_system(
         }
         if let Some((i, received)) = status.imu
             && status.imu_frames != links.seen_imu_frames
-            && i.gyro_deg_s[2].is_finite()
+            && i.gyro_z_rad_s.is_finite()
         {
             *imu = Imu {
-                gyro_z_rad_s: f64::from(i.gyro_deg_s[2]).to_radians(),
+                gyro_z_rad_s: f64::from(i.gyro_z_rad_s),
                 time_s: since_start(received),
                 sequence: imu.sequence + 1,
             };

@@ -1,5 +1,6 @@
 //! The real control board as a [`VelocityRig`] for `botlab calibrate --port`.
 
+use super::board::{BoardChoice, BoardGeneration};
 use super::mbot_link::{MbotHandle, MbotLink, MbotLinkConfig};
 use super::port::serial_opener;
 use crate::calibration::VelocityRig;
@@ -10,15 +11,18 @@ use std::time::{Duration, Instant};
 pub struct LinkRig<'a> {
     link: Option<MbotLink>,
     handle: MbotHandle,
+    board: BoardGeneration,
     period: Duration,
     started: Instant,
     stop: &'a dyn Fn() -> bool,
 }
 
 impl<'a> LinkRig<'a> {
-    /// Open `port` and wait up to 3 s for the first encoder frame.
+    /// Open `port`, detect the board (refusing one `board` excludes) and wait up to 3 s for
+    /// the first encoder frame.
     pub fn connect(
         port: &str,
+        board: BoardChoice,
         configs: &ConfigSet,
         stop: &'a dyn Fn() -> bool,
     ) -> Result<Self, String> {
@@ -28,21 +32,31 @@ impl<'a> LinkRig<'a> {
             MbotLinkConfig {
                 command_period: period,
                 watchdog_timeout: Duration::from_secs_f64(configs.control.sensor_timeout_s),
+                board,
                 ..MbotLinkConfig::default()
             },
         );
         let handle = link.handle();
-        if let Err(why) = handle.wait_for_data(port, Duration::from_secs(3), stop) {
-            link.shutdown();
-            return Err(why);
-        }
+        let board = match handle.wait_for_data(port, Duration::from_secs(3), stop) {
+            Ok(board) => board,
+            Err(why) => {
+                link.shutdown();
+                return Err(why);
+            }
+        };
         Ok(Self {
             link: Some(link),
             handle,
+            board,
             period,
             started: Instant::now(),
             stop,
         })
+    }
+
+    /// The detected firmware generation.
+    pub fn board(&self) -> BoardGeneration {
+        self.board
     }
 
     /// Stop the robot (zero is the last frame) and close the link.
@@ -91,5 +105,9 @@ impl VelocityRig for LinkRig<'_> {
                 .as_secs_f64()
         };
         Ok((e.left_ticks, e.right_ticks, t))
+    }
+
+    fn board(&self) -> BoardGeneration {
+        self.board
     }
 }

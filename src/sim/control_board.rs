@@ -47,7 +47,9 @@ pub fn sim_control_board_system(
     for (command, encoders, mut wheel_command, mut duty) in &mut query {
         let ticks = (encoders.left_ticks, encoders.right_ticks);
         let last = board.last_ticks.replace(ticks).unwrap_or(ticks);
-        let (measured_left, measured_right) = robot.wheel_speeds_rad_s(last, ticks, dt);
+        let (measured_left, measured_right) = robot
+            .encoder(super::SIM_BOARD)
+            .wheel_speeds_rad_s(last, ticks, dt);
         let targets = robot
             .geometry()
             .body_to_wheels(command.linear_m_s, command.angular_rad_s);

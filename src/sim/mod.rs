@@ -34,6 +34,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::f64::consts::TAU;
 
+/// The control board the simulator models (its encoders' resolution and sign).
+pub const SIM_BOARD: crate::hardware::board::BoardGeneration =
+    crate::hardware::board::BoardGeneration::Current;
+
 /// The simulator's true pose of the robot. Outputs and tests only.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
 pub struct TruePose(pub Pose2);
@@ -125,6 +129,7 @@ pub struct SimPlugin {
 
 impl RobotPlugin for SimPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
+        world.insert_resource(SIM_BOARD);
         world.insert_resource(SimWorld(self.world.clone()));
         let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
         world.insert_resource(SimRng::for_seed(seed));
@@ -255,12 +260,13 @@ pub fn sim_sense_system(
                 *scan = done;
             }
         }
-        let counts = robot_config.encoder_counts_per_revolution;
+        let encoder = robot_config.encoder(SIM_BOARD);
+        let counts = encoder.counts_per_revolution;
         *encoders = WheelEncoders {
             left_ticks: (state.left_angle_rad / TAU * counts).floor() as i64
-                * i64::from(robot_config.left_encoder_polarity),
+                * i64::from(encoder.left_polarity),
             right_ticks: (state.right_angle_rad / TAU * counts).floor() as i64
-                * i64::from(robot_config.right_encoder_polarity),
+                * i64::from(encoder.right_polarity),
             time_s: clock.now_s,
             sequence: encoders.sequence + 1,
         };

@@ -3,6 +3,7 @@
 use crate::algorithms::odometry::{gyrodometry_step, wheel_odometry_step};
 use crate::components::*;
 use crate::config::{ControlConfig, RobotConfig};
+use crate::hardware::board::BoardGeneration;
 use bevy_ecs::prelude::*;
 
 /// Odometry bookkeeping between readings.
@@ -30,6 +31,7 @@ impl OdometryState {
 /// before any estimator.
 pub fn odometry_system(
     robot: Res<RobotConfig>,
+    board: Res<BoardGeneration>,
     control: Res<ControlConfig>,
     mut query: Query<
         (
@@ -44,16 +46,17 @@ pub fn odometry_system(
         With<Robot>,
     >,
 ) {
+    let encoder = robot.encoder(*board);
     let metres_per_count = robot
         .geometry()
-        .metres_per_count(robot.encoder_counts_per_revolution);
+        .metres_per_count(encoder.counts_per_revolution);
     for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history) in &mut query {
         if encoders.sequence == state.last_sequence {
             continue;
         }
         state.last_sequence = encoders.sequence;
         'reading: {
-            let (left, right) = robot.signed_ticks(encoders.left_ticks, encoders.right_ticks);
+            let (left, right) = encoder.signed_ticks(encoders.left_ticks, encoders.right_ticks);
             let Some((last_left, last_right, last_time)) =
                 state.last.replace((left, right, encoders.time_s))
             else {
@@ -64,8 +67,7 @@ pub fn odometry_system(
             let dt = (encoders.time_s - last_time).max(0.0);
             // Faster than 5 wheel turns per second (1.3 m/s on an MBot) is no real motion: a
             // corrupt reading or restarted counters. Take it as the new reference, move nothing.
-            let limit =
-                5.0 * robot.encoder_counts_per_revolution * dt.max(robot.control_period_s());
+            let limit = 5.0 * encoder.counts_per_revolution * dt.max(robot.control_period_s());
             if dl_counts.unsigned_abs() as f64 > limit || dr_counts.unsigned_abs() as f64 > limit {
                 state.encoder_jumps += 1;
                 tracing::warn!(
@@ -117,6 +119,8 @@ mod tests {
     fn world() -> (World, Schedule, Entity) {
         let mut world = World::new();
         world.insert_resource(RobotConfig::embedded().expect("robot"));
+        // Both W23 counters count up when driving forward.
+        world.insert_resource(BoardGeneration::W23);
         world.insert_resource(ControlConfig::embedded().expect("control"));
         let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
         let mut schedule = Schedule::default();

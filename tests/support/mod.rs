@@ -5,7 +5,9 @@
 //! ([`EmulatedMbot::port_path`], [`EmulatedLidar::port_path`]) for the code under test to open
 //! like a real serial device.
 //!
-//! * [`EmulatedMbot`]: the MBot control board (W23 firmware behaviour, `shared/specs/mbot-serial.md`).
+//! * [`EmulatedMbot`]: the MBot control board in either firmware generation (W23,
+//!   `shared/specs/mbot-serial.md`; current, `shared/specs/mbot-serial-current.md`), framed
+//!   by its own [`mbot_wire`] code.
 //! * [`EmulatedLidar`]: an RPLidar A1 in standard scan mode (`shared/specs/rplidar.md`).
 //! * [`WorldLidar`]: ranges for the emulated lidar cast into a world map from the emulated
 //!   MBot's true pose.
@@ -19,11 +21,13 @@
 
 pub mod lidar_emulator;
 pub mod mbot_emulator;
+pub mod mbot_wire;
 pub mod world_lidar;
 
 pub use lidar_emulator::{EmulatedLidar, LidarEmulatorConfig, LidarEmulatorStats, RangeModel};
 pub use mbot_emulator::{
-    EmulatedMbot, MbotEmulatorConfig, MbotEmulatorStats, MbotTrueState, WheelGains,
+    BoardCommand, EmulatedMbot, Firmware, MbotEmulatorConfig, MbotEmulatorStats, MbotTrueState,
+    ReceivedCommand, WheelGains,
 };
 pub use world_lidar::{A1_MAX_RANGE_M, ServedBeam, WorldLidar, march_to_wall};
 
