@@ -12,7 +12,9 @@ use crate::algorithms::least_squares::{LinearFit, fit_line};
 use crate::algorithms::wheel_control::{MotorCalibration, WheelCalibration};
 use crate::app::{AppBuilder, Platform};
 use crate::components::*;
-use crate::config::{CalibrationConfig, ConfigSet, RobotConfig, WheelCommandCorrection};
+use crate::config::{
+    CalibrationConfig, ConfigSet, EncoderSpec, RobotConfig, WheelCommandCorrection,
+};
 use crate::hardware::board::BoardGeneration;
 use crate::map::OccupancyGrid;
 use crate::schedule::{RobotApp, RobotSystems};
@@ -42,6 +44,38 @@ pub enum CalibrationError {
     /// The robot link failed.
     #[error("calibration: {0}")]
     Link(String),
+    /// The configured encoder resolution does not match the board's.
+    #[error("calibration refused: {0}")]
+    EncoderMismatch(String),
+}
+
+/// `calibrate --port` refuses when the configured counts per turn and the board's own
+/// odometry disagree by more than this (the fit would absorb a wrong resolution silently).
+pub const MAX_COUNTS_DISAGREEMENT: f64 = 0.10;
+
+/// Compare the distance the configured encoder resolution gives with the distance the
+/// board's own odometry reports over the same stretch (the firmware integrates with its
+/// compiled-in resolution). Ok when they agree within [`MAX_COUNTS_DISAGREEMENT`]; Err names
+/// the resolution the board implies.
+pub fn check_counts_against_board(
+    configured_counts: f64,
+    encoder_distance_m: f64,
+    board_distance_m: f64,
+) -> Result<(), String> {
+    if board_distance_m.abs() < 0.02 || !encoder_distance_m.is_finite() {
+        return Err(format!(
+            "the board's odometry moved {board_distance_m:.3} m while the encoders gave {encoder_distance_m:.3} m: cannot compare"
+        ));
+    }
+    let ratio = encoder_distance_m / board_distance_m;
+    if (ratio - 1.0).abs() > MAX_COUNTS_DISAGREEMENT {
+        return Err(format!(
+            "robot.ron's {configured_counts:.0} encoder counts per wheel turn give {encoder_distance_m:.3} m where the board's own odometry gives {board_distance_m:.3} m ({:+.0} %): the board counts about {:.0} per turn; measure them with `botlab calibrate encoders --port PORT`",
+            100.0 * (ratio - 1.0),
+            configured_counts * ratio
+        ));
+    }
+    Ok(())
 }
 
 /// The four fits, in the order left forward, left reverse, right forward, right reverse.
@@ -180,6 +214,8 @@ pub trait VelocityRig {
     fn encoders(&mut self) -> Result<(i64, i64, f64), String>;
     /// The control board's firmware generation (which encoder section of `robot.ron` applies).
     fn board(&self) -> BoardGeneration;
+    /// The board's own odometry position (x, y), m, if it reports one.
+    fn board_position(&mut self) -> Option<(f64, f64)>;
 }
 
 /// Straight-line wheel surface speeds of the `--port` sequence, m/s; each is driven forward
@@ -204,9 +240,23 @@ pub fn calibrate_board(
             rig.drive(v, 0.0, settle_s)
                 .map_err(CalibrationError::Link)?;
             let (l0, r0, t0) = rig.encoders().map_err(CalibrationError::Link)?;
+            let p0 = rig.board_position();
             rig.drive(v, 0.0, measure_s)
                 .map_err(CalibrationError::Link)?;
             let (l1, r1, t1) = rig.encoders().map_err(CalibrationError::Link)?;
+            if let (Some(p0), Some(p1), true) = (p0, rig.board_position(), points[0].is_empty()) {
+                // First stretch: check the resolution before fitting anything with it.
+                let (dl, dr) = encoder.signed_ticks(l1 - l0, r1 - r0);
+                let turns = (dl + dr) as f64 / 2.0 / encoder.counts_per_revolution;
+                let encoder_distance = turns * std::f64::consts::TAU * robot.wheel_radius_m;
+                let board_distance = (p1.0 - p0.0).hypot(p1.1 - p0.1);
+                check_counts_against_board(
+                    encoder.counts_per_revolution,
+                    encoder_distance.abs(),
+                    board_distance,
+                )
+                .map_err(CalibrationError::EncoderMismatch)?;
+            }
             let dt = t1 - t0;
             if dt <= 0.0 {
                 return Err(CalibrationError::Link(
@@ -246,6 +296,125 @@ pub fn calibrate_board(
         },
     };
     Ok((calibration, reports))
+}
+
+/// One wheel's turn-by-hand measurement.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct WheelTurns {
+    /// Raw count change.
+    pub counts: i64,
+    /// Count change of the other wheel meanwhile (should be about zero).
+    pub other_counts: i64,
+}
+
+/// Largest difference between the two wheels' counts per turn that is still one encoder
+/// type (a bigger one means a wheel was not turned the stated number of times).
+pub const MAX_WHEEL_DISAGREEMENT: f64 = 0.05;
+
+/// Counts per wheel turn and each wheel's sign from turning each wheel `turns` times forward
+/// by hand.
+pub fn encoder_spec_from_turns(
+    turns: f64,
+    left: WheelTurns,
+    right: WheelTurns,
+) -> Result<EncoderSpec, String> {
+    if !(turns.is_finite() && turns > 0.0) {
+        return Err(format!("--turns must be a positive number, got {turns}"));
+    }
+    let mut per_turn = [0.0; 2];
+    for (i, (name, w)) in [("left", left), ("right", right)].into_iter().enumerate() {
+        if w.counts == 0 {
+            return Err(format!(
+                "the {name} wheel's count did not change: was it turned?"
+            ));
+        }
+        if w.other_counts.unsigned_abs() * 10 > w.counts.unsigned_abs() {
+            return Err(format!(
+                "the other wheel moved {} counts while the {name} one moved {}: turn one wheel at a time",
+                w.other_counts, w.counts
+            ));
+        }
+        per_turn[i] = w.counts.unsigned_abs() as f64 / turns;
+    }
+    let mean = (per_turn[0] + per_turn[1]) / 2.0;
+    if (per_turn[0] - per_turn[1]).abs() > MAX_WHEEL_DISAGREEMENT * mean {
+        return Err(format!(
+            "left {:.0} and right {:.0} counts per turn differ by more than {:.0} %: turn each wheel exactly {turns} times and retry",
+            per_turn[0],
+            per_turn[1],
+            100.0 * MAX_WHEEL_DISAGREEMENT
+        ));
+    }
+    Ok(EncoderSpec {
+        counts_per_revolution: mean,
+        left_polarity: left.counts.signum() as i8,
+        right_polarity: right.counts.signum() as i8,
+    })
+}
+
+/// Guided measurement: ask for each wheel to be turned `turns` times forward by hand, read
+/// the counts before and after each (the user confirms on `input`).
+pub fn measure_encoders(
+    rig: &mut dyn VelocityRig,
+    turns: f64,
+    input: &mut dyn std::io::BufRead,
+    out: &mut dyn std::io::Write,
+) -> Result<(EncoderSpec, [WheelTurns; 2]), CalibrationError> {
+    let mut measured = [WheelTurns {
+        counts: 0,
+        other_counts: 0,
+    }; 2];
+    let io = |e: std::io::Error| CalibrationError::Link(format!("console: {e}"));
+    for (i, name) in ["left", "right"].into_iter().enumerate() {
+        // Hold zero while the user works (the link zeroes a stale command anyway).
+        rig.drive(0.0, 0.0, 0.05).map_err(CalibrationError::Link)?;
+        let (l0, r0, _) = rig.encoders().map_err(CalibrationError::Link)?;
+        writeln!(
+            out,
+            "turn the {name} wheel {turns} full turns in the direction that drives the robot forward, then press Enter"
+        )
+        .and_then(|()| out.flush())
+        .map_err(io)?;
+        let mut line = String::new();
+        if input.read_line(&mut line).map_err(io)? == 0 {
+            return Err(CalibrationError::Link("input closed before Enter".into()));
+        }
+        rig.drive(0.0, 0.0, 0.1).map_err(CalibrationError::Link)?;
+        let (l1, r1, _) = rig.encoders().map_err(CalibrationError::Link)?;
+        let (dl, dr) = (l1.wrapping_sub(l0), r1.wrapping_sub(r0));
+        measured[i] = if i == 0 {
+            WheelTurns {
+                counts: dl,
+                other_counts: dr,
+            }
+        } else {
+            WheelTurns {
+                counts: dr,
+                other_counts: dl,
+            }
+        };
+        writeln!(out, "{name}: {} counts", measured[i].counts).map_err(io)?;
+    }
+    let spec =
+        encoder_spec_from_turns(turns, measured[0], measured[1]).map_err(CalibrationError::Link)?;
+    Ok((spec, measured))
+}
+
+/// `robot.ron` with `board`'s encoder section replaced by `spec`.
+pub fn robot_ron_with_encoders(
+    robot: &RobotConfig,
+    board: BoardGeneration,
+    spec: EncoderSpec,
+    how: &str,
+) -> String {
+    let mut robot = robot.clone();
+    match board {
+        BoardGeneration::W23 => robot.encoders.w23 = spec,
+        BoardGeneration::Current => robot.encoders.current = spec,
+    }
+    let body =
+        ron::ser::to_string_pretty(&robot, ron::ser::PrettyConfig::default()).unwrap_or_default();
+    format!("// Robot geometry and sensors; the {board} encoders measured by `{how}`.\n{body}\n")
 }
 
 /// The calibration as a commented RON file.
@@ -308,6 +477,9 @@ mod tests {
             // Mirrored slots: the right count falls forward, which the fit must undo.
             BoardGeneration::Current
         }
+        fn board_position(&mut self) -> Option<(f64, f64)> {
+            None
+        }
     }
 
     #[test]
@@ -342,6 +514,49 @@ mod tests {
         assert!((1.05 * sent + 0.1 - desired).abs() < 0.02);
         let sent = cal.right_command.apply(-desired);
         assert!((0.95 * sent - (-desired)).abs() < 0.02);
+    }
+
+    #[test]
+    fn turns_by_hand_give_counts_and_signs() {
+        let w = |counts, other_counts| WheelTurns {
+            counts,
+            other_counts,
+        };
+        let spec = encoder_spec_from_turns(3.0, w(11_232, 2), w(-11_230, 0)).expect("spec");
+        assert!(
+            (spec.counts_per_revolution - 3743.67).abs() < 0.01,
+            "{spec:?}"
+        );
+        assert_eq!((spec.left_polarity, spec.right_polarity), (1, -1));
+        assert!(encoder_spec_from_turns(3.0, w(11_232, 0), w(0, 0)).is_err());
+        assert!(encoder_spec_from_turns(3.0, w(11_232, 0), w(4680, 0)).is_err());
+        assert!(encoder_spec_from_turns(3.0, w(11_232, 5000), w(11_232, 0)).is_err());
+        assert!(encoder_spec_from_turns(0.0, w(1, 0), w(1, 0)).is_err());
+    }
+
+    #[test]
+    fn encoder_section_written_parses_back() {
+        let robot = RobotConfig::embedded().expect("robot");
+        let spec = EncoderSpec {
+            counts_per_revolution: 1558.0,
+            left_polarity: -1,
+            right_polarity: 1,
+        };
+        let text = robot_ron_with_encoders(&robot, BoardGeneration::W23, spec, "test");
+        let back = RobotConfig::parse(&text, "robot.ron").expect("valid");
+        assert_eq!(back.encoders.w23, spec);
+        assert_eq!(back.encoders.current, robot.encoders.current);
+    }
+
+    #[test]
+    fn counts_disagreeing_with_the_board_by_over_10_percent_are_refused() {
+        assert!(check_counts_against_board(1560.0, 0.30, 0.30).is_ok());
+        assert!(check_counts_against_board(1560.0, 0.327, 0.30).is_ok());
+        // 3744 configured on a 1560-count board: distances 2.4 times too small.
+        let err = check_counts_against_board(3744.0, 0.125, 0.30).expect_err("refused");
+        assert!(err.contains("1560"), "{err}");
+        assert!(check_counts_against_board(1560.0, 0.34, 0.30).is_err());
+        assert!(check_counts_against_board(1560.0, 0.0, 0.0).is_err());
     }
 
     #[test]

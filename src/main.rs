@@ -81,18 +81,21 @@ struct CalibrateTarget {
     /// Serial port of the real control board.
     #[arg(long, group = "target")]
     port: Option<String>,
-    /// Control-board firmware generation for `--port`: w23, current, or auto (detect).
-    #[arg(long, default_value = "auto")]
-    board: BoardChoice,
     /// Calibrate the simulated robot.
     #[arg(long, group = "target")]
     sim: bool,
 }
 
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct CalibrateArgs {
+    #[command(subcommand)]
+    what: Option<CalibrateWhat>,
     #[command(flatten)]
     target: CalibrateTarget,
+    /// Control-board firmware generation for `--port`: w23, current, or auto (detect).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
     /// Write the calibration RON to FILE (default: only print the fit).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -105,6 +108,35 @@ struct CalibrateArgs {
     /// Seed of the simulator's noise for `--sim`.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+}
+
+#[derive(Subcommand)]
+enum CalibrateWhat {
+    /// Measure encoder counts per wheel turn and each wheel's sign by turning the wheels by
+    /// hand (lift the robot first).
+    Encoders(EncoderCalibrateArgs),
+}
+
+#[derive(clap::Args)]
+struct EncoderCalibrateArgs {
+    /// Serial port of the control board.
+    #[arg(long)]
+    port: String,
+    /// Control-board firmware generation: w23, current, or auto (detect).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
+    /// Wheel turns asked for per wheel (more turns, finer result).
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    turns: f64,
+    /// Write robot.ron with the measured section to FILE.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite an existing `--out` file.
+    #[arg(long)]
+    force: bool,
+    /// Config folder to start from.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -523,10 +555,98 @@ fn monitor(
     }
 }
 
+fn calibrate_encoders(args: EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    use botlab::app::write_new_file;
+    use botlab::calibration::{measure_encoders, robot_ron_with_encoders};
+    use botlab::config::ConfigSet;
+    if let Some(out) = &args.out
+        && out.exists()
+        && !args.force
+    {
+        eprintln!(
+            "error: --out: {} exists; pass --force to overwrite it",
+            out.display()
+        );
+        return ExitCode::from(2);
+    }
+    if !(args.turns.is_finite() && args.turns > 0.0) {
+        eprintln!(
+            "error: --turns must be a positive number, got {}",
+            args.turns
+        );
+        return ExitCode::from(2);
+    }
+    let configs = match ConfigSet::load(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let port = &args.port;
+    let mut rig = match botlab::hardware::rig::LinkRig::connect(port, args.board, &configs, stop) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: --port {port}: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let board = rig.board();
+    println!("{board} board on {port}; the motors are held at zero: lift the robot");
+    let stdin = std::io::stdin();
+    let result = measure_encoders(
+        &mut rig,
+        args.turns,
+        &mut stdin.lock(),
+        &mut std::io::stdout(),
+    );
+    rig.shutdown();
+    let spec = match result {
+        Ok((spec, _)) => spec,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let configured = configs.robot.encoder(board);
+    println!(
+        "measured: {:.1} counts per wheel turn, left polarity {:+}, right polarity {:+} (robot.ron {board}: {:.1}, {:+}, {:+})",
+        spec.counts_per_revolution,
+        spec.left_polarity,
+        spec.right_polarity,
+        configured.counts_per_revolution,
+        configured.left_polarity,
+        configured.right_polarity
+    );
+    let how = format!("botlab calibrate encoders --port {port}");
+    match &args.out {
+        Some(out) => {
+            let text = robot_ron_with_encoders(&configs.robot, board, spec, &how);
+            match write_new_file("--out", out, &text, args.force) {
+                Ok(()) => {
+                    println!("wrote {}", out.display());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(e.exit_status())
+                }
+            }
+        }
+        None => {
+            println!("not written (pass --out FILE to write robot.ron)");
+            ExitCode::SUCCESS
+        }
+    }
+}
+
 fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     use botlab::app::{motor_fit_vs_truth, write_new_file};
     use botlab::calibration::{calibrate_board, calibrate_sim, calibration_ron};
     use botlab::config::ConfigSet;
+    if let Some(CalibrateWhat::Encoders(encoder_args)) = args.what {
+        return calibrate_encoders(encoder_args, stop);
+    }
     // Refuse an existing file before driving anything.
     if let Some(out) = &args.out
         && out.exists()
@@ -552,7 +672,7 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         )
     } else {
         let port = args.target.port.unwrap_or_default();
-        let board = args.target.board;
+        let board = args.board;
         let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, board, &configs, stop) {
             Ok(r) => r,
             Err(e) => {

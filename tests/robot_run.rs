@@ -32,6 +32,122 @@ on_each_board! {
     wrong_board_is_refused_before_any_motion_command => wrong_board_refused,
     port_calibration_recovers_a_5_percent_wheel_mismatch_and_improves_the_square => port_calibration,
     mbot_monitor_prints_the_generation_live_data_and_error_counts => monitor,
+    calibrate_encoders_measures_counts_per_turn_within_1_percent => calibrate_encoders,
+    port_calibration_refuses_counts_10_percent_off_the_board => wrong_counts_refused,
+}
+
+/// `botlab calibrate encoders`: the emulated person turns each wheel when asked.
+fn calibrate_encoders(firmware: Firmware) {
+    use std::io::{BufRead, Write};
+    let config = MbotEmulatorConfig::of(firmware);
+    let mbot = EmulatedMbot::spawn(config.clone()).expect("mbot emulator");
+    let dir = out_dir(&format!("encoders-{}", other(firmware).0));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let out = dir.join("robot.ron");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args([
+            "calibrate",
+            "encoders",
+            "--port",
+            &mbot.port_path(),
+            "--turns",
+            "3",
+            "--out",
+        ])
+        .arg(&out)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("calibrate encoders");
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let stdout = child.stdout.take().expect("stdout");
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            println!("> {line}");
+            let _ = tx.send(line);
+        }
+    });
+    let mut stdin = child.stdin.take().expect("stdin");
+    for (wheel, turns) in [("left", [3.0, 0.0]), ("right", [0.0, 3.0])] {
+        let asked = rx
+            .iter()
+            .find(|l| l.contains(&format!("turn the {wheel} wheel")))
+            .is_some();
+        assert!(asked, "asked to turn the {wheel} wheel");
+        mbot.turn_wheels_by_hand(turns, 2.0);
+        assert!(wait_until(Duration::from_secs(5), || !mbot.hand_turns_pending()));
+        std::thread::sleep(Duration::from_millis(150));
+        stdin.write_all(b"\n").expect("Enter");
+        stdin.flush().expect("flush");
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(20));
+    let stderr = stderr_of(&mut child);
+    let _ = reader.join();
+    assert!(status.success(), "{stderr}");
+    let robot = <botlab::config::RobotConfig as botlab::config::ConfigFile>::parse(
+        &std::fs::read_to_string(&out).expect("robot.ron written"),
+        "robot.ron",
+    )
+    .expect("valid robot.ron");
+    let board = match firmware {
+        Firmware::W23 => botlab::hardware::board::BoardGeneration::W23,
+        Firmware::Current => botlab::hardware::board::BoardGeneration::Current,
+    };
+    let spec = robot.encoder(board);
+    let error = (spec.counts_per_revolution - config.counts_per_revolution).abs()
+        / config.counts_per_revolution;
+    println!(
+        "{firmware:?}: measured {:.1} counts per turn (true {}), error {:.3} %, polarity ({}, {})",
+        spec.counts_per_revolution,
+        config.counts_per_revolution,
+        100.0 * error,
+        spec.left_polarity,
+        spec.right_polarity
+    );
+    assert!(error < 0.01, "{spec:?}");
+    assert_eq!(
+        [
+            i64::from(spec.left_polarity),
+            i64::from(spec.right_polarity)
+        ],
+        config.encoder_polarity
+    );
+    assert!(mbot.received_commands().iter().all(|(_, c)| c.is_zero()));
+}
+
+/// A board with the other generation's resolution than robot.ron says: `calibrate --port`
+/// refuses after the first stretch, before fitting anything.
+fn wrong_counts_refused(firmware: Firmware) {
+    let other_counts = match firmware {
+        Firmware::W23 => 3744.0,
+        Firmware::Current => 1560.0,
+    };
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig {
+        counts_per_revolution: other_counts,
+        ..MbotEmulatorConfig::of(firmware)
+    })
+    .expect("mbot emulator");
+    let output = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["calibrate", "--port", &mbot.port_path()])
+        .output()
+        .expect("calibrate");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    println!("{stderr}");
+    assert!(!output.status.success());
+    assert!(stderr.contains("calibration refused"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{other_counts:.0} per turn")),
+        "{stderr}"
+    );
+    // The final zero may still be in the pty when the process has exited.
+    let stopped = wait_until(Duration::from_millis(500), || {
+        mbot.last_command().is_some_and(|c| c.is_zero())
+    });
+    assert!(stopped, "ends stopped: {:?}", mbot.last_command());
 }
 
 /// (this board's `--board` name, the other one's).

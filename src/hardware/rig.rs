@@ -110,4 +110,11 @@ impl VelocityRig for LinkRig<'_> {
     fn board(&self) -> BoardGeneration {
         self.board
     }
+
+    fn board_position(&mut self) -> Option<(f64, f64)> {
+        self.handle
+            .status()
+            .odometry
+            .map(|o| (f64::from(o.x_m), f64::from(o.y_m)))
+    }
 }
