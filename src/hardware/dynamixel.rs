@@ -128,6 +128,11 @@ pub const ADDR_HARDWARE_ERROR_STATUS: u16 = 50;
 pub const ADDR_PUNCH: u16 = 51;
 /// Number of bytes read by [`Xl320::read_state`] (addresses 37..=50).
 pub const STATE_BLOCK_LEN: u16 = 14;
+/// The defined ranges inside the state block (43, 44 and 48 are undefined): position, speed,
+/// load; voltage, temperature, registered instruction; moving, hardware error.
+pub const STATE_FIELD_RANGES: [(u16, u16); 3] = [(37, 6), (45, 3), (49, 2)];
+/// Control Mode value of joint (position) mode; 1 is wheel mode, which ignores Goal Position.
+pub const JOINT_MODE: u8 = 2;
 
 /// Hardware error / shutdown bit: overload.
 pub const HW_ERROR_OVERLOAD: u8 = 0x01;
@@ -854,6 +859,8 @@ pub struct Xl320<P: Read + Write> {
     foreign_status: u64,
     flushed_bytes: u64,
     timeouts: u64,
+    /// The servo refused the 14-byte state read (Access Error): read the defined ranges.
+    state_by_fields: bool,
 }
 
 impl<P: Read + Write> Xl320<P> {
@@ -873,6 +880,7 @@ impl<P: Read + Write> Xl320<P> {
             foreign_status: 0,
             flushed_bytes: 0,
             timeouts: 0,
+            state_by_fields: false,
         }
     }
 
@@ -1030,7 +1038,58 @@ impl<P: Read + Write> Xl320<P> {
     /// One READ of addresses 37..=50 (14 bytes). Tolerates the alert bit, reporting it in
     /// [`ServoState::alert`] next to `hardware_error`.
     pub fn read_state(&mut self, id: u8) -> Result<ServoState, Xl320Error> {
-        let (data, error) = self.read_inner(id, ADDR_PRESENT_POSITION, STATE_BLOCK_LEN, true)?;
+        if !self.state_by_fields {
+            match self.read_inner(id, ADDR_PRESENT_POSITION, STATE_BLOCK_LEN, true) {
+                Err(Xl320Error::Servo { error, .. })
+                    if error.result == Some(ResultError::Access) =>
+                {
+                    // 37..50 spans the undefined 43, 44 and 48, which the Protocol 2.0
+                    // manual allows a servo to refuse: read the defined ranges from now on.
+                    self.state_by_fields = true;
+                }
+                other => return self.state_from(id, other),
+            }
+        }
+        let mut block = vec![0u8; usize::from(STATE_BLOCK_LEN)];
+        let mut alert = false;
+        for (addr, len) in STATE_FIELD_RANGES {
+            let (data, error) = self.read_inner(id, addr, len, true)?;
+            alert |= error.alert;
+            let at = usize::from(addr - ADDR_PRESENT_POSITION);
+            match block.get_mut(at..at + usize::from(len)) {
+                Some(slot) if data.len() == slot.len() => slot.copy_from_slice(&data),
+                _ => {
+                    return Err(Xl320Error::UnexpectedLength {
+                        id,
+                        expected: len.into(),
+                        got: data.len(),
+                    });
+                }
+            }
+        }
+        self.state_from(
+            id,
+            Ok((
+                block,
+                StatusError {
+                    alert,
+                    result: None,
+                },
+            )),
+        )
+    }
+
+    /// Whether state reads go field range by field range (the servo refused the block read).
+    pub fn reads_state_by_fields(&self) -> bool {
+        self.state_by_fields
+    }
+
+    fn state_from(
+        &self,
+        id: u8,
+        read: Result<(Vec<u8>, StatusError), Xl320Error>,
+    ) -> Result<ServoState, Xl320Error> {
+        let (data, error) = read?;
         let mut state = ServoState::from_block(&data).ok_or(Xl320Error::UnexpectedLength {
             id,
             expected: STATE_BLOCK_LEN.into(),
@@ -1265,6 +1324,9 @@ pub(crate) mod tests {
         pub max_read_chunk: usize,
         /// Error kind returned by `read` when no byte is queued.
         pub empty_read: ErrorKind,
+        /// Refuse (Access Error) a READ that spans an undefined address, as the Protocol
+        /// 2.0 manual allows; `false` returns the gaps as filler.
+        pub refuse_undefined_reads: bool,
     }
 
     impl Default for EmulatedXl320 {
@@ -1287,6 +1349,7 @@ pub(crate) mod tests {
                 mute: false,
                 max_read_chunk: usize::MAX,
                 empty_read: ErrorKind::WouldBlock,
+                refuse_undefined_reads: true,
             };
             emu.set_u16(ADDR_MODEL_NUMBER, XL320_MODEL_NUMBER);
             emu.set_u8(ADDR_FIRMWARE_VERSION, 29);
@@ -1295,7 +1358,9 @@ pub(crate) mod tests {
             emu.set_u8(ADDR_RETURN_DELAY_TIME, 250);
             emu.set_u16(ADDR_CW_ANGLE_LIMIT, 0);
             emu.set_u16(ADDR_CCW_ANGLE_LIMIT, 1023);
-            emu.set_u8(ADDR_CONTROL_MODE, 2);
+            // Left in wheel mode by a previous user: Goal Position is ignored until the host
+            // sets joint mode.
+            emu.set_u8(ADDR_CONTROL_MODE, 1);
             emu.set_u8(12, 65); // temperature limit
             emu.set_u8(13, 60); // min voltage
             emu.set_u8(14, 90); // max voltage
@@ -1377,7 +1442,14 @@ pub(crate) mod tests {
         fn eeprom(addr: usize) -> bool {
             addr < 24
         }
+    }
 
+    /// Control-table addresses that hold no item (spec section 7's gaps, and past the end).
+    fn undefined_address(addr: usize) -> bool {
+        matches!(addr, 10 | 19..=23 | 26 | 34 | 43 | 44 | 48) || addr >= 53
+    }
+
+    impl EmulatedXl320 {
         /// Applies a WRITE; returns the result code (0 = ok).
         fn apply_write(&mut self, addr: u16, data: &[u8]) -> u8 {
             let start = usize::from(addr);
@@ -1402,8 +1474,9 @@ pub(crate) mod tests {
             if let Some(slots) = self.table.get_mut(start..end) {
                 slots.copy_from_slice(data);
             }
-            // Instant motion: a torque-enabled servo "arrives" immediately.
-            if self.get_u8(ADDR_TORQUE_ENABLE) != 0 {
+            // Instant motion: a torque-enabled servo in joint mode "arrives" immediately.
+            if self.get_u8(ADDR_TORQUE_ENABLE) != 0 && self.get_u8(ADDR_CONTROL_MODE) == JOINT_MODE
+            {
                 let goal = self.get_u16(ADDR_GOAL_POSITION);
                 self.set_u16(ADDR_PRESENT_POSITION, goal);
             }
@@ -1434,6 +1507,13 @@ pub(crate) mod tests {
                     };
                     let start = usize::from(u16::from_le_bytes([a0, a1]));
                     let end = start + usize::from(u16::from_le_bytes([l0, l1]));
+                    if end <= EMU_TABLE_LEN
+                        && self.refuse_undefined_reads
+                        && (start..end).any(undefined_address)
+                    {
+                        self.reply(7, &[]);
+                        return;
+                    }
                     match self.table.get(start..end) {
                         Some(data) if end > start => {
                             let data = data.to_vec();
@@ -2001,7 +2081,9 @@ pub(crate) mod tests {
 
     #[test]
     fn driver_goal_position_and_present_position() {
-        let mut drv = driver(EmulatedXl320::new(1));
+        let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_CONTROL_MODE, JOINT_MODE);
+        let mut drv = driver(emu);
         drv.set_torque(1, true).unwrap();
         assert_eq!(
             sent(&mut drv),
@@ -2067,8 +2149,40 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn read_state_falls_back_to_defined_ranges_when_the_block_read_is_refused() {
+        let mut emu = EmulatedXl320::new(3);
+        emu.set_u16(ADDR_PRESENT_POSITION, 300);
+        emu.set_u16(ADDR_PRESENT_LOAD, 1024 + 200);
+        emu.set_u8(ADDR_PRESENT_VOLTAGE, 73);
+        emu.set_u8(ADDR_MOVING, 1);
+        emu.set_u8(ADDR_HARDWARE_ERROR_STATUS, 4);
+        let mut drv = driver(emu);
+        let s = drv.read_state(3).unwrap();
+        let mut want = encode_instruction(3, INST_READ, &read_params(37, 14));
+        for (addr, len) in STATE_FIELD_RANGES {
+            want.extend(encode_instruction(3, INST_READ, &read_params(addr, len)));
+        }
+        assert_eq!(sent(&mut drv), want);
+        assert!(drv.reads_state_by_fields());
+        assert_eq!(s.position, 300);
+        assert_eq!(s.load.magnitude_permille, 200);
+        assert_eq!(s.voltage_decivolts, 73);
+        assert!(s.moving);
+        assert_eq!(s.hardware_error, 4);
+        // From then on: the ranges only.
+        drv.read_state(3).unwrap();
+        let mut want = Vec::new();
+        for (addr, len) in STATE_FIELD_RANGES {
+            want.extend(encode_instruction(3, INST_READ, &read_params(addr, len)));
+        }
+        assert_eq!(sent(&mut drv), want);
+    }
+
+    #[test]
     fn driver_read_state_single_read() {
         let mut emu = EmulatedXl320::new(3);
+        // A servo that returns the undefined 43, 44 and 48 as filler.
+        emu.refuse_undefined_reads = false;
         emu.set_u16(ADDR_PRESENT_POSITION, 300);
         emu.set_u16(ADDR_PRESENT_SPEED, 1024 + 50);
         emu.set_u16(ADDR_PRESENT_LOAD, 1024 + 200);
@@ -2251,6 +2365,7 @@ pub(crate) mod tests {
     #[test]
     fn driver_sync_write_sends_spec_bytes() {
         let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_CONTROL_MODE, JOINT_MODE);
         emu.set_u8(ADDR_TORQUE_ENABLE, 1);
         emu.set_u16(ADDR_PRESENT_POSITION, 100);
         let mut drv = driver(emu);
@@ -2272,7 +2387,9 @@ pub(crate) mod tests {
     #[test]
     fn driver_stuffed_write_and_read_round_trip() {
         // Punch (51..52) and the gap at 53 accept arbitrary bytes in the emulator.
-        let mut drv = driver(EmulatedXl320::new(1));
+        let mut emu = EmulatedXl320::new(1);
+        emu.refuse_undefined_reads = false;
+        let mut drv = driver(emu);
         drv.write(1, ADDR_PUNCH, &[0xFF, 0xFF, 0xFD]).unwrap();
         let wire = sent(&mut drv);
         assert_eq!(

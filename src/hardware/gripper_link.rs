@@ -3,7 +3,7 @@
 //! that stops answering is reported (the state machine faults on missing feedback) and the
 //! port is reopened.
 
-use super::dynamixel::Xl320;
+use super::dynamixel::{ADDR_CONTROL_MODE, JOINT_MODE, Xl320};
 use super::link_thread::{LinkThread, lock};
 use super::port::{PortOpener, SerialStream};
 use crate::algorithms::forklift::{ForkliftOutput, ServoFeedback};
@@ -93,6 +93,8 @@ const ERRORS_BEFORE_REOPEN: u32 = 10;
 fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool) {
     let mut servo: Option<Xl320<Box<dyn SerialStream>>> = None;
     let mut consecutive_errors = 0;
+    // Control Mode checked on this connection.
+    let mut mode_checked = false;
     while !stop.load(Ordering::SeqCst) {
         let started = Instant::now();
         let Some(s) = servo.as_mut() else {
@@ -100,6 +102,7 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
                 Ok(port) => {
                     servo = Some(Xl320::new(port));
                     consecutive_errors = 0;
+                    mode_checked = false;
                     // A servo that browned out powers up limp: send torque and goal again.
                     lock(shared).status.applied = None;
                 }
@@ -108,7 +111,11 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
             sleep_until(started + Duration::from_secs(1), stop);
             continue;
         };
-        let result = step(s, id, shared);
+        let result = if mode_checked {
+            step(s, id, shared)
+        } else {
+            ensure_joint_mode(s, id).map(|()| mode_checked = true)
+        };
         match result {
             Ok(()) => consecutive_errors = 0,
             Err(e) => {
@@ -121,6 +128,33 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
         }
         sleep_until(started + READ_PERIOD, stop);
     }
+}
+
+/// A servo left in wheel mode ignores Goal Position: read Control Mode (addr 11) and set
+/// joint mode if it differs. It is an EEPROM item, writable only with the torque off.
+fn ensure_joint_mode(servo: &mut Xl320<Box<dyn SerialStream>>, id: u8) -> Result<(), String> {
+    let mode = servo
+        .read(id, ADDR_CONTROL_MODE, 1)
+        .map_err(|e| format!("reading Control Mode: {e}"))?;
+    if mode.first() == Some(&JOINT_MODE) {
+        return Ok(());
+    }
+    tracing::warn!(
+        "forklift servo {id}: Control Mode {mode:?} (1 = wheel), setting joint mode with the torque off"
+    );
+    servo.set_torque(id, false).map_err(|e| e.to_string())?;
+    servo
+        .write(id, ADDR_CONTROL_MODE, &[JOINT_MODE])
+        .map_err(|e| format!("setting joint mode: {e}"))?;
+    let back = servo
+        .read(id, ADDR_CONTROL_MODE, 1)
+        .map_err(|e| e.to_string())?;
+    if back.first() != Some(&JOINT_MODE) {
+        return Err(format!(
+            "Control Mode reads {back:?} after setting joint mode"
+        ));
+    }
+    Ok(())
 }
 
 fn step(
@@ -181,12 +215,18 @@ fn sleep_until(deadline: Instant, stop: &AtomicBool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hardware::dynamixel::ADDR_TORQUE_ENABLE;
     use crate::hardware::dynamixel::tests::EmulatedXl320;
     use crate::hardware::port::MemoryPort;
 
     #[test]
     fn link_reads_state_and_applies_goal_and_torque() {
-        let servo = MemoryPort::new(EmulatedXl320::new(1));
+        // Left in wheel mode with the torque on; refuses the 37..50 block read.
+        let mut emu = EmulatedXl320::new(1);
+        emu.set_u8(ADDR_TORQUE_ENABLE, 1);
+        assert_eq!(emu.get_u8(ADDR_CONTROL_MODE), 1);
+        assert!(emu.refuse_undefined_reads);
+        let servo = MemoryPort::new(emu);
         let port = servo.clone();
         let link = GripperLink::spawn(Box::new(move || Ok(Box::new(port.clone()))), 1);
         let handle = link.handle();
@@ -212,6 +252,8 @@ mod tests {
             );
             std::thread::sleep(Duration::from_millis(10));
         }
+        assert_eq!(servo.device().get_u8(ADDR_CONTROL_MODE), JOINT_MODE);
+        assert_eq!(servo.device().get_u8(ADDR_TORQUE_ENABLE), 1);
         link.shutdown();
     }
 
