@@ -569,7 +569,7 @@ fn absorb_current(status: &mut MbotStatus, message: CurrentMessage, now: Instant
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hardware::mbot_serial::{EncodersMsg, FrameDecoder};
+    use crate::hardware::mbot_serial::{EncodersMsg, FrameDecoder, OdometryMsg};
     use crate::hardware::port::MemoryPort;
     use std::io::{ErrorKind, Read};
 
@@ -709,6 +709,113 @@ mod tests {
         link.shutdown();
         let all = motor_commands(&second.device().written);
         assert_eq!(all.last(), Some(&(0.0, 0.0)), "zero is the last frame");
+    }
+
+    /// Topics of every frame the link wrote.
+    fn written_topics(bytes: &[u8]) -> Vec<u16> {
+        FrameDecoderOf::<AnyTopic>::new()
+            .push(bytes)
+            .into_iter()
+            .map(|f| f.topic)
+            .collect()
+    }
+
+    fn refusal(frames: Vec<u8>, board: BoardChoice) -> (String, Vec<u16>) {
+        let port = FakePort::new(Wire::default());
+        port.device().inbox.extend(frames);
+        let opener_port = port.clone();
+        let link = MbotLink::spawn(
+            Box::new(move || Ok(Box::new(opener_port.clone()) as Box<dyn SerialStream>)),
+            MbotLinkConfig {
+                board,
+                ..MbotLinkConfig::default()
+            },
+        );
+        let handle = link.handle();
+        handle.set_velocity(0.3, 0.0);
+        let why = handle
+            .wait_for_data("fake", Duration::from_secs(3), &|| false)
+            .expect_err("refused");
+        link.shutdown();
+        let topics = written_topics(&port.device().written);
+        (why, topics)
+    }
+
+    #[test]
+    fn unrecognised_stream_is_refused_naming_what_arrived_and_nothing_but_timesyncs_is_sent() {
+        // Odometry frames are the same in both generations: never decisive.
+        let odometry = MbotMessage::Odometry(OdometryMsg::default()).encode();
+        let (why, topics) = refusal(odometry.repeat(50), BoardChoice::Auto);
+        assert!(why.contains("unrecognised stream"), "{why}");
+        assert!(why.contains("topic 210 (20 bytes) x40"), "{why}");
+        assert!(
+            !topics.is_empty() && topics.iter().all(|&t| t == 201),
+            "{topics:?}"
+        );
+    }
+
+    #[test]
+    fn wrong_board_choice_is_refused_before_any_command() {
+        let (why, topics) = refusal(
+            encoder_frame(5).repeat(5),
+            BoardChoice::Only(BoardGeneration::Current),
+        );
+        assert!(
+            why.contains("--board current") && why.contains("w23"),
+            "{why}"
+        );
+        assert!(topics.iter().all(|&t| t == 201), "{topics:?}");
+    }
+
+    #[test]
+    fn current_board_gets_current_commands() {
+        use crate::hardware::mbot_serial_current as cur;
+        let port = FakePort::new(Wire::default());
+        let opener_port = port.clone();
+        let link = MbotLink::spawn(
+            Box::new(move || Ok(Box::new(opener_port.clone()) as Box<dyn SerialStream>)),
+            MbotLinkConfig::default(),
+        );
+        let handle = link.handle();
+        let frame = |ticks: i64| {
+            CurrentMessage::Encoders(cur::EncodersMsg {
+                utime_us: 1,
+                ticks: [ticks, -ticks, 0],
+                ..cur::EncodersMsg::default()
+            })
+            .encode()
+        };
+        port.device().inbox.extend(frame(7));
+        let board = handle
+            .wait_for_data("fake", Duration::from_secs(3), &|| false)
+            .expect("detected");
+        assert_eq!(board, BoardGeneration::Current);
+        assert_eq!(
+            handle
+                .status()
+                .encoders
+                .map(|(e, _)| (e.left_ticks, e.right_ticks)),
+            Some((7, -7))
+        );
+        port.device().inbox.extend(frame(8));
+        handle.set_velocity(0.25, 0.5);
+        std::thread::sleep(Duration::from_millis(60));
+        link.shutdown();
+        let written = port.device().written.clone();
+        let commands: Vec<CurrentMessage> = FrameDecoderOf::<cur::Current>::new()
+            .push(&written)
+            .into_iter()
+            .filter(|m| m.topic() != cur::TOPIC_TIMESYNC)
+            .collect();
+        assert!(
+            written_topics(&written)
+                .iter()
+                .all(|&t| t == 201 || t == 214)
+        );
+        assert!(commands.iter().any(|m| matches!(m, CurrentMessage::VelocityCommand(t) if t.vx_m_s == 0.25 && t.wz_rad_s == 0.5)), "{commands:?}");
+        assert!(
+            matches!(commands.last(), Some(CurrentMessage::VelocityCommand(t)) if t.vx_m_s == 0.0 && t.wz_rad_s == 0.0)
+        );
     }
 
     #[test]
