@@ -6,6 +6,7 @@ use botlab::app::{
 };
 use botlab::components::Waypoint;
 use botlab::geometry::Pose2;
+use botlab::hardware::board::BoardChoice;
 use botlab::systems::{EstimatorKind, MissionKind};
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
@@ -122,6 +123,12 @@ enum MbotCommand {
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long)]
         max_time: Option<f64>,
+        /// Control-board firmware generation: w23, current, or auto (detect).
+        #[arg(long, default_value = "auto")]
+        board: BoardChoice,
+        /// The board's console port (CDC 0, e.g. /dev/mbot_tty): print its boot banner.
+        #[arg(long)]
+        console: Option<String>,
     },
 }
 
@@ -137,9 +144,15 @@ struct CalibrateTarget {
 }
 
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct CalibrateArgs {
+    #[command(subcommand)]
+    what: Option<CalibrateWhat>,
     #[command(flatten)]
     target: CalibrateTarget,
+    /// Control-board firmware generation for `--port`: w23, current, or auto (detect).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
     /// Write the calibration RON to FILE (default: only print the fit).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -154,11 +167,43 @@ struct CalibrateArgs {
     seed: u64,
 }
 
+#[derive(Subcommand)]
+enum CalibrateWhat {
+    /// Measure encoder counts per wheel turn and each wheel's sign by turning the wheels by
+    /// hand (lift the robot first).
+    Encoders(EncoderCalibrateArgs),
+}
+
+#[derive(clap::Args)]
+struct EncoderCalibrateArgs {
+    /// Serial port of the control board.
+    #[arg(long)]
+    port: String,
+    /// Control-board firmware generation: w23, current, or auto (detect).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
+    /// Wheel turns asked for per wheel (more turns, finer result).
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
+    turns: f64,
+    /// Write robot.ron with the measured section to FILE.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite an existing `--out` file.
+    #[arg(long)]
+    force: bool,
+    /// Config folder to start from.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
 #[derive(clap::Args)]
 struct RunArgs {
     /// Serial port of the MBot control board (e.g. /dev/ttyACM1).
     #[arg(long)]
     mbot_port: String,
+    /// Control-board firmware generation: w23, current, or auto (detect from its stream).
+    #[arg(long, default_value = "auto")]
+    board: BoardChoice,
     /// Serial port of the RPLidar (e.g. /dev/ttyUSB0).
     #[arg(long)]
     lidar_port: Option<String>,
@@ -400,7 +445,12 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim(args, &stop),
         Command::Run(args) => run(args, &stop),
         Command::Replay(args) => replay(args, &stop),
-        Command::Mbot(MbotCommand::Monitor { port, max_time }) => monitor(&port, max_time, &stop),
+        Command::Mbot(MbotCommand::Monitor {
+            port,
+            max_time,
+            board,
+            console,
+        }) => monitor(&port, max_time, board, console.as_deref(), &stop),
         Command::Calibrate(args) => calibrate(args, &stop),
         Command::Config(ConfigCommand::Init { dir, force }) => config_init(&dir, force),
         Command::Bench(args) => bench(args),
@@ -592,6 +642,7 @@ fn sim(args: SimArgs, stop: &dyn Fn() -> bool) -> ExitCode {
 fn run(args: RunArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     let options = RobotOptions {
         mbot_port: args.mbot_port,
+        board: args.board,
         lidar_port: args.lidar_port,
         forklift_port: args.forklift_port,
         mission: args.plan.mission,
@@ -686,20 +737,56 @@ fn config_init(dir: &Path, force: bool) -> ExitCode {
     }
 }
 
-fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCode {
+fn monitor(
+    port: &str,
+    max_time: Option<f64>,
+    board: BoardChoice,
+    console: Option<&str>,
+    stop: &dyn Fn() -> bool,
+) -> ExitCode {
     use botlab::hardware::mbot_link::{MbotLink, MbotLinkConfig};
     use botlab::hardware::port::serial_opener;
+    let banner = match console.map(botlab::hardware::console::BannerReader::open) {
+        Some(Ok(reader)) => Some(reader),
+        Some(Err(e)) => {
+            eprintln!("error: --console: {e}");
+            return ExitCode::FAILURE;
+        }
+        None => None,
+    };
     let link = MbotLink::spawn(
         serial_opener(port.to_string(), 115_200),
-        MbotLinkConfig::default(),
+        MbotLinkConfig {
+            board,
+            ..MbotLinkConfig::default()
+        },
     );
     let handle = link.handle();
     let started = Instant::now();
     let mut ever_open = false;
+    let mut printed_generation = None;
+    let mut printed_banner = false;
     println!("monitoring {port} (Ctrl-C to stop); the motors are held at zero");
     while !stop() && max_time.is_none_or(|t| started.elapsed().as_secs_f64() < t) {
         std::thread::sleep(Duration::from_millis(200));
         let s = handle.status();
+        if let Some(b) = banner.as_ref().and_then(|b| b.banner())
+            && !printed_banner
+        {
+            println!("console banner: {b}");
+            printed_banner = true;
+        }
+        if let Some(why) = &s.board_error {
+            link.shutdown();
+            eprintln!("error: --port {port}: {why}");
+            return ExitCode::FAILURE;
+        }
+        if s.generation != printed_generation {
+            if let Some(g) = s.generation {
+                println!("board firmware: {g}");
+            }
+            printed_generation = s.generation;
+        }
         ever_open |= s.connected || s.frames_seen();
         let cause = s.last_error.as_deref().unwrap_or("no frames yet");
         // A port that never opens will not start to: give up as `run` does.
@@ -722,7 +809,7 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
             .unwrap_or_else(|| "enc -".into());
         let imu = s
             .imu
-            .map(|(i, _)| format!("gyro z {:+8.2} deg/s", i.gyro_deg_s[2]))
+            .map(|(i, _)| format!("gyro z {:+8.2} deg/s", i.gyro_z_rad_s.to_degrees()))
             .unwrap_or_else(|| "gyro -".into());
         let odo = s
             .odometry
@@ -757,10 +844,98 @@ fn monitor(port: &str, max_time: Option<f64>, stop: &dyn Fn() -> bool) -> ExitCo
     }
 }
 
+fn calibrate_encoders(args: EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
+    use botlab::app::write_new_file;
+    use botlab::calibration::{measure_encoders, robot_ron_with_encoders};
+    use botlab::config::ConfigSet;
+    if let Some(out) = &args.out
+        && out.exists()
+        && !args.force
+    {
+        eprintln!(
+            "error: --out: {} exists; pass --force to overwrite it",
+            out.display()
+        );
+        return ExitCode::from(2);
+    }
+    if !(args.turns.is_finite() && args.turns > 0.0) {
+        eprintln!(
+            "error: --turns must be a positive number, got {}",
+            args.turns
+        );
+        return ExitCode::from(2);
+    }
+    let configs = match ConfigSet::load(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let port = &args.port;
+    let mut rig = match botlab::hardware::rig::LinkRig::connect(port, args.board, &configs, stop) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: --port {port}: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let board = rig.board();
+    println!("{board} board on {port}; the motors are held at zero: lift the robot");
+    let stdin = std::io::stdin();
+    let result = measure_encoders(
+        &mut rig,
+        args.turns,
+        &mut stdin.lock(),
+        &mut std::io::stdout(),
+    );
+    rig.shutdown();
+    let spec = match result {
+        Ok((spec, _)) => spec,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let configured = configs.robot.encoder(board);
+    println!(
+        "measured: {:.1} counts per wheel turn, left polarity {:+}, right polarity {:+} (robot.ron {board}: {:.1}, {:+}, {:+})",
+        spec.counts_per_revolution,
+        spec.left_polarity,
+        spec.right_polarity,
+        configured.counts_per_revolution,
+        configured.left_polarity,
+        configured.right_polarity
+    );
+    let how = format!("botlab calibrate encoders --port {port}");
+    match &args.out {
+        Some(out) => {
+            let text = robot_ron_with_encoders(&configs.robot, board, spec, &how);
+            match write_new_file("--out", out, &text, args.force) {
+                Ok(()) => {
+                    println!("wrote {}", out.display());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(e.exit_status())
+                }
+            }
+        }
+        None => {
+            println!("not written (pass --out FILE to write robot.ron)");
+            ExitCode::SUCCESS
+        }
+    }
+}
+
 fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     use botlab::app::{motor_fit_vs_truth, write_new_file};
     use botlab::calibration::{calibrate_board, calibrate_sim, calibration_ron};
     use botlab::config::ConfigSet;
+    if let Some(CalibrateWhat::Encoders(encoder_args)) = args.what {
+        return calibrate_encoders(encoder_args, stop);
+    }
     // Refuse an existing file before driving anything.
     if let Some(out) = &args.out
         && out.exists()
@@ -786,7 +961,8 @@ fn calibrate(args: CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         )
     } else {
         let port = args.target.port.unwrap_or_default();
-        let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, &configs, stop) {
+        let board = args.board;
+        let mut rig = match botlab::hardware::rig::LinkRig::connect(&port, board, &configs, stop) {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("error: --port {port}: {e}");

@@ -51,6 +51,7 @@ pub struct ScanMessage(pub LaserScan);
 pub fn record_sensors_system(
     clock: Res<Clock>,
     robot: Res<RobotConfig>,
+    board: Option<Res<crate::hardware::board::BoardGeneration>>,
     mut recorder: ResMut<Recorder>,
     mut scan_message: ResMut<ScanMessage>,
     query: Query<(&WheelEncoders, &Imu, &LidarScan), With<Robot>>,
@@ -83,8 +84,9 @@ pub fn record_sensors_system(
             if let Some((l, r, before_s)) = recorder.last_written.encoders.replace(now) {
                 let dt = encoders.time_s - before_s;
                 if dt > 0.0 {
-                    recorder.last_written.measured_rad_s =
-                        robot.wheel_speeds_rad_s((l, r), (now.0, now.1), dt);
+                    recorder.last_written.measured_rad_s = robot
+                        .encoder(board.as_deref().copied().unwrap_or(crate::sim::SIM_BOARD))
+                        .wheel_speeds_rad_s((l, r), (now.0, now.1), dt);
                 }
             }
         }
