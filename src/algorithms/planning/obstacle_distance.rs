@@ -8,7 +8,12 @@ use crate::map::{Grid, GridGeometry, OccupancyGrid};
 /// too when `unknown_is_obstacle` (the reference planner's `is_cell_occupied`, log-odds `>= 0`:
 /// a robot does not drive where nobody has looked).
 pub fn is_obstacle(log_odds: i8, unknown_is_obstacle: bool) -> bool {
-    log_odds > 0 || (unknown_is_obstacle && log_odds == 0)
+    log_odds > obstacle_above(unknown_is_obstacle)
+}
+
+/// Log-odds above which a cell is an obstacle: one comparison per cell, no branch.
+fn obstacle_above(unknown_is_obstacle: bool) -> i8 {
+    if unknown_is_obstacle { -1 } else { 0 }
 }
 
 /// Distance from every cell centre of a map to the nearest obstacle cell centre, m
@@ -24,6 +29,8 @@ pub struct ObstacleDistanceGrid {
     pub unknown_is_obstacle: bool,
     /// Buffers of the transform, kept for the next recompute.
     transform: DistanceTransform,
+    /// Distance of each column to the left or right edge, m (see [`clamp_to_border`]).
+    column_edge_m: Vec<f32>,
 }
 
 impl Default for ObstacleDistanceGrid {
@@ -33,6 +40,7 @@ impl Default for ObstacleDistanceGrid {
             distance_m: Grid::filled(GridGeometry::new(0.0, 0.0, 0, 0, 1.0), 0.0),
             unknown_is_obstacle: false,
             transform: DistanceTransform::new(),
+            column_edge_m: Vec::new(),
         }
     }
 }
@@ -49,13 +57,11 @@ impl ObstacleDistanceGrid {
     /// once grown to the map's size this allocates nothing.
     pub fn compute(&mut self, map: &OccupancyGrid, unknown_is_obstacle: bool) {
         self.unknown_is_obstacle = unknown_is_obstacle;
-        self.transform.compute(
-            map,
-            |&v| is_obstacle(v, unknown_is_obstacle),
-            &mut self.distance_m,
-        );
+        let above = obstacle_above(unknown_is_obstacle);
+        self.transform
+            .compute(map, |&v| v > above, &mut self.distance_m);
         if unknown_is_obstacle {
-            clamp_to_border(&mut self.distance_m);
+            clamp_to_border(&mut self.distance_m, &mut self.column_edge_m);
         }
     }
 
@@ -66,19 +72,21 @@ impl ObstacleDistanceGrid {
 }
 
 /// Caps every distance at the distance to the nearest cell outside the grid: the cell beside
-/// it on the nearest side, straight across the edge.
-fn clamp_to_border(distance: &mut Grid<f32>) {
+/// it on the nearest side, straight across the edge. `column_edge_m` is a reused buffer.
+fn clamp_to_border(distance: &mut Grid<f32>, column_edge_m: &mut Vec<f32>) {
     let (width, height, res) = (distance.width, distance.height, distance.resolution_m);
     if width == 0 {
         return;
     }
     // The same arithmetic as the transform's, so that equal cell distances give equal metres.
     let metres = |cells: usize| (cells as f64 * res) as f32;
+    column_edge_m.clear();
+    column_edge_m.extend((0..width).map(|x| metres((x + 1).min(width - x))));
     for (y, row) in distance.cells.chunks_mut(width).enumerate() {
-        let to_row_edge = (y + 1).min(height - y);
-        for (x, d) in row.iter_mut().enumerate() {
-            let cells = to_row_edge.min(x + 1).min(width - x);
-            *d = d.min(metres(cells));
+        let row_edge = metres((y + 1).min(height - y));
+        // A plain min per cell: vectorised.
+        for (d, &column_edge) in row.iter_mut().zip(column_edge_m.iter()) {
+            *d = d.min(column_edge.min(row_edge));
         }
     }
 }
