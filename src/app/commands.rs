@@ -29,6 +29,8 @@ struct ReplayLabels<'a> {
     slam_geometry: GridGeometry,
     /// The waypoint file's text (`path` missions).
     waypoints: Option<String>,
+    /// The board generation of the encoder counts.
+    board: crate::hardware::board::BoardGeneration,
     labels: &'a RunLabels<'a>,
 }
 
@@ -60,6 +62,7 @@ fn run_metadata(run: &ReplayLabels) -> BTreeMap<String, String> {
         ("estimator", labels.estimator.name().to_string()),
         ("mission", mission_name(labels.mission)),
         ("init", init_name(run.init).to_string()),
+        ("board", run.board.name().to_string()),
         ("world", labels.world.to_string()),
         ("slam_origin_x_m", g.origin_x_m.to_string()),
         ("slam_origin_y_m", g.origin_y_m.to_string()),
@@ -169,6 +172,7 @@ pub fn run_sim(
         init: options.init,
         slam_geometry: *setup.world.geometry(),
         waypoints,
+        board: crate::sim::SIM_BOARD,
         labels: &labels,
     };
     let mcap = open_recorder(&options.recording, &out, &replay_labels)?;
@@ -315,6 +319,7 @@ pub fn run_robot(
         init: options.init,
         slam_geometry: slam_map_geometry(&configs.slam, &Pose2::default()),
         waypoints,
+        board,
         labels: &labels,
     };
     let mcap = match open_recorder(&options.recording, &out, &replay_labels) {
@@ -381,6 +386,11 @@ pub fn run_replay(
     let mission_text = recording.label(file, "mission")?;
     let mission = <MissionKind as clap::ValueEnum>::from_str(mission_text, false)
         .map_err(|_| bad_label("mission", mission_text))?;
+    let board = match recording.label(file, "board")? {
+        "w23" => crate::hardware::board::BoardGeneration::W23,
+        "current" => crate::hardware::board::BoardGeneration::Current,
+        other => return Err(bad_label("board", other).into()),
+    };
     let init = match recording.label(file, "init")? {
         "pose" => FilterInit::AtStart,
         "global" => FilterInit::Global,
@@ -445,6 +455,7 @@ pub fn run_replay(
         init,
         slam_geometry,
         waypoints: waypoints_text,
+        board,
         labels: &labels,
     };
     let mcap = open_recorder(&options.recording, &out, &replay_labels)?;
@@ -460,6 +471,7 @@ pub fn run_replay(
         .build(Platform::Replay {
             feed,
             slam_geometry,
+            board,
         });
     start_recording(&mut app, mcap, progress);
     progress(&format!(

@@ -109,6 +109,8 @@ pub enum Platform {
         feed: ReplayFeed,
         /// The recorded run's SLAM map geometry.
         slam_geometry: GridGeometry,
+        /// The board generation whose encoders the recording's counts came from.
+        board: crate::hardware::board::BoardGeneration,
     },
 }
 
@@ -224,8 +226,9 @@ impl<'a> AppBuilder<'a> {
             Platform::Hardware(links) => {
                 app.add_plugin(&HardwarePlugin { links });
             }
-            Platform::Replay { feed, .. } => {
+            Platform::Replay { feed, board, .. } => {
                 app.world.insert_resource(feed);
+                app.world.insert_resource(board);
                 app.add_plugin(&ReplayPlugin);
             }
         }
