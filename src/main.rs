@@ -370,59 +370,51 @@ struct SimArgs {
 /// does not answer.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
 
+/// `text`'s comma-separated numbers, each named X, Y, THETA in errors; all finite.
+fn comma_numbers(text: &str) -> Result<Vec<f64>, String> {
+    text.split(',')
+        .map(str::trim)
+        .zip(
+            ["X", "Y", "THETA"]
+                .iter()
+                .chain(std::iter::repeat(&"value")),
+        )
+        .map(|(s, name)| {
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
+        })
+        .collect()
+}
+
 fn parse_pose(text: &str) -> Result<Pose2, String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let [x, y, theta] = parts.as_slice() else {
+    if text.split(',').count() != 3 {
         return Err(format!("expected X,Y,THETA (three numbers), got `{text}`"));
-    };
-    let number = |s: &str, name: &str| {
-        s.parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
-    };
-    Ok(Pose2::new(
-        number(x, "X")?,
-        number(y, "Y")?,
-        number(theta, "THETA")?,
-    ))
+    }
+    let v = comma_numbers(text)?;
+    Ok(Pose2::new(v[0], v[1], v[2]))
 }
 
 fn parse_goal(text: &str) -> Result<Waypoint, String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let number = |s: &str, name: &str| {
-        s.parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
-    };
-    match parts.as_slice() {
-        [x, y] => Ok(Waypoint {
-            x_m: number(x, "X")?,
-            y_m: number(y, "Y")?,
-            heading_rad: None,
-        }),
-        [x, y, theta] => Ok(Waypoint {
-            x_m: number(x, "X")?,
-            y_m: number(y, "Y")?,
-            heading_rad: Some(number(theta, "THETA")?),
-        }),
-        _ => Err(format!("expected X,Y or X,Y,THETA, got `{text}`")),
+    let n = text.split(',').count();
+    if !(2..=3).contains(&n) {
+        return Err(format!("expected X,Y or X,Y,THETA, got `{text}`"));
     }
+    let v = comma_numbers(text)?;
+    Ok(Waypoint {
+        x_m: v[0],
+        y_m: v[1],
+        heading_rad: v.get(2).copied(),
+    })
 }
 
 fn parse_point(text: &str) -> Result<[f64; 2], String> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    let [x, y] = parts.as_slice() else {
+    if text.split(',').count() != 2 {
         return Err(format!("expected X,Y (two numbers), got `{text}`"));
-    };
-    let number = |s: &str, name: &str| {
-        s.parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
-    };
-    Ok([number(x, "X")?, number(y, "Y")?])
+    }
+    let v = comma_numbers(text)?;
+    Ok([v[0], v[1]])
 }
 
 fn main() -> ExitCode {
