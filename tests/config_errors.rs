@@ -2,27 +2,16 @@
 //! named by their dotted field, limits that make every mission impossible refused on load and
 //! on hot reload, and unknown files in the config folder reported (never parsed).
 
+mod common;
 use bevy_ecs::world::World;
 use botlab::config::{
     CONFIG_FILES, CalibrationConfig, ConfigEntry, ConfigError, ConfigFile, ConfigSet,
     ConfigWatcher, ControlConfig, ReloadOutcome,
 };
-use std::path::{Path, PathBuf};
+use common::temp_dir;
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn temp_dir(name: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-config-errors-{}-{name}-{nanos}",
-        std::process::id()
-    ));
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 /// 1-based line and character column of the first `needle` in `text`.
 fn position_of(text: &str, needle: &str) -> (usize, usize) {

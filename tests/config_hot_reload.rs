@@ -3,28 +3,17 @@
 //! line and the field, and the previous values stay in force. An applied edit names the
 //! fields it changed, from what to what.
 
+mod common;
 use bevy_ecs::world::World;
 use botlab::config::{
     ConfigError, ConfigSet, ConfigWatcher, ControlConfig, FieldChange, ReloadOutcome,
 };
-use std::path::{Path, PathBuf};
+use common::temp_dir;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 const DEADLINE: Duration = Duration::from_secs(1);
 const POLL_EVERY: Duration = Duration::from_millis(20);
-
-fn temp_dir(name: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-reload-test-{}-{name}-{nanos}",
-        std::process::id()
-    ));
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 /// Poll until `done` holds for the outcomes so far (or the deadline passes); returns them
 /// and the time it took.

@@ -7,29 +7,14 @@
 //! test, tests/slam.rs.) The truth is read from `summary.json`, which the simulator writes; the mission
 //! itself sees only its estimate and the map it builds.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::{number, summary, temp_dir};
+use std::path::Path;
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 /// robot.ron's `robot_radius_m`.
 const ROBOT_RADIUS_M: f64 = 0.1;
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("botlab-explore-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
-
-fn number(v: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut v = v;
-    for key in path {
-        v = &v[*key];
-    }
-    v.as_f64()
-        .unwrap_or_else(|| panic!("{path:?} is not a number: {v}"))
-}
 
 /// Explore `world` (None: the embedded default) with seeds 1 to 3 and check the bounds.
 fn explore(world: Option<&str>, label: &str) {
@@ -49,8 +34,7 @@ fn explore(world: Option<&str>, label: &str) {
             .output()
             .expect("run botlab");
         let stderr = String::from_utf8_lossy(&output.stderr);
-        let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-        let s: serde_json::Value = serde_json::from_str(&text).expect("summary is JSON");
+        let s = summary(&dir);
         let what = format!("{label} seed {seed}");
         assert_eq!(s["outcome"], "succeeded", "{what}:\n{stderr}");
         assert_eq!(output.status.code(), Some(0), "{what}:\n{stderr}");

@@ -2,18 +2,13 @@
 //! map (`mcl --map`) and on the map SLAM is building (the goal starts out of sight); a goal in
 //! a wall fails at once with the reason; the mission's arguments are checked.
 
+mod common;
+use common::temp_dir;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 const WORLD: &str = "maps/obstacle_slam_10mx10m_5cm.map";
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-goto-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 fn world() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(WORLD)

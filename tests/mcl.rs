@@ -4,24 +4,11 @@
 //! within 10 cm and 5 degrees of the truth in at most 20 s and stays locked; after
 //! `--kidnap` it is locked again within 30 s.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::{repo, temp_dir};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-mcl-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
-
-fn repo(path: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(path)
-        .display()
-        .to_string()
-}
 
 /// `botlab sim --estimator mcl --init global` on the obstacle_slam world's tour, with
 /// `extra` arguments; the exit code and the summary.
@@ -48,8 +35,7 @@ fn mcl_run(name: &str, seed: u64, extra: &[&str]) -> (Option<i32>, serde_json::V
         .output()
         .expect("run botlab");
     println!("{}", String::from_utf8_lossy(&output.stderr));
-    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary");
-    let summary = serde_json::from_str(&text).expect("json");
+    let summary = common::summary(&out);
     let _ = std::fs::remove_dir_all(&dir);
     (output.status.code(), summary)
 }

@@ -2,17 +2,12 @@
 //! ran, how it was called and when; `config/` holds the configuration the run used, so a rerun
 //! from it reproduces the run byte for byte; progress and log lines share one style.
 
+mod common;
+use common::temp_dir;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-outputs-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 fn botlab(args: &[&str], cwd: &Path) -> Output {
     let out = Command::new(BIN)

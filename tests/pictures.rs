@@ -2,21 +2,12 @@
 //! layer in its colour (map cells, true, estimated and planned paths, particles, frontiers),
 //! and the plots of errors, wheel speeds and the particle filter exist as PNG images.
 
+mod common;
 use botlab::app::pictures::colours;
-use std::path::PathBuf;
+use common::temp_dir;
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-pictures-test-{}-{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 fn pixels_of(image: &image::RgbImage, colour: [u8; 3]) -> usize {
     image.pixels().filter(|p| p.0 == colour).count()

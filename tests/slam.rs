@@ -7,33 +7,11 @@
 //! robot's geometry is a little off robot.ron's (sim.ron `true_geometry`), so odometry
 //! drifts and SLAM has to earn its accuracy.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::{number, repo, summary, temp_dir};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-slam-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
-
-fn repo(path: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(path)
-        .display()
-        .to_string()
-}
-
-fn number(v: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut v = v;
-    for key in path {
-        v = &v[*key];
-    }
-    v.as_f64()
-        .unwrap_or_else(|| panic!("{path:?} is not a number: {v}"))
-}
 
 #[test]
 fn slam_tours_drive_square_within_3_cm_and_the_map_agrees_with_the_world() {
@@ -69,8 +47,7 @@ fn tour_within_bounds(name: &str, world: &str, tour: &str) {
             .expect("run botlab");
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert_eq!(output.status.code(), Some(0), "seed {seed}:\n{stderr}");
-        let text = std::fs::read_to_string(out.join("summary.json")).expect("summary");
-        let s: serde_json::Value = serde_json::from_str(&text).expect("json");
+        let s = summary(&out);
         let rms = number(&s, &["truth_metrics", "estimate", "position_rms_m"]);
         let heading = number(&s, &["truth_metrics", "estimate", "heading_rms_deg"]);
         let odometry = number(&s, &["truth_metrics", "odometry", "position_rms_m"]);

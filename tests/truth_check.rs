@@ -2,19 +2,14 @@
 //! collisions, the true end pose within 10 cm and 10 degrees of the mission's goal), writes the
 //! verdict into `summary.json`, exits 3 when it fails, and warns of collisions as they happen.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::temp_dir;
+use std::path::Path;
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
 /// A new, empty folder under the system temp dir.
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-truth-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
-
 /// Run `botlab sim ARGS --out DIR/out` in `dir`; the output and the parsed summary.
 fn sim(dir: &Path, args: &[&str]) -> (Output, serde_json::Value) {
     let out_dir = dir.join("out");
@@ -34,8 +29,7 @@ fn sim(dir: &Path, args: &[&str]) -> (Output, serde_json::Value) {
         String::from_utf8_lossy(&output.stdout),
         String::from_utf8_lossy(&output.stderr)
     );
-    let text = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
-    let summary = serde_json::from_str(&text).expect("summary.json is JSON");
+    let summary = common::summary(&out_dir);
     (output, summary)
 }
 
