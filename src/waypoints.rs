@@ -94,10 +94,42 @@ pub fn load_waypoints(path: &std::path::Path) -> Result<Vec<Waypoint>, WaypointE
     parse_waypoints(&text, &file)
 }
 
+/// Waypoint text that [`parse_waypoints`] reads back exactly: `header` as `#` comment lines,
+/// then `x y heading` per line (Rust's shortest round-trip float formatting).
+pub fn format_waypoints(header: &str, poses: &[[f64; 3]]) -> String {
+    let mut text = String::new();
+    for line in header.lines() {
+        text.push_str("# ");
+        text.push_str(line);
+        text.push('\n');
+    }
+    for [x, y, heading] in poses {
+        text.push_str(&format!("{x} {y} {heading}\n"));
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn formatted_waypoints_read_back_exactly() {
+        let poses = [
+            [0.0, -0.0, 0.0],
+            [1.0 / 3.0, -2.5e-7, std::f64::consts::PI],
+            [12.25, 1e3, -1.0],
+        ];
+        let text = format_waypoints("planned by botlab\nsecond line", &poses);
+        assert!(text.starts_with("# planned by botlab\n# second line\n"));
+        let read = parse_waypoints(&text, "p.txt").expect("valid");
+        let back: Vec<[f64; 3]> = read
+            .iter()
+            .map(|w| [w.x_m, w.y_m, w.heading_rad.unwrap_or(f64::NAN)])
+            .collect();
+        assert_eq!(back, poses);
+    }
 
     #[test]
     fn both_separators_comments_and_headings() {

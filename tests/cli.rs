@@ -3,27 +3,13 @@
 //! exit 2 naming the option for a bad argument, exit 1 naming the file for a bad file; nothing
 //! is overwritten without `--force` and a run that cannot start leaves no output folder.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
-use std::sync::atomic::{AtomicU64, Ordering};
+
+mod common;
+use common::temp_dir;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-/// A new, empty folder under the system temp dir, unique per process and call.
-fn temp_dir(name: &str) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-cli-test-{}-{name}-{nanos}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
 
 fn botlab(args: &[&str], cwd: &Path) -> Output {
     Command::new(BIN)

@@ -7,20 +7,13 @@ use botlab::recording::{Recorder, RecordingOptions};
 use foxglove::Decode;
 use foxglove::messages::PoseInFrame;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+mod common;
+use common::temp_dir;
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-recording-test-{}-{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
 fn sim(out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(BIN)

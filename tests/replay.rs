@@ -3,18 +3,13 @@
 //! bit (same log times, same bytes), and its estimate columns of `trajectory.csv`. Replaying
 //! with another estimator does not: the comparison can fail.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+mod common;
+use common::temp_dir;
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("botlab-replay-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
-}
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
 fn botlab(args: &[&str], out: &Path) -> std::process::Output {
     let output = Command::new(BIN)

@@ -466,11 +466,7 @@ impl PlanReport {
     /// --waypoints` reads), headed by a comment naming where it came from.
     pub fn waypoint_file(&self, header: &str) -> Option<String> {
         let path = self.outcome.as_ref().ok()?;
-        let mut text = format!("# {header}\n");
-        for [x, y, theta] in path.poses() {
-            text.push_str(&format!("{x} {y} {theta}\n"));
-        }
-        Some(text)
+        Some(crate::waypoints::format_waypoints(header, &path.poses()))
     }
 }
 

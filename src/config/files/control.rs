@@ -1,0 +1,199 @@
+//! `control.ron`: the controllers' gains and limits.
+
+use crate::algorithms::motion::{RtrParams, VelocityLimits};
+use crate::algorithms::pid::PidGains;
+use crate::algorithms::pure_pursuit::PurePursuitParams;
+use crate::algorithms::wheel_control::WheelLoopGains;
+use crate::config::{Checker, ConfigFile};
+use bevy_ecs::prelude::Resource;
+use serde::{Deserialize, Serialize};
+
+/// `control.ron`: gains and limits of every controller. Hot-reloadable.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    /// Wheel-speed loop (runs on the control board; simulated in `sim`).
+    pub wheel: WheelLoopGains,
+    /// PID on the distance to the target, (m/s) per m.
+    pub translation_pid: PidGains,
+    /// PID on the heading error, (rad/s) per rad.
+    pub rotation_pid: PidGains,
+    /// Velocity and acceleration limits of the body command.
+    pub limits: VelocityLimits,
+    /// Rotate-translate-rotate tolerances.
+    pub rtr: RtrParams,
+    /// Pure-pursuit tuning.
+    pub pursuit: PurePursuitParams,
+    /// Gyrodometry: use the gyro's heading change when it differs from the wheels' by more
+    /// than this in one control period, rad.
+    pub gyrodometry_threshold_rad: f64,
+    /// Learning rate of the gyro bias estimate while the robot stands still (0..1 per tick).
+    pub gyro_bias_learning_rate: f64,
+    /// The mission waits this long at the start (the gyro bias is learned meanwhile), s.
+    pub mission_start_delay_s: f64,
+    /// Stop when the newest encoder data is older than this, s.
+    pub sensor_timeout_s: f64,
+}
+
+impl ConfigFile for ControlConfig {
+    const FILE_NAME: &'static str = "control.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../../assets/config/control.ron");
+    fn check(&self, c: &mut Checker) {
+        check_pid(c, "wheel.pid", &self.wheel.pid);
+        // Without feed-forward the wheel loop's PID alone drives the motors.
+        if !self.wheel.feed_forward {
+            check_drives(c, "wheel.pid", &self.wheel.pid);
+        }
+        c.range(
+            "wheel.speed_filter_time_constant_s",
+            self.wheel.speed_filter_time_constant_s,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "wheel.reference_time_constant_s",
+            self.wheel.reference_time_constant_s,
+            0.0,
+            1.0,
+        );
+        check_pid(c, "translation_pid", &self.translation_pid);
+        check_drives(c, "translation_pid", &self.translation_pid);
+        check_pid(c, "rotation_pid", &self.rotation_pid);
+        check_drives(c, "rotation_pid", &self.rotation_pid);
+        c.range(
+            "limits.max_linear_m_s",
+            self.limits.max_linear_m_s,
+            MIN_SPEED,
+            2.0,
+        );
+        c.range(
+            "limits.max_angular_rad_s",
+            self.limits.max_angular_rad_s,
+            MIN_SPEED,
+            20.0,
+        );
+        c.range(
+            "limits.max_linear_accel_m_s2",
+            self.limits.max_linear_accel_m_s2,
+            MIN_SPEED,
+            20.0,
+        );
+        c.range(
+            "limits.max_angular_accel_rad_s2",
+            self.limits.max_angular_accel_rad_s2,
+            MIN_SPEED,
+            200.0,
+        );
+        c.range(
+            "rtr.heading_tolerance_rad",
+            self.rtr.heading_tolerance_rad,
+            1e-4,
+            1.0,
+        );
+        c.range(
+            "rtr.position_tolerance_m",
+            self.rtr.position_tolerance_m,
+            1e-4,
+            1.0,
+        );
+        c.range(
+            "rtr.aim_hold_distance_m",
+            self.rtr.aim_hold_distance_m,
+            0.0,
+            1.0,
+        );
+        c.range("pursuit.lookahead_m", self.pursuit.lookahead_m, 0.01, 5.0);
+        c.range(
+            "pursuit.cruise_speed_m_s",
+            self.pursuit.cruise_speed_m_s,
+            MIN_SPEED,
+            2.0,
+        );
+        c.range(
+            "pursuit.goal_tolerance_m",
+            self.pursuit.goal_tolerance_m,
+            1e-3,
+            1.0,
+        );
+        c.range(
+            "pursuit.slow_down_radius_m",
+            self.pursuit.slow_down_radius_m,
+            0.0,
+            5.0,
+        );
+        c.range(
+            "pursuit.curvature_speed_gain",
+            self.pursuit.curvature_speed_gain,
+            0.0,
+            10.0,
+        );
+        c.range(
+            "pursuit.rotate_in_place_angle_rad",
+            self.pursuit.rotate_in_place_angle_rad,
+            0.0,
+            std::f64::consts::PI,
+        );
+        // Beyond `rotate_in_place_angle_rad` the robot only turns, at this gain: 0 never turns.
+        c.range(
+            "pursuit.rotate_gain",
+            self.pursuit.rotate_gain,
+            MIN_GAIN,
+            20.0,
+        );
+        c.range(
+            "gyrodometry_threshold_rad",
+            self.gyrodometry_threshold_rad,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "gyro_bias_learning_rate",
+            self.gyro_bias_learning_rate,
+            0.0,
+            1.0,
+        );
+        c.range(
+            "mission_start_delay_s",
+            self.mission_start_delay_s,
+            0.0,
+            60.0,
+        );
+        c.range("sensor_timeout_s", self.sensor_timeout_s, 0.01, 5.0);
+    }
+}
+
+/// The smallest speed, acceleration or speed limit accepted, (m or rad)/s(^2): at 0 the robot
+/// never moves and every mission times out.
+const MIN_SPEED: f64 = 0.01;
+
+/// The smallest gain accepted where a gain of 0 would leave the robot standing.
+const MIN_GAIN: f64 = 0.01;
+
+/// A PID whose proportional and integral gains are both 0 outputs nothing on a standing robot
+/// (the derivative of a constant error is 0), so the robot would never move.
+fn check_drives(c: &mut Checker, name: &str, pid: &PidGains) {
+    c.require(
+        &format!("{name}.kp"),
+        pid.kp >= MIN_GAIN || pid.ki >= MIN_GAIN,
+        &format!(
+            "kp {} and ki {}: one of them must be at least {MIN_GAIN}, or the robot never moves",
+            pid.kp, pid.ki
+        ),
+    );
+}
+
+fn check_pid(c: &mut Checker, name: &str, pid: &PidGains) {
+    c.range(&format!("{name}.kp"), pid.kp, 0.0, 1e3);
+    c.range(&format!("{name}.ki"), pid.ki, 0.0, 1e3);
+    c.range(&format!("{name}.kd"), pid.kd, 0.0, 1e3);
+    c.require(
+        &format!("{name}.integral_limit"),
+        pid.integral_limit >= 0.0,
+        "must be >= 0",
+    );
+    c.require(
+        &format!("{name}.output_limit"),
+        pid.output_limit > 0.0,
+        "must be > 0",
+    );
+}

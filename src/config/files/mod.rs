@@ -1,0 +1,15 @@
+//! The configuration file types, one module per file.
+
+mod calibration;
+mod control;
+mod planner;
+mod robot;
+mod sim;
+mod slam;
+
+pub use calibration::*;
+pub use control::*;
+pub use planner::*;
+pub use robot::*;
+pub use sim::*;
+pub use slam::*;

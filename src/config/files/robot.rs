@@ -1,0 +1,159 @@
+//! `robot.ron`: the robot's nominal geometry, encoders and lidar mount.
+
+use crate::algorithms::forklift::ForkliftParams;
+use crate::algorithms::kinematics::DiffDriveGeometry;
+use crate::config::{Checker, ConfigFile};
+use crate::hardware::board::BoardGeneration;
+use bevy_ecs::prelude::Resource;
+use serde::{Deserialize, Serialize};
+
+/// Where the lidar sits on the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarMount {
+    /// Forward offset from the wheel axle centre, m.
+    pub x_m: f64,
+    /// Left offset, m.
+    pub y_m: f64,
+    /// Direction of the lidar's 0 degree mark in the robot frame, rad (CCW).
+    pub yaw_rad: f64,
+}
+
+/// `robot.ron`: geometry and sensors of the robot (default: MBot Classic).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Resource)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// Distance between the wheels, m.
+    pub track_width_m: f64,
+    /// Encoder resolution and sign per control-board firmware generation: `botlab run`
+    /// takes the section of the board it detects; the simulator models a `current` board.
+    pub encoders: BoardEncoders,
+    /// Radius of the robot's footprint, m.
+    pub robot_radius_m: f64,
+    /// Control board loop rate, Hz (the schedule's tick rate).
+    pub control_rate_hz: f64,
+    /// Lidar mounting pose.
+    pub lidar_mount: LidarMount,
+    /// Forklift servo positions, timeout and overload limit.
+    #[serde(default)]
+    pub forklift: ForkliftParams,
+}
+
+impl RobotConfig {
+    /// The drive geometry.
+    pub fn geometry(&self) -> DiffDriveGeometry {
+        DiffDriveGeometry {
+            wheel_radius_m: self.wheel_radius_m,
+            track_width_m: self.track_width_m,
+        }
+    }
+
+    /// One control period, s.
+    pub fn control_period_s(&self) -> f64 {
+        1.0 / self.control_rate_hz
+    }
+
+    /// The encoders of a board of generation `board`.
+    pub fn encoder(&self, board: BoardGeneration) -> &EncoderSpec {
+        match board {
+            BoardGeneration::W23 => &self.encoders.w23,
+            BoardGeneration::Current => &self.encoders.current,
+        }
+    }
+}
+
+/// One board generation's encoders.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderSpec {
+    /// Counts per wheel revolution (gear ratio x counts per motor revolution).
+    pub counts_per_revolution: f64,
+    /// +1 or -1: the sign that makes the left count grow when driving forward.
+    pub left_polarity: i8,
+    /// +1 or -1 for the right encoder.
+    pub right_polarity: i8,
+}
+
+/// `robot.ron` `encoders`: one section per firmware generation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoardEncoders {
+    /// ROB550 W23 firmware.
+    pub w23: EncoderSpec,
+    /// Current mbot_firmware.
+    pub current: EncoderSpec,
+}
+
+impl EncoderSpec {
+    /// Encoder counts as the board reports them, turned so that forward counts up.
+    pub fn signed_ticks(&self, left_ticks: i64, right_ticks: i64) -> (i64, i64) {
+        (
+            left_ticks.saturating_mul(i64::from(self.left_polarity)),
+            right_ticks.saturating_mul(i64::from(self.right_polarity)),
+        )
+    }
+
+    /// Wheel rotation per encoder count, rad.
+    pub fn rad_per_count(&self) -> f64 {
+        std::f64::consts::TAU / self.counts_per_revolution
+    }
+
+    /// Mean wheel speeds (rad/s, forward positive) between two raw encoder readings `dt_s`
+    /// apart.
+    pub fn wheel_speeds_rad_s(
+        &self,
+        before: (i64, i64),
+        after: (i64, i64),
+        dt_s: f64,
+    ) -> (f64, f64) {
+        let (l0, r0) = self.signed_ticks(before.0, before.1);
+        let (l1, r1) = self.signed_ticks(after.0, after.1);
+        let per_count = self.rad_per_count() / dt_s;
+        (
+            l1.wrapping_sub(l0) as f64 * per_count,
+            r1.wrapping_sub(r0) as f64 * per_count,
+        )
+    }
+
+    fn check(&self, c: &mut Checker, section: &str) {
+        c.range(
+            &format!("{section}.counts_per_revolution"),
+            self.counts_per_revolution,
+            1.0,
+            1e7,
+        );
+        c.require(
+            &format!("{section}.left_polarity"),
+            matches!(self.left_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+        c.require(
+            &format!("{section}.right_polarity"),
+            matches!(self.right_polarity, -1 | 1),
+            "must be 1 or -1",
+        );
+    }
+}
+
+impl ConfigFile for RobotConfig {
+    const FILE_NAME: &'static str = "robot.ron";
+    const DEFAULT_TEXT: &'static str = include_str!("../../../assets/config/robot.ron");
+    // The clock, the link threads and the odometry reference are built from these.
+    const RESTART_ONLY: &'static [&'static str] = &["control_rate_hz", "encoders", "lidar_mount"];
+    fn check(&self, c: &mut Checker) {
+        c.range("wheel_radius_m", self.wheel_radius_m, 0.005, 0.5);
+        c.range("track_width_m", self.track_width_m, 0.02, 2.0);
+        self.encoders.w23.check(c, "encoders.w23");
+        self.encoders.current.check(c, "encoders.current");
+        c.range("robot_radius_m", self.robot_radius_m, 0.01, 2.0);
+        c.range("control_rate_hz", self.control_rate_hz, 1.0, 2000.0);
+        c.range("lidar_mount.x_m", self.lidar_mount.x_m, -1.0, 1.0);
+        c.range("lidar_mount.y_m", self.lidar_mount.y_m, -1.0, 1.0);
+        c.range("lidar_mount.yaw_rad", self.lidar_mount.yaw_rad, -7.0, 7.0);
+        if let Err((field, message)) = self.forklift.check() {
+            c.require(&format!("forklift.{field}"), false, &message);
+        }
+    }
+}
