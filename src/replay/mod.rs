@@ -1,7 +1,7 @@
 //! Replay: a recorded run's sensor inputs (`/raw/*` of `run.mcap`) supplied as Sense, tick by
 //! tick, so the core runs unchanged on what the robot sensed. With the configuration, seed,
 //! start pose and mission the recording holds, the core computes exactly what it computed
-//! then (the determinism contract, `tests/replay.rs`).
+//! then (the determinism contract, `tests/system/replay.rs`).
 
 use crate::components::*;
 use crate::recording::raw::{

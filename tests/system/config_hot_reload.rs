@@ -3,7 +3,7 @@
 //! line and the field, and the previous values stay in force. An applied edit names the
 //! fields it changed, from what to what.
 
-mod common;
+use crate::common;
 use bevy_ecs::world::World;
 use botlab::config::{
     ConfigError, ConfigSet, ConfigWatcher, ControlConfig, FieldChange, ReloadOutcome,

@@ -3,7 +3,7 @@
 //! pose. Checks that the scans arrive and that what the lidar served is the world seen from
 //! where the robot truly was, and that SLAM on the robot maps that world.
 
-mod support;
+use crate::support;
 
 use std::f64::consts::{FRAC_PI_2, PI};
 use std::path::{Path, PathBuf};

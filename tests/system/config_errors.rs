@@ -2,7 +2,7 @@
 //! named by their dotted field, limits that make every mission impossible refused on load and
 //! on hot reload, and unknown files in the config folder reported (never parsed).
 
-mod common;
+use crate::common;
 use bevy_ecs::world::World;
 use botlab::config::{
     CONFIG_FILES, CalibrationConfig, ConfigEntry, ConfigError, ConfigFile, ConfigSet,

@@ -2,7 +2,7 @@
 //! collisions, the true end pose within 10 cm and 10 degrees of the mission's goal), writes the
 //! verdict into `summary.json`, exits 3 when it fails, and warns of collisions as they happen.
 
-mod common;
+use crate::common;
 use common::temp_dir;
 use std::path::Path;
 use std::process::{Command, Output};

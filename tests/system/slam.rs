@@ -7,7 +7,7 @@
 //! robot's geometry is a little off robot.ron's (sim.ron `true_geometry`), so odometry
 //! drifts and SLAM has to earn its accuracy.
 
-mod common;
+use crate::common;
 use common::{number, repo, summary, temp_dir};
 use std::process::Command;
 

@@ -1,7 +1,7 @@
 //! Smoke tests of the emulated devices in `tests/support`, driven only through the crate's own
 //! codec and driver types over the emulators' pseudo-terminals.
 
-mod support;
+use crate::support;
 
 use std::io::{ErrorKind, Read, Write};
 use std::time::{Duration, Instant};

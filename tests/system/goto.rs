@@ -2,7 +2,7 @@
 //! map (`mcl --map`) and on the map SLAM is building (the goal starts out of sight); a goal in
 //! a wall fails at once with the reason; the mission's arguments are checked.
 
-mod common;
+use crate::common;
 use common::temp_dir;
 use std::path::{Path, PathBuf};
 use std::process::Command;

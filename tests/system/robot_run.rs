@@ -1,7 +1,7 @@
 //! End to end: `botlab run` (the real binary) against an emulated MBot control board and an
 //! emulated RPLidar on pseudo-terminals.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

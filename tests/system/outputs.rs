@@ -2,7 +2,7 @@
 //! ran, how it was called and when; `config/` holds the configuration the run used, so a rerun
 //! from it reproduces the run byte for byte; progress and log lines share one style.
 
-mod common;
+use crate::common;
 use common::temp_dir;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

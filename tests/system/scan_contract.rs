@@ -4,7 +4,7 @@
 //! on a driving robot, and the RPLidar path (driver, assembler, link, `revolution_scan`) fed
 //! by the emulated A1.
 
-mod support;
+use crate::support;
 
 use botlab::components::LidarScan;
 use botlab::hardware::lidar_link::{LidarLink, revolution_scan};

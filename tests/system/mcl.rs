@@ -4,7 +4,7 @@
 //! within 10 cm and 5 degrees of the truth in at most 20 s and stays locked; after
 //! `--kidnap` it is locked again within 30 s.
 
-mod common;
+use crate::common;
 use common::{repo, temp_dir};
 use std::process::Command;
 

@@ -7,7 +7,7 @@
 //! test, tests/slam.rs.) The truth is read from `summary.json`, which the simulator writes; the mission
 //! itself sees only its estimate and the map it builds.
 
-mod common;
+use crate::common;
 use common::{number, summary, temp_dir};
 use std::path::Path;
 use std::process::Command;

@@ -2,7 +2,7 @@
 //! layer in its colour (map cells, true, estimated and planned paths, particles, frontiers),
 //! and the plots of errors, wheel speeds and the particle filter exist as PNG images.
 
-mod common;
+use crate::common;
 use botlab::app::pictures::colours;
 use common::temp_dir;
 use std::process::Command;

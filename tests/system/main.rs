@@ -1,0 +1,37 @@
+//! botlab's system tests, one test binary: each module is one concern (a file per concern, as
+//! before), and one binary links once and lets the real-time runs against the emulated boards
+//! overlap with the CPU-bound SLAM tours instead of running binary after binary.
+//!
+//! Run one concern with `cargo test --test system slam::`.
+
+mod common;
+mod support;
+
+mod astar_suite;
+mod bench_cmd;
+mod calibration;
+mod cli;
+mod config_errors;
+mod config_hot_reload;
+mod determinism;
+mod emulators_smoke;
+mod explore;
+mod forklift;
+mod goto;
+mod mcl;
+mod monitor;
+mod outputs;
+mod path_mission;
+mod pictures;
+mod random_streams;
+mod recording;
+mod replay;
+mod robot_run;
+mod robot_world_lidar;
+mod scan_contract;
+mod sim_metrics;
+mod slam;
+mod square_mission;
+mod truth_check;
+mod truth_isolation;
+mod wheel_speed_step;
