@@ -26,7 +26,7 @@ pub enum Command {
     Sim(SimArgs),
     /// Run a mission on the real MBot, headless.
     Run(RunArgs),
-    /// Run the core again on a recording's sensor inputs (`run.mcap`).
+    /// Run the core again on a recording's sensor inputs (`run.mcap`), or SLAM on a ROS 2 bag.
     Replay(ReplayArgs),
     /// Talk to the MBot control board directly.
     #[command(subcommand)]
@@ -250,11 +250,18 @@ impl RecordArgs {
 
 #[derive(clap::Args)]
 pub struct ReplayArgs {
-    /// The recording (`run.mcap` of a `sim`, `run` or `replay`).
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`), or a ROS 2 bag (its folder or
+    /// `.mcap` file: SLAM on its scans and odometry).
     pub file: PathBuf,
-    /// Estimator (default: the recorded run's).
+    /// Estimator (default: the recorded run's; `slam` for a ROS 2 bag).
     #[arg(long, value_enum)]
     pub estimator: Option<EstimatorKind>,
+    /// A ROS 2 bag's `sensor_msgs/msg/LaserScan` topic.
+    #[arg(long, default_value = "/scan")]
+    pub scan_topic: String,
+    /// A ROS 2 bag's `nav_msgs/msg/Odometry` topic.
+    #[arg(long, default_value = "/odom")]
+    pub odom_topic: String,
     /// Known map for `--estimator mcl` (.map or ROS .yaml).
     #[arg(long)]
     pub map: Option<PathBuf>,

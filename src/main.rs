@@ -267,6 +267,10 @@ fn replay(args: ReplayArgs, stop: &dyn Fn() -> bool) -> ExitCode {
         out_dir: args.out,
         force: args.force,
         recording: args.record.flags(),
+        topics: botlab::replay::bag::BagTopics {
+            scan: args.scan_topic,
+            odom: args.odom_topic,
+        },
     };
     let mut progress = |line: &str| tracing::info!("{line}");
     report(run_replay(&options, stop, &mut progress))

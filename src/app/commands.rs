@@ -358,12 +358,16 @@ pub fn run_robot(
 
 /// `botlab replay`: run the core on a recording's sensor inputs, with the recorded run's
 /// seed, start pose, mission and (unless `--config` says otherwise) configuration, and write
-/// the same outputs as `sim` (and a `run.mcap` of its own).
+/// the same outputs as `sim` (and a `run.mcap` of its own). A ROS 2 bag goes to
+/// [`super::bag_replay::run_bag_replay`].
 pub fn run_replay(
     options: &ReplayOptions,
     stop: &dyn Fn() -> bool,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(RunSummary, PathBuf), RunError> {
+    if crate::replay::bag::is_ros2_bag(&options.file) {
+        return super::bag_replay::run_bag_replay(options, stop, progress);
+    }
     let started_at = SystemTime::now();
     let file = options.file.as_path();
     let recording = load_recording(file)?;

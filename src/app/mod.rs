@@ -5,9 +5,11 @@
 //! * [`options`]: what each command takes, checked ([`SimOptions`], [`RobotOptions`]).
 //! * [`run_loop`]: stepping until the mission ends ([`run_until_done`]).
 //! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
-//! * [`commands`]: the `sim`, `run` and `replay` entry points.
+//! * [`commands`]: the `sim`, `run` and `replay` entry points; [`bag_replay`]: `replay` of a
+//!   ROS 2 bag.
 //! * [`plan_cmd`]: `plan` and `astar-test`, the A* planner on a map file.
 
+pub mod bag_replay;
 pub mod bench;
 pub mod commands;
 pub mod options;

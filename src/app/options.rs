@@ -112,7 +112,8 @@ impl RecordFlags {
 /// Everything `botlab replay` takes from the command line.
 #[derive(Clone, Debug)]
 pub struct ReplayOptions {
-    /// The recording (`run.mcap` of a `sim`, `run` or `replay`).
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`), or a ROS 2 bag (its folder
+    /// or `.mcap` file).
     pub file: PathBuf,
     /// Estimator (None: the recorded run's).
     pub estimator: Option<EstimatorKind>,
@@ -126,6 +127,8 @@ pub struct ReplayOptions {
     pub force: bool,
     /// `run.mcap` of the replay and the live view.
     pub recording: RecordFlags,
+    /// A ROS 2 bag's scan and odometry topics (`--scan-topic`, `--odom-topic`).
+    pub topics: crate::replay::bag::BagTopics,
 }
 
 /// Everything `botlab run` takes from the command line.

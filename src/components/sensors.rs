@@ -25,12 +25,25 @@ pub struct Imu {
     pub sequence: u64,
 }
 
+/// Odometry poses from a platform without encoders (a ROS 2 bag's `/odom`). A robot that has
+/// this component gets its odometry from it: the odometry system takes these poses in place of
+/// integrating `WheelEncoders` and the gyro.
+#[derive(Component, Clone, Debug, Default, PartialEq)]
+pub struct OdometryInput {
+    /// Poses in the odometry frame, each at its time on the schedule clock, s, oldest first.
+    pub poses: Vec<(f64, crate::geometry::Pose2)>,
+    /// Increments with every new batch of poses (0: none yet).
+    pub sequence: u64,
+}
+
 /// One lidar revolution: the scan contract both plugins obey (the simulated lidar and the
 /// RPLidar assembler), and that every consumer may rely on.
 ///
 /// Producers write:
 /// - the beams in **acquisition order**, the order the device measured them (clockwise seen
-///   from above for the RPLidar and the simulated one), and **every** beam, returns or not;
+///   from above for the RPLidar and the simulated one; a ROS 2 bag's scans turn the way their
+///   `angle_increment` says, usually counter-clockwise), one direction per scan, and **every**
+///   beam, returns or not (a ROS 2 bag's NaN and -inf beams measured nothing: left out);
 /// - `angles_rad[i]`: the beam's direction in the **robot** frame (the lidar mount's yaw
 ///   already applied), counter-clockwise from the robot's nose, wrapped to [-pi, pi);
 /// - `ranges_m[i]`: distance from the lidar's origin, m, finite and >= 0; `0.0` means no
@@ -93,8 +106,9 @@ impl LidarScan {
     }
 
     /// Check that this scan obeys the producers' side of the contract (see the type's doc):
-    /// equal lengths, angles finite in [-pi, pi) and advancing clockwise (at most one turn,
-    /// up to [`LidarScan::ANGLE_JITTER_RAD`] of jitter), ranges finite and >= 0, quality
+    /// equal lengths, angles finite in [-pi, pi) and advancing in one direction, the first
+    /// step's (at most one turn, up to [`LidarScan::ANGLE_JITTER_RAD`] of jitter against
+    /// it), ranges finite and >= 0, quality
     /// <= 63, times finite and non-decreasing. The error names the first broken rule and
     /// the beam.
     pub fn check_contract(&self) -> Result<(), String> {
@@ -108,7 +122,10 @@ impl LidarScan {
             ));
         }
         let pi = std::f32::consts::PI;
-        let mut clockwise_travel = 0.0f64;
+        // +1: clockwise (angles decrease), -1: counter-clockwise; set by the first step
+        // beyond the jitter.
+        let mut direction = 0.0f64;
+        let mut travel = 0.0f64;
         for i in 0..n {
             let (a, r, q, t) = (
                 self.angles_rad[i],
@@ -140,19 +157,29 @@ impl LidarScan {
             }
             let step =
                 crate::geometry::wrap_angle(f64::from(a) - f64::from(self.angles_rad[i - 1]));
-            if step > f64::from(Self::ANGLE_JITTER_RAD) {
+            let jitter = f64::from(Self::ANGLE_JITTER_RAD);
+            if direction == 0.0 && step.abs() > jitter {
+                direction = -step.signum();
+            }
+            let against = step * direction;
+            if against > jitter {
+                let (way, other) = if direction > 0.0 {
+                    ("counter-clockwise", "clockwise")
+                } else {
+                    ("clockwise", "counter-clockwise")
+                };
                 return Err(format!(
-                    "beam {i}: angle {a} rad is {step:.4} rad counter-clockwise of beam {}: \
-                     not in clockwise acquisition order",
+                    "beam {i}: angle {a} rad is {against:.4} rad {way} of beam {}: \
+                     not in {other} acquisition order",
                     i - 1
                 ));
             }
-            clockwise_travel -= step;
+            travel -= against;
         }
         // One revolution turns less than a full circle between its first and last beam.
-        if clockwise_travel >= std::f64::consts::TAU {
+        if travel >= std::f64::consts::TAU {
             return Err(format!(
-                "the beams turn {clockwise_travel:.3} rad clockwise: more than one revolution"
+                "the beams turn {travel:.3} rad one way: more than one revolution"
             ));
         }
         Ok(())
@@ -199,6 +226,18 @@ mod tests {
             let err = s.check_contract().expect_err(what);
             assert!(err.contains(what), "{what}: {err}");
         }
+    }
+
+    #[test]
+    fn counter_clockwise_scans_keep_one_direction() {
+        let mut ccw = scan(60);
+        for a in &mut ccw.angles_rad {
+            *a = if *a == -std::f32::consts::PI { *a } else { -*a };
+        }
+        assert_eq!(ccw.check_contract(), Ok(()));
+        ccw.angles_rad.swap(3, 4);
+        let err = ccw.check_contract().expect_err("a clockwise step");
+        assert!(err.contains("not in counter-clockwise"), "{err}");
     }
 
     #[test]

@@ -103,8 +103,9 @@ pub fn tf_chain(
 
 /// Refill `out` (its vectors keep their capacity) with a scan whose beams are in the robot
 /// frame, as a LaserScan in the laser frame. LaserScan spaces its beams evenly from
-/// `start_angle` to `end_angle`: the first and last beams' angles, unwrapped clockwise (the
-/// exact per-beam angles and times are on `/raw/scan`). No-returns (range 0) become NaN,
+/// `start_angle` to `end_angle`: the first and last beams' angles, unwrapped along the sweep
+/// (clockwise, or counter-clockwise for a ROS 2 bag's scans; the exact per-beam angles and
+/// times are on `/raw/scan`). No-returns (range 0) become NaN,
 /// which the Foxglove app does not draw.
 pub fn fill_laser_scan(
     out: &mut LaserScan,
@@ -128,11 +129,11 @@ pub fn fill_laser_scan(
         return;
     }
     let start = f64::from(angles_rad[0]) - mount_yaw_rad;
-    let mut sweep = f64::from(angles_rad[n - 1]) - f64::from(angles_rad[0]);
-    // Clockwise acquisition: the last beam lies at most one turn clockwise of the first.
-    while sweep > 0.0 {
-        sweep -= std::f64::consts::TAU;
-    }
+    // The sweep is the sum of the beam-to-beam steps: at most one turn, either way.
+    let sweep: f64 = angles_rad[..n]
+        .windows(2)
+        .map(|w| crate::geometry::wrap_angle(f64::from(w[1]) - f64::from(w[0])))
+        .sum();
     out.start_angle = start;
     out.end_angle = start + sweep;
     out.ranges.extend(ranges_m[..n].iter().map(|&r| {
@@ -227,6 +228,10 @@ mod tests {
         // Beams across the ±pi seam still sweep clockwise.
         fill_laser_scan(&mut scan, 3.0, &[1.0; 2], &[-3.0, 3.0], &[47; 2], 0.0);
         assert!(scan.end_angle < scan.start_angle);
+        // A ROS 2 bag's counter-clockwise scan sweeps the other way.
+        fill_laser_scan(&mut scan, 4.0, &[1.0; 3], &[3.0, -3.2, -2.9], &[47; 3], 0.0);
+        let step = (-3.2f32 + std::f32::consts::TAU - 3.0) + 0.3;
+        assert!((scan.end_angle - scan.start_angle - f64::from(step)).abs() < 1e-5);
     }
 
     #[test]

@@ -1,7 +1,10 @@
 //! Replay: a recorded run's sensor inputs (`/raw/*` of `run.mcap`) supplied as Sense, tick by
 //! tick, so the core runs unchanged on what the robot sensed. With the configuration, seed,
 //! start pose and mission the recording holds, the core computes exactly what it computed
-//! then (the determinism contract, `tests/system/replay.rs`).
+//! then (the determinism contract, `tests/system/replay.rs`). A ROS 2 bag ([`bag`]) plays
+//! through the same feed, with odometry poses in place of encoder readings.
+
+pub mod bag;
 
 use crate::components::*;
 use crate::recording::raw::{
@@ -35,6 +38,9 @@ pub struct ReplayTick {
     pub imu: Option<RawImu>,
     /// A new lidar revolution.
     pub scan: Option<LidarScan>,
+    /// New odometry poses (time s, pose), oldest first, from a platform without encoders (a
+    /// bag's `/odom`); empty for botlab's own recordings.
+    pub odometry: Vec<(f64, crate::geometry::Pose2)>,
 }
 
 /// A recording read back: its metadata and its ticks.
@@ -173,12 +179,28 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
 pub struct ReplayFeed {
     ticks: Vec<ReplayTick>,
     next: usize,
+    pose_odometry: bool,
+    odometry_batches: u64,
 }
 
 impl ReplayFeed {
     /// A feed of `ticks`, from the first.
     pub fn new(ticks: Vec<ReplayTick>) -> Self {
-        Self { ticks, next: 0 }
+        Self {
+            ticks,
+            next: 0,
+            pose_odometry: false,
+            odometry_batches: 0,
+        }
+    }
+
+    /// A feed whose odometry comes as poses (the ticks' `odometry`), not encoder counts: the
+    /// robot gets an [`OdometryInput`] that the odometry system takes instead.
+    pub fn with_pose_odometry(ticks: Vec<ReplayTick>) -> Self {
+        Self {
+            pose_odometry: true,
+            ..Self::new(ticks)
+        }
     }
 
     /// The clock of the last tick (where a replay ends), s.
@@ -202,6 +224,15 @@ pub struct ReplayPlugin;
 impl RobotPlugin for ReplayPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.init_resource::<ReplayFeed>();
+        if world.resource::<ReplayFeed>().pose_odometry {
+            let robots: Vec<Entity> = world
+                .query_filtered::<Entity, With<Robot>>()
+                .iter(world)
+                .collect();
+            for robot in robots {
+                world.entity_mut(robot).insert(OdometryInput::default());
+            }
+        }
         schedule.add_systems(replay_sense_system.in_set(RobotSystems::Sense));
     }
 }
@@ -210,7 +241,15 @@ impl RobotPlugin for ReplayPlugin {
 pub fn replay_sense_system(
     mut clock: ResMut<Clock>,
     mut feed: ResMut<ReplayFeed>,
-    mut query: Query<(&mut WheelEncoders, &mut Imu, &mut LidarScan), With<Robot>>,
+    mut query: Query<
+        (
+            &mut WheelEncoders,
+            &mut Imu,
+            &mut LidarScan,
+            Option<&mut OdometryInput>,
+        ),
+        With<Robot>,
+    >,
 ) {
     let feed = &mut *feed;
     let Some(tick) = feed.ticks.get_mut(feed.next) else {
@@ -221,7 +260,10 @@ pub fn replay_sense_system(
         clock.tick = c.tick;
         clock.now_s = c.now_s;
     }
-    for (mut encoders, mut imu, mut scan) in &mut query {
+    if !tick.odometry.is_empty() {
+        feed.odometry_batches += 1;
+    }
+    for (mut encoders, mut imu, mut scan, input) in &mut query {
         if let Some(e) = tick.encoders {
             *encoders = WheelEncoders {
                 left_ticks: e.left_ticks,
@@ -239,6 +281,12 @@ pub fn replay_sense_system(
         }
         if let Some(s) = tick.scan.take() {
             *scan = s;
+        }
+        if let Some(mut input) = input
+            && !tick.odometry.is_empty()
+        {
+            input.poses = std::mem::take(&mut tick.odometry);
+            input.sequence = feed.odometry_batches;
         }
     }
 }

@@ -27,8 +27,9 @@ impl OdometryState {
 }
 
 /// Integrate every new encoder reading into `WheelOdometryPose` and `OdometryPose`, and
-/// append the resulting pose at the reading's time to `OdometryHistory`. Runs in `Estimate`,
-/// before any estimator.
+/// append the resulting pose at the reading's time to `OdometryHistory`. A robot with an
+/// [`OdometryInput`] (a platform without encoders) takes its poses as they are instead. Runs
+/// in `Estimate`, before any estimator.
 pub fn odometry_system(
     robot: Res<RobotConfig>,
     board: Res<BoardGeneration>,
@@ -42,6 +43,7 @@ pub fn odometry_system(
             &mut WheelOdometryPose,
             &mut OdometryPose,
             &mut OdometryHistory,
+            Option<&OdometryInput>,
         ),
         With<Robot>,
     >,
@@ -50,7 +52,13 @@ pub fn odometry_system(
     let metres_per_count = robot
         .geometry()
         .metres_per_count(encoder.counts_per_revolution);
-    for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history) in &mut query {
+    for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history, input) in
+        &mut query
+    {
+        if let Some(input) = input {
+            take_odometry_input(input, &mut state, &mut wheel_pose, &mut pose, &mut history);
+            continue;
+        }
         if encoders.sequence == state.last_sequence {
             continue;
         }
@@ -107,6 +115,28 @@ pub fn odometry_system(
         }
         // Also on the first reading and after a rejected jump: the pose at that time.
         history.push(encoders.time_s, pose.0);
+    }
+}
+
+/// A new batch of [`OdometryInput`] poses: each goes into the history; the latest is the
+/// odometry pose (and the "wheel" pose: there are no wheels to tell apart).
+fn take_odometry_input(
+    input: &OdometryInput,
+    state: &mut OdometryState,
+    wheel_pose: &mut WheelOdometryPose,
+    pose: &mut OdometryPose,
+    history: &mut OdometryHistory,
+) {
+    if input.sequence == state.last_sequence {
+        return;
+    }
+    state.last_sequence = input.sequence;
+    for &(time_s, p) in &input.poses {
+        // The history refuses non-finite and out-of-order samples; so does the pose.
+        if history.push(time_s, p) {
+            pose.0 = p;
+            wheel_pose.0 = p;
+        }
     }
 }
 

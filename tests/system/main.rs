@@ -28,6 +28,7 @@ mod recording;
 mod replay;
 mod robot_run;
 mod robot_world_lidar;
+mod ros2_bag;
 mod scan_contract;
 mod sim_metrics;
 mod slam;

@@ -1,0 +1,126 @@
+//! `botlab replay BAG`: a ROS 2 bag's scans and odometry through the core (SLAM by default),
+//! writing the outputs a `sim` writes: `trajectory.csv` (`true_*` empty: a bag has no truth),
+//! `summary.json`, the built map (`map.map`, `map.pgm` + `map.yaml`) and `map.png`. No
+//! `run.mcap`: the bag is the recording, and Foxglove opens it as it is.
+
+use super::options::{ReplayOptions, check_estimator_map};
+use super::outputs::{OutDir, Outcome, RunLabels, RunSummary};
+use super::run_loop::run_until_done;
+use super::{AppBuilder, CoreStack, Platform, RunError};
+use crate::components::{FilterInit, Waypoint};
+use crate::config::ConfigSet;
+use crate::geometry::Pose2;
+use crate::missions::{MissionBehaviour, MissionInputs, MissionStep};
+use crate::replay::ReplayFeed;
+use crate::replay::bag::load_bag;
+use crate::systems::localization::slam_map_geometry;
+use crate::systems::{EstimatorKind, Mission, MissionKind};
+use std::path::PathBuf;
+use std::time::{Instant, SystemTime};
+
+/// A bag's robot was driven by whoever recorded it: the mission only holds, and never ends
+/// on its own (the replay ends with the bag).
+struct WatchMission;
+
+impl MissionBehaviour for WatchMission {
+    fn start(&mut self, _start: Pose2) -> MissionStep {
+        MissionStep::Hold
+    }
+
+    fn update(&mut self, _inputs: &MissionInputs) -> MissionStep {
+        MissionStep::Continue
+    }
+
+    fn goal(&self) -> Option<Waypoint> {
+        None
+    }
+}
+
+/// Replay the ROS 2 bag `options.file` (a folder or its `.mcap`): the estimator (default
+/// SLAM) runs on its scans and odometry; the robot starts at the bag's first odometry pose,
+/// so the map's frame is the bag's odometry frame.
+pub fn run_bag_replay(
+    options: &ReplayOptions,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    let started_at = SystemTime::now();
+    if options.recording.live.is_some() {
+        return Err(RunError::argument(
+            "--live",
+            "a ROS 2 bag replay serves no live view (open the bag itself in Foxglove)",
+        ));
+    }
+    let mut configs = ConfigSet::load(options.config_dir.as_deref())?;
+    let estimator = options.estimator.unwrap_or(EstimatorKind::Slam);
+    let known_map = check_estimator_map(estimator, options.map.as_deref(), FilterInit::AtStart)?;
+    let bag = load_bag(
+        &options.file,
+        &options.topics,
+        &configs.robot.lidar_mount,
+        configs.robot.control_period_s(),
+    )?;
+    // REP 117: a +inf range saw nothing within range_max, so the cells up to it are free
+    // (unless slam.ron sets its own distance for no-return beams).
+    let mapping = &mut configs.slam.mapping;
+    if mapping.no_return_free_range_m == 0.0 {
+        mapping.no_return_free_range_m = bag.range_max_m.min(mapping.max_range_m);
+    }
+    let out = OutDir::choose(options.out_dir.as_deref(), options.force, "replay", 0)?;
+    let trajectory = out.create(options.config_dir.as_deref())?;
+    let world = options.file.display().to_string();
+    let labels = RunLabels {
+        command: "replay",
+        mission: MissionKind::Path,
+        estimator,
+        seed: 0,
+        world: &world,
+        start: bag.start,
+        started_at,
+    };
+    let feed = ReplayFeed::with_pose_odometry(bag.ticks);
+    let end_s = feed.end_s();
+    let mut app = AppBuilder::new(&configs, 0)
+        .start(bag.start)
+        .core(CoreStack {
+            estimator,
+            mission: Mission::with_behaviour(MissionKind::Path, Box::new(WatchMission)),
+            recorder: trajectory,
+            known_map,
+            init: FilterInit::AtStart,
+        })
+        .build(Platform::Replay {
+            feed,
+            slam_geometry: slam_map_geometry(&configs.slam, &bag.start),
+            board: crate::hardware::board::BoardGeneration::Current,
+        });
+    progress(&format!(
+        "botlab replay: ROS 2 bag {} ({:.1} s, {} scans on {}, {} odometry messages on {}), \
+         estimator {}, outputs in {} (no run.mcap: the bag is the recording)",
+        options.file.display(),
+        bag.duration_s,
+        bag.scans,
+        options.topics.scan,
+        bag.odometry,
+        options.topics.odom,
+        estimator.name(),
+        out.path.display()
+    ));
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        end_s.max(f64::MIN_POSITIVE),
+        false,
+        None,
+        stop,
+        progress,
+    );
+    // The time limit is the bag's end: reaching it means the whole bag played.
+    let outcome = match outcome {
+        Outcome::TimedOut => Outcome::Succeeded,
+        other => other,
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let summary = out.finish(&mut app, &labels, outcome, wall, (applied, rejected))?;
+    Ok((summary, out.path))
+}
