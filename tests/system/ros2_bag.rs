@@ -414,6 +414,20 @@ fn slam_on_a_ros2_bag_maps_the_room_it_was_recorded_in() {
         rows.len()
     );
     assert!(rms < 0.03, "SLAM estimate {rms} m RMS from the path");
+
+    // The bag's .mcap file alone replays the same: the same map, cell for cell.
+    let from_file = dir.join("out_file");
+    let output = replay(&bag.join("room_0.mcap"), &from_file, &[]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "replay of the .mcap failed:\n{stderr}"
+    );
+    let read = |dir: &Path| std::fs::read(dir.join("map.map")).expect("map.map");
+    assert!(
+        read(&from_file) == read(&out),
+        "the .mcap's map differs from the folder's"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
