@@ -2,6 +2,7 @@
 
 mod commands;
 mod forklift;
+mod link;
 mod localization;
 mod path;
 mod pose;
@@ -10,6 +11,7 @@ mod sensors;
 
 pub use commands::*;
 pub use forklift::*;
+pub use link::*;
 pub use localization::*;
 pub use path::*;
 pub use pose::*;

@@ -24,6 +24,23 @@ pub struct GripperStatus {
     pub last_error: Option<String>,
     /// Output last written to the servo.
     pub applied: Option<ForkliftOutput>,
+    /// The port is open.
+    pub connected: bool,
+    /// Times the port was closed after the servo stopped answering.
+    pub reopens: u64,
+    /// The link thread is running (false once it ended, also after a panic).
+    pub running: bool,
+}
+
+/// Clears `running` however the thread ends.
+struct RunningGuard<'a>(&'a Mutex<Shared>);
+
+impl Drop for RunningGuard<'_> {
+    fn drop(&mut self) {
+        let mut s = lock(self.0);
+        s.status.running = false;
+        s.status.connected = false;
+    }
 }
 
 #[derive(Default)]
@@ -59,15 +76,24 @@ pub struct GripperLink {
 impl GripperLink {
     /// Start the link for servo `id`.
     pub fn spawn(mut open: PortOpener, id: u8) -> Self {
-        let shared = Arc::new(Mutex::new(Shared::default()));
+        // Running from the start: the schedule must not see a link that has not begun yet
+        // as one that ended.
+        let mut initial = Shared::default();
+        initial.status.running = true;
+        let shared = Arc::new(Mutex::new(initial));
         let thread = {
             let shared = shared.clone();
             LinkThread::spawn("gripper-link", move |stop| {
+                let _running = RunningGuard(&shared);
                 run(&mut open, id, &shared, stop)
             })
         };
         let thread = thread
-            .map_err(|e| lock(&shared).status.last_error = Some(format!("no link thread: {e}")))
+            .map_err(|e| {
+                let mut s = lock(&shared);
+                s.status.last_error = Some(format!("no link thread: {e}"));
+                s.status.running = false;
+            })
             .ok();
         Self {
             shared,
@@ -103,8 +129,10 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
                     servo = Some(Xl320::new(port));
                     consecutive_errors = 0;
                     mode_checked = false;
+                    let mut s = lock(shared);
                     // A servo that browned out powers up limp: send torque and goal again.
-                    lock(shared).status.applied = None;
+                    s.status.applied = None;
+                    s.status.connected = true;
                 }
                 Err(e) => report(shared, format!("forklift: cannot open the port: {e}")),
             }
@@ -123,6 +151,9 @@ fn run(open: &mut PortOpener, id: u8, shared: &Mutex<Shared>, stop: &AtomicBool)
                 report(shared, format!("forklift servo {id}: {e}"));
                 if consecutive_errors >= ERRORS_BEFORE_REOPEN {
                     servo = None;
+                    let mut s = lock(shared);
+                    s.status.connected = false;
+                    s.status.reopens += 1;
                 }
             }
         }

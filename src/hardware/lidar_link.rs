@@ -32,6 +32,19 @@ pub struct LidarStatus {
     pub restarts: u64,
     /// Last error.
     pub last_error: Option<String>,
+    /// The link thread is running (false once it ended, also after a panic).
+    pub running: bool,
+}
+
+/// Clears `running` however the thread ends.
+struct RunningGuard<'a>(&'a Mutex<LidarStatus>);
+
+impl Drop for RunningGuard<'_> {
+    fn drop(&mut self) {
+        let mut s = lock(self.0);
+        s.running = false;
+        s.scanning = false;
+    }
 }
 
 /// A running lidar link; dropping it stops the lidar (STOP, motor off).
@@ -59,15 +72,25 @@ struct DtrMotor(Option<Box<dyn SerialStream>>);
 impl LidarLink {
     /// Start the link; `mount_yaw_rad` turns the lidar's clockwise angles into the robot frame.
     pub fn spawn(mut open: PortOpener, mount_yaw_rad: f32, spin_up: Duration) -> Self {
-        let status = Arc::new(Mutex::new(LidarStatus::default()));
+        // Running from the start: the schedule must not see a link that has not begun yet
+        // as one that ended.
+        let status = Arc::new(Mutex::new(LidarStatus {
+            running: true,
+            ..LidarStatus::default()
+        }));
         let thread = {
             let status = status.clone();
             LinkThread::spawn("lidar-link", move |stop| {
+                let _running = RunningGuard(&status);
                 run(&mut open, mount_yaw_rad, spin_up, &status, stop)
             })
         };
         let thread = thread
-            .map_err(|e| lock(&status).last_error = Some(format!("no link thread: {e}")))
+            .map_err(|e| {
+                let mut s = lock(&status);
+                s.last_error = Some(format!("no link thread: {e}"));
+                s.running = false;
+            })
             .ok();
         Self {
             status,

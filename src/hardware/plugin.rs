@@ -10,8 +10,6 @@ use crate::components::*;
 use crate::config::{CalibrationConfig, RobotConfig};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
-use crate::systems::odometry::OdometryState;
-use crate::systems::{Mission, MissionStatus};
 use bevy_ecs::prelude::*;
 use std::time::Instant;
 
@@ -35,7 +33,6 @@ pub struct HardwareLinks {
     seen_encoder_frames: u64,
     seen_imu_frames: u64,
     seen_lidar_sequence: u64,
-    seen_disconnects: u64,
 }
 
 impl HardwareLinks {
@@ -58,7 +55,6 @@ impl HardwareLinks {
             seen_encoder_frames: 0,
             seen_imu_frames: 0,
             seen_lidar_sequence: 0,
-            seen_disconnects: 0,
         }
     }
 }
@@ -94,17 +90,17 @@ impl RobotPlugin for HardwarePlugin {
     }
 }
 
-/// Sense: wall clock, then the newest encoder, IMU and lidar data from the link threads.
+/// Sense: wall clock, each link's health (`LinkHealth`: the core decides what a loss means),
+/// then the newest encoder, IMU and lidar data from the link threads.
 pub fn hardware_sense_system(
     mut clock: ResMut<Clock>,
     mut links: ResMut<HardwareLinks>,
-    mission: Option<ResMut<Mission>>,
     mut query: Query<
         (
             &mut WheelEncoders,
             &mut Imu,
             &mut LidarScan,
-            &mut OdometryState,
+            &mut LinkHealth,
         ),
         With<Robot>,
     >,
@@ -112,19 +108,55 @@ pub fn hardware_sense_system(
     clock.tick += 1;
     clock.now_s = links.started.elapsed().as_secs_f64();
     let status = links.mbot.status();
-    if !status.running
-        && let Some(mut mission) = mission
-        && !mission.status.is_finished()
-    {
-        tracing::error!("mbot: the link thread stopped; failing the mission");
-        mission.status = MissionStatus::Failed("the MBot link thread stopped".into());
-    }
     let since_start = |t: Instant| t.saturating_duration_since(links.started).as_secs_f64();
-    let lidar = links.lidar.as_ref().and_then(|l| l.status().latest);
-    for (mut encoders, mut imu, mut scan, mut odometry) in &mut query {
-        if status.disconnects != links.seen_disconnects {
-            // A reconnected board may have restarted its counters: take a new reference.
-            odometry.forget_reference();
+    let mut lidar_status = links.lidar.as_ref().map(LidarHandle::status);
+    let lidar = lidar_status.as_mut().and_then(|l| l.latest.take());
+    let gripper_status = links.gripper.as_ref().map(GripperHandle::status);
+    for (mut encoders, mut imu, mut scan, mut health) in &mut query {
+        let now_s = clock.now_s;
+        let mbot = device_link(
+            health.mbot.as_ref(),
+            now_s,
+            LinkReport {
+                running: status.running,
+                connected: status.connected,
+                generation: status.disconnects,
+                last_error: status.last_error.as_deref(),
+            },
+        );
+        let lidar_link = lidar_status.as_ref().map(|l| {
+            device_link(
+                health.lidar.as_ref(),
+                now_s,
+                LinkReport {
+                    running: l.running,
+                    // Spinning up on the first connection is not a loss.
+                    connected: l.scanning || (l.restarts == 0 && l.last_error.is_none()),
+                    generation: l.restarts,
+                    last_error: l.last_error.as_deref(),
+                },
+            )
+        });
+        let forklift = gripper_status.as_ref().map(|g| {
+            device_link(
+                health.forklift.as_ref(),
+                now_s,
+                LinkReport {
+                    running: g.running,
+                    connected: g.connected || (g.reopens == 0 && g.last_error.is_none()),
+                    generation: g.reopens,
+                    last_error: g.last_error.as_deref(),
+                },
+            )
+        });
+        let next = LinkHealth {
+            mbot: Some(mbot),
+            lidar: lidar_link,
+            forklift,
+        };
+        // Written only on a change, so that change detection means a new report.
+        if *health != next {
+            *health = next;
         }
         if let Some((e, received)) = status.encoders
             && status.encoder_frames != links.seen_encoder_frames
@@ -160,7 +192,6 @@ pub fn hardware_sense_system(
     }
     links.seen_encoder_frames = status.encoder_frames;
     links.seen_imu_frames = status.imu_frames;
-    links.seen_disconnects = status.disconnects;
     if let Some(rev) = lidar
         && rev.sequence != links.seen_lidar_sequence
     {
@@ -173,6 +204,41 @@ pub fn hardware_sense_system(
         }
         links.last_lidar_received = Some(rev.received);
         links.seen_lidar_sequence = rev.sequence;
+    }
+}
+
+/// What a link thread says of its port.
+#[derive(Clone, Copy, Debug)]
+pub struct LinkReport<'a> {
+    /// The thread runs.
+    pub running: bool,
+    /// The port is open (or still opening for the first time).
+    pub connected: bool,
+    /// Losses so far: the connection's generation.
+    pub generation: u64,
+    /// The link's last error.
+    pub last_error: Option<&'a str>,
+}
+
+/// A link's health from its thread's report, keeping when a loss began from `previous`.
+pub fn device_link(previous: Option<&DeviceLink>, now_s: f64, report: LinkReport) -> DeviceLink {
+    let state = if !report.running {
+        LinkState::Stopped(match report.last_error {
+            Some(e) => format!("its thread ended (last error: {e})"),
+            None => "its thread ended".into(),
+        })
+    } else if report.connected {
+        LinkState::Connected
+    } else {
+        let since_s = match previous.map(|p| &p.state) {
+            Some(LinkState::Lost { since_s }) => *since_s,
+            _ => now_s,
+        };
+        LinkState::Lost { since_s }
+    };
+    DeviceLink {
+        state,
+        generation: report.generation,
     }
 }
 
@@ -240,4 +306,39 @@ pub fn corrected_body_velocity(
         right_rad_s: calibration.right_command.apply(wheels.right_rad_s),
     };
     geometry.wheels_to_body(corrected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(running: bool, connected: bool, generation: u64) -> LinkReport<'static> {
+        LinkReport {
+            running,
+            connected,
+            generation,
+            last_error: Some("port gone"),
+        }
+    }
+
+    #[test]
+    fn a_loss_keeps_its_start_and_a_reconnect_its_generation() {
+        let up = device_link(None, 0.0, report(true, true, 0));
+        assert_eq!(up, DeviceLink::connected());
+        let lost = device_link(Some(&up), 2.0, report(true, false, 1));
+        assert_eq!(lost.state, LinkState::Lost { since_s: 2.0 });
+        let still = device_link(Some(&lost), 3.5, report(true, false, 1));
+        assert_eq!(
+            still.state,
+            LinkState::Lost { since_s: 2.0 },
+            "since the loss"
+        );
+        let back = device_link(Some(&still), 4.0, report(true, true, 1));
+        assert_eq!((back.state, back.generation), (LinkState::Connected, 1));
+        let ended = device_link(Some(&up), 5.0, report(false, false, 1));
+        assert_eq!(
+            ended.stopped(),
+            Some("its thread ended (last error: port gone)")
+        );
+    }
 }

@@ -178,6 +178,8 @@ pub struct Topics {
     pub raw_imu: Topic,
     /// Raw: lidar revolutions with per-beam times.
     pub raw_scan: Topic,
+    /// Raw: the device links' health, when it changes.
+    pub raw_link: Topic,
 }
 
 /// Rate limiting and change tracking of the topics that are not written every tick.
@@ -199,6 +201,8 @@ pub struct LastWritten {
     pub encoders: Option<(i64, i64, f64)>,
     /// The last measured wheel speeds, rad/s.
     pub measured_rad_s: (f64, f64),
+    /// The link health last written (the default, no links, is not written).
+    pub link: crate::components::LinkHealth,
 }
 
 impl Topics {
@@ -269,6 +273,12 @@ impl Topics {
                     &["tick", "sequence"],
                     &["ranges_m", "angles_rad", "quality", "times_s"],
                 ),
+            ),
+            raw_link: Topic::json(
+                context,
+                raw::LINK_TOPIC,
+                "botlab.RawLink",
+                raw::json_schema("RawLink", &["tick"], &[]),
             ),
         }
     }

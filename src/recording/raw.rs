@@ -13,6 +13,8 @@ pub const ENCODERS_TOPIC: &str = "/raw/encoders";
 pub const IMU_TOPIC: &str = "/raw/imu";
 /// Topic of [`RawScan`].
 pub const SCAN_TOPIC: &str = "/raw/scan";
+/// Topic of [`RawLink`].
+pub const LINK_TOPIC: &str = "/raw/link";
 
 /// The schedule clock after Sense, every tick.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +69,16 @@ pub struct RawScan<'a> {
     pub quality: Cow<'a, [u8]>,
     /// Acquisition time per beam, s.
     pub times_s: Cow<'a, [f64]>,
+}
+
+/// The platform's `LinkHealth` report, written on the tick it changed (the simulator's
+/// never does: it has no links).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RawLink {
+    /// Tick it changed on.
+    pub tick: u64,
+    /// The report from then on.
+    pub health: crate::components::LinkHealth,
 }
 
 /// JSON schema of a message with integer `tick`/`sequence` and the given number fields.

@@ -8,7 +8,8 @@ pub mod bag;
 
 use crate::components::*;
 use crate::recording::raw::{
-    CLOCK_TOPIC, ENCODERS_TOPIC, IMU_TOPIC, RawClock, RawEncoders, RawImu, RawScan, SCAN_TOPIC,
+    CLOCK_TOPIC, ENCODERS_TOPIC, IMU_TOPIC, LINK_TOPIC, RawClock, RawEncoders, RawImu, RawLink,
+    RawScan, SCAN_TOPIC,
 };
 use crate::recording::{CONFIG_METADATA, FORMAT, RUN_METADATA};
 use crate::resources::Clock;
@@ -41,6 +42,8 @@ pub struct ReplayTick {
     /// New odometry poses (time s, pose), oldest first, from a platform without encoders (a
     /// bag's `/odom`); empty for botlab's own recordings.
     pub odometry: Vec<(f64, crate::geometry::Pose2)>,
+    /// A new link health report.
+    pub link: Option<LinkHealth>,
 }
 
 /// A recording read back: its metadata and its ticks.
@@ -153,6 +156,10 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                     sequence: scan.sequence,
                 });
             }
+            LINK_TOPIC => {
+                let report: RawLink = serde_json::from_slice(&message.data).map_err(bad)?;
+                ticks.entry(report.tick).or_default().link = Some(report.health);
+            }
             _ => {}
         }
     }
@@ -217,7 +224,7 @@ impl ReplayFeed {
     }
 }
 
-/// Supplies Sense (clock, encoders, gyro, lidar) from the [`ReplayFeed`] in the world (an
+/// Supplies Sense (clock, encoders, gyro, lidar, link health) from the [`ReplayFeed`] in the world (an
 /// empty one if none); Actuate goes nowhere.
 pub struct ReplayPlugin;
 
@@ -247,6 +254,7 @@ pub fn replay_sense_system(
             &mut Imu,
             &mut LidarScan,
             Option<&mut OdometryInput>,
+            Option<&mut LinkHealth>,
         ),
         With<Robot>,
     >,
@@ -263,7 +271,10 @@ pub fn replay_sense_system(
     if !tick.odometry.is_empty() {
         feed.odometry_batches += 1;
     }
-    for (mut encoders, mut imu, mut scan, input) in &mut query {
+    for (mut encoders, mut imu, mut scan, input, health) in &mut query {
+        if let (Some(report), Some(mut health)) = (tick.link.take(), health) {
+            *health = report;
+        }
         if let Some(e) = tick.encoders {
             *encoders = WheelEncoders {
                 left_ticks: e.left_ticks,

@@ -20,10 +20,13 @@ pub struct FollowerState {
     final_approach: bool,
     /// Ticks in which the command was zeroed because sensor data was stale.
     pub stale_sensor_stops: u64,
+    /// Ticks in which the command was zeroed because the MBot link was lost (`LinkHealth`).
+    pub link_loss_stops: u64,
 }
 
-/// Follow the path. With stale encoder data the command is zero at once (a safe stop), and the
-/// follower resumes when data returns.
+/// Follow the path. With stale encoder data, or while `LinkHealth` says the MBot link is lost,
+/// the command is zero at once (a safe stop), and the follower resumes, ramping up from
+/// standstill, when data and link are back.
 pub fn follow_path_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
@@ -35,24 +38,31 @@ pub fn follow_path_system(
             &mut PathProgress,
             &mut FollowerState,
             &mut VelocityCommand,
+            Option<&LinkHealth>,
         ),
         With<Robot>,
     >,
 ) {
     let dt = clock.period_s;
-    for (estimate, path, encoders, mut progress, mut state, mut command) in &mut query {
+    for (estimate, path, encoders, mut progress, mut state, mut command, link) in &mut query {
         if state.path_id != path.id {
             *state = FollowerState {
                 path_id: path.id,
                 stale_sensor_stops: state.stale_sensor_stops,
+                link_loss_stops: state.link_loss_stops,
                 points: path.waypoints.iter().map(|w| (w.x_m, w.y_m)).collect(),
                 ..FollowerState::default()
             };
         }
         let stale =
             encoders.sequence == 0 || clock.now_s - encoders.time_s > control.sensor_timeout_s;
-        if stale {
-            state.stale_sensor_stops += 1;
+        let link_lost = link.is_some_and(LinkHealth::motors_unreachable);
+        if stale || link_lost {
+            if link_lost {
+                state.link_loss_stops += 1;
+            } else {
+                state.stale_sensor_stops += 1;
+            }
             *command = VelocityCommand {
                 linear_m_s: 0.0,
                 angular_rad_s: 0.0,
@@ -149,5 +159,84 @@ fn step(
             state.waypoint = path.waypoints.len() - 1;
             desired
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigFile;
+    use crate::geometry::Pose2;
+
+    /// One second of following a 1 m straight path with fresh encoder readings every tick,
+    /// the MBot link lost from `lost.0` to `lost.1` s; the commands of every tick.
+    fn follow(lost: (f64, f64)) -> (Vec<VelocityCommand>, FollowerState) {
+        let mut world = World::new();
+        world.insert_resource(ControlConfig::embedded().expect("control"));
+        world.insert_resource(Clock::new(0.02));
+        let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
+        *world.get_mut::<Path>(robot).expect("path") = Path {
+            waypoints: vec![Waypoint {
+                x_m: 1.0,
+                y_m: 0.0,
+                heading_rad: None,
+            }],
+            mode: FollowMode::PointToPoint,
+            id: 1,
+        };
+        let mut schedule = Schedule::default();
+        schedule.add_systems(follow_path_system);
+        let mut commands = Vec::new();
+        for k in 1..=50u64 {
+            let now_s = k as f64 * 0.02;
+            world.resource_mut::<Clock>().now_s = now_s;
+            let mut e = world.entity_mut(robot);
+            *e.get_mut::<WheelEncoders>().expect("encoders") = WheelEncoders {
+                time_s: now_s,
+                sequence: k,
+                ..WheelEncoders::default()
+            };
+            let state = if (lost.0..lost.1).contains(&now_s) {
+                LinkState::Lost { since_s: lost.0 }
+            } else {
+                LinkState::Connected
+            };
+            *e.get_mut::<LinkHealth>().expect("health") = LinkHealth {
+                mbot: Some(DeviceLink {
+                    state,
+                    generation: 0,
+                }),
+                ..LinkHealth::default()
+            };
+            schedule.run(&mut world);
+            commands.push(*world.get::<VelocityCommand>(robot).expect("command"));
+        }
+        let state = world.get::<FollowerState>(robot).expect("state").clone();
+        (commands, state)
+    }
+
+    #[test]
+    fn a_lost_mbot_link_zeroes_the_command_until_it_is_back() {
+        let (healthy, state) = follow((f64::INFINITY, f64::INFINITY));
+        assert_eq!(state.link_loss_stops, 0);
+        assert!(
+            healthy[20..].iter().all(|c| c.linear_m_s > 0.0),
+            "drives the path: {:?}",
+            &healthy[20..]
+        );
+        // Lost over ticks 20..=29 (0.40 s to 0.58 s).
+        let (commands, state) = follow((0.39, 0.59));
+        assert_eq!(state.link_loss_stops, 10);
+        assert_eq!(commands[..19], healthy[..19], "the same before the loss");
+        for c in &commands[19..29] {
+            assert_eq!((c.linear_m_s, c.angular_rad_s), (0.0, 0.0), "{c:?}");
+        }
+        assert!(
+            commands[29..].iter().all(|c| c.linear_m_s > 0.0),
+            "drives again once the link is back: {:?}",
+            &commands[29..]
+        );
+        // Ramping up from standstill again, not jumping back to the speed before the loss.
+        assert!(commands[29].linear_m_s < healthy[29].linear_m_s);
     }
 }

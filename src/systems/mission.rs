@@ -147,6 +147,22 @@ impl Mission {
     }
 }
 
+/// Fail the running mission when a device link stopped for good (`LinkHealth`): without its
+/// link thread the robot can neither sense nor be commanded, whatever the platform.
+pub fn link_stopped_mission_system(
+    clock: Res<Clock>,
+    mut mission: ResMut<Mission>,
+    query: Query<&LinkHealth, With<Robot>>,
+) {
+    if mission.status.is_finished() {
+        return;
+    }
+    if let Some(reason) = query.iter().find_map(LinkHealth::stopped) {
+        tracing::error!("{reason}; failing the mission at {:.1} s", clock.now_s);
+        mission.status = MissionStatus::Failed(reason);
+    }
+}
+
 /// Start the mission after the start delay (and, where the estimator must converge first,
 /// after it has), then step the mission's state machine each tick.
 pub fn mission_system(
@@ -225,6 +241,55 @@ pub fn mission_system(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stopped_link_fails_the_running_mission_with_its_reason() {
+        let configs = ConfigSet::load(None).expect("embedded defaults");
+        let mut world = World::new();
+        world.insert_resource(Clock::new(0.02));
+        world.insert_resource(Mission::new(MissionKind::Square, Vec::new(), &configs));
+        let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
+        let mut schedule = Schedule::default();
+        schedule.add_systems(link_stopped_mission_system);
+        let set = |world: &mut World, mbot: LinkState, lidar: LinkState| {
+            *world.get_mut::<LinkHealth>(robot).expect("health") = LinkHealth {
+                mbot: Some(DeviceLink {
+                    state: mbot,
+                    generation: 3,
+                }),
+                lidar: Some(DeviceLink {
+                    state: lidar,
+                    generation: 0,
+                }),
+                forklift: None,
+            };
+        };
+        // No links (the simulator), lost and reconnected links: the mission goes on.
+        schedule.run(&mut world);
+        set(
+            &mut world,
+            LinkState::Lost { since_s: 1.0 },
+            LinkState::Connected,
+        );
+        schedule.run(&mut world);
+        set(&mut world, LinkState::Connected, LinkState::Connected);
+        schedule.run(&mut world);
+        assert_eq!(world.resource::<Mission>().status, MissionStatus::Waiting);
+        set(
+            &mut world,
+            LinkState::Connected,
+            LinkState::Stopped("its thread ended".into()),
+        );
+        schedule.run(&mut world);
+        assert_eq!(
+            world.resource::<Mission>().status,
+            MissionStatus::Failed("the lidar link stopped: its thread ended".into())
+        );
+        // A finished mission keeps its outcome.
+        world.resource_mut::<Mission>().status = MissionStatus::Succeeded;
+        schedule.run(&mut world);
+        assert_eq!(world.resource::<Mission>().status, MissionStatus::Succeeded);
+    }
 
     #[test]
     fn the_goal_comes_from_the_mission() {

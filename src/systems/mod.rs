@@ -40,6 +40,7 @@ pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
                 odometry::OdometryState::default(),
                 OdometryHistory::default(),
                 follower::FollowerState::default(),
+                LinkHealth::default(),
             ),
         ))
         .id()
@@ -64,6 +65,7 @@ impl RobotPlugin for CorePlugin {
         estimator::add_estimator_systems(schedule);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
+            mission::link_stopped_mission_system.in_set(RobotSystems::Estimate),
             mission::mission_system.in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,

@@ -17,6 +17,10 @@ pub struct OdometryState {
     pub gyro_steps: u64,
     /// Readings rejected as impossible jumps (corrupt counts, a restarted board).
     pub encoder_jumps: u64,
+    /// The MBot link generation the reference reading came from (`LinkHealth`).
+    link_generation: u64,
+    /// References dropped because the link reconnected.
+    pub link_resets: u64,
 }
 
 impl OdometryState {
@@ -29,7 +33,9 @@ impl OdometryState {
 /// Integrate every new encoder reading into `WheelOdometryPose` and `OdometryPose`, and
 /// append the resulting pose at the reading's time to `OdometryHistory`. A robot with an
 /// [`OdometryInput`] (a platform without encoders) takes its poses as they are instead. Runs
-/// in `Estimate`, before any estimator.
+/// in `Estimate`, before any estimator. When the MBot link's generation changes
+/// (`LinkHealth`: the port was lost), the next reading is a new reference: a reconnected board
+/// may have restarted its counters.
 pub fn odometry_system(
     robot: Res<RobotConfig>,
     board: Res<BoardGeneration>,
@@ -44,6 +50,7 @@ pub fn odometry_system(
             &mut OdometryPose,
             &mut OdometryHistory,
             Option<&OdometryInput>,
+            Option<&LinkHealth>,
         ),
         With<Robot>,
     >,
@@ -52,9 +59,15 @@ pub fn odometry_system(
     let metres_per_count = robot
         .geometry()
         .metres_per_count(encoder.counts_per_revolution);
-    for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history, input) in
+    for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history, input, link) in
         &mut query
     {
+        let generation = link.map_or(0, LinkHealth::mbot_generation);
+        if generation != state.link_generation {
+            state.link_generation = generation;
+            state.link_resets += 1;
+            state.forget_reference();
+        }
         if let Some(input) = input {
             take_odometry_input(input, &mut state, &mut wheel_pose, &mut pose, &mut history);
             continue;
@@ -214,6 +227,52 @@ mod tests {
         let pose = world.get::<OdometryPose>(robot).expect("pose").0;
         // The gyro saw no turn, so gyrodometry keeps the heading and only translates.
         assert!(pose.x_m > 0.0 && pose.theta_rad == 0.0, "{pose:?}");
+    }
+
+    /// Drive 100 counts forward, then read counters restarted at 0 (and 100 more): with
+    /// `lost_between` the link generation changes before the restarted reading.
+    fn restarted_counters(lost_between: bool) -> (Pose2, u64) {
+        let (mut world, mut schedule, robot) = world();
+        feed(&mut world, robot, (0, 0), 0.0, 1);
+        schedule.run(&mut world);
+        feed(&mut world, robot, (100, 100), 0.0, 2);
+        schedule.run(&mut world);
+        if lost_between {
+            *world.get_mut::<LinkHealth>(robot).expect("health") = LinkHealth {
+                mbot: Some(DeviceLink {
+                    state: LinkState::Connected,
+                    generation: 1,
+                }),
+                ..LinkHealth::default()
+            };
+        }
+        feed(&mut world, robot, (0, 0), 0.0, 3);
+        schedule.run(&mut world);
+        feed(&mut world, robot, (100, 100), 0.0, 4);
+        schedule.run(&mut world);
+        let pose = world.get::<OdometryPose>(robot).expect("pose").0;
+        let resets = world
+            .get::<OdometryState>(robot)
+            .expect("state")
+            .link_resets;
+        (pose, resets)
+    }
+
+    #[test]
+    fn a_new_link_generation_makes_the_next_reading_a_new_reference() {
+        let metres = |counts: f64| {
+            let robot = RobotConfig::embedded().expect("robot");
+            let cpr = robot.encoder(BoardGeneration::W23).counts_per_revolution;
+            counts * robot.geometry().metres_per_count(cpr)
+        };
+        // Reconnected: the restart to 0 is a new reference, then 100 counts forward again.
+        let (pose, resets) = restarted_counters(true);
+        assert_eq!(resets, 1);
+        assert!((pose.x_m - metres(200.0)).abs() < 1e-12, "{pose:?}");
+        // The same counts without a reported reconnect integrate the restart as motion back.
+        let (pose, resets) = restarted_counters(false);
+        assert_eq!(resets, 0);
+        assert!((pose.x_m - metres(100.0)).abs() < 1e-12, "{pose:?}");
     }
 
     #[test]

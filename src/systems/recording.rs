@@ -7,7 +7,7 @@ use crate::config::RobotConfig;
 use crate::recording::messages::{
     MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, pose_in_frame, pose3, tf_chain, timestamp,
 };
-use crate::recording::raw::{RawClock, RawEncoders, RawImu, RawScan};
+use crate::recording::raw::{RawClock, RawEncoders, RawImu, RawLink, RawScan};
 use crate::recording::{Recorder, Topics};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
@@ -47,14 +47,14 @@ impl RobotPlugin for RecordingPlugin {
 #[derive(Resource, Default)]
 pub struct ScanMessage(pub LaserScan);
 
-/// `/raw/*` (what Sense produced this tick) and `/scan`.
+/// `/raw/*` (what Sense produced this tick: clock, readings, link health) and `/scan`.
 pub fn record_sensors_system(
     clock: Res<Clock>,
     robot: Res<RobotConfig>,
     board: Option<Res<crate::hardware::board::BoardGeneration>>,
     mut recorder: ResMut<Recorder>,
     mut scan_message: ResMut<ScanMessage>,
-    query: Query<(&WheelEncoders, &Imu, &LidarScan), With<Robot>>,
+    query: Query<(&WheelEncoders, &Imu, &LidarScan, Option<&LinkHealth>), With<Robot>>,
 ) {
     let t = clock.now_s;
     let recorder = &mut *recorder;
@@ -66,7 +66,21 @@ pub fn record_sensors_system(
         },
         t,
     );
-    for (encoders, imu, scan) in &query {
+    for (encoders, imu, scan, link) in &query {
+        // The core reacts to the link health (odometry, follower, mission): replay needs it.
+        if let Some(link) = link
+            && *link != recorder.last_written.link
+        {
+            recorder.last_written.link = link.clone();
+            recorder.log_json(
+                |t: &Topics| &t.raw_link,
+                &RawLink {
+                    tick: clock.tick,
+                    health: link.clone(),
+                },
+                t,
+            );
+        }
         if encoders.sequence != recorder.last_written.encoders_sequence {
             recorder.last_written.encoders_sequence = encoders.sequence;
             recorder.log_json(

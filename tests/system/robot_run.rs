@@ -205,13 +205,14 @@ fn stderr_of(child: &mut Child) -> String {
     text
 }
 
-/// `botlab run --mission square` on `mbot`, returned once the robot is driving.
-fn start_square_and_wait_for_motion(mbot: &EmulatedMbot, out: &Path) -> Child {
+/// `botlab run --mission square --max-time MAX_TIME_S` on `mbot`, returned once the robot is
+/// driving.
+fn start_square_and_wait_for_motion(mbot: &EmulatedMbot, out: &Path, max_time_s: &str) -> Child {
     let mut child = spawn_run(
         mbot,
         None,
         out,
-        &["--mission", "square", "--max-time", "30"],
+        &["--mission", "square", "--max-time", max_time_s],
     );
     if !wait_until(Duration::from_secs(10), || moving(mbot)) {
         let _ = child.kill();
@@ -328,7 +329,9 @@ fn square_with_lidar(firmware: Firmware) {
 fn watchdog(firmware: Firmware) {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::of(firmware)).expect("mbot emulator");
     let out = out_dir(&format!("watchdog-{}", other(firmware).0));
-    let mut child = start_square_and_wait_for_motion(&mbot, &out);
+    let start = mbot.true_pose();
+    // Time for the whole square after the pause (about 30 s of driving).
+    let mut child = start_square_and_wait_for_motion(&mbot, &out, "90");
     std::thread::sleep(Duration::from_millis(300));
     mbot.set_sensor_output(false);
     let killed_at = Instant::now();
@@ -352,10 +355,50 @@ fn watchdog(firmware: Firmware) {
         after[first_zero..].iter().all(|(_, c)| c.is_zero()),
         "motors stay at zero while the data is missing"
     );
-    // Data back: the run resumes and still finishes cleanly.
+
+    // Data back: the run resumes (nonzero commands reach the board again and the wheels turn)
+    // and still finishes cleanly (the whole square, exit 0, ending on a zero command).
+    let counts_at_pause = mbot.last_encoders().expect("encoder frames").ticks;
     mbot.set_sensor_output(true);
-    let _ = child.kill();
-    let _ = wait_exit(&mut child, Duration::from_secs(5));
+    let resumed_at = Instant::now();
+    let resumed = wait_until(Duration::from_secs(5), || {
+        mbot.received_commands()
+            .iter()
+            .any(|(t, c)| *t >= resumed_at && !c.is_zero())
+    });
+    if !resumed {
+        let _ = child.kill();
+        panic!("no motion command after the data came back");
+    }
+    let turned = wait_until(Duration::from_secs(5), || {
+        mbot.last_encoders()
+            .is_some_and(|e| e.ticks != counts_at_pause)
+    });
+    assert!(
+        turned,
+        "the encoder counts advance again: {counts_at_pause:?}"
+    );
+    let status = wait_exit(&mut child, Duration::from_secs(120));
+    let stderr = stderr_of(&mut child);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        status.success(),
+        "botlab run after the pause: {status}\n{stderr}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary is JSON");
+    assert_eq!(summary["outcome"], "succeeded", "{summary}");
+    // The core's own safe stop saw the stale data too (the link's watchdog is not alone).
+    let stale = summary["stale_sensor_stops"].as_u64().unwrap_or(0);
+    assert!(stale > 0, "stale_sensor_stops {stale}");
+    // Back at the start: the square was driven to its end, not abandoned at the pause.
+    let (x, y, _) = mbot.true_pose();
+    let end_error = (x - start.0).hypot(y - start.1);
+    assert!(end_error < 0.10, "true end {end_error:.3} m from the start");
+    let last = mbot.last_command().expect("commands");
+    assert!(last.is_zero(), "last command {last:?}");
 }
 
 fn ctrl_c(firmware: Firmware) {
@@ -371,7 +414,7 @@ fn sigterm_and_sighup(firmware: Firmware) {
 fn stop_by_signal(firmware: Firmware, signal: &str) {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::of(firmware)).expect("mbot emulator");
     let out = out_dir(&format!("signal-{signal}-{}", other(firmware).0));
-    let mut child = start_square_and_wait_for_motion(&mbot, &out);
+    let mut child = start_square_and_wait_for_motion(&mbot, &out, "30");
     std::thread::sleep(Duration::from_millis(500));
     assert!(moving(&mbot), "still driving before Ctrl-C");
     let status = Command::new("kill")
