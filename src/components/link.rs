@@ -77,17 +77,35 @@ impl LinkHealth {
         self.mbot.as_ref().is_some_and(DeviceLink::is_lost)
     }
 
+    /// The device links, named.
+    fn named(&self) -> [(&'static str, Option<&DeviceLink>); 3] {
+        [
+            ("MBot", self.mbot.as_ref()),
+            ("lidar", self.lidar.as_ref()),
+            ("forklift", self.forklift.as_ref()),
+        ]
+    }
+
     /// The first stopped link, as "device: reason".
     pub fn stopped(&self) -> Option<String> {
-        [
-            ("MBot", &self.mbot),
-            ("lidar", &self.lidar),
-            ("forklift", &self.forklift),
-        ]
-        .into_iter()
-        .find_map(|(name, link)| {
-            let reason = link.as_ref()?.stopped()?;
+        self.named().into_iter().find_map(|(name, link)| {
+            let reason = link?.stopped()?;
             Some(format!("the {name} link stopped: {reason}"))
         })
+    }
+
+    /// The first link lost for longer than `timeout_s` at `now_s`, said as why the mission
+    /// cannot go on.
+    pub fn lost_longer_than(&self, now_s: f64, timeout_s: f64) -> Option<String> {
+        self.named()
+            .into_iter()
+            .find_map(|(name, link)| match link?.state {
+                LinkState::Lost { since_s } if now_s - since_s > timeout_s => Some(format!(
+                    "the {name} link was lost at {since_s:.1} s and is not back after {:.1} s \
+                 (link_loss_timeout_s {timeout_s} in control.ron)",
+                    now_s - since_s
+                )),
+                _ => None,
+            })
     }
 }

@@ -147,17 +147,24 @@ impl Mission {
     }
 }
 
-/// Fail the running mission when a device link stopped for good (`LinkHealth`): without its
-/// link thread the robot can neither sense nor be commanded, whatever the platform.
-pub fn link_stopped_mission_system(
+/// Fail the running mission when a device link stopped for good, or has been lost for longer
+/// than `link_loss_timeout_s` (`LinkHealth`): the robot can neither sense nor be commanded
+/// through it, whatever the platform. Shorter losses are ridden out (the follower stands).
+pub fn link_health_mission_system(
     clock: Res<Clock>,
+    control: Res<ControlConfig>,
     mut mission: ResMut<Mission>,
     query: Query<&LinkHealth, With<Robot>>,
 ) {
     if mission.status.is_finished() {
         return;
     }
-    if let Some(reason) = query.iter().find_map(LinkHealth::stopped) {
+    let cannot_go_on = |health: &LinkHealth| {
+        health
+            .stopped()
+            .or_else(|| health.lost_longer_than(clock.now_s, control.link_loss_timeout_s))
+    };
+    if let Some(reason) = query.iter().find_map(cannot_go_on) {
         tracing::error!("{reason}; failing the mission at {:.1} s", clock.now_s);
         mission.status = MissionStatus::Failed(reason);
     }
@@ -242,45 +249,75 @@ pub fn mission_system(
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_stopped_link_fails_the_running_mission_with_its_reason() {
+    /// A world with a waiting square mission and the link health system.
+    fn link_world() -> (World, Schedule, Entity) {
         let configs = ConfigSet::load(None).expect("embedded defaults");
         let mut world = World::new();
         world.insert_resource(Clock::new(0.02));
+        world.insert_resource(configs.control.clone());
         world.insert_resource(Mission::new(MissionKind::Square, Vec::new(), &configs));
         let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
         let mut schedule = Schedule::default();
-        schedule.add_systems(link_stopped_mission_system);
-        let set = |world: &mut World, mbot: LinkState, lidar: LinkState| {
-            *world.get_mut::<LinkHealth>(robot).expect("health") = LinkHealth {
-                mbot: Some(DeviceLink {
-                    state: mbot,
-                    generation: 3,
-                }),
-                lidar: Some(DeviceLink {
-                    state: lidar,
-                    generation: 0,
-                }),
-                forklift: None,
-            };
+        schedule.add_systems(link_health_mission_system);
+        (world, schedule, robot)
+    }
+
+    /// Report `mbot` and `lidar` at `now_s` and run the system.
+    fn report(
+        world: &mut World,
+        schedule: &mut Schedule,
+        robot: Entity,
+        now_s: f64,
+        mbot: LinkState,
+        lidar: LinkState,
+    ) {
+        world.resource_mut::<Clock>().now_s = now_s;
+        *world.get_mut::<LinkHealth>(robot).expect("health") = LinkHealth {
+            mbot: Some(DeviceLink {
+                state: mbot,
+                generation: 3,
+            }),
+            lidar: Some(DeviceLink {
+                state: lidar,
+                generation: 0,
+            }),
+            forklift: None,
         };
+        schedule.run(world);
+    }
+
+    #[test]
+    fn a_stopped_link_fails_the_running_mission_with_its_reason() {
+        let (mut world, mut schedule, robot) = link_world();
         // No links (the simulator), lost and reconnected links: the mission goes on.
         schedule.run(&mut world);
-        set(
+        let lost = LinkState::Lost { since_s: 1.0 };
+        report(
             &mut world,
-            LinkState::Lost { since_s: 1.0 },
+            &mut schedule,
+            robot,
+            1.0,
+            lost,
             LinkState::Connected,
         );
-        schedule.run(&mut world);
-        set(&mut world, LinkState::Connected, LinkState::Connected);
-        schedule.run(&mut world);
+        report(
+            &mut world,
+            &mut schedule,
+            robot,
+            2.0,
+            LinkState::Connected,
+            LinkState::Connected,
+        );
         assert_eq!(world.resource::<Mission>().status, MissionStatus::Waiting);
-        set(
+        let stopped = LinkState::Stopped("its thread ended".into());
+        report(
             &mut world,
+            &mut schedule,
+            robot,
+            3.0,
             LinkState::Connected,
-            LinkState::Stopped("its thread ended".into()),
+            stopped,
         );
-        schedule.run(&mut world);
         assert_eq!(
             world.resource::<Mission>().status,
             MissionStatus::Failed("the lidar link stopped: its thread ended".into())
@@ -289,6 +326,48 @@ mod tests {
         world.resource_mut::<Mission>().status = MissionStatus::Succeeded;
         schedule.run(&mut world);
         assert_eq!(world.resource::<Mission>().status, MissionStatus::Succeeded);
+    }
+
+    #[test]
+    fn a_link_lost_longer_than_the_timeout_fails_the_mission_and_a_shorter_loss_does_not() {
+        let (mut world, mut schedule, robot) = link_world();
+        let timeout_s = world.resource::<ControlConfig>().link_loss_timeout_s;
+        let lost = || LinkState::Lost { since_s: 1.0 };
+        // Lost for just under the timeout, then back: the mission goes on, also long after.
+        report(
+            &mut world,
+            &mut schedule,
+            robot,
+            1.0 + timeout_s - 0.1,
+            lost(),
+            LinkState::Connected,
+        );
+        report(
+            &mut world,
+            &mut schedule,
+            robot,
+            1.0 + timeout_s + 5.0,
+            LinkState::Connected,
+            LinkState::Connected,
+        );
+        assert_eq!(world.resource::<Mission>().status, MissionStatus::Waiting);
+        // Still lost past the timeout: failed, naming the link and the setting.
+        report(
+            &mut world,
+            &mut schedule,
+            robot,
+            1.0 + timeout_s + 0.1,
+            lost(),
+            LinkState::Connected,
+        );
+        let MissionStatus::Failed(reason) = &world.resource::<Mission>().status else {
+            panic!("{:?}", world.resource::<Mission>().status);
+        };
+        assert!(
+            reason.starts_with("the MBot link was lost at 1.0 s"),
+            "{reason}"
+        );
+        assert!(reason.contains("link_loss_timeout_s"), "{reason}");
     }
 
     #[test]

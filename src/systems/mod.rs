@@ -65,7 +65,7 @@ impl RobotPlugin for CorePlugin {
         estimator::add_estimator_systems(schedule);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
-            mission::link_stopped_mission_system.in_set(RobotSystems::Estimate),
+            mission::link_health_mission_system.in_set(RobotSystems::Estimate),
             mission::mission_system.in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,

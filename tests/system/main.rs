@@ -26,6 +26,7 @@ mod pictures;
 mod random_streams;
 mod recording;
 mod replay;
+mod robot_replay;
 mod robot_run;
 mod robot_world_lidar;
 mod ros2_bag;

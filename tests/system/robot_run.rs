@@ -564,10 +564,11 @@ fn port_calibration(firmware: Firmware) {
     assert!(last.is_zero(), "calibration ends stopped: {last:?}");
     drop(mbot);
 
-    // The square before and after, each on a fresh board with the same mismatch. The closed
-    // loop on encoder odometry already hides most of a wheel mismatch (the encoders see it), so
-    // the difference is a few millimetres against about 2 mm of run-to-run timing jitter:
-    // three runs of each, all at once, and their means compared.
+    // The square before and after, each on a fresh board with the same mismatch, all six runs
+    // at once (they share the machine's load). The closed loop on encoder odometry hides
+    // part of a wheel mismatch (the encoders see it); what is left shows as the square's
+    // largest deviation from the ideal: measured 12-17 mm before and 4-7 mm after, with
+    // single runs up to 3 mm (before) and 6 mm (after, under load 8) off their group.
     let config_dir = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config_dir, true).expect("defaults");
     std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
@@ -619,11 +620,22 @@ fn port_calibration(firmware: Firmware) {
         ),
         // At the current board's 25 Hz the last few millimetres of the stop are set by the
         // 40 ms between encoder frames, not by the mismatch: measured 4.0 mm before and
-        // 6.8 mm after. Only the square's own bound is asserted for the end.
+        // 6.8 mm after once. Only the square's own bound is asserted for the end.
         Firmware::Current => assert!(after_end < 0.10, "end error after {after_end:.4}"),
     }
+    // Every run after beats its partner before (run k against run k), not only the means.
+    for (k, (b, a)) in before.iter().zip(&after).enumerate() {
+        assert!(
+            a.1 < b.1,
+            "pair {k}: max deviation before {:.4}, after {:.4}",
+            b.1,
+            a.1
+        );
+    }
+    // And by far more than the runs' jitter: the deviation at most 70 % of what it was
+    // (measured 37 % and 55 %), at least 3 mm less on average (measured 7-8 mm).
     assert!(
-        after_dev < before_dev,
+        after_dev < 0.7 * before_dev && before_dev - after_dev > 0.003,
         "max deviation before {before_dev:.4}, after {after_dev:.4}"
     );
 }

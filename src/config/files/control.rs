@@ -33,6 +33,9 @@ pub struct ControlConfig {
     pub mission_start_delay_s: f64,
     /// Stop when the newest encoder data is older than this, s.
     pub sensor_timeout_s: f64,
+    /// A device link lost for longer than this (`LinkHealth`) fails the mission, s. Shorter
+    /// losses are ridden out: the robot stands while the link reopens its port.
+    pub link_loss_timeout_s: f64,
 }
 
 impl ConfigFile for ControlConfig {
@@ -159,6 +162,7 @@ impl ConfigFile for ControlConfig {
             60.0,
         );
         c.range("sensor_timeout_s", self.sensor_timeout_s, 0.01, 5.0);
+        c.range("link_loss_timeout_s", self.link_loss_timeout_s, 0.1, 3600.0);
     }
 }
 

@@ -5,8 +5,7 @@
 //! whatever tick they land on, and the sensor data pauses once mid-run (the core's safe stop):
 //! the raw channels must hold every input the core saw, at its tick.
 
-mod common;
-mod support;
+use crate::{common, support};
 
 use std::path::Path;
 use std::process::{Command, Stdio};
