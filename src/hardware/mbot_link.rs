@@ -189,7 +189,11 @@ impl MbotHandle {
 impl MbotLink {
     /// Start the link thread; `open` is called to connect and again after a loss.
     pub fn spawn(mut open: PortOpener, config: MbotLinkConfig) -> Self {
-        let shared = Arc::new(Mutex::new(Shared::default()));
+        // Running from the start: the schedule must not see a link that has not begun yet
+        // as one that ended (`LinkHealth` would call it stopped and fail the mission).
+        let mut initial = Shared::default();
+        initial.status.running = true;
+        let shared = Arc::new(Mutex::new(initial));
         let thread = {
             let shared = shared.clone();
             LinkThread::spawn("mbot-link", move |stop| {
@@ -197,7 +201,11 @@ impl MbotLink {
             })
         };
         let thread = thread
-            .map_err(|e| lock(&shared).status.last_error = Some(format!("no link thread: {e}")))
+            .map_err(|e| {
+                let mut s = lock(&shared);
+                s.status.last_error = Some(format!("no link thread: {e}"));
+                s.status.running = false;
+            })
             .ok();
         Self {
             shared,
@@ -709,6 +717,108 @@ mod tests {
         link.shutdown();
         let all = motor_commands(&second.device().written);
         assert_eq!(all.last(), Some(&(0.0, 0.0)), "zero is the last frame");
+    }
+
+    /// Plugins report, the core decides: the hardware plugin's Sense turns a pulled cable and
+    /// the reopened port into `LinkHealth` (connected, lost, connected again on generation 1),
+    /// and the core's odometry takes a new reference once for the new generation.
+    #[test]
+    fn the_plugin_reports_a_lost_and_reopened_port_as_link_health() {
+        use crate::components::{DeviceLink, LinkHealth, LinkState};
+        use crate::hardware::plugin::{HardwareLinks, hardware_sense_system};
+        use crate::systems::odometry::OdometryState;
+        use bevy_ecs::prelude::*;
+
+        let first = FakePort::new(Wire::default());
+        first.device().fail_after_writes = Some(30);
+        let second = FakePort::new(Wire::default());
+        // The first reopen fails (the cable is not back yet), the second finds the port.
+        let ports = Arc::new(Mutex::new(vec![
+            Some(second.clone()),
+            None,
+            Some(first.clone()),
+        ]));
+        let link = MbotLink::spawn(
+            Box::new(move || {
+                let p = ports
+                    .lock()
+                    .map_err(|_| std::io::Error::other("poisoned"))?
+                    .pop()
+                    .ok_or_else(|| std::io::Error::other("no more ports"))?
+                    .ok_or_else(|| std::io::Error::other("no such port"))?;
+                Ok(Box::new(p) as Box<dyn SerialStream>)
+            }),
+            MbotLinkConfig {
+                // Long enough for the schedule below to see the loss.
+                reconnect_period: Duration::from_millis(300),
+                ..MbotLinkConfig::default()
+            },
+        );
+        let handle = link.handle();
+        let configs = crate::config::ConfigSet::load(None).expect("embedded defaults");
+        let mut world = World::new();
+        world.insert_resource(crate::resources::Clock::new(0.02));
+        world.insert_resource(configs.robot.clone());
+        world.insert_resource(configs.control.clone());
+        world.insert_resource(BoardGeneration::W23);
+        world.insert_resource(HardwareLinks::new(
+            handle.clone(),
+            None,
+            None,
+            BoardGeneration::W23,
+            Instant::now(),
+        ));
+        let robot = crate::systems::spawn_robot(&mut world, crate::geometry::Pose2::default());
+        let mut schedule = Schedule::default();
+        schedule.add_systems(
+            (
+                hardware_sense_system,
+                crate::systems::odometry::odometry_system,
+            )
+                .chain(),
+        );
+        let mut seen: Vec<DeviceLink> = Vec::new();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut ticks = 0;
+        loop {
+            ticks += 10;
+            for wire in [&first, &second] {
+                wire.device().inbox.extend(encoder_frame(ticks));
+            }
+            handle.set_velocity(0.2, 0.0);
+            schedule.run(&mut world);
+            let health = world.get::<LinkHealth>(robot).expect("health");
+            let mbot = health.mbot.clone().expect("the MBot link is reported");
+            assert_eq!((&health.lidar, &health.forklift), (&None, &None));
+            if seen.last() != Some(&mbot) {
+                seen.push(mbot);
+            }
+            let back = seen.len() >= 2
+                && seen[seen.len() - 2].is_lost()
+                && seen[seen.len() - 1]
+                    == DeviceLink {
+                        state: LinkState::Connected,
+                        generation: 1,
+                    };
+            if back || Instant::now() > deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // States in the order seen (the first may be lost: the port was not open yet; never
+        // stopped, also before the thread began).
+        let states: Vec<(bool, u64)> = seen.iter().map(|l| (l.is_lost(), l.generation)).collect();
+        let connected_0 = states.iter().position(|&s| s == (false, 0));
+        assert!(connected_0.is_some(), "{seen:?}");
+        assert_eq!(
+            &states[connected_0.unwrap_or(0)..],
+            &[(false, 0), (true, 1), (false, 1)],
+            "{seen:?}"
+        );
+        assert!(seen.iter().all(|l| l.stopped().is_none()), "{seen:?}");
+        let odometry = world.get::<OdometryState>(robot).expect("odometry");
+        assert_eq!(odometry.link_resets, 1);
+        link.shutdown();
     }
 
     /// Topics of every frame the link wrote.
