@@ -567,7 +567,7 @@ fn port_calibration(firmware: Firmware) {
     // The square before and after, each on a fresh board with the same mismatch, all six runs
     // at once (they share the machine's load). The closed loop on encoder odometry hides
     // part of a wheel mismatch (the encoders see it); what is left shows as the square's
-    // largest deviation from the ideal: measured 12-17 mm before and 4-7 mm after, with
+    // largest deviation from the ideal: measured 12-17 mm before and 4-10 mm after, with
     // single runs up to 3 mm (before) and 6 mm (after, under load 8) off their group.
     let config_dir = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config_dir, true).expect("defaults");
@@ -633,7 +633,8 @@ fn port_calibration(firmware: Firmware) {
         );
     }
     // And by far more than the runs' jitter: the deviation at most 70 % of what it was
-    // (measured 37 % and 55 %), at least 3 mm less on average (measured 7-8 mm).
+    // (measured 37-38 % on the current board, 55-61 % on the W23 under load 5-8), at least
+    // 3 mm less on average (measured 5.5-8.4 mm).
     assert!(
         after_dev < 0.7 * before_dev && before_dev - after_dev > 0.003,
         "max deviation before {before_dev:.4}, after {after_dev:.4}"
