@@ -8,14 +8,14 @@
 use crate::{common, support};
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use botlab::geometry::Pose2;
 use support::{
     A1_MAX_RANGE_M, EmulatedLidar, EmulatedMbot, LidarEmulatorConfig, MbotEmulatorConfig,
-    WorldLidar, wait_until,
+    WorldLidar, spawn_run, stderr_of, wait_exit, wait_until,
 };
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
@@ -79,23 +79,19 @@ fn a_slam_run_on_the_emulated_robot_replays_to_the_same_pose_stream() {
     let dir = common::temp_dir("robot-replay");
     let (recorded, replayed, odometry) = (dir.join("run"), dir.join("replay"), dir.join("odo"));
 
-    let mut child = Command::new(BIN)
-        .args(["run", "--mbot-port", &mbot.port_path()])
-        .args(["--lidar-port", &lidar.port_path()])
-        .args([
+    let mut child = spawn_run(
+        &mbot,
+        Some(&lidar),
+        &recorded,
+        &[
             "--mission",
             "square",
             "--estimator",
             "slam",
             "--max-time",
             "90",
-        ])
-        .arg("--out")
-        .arg(&recorded)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start botlab run");
+        ],
+    );
     let moving = || {
         mbot.last_command()
             .and_then(|c| c.velocity())
@@ -110,22 +106,8 @@ fn a_slam_run_on_the_emulated_robot_replays_to_the_same_pose_stream() {
     mbot.set_sensor_output(false);
     std::thread::sleep(Duration::from_millis(500));
     mbot.set_sensor_output(true);
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let status = loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("botlab run did not exit within 120 s");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut stderr = String::new();
-    if let Some(mut e) = child.stderr.take() {
-        use std::io::Read;
-        let _ = e.read_to_string(&mut stderr);
-    }
+    let status = wait_exit(&mut child, Duration::from_secs(120));
+    let stderr = stderr_of(&mut child);
     assert!(status.success(), "botlab run failed: {status}\n{stderr}");
     lidar.stop();
     let summary = common::summary(&recorded);

@@ -3,12 +3,12 @@
 
 use crate::support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use support::{
     EmulatedLidar, EmulatedMbot, Firmware, LidarEmulatorConfig, MbotEmulatorConfig, WheelGains,
-    wait_until,
+    out_dir, spawn_run, stderr_of, wait_exit, wait_until,
 };
 
 /// Each end-to-end test runs against both board generations, with botlab's default config
@@ -156,53 +156,6 @@ fn other(firmware: Firmware) -> (&'static str, &'static str) {
         Firmware::W23 => ("w23", "current"),
         Firmware::Current => ("current", "w23"),
     }
-}
-
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-robot-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
-fn spawn_run(
-    mbot: &EmulatedMbot,
-    lidar: Option<&EmulatedLidar>,
-    out: &Path,
-    extra: &[&str],
-) -> Child {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_botlab"));
-    cmd.args(["run", "--mbot-port", &mbot.port_path(), "--out"])
-        .arg(out)
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    if let Some(l) = lidar {
-        cmd.args(["--lidar-port", &l.port_path()]);
-    }
-    cmd.spawn().expect("start botlab run")
-}
-
-fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStatus {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            return status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("botlab run did not exit within {timeout:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn stderr_of(child: &mut Child) -> String {
-    use std::io::Read;
-    let mut text = String::new();
-    if let Some(mut e) = child.stderr.take() {
-        let _ = e.read_to_string(&mut text);
-    }
-    text
 }
 
 /// `botlab run --mission square --max-time MAX_TIME_S` on `mbot`, returned once the robot is

@@ -6,15 +6,14 @@
 use crate::support;
 
 use std::f64::consts::{FRAC_PI_2, PI};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use botlab::geometry::Pose2;
 use support::{
     A1_MAX_RANGE_M, EmulatedLidar, EmulatedMbot, LidarEmulatorConfig, MbotEmulatorConfig,
-    ServedBeam, WorldLidar, march_to_wall,
+    ServedBeam, WorldLidar, march_to_wall, out_dir, spawn_run, stderr_of, wait_exit,
 };
 
 /// The independent check marches in 0.25 mm steps: it lands up to a step inside the wall (and
@@ -22,12 +21,6 @@ use support::{
 const MARCH_STEP_M: f64 = 0.000_25;
 /// Served range against the world, the task's bound.
 const RANGE_TOLERANCE_M: f64 = 0.01;
-
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("botlab-world-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
 
 /// `botlab run` with `args` against the two emulators; waits at most `timeout` for it to end
 /// and returns (success, stderr).
@@ -38,32 +31,9 @@ fn run_botlab(
     args: &[&str],
     timeout: Duration,
 ) -> (bool, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_botlab"))
-        .args(["run", "--mbot-port", &mbot.port_path()])
-        .args(["--lidar-port", &lidar.port_path(), "--out"])
-        .arg(out)
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start botlab run");
-    let deadline = Instant::now() + timeout;
-    let status = loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("botlab run did not exit within {timeout:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut stderr = String::new();
-    if let Some(mut e) = child.stderr.take() {
-        use std::io::Read;
-        let _ = e.read_to_string(&mut stderr);
-    }
-    (status.success(), stderr)
+    let mut child = spawn_run(mbot, Some(lidar), out, args);
+    let status = wait_exit(&mut child, timeout);
+    (status.success(), stderr_of(&mut child))
 }
 
 /// The served beam nearest to clockwise wire angle `angle_cw_deg` among `beams`.

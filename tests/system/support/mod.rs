@@ -19,11 +19,13 @@
 // unused import.
 #![allow(dead_code, unused_imports)]
 
+pub mod botlab_run;
 pub mod lidar_emulator;
 pub mod mbot_emulator;
 pub mod mbot_wire;
 pub mod world_lidar;
 
+pub use botlab_run::{out_dir, spawn_run, stderr_of, wait_exit};
 pub use lidar_emulator::{EmulatedLidar, LidarEmulatorConfig, LidarEmulatorStats, RangeModel};
 pub use mbot_emulator::{
     BoardCommand, EmulatedMbot, Firmware, MbotEmulatorConfig, MbotEmulatorStats, MbotTrueState,
