@@ -99,20 +99,40 @@ pub fn refresh_likelihood(
     for d in &mut distances.cells {
         *d = (*d - half_cell).max(0.0);
     }
-    likelihood.field = if any_obstacle {
-        LikelihoodField::new(
-            &distances.cells,
-            fine.width,
-            fine.height,
-            fine.origin_x_m,
-            fine.origin_y_m,
-            fine.resolution_m,
-            params,
-        )
-        .ok()
-    } else {
-        None
+    if !any_obstacle {
+        likelihood.field = None;
+        return;
+    }
+    // Rebuilt in place (no allocation per scan) once there is a field.
+    let rebuilt = match &mut likelihood.field {
+        Some(field) => field
+            .rebuild(
+                &distances.cells,
+                fine.width,
+                fine.height,
+                fine.origin_x_m,
+                fine.origin_y_m,
+                fine.resolution_m,
+                params,
+            )
+            .is_ok(),
+        None => {
+            likelihood.field = LikelihoodField::new(
+                &distances.cells,
+                fine.width,
+                fine.height,
+                fine.origin_x_m,
+                fine.origin_y_m,
+                fine.resolution_m,
+                params,
+            )
+            .ok();
+            true
+        }
     };
+    if !rebuilt {
+        likelihood.field = None;
+    }
 }
 
 /// Action model: on a new scan, refer it to its last beam's time and move the particles by

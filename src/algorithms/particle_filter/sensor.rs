@@ -143,6 +143,42 @@ impl LikelihoodField {
         resolution_m: f64,
         params: &SensorModelParams,
     ) -> Result<Self, LikelihoodFieldError> {
+        let mut field = Self {
+            table: Vec::new(),
+            pad: 1,
+            stride: 0,
+            rows: 0,
+            origin_x_m,
+            origin_y_m,
+            resolution_m,
+            params: *params,
+        };
+        field.rebuild(
+            distances_m,
+            width,
+            height,
+            origin_x_m,
+            origin_y_m,
+            resolution_m,
+            params,
+        )?;
+        Ok(field)
+    }
+
+    /// Rebuilds the table in place from new distances (as [`LikelihoodField::new`] builds
+    /// it), reusing its buffer: once grown to a map's size, a rebuild allocates nothing
+    /// (SLAM rebuilds the field after every scan it maps). On error the field is unchanged.
+    #[allow(clippy::too_many_arguments)]
+    pub fn rebuild(
+        &mut self,
+        distances_m: &[f32],
+        width: usize,
+        height: usize,
+        origin_x_m: f64,
+        origin_y_m: f64,
+        resolution_m: f64,
+        params: &SensorModelParams,
+    ) -> Result<(), LikelihoodFieldError> {
         let expected = width.checked_mul(height);
         if expected != Some(distances_m.len()) {
             return Err(LikelihoodFieldError::SizeMismatch {
@@ -184,9 +220,10 @@ impl LikelihoodField {
             1
         };
         let (stride, rows) = (width + 2 * pad, height + 2 * pad);
-        let mut table = vec![outside; stride * rows];
+        self.table.clear();
+        self.table.resize(stride * rows, outside);
         for (row, distances) in distances_m.chunks_exact(width.max(1)).enumerate() {
-            let out = &mut table[(row + pad) * stride + pad..][..width];
+            let out = &mut self.table[(row + pad) * stride + pad..][..width];
             for (cell, &d) in out.iter_mut().zip(distances) {
                 *cell = if d.is_finite() && d >= 0.0 {
                     sanitise(params.log_likelihood_at(f64::from(d))) as f32
@@ -195,16 +232,14 @@ impl LikelihoodField {
                 };
             }
         }
-        Ok(Self {
-            table,
-            pad,
-            stride,
-            rows,
-            origin_x_m,
-            origin_y_m,
-            resolution_m,
-            params: *params,
-        })
+        self.pad = pad;
+        self.stride = stride;
+        self.rows = rows;
+        self.origin_x_m = origin_x_m;
+        self.origin_y_m = origin_y_m;
+        self.resolution_m = resolution_m;
+        self.params = *params;
+        Ok(())
     }
 
     /// The settings the field was built with.
@@ -696,6 +731,39 @@ pub(crate) mod tests {
         assert!(LikelihoodField::new(&[0.0; 6], 2, 3, f64::NAN, 0.0, 0.05, &p).is_err());
         assert!(LikelihoodField::new(&[0.0; 6], 2, 3, 0.0, 0.0, 0.0, &p).is_err());
         assert!(LikelihoodField::new(&[], 0, 0, 0.0, 0.0, 0.05, &p).is_ok());
+    }
+
+    #[test]
+    fn rebuild_in_place_equals_a_new_field() {
+        let p = SensorModelParams::default();
+        let grid = asymmetric_room();
+        let d = brute_force_distances(&grid);
+        let (w, h) = (grid.width, grid.height);
+        let fresh = LikelihoodField::new(&d, w, h, 0.3, -0.2, 0.05, &p).expect("sizes match");
+        // A field of another size, origin and parameters, rebuilt: the same table as new.
+        let other = SensorModelParams {
+            max_range_m: 2.0,
+            ..p
+        };
+        let mut field =
+            LikelihoodField::new(&[0.5; 12], 4, 3, 1.0, 1.0, 0.1, &other).expect("sizes match");
+        field
+            .rebuild(&d, w, h, 0.3, -0.2, 0.05, &p)
+            .expect("sizes match");
+        assert_eq!(field.table, fresh.table);
+        assert_eq!(
+            (field.pad, field.stride, field.rows),
+            (fresh.pad, fresh.stride, fresh.rows)
+        );
+        assert_eq!(
+            field.log_likelihood_at(0.4, 0.1),
+            fresh.log_likelihood_at(0.4, 0.1)
+        );
+        // A bad rebuild is refused and leaves the field as it was.
+        assert!(field.rebuild(&d[1..], w, h, 0.3, -0.2, 0.05, &p).is_err());
+        assert!(field.rebuild(&d, w, h, f64::NAN, -0.2, 0.05, &p).is_err());
+        assert_eq!(field.table, fresh.table);
+        assert_eq!(field.origin_x_m, 0.3);
     }
 
     #[test]
