@@ -28,6 +28,8 @@ pub enum Command {
     Run(RunArgs),
     /// Run the core again on a recording's sensor inputs (`run.mcap`), or SLAM on a ROS 2 bag.
     Replay(ReplayArgs),
+    /// Draw a recording's `map.png` and `plots/` afterwards.
+    Render(RenderArgs),
     /// Talk to the MBot control board directly.
     #[command(subcommand)]
     Mbot(MbotCommand),
@@ -246,6 +248,15 @@ impl RecordArgs {
             live: self.live.then_some(self.live_addr),
         }
     }
+}
+
+#[derive(clap::Args)]
+pub struct RenderArgs {
+    /// The recording (`run.mcap`).
+    pub file: PathBuf,
+    /// Output folder; default: the recording's folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]

@@ -40,6 +40,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim(args, &stop),
         Command::Run(args) => run(args, &stop),
         Command::Replay(args) => replay(args, &stop),
+        Command::Render(args) => render(args),
         Command::Mbot(MbotCommand::Monitor {
             port,
             max_time,
@@ -274,6 +275,30 @@ fn replay(args: ReplayArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     };
     let mut progress = |line: &str| tracing::info!("{line}");
     report(run_replay(&options, stop, &mut progress))
+}
+
+fn render(args: RenderArgs) -> ExitCode {
+    use botlab::app::render::{RenderOptions, run_render};
+    let options = RenderOptions {
+        file: args.file,
+        out_dir: args.out,
+    };
+    match run_render(&options) {
+        Ok(report) => {
+            for line in &report.left_out {
+                eprintln!("render: {line}");
+            }
+            print_out(&format!(
+                "render: {} files in {}\n",
+                report.written.len(),
+                report.out_dir.display()
+            ))
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {

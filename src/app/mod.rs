@@ -8,6 +8,8 @@
 //! * [`commands`]: the `sim`, `run` and `replay` entry points; [`bag_replay`]: `replay` of a
 //!   ROS 2 bag.
 //! * [`plan_cmd`]: `plan` and `astar-test`, the A* planner on a map file.
+//! * [`render`]: `render`, a recording's `map.png` and `plots/` afterwards.
+//! * [`progress`]: the progress bar of long runs (on a terminal only).
 
 pub mod bag_replay;
 pub mod bench;
@@ -16,6 +18,8 @@ pub mod options;
 pub mod outputs;
 pub mod pictures;
 pub mod plan_cmd;
+pub mod progress;
+pub mod render;
 pub mod run_loop;
 
 pub use commands::{run_replay, run_robot, run_sim};
@@ -244,8 +248,10 @@ pub fn attach_recorder(app: &mut RobotApp, recorder: Recorder) {
     app.add_plugin(&RecordingPlugin);
 }
 
-/// Close the app's recorder, if it has one: the MCAP file gets its summary and index.
+/// Close the app's recorder, if it has one: the final map, particles and path are written
+/// (past the rate limits), then the MCAP file gets its summary and index.
 pub fn close_recorder(app: &mut RobotApp) -> Result<(), RunError> {
+    crate::systems::recording::record_final_state(&mut app.world);
     match app.world.remove_resource::<Recorder>() {
         Some(recorder) => recorder.close().map_err(|e| RunError::Output {
             what: "--out".into(),

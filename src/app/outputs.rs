@@ -374,13 +374,7 @@ fn write_pictures(app: &mut RobotApp, dir: &Path) -> Result<(), super::pictures:
     let map = match built {
         Some(map) => {
             if app.world.get_resource::<EstimatorKind>() == Some(&EstimatorKind::Slam) {
-                let g = *map.geometry();
-                for f in crate::algorithms::frontiers::FrontierSearch::new().find(&map, 3) {
-                    for (x, y) in f.cells {
-                        let (cx, cy) = g.cell_center(x as i64, y as i64);
-                        layers.frontiers.push([cx, cy]);
-                    }
-                }
+                layers.frontiers = super::pictures::frontier_points(&map);
             }
             map
         }
@@ -395,7 +389,7 @@ fn write_pictures(app: &mut RobotApp, dir: &Path) -> Result<(), super::pictures:
 }
 
 /// An all-unknown 5 cm grid around `points` with a 1 m margin (a run without any map).
-fn canvas_around(points: &[[f64; 2]]) -> crate::map::OccupancyGrid {
+pub(crate) fn canvas_around(points: &[[f64; 2]]) -> crate::map::OccupancyGrid {
     let (mut x0, mut y0, mut x1, mut y1) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for p in points
         .iter()

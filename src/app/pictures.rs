@@ -202,6 +202,21 @@ pub fn write_map_png(
         .map_err(|e| error(path, e))
 }
 
+/// The centres of the frontier cells of `map` (frontiers of at least 3 cells), as the
+/// picture's frontier layer.
+pub fn frontier_points(map: &OccupancyGrid) -> Vec<[f64; 2]> {
+    let g = *map.geometry();
+    crate::algorithms::frontiers::FrontierSearch::new()
+        .find(map, 3)
+        .into_iter()
+        .flat_map(|f| f.cells)
+        .map(|(x, y)| {
+            let (cx, cy) = g.cell_center(x as i64, y as i64);
+            [cx, cy]
+        })
+        .collect()
+}
+
 /// The part of `map` holding known cells and the layers, with a 0.5 m margin (a SLAM map is
 /// mostly unknown around the explored part).
 fn crop_to_content(map: &OccupancyGrid, layers: &MapLayers) -> OccupancyGrid {

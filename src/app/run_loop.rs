@@ -1,6 +1,7 @@
 //! Stepping an assembled app until its mission ends.
 
 use super::outputs::Outcome;
+use super::progress::RunProgress;
 use crate::components::EstimatedPose;
 use crate::config::{ConfigWatcher, ReloadOutcome};
 use crate::geometry::Pose2;
@@ -11,7 +12,7 @@ use std::time::{Duration, Instant};
 
 /// Step until the mission ends or time runs out. `realtime` paces to the wall clock;
 /// `watcher` applies config edits between ticks; `progress` gets a line every 10 s of sim
-/// time. Returns the outcome and the config reloads applied and rejected.
+/// time, and a terminal shows a bar of run time against `max_sim_time_s`. Returns the outcome and the config reloads applied and rejected.
 pub fn run_until_done(
     app: &mut RobotApp,
     max_sim_time_s: f64,
@@ -24,6 +25,7 @@ pub fn run_until_done(
     let mut next_tick = Instant::now();
     let (mut applied, mut rejected) = (0, 0);
     let mut next_progress_s = 10.0;
+    let mut bar = RunProgress::new(max_sim_time_s);
     loop {
         if let Some(w) = watcher.as_deref_mut() {
             for outcome in w.poll(&mut app.world) {
@@ -37,13 +39,15 @@ pub fn run_until_done(
         app.step();
         let now = app.world.resource::<Clock>().now_s;
         let status = app.world.resource::<Mission>().status.clone();
+        bar.set(now);
         if now >= next_progress_s {
             next_progress_s += 10.0;
             let pose = first_estimate(app);
-            progress(&format!(
+            let line = format!(
                 "t = {now:6.1} s  mission {:?}  estimate ({:+.3}, {:+.3}, {:+.3})",
                 status, pose.x_m, pose.y_m, pose.theta_rad
-            ));
+            );
+            bar.println(|| progress(&line));
         }
         match status {
             MissionStatus::Succeeded => return (Outcome::Succeeded, applied, rejected),

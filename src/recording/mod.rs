@@ -6,7 +6,8 @@
 //! Topics, in Foxglove's well-known schemas where one fits: `/scan` (LaserScan), `/map`
 //! (Grid), `/pose`, `/odom`, `/true_pose` (PoseInFrame), `/particles`, `/path`
 //! (PosesInFrame), `/tf` (FrameTransforms); JSON with a JSON schema for `/cmd_vel`,
-//! `/wheel_speeds` and the raw sensor inputs of [`raw`] that replay reads back.
+//! `/wheel_speeds`, `/particle_stats` and the raw sensor inputs of [`raw`] that replay reads
+//! back.
 
 pub mod messages;
 pub mod raw;
@@ -162,6 +163,8 @@ pub struct Topics {
     pub true_pose: Topic,
     /// Particles (subsampled, rate-limited).
     pub particles: Topic,
+    /// The particle filter's size and effective sample size (with `/particles`).
+    pub particle_stats: Topic,
     /// The path the follower drives.
     pub path: Topic,
     /// The body velocity command.
@@ -215,6 +218,12 @@ impl Topics {
             odom: Topic::typed::<PoseInFrame>(context, "/odom"),
             true_pose: Topic::typed::<PoseInFrame>(context, "/true_pose"),
             particles: Topic::typed::<PosesInFrame>(context, "/particles"),
+            particle_stats: Topic::json(
+                context,
+                "/particle_stats",
+                "botlab.ParticleStats",
+                raw::json_schema("ParticleStats", &["particles", "effective_sample_size"], &[]),
+            ),
             path: Topic::typed::<PosesInFrame>(context, "/path"),
             cmd_vel: Topic::json(
                 context,

@@ -2,6 +2,7 @@
 //! [`crate::recording`]). Runs only when a [`Recorder`] is in the world. The simulator's
 //! truth channel is the simulator's own ([`crate::sim::recording`]).
 
+use crate::algorithms::particle_filter::effective_sample_size;
 use crate::components::*;
 use crate::config::RobotConfig;
 use crate::recording::messages::{
@@ -186,42 +187,125 @@ pub fn record_estimate_system(
                 .last_written
                 .particles_s
                 .is_none_or(|last| t - last >= PARTICLES_PERIOD_S);
-            let particles = &filter.particles;
-            if due && !particles.is_empty() && recorder.wants(|t: &Topics| &t.particles) {
-                recorder.last_written.particles_s = Some(t);
-                let stride = particles.len().div_ceil(MAX_PARTICLES);
-                let poses = (0..particles.len())
-                    .step_by(stride)
-                    .map(|i| {
-                        pose3(&crate::geometry::Pose2::new(
-                            f64::from(particles.xs()[i]),
-                            f64::from(particles.ys()[i]),
-                            f64::from(particles.thetas()[i]),
-                        ))
-                    })
-                    .collect();
-                let message = PosesInFrame {
-                    timestamp: Some(timestamp(t)),
-                    frame_id: MAP_FRAME.to_string(),
-                    poses,
-                };
-                recorder.log(|t: &Topics| &t.particles, &message, t);
+            if due {
+                log_particles(recorder, t, filter);
             }
         }
         if let Some(map) = map {
             let due = recorder.last_written.map.is_none_or(|(last, revision)| {
                 revision != map.revision && t - last >= MAP_PERIOD_S
             });
-            if due && recorder.wants(|t: &Topics| &t.map) {
-                recorder.last_written.map = Some((t, map.revision));
-                recorder.log(
-                    |t: &Topics| &t.map,
-                    &grid_message(t, MAP_FRAME, &map.grid),
-                    t,
-                );
+            if due {
+                log_map(recorder, t, map);
             }
         }
     }
+}
+
+/// `/particles` (at most [`MAX_PARTICLES`], evenly strided) and `/particle_stats` now.
+fn log_particles(recorder: &mut Recorder, t: f64, filter: &ParticleFilter) {
+    let particles = &filter.particles;
+    if particles.is_empty() {
+        return;
+    }
+    recorder.last_written.particles_s = Some(t);
+    if recorder.wants(|t: &Topics| &t.particles) {
+        let stride = particles.len().div_ceil(MAX_PARTICLES);
+        let poses = (0..particles.len())
+            .step_by(stride)
+            .map(|i| {
+                pose3(&crate::geometry::Pose2::new(
+                    f64::from(particles.xs()[i]),
+                    f64::from(particles.ys()[i]),
+                    f64::from(particles.thetas()[i]),
+                ))
+            })
+            .collect();
+        let message = PosesInFrame {
+            timestamp: Some(timestamp(t)),
+            frame_id: MAP_FRAME.to_string(),
+            poses,
+        };
+        recorder.log(|t: &Topics| &t.particles, &message, t);
+    }
+    if recorder.wants(|t: &Topics| &t.particle_stats) {
+        let stats = ParticleStats {
+            particles: particles.len(),
+            effective_sample_size: effective_sample_size(particles),
+        };
+        recorder.log_json(|t: &Topics| &t.particle_stats, &stats, t);
+    }
+}
+
+/// `/map` now.
+fn log_map(recorder: &mut Recorder, t: f64, map: &RobotMap) {
+    recorder.last_written.map = Some((t, map.revision));
+    if recorder.wants(|t: &Topics| &t.map) {
+        recorder.log(
+            |t: &Topics| &t.map,
+            &grid_message(t, MAP_FRAME, &map.grid),
+            t,
+        );
+    }
+}
+
+/// `/path` now.
+fn log_path(recorder: &mut Recorder, t: f64, path: &Path) {
+    recorder.last_written.path = Some((t, path.id));
+    if recorder.wants(|t: &Topics| &t.path) {
+        let message = PosesInFrame {
+            timestamp: Some(timestamp(t)),
+            frame_id: MAP_FRAME.to_string(),
+            poses: path
+                .waypoints
+                .iter()
+                .map(|w| {
+                    pose3(&crate::geometry::Pose2::new(
+                        w.x_m,
+                        w.y_m,
+                        w.heading_rad.unwrap_or(0.0),
+                    ))
+                })
+                .collect(),
+        };
+        recorder.log(|t: &Topics| &t.path, &message, t);
+    }
+}
+
+/// At the end of a run: the final map, particles and path, whatever the rate limits held
+/// back, so that the recording ends in the state the run's own pictures show.
+pub fn record_final_state(world: &mut World) {
+    if !world.contains_resource::<Recorder>() {
+        return;
+    }
+    let t = world.resource::<Clock>().now_s;
+    world.resource_scope(|world, mut recorder: Mut<Recorder>| {
+        let recorder = &mut *recorder;
+        let mut query = world
+            .query_filtered::<(Option<&ParticleFilter>, Option<&RobotMap>, &Path), With<Robot>>();
+        for (filter, map, path) in query.iter(world) {
+            if let Some(filter) = filter
+                && recorder.last_written.particles_s != Some(t)
+            {
+                log_particles(recorder, t, filter);
+            }
+            if let Some(map) = map
+                && recorder.last_written.map.map(|(_, revision)| revision) != Some(map.revision)
+            {
+                log_map(recorder, t, map);
+            }
+            if recorder.last_written.path.map(|(_, id)| id) != Some(path.id) {
+                log_path(recorder, t, path);
+            }
+        }
+    });
+}
+
+/// A `/particle_stats` message.
+#[derive(serde::Serialize)]
+struct ParticleStats {
+    particles: usize,
+    effective_sample_size: f64,
 }
 
 /// A `/cmd_vel` message.
@@ -253,24 +337,8 @@ pub fn record_plan_system(
             .last_written
             .path
             .is_none_or(|(last, id)| id != path.id || t - last >= PATH_PERIOD_S);
-        if due && recorder.wants(|t: &Topics| &t.path) {
-            recorder.last_written.path = Some((t, path.id));
-            let message = PosesInFrame {
-                timestamp: Some(timestamp(t)),
-                frame_id: MAP_FRAME.to_string(),
-                poses: path
-                    .waypoints
-                    .iter()
-                    .map(|w| {
-                        pose3(&crate::geometry::Pose2::new(
-                            w.x_m,
-                            w.y_m,
-                            w.heading_rad.unwrap_or(0.0),
-                        ))
-                    })
-                    .collect(),
-            };
-            recorder.log(|t: &Topics| &t.path, &message, t);
+        if due {
+            log_path(recorder, t, path);
         }
         recorder.log_json(
             |t: &Topics| &t.cmd_vel,
