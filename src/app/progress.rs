@@ -32,10 +32,9 @@ impl RunProgress {
         let length = tenths(length_s);
         let bar = (visible && length > 0).then(|| {
             // The template is a constant: should it not parse, the default bar will do.
-            let style = ProgressStyle::with_template(
-                "{wide_bar} {msg} ({elapsed} wall, about {eta} left)",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar());
+            let style =
+                ProgressStyle::with_template("{wide_bar} {msg} ({elapsed} wall, about {eta} left)")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar());
             let bar = ProgressBar::with_draw_target(Some(length), ProgressDrawTarget::stderr())
                 .with_style(style);
             bar.set_message(format!("0.0 / {:.1} s", length_s));

@@ -217,17 +217,15 @@ pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, Rende
             "/particles" => {
                 run.particles = points(&PosesInFrame::decode(data).map_err(|e| bad(&e))?);
             }
-            "/wheel_speeds" => {
-                // Sampled at the run's own plot period, as `RunSeries` does.
-                if t_s + 1e-9 >= next_speed_s {
-                    next_speed_s = t_s + RunSeries::PERIOD_S;
-                    let s: WheelSpeeds = serde_json::from_slice(data).map_err(|e| bad(&e))?;
-                    run.wheel_speeds.push((
-                        t_s,
-                        [s.commanded_left_rad_s, s.commanded_right_rad_s],
-                        [s.measured_left_rad_s, s.measured_right_rad_s],
-                    ));
-                }
+            // Sampled at the run's own plot period, as `RunSeries` does.
+            "/wheel_speeds" if t_s + 1e-9 >= next_speed_s => {
+                next_speed_s = t_s + RunSeries::PERIOD_S;
+                let s: WheelSpeeds = serde_json::from_slice(data).map_err(|e| bad(&e))?;
+                run.wheel_speeds.push((
+                    t_s,
+                    [s.commanded_left_rad_s, s.commanded_right_rad_s],
+                    [s.measured_left_rad_s, s.measured_right_rad_s],
+                ));
             }
             "/particle_stats" => {
                 let s: ParticleStats = serde_json::from_slice(data).map_err(|e| bad(&e))?;
@@ -424,7 +422,11 @@ mod tests {
         let geometry = GridGeometry::new(0.0, 0.0, 3, 2, 0.05);
         let mut message = grid_message(1.0, "map", &OccupancyGrid::filled(geometry, 0));
         message.row_stride = 2;
-        assert!(grid_from_message(&message).unwrap_err().contains("row_stride"));
+        assert!(
+            grid_from_message(&message)
+                .unwrap_err()
+                .contains("row_stride")
+        );
         message.row_stride = 3;
         message.cell_size = None;
         assert!(grid_from_message(&message).is_err());

@@ -222,7 +222,11 @@ impl Topics {
                 context,
                 "/particle_stats",
                 "botlab.ParticleStats",
-                raw::json_schema("ParticleStats", &["particles", "effective_sample_size"], &[]),
+                raw::json_schema(
+                    "ParticleStats",
+                    &["particles", "effective_sample_size"],
+                    &[],
+                ),
             ),
             path: Topic::typed::<PosesInFrame>(context, "/path"),
             cmd_vel: Topic::json(

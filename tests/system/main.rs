@@ -25,6 +25,7 @@ mod path_mission;
 mod pictures;
 mod random_streams;
 mod recording;
+mod render;
 mod replay;
 mod robot_replay;
 mod robot_run;

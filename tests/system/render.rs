@@ -3,7 +3,7 @@
 //! matches the run's own picture; a recording without some channels still renders, saying
 //! what it left out; a file that is not an MCAP, or a truncated one, is a clear error.
 
-mod common;
+use crate::common;
 use botlab::app::pictures::colours;
 use common::temp_dir;
 use std::path::Path;
@@ -31,17 +31,26 @@ fn botlab(args: &[&str], paths: &[&Path]) -> Output {
     command.output().expect("run botlab")
 }
 
+/// A run whose stderr is not a terminal (captured here) draws no progress bar: no bar
+/// characters, carriage returns or terminal escapes among its log lines.
+fn assert_no_progress_bar(stderr: &[u8]) {
+    let stderr = String::from_utf8_lossy(stderr);
+    for mark in ["\u{2588}", "\u{2591}", "\r", "\u{1b}["] {
+        assert!(!stderr.contains(mark), "{mark:?} in stderr: {stderr}");
+    }
+    // The 10 s progress lines are still there.
+    assert!(stderr.contains("t =   10.0 s"), "{stderr}");
+}
+
 fn slam_run(name: &str) -> std::path::PathBuf {
     let dir = temp_dir(name);
-    let output = botlab(
-        &["sim", "--estimator", "slam", "--force", "--out"],
-        &[&dir],
-    );
+    let output = botlab(&["sim", "--estimator", "slam", "--force", "--out"], &[&dir]);
     assert!(
         output.status.success(),
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
+    assert_no_progress_bar(&output.stderr);
     dir
 }
 
@@ -127,6 +136,7 @@ fn odometry_run(name: &str) -> std::path::PathBuf {
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
+    assert_no_progress_bar(&output.stderr);
     dir
 }
 
