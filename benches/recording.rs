@@ -69,24 +69,29 @@ fn recording_overhead(c: &mut Criterion) {
         recorded.0.push(wall);
         recorded.1.push(cpu);
     }
-    let median = |v: &mut Vec<f64>| {
+    // The minimum is the run least disturbed by other work; the median shows the spread.
+    let min_and_median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
+        (v[0], v[v.len() / 2])
     };
     let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
-    let (pw, rw) = (median(&mut plain.0), median(&mut recorded.0));
-    let (pc, rc) = (median(&mut plain.1), median(&mut recorded.1));
-    println!(
-        "square mission, slam, medians of 9 interleaved runs: wall {:.1} ms without recording, \
-         {:.1} ms with ({:+.1} %); on-CPU {:.1} ms, {:.1} ms ({:+.1} %); run.mcap {:.1} MB",
-        pw * 1e3,
-        rw * 1e3,
-        100.0 * (rw / pw - 1.0),
-        pc * 1e3,
-        rc * 1e3,
-        100.0 * (rc / pc - 1.0),
-        size as f64 / 1e6
-    );
+    for (what, plain, recorded) in [
+        ("wall", &mut plain.0, &mut recorded.0),
+        ("on-CPU (this thread)", &mut plain.1, &mut recorded.1),
+    ] {
+        let ((pmin, pmed), (rmin, rmed)) = (min_and_median(plain), min_and_median(recorded));
+        println!(
+            "square mission, slam, 9 interleaved runs, {what}: min {:.1} ms without recording, \
+             {:.1} ms with ({:+.1} %); median {:.1} ms, {:.1} ms ({:+.1} %)",
+            pmin * 1e3,
+            rmin * 1e3,
+            100.0 * (rmin / pmin - 1.0),
+            pmed * 1e3,
+            rmed * 1e3,
+            100.0 * (rmed / pmed - 1.0),
+        );
+    }
+    println!("run.mcap {:.1} MB", size as f64 / 1e6);
     let mut group = c.benchmark_group("recording");
     group.sample_size(10);
     group.bench_function("square_slam_no_record", |b| {
