@@ -99,6 +99,9 @@ pub struct RecordedRun {
     pub particle_stats: Vec<(f64, usize, f64)>,
 }
 
+/// The bytes an MCAP file starts and ends with.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
 fn seconds(nanos: u64) -> f64 {
     nanos as f64 * 1e-9
 }
@@ -167,6 +170,20 @@ fn points(poses: &PosesInFrame) -> Vec<[f64; 2]> {
 
 /// Decode the recording in `bytes` (`file` names it in errors).
 pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, RenderError> {
+    // The reader's own errors for these two ("bad magic number", "ended in the middle of a
+    // record") do not say which case it is.
+    if !bytes.starts_with(MCAP_MAGIC) {
+        return Err(error(
+            file,
+            "not an MCAP file (it does not start with the MCAP magic)",
+        ));
+    }
+    if bytes.len() < 2 * MCAP_MAGIC.len() || !bytes.ends_with(MCAP_MAGIC) {
+        return Err(error(
+            file,
+            "the MCAP file is truncated (no footer: was the run killed before it closed the recording?)",
+        ));
+    }
     let summary = mcap::read::Summary::read(bytes)
         .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?
         .ok_or_else(|| {
@@ -403,7 +420,7 @@ mod tests {
         assert_eq!(err.file, "bad.mcap");
         assert!(err.message.contains("MCAP"), "{}", err.message);
         let err = read_recorded_run(b"\x89MCAP0\r\n", file).unwrap_err();
-        assert!(!err.message.is_empty());
+        assert!(err.message.contains("truncated"), "{}", err.message);
     }
 
     #[test]

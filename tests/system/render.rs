@@ -190,7 +190,10 @@ fn garbage_and_truncated_recordings_are_clear_errors() {
     let output = botlab(&["render"], &[&truncated]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
-    assert!(stderr.contains("truncated.mcap"), "{stderr}");
+    assert!(
+        stderr.contains("truncated.mcap") && stderr.contains("truncated (no footer"),
+        "{stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
 
     let missing = dir.join("no-such.mcap");
