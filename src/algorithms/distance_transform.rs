@@ -25,8 +25,12 @@ pub struct DistanceTransform {
     column: Vec<u32>,
     /// One row of squared column distances (the parabolas' heights), or `NO_HEIGHT`.
     heights: Vec<u64>,
-    /// Positions of the parabolas in the lower envelope of a row, left to right.
-    vertices: Vec<u32>,
+    /// The lower envelope of a row, left to right: each parabola's vertex position q and
+    /// `F(q) = height(q) + q^2`, kept so that neither building nor reading the envelope looks
+    /// a height up again (`envelope_f_wide` for rows or columns longer than 2^20 cells).
+    envelope_q: Vec<i64>,
+    envelope_f: Vec<i64>,
+    envelope_f_wide: Vec<i128>,
     /// One row of exact squared distances, in cells^2, before the square root.
     squared: Vec<f64>,
 }
@@ -121,10 +125,15 @@ impl DistanceTransform {
         }
         // Row pass: lower envelope of parabolas per row.
         self.heights.resize(width, NO_HEIGHT);
-        self.vertices.resize(width, 0);
+        self.envelope_q.resize(width, 0);
         self.squared.resize(width, 0.0);
         let res = geometry.resolution_m;
         let small = width <= 1 << 20 && height <= 1 << 20;
+        if small {
+            self.envelope_f.resize(width, 0);
+        } else {
+            self.envelope_f_wide.resize(width, 0);
+        }
         for y in 0..height {
             let row = y * width;
             for (h, &c) in self.heights.iter_mut().zip(&self.column[row..row + width]) {
@@ -135,24 +144,15 @@ impl DistanceTransform {
                 };
             }
             let out_row = &mut out.cells[row..row + width];
-            let count = lower_envelope(&self.heights, &mut self.vertices, small);
-            if count == 0 {
-                continue; // No obstacle reaches this row: it stays at the cap (infinity).
-            }
-            let heights = &self.heights;
-            let vertices = &self.vertices[..count];
-            let parabola = |k: usize, x: usize| {
-                let q = vertices[k] as usize;
-                let dx = x.abs_diff(q) as u64;
-                dx * dx + heights[q]
+            let (heights, qs) = (&self.heights, &mut self.envelope_q);
+            let squared = &mut self.squared;
+            let reached = if small {
+                row_squared_distances(heights, qs, &mut self.envelope_f, squared)
+            } else {
+                row_squared_distances(heights, qs, &mut self.envelope_f_wide, squared)
             };
-            let mut k = 0;
-            for (x, d2) in self.squared.iter_mut().enumerate() {
-                // The envelope's parabolas take over from left to right.
-                while k + 1 < count && parabola(k + 1, x) <= parabola(k, x) {
-                    k += 1;
-                }
-                *d2 = parabola(k, x) as f64;
+            if !reached {
+                continue; // No obstacle reaches this row: it stays at the cap (infinity).
             }
             // Apart, so that the square roots run vectorised.
             let cap = f64::from(cap);
@@ -163,64 +163,100 @@ impl DistanceTransform {
     }
 }
 
-/// Builds the lower envelope of the parabolas `(x - q)^2 + heights[q]` over the `q` with
-/// `heights[q] != NO_HEIGHT`, their vertices left to right in `vertices`; returns how many.
-///
-/// Integer arithmetic throughout: parabola q (right of p, right of r) hides p when q takes over
-/// from p no later than p takes over from r, `s(q, p) <= s(p, r)` with `s(a, b) = (F(a) - F(b)) / 2(a - b)`
-/// and `F(a) = heights[a] + a^2`; cross-multiplied, this needs no division and is exact.
-/// `small` says that rows and column heights are at most 2^20 cells: then F(a) < 2^41 and
-/// the cross products stay under 2^62, so i64 is exact (and much faster than i128).
-fn lower_envelope(heights: &[u64], vertices: &mut [u32], small: bool) -> usize {
-    if small {
-        envelope_in(
-            heights,
-            vertices,
-            |h, a| h as i64 + (a as i64) * (a as i64),
-            |d| d as i64,
-        )
-    } else {
-        envelope_in(
-            heights,
-            vertices,
-            |h, a| h as i128 + (a as i128) * (a as i128),
-            |d| d as i128,
-        )
+/// Exact integer arithmetic for the row pass: `i64` when rows and column heights are at most
+/// 2^20 cells (then `F(a) = height + a^2 < 2^41` and every product below stays under 2^62), `i128`
+/// beyond (exact, and much slower).
+trait Exact:
+    Copy
+    + PartialOrd
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+{
+    fn from_u64(v: u64) -> Self;
+    fn from_i64(v: i64) -> Self;
+    fn to_f64(self) -> f64;
+}
+
+impl Exact for i64 {
+    fn from_u64(v: u64) -> Self {
+        v as i64
+    }
+    fn from_i64(v: i64) -> Self {
+        v
+    }
+    fn to_f64(self) -> f64 {
+        self as f64
     }
 }
 
-/// [`lower_envelope`] in integer type `T`: `big(h, a)` is `h + a^2`, `wide(d)` a distance.
-#[inline(always)]
-fn envelope_in<T>(
+impl Exact for i128 {
+    fn from_u64(v: u64) -> Self {
+        i128::from(v)
+    }
+    fn from_i64(v: i64) -> Self {
+        i128::from(v)
+    }
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+/// One row of the transform: the lower envelope of the parabolas `(x - q)^2 + heights[q]` over
+/// the `q` with `heights[q] != NO_HEIGHT`, then each cell's exact squared distance (cells^2)
+/// in `squared`. `qs` and `fs` are the envelope's buffers, at least a row long. Returns false
+/// when no parabola exists (no obstacle reaches the row; `squared` is then untouched).
+///
+/// Parabola q (right of p, right of r) hides p when q takes over from p no later than p takes
+/// over from r, `s(q, p) <= s(p, r)` with `s(a, b) = (F(a) - F(b)) / 2(a - b)`; cross-multiplied
+/// this needs no division. Reading the envelope, parabola k+1 is at or below k at x when
+/// `F(k+1) - F(k) <= 2x (q(k+1) - q(k))`: the x^2 terms cancel.
+fn row_squared_distances<T: Exact>(
     heights: &[u64],
-    vertices: &mut [u32],
-    big: impl Fn(u64, usize) -> T,
-    wide: impl Fn(usize) -> T,
-) -> usize
-where
-    T: Copy + PartialOrd + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
-{
+    qs: &mut [i64],
+    fs: &mut [T],
+    squared: &mut [f64],
+) -> bool {
     let mut count = 0usize;
     for (q, &hq) in heights.iter().enumerate() {
         if hq == NO_HEIGHT {
             continue;
         }
-        let fq = big(hq, q);
+        let q = q as i64;
+        let fq = T::from_u64(hq) + T::from_i64(q) * T::from_i64(q);
         while count >= 2 {
-            let p = vertices[count - 1] as usize;
-            let r = vertices[count - 2] as usize;
-            let (fp, fr) = (big(heights[p], p), big(heights[r], r));
-            // s(q, p) <= s(p, r): p is nowhere lowest any more.
-            if (fq - fp) * wide(p - r) <= (fp - fr) * wide(q - p) {
+            let (p, fp) = (qs[count - 1], fs[count - 1]);
+            let (r, fr) = (qs[count - 2], fs[count - 2]);
+            if (fq - fp) * T::from_i64(p - r) <= (fp - fr) * T::from_i64(q - p) {
                 count -= 1;
             } else {
                 break;
             }
         }
-        vertices[count] = q as u32;
+        qs[count] = q;
+        fs[count] = fq;
         count += 1;
     }
-    count
+    if count == 0 {
+        return false;
+    }
+    let (qs, fs) = (&qs[..count], &fs[..count]);
+    let (mut k, mut q0, mut f0) = (0, qs[0], fs[0]);
+    for (x, d2) in squared.iter_mut().enumerate() {
+        let x = x as i64;
+        let two_x = T::from_i64(2 * x);
+        // The envelope's parabolas take over from left to right.
+        while let (Some(&q1), Some(&f1)) = (qs.get(k + 1), fs.get(k + 1)) {
+            if f1 - f0 <= two_x * T::from_i64(q1 - q0) {
+                (k, q0, f0) = (k + 1, q1, f1);
+            } else {
+                break;
+            }
+        }
+        // (x - q0)^2 + height(q0) = x^2 - 2 x q0 + F(q0).
+        *d2 = (T::from_i64(x * x) - two_x * T::from_i64(q0) + f0).to_f64();
+    }
+    true
 }
 
 /// The distance grid of `grid` (see [`DistanceTransform::compute`]), allocating a fresh
@@ -294,6 +330,43 @@ mod tests {
         ws.compute(&short, |&v| v != 0, &mut out);
         assert_eq!(out.cells.len(), 18);
         assert_eq!(out.get(0, 0), 0.0);
+    }
+
+    /// The i128 row pass (rows or columns over 2^20 cells, too big for a test grid) computes
+    /// what the i64 one does, on random rows.
+    #[test]
+    fn wide_row_pass_agrees_with_the_narrow_one() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..200 {
+            let width = rng.random_range(1..64usize);
+            let heights: Vec<u64> = (0..width)
+                .map(|_| match rng.random_range(0..4) {
+                    0 => NO_HEIGHT,
+                    1 => 0,
+                    _ => rng.random_range(0..40u64).pow(2),
+                })
+                .collect();
+            let mut qs = vec![0; width];
+            let (mut narrow_f, mut wide_f) = (vec![0i64; width], vec![0i128; width]);
+            let (mut narrow, mut wide) = (vec![-1.0; width], vec![-1.0; width]);
+            let a = row_squared_distances(&heights, &mut qs, &mut narrow_f, &mut narrow);
+            let b = row_squared_distances(&heights, &mut qs, &mut wide_f, &mut wide);
+            assert_eq!(a, heights.iter().any(|&h| h != NO_HEIGHT));
+            assert_eq!((a, &narrow), (b, &wide), "{heights:?}");
+            if a {
+                // And both against the definition.
+                for (x, &d2) in narrow.iter().enumerate() {
+                    let want = heights
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, h)| **h != NO_HEIGHT)
+                        .map(|(q, &h)| (x.abs_diff(q) as u64).pow(2) + h)
+                        .min();
+                    assert_eq!(Some(d2 as u64), want);
+                }
+            }
+        }
     }
 
     proptest! {
