@@ -257,6 +257,9 @@ pub struct RenderArgs {
     /// Output folder; default: the recording's folder.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace an existing `map.png` and `plots/` there.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(clap::Args)]

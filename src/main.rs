@@ -282,6 +282,7 @@ fn render(args: RenderArgs) -> ExitCode {
     let options = RenderOptions {
         file: args.file,
         out_dir: args.out,
+        force: args.force,
     };
     match run_render(&options) {
         Ok(report) => {

@@ -45,6 +45,8 @@ pub struct RenderOptions {
     pub file: PathBuf,
     /// Where `map.png` and `plots/` go (None: the recording's folder).
     pub out_dir: Option<PathBuf>,
+    /// Replace an existing `map.png` or `plots/` (a run's own, by default).
+    pub force: bool,
 }
 
 /// What a render wrote, and which layers or plots it left out and why.
@@ -340,6 +342,16 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
             .filter(|p| !p.as_os_str().is_empty())
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
     };
+    // The default folder is the run's own: its pictures are not replaced silently.
+    let plots_dir = out_dir.join("plots");
+    for existing in [out_dir.join("map.png"), plots_dir.clone()] {
+        if existing.exists() && !options.force {
+            return Err(error(
+                &existing,
+                "exists; pass --force to overwrite it, or --out DIR for another folder",
+            ));
+        }
+    }
     std::fs::create_dir_all(&out_dir).map_err(|e| error(&out_dir, e.to_string()))?;
     let mut report = RenderReport {
         out_dir: out_dir.clone(),
@@ -403,7 +415,7 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
     let map_png = out_dir.join("map.png");
     pictures::write_map_png(&map, &layers, &map_png)?;
     report.written.push(map_png);
-    let plots = pictures::write_plots(&out_dir.join("plots"), &trajectory, &run.series())?;
+    let plots = pictures::write_plots(&plots_dir, &trajectory, &run.series())?;
     report.written.extend(plots);
     Ok(report)
 }

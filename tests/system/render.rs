@@ -167,6 +167,33 @@ fn a_recording_without_a_map_renders_on_the_world_and_says_so() {
     assert!(other.join("plots/wheel_speeds.png").is_file());
     assert!(other.join("plots/position_error.png").is_file());
     assert!(!other.join("plots/particles.png").exists());
+    // By default the pictures go next to the recording, where the run's own already are:
+    // replaced only with --force.
+    let before = std::fs::read(run.join("map.png")).expect("the run's map.png");
+    let refused = Command::new(BIN)
+        .arg("render")
+        .arg(run.join("run.mcap"))
+        .output()
+        .expect("run botlab render");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("map.png") && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read(run.join("map.png")).expect("map.png"), before);
+    let forced = Command::new(BIN)
+        .arg("render")
+        .arg(run.join("run.mcap"))
+        .arg("--force")
+        .output()
+        .expect("run botlab render");
+    assert!(
+        forced.status.success(),
+        "{}",
+        String::from_utf8_lossy(&forced.stderr)
+    );
+    assert!(run.join("plots/wheel_speeds.png").is_file());
     let _ = std::fs::remove_dir_all(&run);
 }
 
