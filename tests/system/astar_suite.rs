@@ -332,7 +332,7 @@ fn astar_test_json_is_the_issue_document_and_every_case_is_correct() {
 
 #[test]
 fn astar_test_fails_cleanly_on_bad_inputs() {
-    let dir = std::env::temp_dir().join(format!("botlab-astar-suite-{}", std::process::id()));
+    let dir = crate::common::temp_dir("astar-suite");
     std::fs::create_dir_all(&dir).expect("temp dir");
     let bad_poses = dir.join("bad_poses.txt");
     std::fs::write(&bad_poses, "2\n0 0 0 1 1\n0.5 0 0 0\n").expect("write");
@@ -410,7 +410,7 @@ fn astar_test_fails_cleanly_on_bad_inputs() {
 
 #[test]
 fn plan_writes_a_waypoint_file_and_answers_no_path_with_exit_3() {
-    let dir = std::env::temp_dir().join(format!("botlab-plan-cmd-{}", std::process::id()));
+    let dir = crate::common::temp_dir("plan-cmd");
     std::fs::create_dir_all(&dir).expect("temp dir");
     let out_file = dir.join("path.txt");
     let _ = std::fs::remove_file(&out_file);

@@ -154,7 +154,7 @@ fn bad_arguments_exit_2_naming_the_option() {
 
 #[test]
 fn bad_map_file_exits_1_naming_the_file() {
-    let dir = std::env::temp_dir().join(format!("botlab-bench-test-{}", std::process::id()));
+    let dir = crate::common::temp_dir("bench-cmd");
     std::fs::create_dir_all(&dir).expect("temp dir");
     let bad = dir.join("broken.map");
     std::fs::write(&bad, "not a map\n").expect("write");

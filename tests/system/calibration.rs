@@ -63,7 +63,7 @@ fn sim_calibration_recovers_slopes_and_intercepts_within_3_percent() {
 
 #[test]
 fn calibrate_sim_command_writes_a_loadable_file() {
-    let dir = std::env::temp_dir().join(format!("botlab-cal-{}", std::process::id()));
+    let dir = crate::common::temp_dir("calibrate-sim");
     std::fs::create_dir_all(&dir).expect("dir");
     let out = dir.join("calibration.ron");
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))

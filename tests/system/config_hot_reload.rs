@@ -203,7 +203,7 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
     use std::sync::mpsc;
     use std::time::{Duration, Instant};
 
-    let dir = std::env::temp_dir().join(format!("botlab-live-reload-{}", std::process::id()));
+    let dir = crate::common::temp_dir("live-reload");
     let _ = std::fs::remove_dir_all(&dir);
     let config = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config, true).expect("defaults");

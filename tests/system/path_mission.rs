@@ -18,7 +18,7 @@ fn true_pose(app: &mut botlab::schedule::RobotApp) -> botlab::geometry::Pose2 {
 
 /// A `path` mission on `text` as its waypoint file.
 fn path_app(name: &str, text: &str) -> (botlab::schedule::RobotApp, SimSetup) {
-    let dir = std::env::temp_dir().join(format!("botlab-{name}-{}", std::process::id()));
+    let dir = crate::common::temp_dir(name);
     std::fs::create_dir_all(&dir).expect("dir");
     let file = dir.join("waypoints.txt");
     std::fs::write(&file, text).expect("write");

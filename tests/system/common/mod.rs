@@ -1,28 +1,44 @@
 //! Small helpers shared by the system tests: fresh output folders, repository paths and
-//! reads from `summary.json`. (The device emulators are in `tests/support/`.)
-//!
-//! Use from an integration test with `mod common;`.
+//! reads from `summary.json`. (The device emulators are in `support/`.)
 
 // Each test binary uses a subset of these helpers.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// A fresh, empty folder for one test's outputs, unique to this process, the test binary and
-/// `name` (a counter keeps two calls with the same name apart). An earlier run's folder of the
-/// same name is removed first.
+/// The folder holding this test process's output folders, `botlab-tests-PID` in the system's
+/// temp folder. Made once per process; the roots of earlier test processes that have ended are
+/// removed then, so that repeated runs do not pile up outputs (a failed run's outputs stay
+/// for inspection until the next run).
+fn process_root() -> &'static Path {
+    static ROOT: OnceLock<PathBuf> = OnceLock::new();
+    ROOT.get_or_init(|| {
+        let temp = std::env::temp_dir();
+        if let Ok(entries) = std::fs::read_dir(&temp) {
+            for entry in entries.flatten() {
+                let name = entry.file_name();
+                let pid = name.to_str().and_then(|n| n.strip_prefix("botlab-tests-"));
+                let ended = pid.and_then(|p| p.parse::<u32>().ok()).is_some_and(|pid| {
+                    pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists()
+                });
+                // Only where /proc tells which processes are alive (Linux).
+                if ended && Path::new("/proc/self").exists() {
+                    let _ = std::fs::remove_dir_all(entry.path());
+                }
+            }
+        }
+        temp.join(format!("botlab-tests-{}", std::process::id()))
+    })
+}
+
+/// A fresh, empty folder for one test's outputs, unique to this process and `name` (a counter
+/// keeps two calls with the same name apart), under [`process_root`].
 pub fn temp_dir(name: &str) -> PathBuf {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let binary = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
-        .unwrap_or_else(|| "test".into());
-    // The binary's stem is `name-HASH`: keep the name, which is enough to keep tests apart.
-    let binary = binary.split('-').next().unwrap_or("test").to_string();
-    let dir = std::env::temp_dir().join(format!(
-        "botlab-{binary}-{}-{name}-{}",
-        std::process::id(),
+    let dir = process_root().join(format!(
+        "{name}-{}",
         COUNTER.fetch_add(1, Ordering::Relaxed)
     ));
     let _ = std::fs::remove_dir_all(&dir);
