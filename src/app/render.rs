@@ -186,14 +186,7 @@ pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, Rende
             "the MCAP file is truncated (no footer: was the run killed before it closed the recording?)",
         ));
     }
-    let summary = mcap::read::Summary::read(bytes)
-        .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?
-        .ok_or_else(|| {
-            error(
-                file,
-                "the MCAP file has no summary section (was the run killed before it finished?)",
-            )
-        })?;
+    let summary = crate::replay::read_summary(bytes).map_err(|message| error(file, message))?;
     let mut run = RecordedRun::default();
     for index in &summary.metadata_indexes {
         if index.name == RUN_METADATA {

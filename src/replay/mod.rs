@@ -91,16 +91,19 @@ pub fn load_recording(file: &Path) -> Result<Recording, ReplayError> {
     parse_recording(&bytes, file)
 }
 
+/// The summary section of a recording in memory, or why there is none (shared by replay and
+/// `botlab render`).
+pub fn read_summary(bytes: &[u8]) -> Result<mcap::read::Summary, String> {
+    mcap::read::Summary::read(bytes)
+        .map_err(|e| format!("not a readable MCAP file: {e}"))?
+        .ok_or_else(|| {
+            "the MCAP file has no summary section (was the run killed before it finished?)".into()
+        })
+}
+
 /// [`load_recording`] of bytes in memory (`file` names them in errors).
 pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayError> {
-    let summary = mcap::read::Summary::read(bytes)
-        .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?
-        .ok_or_else(|| {
-            error(
-                file,
-                "the MCAP file has no summary section (was the run killed before it finished?)",
-            )
-        })?;
+    let summary = read_summary(bytes).map_err(|message| error(file, message))?;
     let mut recording = Recording::default();
     for index in &summary.metadata_indexes {
         let metadata = mcap::read::metadata(bytes, index)

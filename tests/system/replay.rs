@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::Command;
 
 use crate::common;
-use common::temp_dir;
+use common::{estimates, stream, temp_dir};
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
@@ -25,27 +25,6 @@ fn botlab(args: &[&str], out: &Path) -> std::process::Output {
         String::from_utf8_lossy(&output.stderr)
     );
     output
-}
-
-/// (log time, message bytes) of every message on `topic`.
-fn stream(file: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {
-    let bytes = std::fs::read(file).expect("recording");
-    mcap::MessageStream::new(&bytes)
-        .expect("mcap")
-        .map(|m| m.expect("message"))
-        .filter(|m| m.channel.topic == topic)
-        .map(|m| (m.log_time, m.data.into_owned()))
-        .collect()
-}
-
-/// The estimate columns of trajectory.csv.
-fn estimates(out: &Path) -> Vec<String> {
-    std::fs::read_to_string(out.join("trajectory.csv"))
-        .expect("trajectory")
-        .lines()
-        .skip(1)
-        .map(|row| row.split(',').skip(4).take(3).collect::<Vec<_>>().join(","))
-        .collect()
 }
 
 #[test]

@@ -13,33 +13,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use botlab::geometry::Pose2;
+use common::{estimates, stream};
 use support::{
     A1_MAX_RANGE_M, EmulatedLidar, EmulatedMbot, LidarEmulatorConfig, MbotEmulatorConfig,
     WorldLidar, spawn_run, stderr_of, wait_exit, wait_until,
 };
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-/// (log time, message bytes) of every message on `topic`.
-fn stream(file: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {
-    let bytes = std::fs::read(file).expect("recording");
-    mcap::MessageStream::new(&bytes)
-        .expect("mcap")
-        .map(|m| m.expect("message"))
-        .filter(|m| m.channel.topic == topic)
-        .map(|m| (m.log_time, m.data.into_owned()))
-        .collect()
-}
-
-/// The estimate columns of trajectory.csv.
-fn estimates(out: &Path) -> Vec<String> {
-    std::fs::read_to_string(out.join("trajectory.csv"))
-        .expect("trajectory")
-        .lines()
-        .skip(1)
-        .map(|row| row.split(',').skip(4).take(3).collect::<Vec<_>>().join(","))
-        .collect()
-}
 
 /// `botlab replay FILE EXTRA --out OUT`, which must exit with one of `codes` (3: the mission
 /// did not end before the recording did).

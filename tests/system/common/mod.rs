@@ -73,3 +73,24 @@ pub fn summary(dir: &Path) -> serde_json::Value {
         std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("parse {}: {e}", path.display()))
 }
+
+/// (log time, message bytes) of every message on `topic`.
+pub fn stream(file: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {
+    let bytes = std::fs::read(file).expect("recording");
+    mcap::MessageStream::new(&bytes)
+        .expect("mcap")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| (m.log_time, m.data.into_owned()))
+        .collect()
+}
+
+/// The estimate columns of trajectory.csv.
+pub fn estimates(out: &Path) -> Vec<String> {
+    std::fs::read_to_string(out.join("trajectory.csv"))
+        .expect("trajectory")
+        .lines()
+        .skip(1)
+        .map(|row| row.split(',').skip(4).take(3).collect::<Vec<_>>().join(","))
+        .collect()
+}
