@@ -10,11 +10,11 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::time::Instant;
 
-// Only `thread_cpu_ns` of the shared helper is used here.
+// Only `thread_cpu_ns` and `process_cpu_s` of the shared helper are used here.
 #[allow(dead_code)]
 #[path = "common/cpu_time.rs"]
 mod cpu_time;
-use cpu_time::thread_cpu_ns;
+use cpu_time::{process_cpu_s, thread_cpu_ns};
 
 fn run(setup: &SimSetup, options: &SimOptions, record: Option<&std::path::Path>) {
     let mut app = build_sim_app(setup, options, TrajectoryRecorder::discard());
@@ -61,11 +61,19 @@ fn recording_overhead(c: &mut Criterion) {
         (wall.elapsed().as_secs_f64(), cpu_s)
     };
     let (mut plain, mut recorded) = ((Vec::new(), Vec::new()), (Vec::new(), Vec::new()));
+    // Every thread's on-CPU time, summed over the runs of each kind: the recording's file
+    // writes run on an I/O thread of their own, and this counts them.
+    let (mut plain_process_s, mut recorded_process_s) = (0.0, 0.0);
+    let process_s = || process_cpu_s().unwrap_or(0.0);
     for _ in 0..9 {
+        let before = process_s();
         let (wall, cpu) = time(None);
+        plain_process_s += process_s() - before;
         plain.0.push(wall);
         plain.1.push(cpu);
+        let before = process_s();
         let (wall, cpu) = time(Some(&file));
+        recorded_process_s += process_s() - before;
         recorded.0.push(wall);
         recorded.1.push(cpu);
     }
@@ -91,6 +99,13 @@ fn recording_overhead(c: &mut Criterion) {
             100.0 * (rmed / pmed - 1.0),
         );
     }
+    println!(
+        "square mission, slam, 9 interleaved runs, on-CPU (every thread, total): {:.2} s \
+         without recording, {:.2} s with ({:+.1} %)",
+        plain_process_s,
+        recorded_process_s,
+        100.0 * (recorded_process_s / plain_process_s - 1.0),
+    );
     println!("run.mcap {:.1} MB", size as f64 / 1e6);
     let mut group = c.benchmark_group("recording");
     group.sample_size(10);

@@ -35,3 +35,19 @@ pub fn report_cpu_time(name: &str, per_round: u32, mut f: impl FnMut()) {
         per_call_us[10]
     );
 }
+
+/// This process's on-CPU time (user + system, every thread, ended ones included), s (Linux),
+/// at the kernel's 10 ms resolution (`USER_HZ` = 100): for totals over many runs.
+#[allow(
+    dead_code,
+    reason = "only the recording bench totals every thread's time"
+)]
+pub fn process_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces): state is the first, utime the
+    // 12th and stime the 13th.
+    let mut fields = text.rsplit_once(')')?.1.split_whitespace().skip(11);
+    let user: u64 = fields.next()?.parse().ok()?;
+    let system: u64 = fields.next()?.parse().ok()?;
+    Some((user + system) as f64 / 100.0)
+}

@@ -6,19 +6,21 @@
 //! Topics, in Foxglove's well-known schemas where one fits: `/scan` (LaserScan), `/map`
 //! (Grid), `/pose`, `/odom`, `/true_pose` (PoseInFrame), `/particles`, `/path`
 //! (PosesInFrame), `/tf` (FrameTransforms); JSON with a JSON schema for `/cmd_vel`,
-//! `/wheel_speeds`, `/particle_stats` and the raw sensor inputs of [`raw`] that replay reads
-//! back.
+//! `/wheel_speeds` and `/particle_stats`; protobuf with its schema for the raw sensor inputs of
+//! [`raw`] that replay reads back.
 
+pub mod file_writer;
 pub mod messages;
 pub mod raw;
 
+use file_writer::BackgroundFileWriter;
 use foxglove::{
     ChannelBuilder, Context, Encode, McapWriter, McapWriterHandle, PartialMetadata, RawChannel,
     Schema, WebSocketServer, WebSocketServerHandle,
 };
+use mcap::write::NoSeek;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -28,8 +30,11 @@ pub const RECORDING_FILE: &str = "run.mcap";
 pub const RUN_METADATA: &str = "botlab/run";
 /// Name of the metadata record holding each config file's text, by file name.
 pub const CONFIG_METADATA: &str = "botlab/config";
-/// Version of the recording layout, in [`RUN_METADATA`] as `format`.
-pub const FORMAT: &str = "botlab-recording/1";
+/// Version of the recording layout, in [`RUN_METADATA`] as `format`: 2 has the raw inputs in
+/// protobuf (`/raw/tick`, `/raw/scan`), 1 had them in JSON ([`raw`]).
+pub const FORMAT: &str = "botlab-recording/2";
+/// The layouts replay reads.
+pub const READABLE_FORMATS: [&str; 2] = ["botlab-recording/1", FORMAT];
 
 /// Where a run's channels go.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -114,6 +119,16 @@ impl Topic {
         )
     }
 
+    /// A protobuf channel of message `schema_name` described by the descriptor set `schema`.
+    fn protobuf(context: &Arc<Context>, topic: &str, schema_name: &str, schema: Vec<u8>) -> Self {
+        Self::build(
+            ChannelBuilder::new(topic)
+                .context(context)
+                .schema(Schema::new(schema_name, "protobuf", schema))
+                .message_encoding("protobuf"),
+        )
+    }
+
     fn build(builder: ChannelBuilder) -> Self {
         // A topic's name is unique in its own new context: building cannot fail.
         let channel = builder
@@ -137,7 +152,7 @@ impl Topic {
 #[derive(bevy_ecs::prelude::Resource)]
 pub struct Recorder {
     context: Arc<Context>,
-    mcap: Option<McapWriterHandle<BufWriter<File>>>,
+    mcap: Option<McapWriterHandle<NoSeek<BackgroundFileWriter>>>,
     server: Option<WebSocketServerHandle>,
     file: Option<PathBuf>,
     buffer: Vec<u8>,
@@ -173,12 +188,8 @@ pub struct Topics {
     pub wheel_speeds: Topic,
     /// map → odom → base_link → laser.
     pub tf: Topic,
-    /// Raw: the clock every tick.
-    pub raw_clock: Topic,
-    /// Raw: encoder readings.
-    pub raw_encoders: Topic,
-    /// Raw: gyro readings.
-    pub raw_imu: Topic,
+    /// Raw: the clock every tick, with the encoder and gyro readings that arrived.
+    pub raw_tick: Topic,
     /// Raw: lidar revolutions with per-beam times.
     pub raw_scan: Topic,
     /// Raw: the device links' health, when it changes.
@@ -211,6 +222,7 @@ pub struct LastWritten {
 impl Topics {
     fn new(context: &Arc<Context>) -> Self {
         use foxglove::messages::{FrameTransforms, Grid, LaserScan, PoseInFrame, PosesInFrame};
+        let raw_schema = raw::protobuf_schema();
         Self {
             scan: Topic::typed::<LaserScan>(context, "/scan"),
             map: Topic::typed::<Grid>(context, "/map"),
@@ -251,42 +263,13 @@ impl Topics {
                 ),
             ),
             tf: Topic::typed::<FrameTransforms>(context, "/tf"),
-            raw_clock: Topic::json(
+            raw_tick: Topic::protobuf(
                 context,
-                raw::CLOCK_TOPIC,
-                "botlab.RawClock",
-                raw::json_schema("RawClock", &["tick", "now_s"], &[]),
+                raw::TICK_TOPIC,
+                raw::TICK_SCHEMA,
+                raw_schema.clone(),
             ),
-            raw_encoders: Topic::json(
-                context,
-                raw::ENCODERS_TOPIC,
-                "botlab.RawEncoders",
-                raw::json_schema(
-                    "RawEncoders",
-                    &["tick", "left_ticks", "right_ticks", "time_s", "sequence"],
-                    &[],
-                ),
-            ),
-            raw_imu: Topic::json(
-                context,
-                raw::IMU_TOPIC,
-                "botlab.RawImu",
-                raw::json_schema(
-                    "RawImu",
-                    &["tick", "gyro_z_rad_s", "time_s", "sequence"],
-                    &[],
-                ),
-            ),
-            raw_scan: Topic::json(
-                context,
-                raw::SCAN_TOPIC,
-                "botlab.RawScan",
-                raw::json_schema(
-                    "RawScan",
-                    &["tick", "sequence"],
-                    &["ranges_m", "angles_rad", "quality", "times_s"],
-                ),
-            ),
+            raw_scan: Topic::protobuf(context, raw::SCAN_TOPIC, raw::SCAN_SCHEMA, raw_schema),
             raw_link: Topic::json(
                 context,
                 raw::LINK_TOPIC,
@@ -312,10 +295,15 @@ impl Recorder {
                     file: file.display().to_string(),
                     message: e.to_string(),
                 };
-                let writer = File::create(file).map_err(|e| error(&e))?;
-                let handle = McapWriter::new()
+                let writer = File::create(file)
+                    .and_then(BackgroundFileWriter::new)
+                    .map_err(|e| error(&e))?;
+                // Without seeking, the MCAP writer builds each chunk in memory and writes it
+                // whole: the file writes happen on the I/O thread, not in the control loop.
+                let options = foxglove::McapWriteOptions::new().disable_seeking(true);
+                let handle = McapWriter::with_options(options)
                     .context(&context)
-                    .create(BufWriter::new(writer))
+                    .create(NoSeek::new(writer))
                     .map_err(|e| error(&e))?;
                 handle
                     .write_metadata(RUN_METADATA, run_metadata)
@@ -381,6 +369,28 @@ impl Recorder {
         }
     }
 
+    /// Log a protobuf message on `topic` at run time `t_s`.
+    pub fn log_protobuf<M: prost::Message>(
+        &mut self,
+        pick: fn(&Topics) -> &Topic,
+        message: &M,
+        t_s: f64,
+    ) {
+        let topic = pick(&self.topics);
+        if !topic.is_wanted() {
+            return;
+        }
+        self.buffer.clear();
+        // Encoding into a Vec grows it: it cannot run out of room.
+        match message.encode(&mut self.buffer) {
+            Ok(()) => topic.channel.log_with_meta(
+                &self.buffer,
+                PartialMetadata::with_log_time(messages::nanos(t_s)),
+            ),
+            Err(_) => self.encode_errors += 1,
+        }
+    }
+
     /// Log a JSON message on `topic` at run time `t_s`.
     pub fn log_json<T: serde::Serialize>(
         &mut self,
@@ -418,12 +428,15 @@ impl Recorder {
                 file: file.display().to_string(),
                 message: e.to_string(),
             })?;
-            // Flushed to the OS, not synced to the disk: an fsync would cost a run's wall
+            // Handed to the OS, not synced to the disk: an fsync would cost a run's wall
             // time for a guarantee against power loss only.
-            writer.into_inner().map_err(|e| RecordingError::File {
-                file: file.display().to_string(),
-                message: e.into_error().to_string(),
-            })?;
+            writer
+                .into_inner()
+                .finish()
+                .map_err(|e| RecordingError::File {
+                    file: file.display().to_string(),
+                    message: e.to_string(),
+                })?;
         }
         drop(self.context);
         Ok(())

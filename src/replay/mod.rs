@@ -9,12 +9,13 @@ pub mod bag;
 use crate::components::*;
 use crate::recording::raw::{
     CLOCK_TOPIC, ENCODERS_TOPIC, IMU_TOPIC, LINK_TOPIC, RawClock, RawEncoders, RawImu, RawLink,
-    RawScan, SCAN_TOPIC,
+    RawScan, RawScanMessage, RawTickMessage, SCAN_TOPIC, TICK_TOPIC,
 };
-use crate::recording::{CONFIG_METADATA, FORMAT, RUN_METADATA};
+use crate::recording::{CONFIG_METADATA, READABLE_FORMATS, RUN_METADATA};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
+use prost::Message as _;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -115,11 +116,14 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
         }
     }
     match recording.run.get("format") {
-        Some(format) if format == FORMAT => {}
+        Some(format) if READABLE_FORMATS.contains(&format.as_str()) => {}
         Some(other) => {
             return Err(error(
                 file,
-                format!("recording format `{other}`, this botlab reads `{FORMAT}`"),
+                format!(
+                    "recording format `{other}`, this botlab reads {}",
+                    READABLE_FORMATS.map(|f| format!("`{f}`")).join(" and ")
+                ),
             ));
         }
         None => {
@@ -135,22 +139,42 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
     for (n, message) in stream.enumerate() {
         let message = message.map_err(|e| error(file, format!("message {n}: {e}")))?;
         let topic = message.channel.topic.as_str();
-        let bad = |e: serde_json::Error| error(file, format!("{topic} message {n}: {e}"));
+        let bad = |e: &dyn std::fmt::Display| error(file, format!("{topic} message {n}: {e}"));
+        let data = &message.data[..];
+        // Format 2 writes protobuf, format 1 JSON; the channel says which.
+        let protobuf = message.channel.message_encoding == "protobuf";
         match topic {
+            TICK_TOPIC => {
+                let tick = RawTickMessage::decode(data).map_err(|e| bad(&e))?;
+                let inputs = ticks.entry(tick.tick).or_default();
+                inputs.clock = Some(tick.clock());
+                inputs.encoders = tick.raw_encoders();
+                inputs.imu = tick.raw_imu();
+            }
             CLOCK_TOPIC => {
-                let clock: RawClock = serde_json::from_slice(&message.data).map_err(bad)?;
+                let clock: RawClock = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(clock.tick).or_default().clock = Some(clock);
             }
             ENCODERS_TOPIC => {
-                let reading: RawEncoders = serde_json::from_slice(&message.data).map_err(bad)?;
+                let reading: RawEncoders = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(reading.tick).or_default().encoders = Some(reading);
             }
             IMU_TOPIC => {
-                let reading: RawImu = serde_json::from_slice(&message.data).map_err(bad)?;
+                let reading: RawImu = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(reading.tick).or_default().imu = Some(reading);
             }
+            SCAN_TOPIC if protobuf => {
+                let scan = RawScanMessage::decode(data).map_err(|e| bad(&e))?;
+                ticks.entry(scan.tick).or_default().scan = Some(LidarScan {
+                    ranges_m: scan.ranges_m,
+                    angles_rad: scan.angles_rad,
+                    quality: scan.quality,
+                    times_s: scan.times_s,
+                    sequence: scan.sequence,
+                });
+            }
             SCAN_TOPIC => {
-                let scan: RawScan = serde_json::from_slice(&message.data).map_err(bad)?;
+                let scan: RawScan = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(scan.tick).or_default().scan = Some(LidarScan {
                     ranges_m: scan.ranges_m.into_owned(),
                     angles_rad: scan.angles_rad.into_owned(),
@@ -160,7 +184,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 });
             }
             LINK_TOPIC => {
-                let report: RawLink = serde_json::from_slice(&message.data).map_err(bad)?;
+                let report: RawLink = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(report.tick).or_default().link = Some(report.health);
             }
             _ => {}
@@ -170,7 +194,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
         if inputs.clock.is_none() {
             return Err(error(
                 file,
-                format!("tick {tick} has sensor data but no {CLOCK_TOPIC} message"),
+                format!("tick {tick} has sensor data but no clock ({TICK_TOPIC} message)"),
             ));
         }
     }
@@ -178,7 +202,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
     if recording.ticks.is_empty() {
         return Err(error(
             file,
-            format!("no {CLOCK_TOPIC} messages: nothing to replay"),
+            format!("no {TICK_TOPIC} (or {CLOCK_TOPIC}) messages: nothing to replay"),
         ));
     }
     Ok(recording)
@@ -308,6 +332,183 @@ pub fn replay_sense_system(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::recording::raw::{EncoderReading, GyroReading};
+    use std::io::Cursor;
+
+    /// A recording of `format` holding `messages` (channel topic, encoding, bytes, tick).
+    fn recording_file(format: &str, messages: &[(&str, &str, Vec<u8>)]) -> Vec<u8> {
+        let mut writer = mcap::Writer::new(Cursor::new(Vec::new())).expect("writer");
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: RUN_METADATA.to_string(),
+                metadata: BTreeMap::from([("format".to_string(), format.to_string())]),
+            })
+            .expect("metadata");
+        let mut channels = BTreeMap::new();
+        for (n, (topic, encoding, data)) in messages.iter().enumerate() {
+            let next = channels.len();
+            let channel = *channels.entry(*topic).or_insert_with(|| {
+                writer
+                    .add_channel(0, topic, encoding, &BTreeMap::new())
+                    .unwrap_or_else(|e| panic!("channel {topic} ({next}): {e}"))
+            });
+            writer
+                .write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence: n as u32,
+                        log_time: n as u64,
+                        publish_time: n as u64,
+                    },
+                    data,
+                )
+                .expect("message");
+        }
+        writer.finish().expect("finish");
+        writer.into_inner().into_inner()
+    }
+
+    fn json<T: serde::Serialize>(value: &T) -> Vec<u8> {
+        serde_json::to_vec(value).expect("serialises")
+    }
+
+    #[test]
+    fn both_formats_read_back_the_same_ticks() {
+        let scan = LidarScan {
+            ranges_m: vec![1.25, 0.0, 3.5],
+            angles_rad: vec![0.0, 2.1, -2.1],
+            quality: vec![47, 0, 12],
+            times_s: vec![0.1, 0.1 + 1.0 / 3.0, 0.3],
+            sequence: 1,
+        };
+        let encoders = RawEncoders {
+            tick: 2,
+            left_ticks: -40,
+            right_ticks: 41,
+            time_s: 0.039,
+            sequence: 2,
+        };
+        let imu = RawImu {
+            tick: 2,
+            gyro_z_rad_s: 0.1 + 0.2,
+            time_s: 0.038,
+            sequence: 5,
+        };
+        let format_1 = recording_file(
+            "botlab-recording/1",
+            &[
+                (
+                    CLOCK_TOPIC,
+                    "json",
+                    json(&RawClock {
+                        tick: 1,
+                        now_s: 0.02,
+                    }),
+                ),
+                (
+                    CLOCK_TOPIC,
+                    "json",
+                    json(&RawClock {
+                        tick: 2,
+                        now_s: 0.04,
+                    }),
+                ),
+                (ENCODERS_TOPIC, "json", json(&encoders)),
+                (IMU_TOPIC, "json", json(&imu)),
+                (
+                    SCAN_TOPIC,
+                    "json",
+                    json(&RawScan {
+                        tick: 2,
+                        sequence: 1,
+                        ranges_m: scan.ranges_m.as_slice().into(),
+                        angles_rad: scan.angles_rad.as_slice().into(),
+                        quality: scan.quality.as_slice().into(),
+                        times_s: scan.times_s.as_slice().into(),
+                    }),
+                ),
+            ],
+        );
+        let tick = |tick: u64, now_s: f64, with_readings: bool| RawTickMessage {
+            tick,
+            now_s,
+            encoders: with_readings.then_some(EncoderReading {
+                left_ticks: encoders.left_ticks,
+                right_ticks: encoders.right_ticks,
+                time_s: encoders.time_s,
+                sequence: encoders.sequence,
+            }),
+            imu: with_readings.then_some(GyroReading {
+                gyro_z_rad_s: imu.gyro_z_rad_s,
+                time_s: imu.time_s,
+                sequence: imu.sequence,
+            }),
+        };
+        let format_2 = recording_file(
+            crate::recording::FORMAT,
+            &[
+                (TICK_TOPIC, "protobuf", tick(1, 0.02, false).encode_to_vec()),
+                (
+                    SCAN_TOPIC,
+                    "protobuf",
+                    RawScanMessage {
+                        tick: 2,
+                        sequence: 1,
+                        ranges_m: scan.ranges_m.clone(),
+                        angles_rad: scan.angles_rad.clone(),
+                        quality: scan.quality.clone(),
+                        times_s: scan.times_s.clone(),
+                    }
+                    .encode_to_vec(),
+                ),
+                (TICK_TOPIC, "protobuf", tick(2, 0.04, true).encode_to_vec()),
+            ],
+        );
+        let file = Path::new("run.mcap");
+        let one = parse_recording(&format_1, file).expect("format 1 reads");
+        let two = parse_recording(&format_2, file).expect("format 2 reads");
+        let expected = vec![
+            ReplayTick {
+                clock: Some(RawClock {
+                    tick: 1,
+                    now_s: 0.02,
+                }),
+                ..ReplayTick::default()
+            },
+            ReplayTick {
+                clock: Some(RawClock {
+                    tick: 2,
+                    now_s: 0.04,
+                }),
+                encoders: Some(encoders),
+                imu: Some(imu),
+                scan: Some(scan),
+                ..ReplayTick::default()
+            },
+        ];
+        assert_eq!(one.ticks, expected);
+        assert_eq!(two.ticks, expected);
+
+        let err = parse_recording(&recording_file("botlab-recording/9", &[]), file).unwrap_err();
+        assert!(
+            err.message.contains("`botlab-recording/9`")
+                && err
+                    .message
+                    .contains("`botlab-recording/1` and `botlab-recording/2`"),
+            "{}",
+            err.message
+        );
+        let garbled = recording_file(
+            crate::recording::FORMAT,
+            &[(TICK_TOPIC, "protobuf", vec![0x0A, 0xFF])],
+        );
+        let err = parse_recording(&garbled, file).unwrap_err();
+        assert!(
+            err.message.starts_with("/raw/tick message 0: "),
+            "{}",
+            err.message
+        );
+    }
 
     #[test]
     fn garbage_and_truncated_files_are_errors_naming_the_file() {

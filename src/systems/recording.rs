@@ -8,13 +8,12 @@ use crate::config::RobotConfig;
 use crate::recording::messages::{
     MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, pose_in_frame, pose3, tf_chain, timestamp,
 };
-use crate::recording::raw::{RawClock, RawEncoders, RawImu, RawLink, RawScan};
+use crate::recording::raw::{EncoderReading, GyroReading, RawLink, RawScanMessage, RawTickMessage};
 use crate::recording::{Recorder, Topics};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
 use foxglove::messages::{FrameTransforms, LaserScan, PosesInFrame};
-use std::borrow::Cow;
 
 /// The map is written at most this often, s (and only when it changed).
 pub const MAP_PERIOD_S: f64 = 1.0;
@@ -30,7 +29,7 @@ pub struct RecordingPlugin;
 
 impl RobotPlugin for RecordingPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
-        world.init_resource::<ScanMessage>();
+        world.init_resource::<ScanMessages>();
         schedule.add_systems(
             (
                 record_sensors_system,
@@ -44,29 +43,33 @@ impl RobotPlugin for RecordingPlugin {
     }
 }
 
-/// The LaserScan message, refilled in place every revolution.
+/// The `/scan` and `/raw/scan` messages, refilled in place every revolution.
 #[derive(Resource, Default)]
-pub struct ScanMessage(pub LaserScan);
+pub struct ScanMessages {
+    /// `/scan`.
+    pub laser: LaserScan,
+    /// `/raw/scan`.
+    pub raw: RawScanMessage,
+}
 
-/// `/raw/*` (what Sense produced this tick: clock, readings, link health) and `/scan`.
+/// `/raw/*` (what Sense produced this tick: clock, readings, scan, link health) and `/scan`.
 pub fn record_sensors_system(
     clock: Res<Clock>,
     robot: Res<RobotConfig>,
     board: Option<Res<crate::hardware::board::BoardGeneration>>,
     mut recorder: ResMut<Recorder>,
-    mut scan_message: ResMut<ScanMessage>,
+    mut scan_messages: ResMut<ScanMessages>,
     query: Query<(&WheelEncoders, &Imu, &LidarScan, Option<&LinkHealth>), With<Robot>>,
 ) {
     let t = clock.now_s;
     let recorder = &mut *recorder;
-    recorder.log_json(
-        |t: &Topics| &t.raw_clock,
-        &RawClock {
-            tick: clock.tick,
-            now_s: t,
-        },
-        t,
-    );
+    let scan_messages = &mut *scan_messages;
+    let mut tick = RawTickMessage {
+        tick: clock.tick,
+        now_s: t,
+        encoders: None,
+        imu: None,
+    };
     for (encoders, imu, scan, link) in &query {
         // The core reacts to the link health (odometry, follower, mission): replay needs it.
         if let Some(link) = link
@@ -84,17 +87,12 @@ pub fn record_sensors_system(
         }
         if encoders.sequence != recorder.last_written.encoders_sequence {
             recorder.last_written.encoders_sequence = encoders.sequence;
-            recorder.log_json(
-                |t: &Topics| &t.raw_encoders,
-                &RawEncoders {
-                    tick: clock.tick,
-                    left_ticks: encoders.left_ticks,
-                    right_ticks: encoders.right_ticks,
-                    time_s: encoders.time_s,
-                    sequence: encoders.sequence,
-                },
-                t,
-            );
+            tick.encoders = Some(EncoderReading {
+                left_ticks: encoders.left_ticks,
+                right_ticks: encoders.right_ticks,
+                time_s: encoders.time_s,
+                sequence: encoders.sequence,
+            });
             let now = (encoders.left_ticks, encoders.right_ticks, encoders.time_s);
             if let Some((l, r, before_s)) = recorder.last_written.encoders.replace(now) {
                 let dt = encoders.time_s - before_s;
@@ -107,45 +105,47 @@ pub fn record_sensors_system(
         }
         if imu.sequence != recorder.last_written.imu_sequence {
             recorder.last_written.imu_sequence = imu.sequence;
-            recorder.log_json(
-                |t: &Topics| &t.raw_imu,
-                &RawImu {
-                    tick: clock.tick,
-                    gyro_z_rad_s: imu.gyro_z_rad_s,
-                    time_s: imu.time_s,
-                    sequence: imu.sequence,
-                },
-                t,
-            );
+            tick.imu = Some(GyroReading {
+                gyro_z_rad_s: imu.gyro_z_rad_s,
+                time_s: imu.time_s,
+                sequence: imu.sequence,
+            });
         }
         if scan.sequence != recorder.last_written.scan_sequence {
             recorder.last_written.scan_sequence = scan.sequence;
-            recorder.log_json(
-                |t: &Topics| &t.raw_scan,
-                &RawScan {
-                    tick: clock.tick,
-                    sequence: scan.sequence,
-                    ranges_m: Cow::Borrowed(&scan.ranges_m),
-                    angles_rad: Cow::Borrowed(&scan.angles_rad),
-                    quality: Cow::Borrowed(&scan.quality),
-                    times_s: Cow::Borrowed(&scan.times_s),
-                },
-                t,
-            );
+            if recorder.wants(|t: &Topics| &t.raw_scan) {
+                let raw = &mut scan_messages.raw;
+                raw.tick = clock.tick;
+                raw.sequence = scan.sequence;
+                refill(&mut raw.ranges_m, &scan.ranges_m);
+                refill(&mut raw.angles_rad, &scan.angles_rad);
+                refill(&mut raw.quality, &scan.quality);
+                refill(&mut raw.times_s, &scan.times_s);
+                recorder.log_protobuf(|t: &Topics| &t.raw_scan, raw, t);
+            }
             if recorder.wants(|t: &Topics| &t.scan) {
                 let scan_time = scan.times_s.last().copied().unwrap_or(t);
                 fill_laser_scan(
-                    &mut scan_message.0,
+                    &mut scan_messages.laser,
                     scan_time,
                     &scan.ranges_m,
                     &scan.angles_rad,
                     &scan.quality,
                     robot.lidar_mount.yaw_rad,
                 );
-                recorder.log(|t: &Topics| &t.scan, &scan_message.0, t);
+                recorder.log(|t: &Topics| &t.scan, &scan_messages.laser, t);
             }
         }
     }
+    // One message a tick: the clock, with whatever readings arrived (replay needs every tick,
+    // with or without readings).
+    recorder.log_protobuf(|t: &Topics| &t.raw_tick, &tick, t);
+}
+
+/// Make `to` a copy of `from`, reusing its allocation.
+fn refill<T: Copy>(to: &mut Vec<T>, from: &[T]) {
+    to.clear();
+    to.extend_from_slice(from);
 }
 
 /// `/pose`, `/odom`, `/tf`, `/particles` and `/map`.

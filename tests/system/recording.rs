@@ -83,9 +83,7 @@ fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
         ("/cmd_vel", "botlab.VelocityCommand"),
         ("/wheel_speeds", "botlab.WheelSpeeds"),
         ("/tf", "foxglove.FrameTransforms"),
-        ("/raw/clock", "botlab.RawClock"),
-        ("/raw/encoders", "botlab.RawEncoders"),
-        ("/raw/imu", "botlab.RawImu"),
+        ("/raw/tick", "botlab.RawTick"),
         ("/raw/scan", "botlab.RawScan"),
     ];
     for (topic, schema) in expected {
@@ -95,8 +93,8 @@ fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
         assert_eq!(found_schema, schema, "{topic}");
         assert!(*count >= 1, "{topic} has no messages");
     }
-    // 16 s at 50 Hz: one clock, pose and odometry message per tick; the map at most 1 Hz.
-    let ticks = channels["/raw/clock"].1;
+    // 16 s at 50 Hz: one raw tick, pose and odometry message per tick; the map at most 1 Hz.
+    let ticks = channels["/raw/tick"].1;
     assert_eq!(ticks, 800, "{channels:?}");
     assert_eq!(channels["/pose"].1, ticks);
     assert!(channels["/map"].1 <= 17, "{:?}", channels["/map"]);
