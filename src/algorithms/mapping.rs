@@ -155,18 +155,19 @@ impl BeamPoses<'_> {
 
 impl BeamPoses<'_> {
     /// The pose of beam `i` as [`BeamPoses::pose`] gives it, but with the heading unwrapped
-    /// (for sines and cosines only) and the heading change `turn_rad` (the wrapped difference
-    /// of `end` and `start`, computed once per scan) given: no `rem_euclid` per beam.
-    fn unwrapped_pose(&self, i: usize, turn_rad: f64) -> Pose2 {
+    /// (for sines and cosines only), the heading change `turn_rad` (the wrapped difference of
+    /// `end` and `start`) and `inverse_span` (1 / (end_s - start_s)) computed once per scan: no
+    /// `rem_euclid` or division per beam.
+    fn unwrapped_pose(&self, i: usize, turn_rad: f64, inverse_span: f64) -> Pose2 {
         match *self {
             BeamPoses::Interpolated {
                 start_s,
                 start,
-                end_s,
                 end,
                 times_s,
+                ..
             } => {
-                let fraction = (times_s[i] - start_s) / (end_s - start_s);
+                let fraction = (times_s[i] - start_s) * inverse_span;
                 let u = if fraction.is_finite() {
                     fraction.clamp(0.0, 1.0)
                 } else {
@@ -224,14 +225,23 @@ pub fn integrate_scan(
     let geometry = *grid.geometry();
     let cells = grid.cells.as_mut_slice();
     let mut outcome = ScanIntegration::default();
-    let turn_rad = match poses {
-        BeamPoses::Interpolated { start, end, .. } => wrap_angle(end.theta_rad - start.theta_rad),
-        _ => 0.0,
+    let (turn_rad, inverse_span) = match poses {
+        BeamPoses::Interpolated {
+            start,
+            end,
+            start_s,
+            end_s,
+            ..
+        } => (
+            wrap_angle(end.theta_rad - start.theta_rad),
+            1.0 / (end_s - start_s),
+        ),
+        _ => (0.0, 0.0),
     };
     for i in 0..beams {
         let range = f64::from(ranges_m[i]);
         let angle = f64::from(angles_rad[i]);
-        let pose = poses.unwrapped_pose(i, turn_rad);
+        let pose = poses.unwrapped_pose(i, turn_rad, inverse_span);
         let usable = range.is_finite()
             && range >= 0.0
             && angle.is_finite()

@@ -275,21 +275,30 @@ impl SegmentPlan {
             return None;
         }
         let (mut t0, mut t1) = (0.0f64, 1.0f64);
-        for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
-            if p == 0.0 {
-                if q_low < 0.0 || q_high < 0.0 {
-                    return None;
+        // Both ends inside the grid by a margin far above the rounding of `x0 + dx` (the usual
+        // beam): the clipping below would give exactly t0 = 0 and t1 = 1, so skip its four
+        // divisions.
+        const MARGIN: f64 = 1e-6;
+        let inside = |p: f64, n: usize| (MARGIN..=n as f64 - MARGIN).contains(&p);
+        let (w, h) = (width, height);
+        if !(inside(x0, w) && inside(x0 + dx, w) && inside(y0, h) && inside(y0 + dy, h)) {
+            for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+                if p == 0.0 {
+                    if q_low < 0.0 || q_high < 0.0 {
+                        return None;
+                    }
+                } else {
+                    // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1
+                    // exactly.
+                    let (a, b) = (-q_low / p, q_high / p);
+                    let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+                    t0 = t0.max(enter);
+                    t1 = t1.min(exit);
                 }
-            } else {
-                // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1 exactly.
-                let (a, b) = (-q_low / p, q_high / p);
-                let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
-                t0 = t0.max(enter);
-                t1 = t1.min(exit);
             }
-        }
-        if t0 > t1 {
-            return None;
+            if t0 > t1 {
+                return None;
+            }
         }
         let one = 1i64 << FIXED_BITS;
         // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
