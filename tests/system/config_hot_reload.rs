@@ -9,7 +9,10 @@ use botlab::config::{
     ConfigError, ConfigSet, ConfigWatcher, ControlConfig, FieldChange, ReloadOutcome,
 };
 use common::temp_dir;
+use std::io::BufRead;
 use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 const DEADLINE: Duration = Duration::from_secs(1);
@@ -34,6 +37,42 @@ fn poll_until(
         }
         std::thread::sleep(POLL_EVERY);
     }
+}
+
+/// Starts `botlab sim --realtime --max-sim-time SECONDS --config CONFIG --out OUT`; returns the
+/// child and its stderr lines, each with the time it was read (a thread forwards them, so the
+/// channel ends when the pipe closes).
+fn spawn_realtime_sim(
+    config: &Path,
+    out: &Path,
+    max_sim_time_s: &str,
+) -> (Child, mpsc::Receiver<(Instant, String)>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args([
+            "sim",
+            "--realtime",
+            "--max-sim-time",
+            max_sim_time_s,
+            "--config",
+        ])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start sim");
+    let (tx, rx) = mpsc::channel::<(Instant, String)>();
+    let stderr = child.stderr.take().expect("stderr");
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send((Instant::now(), line));
+        }
+    });
+    (child, rx)
 }
 
 /// 1-based line of the first line containing `needle`.
@@ -199,33 +238,11 @@ fn valid_edit_applies_and_invalid_edits_are_rejected() {
 /// second and reports a bad edit with file, line and field, keeping the old values.
 #[test]
 fn running_sim_applies_edits_and_rejects_bad_ones() {
-    use std::io::BufRead;
-    use std::sync::mpsc;
-    use std::time::{Duration, Instant};
-
     let dir = crate::common::temp_dir("live-reload");
     let _ = std::fs::remove_dir_all(&dir);
     let config = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config, true).expect("defaults");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
-        .args(["sim", "--realtime", "--max-sim-time", "4", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("start sim");
-    let (tx, rx) = mpsc::channel::<(Instant, String)>();
-    let stderr = child.stderr.take().expect("stderr");
-    std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            let _ = tx.send((Instant::now(), line));
-        }
-    });
+    let (mut child, rx) = spawn_realtime_sim(&config, &dir.join("out"), "4");
     let wait_for =
         |needle: &dyn Fn(&str) -> bool, timeout: Duration| -> Option<(Instant, String)> {
             let deadline = Instant::now() + timeout;
@@ -398,33 +415,14 @@ fn applied_reload_lists_the_changed_fields_and_a_comment_edit_changes_nothing() 
 /// `botlab sim` logs a save that changed no value as such, not as an applied reload.
 #[test]
 fn running_sim_says_when_a_save_changed_nothing() {
-    use std::io::BufRead;
     let dir = temp_dir("sim-nothing");
     let config = dir.join("config");
     ConfigSet::write_defaults(&config, false).expect("defaults");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
-        .args(["sim", "--realtime", "--max-sim-time", "2", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("start sim");
-    let stderr = child.stderr.take().expect("stderr");
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    std::thread::spawn(move || {
-        for line in std::io::BufReader::new(stderr)
-            .lines()
-            .map_while(Result::ok)
-        {
-            let _ = tx.send(line);
-        }
-    });
+    let (mut child, rx) = spawn_realtime_sim(&config, &dir.join("out"), "2");
     let started = Instant::now();
     let mut lines = Vec::new();
     while !lines.iter().any(|l: &String| l.contains("botlab sim:")) {
-        let line = rx
+        let (_, line) = rx
             .recv_timeout(Duration::from_secs(10))
             .expect("sim started");
         lines.push(line);
@@ -434,7 +432,7 @@ fn running_sim_says_when_a_save_changed_nothing() {
     let text = std::fs::read_to_string(&control).expect("control.ron");
     std::fs::write(&control, format!("// only a comment\n{text}")).expect("save");
     let status = child.wait().expect("exit");
-    lines.extend(rx.iter()); // ends when the pipe closes
+    lines.extend(rx.iter().map(|(_, line)| line)); // ends when the pipe closes
     let all = lines.join("\n");
     assert!(
         all.contains("config: control.ron saved, nothing changed"),

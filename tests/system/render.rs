@@ -5,22 +5,14 @@
 
 use crate::common;
 use botlab::app::pictures::colours;
-use common::temp_dir;
-use std::path::Path;
+use common::{
+    SLAM_SQUARE_LAYERS, assert_layers, assert_odometry_pictures, assert_plots_drawn, pixels_of,
+    temp_dir,
+};
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-const PLOTS: [&str; 4] = [
-    "position_error.png",
-    "heading_error.png",
-    "wheel_speeds.png",
-    "particles.png",
-];
-
-fn pixels_of(image: &image::RgbImage, colour: [u8; 3]) -> usize {
-    image.pixels().filter(|p| p.0 == colour).count()
-}
 
 fn botlab(args: &[&str], paths: &[&Path]) -> Output {
     let mut command = Command::new(BIN);
@@ -42,9 +34,14 @@ fn assert_no_progress_bar(stderr: &[u8]) {
     assert!(stderr.contains("t =   10.0 s"), "{stderr}");
 }
 
-fn slam_run(name: &str) -> std::path::PathBuf {
+/// `botlab sim ARGS --force --out DIR` into a fresh folder `name`: it succeeds and, its
+/// stderr captured, draws no progress bar. Returns the folder.
+fn sim_run(name: &str, args: &[&str]) -> PathBuf {
     let dir = temp_dir(name);
-    let output = botlab(&["sim", "--estimator", "slam", "--force", "--out"], &[&dir]);
+    let mut command = vec!["sim"];
+    command.extend_from_slice(args);
+    command.extend_from_slice(&["--force", "--out"]);
+    let output = botlab(&command, &[&dir]);
     assert!(
         output.status.success(),
         "{}",
@@ -54,19 +51,25 @@ fn slam_run(name: &str) -> std::path::PathBuf {
     dir
 }
 
-#[test]
-fn a_rendered_slam_recording_matches_the_runs_own_pictures() {
-    let run = slam_run("slam");
-    let other = run.join("other");
+/// `botlab render RUN/run.mcap --out OUT` succeeds; returns its stderr.
+fn render(run: &Path, out: &Path) -> String {
     let output = Command::new(BIN)
         .arg("render")
         .arg(run.join("run.mcap"))
         .arg("--out")
-        .arg(&other)
+        .arg(out)
         .output()
         .expect("run botlab render");
-    let stderr = String::from_utf8_lossy(&output.stderr);
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
     assert!(output.status.success(), "{stderr}");
+    stderr
+}
+
+#[test]
+fn a_rendered_slam_recording_matches_the_runs_own_pictures() {
+    let run = sim_run("slam", &["--estimator", "slam"]);
+    let other = run.join("other");
+    let stderr = render(&run, &other);
     // A complete recording leaves nothing out.
     assert!(!stderr.contains("left out"), "{stderr}");
     let rendered = image::open(other.join("map.png"))
@@ -75,19 +78,7 @@ fn a_rendered_slam_recording_matches_the_runs_own_pictures() {
     let own = image::open(run.join("map.png"))
         .expect("the run's map.png is an image")
         .to_rgb8();
-    for (layer, colour, at_least) in [
-        ("free cells", colours::FREE, 1000),
-        ("unknown cells", colours::UNKNOWN, 1000),
-        ("occupied cells", colours::OCCUPIED, 200),
-        ("true path", colours::TRUE_PATH, 50),
-        ("estimated path", colours::ESTIMATED_PATH, 50),
-        ("planned path", colours::PLANNED_PATH, 50),
-        ("particles", colours::PARTICLES, 20),
-        ("frontiers", colours::FRONTIERS, 20),
-    ] {
-        let n = pixels_of(&rendered, colour);
-        assert!(n >= at_least, "{layer}: {n} pixels of {colour:?}");
-    }
+    assert_layers(&rendered, &SLAM_SQUARE_LAYERS);
     // The same map (the recording ends with the final one), so the same crop and size; the
     // map cells, paths and frontiers agree pixel for pixel except where the recording's
     // particles (at most 300 of the set, the run draws up to 3,000) lie differently.
@@ -116,57 +107,21 @@ fn a_rendered_slam_recording_matches_the_runs_own_pictures() {
         differing * 50 <= total,
         "{differing} of {total} pixels differ from the run's own map.png"
     );
-    for plot in PLOTS {
-        let image = image::open(other.join("plots").join(plot))
-            .unwrap_or_else(|e| panic!("{plot}: {e}"))
-            .to_rgb8();
-        assert!(image.width() >= 400 && image.height() >= 200, "{plot}");
-        let first = image.get_pixel(0, 0).0;
-        let drawn = image.pixels().filter(|p| p.0 != first).count();
-        assert!(drawn > 1000, "{plot}: {drawn} pixels drawn");
-    }
+    assert_plots_drawn(&other.join("plots"));
     let _ = std::fs::remove_dir_all(&run);
-}
-
-fn odometry_run(name: &str) -> std::path::PathBuf {
-    let dir = temp_dir(name);
-    let output = botlab(&["sim", "--force", "--out"], &[&dir]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    assert_no_progress_bar(&output.stderr);
-    dir
 }
 
 #[test]
 fn a_recording_without_a_map_renders_on_the_world_and_says_so() {
-    let run = odometry_run("odometry");
+    let run = sim_run("odometry", &[]);
     let other = run.join("other");
-    let output = Command::new(BIN)
-        .arg("render")
-        .arg(run.join("run.mcap"))
-        .arg("--out")
-        .arg(&other)
-        .output()
-        .expect("run botlab render");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(output.status.success(), "{stderr}");
+    let stderr = render(&run, &other);
     assert!(
         stderr.contains("no /map") && stderr.contains("recorded world"),
         "{stderr}"
     );
-    let map = image::open(other.join("map.png")).expect("image").to_rgb8();
-    assert!(
-        pixels_of(&map, colours::OCCUPIED) >= 200,
-        "the world's walls"
-    );
-    assert!(pixels_of(&map, colours::TRUE_PATH) >= 50);
-    assert_eq!(pixels_of(&map, colours::PARTICLES), 0, "no particles");
-    assert!(other.join("plots/wheel_speeds.png").is_file());
+    assert_odometry_pictures(&other);
     assert!(other.join("plots/position_error.png").is_file());
-    assert!(!other.join("plots/particles.png").exists());
     // By default the pictures go next to the recording, where the run's own already are:
     // replaced only with --force.
     let before = std::fs::read(run.join("map.png")).expect("the run's map.png");
@@ -210,7 +165,7 @@ fn garbage_and_truncated_recordings_are_clear_errors() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(!dir.join("map.png").exists());
 
-    let run = odometry_run("truncated");
+    let run = sim_run("truncated", &[]);
     let bytes = std::fs::read(run.join("run.mcap")).expect("the run's recording");
     let truncated = dir.join("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");

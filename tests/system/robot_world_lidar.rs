@@ -6,10 +6,11 @@
 use crate::support;
 
 use std::f64::consts::{FRAC_PI_2, PI};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
+use botlab::config::LidarMount;
 use botlab::geometry::Pose2;
 use support::{
     A1_MAX_RANGE_M, EmulatedLidar, EmulatedMbot, LidarEmulatorConfig, MbotEmulatorConfig,
@@ -34,6 +35,51 @@ fn run_botlab(
     let mut child = spawn_run(mbot, Some(lidar), out, args);
     let status = wait_exit(&mut child, timeout);
     (status.success(), stderr_of(&mut child))
+}
+
+/// A `botlab run` of the square mission that has ended, against the emulated MBot and a lidar
+/// casting into the rooms world, with the lidar frozen so that its counters and served log
+/// can be compared.
+struct SquareRun {
+    out: PathBuf,
+    lidar: EmulatedLidar,
+    seen: Arc<WorldLidar>,
+    mount: LidarMount,
+    /// Kept to the end of the test, as the emulated robot the lidar's poses come from.
+    _mbot: Arc<EmulatedMbot>,
+}
+
+/// Runs `botlab run --mission square ESTIMATOR_ARGS --max-time 90` into `out_dir(name)` and
+/// asserts that it succeeded.
+fn square_run_in_the_rooms_world(name: &str, estimator_args: &[&str]) -> SquareRun {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let world = botlab::map::load_map_file(&root.join("maps/rooms.map")).expect("rooms world");
+    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
+    let mount = configs.robot.lidar_mount;
+    let mbot = Arc::new(EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot"));
+    let seen = WorldLidar::new(world, Pose2::default(), mount, A1_MAX_RANGE_M);
+    let lidar = EmulatedLidar::spawn(LidarEmulatorConfig {
+        range: seen.range_model_for(&mbot),
+        ..LidarEmulatorConfig::default()
+    })
+    .expect("lidar");
+
+    let out = out_dir(name);
+    let mut args = vec!["--mission", "square"];
+    args.extend_from_slice(estimator_args);
+    args.extend_from_slice(&["--max-time", "90"]);
+    let (ok, stderr) = run_botlab(&mbot, &lidar, &out, &args, Duration::from_secs(120));
+    assert!(ok, "botlab run failed:\n{stderr}");
+    // Freeze the lidar so its counters and the served log can be compared.
+    lidar.set_streaming_paused(true);
+    std::thread::sleep(Duration::from_millis(50));
+    SquareRun {
+        out,
+        lidar,
+        seen,
+        mount,
+        _mbot: mbot,
+    }
 }
 
 /// The served beam nearest to clockwise wire angle `angle_cw_deg` among `beams`.
@@ -64,30 +110,14 @@ fn assert_close(served: Option<f64>, expected: Option<f64>, what: &str) {
 
 #[test]
 fn square_run_sees_the_world_from_the_true_pose() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let world = botlab::map::load_map_file(&root.join("maps/rooms.map")).expect("rooms world");
-    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
-    let mount = configs.robot.lidar_mount;
-    let mbot = Arc::new(EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot"));
-    let seen = WorldLidar::new(world, Pose2::default(), mount, A1_MAX_RANGE_M);
-    let lidar = EmulatedLidar::spawn(LidarEmulatorConfig {
-        range: seen.range_model_for(&mbot),
-        ..LidarEmulatorConfig::default()
-    })
-    .expect("lidar");
-
-    let out = out_dir("square");
-    let (ok, stderr) = run_botlab(
-        &mbot,
-        &lidar,
-        &out,
-        &["--mission", "square", "--max-time", "90"],
-        Duration::from_secs(120),
-    );
-    assert!(ok, "botlab run failed:\n{stderr}");
-    // Freeze the lidar so its counters and the served log can be compared.
-    lidar.set_streaming_paused(true);
-    std::thread::sleep(Duration::from_millis(50));
+    // Bound in the order the test declared them before, so that they drop in the same order.
+    let SquareRun {
+        mount,
+        _mbot,
+        seen,
+        lidar,
+        out,
+    } = square_run_in_the_rooms_world("square", &[]);
 
     let summary: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
@@ -184,36 +214,13 @@ fn square_run_sees_the_world_from_the_true_pose() {
 /// wall cells served occupied, at least 98 % of the built free cells free in the world).
 #[test]
 fn slam_on_the_robot_builds_a_map_that_agrees_with_the_world() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let world = botlab::map::load_map_file(&root.join("maps/rooms.map")).expect("rooms world");
-    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
-    let mount = configs.robot.lidar_mount;
-    let mbot = Arc::new(EmulatedMbot::spawn(MbotEmulatorConfig::default()).expect("mbot"));
-    let seen = WorldLidar::new(world, Pose2::default(), mount, A1_MAX_RANGE_M);
-    let lidar = EmulatedLidar::spawn(LidarEmulatorConfig {
-        range: seen.range_model_for(&mbot),
-        ..LidarEmulatorConfig::default()
-    })
-    .expect("lidar");
-
-    let out = out_dir("slam");
-    let (ok, stderr) = run_botlab(
-        &mbot,
-        &lidar,
-        &out,
-        &[
-            "--mission",
-            "square",
-            "--estimator",
-            "slam",
-            "--max-time",
-            "90",
-        ],
-        Duration::from_secs(120),
-    );
-    assert!(ok, "botlab run failed:\n{stderr}");
-    lidar.set_streaming_paused(true);
-    std::thread::sleep(Duration::from_millis(50));
+    let SquareRun {
+        _mbot,
+        seen,
+        lidar,
+        out,
+        ..
+    } = square_run_in_the_rooms_world("slam", &["--estimator", "slam"]);
     let built = botlab::map::load_map_file(&out.join("map.map")).expect("map.map loads");
     let agreement = seen.map_agreement(&built);
     println!("{agreement:?}");

@@ -1,9 +1,11 @@
-//! Small helpers shared by the system tests: fresh output folders, repository paths and
-//! reads from `summary.json`. (The device emulators are in `support/`.)
+//! Small helpers shared by the system tests: fresh output folders, repository paths, reads
+//! from `summary.json` and checks of the pictures a run draws. (The device emulators are in
+//! `support/`.)
 
 // Each test binary uses a subset of these helpers.
 #![allow(dead_code)]
 
+use botlab::app::pictures::colours;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -93,4 +95,68 @@ pub fn estimates(out: &Path) -> Vec<String> {
         .skip(1)
         .map(|row| row.split(',').skip(4).take(3).collect::<Vec<_>>().join(","))
         .collect()
+}
+
+/// The plots every SLAM run draws in `plots/`.
+pub const PLOTS: [&str; 4] = [
+    "position_error.png",
+    "heading_error.png",
+    "wheel_speeds.png",
+    "particles.png",
+];
+
+/// (layer, colour, fewest pixels) of every layer `map.png` shows after a SLAM square in the
+/// embedded world.
+pub const SLAM_SQUARE_LAYERS: [(&str, [u8; 3], usize); 8] = [
+    ("free cells", colours::FREE, 1000),
+    ("unknown cells", colours::UNKNOWN, 1000),
+    ("occupied cells", colours::OCCUPIED, 200),
+    ("true path", colours::TRUE_PATH, 50),
+    ("estimated path", colours::ESTIMATED_PATH, 50),
+    ("planned path", colours::PLANNED_PATH, 50),
+    ("particles", colours::PARTICLES, 20),
+    ("frontiers", colours::FRONTIERS, 20),
+];
+
+/// The number of pixels of exactly `colour` in `image`.
+pub fn pixels_of(image: &image::RgbImage, colour: [u8; 3]) -> usize {
+    image.pixels().filter(|p| p.0 == colour).count()
+}
+
+/// Each (layer, colour, fewest pixels) of `layers` has at least that many pixels in `map`, or
+/// a panic naming the layer.
+pub fn assert_layers(map: &image::RgbImage, layers: &[(&str, [u8; 3], usize)]) {
+    for &(layer, colour, at_least) in layers {
+        let n = pixels_of(map, colour);
+        assert!(n >= at_least, "{layer}: {n} pixels of {colour:?}");
+    }
+}
+
+/// Every one of [`PLOTS`] in `plots` is an image of at least 400 x 200 with something drawn on
+/// it (not one colour).
+pub fn assert_plots_drawn(plots: &Path) {
+    for plot in PLOTS {
+        let image = image::open(plots.join(plot))
+            .unwrap_or_else(|e| panic!("{plot}: {e}"))
+            .to_rgb8();
+        assert!(image.width() >= 400 && image.height() >= 200, "{plot}");
+        let first = image.get_pixel(0, 0).0;
+        let drawn = image.pixels().filter(|p| p.0 != first).count();
+        assert!(drawn > 1000, "{plot}: {drawn} pixels drawn");
+    }
+}
+
+/// The pictures in `dir` of an odometry run (no particle filter): `map.png` shows the world's
+/// walls and the true path but no particle, `plots/` has the wheel speeds but no particle
+/// plot.
+pub fn assert_odometry_pictures(dir: &Path) {
+    let map = image::open(dir.join("map.png")).expect("image").to_rgb8();
+    assert!(
+        pixels_of(&map, colours::OCCUPIED) >= 200,
+        "the world's walls"
+    );
+    assert!(pixels_of(&map, colours::TRUE_PATH) >= 50);
+    assert_eq!(pixels_of(&map, colours::PARTICLES), 0, "no particles");
+    assert!(dir.join("plots/wheel_speeds.png").is_file());
+    assert!(!dir.join("plots/particles.png").exists());
 }
