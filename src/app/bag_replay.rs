@@ -3,10 +3,10 @@
 //! `summary.json`, the built map (`map.map`, `map.pgm` + `map.yaml`) and `map.png`. No
 //! `run.mcap`: the bag is the recording, and Foxglove opens it as it is.
 
+use super::commands::{FeedReplay, run_feed_replay};
 use super::options::{ReplayOptions, check_estimator_map};
-use super::outputs::{OutDir, Outcome, RunLabels, RunSummary};
-use super::run_loop::run_until_done;
-use super::{AppBuilder, CoreStack, Platform, RunError};
+use super::outputs::{OutDir, RunLabels, RunSummary};
+use super::{CoreStack, RunError};
 use crate::components::{FilterInit, Waypoint};
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
@@ -16,7 +16,7 @@ use crate::replay::bag::load_bag;
 use crate::systems::localization::slam_map_geometry;
 use crate::systems::{EstimatorKind, Mission, MissionKind};
 use std::path::PathBuf;
-use std::time::{Instant, SystemTime};
+use std::time::SystemTime;
 
 /// A bag's robot was driven by whoever recorded it: the mission only holds, and never ends
 /// on its own (the replay ends with the bag).
@@ -78,23 +78,7 @@ pub fn run_bag_replay(
         start: bag.start,
         started_at,
     };
-    let feed = ReplayFeed::with_pose_odometry(bag.ticks);
-    let end_s = feed.end_s();
-    let mut app = AppBuilder::new(&configs, 0)
-        .start(bag.start)
-        .core(CoreStack {
-            estimator,
-            mission: Mission::with_behaviour(MissionKind::Path, Box::new(WatchMission)),
-            recorder: trajectory,
-            known_map,
-            init: FilterInit::AtStart,
-        })
-        .build(Platform::Replay {
-            feed,
-            slam_geometry: slam_map_geometry(&configs.slam, &bag.start),
-            board: crate::hardware::board::BoardGeneration::Current,
-        });
-    progress(&format!(
+    let announcement = format!(
         "botlab replay: ROS 2 bag {} ({:.1} s, {} scans on {}, {} odometry messages on {}), \
          estimator {}, outputs in {} (no run.mcap: the bag is the recording)",
         options.file.display(),
@@ -105,22 +89,26 @@ pub fn run_bag_replay(
         options.topics.odom,
         estimator.name(),
         out.path.display()
-    ));
-    let started = Instant::now();
-    let (outcome, applied, rejected) = run_until_done(
-        &mut app,
-        end_s.max(f64::MIN_POSITIVE),
-        false,
-        None,
-        stop,
-        progress,
     );
-    // The time limit is the bag's end: reaching it means the whole bag played.
-    let outcome = match outcome {
-        Outcome::TimedOut => Outcome::Succeeded,
-        other => other,
+    let replay = FeedReplay {
+        configs: &configs,
+        seed: 0,
+        start: bag.start,
+        core: CoreStack {
+            estimator,
+            mission: Mission::with_behaviour(MissionKind::Path, Box::new(WatchMission)),
+            recorder: trajectory,
+            known_map,
+            init: FilterInit::AtStart,
+        },
+        feed: ReplayFeed::with_pose_odometry(bag.ticks),
+        slam_geometry: slam_map_geometry(&configs.slam, &bag.start),
+        board: crate::hardware::board::BoardGeneration::Current,
+        // No run.mcap: the bag is the recording.
+        mcap: None,
+        announcement,
+        // The time limit is the bag's end: reaching it means the whole bag played.
+        end_of_feed_succeeds: true,
     };
-    let wall = started.elapsed().as_secs_f64();
-    let summary = out.finish(&mut app, &labels, outcome, wall, (applied, rejected))?;
-    Ok((summary, out.path))
+    run_feed_replay(replay, out, &labels, stop, progress)
 }

@@ -5,7 +5,7 @@ use super::options::{
     RecordFlags, ReplayOptions, RobotOptions, SimOptions, SimSetup, check_estimator_map,
     check_time_limit, mission_waypoints,
 };
-use super::outputs::{OutDir, RunLabels, RunSummary};
+use super::outputs::{OutDir, Outcome, RunLabels, RunSummary};
 use super::run_loop::run_until_done;
 use super::{
     AppBuilder, CoreStack, Platform, RunError, attach_recorder, build_sim_app, close_recorder,
@@ -121,6 +121,64 @@ fn start_recording(app: &mut RobotApp, recorder: Option<Recorder>, progress: &mu
         }
         attach_recorder(app, recorder);
     }
+}
+
+/// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
+/// output folder and the summary's labels.
+pub(super) struct FeedReplay<'a> {
+    pub configs: &'a ConfigSet,
+    pub seed: u64,
+    pub start: Pose2,
+    pub core: CoreStack,
+    pub feed: ReplayFeed,
+    pub slam_geometry: GridGeometry,
+    pub board: crate::hardware::board::BoardGeneration,
+    /// The replay's own `run.mcap`, when it records one.
+    pub mcap: Option<Recorder>,
+    /// The line that says what runs, given before the run starts.
+    pub announcement: String,
+    /// Reaching the feed's end is the run's success (a ROS 2 bag's mission never ends on its
+    /// own: the replay ends with the bag); otherwise it is the time limit, as in `sim`.
+    pub end_of_feed_succeeds: bool,
+}
+
+/// The run sequence of both replays (`replay` of a recording and of a ROS 2 bag): build the
+/// app on the feed, run the core to the feed's end, write the outputs.
+pub(super) fn run_feed_replay(
+    replay: FeedReplay,
+    out: OutDir,
+    labels: &RunLabels,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    let end_s = replay.feed.end_s();
+    let mut app = AppBuilder::new(replay.configs, replay.seed)
+        .start(replay.start)
+        .core(replay.core)
+        .build(Platform::Replay {
+            feed: replay.feed,
+            slam_geometry: replay.slam_geometry,
+            board: replay.board,
+        });
+    start_recording(&mut app, replay.mcap, progress);
+    progress(&replay.announcement);
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        end_s.max(f64::MIN_POSITIVE),
+        false,
+        None,
+        stop,
+        progress,
+    );
+    let outcome = match outcome {
+        Outcome::TimedOut if replay.end_of_feed_succeeds => Outcome::Succeeded,
+        other => other,
+    };
+    let wall = started.elapsed().as_secs_f64();
+    close_recorder(&mut app)?;
+    let summary = out.finish(&mut app, labels, outcome, wall, (applied, rejected))?;
+    Ok((summary, out.path))
 }
 
 fn watch_error(dir: &Path, e: impl std::fmt::Display) -> RunError {
@@ -454,7 +512,6 @@ pub fn run_replay(
         started_at,
     };
     let feed = ReplayFeed::new(recording.ticks);
-    let end_s = feed.end_s();
     let replay_labels = ReplayLabels {
         init,
         slam_geometry,
@@ -463,39 +520,30 @@ pub fn run_replay(
         labels: &labels,
     };
     let mcap = open_recorder(&options.recording, &out, &replay_labels)?;
-    let mut app = AppBuilder::new(&configs, seed)
-        .start(start)
-        .core(CoreStack {
+    let announcement = format!(
+        "botlab replay: {} ({:.1} s recorded), estimator {}, outputs in {}",
+        file.display(),
+        feed.end_s(),
+        estimator.name(),
+        out.path.display()
+    );
+    let replay = FeedReplay {
+        configs: &configs,
+        seed,
+        start,
+        core: CoreStack {
             estimator,
             mission: Mission::new(mission, waypoints, &configs),
             recorder: trajectory,
             known_map,
             init,
-        })
-        .build(Platform::Replay {
-            feed,
-            slam_geometry,
-            board,
-        });
-    start_recording(&mut app, mcap, progress);
-    progress(&format!(
-        "botlab replay: {} ({:.1} s recorded), estimator {}, outputs in {}",
-        file.display(),
-        end_s,
-        estimator.name(),
-        out.path.display()
-    ));
-    let started = Instant::now();
-    let (outcome, applied, rejected) = run_until_done(
-        &mut app,
-        end_s.max(f64::MIN_POSITIVE),
-        false,
-        None,
-        stop,
-        progress,
-    );
-    let wall = started.elapsed().as_secs_f64();
-    close_recorder(&mut app)?;
-    let summary = out.finish(&mut app, &labels, outcome, wall, (applied, rejected))?;
-    Ok((summary, out.path))
+        },
+        feed,
+        slam_geometry,
+        board,
+        mcap,
+        announcement,
+        end_of_feed_succeeds: false,
+    };
+    run_feed_replay(replay, out, &labels, stop, progress)
 }
