@@ -3,7 +3,7 @@
 //! grid <= 0.5 ms.
 
 use botlab::algorithms::distance_transform::DistanceTransform;
-use botlab::algorithms::mapping::{BeamPoses, MappingParams, integrate_scan};
+use botlab::algorithms::mapping::{BeamDirections, BeamPoses, MappingParams, integrate_scan};
 use botlab::algorithms::raycast::cast_ray;
 use botlab::config::LidarMount;
 use botlab::geometry::{Pose2, wrap_angle};
@@ -76,13 +76,50 @@ fn bench_mapping(
         end,
         times_s: &times,
     };
+    // The simulated lidar's angles repeat every revolution: the beams' directions are computed
+    // once. A real lidar's differ a little each revolution: the `_new_angles` variant
+    // alternates two sets, so that every scan computes its directions afresh.
+    let directions = BeamDirections::new(angles);
+    let jittered: Vec<f32> = angles.iter().map(|a| a + 1e-4).collect();
+    let mut fresh = BeamDirections::default();
+    let mut revolution = 0u64;
+    let mut scan_with_new_angles = |map: &mut Grid<i8>| {
+        revolution += 1;
+        fresh.update(if revolution.is_multiple_of(2) {
+            angles
+        } else {
+            &jittered
+        });
+        black_box(integrate_scan(
+            map,
+            black_box(ranges),
+            &fresh,
+            &MOUNT,
+            poses,
+            &params,
+        ));
+    };
     report_cpu_time(name, 200, || {
         black_box(integrate_scan(
             &mut map,
             black_box(ranges),
-            angles,
+            &directions,
             &MOUNT,
             poses,
+            &params,
+        ));
+    });
+    report_cpu_time(&format!("{name}_new_angles"), 200, || {
+        scan_with_new_angles(&mut map)
+    });
+    // Without moving-scan correction (one pose for every beam), as a plain Bresenham update is.
+    report_cpu_time(&format!("{name}_fixed_pose"), 200, || {
+        black_box(integrate_scan(
+            &mut map,
+            black_box(ranges),
+            &directions,
+            &MOUNT,
+            BeamPoses::Fixed(pose),
             &params,
         ));
     });
@@ -91,18 +128,15 @@ fn bench_mapping(
             black_box(integrate_scan(
                 &mut map,
                 black_box(ranges),
-                angles,
+                &directions,
                 &MOUNT,
-                BeamPoses::Interpolated {
-                    start_s: 0.0,
-                    start: pose,
-                    end_s: times[BEAMS - 1],
-                    end,
-                    times_s: &times,
-                },
+                poses,
                 &params,
             ))
         })
+    });
+    c.bench_function(&format!("{name}_new_angles"), |b| {
+        b.iter(|| scan_with_new_angles(&mut map))
     });
 }
 

@@ -49,11 +49,21 @@ fn recording_overhead(c: &mut Criterion) {
     let setup = SimSetup::load(&options).expect("embedded defaults load");
     let dir = std::env::temp_dir().join(format!("botlab-bench-recording-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    let file = dir.join(RECORDING_FILE);
+    let dir_for_files = dir.clone();
+    // Every recorded run writes a new file, as runs do (each into its own output folder).
+    // Rewriting one file run after run would time the kernel's wait for the last copy's
+    // writeback when truncating it: +20 % and a wide spread on this machine, none of it
+    // recording.
+    let mut runs = 0u32;
+    let mut fresh_file = move || {
+        runs += 1;
+        dir_for_files.join(format!("{runs}-{RECORDING_FILE}"))
+    };
     // Interleaved timing of both variants first, so that a machine shared with other work
     // slows both alike; the ratio is the figure the README quotes.
-    // Wall time and this thread's on-CPU time (the recording is written on this thread; the
-    // on-CPU figure leaves out waiting for a core on a shared machine).
+    // Wall time and this thread's on-CPU time (messages are encoded on this thread, the run's
+    // thread; the file is written by the recording's I/O thread, counted in the every-thread
+    // total below; the on-CPU figure leaves out waiting for a core on a shared machine).
     let time = |record: Option<&std::path::Path>| {
         let (wall, cpu) = (Instant::now(), thread_cpu_ns().unwrap_or(0));
         run(&setup, &options, record);
@@ -64,6 +74,7 @@ fn recording_overhead(c: &mut Criterion) {
     // Every thread's on-CPU time, summed over the runs of each kind: the recording's file
     // writes run on an I/O thread of their own, and this counts them.
     let (mut plain_process_s, mut recorded_process_s) = (0.0, 0.0);
+    let mut size = 0;
     let process_s = || process_cpu_s().unwrap_or(0.0);
     for _ in 0..9 {
         let before = process_s();
@@ -72,7 +83,9 @@ fn recording_overhead(c: &mut Criterion) {
         plain.0.push(wall);
         plain.1.push(cpu);
         let before = process_s();
+        let file = fresh_file();
         let (wall, cpu) = time(Some(&file));
+        size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
         recorded_process_s += process_s() - before;
         recorded.0.push(wall);
         recorded.1.push(cpu);
@@ -82,7 +95,6 @@ fn recording_overhead(c: &mut Criterion) {
         v.sort_by(f64::total_cmp);
         (v[0], v[v.len() / 2])
     };
-    let size = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
     for (what, plain, recorded) in [
         ("wall", &mut plain.0, &mut recorded.0),
         ("on-CPU (this thread)", &mut plain.1, &mut recorded.1),
@@ -113,7 +125,7 @@ fn recording_overhead(c: &mut Criterion) {
         b.iter(|| run(&setup, &options, None))
     });
     group.bench_function("square_slam_record", |b| {
-        b.iter(|| run(&setup, &options, Some(&file)))
+        b.iter(|| run(&setup, &options, Some(&fresh_file())))
     });
     group.finish();
     let _ = std::fs::remove_dir_all(&dir);

@@ -190,6 +190,87 @@ fn unit(angle_rad: f64) -> (f64, f64) {
     (f64::from(sin), f64::from(cos))
 }
 
+/// `(sin, cos)` of a small angle (|angle| <= [`SMALL_TURN_RAD`]) by its Taylor series to the
+/// 11th and 10th power, in nested (Horner) form: within 3e-8 at 1 rad and 1e-11 at 0.5 (f32
+/// sines: 6e-8), with no call.
+fn small_unit(angle_rad: f64) -> (f64, f64) {
+    // Reciprocals as constants: a division per term would cost more than the sine.
+    const S: [f64; 5] = [1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 110.0];
+    const C: [f64; 5] = [1.0 / 2.0, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0, 1.0 / 90.0];
+    let a2 = angle_rad * angle_rad;
+    let series = |k: &[f64; 5]| {
+        let mut term = 1.0;
+        for &k in k.iter().rev() {
+            term = 1.0 - a2 * k * term;
+        }
+        term
+    };
+    (angle_rad * series(&S), series(&C))
+}
+
+/// Largest heading change over one scan for which [`small_unit`] rotates the beams (a robot
+/// turning faster takes a sine per beam).
+const SMALL_TURN_RAD: f64 = 1.0;
+
+/// `a` rotated by `b`, both `(sin, cos)`: the `(sin, cos)` of the sum of their angles.
+fn rotate((sin_a, cos_a): (f64, f64), (sin_b, cos_b): (f64, f64)) -> (f64, f64) {
+    (sin_a * cos_b + cos_a * sin_b, cos_a * cos_b - sin_a * sin_b)
+}
+
+/// A scan's beam angles in the robot frame with each one's `(sin, cos)`, so that the mapper
+/// turns each beam by its pose's heading with four multiplications instead of a sine. A
+/// lidar's angles repeat from one revolution to the next (the simulated lidar's exactly), so
+/// [`BeamDirections::update`] recomputes only what changed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BeamDirections {
+    angles_rad: Vec<f32>,
+    units: Vec<(f64, f64)>,
+}
+
+impl BeamDirections {
+    /// The directions of `angles_rad`.
+    pub fn new(angles_rad: &[f32]) -> Self {
+        let mut directions = Self::default();
+        directions.update(angles_rad);
+        directions
+    }
+
+    /// Take the angles `angles_rad`, computing the sines of those that changed (bit for bit);
+    /// once grown to a scan's length, allocates nothing.
+    pub fn update(&mut self, angles_rad: &[f32]) {
+        self.angles_rad.truncate(angles_rad.len());
+        self.units.truncate(angles_rad.len());
+        for (i, &angle) in angles_rad.iter().enumerate() {
+            match self.angles_rad.get(i) {
+                Some(old) if old.to_bits() == angle.to_bits() => {}
+                Some(_) => {
+                    self.angles_rad[i] = angle;
+                    self.units[i] = unit(f64::from(angle));
+                }
+                None => {
+                    self.angles_rad.push(angle);
+                    self.units.push(unit(f64::from(angle)));
+                }
+            }
+        }
+    }
+
+    /// The number of beams.
+    pub fn len(&self) -> usize {
+        self.angles_rad.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.angles_rad.is_empty()
+    }
+
+    /// The angles, rad.
+    pub fn angles_rad(&self) -> &[f32] {
+        &self.angles_rad
+    }
+}
+
 /// What [`integrate_scan`] did with the beams.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ScanIntegration {
@@ -201,20 +282,20 @@ pub struct ScanIntegration {
     pub ignored: usize,
 }
 
-/// Integrates one scan into `grid`. `ranges_m[i]` and `angles_rad[i]` are beam i's range and
-/// direction in the robot frame (the scan contract of `LidarScan`); the beam starts at the
-/// lidar's origin (`mount`) seen from `poses`' pose of beam i. Mismatched lengths use the
+/// Integrates one scan into `grid`. `ranges_m[i]` and `directions`' angle i are beam i's
+/// range and direction in the robot frame (the scan contract of `LidarScan`); the beam starts at
+/// the lidar's origin (`mount`) seen from `poses`' pose of beam i. Mismatched lengths use the
 /// shortest. Bad beams and poses are skipped, never a panic; only cells inside the grid change,
 /// by saturating additions. Allocates nothing.
 pub fn integrate_scan(
     grid: &mut OccupancyGrid,
     ranges_m: &[f32],
-    angles_rad: &[f32],
+    directions: &BeamDirections,
     mount: &LidarMount,
     poses: BeamPoses<'_>,
     params: &MappingParams,
 ) -> ScanIntegration {
-    let beams = ranges_m.len().min(angles_rad.len()).min(poses.len());
+    let beams = ranges_m.len().min(directions.len()).min(poses.len());
     let hit = params.hit_log_odds.max(0);
     let miss = params.miss_log_odds.max(0);
     let hit_depth = if params.hit_depth_m.is_finite() {
@@ -238,9 +319,18 @@ pub fn integrate_scan(
         ),
         _ => (0.0, 0.0),
     };
-    for i in 0..beams {
-        let range = f64::from(ranges_m[i]);
-        let angle = f64::from(angles_rad[i]);
+    // Each beam's heading as (sin, cos): one sine per scan for a fixed pose, the start heading
+    // turned by a series for a moving one, a sine per beam for arbitrary poses. f32 sines are
+    // plenty here (under a micrometre at 8 m) and cost half of f64 ones.
+    let start_heading = match poses {
+        BeamPoses::Fixed(pose) => unit(pose.theta_rad),
+        BeamPoses::Interpolated { start, .. } => unit(start.theta_rad),
+        BeamPoses::PerBeam(_) => (0.0, 1.0),
+    };
+    let series = turn_rad.abs() <= SMALL_TURN_RAD;
+    for (i, &range) in ranges_m[..beams].iter().enumerate() {
+        let range = f64::from(range);
+        let angle = directions.angles_rad[i];
         let pose = poses.unwrapped_pose(i, turn_rad, inverse_span);
         let usable = range.is_finite()
             && range >= 0.0
@@ -254,14 +344,19 @@ pub fn integrate_scan(
             outcome.ignored += 1;
             continue;
         }
-        // f32 sines are plenty here (under a micrometre at 8 m) and cost half of f64 ones,
-        // which would otherwise take a third of a scan's time.
-        let (heading_sin, heading_cos) = unit(pose.theta_rad);
+        let heading = match poses {
+            BeamPoses::Fixed(_) => start_heading,
+            BeamPoses::Interpolated { start, .. } if series => {
+                rotate(start_heading, small_unit(pose.theta_rad - start.theta_rad))
+            }
+            _ => unit(pose.theta_rad),
+        };
+        let (heading_sin, heading_cos) = heading;
         let origin = (
             pose.x_m + heading_cos * mount.x_m - heading_sin * mount.y_m,
             pose.y_m + heading_sin * mount.x_m + heading_cos * mount.y_m,
         );
-        let (sin, cos) = unit(pose.theta_rad + angle);
+        let (sin, cos) = rotate(heading, directions.units[i]);
         if is_return {
             outcome.returns += 1;
             let reach = range + hit_depth + ENDPOINT_NUDGE_M;
@@ -323,7 +418,7 @@ mod tests {
         let out = integrate_scan(
             &mut g,
             &[1.0],
-            &[0.0],
+            &BeamDirections::new(&[0.0]),
             &NO_MOUNT,
             BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0)),
             &params(),
@@ -356,7 +451,7 @@ mod tests {
         integrate_scan(
             &mut at_endpoint,
             &ranges,
-            &angles,
+            &BeamDirections::new(&angles),
             &NO_MOUNT,
             pose,
             &params(),
@@ -368,7 +463,14 @@ mod tests {
             ..params()
         };
         let mut g = empty();
-        integrate_scan(&mut g, &ranges, &angles, &NO_MOUNT, pose, &deep);
+        integrate_scan(
+            &mut g,
+            &ranges,
+            &BeamDirections::new(&angles),
+            &NO_MOUNT,
+            pose,
+            &deep,
+        );
         assert_eq!(g.get(30, 20), 10);
         assert_eq!(g.get(29, 20), -4);
         assert_eq!(g.get(31, 20), 0);
@@ -393,7 +495,7 @@ mod tests {
         integrate_scan(
             &mut g,
             &[0.5],
-            &[(PI / 2.0) as f32],
+            &BeamDirections::new(&[(PI / 2.0) as f32]),
             &mount,
             BeamPoses::Fixed(Pose2::new(0.05, 0.05, PI / 2.0)),
             &params(),
@@ -410,7 +512,14 @@ mod tests {
         let mut g = empty();
         let pose = BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0));
         // No return and beyond max range, free marking disabled: nothing changes.
-        let out = integrate_scan(&mut g, &[0.0, 3.5], &[0.0, 1.0], &NO_MOUNT, pose, &params());
+        let out = integrate_scan(
+            &mut g,
+            &[0.0, 3.5],
+            &BeamDirections::new(&[0.0, 1.0]),
+            &NO_MOUNT,
+            pose,
+            &params(),
+        );
         assert_eq!((out.no_returns, out.ignored), (2, 0));
         assert!(changed(&g).is_empty());
         // Enabled: free up to 0.5 m, nothing occupied.
@@ -418,11 +527,25 @@ mod tests {
             no_return_free_range_m: 0.5,
             ..params()
         };
-        integrate_scan(&mut g, &[0.0], &[0.0], &NO_MOUNT, pose, &free);
+        integrate_scan(
+            &mut g,
+            &[0.0],
+            &BeamDirections::new(&[0.0]),
+            &NO_MOUNT,
+            pose,
+            &free,
+        );
         let want: Vec<_> = (20..26).map(|x| ((x, 20), -2)).collect();
         assert_eq!(changed(&g), want);
         let before = g.clone();
-        integrate_scan(&mut g, &[5.0], &[(PI / 2.0) as f32], &NO_MOUNT, pose, &free);
+        integrate_scan(
+            &mut g,
+            &[5.0],
+            &BeamDirections::new(&[(PI / 2.0) as f32]),
+            &NO_MOUNT,
+            pose,
+            &free,
+        );
         assert_eq!(
             changed(&g).len(),
             before.iter().filter(|v| **v != 0).count() + 5
@@ -432,7 +555,7 @@ mod tests {
         let out = integrate_scan(
             &mut g,
             &[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 0.05, 1.0],
-            &[0.0, 0.0, 0.0, 0.0, 0.0, f32::NAN],
+            &BeamDirections::new(&[0.0, 0.0, 0.0, 0.0, 0.0, f32::NAN]),
             &NO_MOUNT,
             pose,
             &params(),
@@ -444,14 +567,36 @@ mod tests {
             theta_rad: 0.0,
         });
         assert_eq!(
-            integrate_scan(&mut g, &[1.0], &[0.0], &NO_MOUNT, nan_pose, &params()).ignored,
+            integrate_scan(
+                &mut g,
+                &[1.0],
+                &BeamDirections::new(&[0.0]),
+                &NO_MOUNT,
+                nan_pose,
+                &params()
+            )
+            .ignored,
             1
         );
         assert_eq!(g, before);
         // Mismatched lengths: the shortest wins; empty scans do nothing.
-        let out = integrate_scan(&mut g, &[1.0, 1.0, 1.0], &[0.0], &NO_MOUNT, pose, &params());
+        let out = integrate_scan(
+            &mut g,
+            &[1.0, 1.0, 1.0],
+            &BeamDirections::new(&[0.0]),
+            &NO_MOUNT,
+            pose,
+            &params(),
+        );
         assert_eq!(out.returns, 1);
-        let out = integrate_scan(&mut g, &[], &[], &NO_MOUNT, pose, &params());
+        let out = integrate_scan(
+            &mut g,
+            &[],
+            &BeamDirections::new(&[]),
+            &NO_MOUNT,
+            pose,
+            &params(),
+        );
         assert_eq!(out, ScanIntegration::default());
     }
 
@@ -467,7 +612,7 @@ mod tests {
         integrate_scan(
             &mut interpolated,
             &[0.5, 0.5, 0.5],
-            &[up, up, up],
+            &BeamDirections::new(&[up, up, up]),
             &NO_MOUNT,
             BeamPoses::Interpolated {
                 start_s: 10.0,
@@ -489,7 +634,7 @@ mod tests {
         integrate_scan(
             &mut per_beam,
             &[0.5, 0.5, 0.5],
-            &[up, up, up],
+            &BeamDirections::new(&[up, up, up]),
             &NO_MOUNT,
             BeamPoses::PerBeam(&[start, mid, end]),
             &p,
@@ -509,6 +654,26 @@ mod tests {
     }
 
     #[test]
+    fn small_turns_rotate_as_sines_do() {
+        for i in -100..=100 {
+            let a = f64::from(i) / 100.0 * SMALL_TURN_RAD;
+            let (sin, cos) = small_unit(a);
+            assert!(
+                (sin - a.sin()).abs() < 3e-8 && (cos - a.cos()).abs() < 3e-8,
+                "{a}"
+            );
+            if a.abs() <= 0.5 {
+                assert!(
+                    (sin - a.sin()).abs() < 1e-11 && (cos - a.cos()).abs() < 1e-11,
+                    "{a}"
+                );
+            }
+        }
+        let r = rotate(small_unit(0.3), small_unit(-0.2));
+        assert!((r.0 - 0.1f64.sin()).abs() < 1e-12 && (r.1 - 0.1f64.cos()).abs() < 1e-12);
+    }
+
+    #[test]
     fn log_odds_saturate() {
         let mut g = empty();
         let pose = BeamPoses::Fixed(Pose2::new(0.05, 0.05, 0.0));
@@ -518,7 +683,14 @@ mod tests {
             ..params()
         };
         for _ in 0..3 {
-            integrate_scan(&mut g, &[1.0], &[0.0], &NO_MOUNT, pose, &strong);
+            integrate_scan(
+                &mut g,
+                &[1.0],
+                &BeamDirections::new(&[0.0]),
+                &NO_MOUNT,
+                pose,
+                &strong,
+            );
         }
         assert_eq!(g.get(30, 20), 127);
         assert_eq!(g.get(25, 20), -128);
@@ -553,7 +725,7 @@ mod tests {
         let out = integrate_scan(
             &mut map,
             &ranges,
-            &angles,
+            &BeamDirections::new(&angles),
             &NO_MOUNT,
             BeamPoses::Fixed(pose),
             &p,
@@ -599,7 +771,7 @@ mod tests {
             };
             let p = MappingParams { hit_log_odds: hit, miss_log_odds: miss, min_range_m: 0.1, max_range_m: 3.0, no_return_free_range_m: free, hit_depth_m: depth };
             let mount = LidarMount { x_m: 0.1, y_m: -0.05, yaw_rad: 0.0 };
-            let out = integrate_scan(&mut g, &ranges, &angles, &mount, beam_poses, &p);
+            let out = integrate_scan(&mut g, &ranges, &BeamDirections::new(&angles), &mount, beam_poses, &p);
             let beams = ranges.len().min(angles.len()).min(match beam_poses {
                 BeamPoses::Interpolated { .. } => times.len(),
                 _ => poses.len(),

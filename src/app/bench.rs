@@ -12,7 +12,7 @@
 
 use super::{EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, RunError};
 use crate::algorithms::distance_transform::DistanceTransform;
-use crate::algorithms::mapping::{BeamPoses, integrate_scan};
+use crate::algorithms::mapping::{BeamDirections, BeamPoses, integrate_scan};
 use crate::algorithms::particle_filter::{
     LikelihoodField, OdometryMotion, ParticleSet, RecoveryAverages, ResamplingParams,
     ScanEndpoints, SensorUpdate, apply_action_model, init_around, resample_if_needed,
@@ -340,14 +340,26 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
     );
     let mapping = options.slam.mapping.clone();
     let mut built = OccupancyGrid::filled(*map.geometry(), 0);
+    // A real lidar's beam angles differ a little from one revolution to the next: alternate two
+    // sets, so that every timed scan computes its beams' directions afresh.
+    let jittered: Vec<f32> = scene.angles_rad.iter().map(|a| a + 1e-4).collect();
+    let mut directions = BeamDirections::default();
+    let mut revolution = 0u64;
     let mapping_us = time_stage(
         &mut built,
         |_| {},
         |grid| {
+            revolution += 1;
+            let angles = if revolution.is_multiple_of(2) {
+                &scene.angles_rad
+            } else {
+                &jittered
+            };
+            directions.update(angles);
             black_box(integrate_scan(
                 grid,
                 &scene.ranges_m,
-                &scene.angles_rad,
+                &directions,
                 &scene.mount,
                 BeamPoses::Fixed(scene.pose),
                 &mapping,

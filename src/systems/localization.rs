@@ -3,7 +3,7 @@
 //! `EstimatedPose`, and for SLAM the occupancy mapper in the Map stage. The algorithms are
 //! plain functions in `crate::algorithms::{particle_filter, mapping, distance_transform}`.
 
-use crate::algorithms::mapping::{BeamPoses, integrate_scan};
+use crate::algorithms::mapping::{BeamDirections, BeamPoses, integrate_scan};
 use crate::algorithms::particle_filter::{
     FreeCells, LikelihoodField, OdometryMotion, SensorModelParams, apply_action_model,
     estimate_pose, init_around, init_global, moved_enough, resample_if_needed, sensor_update,
@@ -367,6 +367,7 @@ pub fn pf_publish_system(
 pub fn slam_mapping_system(
     config: Res<SlamConfig>,
     robot: Res<RobotConfig>,
+    mut directions: Local<BeamDirections>,
     mut query: Query<
         (
             &LidarScan,
@@ -389,10 +390,11 @@ pub fn slam_mapping_system(
             filter.beam_map_poses.push(pose);
         }
         let n = scan.common_len().min(filter.beam_map_poses.len());
+        directions.update(&scan.angles_rad[..n]);
         integrate_scan(
             &mut map.grid,
             &scan.ranges_m[..n],
-            &scan.angles_rad[..n],
+            &directions,
             &robot.lidar_mount,
             BeamPoses::PerBeam(&filter.beam_map_poses[..n]),
             &config.mapping,
