@@ -41,6 +41,9 @@ fn run(setup: &SimSetup, options: &SimOptions, record: Option<&std::path::Path>)
     botlab::app::close_recorder(&mut app).expect("the recording closes");
 }
 
+/// Runs of each kind, interleaved (odd, for a median).
+const RUNS: usize = 21;
+
 fn recording_overhead(c: &mut Criterion) {
     let options = SimOptions {
         estimator: EstimatorKind::Slam,
@@ -76,7 +79,7 @@ fn recording_overhead(c: &mut Criterion) {
     let (mut plain_process_s, mut recorded_process_s) = (0.0, 0.0);
     let mut size = 0;
     let process_s = || process_cpu_s().unwrap_or(0.0);
-    for _ in 0..9 {
+    for _ in 0..RUNS {
         let before = process_s();
         let (wall, cpu) = time(None);
         plain_process_s += process_s() - before;
@@ -101,7 +104,7 @@ fn recording_overhead(c: &mut Criterion) {
     ] {
         let ((pmin, pmed), (rmin, rmed)) = (min_and_median(plain), min_and_median(recorded));
         println!(
-            "square mission, slam, 9 interleaved runs, {what}: min {:.1} ms without recording, \
+            "square mission, slam, {RUNS} interleaved runs, {what}: min {:.1} ms without recording, \
              {:.1} ms with ({:+.1} %); median {:.1} ms, {:.1} ms ({:+.1} %)",
             pmin * 1e3,
             rmin * 1e3,
@@ -112,7 +115,7 @@ fn recording_overhead(c: &mut Criterion) {
         );
     }
     println!(
-        "square mission, slam, 9 interleaved runs, on-CPU (every thread, total): {:.2} s \
+        "square mission, slam, {RUNS} interleaved runs, on-CPU (every thread, total): {:.2} s \
          without recording, {:.2} s with ({:+.1} %)",
         plain_process_s,
         recorded_process_s,

@@ -6,6 +6,7 @@
 use super::pictures::{self, MapLayers, PictureError, TrajectoryRow};
 use crate::map::{GridGeometry, OccupancyGrid};
 use crate::recording::RUN_METADATA;
+use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
 use crate::systems::run_series::{RunSeries, SeriesSample};
 use foxglove::Decode;
 use foxglove::messages::{Grid, PoseInFrame, PosesInFrame};
@@ -58,22 +59,6 @@ pub struct RenderReport {
     pub written: Vec<PathBuf>,
     /// One line per layer or plot left out.
     pub left_out: Vec<String>,
-}
-
-/// One `/wheel_speeds` message.
-#[derive(serde::Deserialize)]
-struct WheelSpeeds {
-    commanded_left_rad_s: f64,
-    commanded_right_rad_s: f64,
-    measured_left_rad_s: f64,
-    measured_right_rad_s: f64,
-}
-
-/// One `/particle_stats` message.
-#[derive(serde::Deserialize)]
-struct ParticleStats {
-    particles: usize,
-    effective_sample_size: f64,
 }
 
 /// The parts of a recording the pictures need, decoded.
@@ -232,7 +217,8 @@ pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, Rende
             // Sampled at the run's own plot period, as `RunSeries` does.
             "/wheel_speeds" if t_s + 1e-9 >= next_speed_s => {
                 next_speed_s = t_s + RunSeries::PERIOD_S;
-                let s: WheelSpeeds = serde_json::from_slice(data).map_err(|e| bad(&e))?;
+                let encoding = &message.channel.message_encoding;
+                let s: WheelSpeeds = telemetry::decode(encoding, data).map_err(|e| bad(&e))?;
                 run.wheel_speeds.push((
                     t_s,
                     [s.commanded_left_rad_s, s.commanded_right_rad_s],
@@ -240,9 +226,11 @@ pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, Rende
                 ));
             }
             "/particle_stats" => {
-                let s: ParticleStats = serde_json::from_slice(data).map_err(|e| bad(&e))?;
+                let encoding = &message.channel.message_encoding;
+                let s: ParticleStats = telemetry::decode(encoding, data).map_err(|e| bad(&e))?;
+                let particles = usize::try_from(s.particles).unwrap_or(usize::MAX);
                 run.particle_stats
-                    .push((t_s, s.particles, s.effective_sample_size));
+                    .push((t_s, particles, s.effective_sample_size));
             }
             _ => {}
         }

@@ -5,13 +5,15 @@
 //!
 //! Topics, in Foxglove's well-known schemas where one fits: `/scan` (LaserScan), `/map`
 //! (Grid), `/pose`, `/odom`, `/true_pose` (PoseInFrame), `/particles`, `/path`
-//! (PosesInFrame), `/tf` (FrameTransforms); JSON with a JSON schema for `/cmd_vel`,
-//! `/wheel_speeds` and `/particle_stats`; protobuf with its schema for the raw sensor inputs of
-//! [`raw`] that replay reads back.
+//! (PosesInFrame), `/tf` (FrameTransforms); protobuf in botlab's own schema ([`schema`]) for
+//! `/cmd_vel`, `/wheel_speeds`, `/particle_stats` ([`telemetry`]) and the raw sensor inputs of
+//! [`raw`] that replay reads back; JSON for `/raw/link`.
 
 pub mod file_writer;
 pub mod messages;
 pub mod raw;
+pub mod schema;
+pub mod telemetry;
 
 use file_writer::BackgroundFileWriter;
 use foxglove::{
@@ -203,6 +205,8 @@ pub struct LastWritten {
     pub map: Option<(f64, u64)>,
     /// `/particles`: time.
     pub particles_s: Option<f64>,
+    /// `/particle_stats`: time.
+    pub particle_stats_s: Option<f64>,
     /// `/path`: time and path id.
     pub path: Option<(f64, u64)>,
     /// Sequence numbers of the last encoder, gyro and scan readings written.
@@ -222,7 +226,7 @@ pub struct LastWritten {
 impl Topics {
     fn new(context: &Arc<Context>) -> Self {
         use foxglove::messages::{FrameTransforms, Grid, LaserScan, PoseInFrame, PosesInFrame};
-        let raw_schema = raw::protobuf_schema();
+        let botlab_schema = schema::protobuf_schema();
         Self {
             scan: Topic::typed::<LaserScan>(context, "/scan"),
             map: Topic::typed::<Grid>(context, "/map"),
@@ -230,46 +234,33 @@ impl Topics {
             odom: Topic::typed::<PoseInFrame>(context, "/odom"),
             true_pose: Topic::typed::<PoseInFrame>(context, "/true_pose"),
             particles: Topic::typed::<PosesInFrame>(context, "/particles"),
-            particle_stats: Topic::json(
+            particle_stats: Topic::protobuf(
                 context,
                 "/particle_stats",
-                "botlab.ParticleStats",
-                raw::json_schema(
-                    "ParticleStats",
-                    &["particles", "effective_sample_size"],
-                    &[],
-                ),
+                schema::PARTICLE_STATS_SCHEMA,
+                botlab_schema.clone(),
             ),
             path: Topic::typed::<PosesInFrame>(context, "/path"),
-            cmd_vel: Topic::json(
+            cmd_vel: Topic::protobuf(
                 context,
                 "/cmd_vel",
-                "botlab.VelocityCommand",
-                raw::json_schema("VelocityCommand", &["linear_m_s", "angular_rad_s"], &[]),
+                schema::VELOCITY_COMMAND_SCHEMA,
+                botlab_schema.clone(),
             ),
-            wheel_speeds: Topic::json(
+            wheel_speeds: Topic::protobuf(
                 context,
                 "/wheel_speeds",
-                "botlab.WheelSpeeds",
-                raw::json_schema(
-                    "WheelSpeeds",
-                    &[
-                        "commanded_left_rad_s",
-                        "commanded_right_rad_s",
-                        "measured_left_rad_s",
-                        "measured_right_rad_s",
-                    ],
-                    &[],
-                ),
+                schema::WHEEL_SPEEDS_SCHEMA,
+                botlab_schema.clone(),
             ),
             tf: Topic::typed::<FrameTransforms>(context, "/tf"),
             raw_tick: Topic::protobuf(
                 context,
                 raw::TICK_TOPIC,
                 raw::TICK_SCHEMA,
-                raw_schema.clone(),
+                botlab_schema.clone(),
             ),
-            raw_scan: Topic::protobuf(context, raw::SCAN_TOPIC, raw::SCAN_SCHEMA, raw_schema),
+            raw_scan: Topic::protobuf(context, raw::SCAN_TOPIC, raw::SCAN_SCHEMA, botlab_schema),
             raw_link: Topic::json(
                 context,
                 raw::LINK_TOPIC,
@@ -300,7 +291,11 @@ impl Recorder {
                     .map_err(|e| error(&e))?;
                 // Without seeking, the MCAP writer builds each chunk in memory and writes it
                 // whole: the file writes happen on the I/O thread, not in the control loop.
-                let options = foxglove::McapWriteOptions::new().disable_seeking(true);
+                // Each chunk keeps its CRC; the data section's, a second pass over every byte
+                // on the loop's thread, is left out (optional in MCAP; readers skip a zero).
+                let options = foxglove::McapWriteOptions::new()
+                    .disable_seeking(true)
+                    .calculate_data_section_crc(false);
                 let handle = McapWriter::with_options(options)
                     .context(&context)
                     .create(NoSeek::new(writer))

@@ -9,6 +9,7 @@ use crate::recording::messages::{
     MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, pose_in_frame, pose3, tf_chain, timestamp,
 };
 use crate::recording::raw::{EncoderReading, GyroReading, RawLink, RawScanMessage, RawTickMessage};
+use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
 use crate::recording::{Recorder, Topics};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
@@ -17,8 +18,11 @@ use foxglove::messages::{FrameTransforms, LaserScan, PosesInFrame};
 
 /// The map is written at most this often, s (and only when it changed).
 pub const MAP_PERIOD_S: f64 = 1.0;
-/// The particles are written at most this often, s.
-pub const PARTICLES_PERIOD_S: f64 = 0.2;
+/// The particles are written at most this often, s (2 Hz: enough to watch a filter converge;
+/// at 300 poses a message they were a quarter of the recording's cost at 5 Hz).
+pub const PARTICLES_PERIOD_S: f64 = 0.5;
+/// The particle count and effective sample size are written at most this often, s.
+pub const PARTICLE_STATS_PERIOD_S: f64 = 0.2;
 /// At most this many particles are written (evenly strided through the set).
 pub const MAX_PARTICLES: usize = 300;
 /// The path is written when it changes and again this often (for late live viewers), s.
@@ -183,12 +187,15 @@ pub fn record_estimate_system(
             recorder.log(|t: &Topics| &t.tf, &transforms, t);
         }
         if let Some(filter) = filter {
-            let due = recorder
-                .last_written
-                .particles_s
-                .is_none_or(|last| t - last >= PARTICLES_PERIOD_S);
-            if due {
+            let due = |last: Option<f64>, period: f64| last.is_none_or(|last| t - last >= period);
+            if due(recorder.last_written.particles_s, PARTICLES_PERIOD_S) {
                 log_particles(recorder, t, filter);
+            }
+            if due(
+                recorder.last_written.particle_stats_s,
+                PARTICLE_STATS_PERIOD_S,
+            ) {
+                log_particle_stats(recorder, t, filter);
             }
         }
         if let Some(map) = map {
@@ -202,7 +209,7 @@ pub fn record_estimate_system(
     }
 }
 
-/// `/particles` (at most [`MAX_PARTICLES`], evenly strided) and `/particle_stats` now.
+/// `/particles` now (at most [`MAX_PARTICLES`], evenly strided).
 fn log_particles(recorder: &mut Recorder, t: f64, filter: &ParticleFilter) {
     let particles = &filter.particles;
     if particles.is_empty() {
@@ -228,12 +235,21 @@ fn log_particles(recorder: &mut Recorder, t: f64, filter: &ParticleFilter) {
         };
         recorder.log(|t: &Topics| &t.particles, &message, t);
     }
+}
+
+/// `/particle_stats` now.
+fn log_particle_stats(recorder: &mut Recorder, t: f64, filter: &ParticleFilter) {
+    let particles = &filter.particles;
+    if particles.is_empty() {
+        return;
+    }
+    recorder.last_written.particle_stats_s = Some(t);
     if recorder.wants(|t: &Topics| &t.particle_stats) {
         let stats = ParticleStats {
-            particles: particles.len(),
+            particles: particles.len() as u64,
             effective_sample_size: effective_sample_size(particles),
         };
-        recorder.log_json(|t: &Topics| &t.particle_stats, &stats, t);
+        recorder.log_protobuf(|t: &Topics| &t.particle_stats, &stats, t);
     }
 }
 
@@ -284,10 +300,13 @@ pub fn record_final_state(world: &mut World) {
         let mut query = world
             .query_filtered::<(Option<&ParticleFilter>, Option<&RobotMap>, &Path), With<Robot>>();
         for (filter, map, path) in query.iter(world) {
-            if let Some(filter) = filter
-                && recorder.last_written.particles_s != Some(t)
-            {
-                log_particles(recorder, t, filter);
+            if let Some(filter) = filter {
+                if recorder.last_written.particles_s != Some(t) {
+                    log_particles(recorder, t, filter);
+                }
+                if recorder.last_written.particle_stats_s != Some(t) {
+                    log_particle_stats(recorder, t, filter);
+                }
             }
             if let Some(map) = map
                 && recorder.last_written.map.map(|(_, revision)| revision) != Some(map.revision)
@@ -299,29 +318,6 @@ pub fn record_final_state(world: &mut World) {
             }
         }
     });
-}
-
-/// A `/particle_stats` message.
-#[derive(serde::Serialize)]
-struct ParticleStats {
-    particles: usize,
-    effective_sample_size: f64,
-}
-
-/// A `/cmd_vel` message.
-#[derive(serde::Serialize)]
-struct CmdVel {
-    linear_m_s: f64,
-    angular_rad_s: f64,
-}
-
-/// A `/wheel_speeds` message: the board's targets and the speeds the encoders measured.
-#[derive(serde::Serialize)]
-struct WheelSpeeds {
-    commanded_left_rad_s: f64,
-    commanded_right_rad_s: f64,
-    measured_left_rad_s: f64,
-    measured_right_rad_s: f64,
 }
 
 /// `/path`, `/cmd_vel` and `/wheel_speeds`.
@@ -340,16 +336,16 @@ pub fn record_plan_system(
         if due {
             log_path(recorder, t, path);
         }
-        recorder.log_json(
+        recorder.log_protobuf(
             |t: &Topics| &t.cmd_vel,
-            &CmdVel {
+            &telemetry::VelocityCommand {
                 linear_m_s: command.linear_m_s,
                 angular_rad_s: command.angular_rad_s,
             },
             t,
         );
         let (measured_left, measured_right) = recorder.last_written.measured_rad_s;
-        recorder.log_json(
+        recorder.log_protobuf(
             |t: &Topics| &t.wheel_speeds,
             &WheelSpeeds {
                 commanded_left_rad_s: wheels.left_rad_s,

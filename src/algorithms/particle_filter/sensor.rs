@@ -130,6 +130,11 @@ pub struct LikelihoodField {
     params: SensorModelParams,
 }
 
+/// Slots of [`LikelihoodField::rebuild`]'s memo of log-likelihoods by distance (2^10: a few
+/// hundred distinct distances rarely share one).
+const MEMO_BITS: u32 = 10;
+const MEMO_SLOTS: usize = 1 << MEMO_BITS;
+
 impl LikelihoodField {
     /// Builds the table from the distance (m) of each cell centre to the nearest obstacle,
     /// row-major like the grid (`origin` is the lower-left corner of cell (0, 0)).
@@ -222,11 +227,30 @@ impl LikelihoodField {
         let (stride, rows) = (width + 2 * pad, height + 2 * pad);
         self.table.clear();
         self.table.resize(stride * rows, outside);
+        // A distance transform's distances take few values (square roots of integers, capped):
+        // remember each one's log-likelihood by its bits, so that a rebuild takes an exp and a
+        // ln per distinct distance, not per cell (they were a third of a SLAM run). The same
+        // values, bit for bit; a slot another distance took is computed again.
+        let mut memo = [(u32::MAX, 0.0f32); MEMO_SLOTS];
+        let mut log_likelihood = |d: f32| {
+            let bits = d.to_bits();
+            // Fibonacci hashing: the top bits of the product spread nearby floats apart.
+            let slot = (bits.wrapping_mul(0x9E37_79B9) >> (32 - MEMO_BITS)) as usize;
+            let entry = &mut memo[slot];
+            if entry.0 != bits {
+                *entry = (
+                    bits,
+                    sanitise(params.log_likelihood_at(f64::from(d))) as f32,
+                );
+            }
+            entry.1
+        };
         for (row, distances) in distances_m.chunks_exact(width.max(1)).enumerate() {
             let out = &mut self.table[(row + pad) * stride + pad..][..width];
             for (cell, &d) in out.iter_mut().zip(distances) {
+                // Finite and >= 0 (the bits of NaN, u32::MAX, mark an empty slot).
                 *cell = if d.is_finite() && d >= 0.0 {
-                    sanitise(params.log_likelihood_at(f64::from(d))) as f32
+                    log_likelihood(d)
                 } else {
                     far as f32
                 };
@@ -731,6 +755,47 @@ pub(crate) mod tests {
         assert!(LikelihoodField::new(&[0.0; 6], 2, 3, f64::NAN, 0.0, 0.05, &p).is_err());
         assert!(LikelihoodField::new(&[0.0; 6], 2, 3, 0.0, 0.0, 0.0, &p).is_err());
         assert!(LikelihoodField::new(&[], 0, 0, 0.0, 0.0, 0.05, &p).is_ok());
+    }
+
+    #[test]
+    fn every_cell_holds_its_distances_log_likelihood() {
+        // Thousands of distinct distances (more than the memo's slots, so that some share a
+        // slot), repeated ones, zero, and bad ones: each cell as the formula gives it.
+        let p = SensorModelParams::default();
+        let (w, h) = (97, 61);
+        let distances: Vec<f32> = (0..w * h)
+            .map(|i| match i % 7 {
+                0 => (i as f32 * 0.37).sqrt() * 0.025,
+                1 => 0.0,
+                2 => (i % 13) as f32 * 0.05,
+                3 if i % 5 == 0 => f32::NAN,
+                3 => -1.0,
+                _ => i as f32 * 1e-4,
+            })
+            .collect();
+        let field = LikelihoodField::new(&distances, w, h, 0.0, 0.0, 0.05, &p).expect("sizes");
+        let sanitise = |v: f64| {
+            if v.is_finite() {
+                v.clamp(-100.0, 100.0)
+            } else {
+                -100.0
+            }
+        };
+        let far = sanitise(p.log_likelihood_at(f64::INFINITY)) as f32;
+        for (i, &d) in distances.iter().enumerate() {
+            let want = if d.is_finite() && d >= 0.0 {
+                sanitise(p.log_likelihood_at(f64::from(d))) as f32
+            } else {
+                far
+            };
+            let (x, y) = (i % w, i / w);
+            let got = field.table[(y + field.pad) * field.stride + field.pad + x];
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "cell ({x}, {y}), distance {d}"
+            );
+        }
     }
 
     #[test]
