@@ -5,7 +5,7 @@
 //! arrived that tick) and `/raw/scan` (each revolution's four per-beam vectors) in protobuf,
 //! with a schema the Foxglove app decodes and plots. Protobuf keeps floats bit for bit and
 //! packs a scan's vectors as raw little-endian arrays: encoding one costs a copy, where JSON
-//! spent most of the recording's time formatting 1,440 floats a revolution. Format 1 (JSON
+//! spent about 30 % of the recording's time formatting 1,440 floats a revolution. Format 1 (JSON
 //! `/raw/clock`, `/raw/encoders`, `/raw/imu`, `/raw/scan`) is still read. `/raw/link` is JSON
 //! in both: it is written only when the link health changes.
 
