@@ -35,6 +35,32 @@ struct Clipped {
     t1: f64,
 }
 
+/// The parameter range `[t0, t1]` of the part of the segment `start + t * d` (cell units,
+/// `t` in [0, 1]) inside the box [0, width] x [0, height] (Liang & Barsky), or `None` if it
+/// misses. Divisions, not reciprocals: an end on the box's edge clips to t = 1 exactly.
+#[inline]
+fn clip_parameters(
+    (x0, y0): (f64, f64),
+    (dx, dy): (f64, f64),
+    width: usize,
+    height: usize,
+) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
+        if p == 0.0 {
+            if q_low < 0.0 || q_high < 0.0 {
+                return None;
+            }
+        } else {
+            let (a, b) = (-q_low / p, q_high / p);
+            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
+            t0 = t0.max(enter);
+            t1 = t1.min(exit);
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
 /// The segment from `start` to `end` (world, m) in cell units, clipped to the grid's box
 /// (Liang & Barsky); `None` for an empty grid, non-finite coordinates or a segment that misses.
 #[inline]
@@ -49,20 +75,8 @@ fn clip(geometry: &GridGeometry, start: (f64, f64), end: (f64, f64)) -> Option<C
     if !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite()) {
         return None;
     }
-    let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
-        if p == 0.0 {
-            if q_low < 0.0 || q_high < 0.0 {
-                return None;
-            }
-        } else {
-            let (a, b) = (-q_low / p, q_high / p);
-            let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
-            t0 = t0.max(enter);
-            t1 = t1.min(exit);
-        }
-    }
-    (t0 <= t1).then_some(Clipped {
+    let (t0, t1) = clip_parameters((x0, y0), (dx, dy), width, height)?;
+    Some(Clipped {
         x0,
         y0,
         dx,
@@ -274,32 +288,17 @@ impl SegmentPlan {
         {
             return None;
         }
-        let (mut t0, mut t1) = (0.0f64, 1.0f64);
         // Both ends inside the grid by a margin far above the rounding of `x0 + dx` (the usual
-        // beam): the clipping below would give exactly t0 = 0 and t1 = 1, so skip its four
-        // divisions.
+        // beam): clipping would give exactly t0 = 0 and t1 = 1, so skip its four divisions.
         const MARGIN: f64 = 1e-6;
         let inside = |p: f64, n: usize| (MARGIN..=n as f64 - MARGIN).contains(&p);
         let (w, h) = (width, height);
-        if !(inside(x0, w) && inside(x0 + dx, w) && inside(y0, h) && inside(y0 + dy, h)) {
-            for (p, q_low, q_high) in [(dx, x0, width as f64 - x0), (dy, y0, height as f64 - y0)] {
-                if p == 0.0 {
-                    if q_low < 0.0 || q_high < 0.0 {
-                        return None;
-                    }
-                } else {
-                    // Divisions, as in `clip`: an end on the grid's edge must clip to t = 1
-                    // exactly.
-                    let (a, b) = (-q_low / p, q_high / p);
-                    let (enter, exit) = if p > 0.0 { (a, b) } else { (b, a) };
-                    t0 = t0.max(enter);
-                    t1 = t1.min(exit);
-                }
-            }
-            if t0 > t1 {
-                return None;
-            }
-        }
+        let (t0, t1) = if inside(x0, w) && inside(x0 + dx, w) && inside(y0, h) && inside(y0 + dy, h)
+        {
+            (0.0, 1.0)
+        } else {
+            clip_parameters((x0, y0), (dx, dy), width, height)?
+        };
         let one = 1i64 << FIXED_BITS;
         // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
         // then belongs to the cell above it (`>>`, a floor), which is the cell the segment heads

@@ -350,18 +350,7 @@ impl Recorder {
     /// Log a Foxglove-schema message on `topic` (chosen from `self.topics` by `pick`) at
     /// run time `t_s`, encoded into the reused buffer.
     pub fn log<T: Encode>(&mut self, pick: fn(&Topics) -> &Topic, message: &T, t_s: f64) {
-        let topic = pick(&self.topics);
-        if !topic.is_wanted() {
-            return;
-        }
-        self.buffer.clear();
-        match message.encode(&mut self.buffer) {
-            Ok(()) => topic.channel.log_with_meta(
-                &self.buffer,
-                PartialMetadata::with_log_time(messages::nanos(t_s)),
-            ),
-            Err(_) => self.encode_errors += 1,
-        }
+        self.log_encoded(pick, t_s, |buffer| message.encode(buffer).is_ok());
     }
 
     /// Log a protobuf message on `topic` at run time `t_s`.
@@ -371,19 +360,8 @@ impl Recorder {
         message: &M,
         t_s: f64,
     ) {
-        let topic = pick(&self.topics);
-        if !topic.is_wanted() {
-            return;
-        }
-        self.buffer.clear();
         // Encoding into a Vec grows it: it cannot run out of room.
-        match message.encode(&mut self.buffer) {
-            Ok(()) => topic.channel.log_with_meta(
-                &self.buffer,
-                PartialMetadata::with_log_time(messages::nanos(t_s)),
-            ),
-            Err(_) => self.encode_errors += 1,
-        }
+        self.log_encoded(pick, t_s, |buffer| message.encode(buffer).is_ok());
     }
 
     /// Log a JSON message on `topic` at run time `t_s`.
@@ -393,17 +371,31 @@ impl Recorder {
         message: &T,
         t_s: f64,
     ) {
+        self.log_encoded(pick, t_s, |buffer| {
+            serde_json::to_writer(buffer, message).is_ok()
+        });
+    }
+
+    /// Encode into the reused buffer with `encode` (false: it failed, counted and not
+    /// logged) and log on `topic`, if anyone takes it.
+    fn log_encoded(
+        &mut self,
+        pick: fn(&Topics) -> &Topic,
+        t_s: f64,
+        encode: impl FnOnce(&mut Vec<u8>) -> bool,
+    ) {
         let topic = pick(&self.topics);
         if !topic.is_wanted() {
             return;
         }
         self.buffer.clear();
-        match serde_json::to_writer(&mut self.buffer, message) {
-            Ok(()) => topic.channel.log_with_meta(
+        if encode(&mut self.buffer) {
+            topic.channel.log_with_meta(
                 &self.buffer,
                 PartialMetadata::with_log_time(messages::nanos(t_s)),
-            ),
-            Err(_) => self.encode_errors += 1,
+            );
+        } else {
+            self.encode_errors += 1;
         }
     }
 
