@@ -79,6 +79,16 @@ fn bench_mapping(
     // The simulated lidar's angles repeat every revolution: the beams' directions are computed
     // once. A real lidar's differ a little each revolution: the `_new_angles` variant
     // alternates two sets, so that every scan computes its directions afresh.
+    let map_scan = |map: &mut Grid<i8>, directions: &BeamDirections, poses: BeamPoses<'_>| {
+        black_box(integrate_scan(
+            map,
+            black_box(ranges),
+            directions,
+            &MOUNT,
+            poses,
+            &params,
+        ))
+    };
     let directions = BeamDirections::new(angles);
     let jittered: Vec<f32> = angles.iter().map(|a| a + 1e-4).collect();
     let mut fresh = BeamDirections::default();
@@ -90,51 +100,19 @@ fn bench_mapping(
         } else {
             &jittered
         });
-        black_box(integrate_scan(
-            map,
-            black_box(ranges),
-            &fresh,
-            &MOUNT,
-            poses,
-            &params,
-        ));
+        map_scan(map, &fresh, poses)
     };
     report_cpu_time(name, 200, || {
-        black_box(integrate_scan(
-            &mut map,
-            black_box(ranges),
-            &directions,
-            &MOUNT,
-            poses,
-            &params,
-        ));
+        map_scan(&mut map, &directions, poses);
     });
     report_cpu_time(&format!("{name}_new_angles"), 200, || {
-        scan_with_new_angles(&mut map)
+        scan_with_new_angles(&mut map);
     });
     // Without moving-scan correction (one pose for every beam), as a plain Bresenham update is.
     report_cpu_time(&format!("{name}_fixed_pose"), 200, || {
-        black_box(integrate_scan(
-            &mut map,
-            black_box(ranges),
-            &directions,
-            &MOUNT,
-            BeamPoses::Fixed(pose),
-            &params,
-        ));
+        map_scan(&mut map, &directions, BeamPoses::Fixed(pose));
     });
-    c.bench_function(name, |b| {
-        b.iter(|| {
-            black_box(integrate_scan(
-                &mut map,
-                black_box(ranges),
-                &directions,
-                &MOUNT,
-                poses,
-                &params,
-            ))
-        })
-    });
+    c.bench_function(name, |b| b.iter(|| map_scan(&mut map, &directions, poses)));
     c.bench_function(&format!("{name}_new_angles"), |b| {
         b.iter(|| scan_with_new_angles(&mut map))
     });

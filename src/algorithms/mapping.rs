@@ -264,11 +264,6 @@ impl BeamDirections {
     pub fn is_empty(&self) -> bool {
         self.angles_rad.is_empty()
     }
-
-    /// The angles, rad.
-    pub fn angles_rad(&self) -> &[f32] {
-        &self.angles_rad
-    }
 }
 
 /// What [`integrate_scan`] did with the beams.

@@ -292,8 +292,10 @@ impl SegmentPlan {
         // beam): clipping would give exactly t0 = 0 and t1 = 1, so skip its four divisions.
         const MARGIN: f64 = 1e-6;
         let inside = |p: f64, n: usize| (MARGIN..=n as f64 - MARGIN).contains(&p);
-        let (w, h) = (width, height);
-        let (t0, t1) = if inside(x0, w) && inside(x0 + dx, w) && inside(y0, h) && inside(y0 + dy, h)
+        let (t0, t1) = if inside(x0, width)
+            && inside(x0 + dx, width)
+            && inside(y0, height)
+            && inside(y0 + dy, height)
         {
             (0.0, 1.0)
         } else {
