@@ -2,13 +2,15 @@
 //!
 //! Each beam is traced from the lidar's origin at the robot pose of the beam's own time (so a
 //! scan taken while moving is not smeared) to its endpoint with the ray walker (its mapper
-//! form, `mark_segment`, same clipping and stepping rule in integer arithmetic): the cells
+//! form, `SegmentMarker`, same clipping and stepping rule in integer arithmetic): the cells
 //! it crosses get the miss increment (free), the endpoint's cell the hit increment (occupied).
+//! The beams of a scan are set up a batch at a time and then walked in order, which gives the
+//! same grid as marking each beam in turn (tested).
 //! As in the BotLab report and its reference code, every beam updates its cells on its own: a
 //! cell crossed by several beams of one scan gets several misses (near the robot, where beams
 //! crowd, free space firms up faster; a cell is never both hit and missed by one beam).
 
-use crate::algorithms::ray_walk::mark_segment;
+use crate::algorithms::ray_walk::{SegmentMarker, SegmentPlan};
 use crate::config::LidarMount;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::OccupancyGrid;
@@ -190,23 +192,28 @@ fn unit(angle_rad: f64) -> (f64, f64) {
     (f64::from(sin), f64::from(cos))
 }
 
-/// `(sin, cos)` of a small angle (|angle| <= [`SMALL_TURN_RAD`]) by its Taylor series to the
-/// 11th and 10th power, in nested (Horner) form: within 3e-8 at 1 rad and 1e-11 at 0.5 (f32
-/// sines: 6e-8), with no call.
-fn small_unit(angle_rad: f64) -> (f64, f64) {
+/// `(sin, cos)` of a small angle by the first `TERMS` (at most 5) terms of its Taylor series,
+/// in nested (Horner) form, with no call. With 5 terms (to the 11th and 10th power) within
+/// 3e-8 at 1 rad ([`SMALL_TURN_RAD`]) and 1e-11 at 0.5; with 3 (to the 7th and 6th power)
+/// within 4e-10 at [`SHORT_SERIES_TURN_RAD`] (3 nm at 8 m). f32 sines: 6e-8.
+fn small_unit<const TERMS: usize>(angle_rad: f64) -> (f64, f64) {
     // Reciprocals as constants: a division per term would cost more than the sine.
     const S: [f64; 5] = [1.0 / 6.0, 1.0 / 20.0, 1.0 / 42.0, 1.0 / 72.0, 1.0 / 110.0];
     const C: [f64; 5] = [1.0 / 2.0, 1.0 / 12.0, 1.0 / 30.0, 1.0 / 56.0, 1.0 / 90.0];
     let a2 = angle_rad * angle_rad;
     let series = |k: &[f64; 5]| {
         let mut term = 1.0;
-        for &k in k.iter().rev() {
+        for &k in k[..TERMS].iter().rev() {
             term = 1.0 - a2 * k * term;
         }
         term
     };
     (angle_rad * series(&S), series(&C))
 }
+
+/// Largest heading change over one scan for which [`small_unit`] with 3 terms turns the beams
+/// (a usual scan: 0.25 rad in a tenth of a second is 2.5 rad/s).
+const SHORT_SERIES_TURN_RAD: f64 = 0.25;
 
 /// Largest heading change over one scan for which [`small_unit`] rotates the beams (a robot
 /// turning faster takes a sine per beam).
@@ -323,47 +330,106 @@ pub fn integrate_scan(
         BeamPoses::PerBeam(_) => (0.0, 1.0),
     };
     let series = turn_rad.abs() <= SMALL_TURN_RAD;
-    for (i, &range) in ranges_m[..beams].iter().enumerate() {
-        let range = f64::from(range);
-        let angle = directions.angles_rad[i];
-        let pose = poses.unwrapped_pose(i, turn_rad, inverse_span);
-        let usable = range.is_finite()
-            && range >= 0.0
-            && angle.is_finite()
-            && pose.x_m.is_finite()
-            && pose.y_m.is_finite()
-            && pose.theta_rad.is_finite();
-        let is_return = range > params.min_range_m && range <= params.max_range_m;
-        let is_no_return = range == 0.0 || range > params.max_range_m;
-        if !usable || !(is_return || is_no_return) {
-            outcome.ignored += 1;
-            continue;
-        }
-        let heading = match poses {
-            BeamPoses::Fixed(_) => start_heading,
+    let short_series = turn_rad.abs() <= SHORT_SERIES_TURN_RAD;
+    let free = params.no_return_free_range_m;
+    let marker = SegmentMarker::new(&geometry, miss);
+    let planned_walk = marker.plans(cells.len());
+    // A batch of beams at a time, in short passes: each pass's beams are independent of each
+    // other, so the processor overlaps many of them instead of waiting out one beam's long chain
+    // of arithmetic (pose, heading, end points, plan) between two walks. The walks then run in
+    // beam order, so the result is that of marking each beam in turn.
+    const BATCH: usize = 32;
+    let mut reach = [0.0f64; BATCH];
+    let mut hits = [None; BATCH];
+    let mut position = [(0.0f64, 0.0f64); BATCH];
+    let mut heading = [(0.0f64, 1.0f64); BATCH];
+    let mut segments = [((0.0f64, 0.0f64), (0.0f64, 0.0f64)); BATCH];
+    let mut plans = [(SegmentPlan::EMPTY, None); BATCH];
+    for first in (0..beams).step_by(BATCH) {
+        let n = (beams - first).min(BATCH);
+        // Where the robot was at each beam, and its heading as (sin, cos).
+        match poses {
+            BeamPoses::Fixed(pose) => {
+                position[..n].fill((pose.x_m, pose.y_m));
+                heading[..n].fill(start_heading);
+            }
+            BeamPoses::Interpolated { start, .. } if short_series => {
+                for k in 0..n {
+                    let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
+                    let turn = small_unit::<3>(pose.theta_rad - start.theta_rad);
+                    position[k] = (pose.x_m, pose.y_m);
+                    heading[k] = rotate(start_heading, turn);
+                }
+            }
             BeamPoses::Interpolated { start, .. } if series => {
-                rotate(start_heading, small_unit(pose.theta_rad - start.theta_rad))
+                for k in 0..n {
+                    let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
+                    let turn = small_unit::<5>(pose.theta_rad - start.theta_rad);
+                    position[k] = (pose.x_m, pose.y_m);
+                    heading[k] = rotate(start_heading, turn);
+                }
             }
-            _ => unit(pose.theta_rad),
-        };
-        let (heading_sin, heading_cos) = heading;
-        let origin = (
-            pose.x_m + heading_cos * mount.x_m - heading_sin * mount.y_m,
-            pose.y_m + heading_sin * mount.x_m + heading_cos * mount.y_m,
-        );
-        let (sin, cos) = rotate(heading, directions.units[i]);
-        if is_return {
-            outcome.returns += 1;
-            let reach = range + hit_depth + ENDPOINT_NUDGE_M;
-            let end = (origin.0 + reach * cos, origin.1 + reach * sin);
-            mark_segment(&geometry, cells, origin, end, miss, Some(hit));
-        } else {
-            outcome.no_returns += 1;
-            let free = params.no_return_free_range_m;
-            if free > 0.0 {
-                let end = (origin.0 + free * cos, origin.1 + free * sin);
-                mark_segment(&geometry, cells, origin, end, miss, None);
+            _ => {
+                for k in 0..n {
+                    let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
+                    position[k] = (pose.x_m, pose.y_m);
+                    heading[k] = unit(pose.theta_rad);
+                }
             }
+        }
+        // What each beam marks: free up to `reach` (0: nothing), and a hit at its end or not.
+        for k in 0..n {
+            let i = first + k;
+            let range = f64::from(ranges_m[i]);
+            let usable = range.is_finite()
+                && range >= 0.0
+                && directions.angles_rad[i].is_finite()
+                && position[k].0.is_finite()
+                && position[k].1.is_finite()
+                && heading[k].0.is_finite()
+                && heading[k].1.is_finite();
+            let is_return = range > params.min_range_m && range <= params.max_range_m;
+            let is_no_return = range == 0.0 || range > params.max_range_m;
+            (reach[k], hits[k]) = if !usable || !(is_return || is_no_return) {
+                outcome.ignored += 1;
+                (0.0, None)
+            } else if is_return {
+                outcome.returns += 1;
+                (range + hit_depth + ENDPOINT_NUDGE_M, Some(hit))
+            } else {
+                outcome.no_returns += 1;
+                (free.max(0.0), None)
+            };
+        }
+        // Each beam from the lidar's origin to its end point.
+        for k in 0..n {
+            let (heading_sin, heading_cos) = heading[k];
+            let origin = (
+                position[k].0 + heading_cos * mount.x_m - heading_sin * mount.y_m,
+                position[k].1 + heading_sin * mount.x_m + heading_cos * mount.y_m,
+            );
+            let (sin, cos) = rotate(heading[k], directions.units[first + k]);
+            segments[k] = (
+                origin,
+                (origin.0 + reach[k] * cos, origin.1 + reach[k] * sin),
+            );
+        }
+        let mut planned = 0;
+        for k in 0..n {
+            // Never NaN: the range and depth are finite, `free.max(0.0)` is a number.
+            if reach[k] <= 0.0 {
+                continue;
+            }
+            let (origin, end) = segments[k];
+            if !planned_walk {
+                marker.mark(cells, origin, end, hits[k]);
+            } else if marker.plan(origin, end, &mut plans[planned].0) {
+                plans[planned].1 = hits[k];
+                planned += 1;
+            }
+        }
+        for (plan, hit) in &plans[..planned] {
+            marker.apply(cells, plan, *hit);
         }
     }
     outcome
@@ -652,7 +718,7 @@ mod tests {
     fn small_turns_rotate_as_sines_do() {
         for i in -100..=100 {
             let a = f64::from(i) / 100.0 * SMALL_TURN_RAD;
-            let (sin, cos) = small_unit(a);
+            let (sin, cos) = small_unit::<5>(a);
             assert!(
                 (sin - a.sin()).abs() < 3e-8 && (cos - a.cos()).abs() < 3e-8,
                 "{a}"
@@ -663,8 +729,14 @@ mod tests {
                     "{a}"
                 );
             }
+            let a = a * SHORT_SERIES_TURN_RAD / SMALL_TURN_RAD;
+            let (sin, cos) = small_unit::<3>(a);
+            assert!(
+                (sin - a.sin()).abs() < 4e-10 && (cos - a.cos()).abs() < 4e-10,
+                "{a}"
+            );
         }
-        let r = rotate(small_unit(0.3), small_unit(-0.2));
+        let r = rotate(small_unit::<5>(0.3), small_unit::<5>(-0.2));
         assert!((r.0 - 0.1f64.sin()).abs() < 1e-12 && (r.1 - 0.1f64.cos()).abs() < 1e-12);
     }
 
@@ -774,7 +846,10 @@ mod tests {
             prop_assert_eq!(out.returns + out.no_returns + out.ignored, beams);
             prop_assert_eq!(g.geometry, before.geometry);
             prop_assert_eq!(g.cells.len(), 400);
-            let reach = 3.0f64.max(if free.is_finite() { free } else { 0.0 }) + 0.2;
+            // A return marks up to its range plus the hit depth (max range 3 m), a no-return beam
+            // up to the free range.
+            let depth_reach = if depth.is_finite() { depth.max(0.0) } else { 0.0 };
+            let reach = (3.0 + depth_reach).max(if free.is_finite() { free } else { 0.0 }) + 0.2;
             let origins: Vec<(f64, f64)> = (0..beams)
                 .map(|i| beam_poses.pose(i).transform_point(0.1, -0.05))
                 .collect();
@@ -790,6 +865,33 @@ mod tests {
                     if miss <= 0 { prop_assert!(v >= 0); }
                 }
             }
+        }
+
+        /// A scan marks the grid exactly as its beams do one at a time, in order: planning the
+        /// beams in batches changes nothing, across batch boundaries, where beams cross the same
+        /// cells, where hits and misses saturate one cell, and where beams leave the grid.
+        #[test]
+        fn a_scan_marks_as_its_beams_one_by_one(
+            ranges in proptest::collection::vec(
+                prop_oneof![0.0f32..4.0, Just(0.0f32), Just(f32::NAN)], 33..100),
+            first_angle in -3.2f32..3.2,
+            x in -2.5f64..2.5, y in -2.5f64..2.5, theta in -3.2f64..3.2,
+            hit in 0i8..=127, miss in 0i8..=127, free in prop_oneof![Just(0.0f64), 0.0f64..3.0],
+        ) {
+            let angles: Vec<f32> = (0..ranges.len())
+                .map(|i| first_angle - i as f32 * 0.07)
+                .collect();
+            let p = MappingParams { hit_log_odds: hit, miss_log_odds: miss, min_range_m: 0.1, max_range_m: 3.0, no_return_free_range_m: free, hit_depth_m: 0.0 };
+            let mount = LidarMount { x_m: 0.1, y_m: -0.05, yaw_rad: 0.0 };
+            let pose = BeamPoses::Fixed(Pose2::new(x, y, theta));
+            let mut whole = empty();
+            integrate_scan(&mut whole, &ranges, &BeamDirections::new(&angles), &mount, pose, &p);
+            let mut one_by_one = empty();
+            for i in 0..ranges.len() {
+                let beam = BeamDirections::new(&angles[i..=i]);
+                integrate_scan(&mut one_by_one, &ranges[i..=i], &beam, &mount, pose, &p);
+            }
+            prop_assert_eq!(whole.cells, one_by_one.cells);
         }
     }
 }

@@ -212,14 +212,14 @@ const FIXED_MAX_CELLS: usize = 1 << 15;
 /// `end` get `saturating_sub(miss)`, except the end cell (when the segment ends inside the
 /// grid), which gets `saturating_add(hit)` if `hit` is given (else the miss). `cells` is the
 /// row-major grid of `geometry`; cells beyond its length are skipped. Negative `miss` or
-/// `hit` count as 0.
+/// `hit` count as 0. One segment's worth of [`SegmentMarker`], which keeps the per-scan
+/// constants for many.
 ///
 /// The same clipping and stepping rule as [`walk_segment`], but in integer arithmetic on the
-/// end points rounded to 2^-16 of a cell, so each step is a compare, two selects and adds,
-/// and a saturating byte update: the visited cells are exactly those of the rounded segment
-/// (they can differ from [`walk_segment`]'s only where the segment passes within 2^-16 of a
-/// cell corner, or, with a resolution that is not a power of two, for an end point exactly on
-/// the grid's edge, where the two conversions to cells may round apart). Non-finite
+/// end points rounded to 2^-16 of a cell: the visited cells are exactly those of the rounded
+/// segment (they can differ from [`walk_segment`]'s only where the segment passes within 2^-16
+/// of a cell corner, or, with a resolution that is not a power of two, for an end point exactly
+/// on the grid's edge, where the two conversions to cells may round apart). Non-finite
 /// coordinates or an empty grid change nothing. Allocates nothing.
 pub fn mark_segment(
     geometry: &GridGeometry,
@@ -229,22 +229,7 @@ pub fn mark_segment(
     miss: i8,
     hit: Option<i8>,
 ) {
-    let (miss, hit) = (miss.max(0), hit.map(|h| h.max(0)));
-    if !fits_fixed_point(geometry) {
-        let _ = walk_segment(geometry, start, end, |cell| {
-            if let Some(c) = cells.get_mut(cell.index) {
-                *c = match hit {
-                    Some(hit) if cell.is_end => c.saturating_add(hit),
-                    _ => c.saturating_sub(miss),
-                };
-            }
-            ControlFlow::Continue(())
-        });
-        return;
-    }
-    if let Some(plan) = SegmentPlan::new(geometry, 1.0 / geometry.resolution_m, start, end) {
-        plan.apply(cells, miss, hit);
-    }
+    SegmentMarker::new(geometry, miss).mark(cells, start, end, hit);
 }
 
 /// Whether [`SegmentPlan`] can walk `geometry` (in fixed point, exactly).
@@ -252,25 +237,120 @@ fn fits_fixed_point(geometry: &GridGeometry) -> bool {
     geometry.width < FIXED_MAX_CELLS && geometry.height < FIXED_MAX_CELLS
 }
 
-/// One segment of [`mark_segment`], clipped and set up for the walk.
-#[derive(Clone, Copy)]
-struct SegmentPlan {
+/// [`mark_segment`] for the many segments of one scan: the grid's constants and the miss, as a
+/// table of every cell value's result, are set up once. A scan's segments can be planned
+/// first ([`SegmentMarker::plan`], independent of each other and of the cells, so that the
+/// processor overlaps them) and then applied in order ([`SegmentMarker::apply`]), with the
+/// same result as marking each in turn.
+pub struct SegmentMarker {
+    geometry: GridGeometry,
+    inv_res: f64,
+    /// `v.saturating_sub(miss)` for every cell value `v`, indexed by its bits: one load per
+    /// cell instead of a compare, a select and a subtraction.
+    miss_table: [i8; 256],
+}
+
+impl SegmentMarker {
+    /// The marker of `geometry`'s grid with the miss `miss` (negative counts as 0).
+    pub fn new(geometry: &GridGeometry, miss: i8) -> Self {
+        let miss = miss.max(0);
+        let mut miss_table = [0i8; 256];
+        for (bits, out) in (0u8..=255).zip(miss_table.iter_mut()) {
+            *out = (bits as i8).saturating_sub(miss);
+        }
+        SegmentMarker {
+            geometry: *geometry,
+            inv_res: 1.0 / geometry.resolution_m,
+            miss_table,
+        }
+    }
+
+    /// Whether [`SegmentMarker::plan`] serves a grid of `cells_len` cells: the fixed-point
+    /// walk fits the geometry and the cells cover it (else [`SegmentMarker::mark`] walks in
+    /// floating point, cell by cell).
+    pub fn plans(&self, cells_len: usize) -> bool {
+        fits_fixed_point(&self.geometry) && cells_len >= self.geometry.width * self.geometry.height
+    }
+
+    /// Plans the segment from `start` to `end` (world, m) into `plan`; false (and `plan`
+    /// unspecified) when nothing of it is in the grid (or coordinates are not finite). Only for
+    /// [`SegmentMarker::plans`]. Written in place: a plan returned by value would be built in a
+    /// temporary and copied, and the copy's wide loads of the narrow stores stall.
+    #[inline]
+    pub fn plan(&self, start: (f64, f64), end: (f64, f64), plan: &mut SegmentPlan) -> bool {
+        SegmentPlan::fill(&self.geometry, self.inv_res, start, end, plan)
+    }
+
+    /// Applies `plan`: the miss along the walk, and at the end cell the hit `hit` (negative
+    /// counts as 0) if given and the segment ends inside the grid.
+    #[inline]
+    pub fn apply(&self, cells: &mut [i8], plan: &SegmentPlan, hit: Option<i8>) {
+        let index = miss_along(cells, &self.miss_table, plan.start_index, &plan.walk);
+        if let Some(c) = cells.get_mut(index as usize) {
+            *c = match hit {
+                Some(hit) if plan.end_inside => c.saturating_add(hit.max(0)),
+                _ => self.miss_table[usize::from(*c as u8)],
+            };
+        }
+    }
+
+    /// Marks the segment from `start` to `end` as [`mark_segment`] does.
+    pub fn mark(&self, cells: &mut [i8], start: (f64, f64), end: (f64, f64), hit: Option<i8>) {
+        if self.plans(cells.len()) {
+            let mut plan = SegmentPlan::EMPTY;
+            if self.plan(start, end, &mut plan) {
+                self.apply(cells, &plan, hit);
+            }
+            return;
+        }
+        let hit = hit.map(|h| h.max(0));
+        let _ = walk_segment(&self.geometry, start, end, |cell| {
+            if let Some(c) = cells.get_mut(cell.index) {
+                *c = match hit {
+                    Some(hit) if cell.is_end => c.saturating_add(hit),
+                    _ => self.miss_table[usize::from(*c as u8)],
+                };
+            }
+            ControlFlow::Continue(())
+        });
+    }
+}
+
+/// One segment of [`SegmentMarker`], clipped and set up for the walk.
+#[derive(Clone, Copy, Debug)]
+pub struct SegmentPlan {
     start_index: isize,
-    steps: Steps,
+    walk: ColumnWalk,
     end_inside: bool,
 }
 
 impl SegmentPlan {
-    /// The plan of the segment from `start` to `end` (world, m) on `geometry`, which must
-    /// pass [`fits_fixed_point`]; `inv_res` is `1 / geometry.resolution_m`. `None` when
+    /// A plan that marks nothing but the start cell 0 (a placeholder for arrays of plans).
+    pub const EMPTY: SegmentPlan = SegmentPlan {
+        start_index: 0,
+        walk: ColumnWalk {
+            major_steps: 0,
+            minor_first_by: 0,
+            major_inc: 0,
+            minor_dec: 0,
+            step_major: 0,
+            step_minor: 0,
+            end_index: 0,
+        },
+        end_inside: false,
+    };
+
+    /// Plans the segment from `start` to `end` (world, m) on `geometry`, which must pass
+    /// [`fits_fixed_point`], into `plan`; `inv_res` is `1 / geometry.resolution_m`. False when
     /// nothing of it is in the grid (or coordinates are not finite).
     #[inline]
-    fn new(
+    fn fill(
         geometry: &GridGeometry,
         inv_res: f64,
         start: (f64, f64),
         end: (f64, f64),
-    ) -> Option<Self> {
+        plan: &mut SegmentPlan,
+    ) -> bool {
         let (width, height) = (geometry.width, geometry.height);
         // `clip` with one reciprocal of the resolution instead of four divisions; the rounding to
         // 2^-16 of a cell below absorbs the last-bit differences.
@@ -282,24 +362,69 @@ impl SegmentPlan {
             (end.0 - geometry.origin_x_m) * inv_res - x0,
             (end.1 - geometry.origin_y_m) * inv_res - y0,
         );
-        if width == 0
-            || height == 0
-            || !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite())
-        {
-            return None;
-        }
-        // Both ends inside the grid by a margin far above the rounding of `x0 + dx` (the usual
-        // beam): clipping would give exactly t0 = 0 and t1 = 1, so skip its four divisions.
-        const MARGIN: f64 = 1e-6;
+        // Both ends inside the grid by a margin of two fixed-point units (the usual beam): clipping
+        // would give exactly t0 = 0 and t1 = 1, and no end needs clamping to the grid.
+        const MARGIN: f64 = 2.0 / (1u64 << FIXED_BITS) as f64;
         let inside = |p: f64, n: usize| (MARGIN..=n as f64 - MARGIN).contains(&p);
-        let (t0, t1) = if inside(x0, width)
+        if inside(x0, width)
             && inside(x0 + dx, width)
             && inside(y0, height)
             && inside(y0 + dy, height)
         {
-            (0.0, 1.0)
+            *plan = Self::inside(geometry, (x0, y0), (dx, dy));
+            true
         } else {
-            clip_parameters((x0, y0), (dx, dy), width, height)?
+            Self::clipped(geometry, (x0, y0), (dx, dy), plan)
+        }
+    }
+
+    /// [`SegmentPlan::fill`] for a segment from `(x0, y0)` by `(dx, dy)` (cell units) with both
+    /// ends inside the grid by the margin.
+    #[inline]
+    fn inside(geometry: &GridGeometry, (x0, y0): (f64, f64), (dx, dy): (f64, f64)) -> Self {
+        let one = (1i64 << FIXED_BITS) as f64;
+        // As in `clipped`'s axis, without the clamps (the ends are inside) or the clipping.
+        let axis = |origin: f64, d: f64, n: usize| {
+            let limit = (n as i64) << FIXED_BITS;
+            let (a, b) = (
+                (origin * one + 0.5) as i64,
+                ((origin + d) * one + 0.5) as i64,
+            );
+            let (a, b) = if d < 0.0 {
+                (limit - a, limit - b)
+            } else {
+                (a, b)
+            };
+            let (ca, cb) = (a >> FIXED_BITS, b >> FIXED_BITS);
+            (a, b - a, ca, cb - ca)
+        };
+        Self::from_fixed(
+            geometry,
+            axis(x0, dx, geometry.width),
+            axis(y0, dy, geometry.height),
+            (dx, dy),
+            true,
+        )
+    }
+
+    /// [`SegmentPlan::fill`] for a segment from `(x0, y0)` by `(dx, dy)` (cell units) that
+    /// may cross the grid's edges: clipped to it first. Out of line: few beams take it.
+    #[inline(never)]
+    fn clipped(
+        geometry: &GridGeometry,
+        (x0, y0): (f64, f64),
+        (dx, dy): (f64, f64),
+        plan: &mut SegmentPlan,
+    ) -> bool {
+        let (width, height) = (geometry.width, geometry.height);
+        if width == 0
+            || height == 0
+            || !(x0.is_finite() && y0.is_finite() && dx.is_finite() && dy.is_finite())
+        {
+            return false;
+        }
+        let Some((t0, t1)) = clip_parameters((x0, y0), (dx, dy), width, height) else {
+            return false;
         };
         let one = 1i64 << FIXED_BITS;
         // One axis in fixed point, mirrored so that the walk goes towards +: a point on a cell side
@@ -319,8 +444,29 @@ impl SegmentPlan {
             let (ca, cb) = ((a >> FIXED_BITS).min(last), (b >> FIXED_BITS).min(last));
             (a, b - a, ca, cb - ca)
         };
-        let (ax, dxf, cx, steps_x) = axis(x0, dx, width);
-        let (ay, dyf, cy, steps_y) = axis(y0, dy, height);
+        *plan = Self::from_fixed(
+            geometry,
+            axis(x0, dx, width),
+            axis(y0, dy, height),
+            (dx, dy),
+            // The end point is inside the grid unless it was clipped away.
+            t1 >= 1.0,
+        );
+        true
+    }
+
+    /// The plan from each axis' fixed-point start, extent, start cell and cell steps, in the
+    /// frame mirrored to go towards + (see `clipped`), and the segment's direction `(dx, dy)`.
+    #[inline]
+    fn from_fixed(
+        geometry: &GridGeometry,
+        (ax, dxf, cx, steps_x): (i64, i64, i64, i64),
+        (ay, dyf, cy, steps_y): (i64, i64, i64, i64),
+        (dx, dy): (f64, f64),
+        end_inside: bool,
+    ) -> Self {
+        let (width, height) = (geometry.width, geometry.height);
+        let one = 1i64 << FIXED_BITS;
         // Back to grid cells and index steps.
         let start_x = if dx < 0.0 { width as i64 - 1 - cx } else { cx };
         let start_y = if dy < 0.0 { height as i64 - 1 - cy } else { cy };
@@ -332,83 +478,129 @@ impl SegmentPlan {
         };
         // The next vertical side is crossed at t = (side_x - ax) / dxf, the next horizontal one at
         // (side_y - ay) / dyf; cross-multiplied by dxf * dyf they compare exactly as integers:
-        // x goes first iff `err_x < err_y`, kept as one difference `err_y - err_x`. A zero-length
-        // axis never goes (its error stays at 0 against a positive other, or both are 0 and no
-        // step is left).
+        // x goes first iff `err_x < err_y`, kept as one difference `err_y - err_x`, which an x
+        // step lowers by `inc_x` and a y step raises by `inc_y`. A zero-length axis never goes
+        // (its error stays at 0 against a positive other, or both are 0 and no step is left).
+        // In exact arithmetic the first `steps_x + steps_y` crossings are exactly the sides
+        // between the start and end cells; a tie (a corner) goes along y first, as in
+        // `walk_segment`.
         let err_x = (((cx + 1) << FIXED_BITS) - ax) * dyf;
         let err_y = (((cy + 1) << FIXED_BITS) - ay) * dxf;
         let x_first_by = err_y - err_x;
         let (inc_x, inc_y) = (one * dyf, one * dxf);
         let start_index = (start_y as usize * width + start_x as usize) as isize;
-        // In exact arithmetic the first `steps_x + steps_y` crossings are exactly the sides between
-        // the start and end cells; a tie (a corner) goes along y first, as in `walk_segment`.
-        let steps = Steps {
-            count: (steps_x + steps_y) as usize,
-            x_first_by,
-            inc_x,
-            inc_y,
-            step_x,
-            step_y,
+        let end_index = start_index + steps_x as isize * step_x + steps_y as isize * step_y;
+        // The axis with the longer extent is the major one: the minor axis then never steps twice
+        // in a row (its sides are at least as far apart along the segment), so the walk is a
+        // sequence of major steps, each with at most one minor step before it, and perhaps a
+        // minor step at the end.
+        let walk = if dxf >= dyf {
+            // y first iff x_first_by <= 0, i.e. 1 - x_first_by > 0.
+            ColumnWalk {
+                major_steps: steps_x as usize,
+                minor_first_by: 1 - x_first_by,
+                major_inc: inc_x,
+                minor_dec: inc_y,
+                step_major: step_x,
+                step_minor: step_y,
+                end_index,
+            }
+        } else {
+            ColumnWalk {
+                major_steps: steps_y as usize,
+                minor_first_by: x_first_by,
+                major_inc: inc_y,
+                minor_dec: inc_x,
+                step_major: step_y,
+                step_minor: step_x,
+                end_index,
+            }
         };
-        Some(SegmentPlan {
+        SegmentPlan {
             start_index,
-            steps,
-            // The end point is inside the grid unless it was clipped away.
-            end_inside: t1 >= 1.0,
-        })
-    }
-
-    /// Applies the plan to `cells`: `saturating_sub(miss)` along the walk, and at the end cell
-    /// `saturating_add(hit)` if given and the segment ends inside the grid. `miss` and `hit`
-    /// must be >= 0.
-    #[inline]
-    fn apply(&self, cells: &mut [i8], miss: i8, hit: Option<i8>) {
-        // `saturating_sub(miss)` for miss >= 0 as a max and a plain subtraction: fewer
-        // operations.
-        let floor = i8::MIN + miss;
-        let index = miss_along(cells, self.start_index, self.steps, floor, miss);
-        if let Some(c) = cells.get_mut(index as usize) {
-            *c = match hit {
-                Some(hit) if self.end_inside => c.saturating_add(hit),
-                _ => (*c).max(floor) - miss,
-            };
+            walk,
+            end_inside,
         }
     }
 }
 
-/// The stepping state of [`mark_segment`]'s walk.
-#[derive(Clone, Copy)]
-struct Steps {
-    /// Cells to step over after the first.
-    count: usize,
-    /// `err_y - err_x`: x goes next iff positive.
-    x_first_by: i64,
-    inc_x: i64,
-    inc_y: i64,
-    step_x: isize,
-    step_y: isize,
+/// The stepping state of [`SegmentMarker`]'s walk, by major-axis steps.
+#[derive(Clone, Copy, Debug)]
+struct ColumnWalk {
+    /// Steps along the major axis.
+    major_steps: usize,
+    /// The minor axis steps next iff this is positive.
+    minor_first_by: i64,
+    /// What a major step adds to `minor_first_by`.
+    major_inc: i64,
+    /// What a minor step takes from it.
+    minor_dec: i64,
+    step_major: isize,
+    step_minor: isize,
+    /// Index of the cell after the walk (the end cell).
+    end_index: isize,
 }
 
-/// The hot loop of [`mark_segment`]: misses the start cell and the `count - 1` cells after it
-/// along the walk, returns the index of the cell after them (the end cell). Kept apart so
-/// that its few values stay in registers.
+/// The walk of [`SegmentMarker`]: misses the start cell and every cell after it up to the end
+/// cell, whose index it returns.
+#[inline]
+fn miss_along(cells: &mut [i8], table: &[i8; 256], index: isize, walk: &ColumnWalk) -> isize {
+    let index = miss_columns(cells, table, index, walk);
+    // In exact arithmetic the minor axis may have one step left after the last major one.
+    if index != walk.end_index
+        && let Some(c) = cells.get_mut(index as usize)
+    {
+        *c = table[usize::from(*c as u8)];
+    }
+    walk.end_index
+}
+
+/// The hot loop of [`SegmentMarker`]: one iteration per major step, which misses one cell, or
+/// two when the minor axis steps first, and returns the index reached. The loop-carried work
+/// is a compare and a select per major step rather than per cell, and the two cells' updates
+/// hang off it without feeding back. Kept apart so that its few values stay in registers.
 #[inline(never)]
-fn miss_along(cells: &mut [i8], mut index: isize, steps: Steps, floor: i8, miss: i8) -> isize {
-    let Steps {
-        count,
-        mut x_first_by,
-        inc_x,
-        inc_y,
-        step_x,
-        step_y,
-    } = steps;
-    for _ in 0..count {
-        if let Some(c) = cells.get_mut(index as usize) {
-            *c = (*c).max(floor) - miss;
+fn miss_columns(cells: &mut [i8], table: &[i8; 256], mut index: isize, walk: &ColumnWalk) -> isize {
+    let ColumnWalk {
+        major_steps,
+        mut minor_first_by,
+        major_inc,
+        minor_dec,
+        step_major,
+        step_minor,
+        ..
+    } = *walk;
+    let both = major_inc - minor_dec;
+    let len = cells.len();
+    let mut column = |index: isize| {
+        let minor_first = minor_first_by > 0;
+        let second = if minor_first {
+            index + step_minor
+        } else {
+            index
+        };
+        minor_first_by = if minor_first {
+            minor_first_by + both
+        } else {
+            minor_first_by + major_inc
+        };
+        let (a, b) = (index as usize, second as usize);
+        // Both loads before both stores: without a minor step `b == a`, and the cell gets its
+        // one miss twice over from the same old value.
+        if a.max(b) < len {
+            let (old_a, old_b) = (cells[a], cells[b]);
+            cells[a] = table[usize::from(old_a as u8)];
+            cells[b] = table[usize::from(old_b as u8)];
         }
-        let go_x = x_first_by > 0;
-        x_first_by += if go_x { -inc_x } else { inc_y };
-        index += if go_x { step_x } else { step_y };
+        second + step_major
+    };
+    // Two columns an iteration: half the loop's own instructions.
+    for _ in 0..major_steps / 2 {
+        index = column(index);
+        index = column(index);
+    }
+    if major_steps % 2 == 1 {
+        index = column(index);
     }
     index
 }
