@@ -81,16 +81,7 @@ fn scene() -> Scene {
         beam_stride: 1,
         ..Default::default()
     };
-    let field = LikelihoodField::new(
-        &distances,
-        grid.width,
-        grid.height,
-        grid.origin_x_m,
-        grid.origin_y_m,
-        grid.resolution_m,
-        &params,
-    )
-    .expect("sizes match");
+    let field = LikelihoodField::new(&distances, grid.geometry(), &params).expect("sizes match");
     let angles: Vec<f32> = (0..BEAMS)
         .map(|i| wrap_angle(-(i as f64) * std::f64::consts::TAU / BEAMS as f64) as f32)
         .collect();

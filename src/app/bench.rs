@@ -482,16 +482,8 @@ impl Scene {
         let step = slam.filter.action.update_min_distance_m;
         let prior = Pose2::new(x - step, y, 0.0);
         let params = slam.filter.sensor;
-        let field = LikelihoodField::new(
-            &distances.cells,
-            map.width,
-            map.height,
-            map.origin_x_m,
-            map.origin_y_m,
-            map.resolution_m,
-            &params,
-        )
-        .map_err(|e| no_pose(&e.to_string()))?;
+        let field = LikelihoodField::new(&distances.cells, map.geometry(), &params)
+            .map_err(|e| no_pose(&e.to_string()))?;
         // Clockwise acquisition order, as the RPLidar and the simulated lidar emit beams; the
         // range limit is the mapper's (the simulated RPLidar's).
         let angles_rad: Vec<f32> = (0..SCAN_BEAMS)

@@ -105,28 +105,9 @@ pub fn refresh_likelihood(
     }
     // Rebuilt in place (no allocation per scan) once there is a field.
     let rebuilt = match &mut likelihood.field {
-        Some(field) => field
-            .rebuild(
-                &distances.cells,
-                fine.width,
-                fine.height,
-                fine.origin_x_m,
-                fine.origin_y_m,
-                fine.resolution_m,
-                params,
-            )
-            .is_ok(),
+        Some(field) => field.rebuild(&distances.cells, &fine, params).is_ok(),
         None => {
-            likelihood.field = LikelihoodField::new(
-                &distances.cells,
-                fine.width,
-                fine.height,
-                fine.origin_x_m,
-                fine.origin_y_m,
-                fine.resolution_m,
-                params,
-            )
-            .ok();
+            likelihood.field = LikelihoodField::new(&distances.cells, &fine, params).ok();
             true
         }
     };

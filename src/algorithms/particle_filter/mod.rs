@@ -268,6 +268,7 @@ mod property_tests {
     use super::*;
     use crate::config::LidarMount;
     use crate::geometry::Pose2;
+    use crate::map::GridGeometry;
     use proptest::prelude::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -381,9 +382,8 @@ mod property_tests {
             y in any_f64(),
         ) {
             let params = SensorModelParams::default();
-            if let Ok(field) = LikelihoodField::new(
-                &distances, width, height, origin.0, origin.1, resolution, &params,
-            ) {
+            let geometry = GridGeometry::new(origin.0, origin.1, width, height, resolution);
+            if let Ok(field) = LikelihoodField::new(&distances, &geometry, &params) {
                 prop_assert!(field.log_likelihood_at(x, y).is_finite());
                 let mut beams = ScanEndpoints::default();
                 field.prepare_scan(&mut beams, &[1.0, 2.0], &[0.0, 1.0], &LidarMount {

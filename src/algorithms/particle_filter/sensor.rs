@@ -4,6 +4,7 @@
 
 use super::{MIN_LOG_WEIGHT, ParticleSet};
 use crate::config::{Checker, LidarMount};
+use crate::map::GridGeometry;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -137,15 +138,11 @@ const MEMO_SLOTS: usize = 1 << MEMO_BITS;
 
 impl LikelihoodField {
     /// Builds the table from the distance (m) of each cell centre to the nearest obstacle,
-    /// row-major like the grid (`origin` is the lower-left corner of cell (0, 0)).
-    /// Non-finite or negative distances count as far from everything.
+    /// row-major over the cells of `geometry` (its origin is the lower-left corner of cell
+    /// (0, 0)). Non-finite or negative distances count as far from everything.
     pub fn new(
         distances_m: &[f32],
-        width: usize,
-        height: usize,
-        origin_x_m: f64,
-        origin_y_m: f64,
-        resolution_m: f64,
+        geometry: &GridGeometry,
         params: &SensorModelParams,
     ) -> Result<Self, LikelihoodFieldError> {
         let mut field = Self {
@@ -153,37 +150,31 @@ impl LikelihoodField {
             pad: 1,
             stride: 0,
             rows: 0,
-            origin_x_m,
-            origin_y_m,
-            resolution_m,
+            origin_x_m: geometry.origin_x_m,
+            origin_y_m: geometry.origin_y_m,
+            resolution_m: geometry.resolution_m,
             params: *params,
         };
-        field.rebuild(
-            distances_m,
-            width,
-            height,
-            origin_x_m,
-            origin_y_m,
-            resolution_m,
-            params,
-        )?;
+        field.rebuild(distances_m, geometry, params)?;
         Ok(field)
     }
 
     /// Rebuilds the table in place from new distances (as [`LikelihoodField::new`] builds
     /// it), reusing its buffer: once grown to a map's size, a rebuild allocates nothing
     /// (SLAM rebuilds the field after every scan it maps). On error the field is unchanged.
-    #[allow(clippy::too_many_arguments)]
     pub fn rebuild(
         &mut self,
         distances_m: &[f32],
-        width: usize,
-        height: usize,
-        origin_x_m: f64,
-        origin_y_m: f64,
-        resolution_m: f64,
+        geometry: &GridGeometry,
         params: &SensorModelParams,
     ) -> Result<(), LikelihoodFieldError> {
+        let &GridGeometry {
+            origin_x_m,
+            origin_y_m,
+            width,
+            height,
+            resolution_m,
+        } = geometry;
         let expected = width.checked_mul(height);
         if expected != Some(distances_m.len()) {
             return Err(LikelihoodFieldError::SizeMismatch {
@@ -525,16 +516,7 @@ pub(crate) mod tests {
 
     pub(crate) fn field_of(grid: &OccupancyGrid, params: &SensorModelParams) -> LikelihoodField {
         let d = brute_force_distances(grid);
-        LikelihoodField::new(
-            &d,
-            grid.width,
-            grid.height,
-            grid.origin_x_m,
-            grid.origin_y_m,
-            grid.resolution_m,
-            params,
-        )
-        .expect("sizes match")
+        LikelihoodField::new(&d, grid.geometry(), params).expect("sizes match")
     }
 
     /// A 2 m room with a box inside so that no pose is symmetric to another.
@@ -749,12 +731,17 @@ pub(crate) mod tests {
     fn field_rejects_wrong_sizes_and_geometry() {
         let p = SensorModelParams::default();
         assert!(matches!(
-            LikelihoodField::new(&[0.0; 5], 2, 3, 0.0, 0.0, 0.05, &p),
+            LikelihoodField::new(&[0.0; 5], &GridGeometry::new(0.0, 0.0, 2, 3, 0.05), &p),
             Err(LikelihoodFieldError::SizeMismatch { .. })
         ));
-        assert!(LikelihoodField::new(&[0.0; 6], 2, 3, f64::NAN, 0.0, 0.05, &p).is_err());
-        assert!(LikelihoodField::new(&[0.0; 6], 2, 3, 0.0, 0.0, 0.0, &p).is_err());
-        assert!(LikelihoodField::new(&[], 0, 0, 0.0, 0.0, 0.05, &p).is_ok());
+        assert!(
+            LikelihoodField::new(&[0.0; 6], &GridGeometry::new(f64::NAN, 0.0, 2, 3, 0.05), &p)
+                .is_err()
+        );
+        assert!(
+            LikelihoodField::new(&[0.0; 6], &GridGeometry::new(0.0, 0.0, 2, 3, 0.0), &p).is_err()
+        );
+        assert!(LikelihoodField::new(&[], &GridGeometry::new(0.0, 0.0, 0, 0, 0.05), &p).is_ok());
     }
 
     #[test]
@@ -773,7 +760,8 @@ pub(crate) mod tests {
                 _ => i as f32 * 1e-4,
             })
             .collect();
-        let field = LikelihoodField::new(&distances, w, h, 0.0, 0.0, 0.05, &p).expect("sizes");
+        let field = LikelihoodField::new(&distances, &GridGeometry::new(0.0, 0.0, w, h, 0.05), &p)
+            .expect("sizes");
         let sanitise = |v: f64| {
             if v.is_finite() {
                 v.clamp(-100.0, 100.0)
@@ -804,17 +792,17 @@ pub(crate) mod tests {
         let grid = asymmetric_room();
         let d = brute_force_distances(&grid);
         let (w, h) = (grid.width, grid.height);
-        let fresh = LikelihoodField::new(&d, w, h, 0.3, -0.2, 0.05, &p).expect("sizes match");
+        let geometry = GridGeometry::new(0.3, -0.2, w, h, 0.05);
+        let fresh = LikelihoodField::new(&d, &geometry, &p).expect("sizes match");
         // A field of another size, origin and parameters, rebuilt: the same table as new.
         let other = SensorModelParams {
             max_range_m: 2.0,
             ..p
         };
         let mut field =
-            LikelihoodField::new(&[0.5; 12], 4, 3, 1.0, 1.0, 0.1, &other).expect("sizes match");
-        field
-            .rebuild(&d, w, h, 0.3, -0.2, 0.05, &p)
-            .expect("sizes match");
+            LikelihoodField::new(&[0.5; 12], &GridGeometry::new(1.0, 1.0, 4, 3, 0.1), &other)
+                .expect("sizes match");
+        field.rebuild(&d, &geometry, &p).expect("sizes match");
         assert_eq!(field.table, fresh.table);
         assert_eq!(
             (field.pad, field.stride, field.rows),
@@ -825,8 +813,12 @@ pub(crate) mod tests {
             fresh.log_likelihood_at(0.4, 0.1)
         );
         // A bad rebuild is refused and leaves the field as it was.
-        assert!(field.rebuild(&d[1..], w, h, 0.3, -0.2, 0.05, &p).is_err());
-        assert!(field.rebuild(&d, w, h, f64::NAN, -0.2, 0.05, &p).is_err());
+        assert!(field.rebuild(&d[1..], &geometry, &p).is_err());
+        assert!(
+            field
+                .rebuild(&d, &GridGeometry::new(f64::NAN, -0.2, w, h, 0.05), &p)
+                .is_err()
+        );
         assert_eq!(field.table, fresh.table);
         assert_eq!(field.origin_x_m, 0.3);
     }
