@@ -273,6 +273,31 @@ impl BeamDirections {
     }
 }
 
+/// The robot's position and heading `(sin, cos)` at beams `first..` of moving poses (one
+/// entry of `position` and `heading` each), the start heading turned by a `TERMS`-term series;
+/// the tuple holds the scan's heading change, `1 / (end_s - start_s)` and start heading.
+#[inline(always)]
+fn moving_beams<const TERMS: usize>(
+    poses: &BeamPoses<'_>,
+    first: usize,
+    (turn_rad, inverse_span, start_heading): (f64, f64, (f64, f64)),
+    position: &mut [(f64, f64)],
+    heading: &mut [(f64, f64)],
+) {
+    let start_rad = match *poses {
+        BeamPoses::Interpolated { start, .. } => start.theta_rad,
+        _ => 0.0,
+    };
+    for (k, (position, heading)) in position.iter_mut().zip(heading).enumerate() {
+        let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
+        *position = (pose.x_m, pose.y_m);
+        *heading = rotate(
+            start_heading,
+            small_unit::<TERMS>(pose.theta_rad - start_rad),
+        );
+    }
+}
+
 /// What [`integrate_scan`] did with the beams.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ScanIntegration {
@@ -353,22 +378,20 @@ pub fn integrate_scan(
                 position[..n].fill((pose.x_m, pose.y_m));
                 heading[..n].fill(start_heading);
             }
-            BeamPoses::Interpolated { start, .. } if short_series => {
-                for k in 0..n {
-                    let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
-                    let turn = small_unit::<3>(pose.theta_rad - start.theta_rad);
-                    position[k] = (pose.x_m, pose.y_m);
-                    heading[k] = rotate(start_heading, turn);
-                }
-            }
-            BeamPoses::Interpolated { start, .. } if series => {
-                for k in 0..n {
-                    let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
-                    let turn = small_unit::<5>(pose.theta_rad - start.theta_rad);
-                    position[k] = (pose.x_m, pose.y_m);
-                    heading[k] = rotate(start_heading, turn);
-                }
-            }
+            BeamPoses::Interpolated { .. } if short_series => moving_beams::<3>(
+                &poses,
+                first,
+                (turn_rad, inverse_span, start_heading),
+                &mut position[..n],
+                &mut heading[..n],
+            ),
+            BeamPoses::Interpolated { .. } if series => moving_beams::<5>(
+                &poses,
+                first,
+                (turn_rad, inverse_span, start_heading),
+                &mut position[..n],
+                &mut heading[..n],
+            ),
             _ => {
                 for k in 0..n {
                     let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
