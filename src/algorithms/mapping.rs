@@ -275,19 +275,16 @@ impl BeamDirections {
 
 /// The robot's position and heading `(sin, cos)` at beams `first..` of moving poses (one
 /// entry of `position` and `heading` each), the start heading turned by a `TERMS`-term series;
-/// the tuple holds the scan's heading change, `1 / (end_s - start_s)` and start heading.
+/// the tuple holds the scan's heading change, `1 / (end_s - start_s)`, and the start heading
+/// as an angle and as `(sin, cos)`.
 #[inline(always)]
 fn moving_beams<const TERMS: usize>(
     poses: &BeamPoses<'_>,
     first: usize,
-    (turn_rad, inverse_span, start_heading): (f64, f64, (f64, f64)),
+    (turn_rad, inverse_span, start_rad, start_heading): (f64, f64, f64, (f64, f64)),
     position: &mut [(f64, f64)],
     heading: &mut [(f64, f64)],
 ) {
-    let start_rad = match *poses {
-        BeamPoses::Interpolated { start, .. } => start.theta_rad,
-        _ => 0.0,
-    };
     for (k, (position, heading)) in position.iter_mut().zip(heading).enumerate() {
         let pose = poses.unwrapped_pose(first + k, turn_rad, inverse_span);
         *position = (pose.x_m, pose.y_m);
@@ -378,17 +375,17 @@ pub fn integrate_scan(
                 position[..n].fill((pose.x_m, pose.y_m));
                 heading[..n].fill(start_heading);
             }
-            BeamPoses::Interpolated { .. } if short_series => moving_beams::<3>(
+            BeamPoses::Interpolated { start, .. } if short_series => moving_beams::<3>(
                 &poses,
                 first,
-                (turn_rad, inverse_span, start_heading),
+                (turn_rad, inverse_span, start.theta_rad, start_heading),
                 &mut position[..n],
                 &mut heading[..n],
             ),
-            BeamPoses::Interpolated { .. } if series => moving_beams::<5>(
+            BeamPoses::Interpolated { start, .. } if series => moving_beams::<5>(
                 &poses,
                 first,
-                (turn_rad, inverse_span, start_heading),
+                (turn_rad, inverse_span, start.theta_rad, start_heading),
                 &mut position[..n],
                 &mut heading[..n],
             ),
