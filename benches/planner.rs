@@ -3,7 +3,7 @@
 //! <= 0.5 ms. Also the whole map preparation (distances, safety, step costs, regions).
 
 use botlab::algorithms::planning::{ObstacleDistanceGrid, Planner, PlannerParams, PlanningGrid};
-use botlab::app::plan_cmd::load_poses;
+use botlab::commands::astar_test::load_poses;
 use botlab::config::{ConfigFile, PlannerConfig};
 use botlab::map::{OccupancyGrid, load_map_file};
 use criterion::{Criterion, criterion_group, criterion_main};

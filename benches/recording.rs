@@ -2,8 +2,10 @@
 //! with the SLAM estimator, without and with `run.mcap` (every channel, written to a file in
 //! the temp folder, closed at the end).
 
+use botlab::app::run_until_done;
+use botlab::commands::args::EstimatorArgs;
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::recording::{RECORDING_FILE, Recorder, RecordingOptions};
-use botlab::runner::{SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::systems::{EstimatorKind, TrajectoryRecorder};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::collections::BTreeMap;
@@ -46,7 +48,10 @@ const RUNS: usize = 21;
 
 fn recording_overhead(c: &mut Criterion) {
     let options = SimOptions {
-        estimator: EstimatorKind::Slam,
+        estimator: EstimatorArgs {
+            estimator: EstimatorKind::SLAM,
+            ..EstimatorArgs::default()
+        },
         ..SimOptions::default()
     };
     let setup = SimSetup::load(&options).expect("embedded defaults load");

@@ -1,10 +1,11 @@
 //! Speed of the simulated square mission (the issue asks for >= 100x real time on one core)
 //! and of the hot inner pieces.
 
+use botlab::app::run_until_done;
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::config::{LidarMount, SimConfig};
 use botlab::geometry::Pose2;
 use botlab::resources::Clock;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::sim::lidar::SimLidar;
 use botlab::systems::TrajectoryRecorder;
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -4,12 +4,14 @@
 //! Estimate, Map, Plan, Control, Actuate, Record. The [`systems::CorePlugin`] is the same on
 //! every robot; the [`sim::SimPlugin`] or the hardware plugin supplies Sense and Actuate.
 
+#![forbid(unsafe_code)]
 // ECS queries name their component tuples inline; factoring each into a type alias hides them.
 #![allow(clippy::type_complexity)]
 
 pub mod algorithms;
 pub mod app;
 pub mod calibration;
+pub mod commands;
 pub mod components;
 pub mod config;
 pub mod geometry;
@@ -19,7 +21,6 @@ pub mod missions;
 pub mod recording;
 pub mod replay;
 pub mod resources;
-pub mod runner;
 pub mod schedule;
 pub mod sim;
 pub mod systems;

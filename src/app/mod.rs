@@ -1,33 +1,23 @@
 //! Assembling and running a whole robot. One [`AppBuilder`] puts the core stack and a
 //! platform plugin (the simulator, the hardware or a recording's replay) into one
-//! world, for `botlab sim`, `botlab run`, `botlab calibrate --sim`, the tests and the benches.
+//! world, for every command (`crate::commands`), the tests and the benches.
 //!
-//! * [`options`]: what each command takes, checked ([`SimOptions`], [`RobotOptions`]).
 //! * [`run_loop`]: stepping until the mission ends ([`run_until_done`]).
 //! * [`outputs`]: the output folder, `trajectory.csv`, `summary.json` and the config copy.
-//! * [`commands`]: the `sim`, `run` and `replay` entry points; [`bag_replay`]: `replay` of a
-//!   ROS 2 bag.
-//! * [`plan_cmd`]: `plan` and `astar-test`, the A* planner on a map file.
-//! * [`render`]: `render`, a recording's `map.png` and `plots/` afterwards.
+//! * [`run_recording`]: a run's `run.mcap` and live view, with its labels.
+//! * [`pictures`]: `map.png` and `plots/`.
 //! * [`progress`]: the progress bar of long runs (on a terminal only).
 
-pub mod bag_replay;
-pub mod bench;
-pub mod commands;
-pub mod options;
 pub mod outputs;
 pub mod pictures;
-pub mod plan_cmd;
 pub mod progress;
-pub mod render;
 pub mod run_loop;
+pub mod run_recording;
 
-pub use commands::{run_replay, run_robot, run_sim};
-pub use options::*;
 pub use outputs::*;
 pub use run_loop::run_until_done;
 
-use crate::components::{EstimatedPose, FilterInit};
+use crate::components::FilterInit;
 use crate::config::{ConfigError, ConfigSet};
 use crate::geometry::Pose2;
 use crate::hardware::{HardwareLinks, HardwarePlugin};
@@ -37,9 +27,11 @@ use crate::replay::{ReplayFeed, ReplayPlugin};
 use crate::resources::{Clock, RunSeed};
 use crate::schedule::RobotApp;
 use crate::sim::SimPlugin;
-use crate::systems::localization::{localization_components, slam_map_geometry};
+use crate::systems::estimators::slam::slam_map_geometry;
 use crate::systems::recording::RecordingPlugin;
-use crate::systems::{CorePlugin, EstimatorKind, Mission, TrajectoryRecorder, spawn_robot};
+use crate::systems::{
+    CorePlugin, EstimatorKind, EstimatorSetup, Mission, TrajectoryRecorder, spawn_robot,
+};
 use crate::waypoints::WaypointError;
 use thiserror::Error;
 
@@ -186,38 +178,18 @@ impl<'a> AppBuilder<'a> {
             Platform::Replay { slam_geometry, .. } => *slam_geometry,
         };
         let robot = spawn_robot(&mut app.world, self.start);
-        let estimator = self.core.map(|core| {
+        if let Some(core) = self.core {
             app.world.insert_resource(core.recorder);
             app.world.insert_resource(core.mission);
-            if matches!(core.estimator, EstimatorKind::Slam | EstimatorKind::Mcl) {
-                let known = (core.estimator == EstimatorKind::Mcl)
-                    .then_some(core.known_map)
-                    .flatten();
-                let init = match core.estimator {
-                    EstimatorKind::Mcl => core.init,
-                    _ => FilterInit::AtStart,
-                };
-                let parts = localization_components(&configs.slam, known, slam_geometry, init);
-                if init == FilterInit::Global {
-                    // A global start knows nothing of the start pose: until the filter has a
-                    // cluster, the estimate is the middle of the map's free cells.
-                    let free = &parts.2.free_cells;
-                    let n = free.len().max(1) as f64;
-                    let (sx, sy) = free.iter().fold((0.0, 0.0), |(x, y), c| {
-                        (x + f64::from(c[0]), y + f64::from(c[1]))
-                    });
-                    app.world.entity_mut(robot).insert(EstimatedPose(Pose2::new(
-                        sx / n,
-                        sy / n,
-                        0.0,
-                    )));
-                }
-                app.world.entity_mut(robot).insert(parts);
-            }
-            core.estimator
-        });
-        if let Some(estimator) = estimator {
-            app.add_plugin(&CorePlugin { estimator });
+            app.add_plugin(&CorePlugin {
+                estimator: core.estimator,
+                setup: EstimatorSetup {
+                    robot,
+                    known_map: core.known_map.as_ref(),
+                    map_geometry: slam_geometry,
+                    init: core.init,
+                },
+            });
         }
         match platform {
             Platform::Sim { world } => {
@@ -259,28 +231,4 @@ pub fn close_recorder(app: &mut RobotApp) -> Result<(), RunError> {
         }),
         None => Ok(()),
     }
-}
-
-/// The simulated app of `setup` and `options` with the core stack: what `botlab sim` runs.
-pub fn build_sim_app(
-    setup: &SimSetup,
-    options: &SimOptions,
-    recorder: TrajectoryRecorder,
-) -> RobotApp {
-    let mut app = AppBuilder::new(&setup.configs, options.seed)
-        .start(options.start)
-        .core(CoreStack {
-            estimator: options.estimator,
-            mission: Mission::new(options.mission, setup.waypoints.clone(), &setup.configs),
-            recorder,
-            known_map: setup.known_map.clone(),
-            init: options.init,
-        })
-        .build(Platform::Sim {
-            world: setup.world.clone(),
-        });
-    if let Some(kidnap) = options.kidnap {
-        app.world.insert_resource(kidnap);
-    }
-    app
 }

@@ -121,10 +121,14 @@ pub struct RunSummary {
     pub estimate_vs_start_m: f64,
     /// Final errors against the truth (sim only).
     pub final_errors: Option<FinalErrors>,
-    /// Ticks in which gyrodometry used the gyro's heading.
-    pub gyro_heading_steps: u64,
-    /// Ticks stopped for stale sensor data.
-    pub stale_sensor_stops: u64,
+    /// Ticks in which gyrodometry used the gyro's heading (absent on a platform without
+    /// wheel encoders and gyro, such as a ROS 2 bag's odometry).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gyro_heading_steps: Option<u64>,
+    /// Ticks stopped for stale sensor data (absent where nothing drives the robot from the
+    /// encoders, such as a ROS 2 bag's odometry: every tick would count).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stale_sensor_stops: Option<u64>,
     /// Config reloads applied while running.
     pub config_reloads_applied: u64,
     /// Config reloads rejected.
@@ -196,7 +200,7 @@ pub fn summarize(
     let stats = *app.world.resource::<RunStats>();
     let sim_stats = app.world.get_resource::<SimStats>().copied();
     let rows = app.world.resource::<TrajectoryRecorder>().rows;
-    let (truth, estimate, odometry, wheel, gyro_steps, stale) = app
+    let (truth, estimate, odometry, wheel, gyro_steps, stale, wheels) = app
         .world
         .query::<(
             Option<&TruePose>,
@@ -205,10 +209,11 @@ pub fn summarize(
             &WheelOdometryPose,
             &odometry::OdometryState,
             &follower::FollowerState,
+            bevy_ecs::query::Has<OdometryInput>,
         )>()
         .iter(&app.world)
         .next()
-        .map(|(t, e, o, w, s, f)| {
+        .map(|(t, e, o, w, s, f, poses_given)| {
             (
                 t.map(|t| t.0),
                 e.0,
@@ -216,6 +221,7 @@ pub fn summarize(
                 w.0,
                 s.gyro_steps,
                 f.stale_sensor_stops,
+                !poses_given,
             )
         })
         .unwrap_or_default();
@@ -257,8 +263,8 @@ pub fn summarize(
             wheel_odometry_vs_truth_m: wheel.distance_to(&truth),
             truth_vs_start_m: truth.distance_to(&start),
         }),
-        gyro_heading_steps: gyro_steps,
-        stale_sensor_stops: stale,
+        gyro_heading_steps: wheels.then_some(gyro_steps),
+        stale_sensor_stops: wheels.then_some(stale),
         config_reloads_applied: reloads.0,
         config_reloads_rejected: reloads.1,
         trajectory_rows: rows,
@@ -282,7 +288,7 @@ pub fn summarize(
 }
 
 fn built_map_agreement(app: &mut RobotApp) -> Option<crate::sim::MapAgreement> {
-    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::SLAM) {
         return None;
     }
     let mut maps = app.world.query::<&RobotMap>();
@@ -296,7 +302,7 @@ fn built_map_coverage(
     app: &mut RobotApp,
     start: [f64; 2],
 ) -> Option<crate::sim::ExplorationCoverage> {
-    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::SLAM) {
         return None;
     }
     let mut maps = app.world.query::<&RobotMap>();
@@ -323,7 +329,7 @@ fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
 
 /// With SLAM, the built map as `map.map` (botlab format) and `map.pgm` + `map.yaml` (ROS).
 fn write_built_map(app: &mut RobotApp, dir: &Path) -> Result<(), crate::map::MapError> {
-    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::Slam) {
+    if app.world.get_resource::<EstimatorKind>() != Some(&EstimatorKind::SLAM) {
         return Ok(());
     }
     let mut maps = app.world.query::<&RobotMap>();
@@ -373,7 +379,7 @@ fn write_pictures(app: &mut RobotApp, dir: &Path) -> Result<(), super::pictures:
         .map(|m| m.grid.clone());
     let map = match built {
         Some(map) => {
-            if app.world.get_resource::<EstimatorKind>() == Some(&EstimatorKind::Slam) {
+            if app.world.get_resource::<EstimatorKind>() == Some(&EstimatorKind::SLAM) {
                 layers.frontiers = super::pictures::frontier_points(&map);
             }
             map

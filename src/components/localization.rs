@@ -32,13 +32,29 @@ pub struct MapLikelihood {
     pub transform: DistanceTransform,
 }
 
-/// How the filter started.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How the filter started (`--init`).
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum FilterInit {
     /// Around the start pose (SLAM, MCL with `--init pose`).
+    #[value(name = "pose")]
+    #[serde(rename = "pose")]
     AtStart,
-    /// Uniformly over the map's free cells (MCL with `--init global`).
+    /// Uniformly over the map's free cells (MCL with `--init global`): the mission then
+    /// waits, turning in place, until the filter has converged.
     Global,
+}
+
+impl FilterInit {
+    /// The name on the command line and in a recording's labels.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::AtStart => "pose",
+            Self::Global => "global",
+        }
+    }
 }
 
 /// What the filter did with this tick's data, for the systems after it.

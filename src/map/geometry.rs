@@ -6,7 +6,7 @@
 ///
 /// `origin_x_m`/`origin_y_m` are the global coordinates of the lower-left corner of cell (0, 0).
 /// Cell (x, y) covers `[origin_x + x * res, origin_x + (x + 1) * res)` and likewise in y.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GridGeometry {
     /// Global x of the lower-left corner of cell (0, 0), m.
     pub origin_x_m: f64,

@@ -10,6 +10,7 @@
 //! [`raw`] that replay reads back; JSON for `/raw/link`.
 
 pub mod file_writer;
+pub mod labels;
 pub mod messages;
 pub mod raw;
 pub mod schema;
@@ -32,11 +33,12 @@ pub const RECORDING_FILE: &str = "run.mcap";
 pub const RUN_METADATA: &str = "botlab/run";
 /// Name of the metadata record holding each config file's text, by file name.
 pub const CONFIG_METADATA: &str = "botlab/config";
-/// Version of the recording layout, in [`RUN_METADATA`] as `format`: 2 has the raw inputs in
+/// Version of the recording layout, in [`RUN_METADATA`] as `format`: 3 holds the run's labels
+/// as one JSON document ([`labels`]), 2 had one string per label; from 2 on the raw inputs are
 /// protobuf (`/raw/tick`, `/raw/scan`), 1 had them in JSON ([`raw`]).
-pub const FORMAT: &str = "botlab-recording/2";
+pub const FORMAT: &str = "botlab-recording/3";
 /// The layouts replay reads.
-pub const READABLE_FORMATS: [&str; 2] = ["botlab-recording/1", FORMAT];
+pub const READABLE_FORMATS: [&str; 3] = ["botlab-recording/1", "botlab-recording/2", FORMAT];
 
 /// Where a run's channels go.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

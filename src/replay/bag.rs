@@ -28,12 +28,14 @@ pub const ODOMETRY_TYPE: &str = "nav_msgs/msg/Odometry";
 /// The longest bag replayed, s: ticks are kept in memory, one per control period.
 pub const MAX_BAG_DURATION_S: f64 = 3.0 * 3600.0;
 
-/// Which topics hold the scans and the odometry.
-#[derive(Clone, Debug, PartialEq, Eq)]
+/// Which topics hold the scans and the odometry (`--scan-topic`, `--odom-topic`).
+#[derive(clap::Args, Clone, Debug, PartialEq, Eq)]
 pub struct BagTopics {
-    /// `sensor_msgs/msg/LaserScan` messages (default `/scan`).
+    /// A ROS 2 bag's `sensor_msgs/msg/LaserScan` topic.
+    #[arg(long = "scan-topic", default_value = "/scan")]
     pub scan: String,
-    /// `nav_msgs/msg/Odometry` messages (default `/odom`).
+    /// A ROS 2 bag's `nav_msgs/msg/Odometry` topic.
+    #[arg(long = "odom-topic", default_value = "/odom")]
     pub odom: String,
 }
 

@@ -122,7 +122,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 file,
                 format!(
                     "recording format `{other}`, this botlab reads {}",
-                    READABLE_FORMATS.map(|f| format!("`{f}`")).join(" and ")
+                    READABLE_FORMATS.map(|f| format!("`{f}`")).join(", ")
                 ),
             ));
         }
@@ -494,7 +494,7 @@ mod tests {
             err.message.contains("`botlab-recording/9`")
                 && err
                     .message
-                    .contains("`botlab-recording/1` and `botlab-recording/2`"),
+                    .contains("`botlab-recording/1`, `botlab-recording/2`, `botlab-recording/3`"),
             "{}",
             err.message
         );

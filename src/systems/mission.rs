@@ -13,7 +13,9 @@ use crate::resources::Clock;
 use bevy_ecs::prelude::*;
 
 /// The missions. One list for every command (`sim`, `run`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum MissionKind {
     /// A 1 m square from the start pose (counter-clockwise), back to the start.

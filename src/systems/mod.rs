@@ -1,9 +1,9 @@
 //! Thin systems: move data between components and call the pure algorithms.
 
-pub mod estimator;
+pub mod estimators;
 pub mod follower;
 pub mod forklift;
-pub mod localization;
+pub mod localize_turn;
 pub mod mission;
 pub mod odometry;
 pub mod record;
@@ -16,7 +16,7 @@ use crate::resources::RunSeed;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
 
-pub use estimator::{EstimateSteps, EstimatorKind};
+pub use estimators::{EstimateSteps, EstimatorKind, EstimatorSetup};
 pub use mission::{Mission, MissionKind, MissionStatus};
 pub use record::{RunStats, TRAJECTORY_HEADER, TrajectoryRecorder};
 
@@ -50,26 +50,27 @@ pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
 /// path following and recording. Needs the config resources, a `Clock`, a `Mission`, a
 /// `TrajectoryRecorder` and the `RunSeed` (0 when absent), from which it derives the
 /// estimator's own random stream (`EstimatorRng`).
-pub struct CorePlugin {
+pub struct CorePlugin<'a> {
     /// Which estimator publishes `EstimatedPose`.
     pub estimator: EstimatorKind,
+    /// What its set-up needs.
+    pub setup: EstimatorSetup<'a>,
 }
 
-impl RobotPlugin for CorePlugin {
+impl RobotPlugin for CorePlugin<'_> {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
-        world.insert_resource(self.estimator);
         let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
-        world.insert_resource(self.estimator.rng(seed));
         world.init_resource::<RunStats>();
         world.init_resource::<run_series::RunSeries>();
-        estimator::add_estimator_systems(schedule);
+        estimators::configure_estimate_steps(schedule);
+        estimators::add_estimator(self.estimator, seed, world, schedule, &self.setup);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
             mission::link_health_mission_system.in_set(RobotSystems::Estimate),
             mission::mission_system.in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,
-                localization::localize_turn_system,
+                localize_turn::localize_turn_system,
                 forklift::forklift_control_system,
             )
                 .chain()

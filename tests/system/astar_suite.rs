@@ -4,7 +4,7 @@
 //! and at most 1.3 times as long as the shortest safe grid path. The checks here are the
 //! test's own (its own safety rule, segment sampling and Dijkstra), not the planner's.
 
-use botlab::app::plan_cmd::{AstarCase, load_poses, run_astar_cases};
+use botlab::commands::astar_test::{AstarCase, load_poses, run_astar_cases};
 use botlab::config::{ConfigFile, PlannerConfig};
 use botlab::map::{OccupancyGrid, load_map_file};
 use std::collections::BinaryHeap;

@@ -1,8 +1,9 @@
 //! System test: one seed, one RNG, a fixed-step clock: the same seed must reproduce a run's
 //! trajectory file byte for byte, and a different seed must not.
 
+use botlab::app::{Outcome, run_until_done};
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::resources::Clock;
-use botlab::runner::{Outcome, SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::systems::{TRAJECTORY_HEADER, TrajectoryRecorder};
 use std::io::Write;
 use std::sync::{Arc, Mutex};

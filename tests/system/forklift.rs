@@ -2,9 +2,9 @@
 
 use bevy_ecs::prelude::*;
 use botlab::algorithms::forklift::{ForkliftCommand, ForkliftFault, ForkliftState};
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::{ForkliftControl, ForkliftRequest, ForkliftServoCommand, Robot};
 use botlab::resources::Clock;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::schedule::RobotApp;
 use botlab::sim::SimForklift;
 use botlab::systems::TrajectoryRecorder;

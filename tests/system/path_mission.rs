@@ -1,9 +1,10 @@
 //! The `path` mission: pure pursuit through a waypoint file on the simulated robot.
 
 use bevy_ecs::prelude::*;
+use botlab::commands::args::MissionArgs;
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::{EstimatedPose, Robot};
 use botlab::geometry::point_polyline_distance;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::sim::{SimStats, TruePose};
 use botlab::systems::{Mission, MissionKind, MissionStatus, TrajectoryRecorder};
 
@@ -23,8 +24,11 @@ fn path_app(name: &str, text: &str) -> (botlab::schedule::RobotApp, SimSetup) {
     let file = dir.join("waypoints.txt");
     std::fs::write(&file, text).expect("write");
     let options = SimOptions {
-        mission: MissionKind::Path,
-        waypoints: Some(file),
+        mission: MissionArgs {
+            mission: MissionKind::Path,
+            waypoints: Some(file),
+            goal: None,
+        },
         ..SimOptions::default()
     };
     let setup = SimSetup::load(&options).expect("setup");

@@ -3,9 +3,9 @@
 //! an estimator draws from its own stream.
 
 use bevy_ecs::prelude::*;
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::*;
 use botlab::resources::EstimatorRng;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::schedule::RobotSystems;
 use botlab::sim::SimRng;
 use botlab::systems::TrajectoryRecorder;

@@ -168,7 +168,7 @@ fn a_bad_live_address_is_an_argument_error() {
 /// A WebSocket client of the Foxglove protocol subscribes to `/pose` and receives estimates.
 #[test]
 fn a_live_client_subscribes_and_receives_the_pose() {
-    use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+    use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
     use botlab::systems::TrajectoryRecorder;
     use tungstenite::Message;
     use tungstenite::client::IntoClientRequest;

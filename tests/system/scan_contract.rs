@@ -6,10 +6,10 @@
 
 use crate::support;
 
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::LidarScan;
 use botlab::hardware::lidar_link::{LidarLink, revolution_scan};
 use botlab::hardware::port::serial_opener;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::sim::lidar::RETURN_QUALITY;
 use botlab::systems::TrajectoryRecorder;
 use std::time::{Duration, Instant};

@@ -1,9 +1,9 @@
 //! The simulator's truth metrics and kidnapping, through a whole simulated World: the square
 //! mission in the embedded world with the odometry estimator, kidnapped at t = 5 s.
 
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::*;
 use botlab::geometry::Pose2;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::schedule::RobotApp;
 use botlab::sim::{Kidnap, SimLidarCoverage, SimWorld, TruePose, TruthMetrics, map_agreement};
 use botlab::systems::TrajectoryRecorder;

@@ -5,10 +5,11 @@
 //! exactly (it is what the follower closes the loop on) and the truth close to it (dead
 //! reckoning drifts a little), with no wall contact on the way.
 
+use botlab::app::{Outcome, run_until_done};
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::EstimatedPose;
 use botlab::geometry::{Pose2, point_polyline_distance};
 use botlab::resources::Clock;
-use botlab::runner::{Outcome, SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::sim::{SimStats, TruePose};
 use botlab::systems::{Mission, MissionStatus, TrajectoryRecorder};
 

@@ -16,9 +16,10 @@
 
 use bevy_ecs::component::ComponentId;
 use bevy_ecs::system::SystemAccess;
+use botlab::commands::args::EstimatorArgs;
+use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::FilterInit;
 use botlab::config::SimConfig;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
 use botlab::sim::control_board::SimControlBoard;
 use botlab::sim::{
     SimForklift, SimLidarCoverage, SimRng, SimState, SimWorld, TruePose, TruthMetrics,
@@ -237,15 +238,18 @@ fn truth_access(app: &botlab::schedule::RobotApp) -> (Vec<String>, Vec<String>) 
 
 fn sim_app(estimator: EstimatorKind) -> botlab::schedule::RobotApp {
     let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/obstacle_slam_10mx10m_5cm.map");
-    let (known_map, init) = match estimator {
-        EstimatorKind::Mcl => (Some(map.clone()), FilterInit::Global),
-        _ => (None, FilterInit::AtStart),
+    let (known_map, init) = if estimator.needs().known_map {
+        (Some(map.clone()), FilterInit::Global)
+    } else {
+        (None, FilterInit::AtStart)
     };
     let options = SimOptions {
         world: Some(map),
-        estimator,
-        map: known_map,
-        init,
+        estimator: EstimatorArgs {
+            estimator,
+            map: known_map,
+            init,
+        },
         ..SimOptions::default()
     };
     let setup = SimSetup::load(&options).expect("shared world and embedded config");
@@ -255,9 +259,9 @@ fn sim_app(estimator: EstimatorKind) -> botlab::schedule::RobotApp {
 #[test]
 fn no_scheduled_system_outside_the_simulator_reads_the_truth() {
     for estimator in [
-        EstimatorKind::Odometry,
-        EstimatorKind::Slam,
-        EstimatorKind::Mcl,
+        EstimatorKind::ODOMETRY,
+        EstimatorKind::SLAM,
+        EstimatorKind::MCL,
     ] {
         let mut app = sim_app(estimator);
         // The schedule knows each system's access once it has been initialised.
@@ -285,7 +289,7 @@ fn the_access_check_catches_a_system_that_reads_the_true_pose() {
     fn peeking_planner(world: Option<Res<SimWorld>>) {
         let _ = world.is_some();
     }
-    let mut app = sim_app(EstimatorKind::Odometry);
+    let mut app = sim_app(EstimatorKind::ODOMETRY);
     app.schedule
         .add_systems((peeking_controller, peeking_planner));
     app.step();

@@ -349,11 +349,10 @@ impl LikelihoodField {
                 for lane in 0..4 {
                     let fx = px + c * qx[lane] - s * qy[lane];
                     let fy = py + s * qx[lane] + c * qy[lane];
-                    // SAFETY: `on_table` holds, so fx and fy are finite and in
-                    // [0, stride) x [0, rows), well inside i32: the conversion is exact
-                    // truncation, the same cell as `lookup` gives.
-                    let (ix, iy): (i32, i32) =
-                        unsafe { (fx.to_int_unchecked(), fy.to_int_unchecked()) };
+                    // `on_table` holds, so fx and fy are finite and in [0, stride) x
+                    // [0, rows): the cast is exact truncation, the same cell as `lookup`
+                    // gives (a saturating cast, but never saturating here).
+                    let (ix, iy) = (fx as i32, fy as i32);
                     acc[lane] += self.table[iy as usize * self.stride + ix as usize];
                 }
             }

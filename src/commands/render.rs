@@ -1,11 +1,12 @@
 //! `botlab render FILE.mcap [--out DIR]`: a run's `map.png` and `plots/` drawn afterwards from
-//! its recording, with the same drawing code as the run ([`super::pictures`]). The Foxglove
+//! its recording, with the same drawing code as the run ([`crate::app::pictures`]). The Foxglove
 //! channels decode with the SDK's own protobuf types; `/wheel_speeds` and `/particle_stats`
 //! are JSON. A channel the recording lacks leaves its layer or plot out (and says so).
 
-use super::pictures::{self, MapLayers, PictureError, TrajectoryRow};
+use crate::app::pictures::{self, MapLayers, PictureError, TrajectoryRow};
 use crate::map::{GridGeometry, OccupancyGrid};
 use crate::recording::RUN_METADATA;
+use crate::recording::labels::RecordedRun as RunLabels;
 use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
 use crate::systems::run_series::{RunSeries, SeriesSample};
 use foxglove::Decode;
@@ -40,13 +41,15 @@ impl From<PictureError> for RenderError {
 }
 
 /// What `botlab render` takes.
-#[derive(Clone, Debug, Default)]
+#[derive(clap::Args, Clone, Debug, Default)]
 pub struct RenderOptions {
     /// The recording (`run.mcap`).
     pub file: PathBuf,
-    /// Where `map.png` and `plots/` go (None: the recording's folder).
+    /// Output folder; default: the recording's folder.
+    #[arg(long = "out")]
     pub out_dir: Option<PathBuf>,
-    /// Replace an existing `map.png` or `plots/` (a run's own, by default).
+    /// Replace an existing `map.png` and `plots/` there (a run's own, by default).
+    #[arg(long)]
     pub force: bool,
 }
 
@@ -304,9 +307,10 @@ impl RecordedRun {
 /// The world a simulated run drove in, when the recording names one that can be loaded
 /// (the embedded world, or a map file still where it was).
 fn recorded_world(labels: &BTreeMap<String, String>) -> Option<OccupancyGrid> {
-    let name = labels.get("world")?;
-    if name == super::options::EMBEDDED_WORLD_NAME {
-        return crate::map::parse_map(super::options::EMBEDDED_WORLD_TEXT, name).ok();
+    let name = RunLabels::from_metadata(labels).ok()?.world;
+    let name = name.as_str();
+    if name == super::args::EMBEDDED_WORLD_NAME {
+        return crate::map::parse_map(super::args::EMBEDDED_WORLD_TEXT, name).ok();
     }
     crate::map::load_map_file(Path::new(name)).ok()
 }
@@ -350,8 +354,10 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
     missing("/pose", "the estimated path");
     missing("/path", "the planned path");
     missing("/wheel_speeds", "the wheel speed plot");
-    let estimator = run.labels.get("estimator").map(String::as_str);
-    if matches!(estimator, Some("slam" | "mcl")) {
+    let estimator = RunLabels::from_metadata(&run.labels)
+        .ok()
+        .map(|labels| labels.estimator.capabilities());
+    if estimator.is_some_and(|e| e.particle_filter) {
         missing("/particles", "the particles");
         missing("/particle_stats", "the particle filter plot");
     }
@@ -375,7 +381,7 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
     layers.particles = run.particles.clone();
     let map = match &run.map {
         Some(map) => {
-            if estimator == Some("slam") {
+            if estimator.is_some_and(|e| e.builds_map) {
                 layers.frontiers = pictures::frontier_points(map);
             }
             map.clone()
@@ -390,7 +396,7 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
                     "drawn on an empty canvas"
                 }
             ));
-            world.unwrap_or_else(|| super::outputs::canvas_around(&layers.estimated_path))
+            world.unwrap_or_else(|| crate::app::outputs::canvas_around(&layers.estimated_path))
         }
     };
     let map_png = out_dir.join("map.png");
@@ -399,6 +405,26 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
     let plots = pictures::write_plots(&plots_dir, &trajectory, &run.series())?;
     report.written.extend(plots);
     Ok(report)
+}
+
+/// `botlab render` on the command line: what it wrote, and what it left out and why.
+pub fn main(options: &RenderOptions) -> std::process::ExitCode {
+    match run_render(options) {
+        Ok(report) => {
+            for line in &report.left_out {
+                eprintln!("render: {line}");
+            }
+            super::print_out(&format!(
+                "render: {} files in {}\n",
+                report.written.len(),
+                report.out_dir.display()
+            ))
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 #[cfg(test)]

@@ -3,17 +3,16 @@
 //! `summary.json`, the built map (`map.map`, `map.pgm` + `map.yaml`) and `map.png`. No
 //! `run.mcap`: the bag is the recording, and Foxglove opens it as it is.
 
-use super::commands::{FeedReplay, run_feed_replay};
-use super::options::{ReplayOptions, check_estimator_map};
-use super::outputs::{OutDir, RunLabels, RunSummary};
-use super::{CoreStack, RunError};
+use super::{FeedReplay, ReplayOptions, run_feed_replay};
+use crate::app::{CoreStack, OutDir, RunError, RunLabels, RunSummary};
+use crate::commands::args::check_estimator_map;
 use crate::components::{FilterInit, Waypoint};
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
 use crate::missions::{MissionBehaviour, MissionInputs, MissionStep};
 use crate::replay::ReplayFeed;
 use crate::replay::bag::load_bag;
-use crate::systems::localization::slam_map_geometry;
+use crate::systems::estimators::slam::slam_map_geometry;
 use crate::systems::{EstimatorKind, Mission, MissionKind};
 use std::path::PathBuf;
 use std::time::SystemTime;
@@ -45,14 +44,14 @@ pub fn run_bag_replay(
     progress: &mut dyn FnMut(&str),
 ) -> Result<(RunSummary, PathBuf), RunError> {
     let started_at = SystemTime::now();
-    if options.recording.live.is_some() {
+    if options.recording.live {
         return Err(RunError::argument(
             "--live",
             "a ROS 2 bag replay serves no live view (open the bag itself in Foxglove)",
         ));
     }
     let mut configs = ConfigSet::load(options.config_dir.as_deref())?;
-    let estimator = options.estimator.unwrap_or(EstimatorKind::Slam);
+    let estimator = options.estimator.unwrap_or(EstimatorKind::SLAM);
     let known_map = check_estimator_map(estimator, options.map.as_deref(), FilterInit::AtStart)?;
     let bag = load_bag(
         &options.file,
@@ -66,7 +65,12 @@ pub fn run_bag_replay(
     if mapping.no_return_free_range_m == 0.0 {
         mapping.no_return_free_range_m = bag.range_max_m.min(mapping.max_range_m);
     }
-    let out = OutDir::choose(options.out_dir.as_deref(), options.force, "replay", 0)?;
+    let out = OutDir::choose(
+        options.output.out_dir.as_deref(),
+        options.output.force,
+        "replay",
+        0,
+    )?;
     let trajectory = out.create(options.config_dir.as_deref())?;
     let world = options.file.display().to_string();
     let labels = RunLabels {

@@ -1,9 +1,9 @@
-//! The `slam` and `mcl` estimators: a particle filter (action model, sensor model,
-//! resampling: three chained systems over one `ParticleFilter` component) publishing
-//! `EstimatedPose`, and for SLAM the occupancy mapper in the Map stage. The algorithms are
-//! plain functions in `crate::algorithms::{particle_filter, mapping, distance_transform}`.
+//! The particle filter of the `slam` and `mcl` estimators: action model, sensor model,
+//! resampling and publishing, four chained systems over one `ParticleFilter` component,
+//! publishing `EstimatedPose`. The algorithms are plain functions in
+//! `crate::algorithms::{particle_filter, distance_transform}`.
 
-use crate::algorithms::mapping::{BeamDirections, BeamPoses, integrate_scan};
+use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
     FreeCells, LikelihoodField, OdometryMotion, SensorModelParams, apply_action_model,
     estimate_pose, init_around, init_global, moved_enough, resample_if_needed, sensor_update,
@@ -14,17 +14,55 @@ use crate::config::{RobotConfig, SlamConfig};
 use crate::geometry::Pose2;
 use crate::map::{Grid, OccupancyGrid};
 use crate::resources::{Clock, EstimatorRng};
-use crate::systems::EstimatorKind;
 use bevy_ecs::prelude::*;
 
-/// Run condition: the selected estimator is a particle filter.
-pub fn particle_filter_selected(kind: Res<EstimatorKind>) -> bool {
-    matches!(*kind, EstimatorKind::Slam | EstimatorKind::Mcl)
+/// What the filter's map is: the one being built (SLAM) or a known one (MCL), which decides
+/// whether a lost robot gets random particles (augmented MCL) and can count as lost.
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ParticleFilterRole {
+    /// SLAM: the map follows the filter, so there is nothing to recover against.
+    Mapping,
+    /// MCL on a known map: random injection when the fit drops; lost when it stays low.
+    KnownMap,
 }
 
-/// Run condition: SLAM is selected (the map is built).
-pub fn slam_selected(kind: Res<EstimatorKind>) -> bool {
-    *kind == EstimatorKind::Slam
+/// The particle filter's set-up: its components on the robot (the map `known`, or an empty
+/// one of the platform's geometry), the estimate of a global start, and its four chained
+/// systems in [`EstimateSteps::Estimator`].
+pub fn add_particle_filter(
+    world: &mut World,
+    schedule: &mut Schedule,
+    setup: &EstimatorSetup,
+    role: ParticleFilterRole,
+    known: Option<OccupancyGrid>,
+    init: FilterInit,
+) {
+    let config = world.resource::<SlamConfig>().clone();
+    let parts = localization_components(&config, known, setup.map_geometry, init);
+    if init == FilterInit::Global {
+        // A global start knows nothing of the start pose: until the filter has a cluster,
+        // the estimate is the middle of the map's free cells.
+        let free = &parts.2.free_cells;
+        let n = free.len().max(1) as f64;
+        let (sx, sy) = free.iter().fold((0.0, 0.0), |(x, y), c| {
+            (x + f64::from(c[0]), y + f64::from(c[1]))
+        });
+        world
+            .entity_mut(setup.robot)
+            .insert(EstimatedPose(Pose2::new(sx / n, sy / n, 0.0)));
+    }
+    world.entity_mut(setup.robot).insert(parts);
+    world.insert_resource(role);
+    schedule.add_systems(
+        (
+            pf_action_system,
+            pf_sensor_system,
+            pf_resample_system,
+            pf_publish_system,
+        )
+            .chain()
+            .in_set(EstimateSteps::Estimator),
+    );
 }
 
 /// The free cells' centres of `grid` (log-odds below 0), for global starts and injection.
@@ -218,7 +256,7 @@ pub fn pf_action_system(
 pub fn pf_sensor_system(
     config: Res<SlamConfig>,
     robot: Res<RobotConfig>,
-    kind: Res<EstimatorKind>,
+    role: Res<ParticleFilterRole>,
     mut query: Query<(&LidarScan, &MapLikelihood, &mut ParticleFilter), With<Robot>>,
 ) {
     for (scan, likelihood, mut filter) in &mut query {
@@ -243,7 +281,7 @@ pub fn pf_sensor_system(
             sensor_update(&mut filter.particles, field, &filter.endpoints)
         };
         // Random injection is for a lost robot on a known map; SLAM's map follows the filter.
-        if *kind == EstimatorKind::Mcl
+        if *role == ParticleFilterRole::KnownMap
             && let Some(mean) = update.mean_beam_likelihood
         {
             filter.recovery.observe(mean, &config.filter.resampling);
@@ -283,7 +321,7 @@ fn deskew(scan: &LidarScan, robot: &RobotConfig, filter: &mut ParticleFilter) {
 pub fn pf_resample_system(
     config: Res<SlamConfig>,
     clock: Res<Clock>,
-    kind: Res<EstimatorKind>,
+    role: Res<ParticleFilterRole>,
     mut rng: ResMut<EstimatorRng>,
     mut query: Query<(&mut ParticleFilter, &mut LocalizationStatus), With<Robot>>,
 ) {
@@ -296,7 +334,8 @@ pub fn pf_resample_system(
             centres_m: &filter.free_cells,
             cell_size_m: filter.free_cell_size_m,
         };
-        let free = (*kind == EstimatorKind::Mcl && !filter.free_cells.is_empty()).then_some(&free);
+        let free = (*role == ParticleFilterRole::KnownMap && !filter.free_cells.is_empty())
+            .then_some(&free);
         resample_if_needed(
             &mut filter.particles,
             &config.filter.resampling,
@@ -309,7 +348,7 @@ pub fn pf_resample_system(
             status.std_xy_m = e.covariance[0][0].max(e.covariance[1][1]).max(0.0).sqrt();
             status.std_theta_rad = e.covariance[2][2].max(0.0).sqrt();
             status.cluster_weight = e.cluster_weight;
-            let lost = *kind == EstimatorKind::Mcl
+            let lost = *role == ParticleFilterRole::KnownMap
                 && filter.recovery.injection_probability() > l.lost_injection_probability;
             status.converged = status.std_xy_m <= l.converged_std_xy_m
                 && status.std_theta_rad <= l.converged_std_theta_rad
@@ -343,48 +382,6 @@ pub fn pf_publish_system(
     }
 }
 
-/// SLAM's Map stage: integrate each new scan into the robot's map from the localized pose of
-/// each beam (moving-scan correction), then refresh the likelihood field.
-pub fn slam_mapping_system(
-    config: Res<SlamConfig>,
-    robot: Res<RobotConfig>,
-    mut directions: Local<BeamDirections>,
-    mut query: Query<
-        (
-            &LidarScan,
-            &mut ParticleFilter,
-            &mut RobotMap,
-            &mut MapLikelihood,
-        ),
-        With<Robot>,
-    >,
-) {
-    for (scan, mut filter, mut map, mut likelihood) in &mut query {
-        let filter = &mut *filter;
-        if filter.step == FilterStep::NoScan || filter.estimate.is_none() {
-            continue;
-        }
-        filter.beam_map_poses.clear();
-        for i in 0..filter.beam_odometry.len() {
-            let odometry = filter.beam_odometry[i];
-            let pose = filter.map_pose_of(&odometry).unwrap_or(odometry);
-            filter.beam_map_poses.push(pose);
-        }
-        let n = scan.common_len().min(filter.beam_map_poses.len());
-        directions.update(&scan.angles_rad[..n]);
-        integrate_scan(
-            &mut map.grid,
-            &scan.ranges_m[..n],
-            &directions,
-            &robot.lidar_mount,
-            BeamPoses::PerBeam(&filter.beam_map_poses[..n]),
-            &config.mapping,
-        );
-        map.revision += 1;
-        refresh_likelihood(&mut likelihood, &map, &config, &config.filter.sensor);
-    }
-}
-
 /// The components a particle-filter estimator needs on the robot: the map (`known` for MCL,
 /// an empty one of `geometry` for SLAM), its likelihood field and the filter.
 pub fn localization_components(
@@ -411,63 +408,4 @@ pub fn localization_components(
         ..LocalizationStatus::default()
     };
     (map, likelihood, filter, status)
-}
-
-/// The geometry of the map SLAM builds on the robot: `slam.ron`'s size, centred on `start`.
-pub fn slam_map_geometry(config: &SlamConfig, start: &Pose2) -> crate::map::GridGeometry {
-    let m = &config.map;
-    let width = (m.width_m / m.resolution_m).round().max(1.0) as usize;
-    let height = (m.height_m / m.resolution_m).round().max(1.0) as usize;
-    crate::map::GridGeometry::new(
-        start.x_m - 0.5 * width as f64 * m.resolution_m,
-        start.y_m - 0.5 * height as f64 * m.resolution_m,
-        width,
-        height,
-        m.resolution_m,
-    )
-}
-
-/// Control stage, after the path follower: while the mission waits for the estimator
-/// (`Localizing`), or a robot that must know where it is has lost its lock, turn in place to
-/// gather scans instead of driving on a guess.
-pub fn localize_turn_system(
-    clock: Res<Clock>,
-    control: Res<crate::config::ControlConfig>,
-    slam: Option<Res<SlamConfig>>,
-    mission: Res<crate::systems::Mission>,
-    mut last_turn: Local<Option<(f64, f64)>>,
-    mut query: Query<(&LocalizationStatus, &mut VelocityCommand), With<Robot>>,
-) {
-    use crate::systems::MissionStatus;
-    for (status, mut command) in &mut query {
-        let lost = status.required && !status.converged;
-        let turn = match mission.status {
-            MissionStatus::Localizing => true,
-            MissionStatus::Running => lost,
-            _ => false,
-        };
-        if !turn {
-            *last_turn = None;
-            continue;
-        }
-        let rate = slam
-            .as_ref()
-            .map_or(0.8, |s| s.localization.localize_turn_rate_rad_s);
-        // Ramp from this system's own last command: the follower writes a fresh (often zero)
-        // command every tick, and ramping from that would never get past one tick's
-        // acceleration.
-        let from = last_turn.unwrap_or((command.linear_m_s, command.angular_rad_s));
-        let (linear_m_s, angular_rad_s) = crate::algorithms::motion::limit_velocity(
-            from,
-            (0.0, rate),
-            &control.limits,
-            clock.period_s,
-        );
-        *last_turn = Some((linear_m_s, angular_rad_s));
-        *command = VelocityCommand {
-            linear_m_s,
-            angular_rad_s,
-            time_s: clock.now_s,
-        };
-    }
 }

@@ -10,7 +10,7 @@
 //! Precise, comparable figures come from the criterion benches in `benches/`; this command
 //! answers "does it fit here?".
 
-use super::{EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, RunError};
+use super::args::{EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT};
 use crate::algorithms::distance_transform::DistanceTransform;
 use crate::algorithms::mapping::{BeamDirections, BeamPoses, integrate_scan};
 use crate::algorithms::particle_filter::{
@@ -19,6 +19,7 @@ use crate::algorithms::particle_filter::{
     sensor_update, sensor_update_parallel,
 };
 use crate::algorithms::raycast::cast_ray;
+use crate::app::RunError;
 use crate::config::LidarMount;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::{Grid, MapError, OccupancyGrid};
@@ -55,16 +56,20 @@ const MAX_PROBED_CELLS: usize = 20_000;
 const SEED: u64 = 1;
 
 /// What `botlab bench` takes from the command line.
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct BenchOptions {
-    /// Map file (None: the embedded world).
+    /// Map (.map or ROS .yaml); default: the embedded rooms world.
+    #[arg(long)]
     pub map: Option<PathBuf>,
-    /// Particle count, >= 1.
+    /// Particle count.
+    #[arg(long, default_value_t = 1000, allow_negative_numbers = true)]
     pub particles: usize,
-    /// Threads for the parallel sensor model; None: the sequential one on this thread.
+    /// Run the sensor model in parallel on N threads (default: one thread, sequential).
+    #[arg(long, allow_negative_numbers = true)]
     pub threads: Option<usize>,
-    /// The filter's and the mapper's settings (`slam.ron`: beam stride, sigma, noise, odds).
-    pub slam: crate::config::SlamConfig,
+    /// Print one JSON document instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Minimum and median of one stage's timed runs, microseconds.
@@ -216,8 +221,12 @@ impl BenchReport {
     }
 }
 
-/// Checks the options, builds the scene and times every stage.
-pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
+/// Checks the options, builds the scene and times every stage with the filter's and the
+/// mapper's settings `slam` (`slam.ron`: beam stride, sigma, noise, odds).
+pub fn run_bench(
+    options: &BenchOptions,
+    slam: &crate::config::SlamConfig,
+) -> Result<BenchReport, RunError> {
     if options.particles == 0 || options.particles > MAX_PARTICLES {
         return Err(RunError::argument(
             "--particles",
@@ -251,7 +260,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
             EMBEDDED_WORLD_NAME.to_string(),
         ),
     };
-    let scene = Scene::new(&map, &map_name, &options.slam)?;
+    let scene = Scene::new(&map, &map_name, slam)?;
     let sensor = SensorRunner {
         pool: pool.as_ref(),
     };
@@ -280,7 +289,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
         &mut rng,
     );
 
-    let action = options.slam.filter.action;
+    let action = slam.filter.action;
     let motion = OdometryMotion::between(&scene.prior, &scene.pose, action.in_place_translation_m)
         .ok_or_else(|| MapError::Format {
             file: map_name.clone(),
@@ -292,7 +301,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
         ess_threshold_fraction: 1.0,
         min_particles: count,
         max_particles: count,
-        ..options.slam.filter.resampling
+        ..slam.filter.resampling
     };
     let recovery = RecoveryAverages::default();
     let mut beams = ScanEndpoints::default();
@@ -338,7 +347,7 @@ pub fn run_bench(options: &BenchOptions) -> Result<BenchReport, RunError> {
             black_box(resample_if_needed(set, &resampling, &recovery, None, *rng));
         },
     );
-    let mapping = options.slam.mapping.clone();
+    let mapping = slam.mapping.clone();
     let mut built = OccupancyGrid::filled(*map.geometry(), 0);
     // A real lidar's beam angles differ a little from one revolution to the next: alternate two
     // sets, so that every timed scan computes its beams' directions afresh.
@@ -541,6 +550,38 @@ fn time_stage<S>(
         median: 0.0,
         repeats: 0,
     })
+}
+
+/// `botlab bench` on the command line, with the embedded `slam.ron` (the settings a run
+/// without `--config` uses): the table, or `--json`.
+pub fn main(options: &BenchOptions) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    let slam = match crate::config::ConfigSet::load(None) {
+        Ok(configs) => configs.slam,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let report = match run_bench(options, &slam) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+    };
+    let text = if options.json {
+        match serde_json::to_string_pretty(&report) {
+            Ok(json) => json + "\n",
+            Err(e) => {
+                eprintln!("error: bench report: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        report.table()
+    };
+    super::print_out(&text)
 }
 
 #[cfg(test)]

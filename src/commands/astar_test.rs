@@ -1,46 +1,18 @@
-//! `botlab plan` and `botlab astar-test`: the A* planner on a map file, one path or the
-//! BotLab A* test suite (a poses file of start, goal and expected result).
+//! `botlab astar-test`: the BotLab A* test suite on a map file (a poses file of start, goal
+//! and expected result), each case planned and timed.
 
-use super::RunError;
+use super::plan::{DEFAULT_ROBOT_RADIUS_M, PlanCommandError, check_robot_radius};
 use crate::algorithms::planning::{
     NoPath, PlannedPath, Planner, PlannerParams, PlanningGrid, path_is_safe,
 };
+use crate::app::RunError;
 use crate::config::ConfigSet;
-use crate::map::{MapError, OccupancyGrid, load_map_file};
+use crate::map::{OccupancyGrid, load_map_file};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 use std::time::Instant;
 use thiserror::Error;
-
-/// The reference A* test's robot radius, m: the default of both commands.
-pub const DEFAULT_ROBOT_RADIUS_M: f64 = 0.1;
-
-/// Why `plan` or `astar-test` could not run.
-#[derive(Debug, Error)]
-pub enum PlanCommandError {
-    /// Bad options, config, map or output.
-    #[error(transparent)]
-    Run(#[from] RunError),
-    /// Bad poses file.
-    #[error(transparent)]
-    Poses(#[from] PosesError),
-}
-
-impl PlanCommandError {
-    /// Exit status: 2 for a bad option, 1 for everything else.
-    pub fn exit_status(&self) -> u8 {
-        match self {
-            Self::Run(e) => e.exit_status(),
-            Self::Poses(_) => 1,
-        }
-    }
-}
-
-impl From<MapError> for PlanCommandError {
-    fn from(e: MapError) -> Self {
-        Self::Run(e.into())
-    }
-}
 
 /// A poses file could not be used.
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -158,18 +130,6 @@ pub fn load_poses(path: &Path) -> Result<Vec<AstarCase>, PosesError> {
         message: e.to_string(),
     })?;
     parse_poses(&text, &name)
-}
-
-/// Checks `--robot-radius`.
-pub fn check_robot_radius(robot_radius_m: f64) -> Result<(), RunError> {
-    if robot_radius_m.is_finite() && (0.0..=5.0).contains(&robot_radius_m) {
-        Ok(())
-    } else {
-        Err(RunError::argument(
-            "--robot-radius",
-            format!("{robot_radius_m} m is not in 0..=5 m"),
-        ))
-    }
 }
 
 /// Whether the reference test counts `poses` as a found path to `goal` (spec section 2,
@@ -404,17 +364,25 @@ pub fn astar_table(map_name: &str, results: &[CaseResult]) -> String {
 }
 
 /// What `botlab astar-test` takes.
-#[derive(Clone, Debug)]
+#[derive(clap::Args, Clone, Debug)]
 pub struct AstarTestOptions {
-    /// Map file.
+    /// Map (.map or ROS .yaml).
+    #[arg(long)]
     pub map: PathBuf,
-    /// Poses file.
+    /// Poses file: N, then N lines `sx sy gx gy flag`.
+    #[arg(long)]
     pub poses: PathBuf,
     /// Robot radius, m.
+    #[arg(long = "robot-radius", default_value_t = DEFAULT_ROBOT_RADIUS_M, allow_negative_numbers = true)]
     pub robot_radius_m: f64,
-    /// Planning calls per case (timed).
+    /// Planning calls per case, each timed.
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
     pub repeats: usize,
-    /// Config folder (for `planner.ron`).
+    /// Print one JSON document instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Config folder (planner.ron); default: the embedded defaults.
+    #[arg(long = "config")]
     pub config_dir: Option<PathBuf>,
 }
 
@@ -435,58 +403,25 @@ pub fn run_astar_test(options: &AstarTestOptions) -> Result<Vec<CaseResult>, Pla
     Ok(run_astar_cases(&map, &cases, &params, options.repeats))
 }
 
-/// What `botlab plan` takes.
-#[derive(Clone, Debug)]
-pub struct PlanOptions {
-    /// Map file.
-    pub map: PathBuf,
-    /// Start, m.
-    pub start: [f64; 2],
-    /// Goal, m.
-    pub goal: [f64; 2],
-    /// Robot radius, m.
-    pub robot_radius_m: f64,
-    /// Config folder (for `planner.ron`).
-    pub config_dir: Option<PathBuf>,
-}
-
-/// The answer of `botlab plan`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PlanReport {
-    /// The path, or why there is none.
-    pub outcome: Result<PlannedPath, NoPath>,
-    /// Time of the planning call, microseconds (the map's preparation not included).
-    pub plan_micros: f64,
-    /// Time to prepare the map (obstacle distances, safety, regions), microseconds.
-    pub prepare_micros: f64,
-}
-
-impl PlanReport {
-    /// The path as a waypoint file (`x y theta` per line, what `sim --mission path
-    /// --waypoints` reads), headed by a comment naming where it came from.
-    pub fn waypoint_file(&self, header: &str) -> Option<String> {
-        let path = self.outcome.as_ref().ok()?;
-        Some(crate::waypoints::format_waypoints(header, &path.poses()))
+/// `botlab astar-test`: the table (or `--json`), exit 3 when a case is wrong.
+pub fn main(options: &AstarTestOptions) -> ExitCode {
+    let results = match run_astar_test(options) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(e.exit_status());
+        }
+    };
+    let text = if options.json {
+        astar_json(&results)
+    } else {
+        astar_table(&options.map.display().to_string(), &results)
+    };
+    match super::print_out(&text) {
+        code if code != ExitCode::SUCCESS => code,
+        _ if results.iter().all(|r| r.correct()) => ExitCode::SUCCESS,
+        _ => ExitCode::from(3),
     }
-}
-
-/// `botlab plan`: loads the map, prepares it and plans once.
-pub fn run_plan(options: &PlanOptions) -> Result<PlanReport, PlanCommandError> {
-    check_robot_radius(options.robot_radius_m)?;
-    let configs = ConfigSet::load(options.config_dir.as_deref()).map_err(RunError::from)?;
-    let map = load_map_file(&options.map)?;
-    let params = configs.planner.params(options.robot_radius_m);
-    let started = Instant::now();
-    let grid = PlanningGrid::new(&map, &params);
-    let prepare_micros = started.elapsed().as_secs_f64() * 1e6;
-    let started = Instant::now();
-    let outcome = Planner::new().plan(&grid, options.start, options.goal);
-    let plan_micros = started.elapsed().as_secs_f64() * 1e6;
-    Ok(PlanReport {
-        outcome,
-        plan_micros,
-        prepare_micros,
-    })
 }
 
 #[cfg(test)]

@@ -1,0 +1,265 @@
+//! The flag groups that several commands share, declared once and flattened into each
+//! command's own arguments, and the checks that turn a bad value into an error naming its
+//! option. One rule for `sim`, `run` and `replay`.
+
+use crate::app::RunError;
+use crate::components::{FilterInit, Waypoint};
+use crate::map::OccupancyGrid;
+use crate::systems::{EstimatorKind, MissionKind};
+use crate::waypoints::load_waypoints;
+use std::path::{Path, PathBuf};
+
+/// Name under which the embedded default world is reported.
+pub const EMBEDDED_WORLD_NAME: &str = "<embedded maps/rooms.map>";
+/// The embedded default world: a 6 m x 5 m flat with three rooms (see maps/README.md).
+pub const EMBEDDED_WORLD_TEXT: &str = include_str!("../../maps/rooms.map");
+
+/// The mission to drive, one list for `sim` and `run`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct MissionArgs {
+    /// Mission to run.
+    #[arg(long, value_enum, default_value = "square")]
+    pub mission: MissionKind,
+    /// Waypoint file for `--mission path`.
+    #[arg(long)]
+    pub waypoints: Option<PathBuf>,
+    /// Goal X,Y[,THETA] of `--mission goto` (metres, radians), in the map's frame.
+    #[arg(long, value_parser = parse_goal, allow_hyphen_values = true)]
+    pub goal: Option<Waypoint>,
+}
+
+impl Default for MissionArgs {
+    fn default() -> Self {
+        Self {
+            mission: MissionKind::Square,
+            waypoints: None,
+            goal: None,
+        }
+    }
+}
+
+/// The estimator and what it starts from, one list for `sim` and `run`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct EstimatorArgs {
+    /// Estimator that publishes the pose.
+    #[arg(long, value_enum, default_value = "odometry")]
+    pub estimator: EstimatorKind,
+    /// The robot's known map for `--estimator mcl` (.map or ROS .yaml).
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// How `--estimator mcl` starts: at the start pose, or spread over the map's free
+    /// cells (the mission then waits, turning in place, until the filter has converged).
+    #[arg(long, value_enum, default_value = "pose")]
+    pub init: FilterInit,
+}
+
+impl Default for EstimatorArgs {
+    fn default() -> Self {
+        Self {
+            estimator: EstimatorKind::ODOMETRY,
+            map: None,
+            init: FilterInit::AtStart,
+        }
+    }
+}
+
+/// Where a run writes its outputs, one meaning for `sim`, `run` and `replay`.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct OutputArgs {
+    /// Output folder; default: a new folder under ./botlab-out/.
+    #[arg(long = "out", value_name = "OUT")]
+    pub out_dir: Option<PathBuf>,
+    /// Write into a `--out` folder that is not empty.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `--no-record`, `--live` and `--live-addr`, one meaning for `sim`, `run` and `replay`.
+#[derive(clap::Args, Clone, Debug, PartialEq, Eq)]
+pub struct RecordFlags {
+    /// Do not write `run.mcap`.
+    #[arg(long)]
+    pub no_record: bool,
+    /// Serve the channels live over the Foxglove WebSocket protocol.
+    #[arg(long)]
+    pub live: bool,
+    /// Where `--live` listens: HOST or HOST:PORT.
+    #[arg(long, value_parser = crate::recording::parse_live_addr, default_value = "127.0.0.1:8765", value_name = "ADDR")]
+    pub live_addr: (String, u16),
+}
+
+impl Default for RecordFlags {
+    fn default() -> Self {
+        Self {
+            no_record: false,
+            live: false,
+            live_addr: ("127.0.0.1".to_string(), crate::recording::DEFAULT_LIVE_PORT),
+        }
+    }
+}
+
+impl RecordFlags {
+    /// The live view's address, when `--live` asks for one.
+    pub fn live_addr(&self) -> Option<(String, u16)> {
+        self.live.then(|| self.live_addr.clone())
+    }
+
+    /// What to open for a run writing into `out_dir`.
+    pub fn options(&self, out_dir: &Path) -> crate::recording::RecordingOptions {
+        crate::recording::RecordingOptions {
+            file: (!self.no_record).then(|| out_dir.join(crate::recording::RECORDING_FILE)),
+            live: self.live_addr(),
+        }
+    }
+}
+
+/// A time limit must be a positive number of seconds.
+pub fn check_time_limit(option: &'static str, seconds: f64) -> Result<(), RunError> {
+    if seconds.is_finite() && seconds > 0.0 {
+        Ok(())
+    } else {
+        Err(RunError::argument(
+            option,
+            format!("must be a positive number of seconds, got {seconds}"),
+        ))
+    }
+}
+
+/// The waypoints a mission needs: `path` needs a file, `goto` its `--goal` (returned as the
+/// one waypoint), the others take neither. One rule for `sim` and `run`.
+pub fn mission_waypoints(
+    mission: &MissionArgs,
+    estimator: EstimatorKind,
+) -> Result<Vec<Waypoint>, RunError> {
+    let (kind, file, goal) = (mission.mission, mission.waypoints.as_deref(), mission.goal);
+    if goal.is_some() && kind != MissionKind::Goto {
+        return Err(RunError::argument(
+            "--goal",
+            format!(
+                "only used by --mission goto, not --mission {}",
+                mission_name(kind)
+            ),
+        ));
+    }
+    // What the mission needs of the estimator, asked of the estimator's plugin.
+    let offers = estimator.capabilities();
+    match kind {
+        MissionKind::Explore if !offers.builds_map => {
+            return Err(RunError::argument(
+                "--mission",
+                "`explore` maps the world as it goes: it needs --estimator slam",
+            ));
+        }
+        MissionKind::Goto if !offers.has_map => {
+            return Err(RunError::argument(
+                "--mission",
+                "`goto` plans on the robot's map: it needs --estimator slam, or mcl with --map",
+            ));
+        }
+        _ => {}
+    }
+    match (kind, file) {
+        (MissionKind::Path, Some(path)) => Ok(load_waypoints(path)?),
+        (MissionKind::Path, None) => Err(RunError::argument(
+            "--mission",
+            "`path` needs --waypoints FILE",
+        )),
+        (kind, Some(_)) => Err(RunError::argument(
+            "--waypoints",
+            format!(
+                "only used by --mission path, not --mission {}",
+                mission_name(kind)
+            ),
+        )),
+        (MissionKind::Goto, None) => match goal {
+            Some(goal) => Ok(vec![goal]),
+            None => Err(RunError::argument(
+                "--mission",
+                "`goto` needs --goal X,Y[,THETA]",
+            )),
+        },
+        (_, None) => Ok(Vec::new()),
+    }
+}
+
+/// The mission's name on the command line.
+pub fn mission_name(mission: MissionKind) -> String {
+    clap::ValueEnum::to_possible_value(&mission)
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_default()
+}
+
+/// The map rules of the estimators, one for `sim`, `run` and `replay`, from what each
+/// estimator's plugin needs: `--map` for one that localizes on a known map (and only for
+/// it), `--init global` only for one that can start knowing nothing.
+pub fn check_estimator_map(
+    estimator: EstimatorKind,
+    map: Option<&Path>,
+    init: FilterInit,
+) -> Result<Option<OccupancyGrid>, RunError> {
+    let needs = estimator.needs();
+    if init == FilterInit::Global && !needs.global_init {
+        return Err(RunError::argument(
+            "--init",
+            "`global` needs --estimator mcl (a known map to spread the particles over)",
+        ));
+    }
+    match (needs.known_map, map) {
+        (true, Some(path)) => Ok(Some(crate::map::load_map_file(path)?)),
+        (true, None) => Err(RunError::argument(
+            "--estimator",
+            format!("`{}` needs --map FILE (the known map)", estimator.name()),
+        )),
+        (false, _) => Ok(None),
+    }
+}
+
+/// `text`'s comma-separated numbers, each named X, Y, THETA in errors; all finite.
+pub fn comma_numbers(text: &str) -> Result<Vec<f64>, String> {
+    text.split(',')
+        .map(str::trim)
+        .zip(
+            ["X", "Y", "THETA"]
+                .iter()
+                .chain(std::iter::repeat(&"value")),
+        )
+        .map(|(s, name)| {
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{name} `{s}` is not a finite number"))
+        })
+        .collect()
+}
+
+/// X,Y,THETA in metres and radians.
+pub fn parse_pose(text: &str) -> Result<crate::geometry::Pose2, String> {
+    if text.split(',').count() != 3 {
+        return Err(format!("expected X,Y,THETA (three numbers), got `{text}`"));
+    }
+    let v = comma_numbers(text)?;
+    Ok(crate::geometry::Pose2::new(v[0], v[1], v[2]))
+}
+
+/// X,Y or X,Y,THETA: a goal with an optional heading.
+pub fn parse_goal(text: &str) -> Result<Waypoint, String> {
+    let n = text.split(',').count();
+    if !(2..=3).contains(&n) {
+        return Err(format!("expected X,Y or X,Y,THETA, got `{text}`"));
+    }
+    let v = comma_numbers(text)?;
+    Ok(Waypoint {
+        x_m: v[0],
+        y_m: v[1],
+        heading_rad: v.get(2).copied(),
+    })
+}
+
+/// X,Y in metres.
+pub fn parse_point(text: &str) -> Result<[f64; 2], String> {
+    if text.split(',').count() != 2 {
+        return Err(format!("expected X,Y (two numbers), got `{text}`"));
+    }
+    let v = comma_numbers(text)?;
+    Ok([v[0], v[1]])
+}

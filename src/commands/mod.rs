@@ -1,0 +1,158 @@
+//! The command line: one module per subcommand, each owning its arguments (clap derives
+//! them directly into the options the command runs with) and its `main`. The flag groups that
+//! several commands share are declared once in [`args`] and flattened into each.
+//!
+//! | command | module |
+//! |---|---|
+//! | `sim` | [`sim`] |
+//! | `run` | [`run`] |
+//! | `replay` | [`replay`] (a ROS 2 bag: [`replay::bag`]) |
+//! | `render` | [`render`] |
+//! | `bench` | [`bench`] |
+//! | `plan` | [`plan`] |
+//! | `astar-test` | [`astar_test`] |
+//! | `calibrate`, `calibrate encoders` | [`calibrate`] |
+//! | `mbot monitor` | [`monitor`] |
+//! | `config init` | [`config`] |
+
+pub mod args;
+pub mod astar_test;
+pub mod bench;
+pub mod calibrate;
+pub mod config;
+pub mod monitor;
+pub mod plan;
+pub mod render;
+pub mod replay;
+pub mod run;
+pub mod sim;
+
+use crate::app::{Outcome, RunError, RunSummary};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// `botlab`'s command line.
+#[derive(Parser, Debug)]
+#[command(
+    name = "botlab",
+    version,
+    about = "Autonomy stack for the MBot: simulated or real"
+)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run a mission on the simulated MBot.
+    Sim(sim::SimOptions),
+    /// Run a mission on the real MBot, headless.
+    Run(run::RobotOptions),
+    /// Run the core again on a recording's sensor inputs (`run.mcap`), or SLAM on a ROS 2 bag.
+    Replay(replay::ReplayOptions),
+    /// Draw a recording's `map.png` and `plots/` afterwards.
+    Render(render::RenderOptions),
+    /// Talk to the MBot control board directly.
+    #[command(subcommand)]
+    Mbot(monitor::MbotCommand),
+    /// Fit the motion calibration and write it as RON.
+    Calibrate(calibrate::CalibrateArgs),
+    /// Configuration files.
+    #[command(subcommand)]
+    Config(config::ConfigCommand),
+    /// Time the filter stages and the mapper on this machine against the lidar rate.
+    Bench(bench::BenchOptions),
+    /// Plan a path with A* on a map file.
+    Plan(plan::PlanOptions),
+    /// Run the BotLab A* test suite: every case of a poses file on a map.
+    AstarTest(astar_test::AstarTestOptions),
+}
+
+impl Cli {
+    /// Run the chosen command; `stop` says when Ctrl-C (or SIGTERM, SIGHUP) arrived.
+    pub fn run(&self, stop: &dyn Fn() -> bool) -> ExitCode {
+        match &self.command {
+            Command::Sim(options) => sim::main(options, stop),
+            Command::Run(options) => run::main(options, stop),
+            Command::Replay(options) => replay::main(options, stop),
+            Command::Render(options) => render::main(options),
+            Command::Mbot(monitor::MbotCommand::Monitor(options)) => monitor::main(options, stop),
+            Command::Calibrate(options) => calibrate::main(options, stop),
+            Command::Config(command) => config::main(command),
+            Command::Bench(options) => bench::main(options),
+            Command::Plan(options) => plan::main(options),
+            Command::AstarTest(options) => astar_test::main(options),
+        }
+    }
+}
+
+/// Writes `text` to stdout; a reader that stops early (`| head`) is not an error.
+pub fn print_out(text: &str) -> ExitCode {
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(text.as_bytes()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: cannot write to stdout: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A config folder that cannot be watched for edits.
+fn watch_error(dir: &Path, e: impl std::fmt::Display) -> RunError {
+    RunError::Output {
+        what: format!("--config {}", dir.display()),
+        message: format!("cannot watch for edits: {e}"),
+    }
+}
+
+/// The summary of a `sim`, `run` or `replay` on stdout, and its exit status: 0 when the
+/// mission succeeded (and, in simulation, the truth agrees), 3 when it did not, the error's
+/// status when it could not run.
+fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {
+    match result {
+        Ok((summary, out_dir)) => {
+            println!(
+                "mission {:?}: {:?} after {:.1} s simulated ({:.2} s wall, {:.0}x real time, {} ticks)",
+                summary.mission,
+                summary.outcome,
+                summary.sim_time_s,
+                summary.wall_time_s,
+                summary.realtime_factor,
+                summary.ticks
+            );
+            if let Some(e) = &summary.final_errors {
+                println!(
+                    "  driven {:.2} m, {} collisions; final estimate {:.3} m from truth, truth {:.3} m from start",
+                    summary.distance_driven_m,
+                    summary.collisions.unwrap_or(0),
+                    e.estimate_vs_truth_m,
+                    e.truth_vs_start_m
+                );
+            }
+            println!(
+                "  outputs: {}/summary.json, {}/trajectory.csv",
+                out_dir.display(),
+                out_dir.display()
+            );
+            // The simulator's truth overrules a robot that believes it succeeded.
+            let truth_failed = summary.truth_check.as_ref().filter(|t| !t.passed);
+            if let Some(check) = truth_failed {
+                tracing::error!("truth check failed: {}", check.reason);
+            }
+            match (&summary.outcome, truth_failed) {
+                (Outcome::Succeeded, None) => ExitCode::SUCCESS,
+                _ => ExitCode::from(3),
+            }
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_status())
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! `botlab replay`: the core run again on a recording's sensor inputs (`run.mcap` of a
+//! `sim`, `run` or `replay`), or SLAM on a ROS 2 bag ([`bag`]).
+
+pub mod bag;
+
+use super::args::{OutputArgs, RecordFlags, check_estimator_map};
+use crate::app::run_recording::{open_recorder, start_recording};
+use crate::app::{
+    AppBuilder, CoreStack, OutDir, Outcome, Platform, RunError, RunLabels, RunSummary,
+    close_recorder, run_until_done,
+};
+use crate::config::ConfigSet;
+use crate::geometry::Pose2;
+use crate::map::GridGeometry;
+use crate::recording::Recorder;
+use crate::recording::labels::RecordedRun;
+use crate::replay::{ReplayFeed, load_recording};
+use crate::systems::{EstimatorKind, Mission};
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime};
+
+/// Everything `botlab replay` takes from the command line.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ReplayOptions {
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`), or a ROS 2 bag (its folder or
+    /// `.mcap` file: SLAM on its scans and odometry).
+    pub file: PathBuf,
+    /// Estimator (default: the recorded run's; `slam` for a ROS 2 bag).
+    #[arg(long, value_enum)]
+    pub estimator: Option<EstimatorKind>,
+    /// Known map for `--estimator mcl` (.map or ROS .yaml).
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// Config folder (default: the configuration stored in the recording).
+    #[arg(long = "config")]
+    pub config_dir: Option<PathBuf>,
+    #[command(flatten)]
+    pub output: OutputArgs,
+    #[command(flatten)]
+    pub recording: RecordFlags,
+    #[command(flatten)]
+    pub topics: crate::replay::bag::BagTopics,
+}
+
+/// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
+/// output folder and the summary's labels.
+pub struct FeedReplay<'a> {
+    pub configs: &'a ConfigSet,
+    pub seed: u64,
+    pub start: Pose2,
+    pub core: CoreStack,
+    pub feed: ReplayFeed,
+    pub slam_geometry: GridGeometry,
+    pub board: crate::hardware::board::BoardGeneration,
+    /// The replay's own `run.mcap`, when it records one.
+    pub mcap: Option<Recorder>,
+    /// The line that says what runs, given before the run starts.
+    pub announcement: String,
+    /// Reaching the feed's end is the run's success (a ROS 2 bag's mission never ends on its
+    /// own: the replay ends with the bag); otherwise it is the time limit, as in `sim`.
+    pub end_of_feed_succeeds: bool,
+}
+
+/// The run sequence of both replays (`replay` of a recording and of a ROS 2 bag): build the
+/// app on the feed, run the core to the feed's end, write the outputs.
+pub fn run_feed_replay(
+    replay: FeedReplay,
+    out: OutDir,
+    labels: &RunLabels,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    let end_s = replay.feed.end_s();
+    let mut app = AppBuilder::new(replay.configs, replay.seed)
+        .start(replay.start)
+        .core(replay.core)
+        .build(Platform::Replay {
+            feed: replay.feed,
+            slam_geometry: replay.slam_geometry,
+            board: replay.board,
+        });
+    start_recording(&mut app, replay.mcap, progress);
+    progress(&replay.announcement);
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        end_s.max(f64::MIN_POSITIVE),
+        false,
+        None,
+        stop,
+        progress,
+    );
+    let outcome = match outcome {
+        Outcome::TimedOut if replay.end_of_feed_succeeds => Outcome::Succeeded,
+        other => other,
+    };
+    let wall = started.elapsed().as_secs_f64();
+    close_recorder(&mut app)?;
+    let summary = out.finish(&mut app, labels, outcome, wall, (applied, rejected))?;
+    Ok((summary, out.path))
+}
+
+/// `botlab replay`: run the core on a recording's sensor inputs, with the recorded run's
+/// seed, start pose, mission and (unless `--config` says otherwise) configuration, and write
+/// the same outputs as `sim` (and a `run.mcap` of its own). A ROS 2 bag goes to
+/// [`bag::run_bag_replay`].
+pub fn run_replay(
+    options: &ReplayOptions,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    if crate::replay::bag::is_ros2_bag(&options.file) {
+        return bag::run_bag_replay(options, stop, progress);
+    }
+    let started_at = SystemTime::now();
+    let file = options.file.as_path();
+    let recording = load_recording(file)?;
+    let recorded = RecordedRun::from_metadata(&recording.run).map_err(|message| {
+        crate::replay::ReplayError {
+            file: file.display().to_string(),
+            message: format!("metadata `{}`: {message}", crate::recording::RUN_METADATA),
+        }
+    })?;
+    let estimator = options.estimator.unwrap_or(recorded.estimator);
+    let board = match recorded.board.as_str() {
+        "w23" => crate::hardware::board::BoardGeneration::W23,
+        "current" => crate::hardware::board::BoardGeneration::Current,
+        other => {
+            return Err(crate::replay::ReplayError {
+                file: file.display().to_string(),
+                message: format!(
+                    "metadata `{}`: `board` = `{other}` is not valid",
+                    crate::recording::RUN_METADATA
+                ),
+            }
+            .into());
+        }
+    };
+    let waypoints = match &recorded.waypoints {
+        Some(text) => crate::waypoints::parse_waypoints(
+            text,
+            &format!("{} (recorded waypoints)", file.display()),
+        )?,
+        None => Vec::new(),
+    };
+    let known_map = check_estimator_map(estimator, options.map.as_deref(), recorded.init)?;
+    let out = OutDir::choose(
+        options.output.out_dir.as_deref(),
+        options.output.force,
+        "replay",
+        recorded.seed,
+    )?;
+    let config_dir = match &options.config_dir {
+        Some(dir) => dir.clone(),
+        None => {
+            // The recorded configuration becomes the replay's config copy.
+            let dir = out.path.join("config");
+            let write_error = |path: &Path, e: std::io::Error| RunError::Output {
+                what: format!("--out {}", out.path.display()),
+                message: format!("{}: {e}", path.display()),
+            };
+            std::fs::create_dir_all(&dir).map_err(|e| write_error(&dir, e))?;
+            for (name, text) in &recording.configs {
+                if crate::config::ConfigEntry::named(name).is_none() {
+                    continue;
+                }
+                let path = dir.join(name);
+                std::fs::write(&path, text).map_err(|e| write_error(&path, e))?;
+            }
+            dir
+        }
+    };
+    let configs = ConfigSet::load(Some(&config_dir))?;
+    let trajectory = out.create(Some(&config_dir))?;
+    let labels = RunLabels {
+        command: "replay",
+        mission: recorded.mission,
+        estimator,
+        seed: recorded.seed,
+        world: &recorded.world,
+        start: recorded.start,
+        started_at,
+    };
+    let feed = ReplayFeed::new(recording.ticks);
+    let replayed = RecordedRun {
+        command: "replay".into(),
+        estimator,
+        ..recorded.clone()
+    };
+    let mcap = open_recorder(&options.recording, &out, &replayed)?;
+    let announcement = format!(
+        "botlab replay: {} ({:.1} s recorded), estimator {}, outputs in {}",
+        file.display(),
+        feed.end_s(),
+        estimator.name(),
+        out.path.display()
+    );
+    let replay = FeedReplay {
+        configs: &configs,
+        seed: recorded.seed,
+        start: recorded.start,
+        core: CoreStack {
+            estimator,
+            mission: Mission::new(recorded.mission, waypoints, &configs),
+            recorder: trajectory,
+            known_map,
+            init: recorded.init,
+        },
+        feed,
+        slam_geometry: recorded.slam_map,
+        board,
+        mcap,
+        announcement,
+        end_of_feed_succeeds: false,
+    };
+    run_feed_replay(replay, out, &labels, stop, progress)
+}
+
+/// `botlab replay` on the command line: run, print the summary, exit 0 on success.
+pub fn main(options: &ReplayOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
+    let mut progress = |line: &str| tracing::info!("{line}");
+    super::report(run_replay(options, stop, &mut progress))
+}

@@ -1,0 +1,236 @@
+//! `botlab run`: a mission on the real MBot, headless, through its device links (the MBot
+//! control board, the RPLidar, the forklift's XL-320). The last frame sent to the board is
+//! always a zero motor command.
+
+use super::args::{
+    EstimatorArgs, MissionArgs, OutputArgs, RecordFlags, check_estimator_map, check_time_limit,
+    mission_waypoints,
+};
+use crate::app::run_recording::{open_recorder, start_recording};
+use crate::app::{
+    AppBuilder, CoreStack, OutDir, Platform, RunError, RunLabels, RunSummary, close_recorder,
+    run_until_done,
+};
+use crate::config::{ConfigSet, ConfigWatcher};
+use crate::geometry::Pose2;
+use crate::hardware::board::BoardChoice;
+use crate::recording::labels::RecordedRun;
+use crate::systems::Mission;
+use crate::systems::estimators::slam::slam_map_geometry;
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime};
+
+/// How long `run` and `mbot monitor` wait for a port that does not open or a board that
+/// does not answer.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// Everything `botlab run` takes from the command line.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RobotOptions {
+    /// Serial port of the MBot control board (e.g. /dev/ttyACM1).
+    #[arg(long)]
+    pub mbot_port: String,
+    /// Control-board firmware generation: w23, current, or auto (detect from its stream).
+    #[arg(long, default_value = "auto")]
+    pub board: BoardChoice,
+    /// Serial port of the RPLidar (e.g. /dev/ttyUSB0).
+    #[arg(long)]
+    pub lidar_port: Option<String>,
+    /// Serial port of the forklift's servo (Dynamixel XL-320).
+    #[arg(long, alias = "gripper-port")]
+    pub forklift_port: Option<String>,
+    #[command(flatten)]
+    pub mission: MissionArgs,
+    #[command(flatten)]
+    pub estimator: EstimatorArgs,
+    /// Stop after this many seconds.
+    #[arg(
+        long = "max-time",
+        default_value_t = 300.0,
+        allow_negative_numbers = true
+    )]
+    pub max_time_s: f64,
+    /// Config folder (watched: saved edits apply while running).
+    #[arg(long = "config")]
+    pub config_dir: Option<PathBuf>,
+    #[command(flatten)]
+    pub output: OutputArgs,
+    #[command(flatten)]
+    pub recording: RecordFlags,
+    /// How long to wait for the first data from the MBot.
+    #[arg(skip = CONNECT_TIMEOUT)]
+    pub connect_timeout: Duration,
+    /// Lidar motor spin-up wait.
+    #[arg(skip = Duration::from_secs(1))]
+    pub lidar_spin_up: Duration,
+}
+
+/// `botlab run`: the real robot, headless. The last frame sent to the board is always a zero
+/// motor command, whether the mission ends, time runs out, Ctrl-C arrives or an error stops it.
+/// The output folder is created only once the MBot answers.
+pub fn run_robot(
+    options: &RobotOptions,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    use crate::hardware::HardwareLinks;
+    use crate::hardware::gripper_link::GripperLink;
+    use crate::hardware::lidar_link::LidarLink;
+    use crate::hardware::mbot_link::{MbotLink, MbotLinkConfig};
+    use crate::hardware::port::serial_opener;
+
+    let started_at = SystemTime::now();
+    check_time_limit("--max-time", options.max_time_s)?;
+    let configs = ConfigSet::load(options.config_dir.as_deref())?;
+    let estimator = &options.estimator;
+    let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+    let known_map = check_estimator_map(
+        estimator.estimator,
+        estimator.map.as_deref(),
+        estimator.init,
+    )?;
+    let map_name = match &estimator.map {
+        Some(path) => path.display().to_string(),
+        None => "none".to_string(),
+    };
+    let out = OutDir::choose(
+        options.output.out_dir.as_deref(),
+        options.output.force,
+        "run",
+        0,
+    )?;
+
+    let link_config = MbotLinkConfig {
+        command_period: Duration::from_secs_f64(configs.robot.control_period_s()),
+        watchdog_timeout: Duration::from_secs_f64(configs.control.sensor_timeout_s),
+        board: options.board,
+        ..MbotLinkConfig::default()
+    };
+    let mbot = MbotLink::spawn(
+        serial_opener(options.mbot_port.clone(), 115_200),
+        link_config,
+    );
+    let lidar = options.lidar_port.as_ref().map(|port| {
+        LidarLink::spawn(
+            serial_opener(port.clone(), 115_200),
+            configs.robot.lidar_mount.yaw_rad as f32,
+            options.lidar_spin_up,
+        )
+    });
+    // XL-320 factory settings: 1 Mbps, ID 1.
+    let gripper = options
+        .forklift_port
+        .as_ref()
+        .map(|port| GripperLink::spawn(serial_opener(port.clone(), 1_000_000), 1));
+    let shutdown = |mbot: MbotLink, lidar: Option<LidarLink>, gripper: Option<GripperLink>| {
+        // Zero goes out as the link's last frame.
+        mbot.shutdown();
+        if let Some(l) = lidar {
+            l.shutdown();
+        }
+        if let Some(g) = gripper {
+            g.shutdown();
+        }
+    };
+    let handle = mbot.handle();
+    let board = match handle.wait_for_data(&options.mbot_port, options.connect_timeout, stop) {
+        Ok(board) => board,
+        Err(why) => {
+            shutdown(mbot, lidar, gripper);
+            return Err(RunError::Device(why));
+        }
+    };
+    let recorder = match out.create(options.config_dir.as_deref()) {
+        Ok(r) => r,
+        Err(e) => {
+            shutdown(mbot, lidar, gripper);
+            return Err(e);
+        }
+    };
+    progress(&format!(
+        "botlab run: mission {:?} on {} ({board} firmware), outputs in {}",
+        options.mission.mission,
+        options.mbot_port,
+        out.path.display()
+    ));
+
+    let links = HardwareLinks::new(
+        handle,
+        lidar.as_ref().map(LidarLink::handle),
+        gripper.as_ref().map(GripperLink::handle),
+        board,
+        Instant::now(),
+    );
+    let mut app = AppBuilder::new(&configs, 0)
+        .start(Pose2::default())
+        .core(CoreStack {
+            estimator: estimator.estimator,
+            mission: Mission::new(options.mission.mission, waypoints, &configs),
+            recorder,
+            known_map,
+            init: estimator.init,
+        })
+        .build(Platform::Hardware(links));
+    let labels = RunLabels {
+        command: "run",
+        mission: options.mission.mission,
+        estimator: estimator.estimator,
+        seed: 0,
+        world: &map_name,
+        start: Pose2::default(),
+        started_at,
+    };
+    let recorded = RecordedRun {
+        command: "run".into(),
+        seed: 0,
+        start: Pose2::default(),
+        estimator: estimator.estimator,
+        mission: options.mission.mission,
+        init: estimator.init,
+        board: board.name().to_string(),
+        world: map_name.clone(),
+        slam_map: slam_map_geometry(&configs.slam, &Pose2::default()),
+        waypoints: match &options.mission.waypoints {
+            Some(path) => std::fs::read_to_string(path).ok(),
+            None => None,
+        },
+    };
+    let mcap = match open_recorder(&options.recording, &out, &recorded) {
+        Ok(r) => r,
+        Err(e) => {
+            shutdown(mbot, lidar, gripper);
+            return Err(e);
+        }
+    };
+    start_recording(&mut app, mcap, progress);
+    let mut watcher = match &options.config_dir {
+        Some(dir) => match ConfigWatcher::new(dir) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                tracing::warn!("{}", super::watch_error(dir, e));
+                None
+            }
+        },
+        None => None,
+    };
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        options.max_time_s,
+        true,
+        watcher.as_mut(),
+        stop,
+        progress,
+    );
+    let wall = started.elapsed().as_secs_f64();
+    shutdown(mbot, lidar, gripper);
+    close_recorder(&mut app)?;
+    let summary = out.finish(&mut app, &labels, outcome, wall, (applied, rejected))?;
+    Ok((summary, out.path))
+}
+
+/// `botlab run` on the command line: run, print the summary, exit 0 on success.
+pub fn main(options: &RobotOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
+    let mut progress = |line: &str| tracing::info!("{line}");
+    super::report(run_robot(options, stop, &mut progress))
+}

@@ -1,0 +1,271 @@
+//! `botlab sim`: a mission on the simulated MBot. Every check runs before the output folder
+//! is created; the truth judges the run afterwards.
+
+use super::args::{
+    EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, EstimatorArgs, MissionArgs, OutputArgs, RecordFlags,
+    check_estimator_map, check_time_limit, mission_waypoints, parse_pose,
+};
+use crate::app::run_recording::{open_recorder, start_recording};
+use crate::app::{
+    AppBuilder, CoreStack, OutDir, Platform, RunError, RunLabels, RunSummary, close_recorder,
+    run_until_done,
+};
+use crate::components::Waypoint;
+use crate::config::{ConfigSet, ConfigWatcher};
+use crate::geometry::Pose2;
+use crate::map::OccupancyGrid;
+use crate::recording::labels::RecordedRun;
+use crate::schedule::RobotApp;
+use crate::sim::collision::disc_collides;
+use crate::sim::kidnap::Kidnap;
+use crate::systems::{Mission, TrajectoryRecorder};
+use std::path::PathBuf;
+use std::time::{Instant, SystemTime};
+
+/// Everything `botlab sim` takes from the command line.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SimOptions {
+    /// World map (.map or ROS .yaml); default: the embedded rooms world.
+    #[arg(long)]
+    pub world: Option<PathBuf>,
+    /// Start pose X,Y,THETA in metres and radians: the true and the estimated start.
+    #[arg(long, value_parser = parse_pose, default_value = "0,0,0", allow_hyphen_values = true)]
+    pub start: Pose2,
+    #[command(flatten)]
+    pub mission: MissionArgs,
+    #[command(flatten)]
+    pub estimator: EstimatorArgs,
+    /// Seed of the run: every random stream (simulator, estimators) is derived from it.
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Stop after this much simulated time, seconds.
+    #[arg(
+        long = "max-sim-time",
+        default_value_t = 120.0,
+        allow_negative_numbers = true
+    )]
+    pub max_sim_time_s: f64,
+    /// Pace the simulation to the wall clock (config edits are hot-reloaded).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Config folder; files missing there use the embedded defaults.
+    #[arg(long = "config")]
+    pub config_dir: Option<PathBuf>,
+    #[command(flatten)]
+    pub output: OutputArgs,
+    /// At simulated time T move the true robot to X,Y,THETA without telling anyone.
+    #[arg(long, value_parser = Kidnap::parse, allow_hyphen_values = true, value_name = "T,X,Y,THETA")]
+    pub kidnap: Option<Kidnap>,
+    #[command(flatten)]
+    pub recording: RecordFlags,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        Self {
+            world: None,
+            start: Pose2::default(),
+            mission: MissionArgs::default(),
+            estimator: EstimatorArgs::default(),
+            seed: 1,
+            max_sim_time_s: 120.0,
+            realtime: false,
+            config_dir: None,
+            output: OutputArgs::default(),
+            kidnap: None,
+            recording: RecordFlags::default(),
+        }
+    }
+}
+
+/// The start pose must leave the robot's disc clear of the world's walls and inside it.
+pub fn check_start(
+    world: &OccupancyGrid,
+    world_name: &str,
+    start: Pose2,
+    robot_radius_m: f64,
+) -> Result<(), RunError> {
+    let (x, y, r) = (start.x_m, start.y_m, robot_radius_m);
+    let (x0, y0) = (world.origin_x_m, world.origin_y_m);
+    let (x1, y1) = (x0 + world.width_m(), y0 + world.height_m());
+    if disc_collides(world, x, y, r) {
+        return Err(RunError::argument(
+            "--start",
+            format!("({x:.3}, {y:.3}) puts the robot inside a wall of {world_name}"),
+        ));
+    }
+    if x - r < x0 || x + r > x1 || y - r < y0 || y + r > y1 {
+        return Err(RunError::argument(
+            "--start",
+            format!(
+                "({x:.3}, {y:.3}) puts the robot outside the world {world_name} \
+                 (x {x0:.2}..{x1:.2} m, y {y0:.2}..{y1:.2} m)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Inputs of a simulated run, loaded and checked.
+#[derive(Clone, Debug)]
+pub struct SimSetup {
+    /// All configuration.
+    pub configs: ConfigSet,
+    /// The world.
+    pub world: OccupancyGrid,
+    /// Where the world came from.
+    pub world_name: String,
+    /// Waypoints for a `path` mission.
+    pub waypoints: Vec<Waypoint>,
+    /// The robot's known map (`mcl`).
+    pub known_map: Option<OccupancyGrid>,
+}
+
+impl SimSetup {
+    /// Load config, world and waypoints named by `options`, and check the start pose.
+    pub fn load(options: &SimOptions) -> Result<Self, RunError> {
+        check_time_limit("--max-sim-time", options.max_sim_time_s)?;
+        let configs = ConfigSet::load(options.config_dir.as_deref())?;
+        let (world, world_name) = match &options.world {
+            Some(path) => (crate::map::load_map_file(path)?, path.display().to_string()),
+            None => (
+                crate::map::parse_map(EMBEDDED_WORLD_TEXT, EMBEDDED_WORLD_NAME)?,
+                EMBEDDED_WORLD_NAME.to_string(),
+            ),
+        };
+        let estimator = &options.estimator;
+        let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+        check_start(
+            &world,
+            &world_name,
+            options.start,
+            configs.robot.robot_radius_m,
+        )?;
+        let known_map = check_estimator_map(
+            estimator.estimator,
+            estimator.map.as_deref(),
+            estimator.init,
+        )?;
+        if let Some(kidnap) = &options.kidnap {
+            kidnap
+                .check(&world, configs.robot.robot_radius_m)
+                .map_err(|message| RunError::argument("--kidnap", message))?;
+        }
+        Ok(Self {
+            configs,
+            world,
+            world_name,
+            waypoints,
+            known_map,
+        })
+    }
+}
+
+/// The simulated app of `setup` and `options` with the core stack: what `botlab sim` runs.
+pub fn build_sim_app(
+    setup: &SimSetup,
+    options: &SimOptions,
+    recorder: TrajectoryRecorder,
+) -> RobotApp {
+    let mut app = AppBuilder::new(&setup.configs, options.seed)
+        .start(options.start)
+        .core(CoreStack {
+            estimator: options.estimator.estimator,
+            mission: Mission::new(
+                options.mission.mission,
+                setup.waypoints.clone(),
+                &setup.configs,
+            ),
+            recorder,
+            known_map: setup.known_map.clone(),
+            init: options.estimator.init,
+        })
+        .build(Platform::Sim {
+            world: setup.world.clone(),
+        });
+    if let Some(kidnap) = options.kidnap {
+        app.world.insert_resource(kidnap);
+    }
+    app
+}
+
+/// `botlab sim`: load, run, write `summary.json`, `trajectory.csv` and `config/` into the
+/// output folder. Every check runs before the folder is created.
+pub fn run_sim(
+    options: &SimOptions,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(RunSummary, PathBuf), RunError> {
+    let started_at = SystemTime::now();
+    let setup = SimSetup::load(options)?;
+    let out = OutDir::choose(
+        options.output.out_dir.as_deref(),
+        options.output.force,
+        "sim",
+        options.seed,
+    )?;
+    let mut watcher = match &options.config_dir {
+        Some(dir) if options.realtime => {
+            Some(ConfigWatcher::new(dir).map_err(|e| super::watch_error(dir, e))?)
+        }
+        _ => None,
+    };
+    let recorder = out.create(options.config_dir.as_deref())?;
+    let labels = RunLabels {
+        command: "sim",
+        mission: options.mission.mission,
+        estimator: options.estimator.estimator,
+        seed: options.seed,
+        world: &setup.world_name,
+        start: options.start,
+        started_at,
+    };
+    let waypoints =
+        match &options.mission.waypoints {
+            Some(path) => Some(std::fs::read_to_string(path).map_err(|e| {
+                RunError::argument("--waypoints", format!("{}: {e}", path.display()))
+            })?),
+            None => None,
+        };
+    let recorded = RecordedRun {
+        command: "sim".into(),
+        seed: options.seed,
+        start: options.start,
+        estimator: options.estimator.estimator,
+        mission: options.mission.mission,
+        init: options.estimator.init,
+        board: crate::sim::SIM_BOARD.name().to_string(),
+        world: setup.world_name.clone(),
+        slam_map: *setup.world.geometry(),
+        waypoints,
+    };
+    let mcap = open_recorder(&options.recording, &out, &recorded)?;
+    let mut app = build_sim_app(&setup, options, recorder);
+    start_recording(&mut app, mcap, progress);
+    progress(&format!(
+        "botlab sim: mission {:?} on {}, seed {}, outputs in {}",
+        options.mission.mission,
+        setup.world_name,
+        options.seed,
+        out.path.display()
+    ));
+    let started = Instant::now();
+    let (outcome, applied, rejected) = run_until_done(
+        &mut app,
+        options.max_sim_time_s,
+        options.realtime,
+        watcher.as_mut(),
+        stop,
+        progress,
+    );
+    let wall = started.elapsed().as_secs_f64();
+    close_recorder(&mut app)?;
+    let summary = out.finish(&mut app, &labels, outcome, wall, (applied, rejected))?;
+    Ok((summary, out.path))
+}
+
+/// `botlab sim` on the command line: run, print the summary, exit 0 on success.
+pub fn main(options: &SimOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
+    let mut progress = |line: &str| tracing::info!("{line}");
+    super::report(run_sim(options, stop, &mut progress))
+}
