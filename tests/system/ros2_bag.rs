@@ -2,8 +2,10 @@
 //! one: `metadata.yaml` beside an uncompressed `.mcap` whose channels carry CDR
 //! (little-endian, 4-byte encapsulation header) `sensor_msgs/msg/LaserScan` and
 //! `nav_msgs/msg/Odometry` in their real field layouts, encoded by hand below (independent of
-//! the reader's serde codec). The scans are cast in a known room along a known path; the map
-//! SLAM builds from them must agree with the room.
+//! the reader's serde codec). The scans are cast in a known room along a known path; the
+//! bag's odometry drifts from that path as wheel odometry does (a scale error and a heading
+//! bias). The map SLAM builds must agree with the room, and its estimate must stay on the path
+//! far closer than the odometry does.
 
 use crate::common::temp_dir;
 use std::collections::BTreeMap;
@@ -31,10 +33,40 @@ const DURATION_S: f64 = 8.0;
 /// The bag's clock: ROS time of its first message.
 const T0_SEC: i32 = 1_700_000_000;
 
-/// The robot's path in the odometry frame (which the room shares): east along the room's
-/// middle, weaving a little and turning its nose.
+/// The robot's true path in the room's frame (which the odometry frame shares at t = 0): east
+/// along the room's middle, weaving a little and turning its nose.
 fn path(t: f64) -> (f64, f64, f64) {
     (-1.0 + 0.2 * t, 0.2 * (0.5 * t).sin(), 0.3 * (0.4 * t).sin())
+}
+
+/// The odometry's scale error: it reports every move this much longer than it was.
+const ODOM_SCALE_ERROR: f64 = 0.04;
+/// The odometry's heading bias, rad/s (a gyro bias of about 1.1 degrees a second).
+const ODOM_HEADING_BIAS_RAD_S: f64 = 0.02;
+
+/// The bag's odometry, one pose per [`ODOM_PERIOD_S`] from t = 0: dead reckoning of the true
+/// path's moves with the scale error, each move turned by the heading error accumulated so
+/// far (at the move's midpoint), so the position error grows with the distance and the square
+/// of the time.
+fn drifting_odometry() -> Vec<(f64, f64, f64)> {
+    let count = (DURATION_S / ODOM_PERIOD_S).round() as usize + 1;
+    let mut poses = Vec::with_capacity(count);
+    let (mut x, mut y, theta) = path(0.0);
+    poses.push((x, y, theta));
+    for k in 1..count {
+        let (t0, t1) = ((k - 1) as f64 * ODOM_PERIOD_S, k as f64 * ODOM_PERIOD_S);
+        let (a, b) = (path(t0), path(t1));
+        let heading_error = ODOM_HEADING_BIAS_RAD_S * 0.5 * (t0 + t1);
+        let (sin, cos) = heading_error.sin_cos();
+        let (dx, dy) = (
+            (1.0 + ODOM_SCALE_ERROR) * (b.0 - a.0),
+            (1.0 + ODOM_SCALE_ERROR) * (b.1 - a.1),
+        );
+        x += cos * dx - sin * dy;
+        y += sin * dx + cos * dy;
+        poses.push((x, y, b.2 + ODOM_HEADING_BIAS_RAD_S * t1));
+    }
+    poses
 }
 
 /// Distance from `(x, y)` along `heading` to the nearest wall, if any.
@@ -132,10 +164,9 @@ fn laser_scan(t: f64) -> Vec<u8> {
     c.0
 }
 
-/// nav_msgs/msg/Odometry at `t`: header, child_frame_id, PoseWithCovariance (Point,
-/// Quaternion, float64[36]), TwistWithCovariance (two Vector3, float64[36]).
-fn odometry(t: f64) -> Vec<u8> {
-    let (x, y, theta) = path(t);
+/// nav_msgs/msg/Odometry at `t` reporting `pose`: header, child_frame_id, PoseWithCovariance
+/// (Point, Quaternion, float64[36]), TwistWithCovariance (two Vector3, float64[36]).
+fn odometry(t: f64, (x, y, theta): (f64, f64, f64)) -> Vec<u8> {
     let mut c = Cdr::new();
     c.header(t, "odom");
     c.string("base_link");
@@ -176,10 +207,9 @@ type Message = (&'static str, f64, Vec<u8>);
 /// The room's messages, in time order: odometry at 50 Hz from t = 0, scans at 10 Hz.
 fn room_messages() -> Vec<Message> {
     let mut messages: Vec<Message> = Vec::new();
-    let odom_count = (DURATION_S / ODOM_PERIOD_S).round() as usize + 1;
-    for k in 0..odom_count {
+    for (k, pose) in drifting_odometry().into_iter().enumerate() {
         let t = k as f64 * ODOM_PERIOD_S;
-        messages.push(("/odom", t, odometry(t)));
+        messages.push(("/odom", t, odometry(t, pose)));
     }
     let scan_count = (DURATION_S / SCAN_PERIOD_S).round() as usize;
     for k in 0..scan_count {
@@ -279,6 +309,9 @@ fn replay(bag: &Path, out: &Path, extra: &[&str]) -> Output {
         .output()
         .expect("run botlab")
 }
+
+/// The SLAM estimate's RMS distance from the true path over the bag, m.
+const SLAM_RMS_BOUND_M: f64 = 0.03;
 
 /// The built map's class at a point: `Some(log-odds)` inside the map.
 fn log_odds_at(map: &botlab::map::OccupancyGrid, x: f64, y: f64) -> Option<i8> {
@@ -391,29 +424,53 @@ fn slam_on_a_ros2_bag_maps_the_room_it_was_recorded_in() {
             .parse()
             .unwrap_or_else(|e| panic!("column {i} of {row:?}: {e}"))
     };
-    let mut squared = 0.0;
+    let odometry = drifting_odometry();
+    let (mut estimate_squared, mut odometry_squared) = (0.0, 0.0);
     for row in &rows {
         assert_eq!(row.len(), 10, "{row:?}");
         assert!(row[1..4].iter().all(|v| v.is_empty()), "truth in {row:?}");
         let t = number(row, 0);
         // The odometry sample of the row's tick: the latest at or before it.
-        let sample_t = ((t / ODOM_PERIOD_S + 1e-6).floor() * ODOM_PERIOD_S).min(DURATION_S);
-        let (x, y, theta) = path(sample_t);
-        assert!((number(row, 7) - x).abs() < 1e-6, "odom_x at {t}: {row:?}");
-        assert!((number(row, 8) - y).abs() < 1e-6, "odom_y at {t}: {row:?}");
+        let k = ((t / ODOM_PERIOD_S + 1e-6).floor() as usize).min(odometry.len() - 1);
+        let (odom_x, odom_y, odom_theta) = odometry[k];
         assert!(
-            (number(row, 9) - theta).abs() < 1e-6,
+            (number(row, 7) - odom_x).abs() < 1e-6,
+            "odom_x at {t}: {row:?}"
+        );
+        assert!(
+            (number(row, 8) - odom_y).abs() < 1e-6,
+            "odom_y at {t}: {row:?}"
+        );
+        assert!(
+            (number(row, 9) - odom_theta).abs() < 1e-6,
             "odom_theta at {t}: {row:?}"
         );
-        squared += (number(row, 4) - x).powi(2) + (number(row, 5) - y).powi(2);
+        let (x, y, _) = path(k as f64 * ODOM_PERIOD_S);
+        estimate_squared += (number(row, 4) - x).powi(2) + (number(row, 5) - y).powi(2);
+        odometry_squared += (odom_x - x).powi(2) + (odom_y - y).powi(2);
     }
-    let rms = (squared / rows.len() as f64).sqrt();
+    let estimate_rms = (estimate_squared / rows.len() as f64).sqrt();
+    let odometry_rms = (odometry_squared / rows.len() as f64).sqrt();
     println!(
-        "walls {wall_occupied}/{wall_points} occupied, inside {inside_free}/{inside} free, \
-         estimate {rms:.4} m RMS over {} rows",
+        "walls {wall_occupied}/{wall_points} occupied, inside {inside_free}/{inside} free; \
+         over {} rows the SLAM estimate is {estimate_rms:.4} m RMS from the path, the \
+         odometry {odometry_rms:.4} m",
         rows.len()
     );
-    assert!(rms < 0.03, "SLAM estimate {rms} m RMS from the path");
+    // The drift is large enough to matter: odometry alone would miss the bound below.
+    assert!(
+        odometry_rms > 2.0 * SLAM_RMS_BOUND_M,
+        "the bag's odometry drifts only {odometry_rms} m RMS"
+    );
+    assert!(
+        estimate_rms < SLAM_RMS_BOUND_M,
+        "SLAM estimate {estimate_rms} m RMS from the path (bound {SLAM_RMS_BOUND_M} m)"
+    );
+    // SLAM corrects the drift with the scans: at most half the odometry's error.
+    assert!(
+        estimate_rms <= 0.5 * odometry_rms,
+        "SLAM estimate {estimate_rms} m RMS, odometry {odometry_rms} m RMS"
+    );
 
     // The bag's .mcap file alone replays the same: the same map, cell for cell.
     let from_file = dir.join("out_file");
