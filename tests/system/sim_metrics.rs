@@ -1,12 +1,14 @@
 //! The simulator's truth metrics and kidnapping, through a whole simulated World: the square
-//! mission in the embedded world with the odometry estimator, kidnapped at t = 5 s.
+//! mission in the embedded world with the odometry estimator, kidnapped at t = 5 s; and the
+//! map agreement of the map SLAM builds on that square with the world.
 
+use botlab::app::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::*;
 use botlab::geometry::Pose2;
-use botlab::runner::{SimOptions, SimSetup, build_sim_app};
+use botlab::map::OccupancyGrid;
 use botlab::schedule::RobotApp;
 use botlab::sim::{Kidnap, SimLidarCoverage, SimWorld, TruePose, TruthMetrics, map_agreement};
-use botlab::systems::TrajectoryRecorder;
+use botlab::systems::{EstimatorKind, TrajectoryRecorder};
 
 /// Poses of one tick, read after the whole schedule ran.
 #[derive(Clone, Copy, Debug)]
@@ -28,7 +30,14 @@ fn read_tick(app: &mut RobotApp) -> Tick {
 }
 
 fn app_with(kidnap: Option<Kidnap>) -> RobotApp {
-    let options = SimOptions::default();
+    app_of(EstimatorKind::Odometry, kidnap)
+}
+
+fn app_of(estimator: EstimatorKind, kidnap: Option<Kidnap>) -> RobotApp {
+    let options = SimOptions {
+        estimator,
+        ..SimOptions::default()
+    };
     let setup = SimSetup::load(&options).expect("embedded defaults");
     let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
     if let Some(kidnap) = kidnap {
@@ -132,13 +141,95 @@ fn without_a_kidnap_the_odometry_run_stays_locked_and_the_lidar_coverage_is_wall
     let coverage = app.world.resource::<SimLidarCoverage>();
     let seen = coverage.count();
     assert!(seen > 300, "{seen} wall cells seen in 10 s");
+    // Every cell the lidar saw is one of the world's walls.
     let agreement = map_agreement(world, coverage, world);
     assert_eq!(
         agreement.seen_wall_cells, seen as u64,
         "only walls are marked"
     );
-    assert_eq!(agreement.seen_walls_occupied_fraction, Some(1.0));
-    assert_eq!(agreement.built_free_truly_free_fraction, Some(1.0));
+}
+
+/// `world` with its content moved `cells` cells east on the same grid (the west edge's column
+/// repeated into the gap): a map built with a constant position error.
+fn shifted(world: &OccupancyGrid, cells: i64) -> OccupancyGrid {
+    let mut out = OccupancyGrid::filled(*world.geometry(), 0);
+    for y in 0..world.height as i64 {
+        for x in 0..world.width as i64 {
+            out.set(x, y, world.get((x - cells).max(0), y));
+        }
+    }
+    out
+}
+
+/// The bounds a built map must meet (those of tests/system/slam.rs).
+const SEEN_WALLS_OCCUPIED_AT_LEAST: f64 = 0.95;
+const BUILT_FREE_TRULY_FREE_AT_LEAST: f64 = 0.98;
+
+#[test]
+fn the_map_slam_builds_agrees_with_the_world_and_a_displaced_one_does_not() {
+    let mut app = app_of(EstimatorKind::Slam, None);
+    for _ in 0..500 {
+        app.step();
+    }
+    let world = app.world.resource::<SimWorld>().0.clone();
+    let built = app
+        .world
+        .query::<&RobotMap>()
+        .single(&app.world)
+        .expect("SLAM's map")
+        .grid
+        .clone();
+    let coverage = app.world.resource::<SimLidarCoverage>();
+    let seen = coverage.count() as u64;
+    assert!(seen > 300, "{seen} wall cells seen in 10 s");
+
+    // The world itself: every seen wall cell occupied, every free cell free (the measure's
+    // known answer).
+    let own = map_agreement(&world, coverage, &world);
+    assert_eq!(own.seen_wall_cells, seen, "only walls are marked");
+    assert_eq!(own.seen_walls_occupied_fraction, Some(1.0));
+    assert_eq!(own.built_free_truly_free_fraction, Some(1.0));
+
+    // The map SLAM built over the same 10 s.
+    let agreement = map_agreement(&world, coverage, &built);
+    let walls = agreement.seen_walls_occupied_fraction.expect("seen walls");
+    let free = agreement
+        .built_free_truly_free_fraction
+        .expect("built free cells");
+    // The world's copy 3 cells (15 cm) east: the walls it marks are not where the world's are.
+    let displaced = map_agreement(&world, coverage, &shifted(&world, 3));
+    let displaced_walls = displaced.seen_walls_occupied_fraction.expect("seen walls");
+    let displaced_free = displaced
+        .built_free_truly_free_fraction
+        .expect("built free cells");
+    println!(
+        "seen wall cells {seen}: built map walls {walls:.4}, free {free:.4} of {} free cells; \
+         displaced world walls {displaced_walls:.4}, free {displaced_free:.4}",
+        agreement.built_free_cells
+    );
+    assert_eq!(agreement.seen_wall_cells, seen);
+    assert!(
+        agreement.built_free_cells > 2000,
+        "{} free cells",
+        agreement.built_free_cells
+    );
+    assert!(
+        walls >= SEEN_WALLS_OCCUPIED_AT_LEAST,
+        "seen walls occupied {walls}"
+    );
+    assert!(
+        free >= BUILT_FREE_TRULY_FREE_AT_LEAST,
+        "built free truly free {free}"
+    );
+    // Each measure on its own rejects the displaced map.
+    assert!(
+        displaced_walls < SEEN_WALLS_OCCUPIED_AT_LEAST,
+        "a displaced map's walls pass: {displaced_walls}"
+    );
+    assert!(
+        displaced_free < BUILT_FREE_TRULY_FREE_AT_LEAST,
+        "a displaced map's free cells pass: {displaced_free}"
+    );
 }
 
 /// What the estimators can read of one tick.
