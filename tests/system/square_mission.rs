@@ -1,19 +1,19 @@
 //! System test: the default square mission on the simulated MBot, odometry estimator.
 //!
 //! Every tick the true pose is compared with the ideal square (the start point followed by
-//! `Mission::square_corners(&start)`); at the end the estimate must be back at the start almost
-//! exactly (it is what the follower closes the loop on) and the truth close to it (dead
-//! reckoning drifts a little), with no wall contact on the way.
+//! `Mission::square_corners(&start)`); at the end the truth must be close to the start (dead
+//! reckoning drifts a little), with no wall contact on the way. The final estimate is not
+//! bounded: the follower stops when that estimate is within control.ron's
+//! `rtr.position_tolerance_m` (5 mm) of the last corner, so a bound on it would hold whatever
+//! the odometry does; only the truth shows how well the robot drove.
 
+use botlab::app::{Outcome, SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::components::EstimatedPose;
 use botlab::geometry::{Pose2, point_polyline_distance};
 use botlab::resources::Clock;
-use botlab::runner::{Outcome, SimOptions, SimSetup, build_sim_app, run_until_done};
 use botlab::sim::{SimStats, TruePose};
 use botlab::systems::{Mission, MissionStatus, TrajectoryRecorder};
 
-/// Final estimate to start, m.
-const ESTIMATE_FINAL_BOUND_M: f64 = 0.02;
 /// Final truth to start, m.
 const TRUTH_FINAL_BOUND_M: f64 = 0.10;
 /// True position to the ideal square polyline, any tick, m.
@@ -128,11 +128,6 @@ fn check_square(seed: u64, start: Pose2) -> Figures {
         mission_start.distance_to(&start) < 1e-3,
         "seed {seed}: the robot stood still before the mission, so the mission's start \
          ({mission_start:?}) is the start pose {start:?}"
-    );
-    assert!(
-        f.final_estimate_error_m <= ESTIMATE_FINAL_BOUND_M,
-        "seed {seed}: final estimate {:.4} m from the start (bound {ESTIMATE_FINAL_BOUND_M} m)",
-        f.final_estimate_error_m
     );
     assert!(
         f.final_truth_error_m <= TRUTH_FINAL_BOUND_M,
