@@ -120,7 +120,7 @@ fn a_recording_without_a_map_renders_on_the_world_and_says_so() {
         stderr.contains("no /map") && stderr.contains("recorded world"),
         "{stderr}"
     );
-    assert_odometry_pictures(&other);
+    assert_odometry_pictures(&other, &run);
     assert!(other.join("plots/position_error.png").is_file());
     // By default the pictures go next to the recording, where the run's own already are:
     // replaced only with --force.

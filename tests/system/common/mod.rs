@@ -6,6 +6,7 @@
 #![allow(dead_code)]
 
 use botlab::app::pictures::colours;
+use botlab::map::{CellClass, GridGeometry, OccupancyGrid};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -146,17 +147,274 @@ pub fn assert_plots_drawn(plots: &Path) {
     }
 }
 
-/// The pictures in `dir` of an odometry run (no particle filter): `map.png` shows the world's
-/// walls and the true path but no particle, `plots/` has the wheel speeds but no particle
-/// plot.
-pub fn assert_odometry_pictures(dir: &Path) {
-    let map = image::open(dir.join("map.png")).expect("image").to_rgb8();
+/// The pictures in `pictures` of an odometry run in the embedded world whose output folder is
+/// `run`: `map.png` shows the world's walls and the true path of `run/trajectory.csv` where
+/// the trajectory puts it, but no particle; `plots/` has the wheel speeds but no particle plot.
+pub fn assert_odometry_pictures(pictures: &Path, run: &Path) {
+    let map = image::open(pictures.join("map.png"))
+        .expect("image")
+        .to_rgb8();
     assert!(
         pixels_of(&map, colours::OCCUPIED) >= 200,
         "the world's walls"
     );
     assert!(pixels_of(&map, colours::TRUE_PATH) >= 50);
     assert_eq!(pixels_of(&map, colours::PARTICLES), 0, "no particles");
-    assert!(dir.join("plots/wheel_speeds.png").is_file());
-    assert!(!dir.join("plots/particles.png").exists());
+    let world =
+        botlab::map::load_map_file(&repo_path("maps/rooms.map")).expect("the embedded world");
+    assert_true_path_drawn_where_it_was(&map, &world, &run.join("trajectory.csv"));
+    assert!(pictures.join("plots/wheel_speeds.png").is_file());
+    assert!(!pictures.join("plots/particles.png").exists());
+}
+
+/// The true and estimated positions (x, y) of every row of a `trajectory.csv` (the true ones
+/// of rows that have them).
+pub fn trajectory_positions(csv: &Path) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    let text = std::fs::read_to_string(csv).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
+    let (mut truth, mut estimate) = (Vec::new(), Vec::new());
+    for row in text.lines().skip(1) {
+        let f: Vec<&str> = row.split(',').collect();
+        let at = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok());
+        if let (Some(x), Some(y)) = (at(1), at(2)) {
+            truth.push([x, y]);
+        }
+        if let (Some(x), Some(y)) = (at(4), at(5)) {
+            estimate.push([x, y]);
+        }
+    }
+    (truth, estimate)
+}
+
+/// How `map.png` places the world: the drawn map cropped to its known cells and paths (0.5 m
+/// margin, as the picture does), `scale` pixels a cell, y up; the legend is to the right of
+/// `map_width_px`.
+#[derive(Clone, Copy, Debug)]
+pub struct PictureFrame {
+    /// The cropped map's geometry.
+    pub geometry: GridGeometry,
+    /// Pixels per cell.
+    pub scale: u32,
+    /// Width of the map part of the picture, px.
+    pub map_width_px: u32,
+}
+
+impl PictureFrame {
+    /// The frame of `picture`, drawn from `map` with `paths` on it. The crop is worked out here
+    /// from the map's known cells and the paths (the planned path and the particles lie in
+    /// known cells, so they do not widen it); the scale is the picture's height over the
+    /// crop's (an integer: each cell is `scale` x `scale` pixels). Panics, saying why, when the
+    /// picture's size does not fit that crop.
+    pub fn of(picture: &image::RgbImage, map: &OccupancyGrid, paths: &[&[[f64; 2]]]) -> Self {
+        let g = *map.geometry();
+        let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+        let mut include = |(x, y): (i64, i64)| {
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        };
+        for ((x, y), &v) in map.iter_cells() {
+            if v != 0 {
+                include((x as i64, y as i64));
+            }
+        }
+        for p in paths.iter().flat_map(|p| p.iter()) {
+            if let Some(cell) = g.cell_of(p[0], p[1]) {
+                include(cell);
+            }
+        }
+        assert!(x0 <= x1, "nothing to draw");
+        let margin = (0.5 / g.resolution_m).ceil() as i64;
+        let (x0, y0) = ((x0 - margin).max(0), (y0 - margin).max(0));
+        let x1 = (x1 + margin).min(g.width as i64 - 1);
+        let y1 = (y1 + margin).min(g.height as i64 - 1);
+        let (width, height) = ((x1 - x0 + 1) as u32, (y1 - y0 + 1) as u32);
+        let (ox, oy) = g.cell_lower_left(x0, y0);
+        let scale = picture.height() / height;
+        assert!(
+            (1..=4).contains(&scale)
+                && picture.height() == height * scale
+                && picture.width() > width * scale,
+            "a {}x{} picture does not draw a crop of {width}x{height} cells",
+            picture.width(),
+            picture.height()
+        );
+        Self {
+            geometry: GridGeometry::new(ox, oy, width as usize, height as usize, g.resolution_m),
+            scale,
+            map_width_px: width * scale,
+        }
+    }
+
+    /// The pixel (column, row) where the picture draws the point `p`, m.
+    pub fn pixel(&self, p: [f64; 2]) -> (i64, i64) {
+        let (fx, fy) = self.geometry.world_to_grid(p[0], p[1]);
+        let scale = f64::from(self.scale);
+        let height_px = (self.geometry.height as u32 * self.scale) as f64;
+        (
+            (fx * scale).round() as i64,
+            (height_px - fy * scale).round() as i64,
+        )
+    }
+
+    /// Whether `(x, y)` is a pixel of the map part of `picture` (not the legend).
+    fn in_map(&self, x: i64, y: i64) -> bool {
+        x >= 0
+            && y >= 0
+            && x < i64::from(self.map_width_px)
+            && y < (self.geometry.height as u32 * self.scale) as i64
+    }
+}
+
+/// Of the map's cells inside the picture's crop, at least 95 % show their class's colour at
+/// their centre pixel (the rest are under a path, particles or frontiers): the frame places the
+/// map where the picture does.
+fn assert_cells_drawn_in_frame(
+    picture: &image::RgbImage,
+    map: &OccupancyGrid,
+    frame: &PictureFrame,
+) {
+    let (mut cells, mut matching) = (0u64, 0u64);
+    let g = frame.geometry;
+    for y in 0..g.height as i64 {
+        for x in 0..g.width as i64 {
+            let (cx, cy) = g.cell_center(x, y);
+            let Some((mx, my)) = map.cell_of(cx, cy) else {
+                continue;
+            };
+            let colour = match CellClass::of(map.get(mx, my)) {
+                CellClass::Free => colours::FREE,
+                CellClass::Unknown => colours::UNKNOWN,
+                CellClass::Occupied => colours::OCCUPIED,
+            };
+            let (px, py) = frame.pixel([cx, cy]);
+            cells += 1;
+            if frame.in_map(px, py) && picture.get_pixel(px as u32, py as u32).0 == colour {
+                matching += 1;
+            }
+        }
+    }
+    println!("map cells: {matching} of {cells} drawn in their colour where the frame puts them");
+    assert!(
+        matching * 100 >= cells * 95,
+        "only {matching} of {cells} map cells drawn in their colour where the frame puts them"
+    );
+}
+
+/// How far (in pixels) a drawn path's pixel may lie from the polyline of the points it was
+/// drawn from: its stroke is 2 px wide, and the picture rounds each point to a pixel.
+const PATH_STROKE_REACH_PX: f64 = 2.0;
+
+/// `map.png` (`picture`, drawn from `map`) draws the true path of `trajectory` (a
+/// trajectory.csv) where its rows put it, at the picture's scale: at most 1 px from the pixel
+/// of at least 60 % of the rows (measured: 72 % after a square; the estimated and planned
+/// paths, drawn over it, hide the rest, and 98 % of the rows must be one or the other), and at
+/// most 1 % of the true-path pixels more than [`PATH_STROKE_REACH_PX`] from the polyline
+/// through the rows.
+pub fn assert_true_path_drawn_where_it_was(
+    picture: &image::RgbImage,
+    map: &OccupancyGrid,
+    trajectory: &Path,
+) {
+    let (truth, estimate) = trajectory_positions(trajectory);
+    assert!(truth.len() >= 2, "no true path in {}", trajectory.display());
+    let frame = PictureFrame::of(picture, map, &[&truth, &estimate]);
+    assert_cells_drawn_in_frame(picture, map, &frame);
+    let colour = colours::TRUE_PATH;
+    let is_path =
+        |x: i64, y: i64| frame.in_map(x, y) && picture.get_pixel(x as u32, y as u32).0 == colour;
+
+    // Each row's pixel has the path's colour within 1 px, or else (where the true path is
+    // drawn over) the colour of a layer drawn after it.
+    let drawn_over = [
+        colours::ESTIMATED_PATH,
+        colours::PLANNED_PATH,
+        colours::PARTICLES,
+    ];
+    let within_1_px = |p: &[f64; 2], of: &dyn Fn([u8; 3]) -> bool| {
+        let (x, y) = frame.pixel(*p);
+        (-1..=1).any(|dy| {
+            (-1..=1).any(|dx| {
+                frame.in_map(x + dx, y + dy)
+                    && of(picture.get_pixel((x + dx) as u32, (y + dy) as u32).0)
+            })
+        })
+    };
+    let found = truth
+        .iter()
+        .filter(|p| within_1_px(p, &|c| c == colour))
+        .count();
+    let hidden = truth
+        .iter()
+        .filter(|p| {
+            !within_1_px(p, &|c| c == colour) && within_1_px(p, &|c| drawn_over.contains(&c))
+        })
+        .count();
+
+    // The pixels within reach of the polyline through the rows' pixels.
+    let (w, h) = (frame.map_width_px as i64, picture.height() as i64);
+    let mut near = vec![false; (w * h) as usize];
+    let reach = PATH_STROKE_REACH_PX;
+    let pixels: Vec<(f64, f64)> = truth
+        .iter()
+        .map(|p| {
+            let (x, y) = frame.pixel(*p);
+            (x as f64, y as f64)
+        })
+        .collect();
+    for pair in pixels.windows(2) {
+        let ((ax, ay), (bx, by)) = (pair[0], pair[1]);
+        let lo_x = (ax.min(bx) - reach).floor().max(0.0) as i64;
+        let hi_x = (ax.max(bx) + reach).ceil().min((w - 1) as f64) as i64;
+        let lo_y = (ay.min(by) - reach).floor().max(0.0) as i64;
+        let hi_y = (ay.max(by) + reach).ceil().min((h - 1) as f64) as i64;
+        let (ex, ey) = (bx - ax, by - ay);
+        let length2 = ex * ex + ey * ey;
+        for y in lo_y..=hi_y {
+            for x in lo_x..=hi_x {
+                let (px, py) = (x as f64 - ax, y as f64 - ay);
+                let f = if length2 > 0.0 {
+                    ((px * ex + py * ey) / length2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                if (px - f * ex).hypot(py - f * ey) <= reach {
+                    near[(y * w + x) as usize] = true;
+                }
+            }
+        }
+    }
+    let (mut drawn, mut far) = (0usize, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            if is_path(x, y) {
+                drawn += 1;
+                if !near[(y * w + x) as usize] {
+                    far += 1;
+                }
+            }
+        }
+    }
+    println!(
+        "true path: {found} of {} rows drawn within 1 px, {hidden} more under a later layer; \
+         {far} of {drawn} pixels more than {reach} px from the rows' polyline ({} px a cell)",
+        truth.len(),
+        frame.scale
+    );
+    assert!(
+        found * 100 >= truth.len() * 60,
+        "the true path is drawn within 1 px of only {found} of {} rows",
+        truth.len()
+    );
+    assert!(
+        (found + hidden) * 100 >= truth.len() * 98,
+        "of {} rows, only {found} have the true path within 1 px and {hidden} a layer drawn \
+         over it",
+        truth.len()
+    );
+    assert!(drawn >= 50, "{drawn} true-path pixels");
+    assert!(
+        far * 100 <= drawn,
+        "{far} of {drawn} true-path pixels lie more than {reach} px from the trajectory"
+    );
 }
