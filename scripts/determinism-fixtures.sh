@@ -5,7 +5,9 @@
 # of every message). Compare two binaries:
 #   scripts/determinism-fixtures.sh OLD_BINARY /tmp/a > a.txt
 #   scripts/determinism-fixtures.sh NEW_BINARY /tmp/b > b.txt && diff a.txt b.txt
-# Needs python3 with the `mcap` package (pip install mcap) for the /pose streams.
+# Needs python3 with the `mcap` package (pip install mcap) for the /pose streams. BAG=FOLDER
+# adds a ROS 2 bag replay; the bag test writes one with
+#   BOTLAB_KEEP_BAG=/tmp/bag cargo test --test system ros2_bag::slam_on
 set -euo pipefail
 bin=$(realpath "$1")
 out=$2

@@ -327,6 +327,21 @@ fn slam_on_a_ros2_bag_maps_the_room_it_was_recorded_in() {
     let output = replay(&bag, &out, &[]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "botlab replay failed:\n{stderr}");
+    // Nothing drives a bag's robot from encoders: figures of the controller and the gyro do
+    // not apply, and are left out rather than reported as every tick.
+    let summary = crate::common::summary(&out);
+    for figure in ["stale_sensor_stops", "gyro_heading_steps"] {
+        assert!(summary.get(figure).is_none(), "{figure} in {summary}");
+    }
+    assert!(summary["ticks"].as_u64().unwrap_or(0) > 100, "{summary}");
+    if let Ok(keep) = std::env::var("BOTLAB_KEEP_BAG") {
+        // For scripts/determinism-fixtures.sh: the bag as input to compare two binaries on.
+        std::fs::create_dir_all(&keep).expect("BOTLAB_KEEP_BAG folder");
+        for entry in std::fs::read_dir(&bag).expect("bag folder").flatten() {
+            std::fs::copy(entry.path(), Path::new(&keep).join(entry.file_name()))
+                .expect("copy the bag");
+        }
+    }
     for file in [
         "map.map",
         "map.pgm",
