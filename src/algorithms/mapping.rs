@@ -11,7 +11,7 @@
 //! crowd, free space firms up faster; a cell is never both hit and missed by one beam).
 
 use crate::algorithms::ray_walk::{SegmentMarker, SegmentPlan};
-use crate::config::LidarMount;
+use crate::config::{Checker, LidarMount};
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::OccupancyGrid;
 use serde::{Deserialize, Serialize};
@@ -62,37 +62,31 @@ impl Default for MappingParams {
 }
 
 impl MappingParams {
-    /// Checks the values; the error names the field.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.hit_log_odds < 0 {
-            return Err(format!(
-                "hit_log_odds must be >= 0, found {}",
-                self.hit_log_odds
-            ));
+    /// Range checks, with fields named `{prefix}.field` (the particle filter's style).
+    pub fn check(&self, checker: &mut Checker, prefix: &str) {
+        let field = |name: &str| format!("{prefix}.{name}");
+        for (name, value) in [
+            ("hit_log_odds", self.hit_log_odds),
+            ("miss_log_odds", self.miss_log_odds),
+        ] {
+            checker.range(&field(name), f64::from(value), 0.0, f64::from(i8::MAX));
         }
-        if self.miss_log_odds < 0 {
-            return Err(format!(
-                "miss_log_odds must be >= 0, found {}",
-                self.miss_log_odds
-            ));
-        }
-        for (name, v) in [
+        for (name, value) in [
             ("min_range_m", self.min_range_m),
             ("max_range_m", self.max_range_m),
             ("no_return_free_range_m", self.no_return_free_range_m),
             ("hit_depth_m", self.hit_depth_m),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be a finite number >= 0, found {v}"));
-            }
+            checker.range(&field(name), value, 0.0, f64::MAX);
         }
-        if self.max_range_m <= self.min_range_m {
-            return Err(format!(
-                "max_range_m ({}) must be greater than min_range_m ({})",
+        checker.require(
+            &field("max_range_m"),
+            self.max_range_m > self.min_range_m,
+            &format!(
+                "{} must be greater than min_range_m ({})",
                 self.max_range_m, self.min_range_m
-            ));
-        }
-        Ok(())
+            ),
+        );
     }
 }
 
@@ -555,12 +549,6 @@ mod tests {
         assert_eq!(g.get(30, 20), 10);
         assert_eq!(g.get(29, 20), -4);
         assert_eq!(g.get(31, 20), 0);
-        // A negative depth is refused by name.
-        let bad = MappingParams {
-            hit_depth_m: -0.01,
-            ..params()
-        };
-        assert!(bad.validate().unwrap_err().contains("hit_depth_m"));
     }
 
     #[test]

@@ -192,12 +192,3 @@ impl ConfigSet {
         Ok(())
     }
 }
-
-impl ConfigSet {
-    /// The planner's parameters for missions that plan (`goto`, `explore`): `planner.ron`'s,
-    /// for robot.ron's radius plus `planner.ron`'s safety margin.
-    pub fn planner_params(&self) -> crate::algorithms::planning::PlannerParams {
-        self.planner
-            .params(self.robot.robot_radius_m + self.planner.mission_safety_margin_m)
-    }
-}

@@ -120,7 +120,15 @@ impl ConfigWatcher {
             }
             let file = path.display().to_string();
             let Some(outcome) = (entry.reload)(world, &text, &file) else {
-                continue; // this run has no such resource (sim.ron on the robot)
+                // This run has no such resource (sim.ron on the robot): say so, once per save,
+                // rather than let the edit look applied.
+                tracing::warn!(
+                    "config: {file} saved, but this run does not use it ({} is not part of \
+                     it): ignored",
+                    (entry.type_name)()
+                );
+                self.last_text.insert(entry.file_name, text);
+                continue;
             };
             match &outcome {
                 ReloadOutcome::Applied { file, changes } => {

@@ -1,17 +1,16 @@
 //! `explore`: drive to frontiers until the map has none left, then plan back to the start pose
 //! and stop there.
 //!
-//! Each replan period the planning grid is rebuilt from the map being built and the frontiers
-//! found. The next target is the reachable frontier with the best trade of path length against
-//! size; the goal is the safe cell nearest to the frontier cell closest to the robot. A target
-//! is dropped when it stops being a frontier, and blacklisted when no path reaches it or the
-//! robot makes no progress towards it in time.
+//! Each time the planner rebuilds its grid (its replan period, or the path just finished) the
+//! frontiers of the map being built are found. The next target is the reachable frontier with
+//! the best trade of path length against size (the planner chooses among the candidates the
+//! mission names); the goal is the safe cell nearest to the frontier cell closest to the
+//! robot. A target is dropped when it stops being a frontier, and blacklisted when no path
+//! reaches it or the robot makes no progress towards it in time.
 
-use super::goto::ReplanParams;
-use super::navigator::Navigator;
-use super::{MissionBehaviour, MissionInputs, MissionStep};
+use super::plan_request::{Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome, PointGoal};
+use super::{MissionBehaviour, MissionInputs, MissionStep, NavigationError};
 use crate::algorithms::frontiers::{Frontier, FrontierSearch};
-use crate::algorithms::planning::PlannerParams;
 use crate::components::Waypoint;
 use crate::geometry::Pose2;
 use crate::map::{CellClass, OccupancyGrid};
@@ -83,44 +82,51 @@ pub struct ExploreReport {
 /// The exploring mission.
 #[derive(Clone, Debug)]
 pub struct ExploreMission {
-    params: ExploreParams,
-    replan: ReplanParams,
-    navigator: Navigator,
     search: FrontierSearch,
     phase: Phase,
     start: Option<Pose2>,
     blacklist: Vec<[f64; 2]>,
-    last_replan_s: f64,
+    /// The planner has been asked for a path at least once.
+    asked: bool,
+    /// The latest path is the planner's answer to this mission (cleared when the target is
+    /// dropped).
+    driving: bool,
+    /// Frontiers found at the latest choice (for the log when none is reachable).
+    frontiers_found: usize,
     /// Best distance to the current goal and when it was reached.
     progress: (f64, f64),
     report: ExploreReport,
 }
 
+impl Default for ExploreMission {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl ExploreMission {
-    /// An exploration planning with `planner`.
-    pub fn new(params: ExploreParams, planner: PlannerParams, replan: ReplanParams) -> Self {
+    /// An exploration; its parameters are read from `planner.ron` (live) each tick.
+    pub fn new() -> Self {
         Self {
-            params,
-            replan,
-            navigator: Navigator::new(planner),
             search: FrontierSearch::new(),
             phase: Phase::Exploring { target: None },
             start: None,
             blacklist: Vec::new(),
-            last_replan_s: f64::NEG_INFINITY,
+            asked: false,
+            driving: false,
+            frontiers_found: 0,
             progress: (f64::INFINITY, 0.0),
             report: ExploreReport::default(),
         }
     }
 
-    fn blacklisted(&self, p: [f64; 2]) -> bool {
-        let r = self.params.blacklist_radius_m;
+    fn blacklisted(&self, p: [f64; 2], radius_m: f64) -> bool {
         self.blacklist
             .iter()
-            .any(|b| (b[0] - p[0]).hypot(b[1] - p[1]) < r)
+            .any(|b| (b[0] - p[0]).hypot(b[1] - p[1]) < radius_m)
     }
 
-    fn drop_target(&mut self, blacklist: bool) {
+    fn drop_target(&mut self, blacklist: bool, now_s: f64) {
         if let Phase::Exploring { target } = &mut self.phase
             && let Some(t) = target.take()
         {
@@ -132,22 +138,19 @@ impl ExploreMission {
                 self.report.frontiers_visited += 1;
             }
         }
-        self.navigator.clear_path();
-        self.progress = (f64::INFINITY, self.last_replan_s);
+        self.driving = false;
+        self.progress = (f64::INFINITY, now_s);
     }
 
-    /// Choose the next frontier and plan to it; None when no frontier can be reached.
+    /// Ask the planner for the best reachable frontier, and for the way home if none is.
     fn choose(
         &mut self,
         frontiers: &[Frontier],
         map: &OccupancyGrid,
-        robot: &Pose2,
-    ) -> Option<MissionStep> {
-        let here = [robot.x_m, robot.y_m];
-        let region = self
-            .navigator
-            .safe_start(here, self.replan.start_reach_m)
-            .and_then(|p| self.navigator.region_at(p))?;
+        inputs: &MissionInputs,
+    ) -> MissionStep {
+        let params = &inputs.planner.exploration;
+        let here = [inputs.estimate.x_m, inputs.estimate.y_m];
         let g = *map.geometry();
         // Per frontier: its cell nearest to the robot.
         let mut candidates: Vec<(f64, [f64; 2], usize)> = frontiers
@@ -164,64 +167,29 @@ impl ExploreMission {
                     .unwrap_or((f64::INFINITY, f.centroid_m));
                 (d, p, f.len())
             })
-            .filter(|(_, p, _)| !self.blacklisted(*p))
+            .filter(|(_, p, _)| !self.blacklisted(*p, params.blacklist_radius_m))
             .collect();
         candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut best: Option<(f64, Target, crate::algorithms::planning::PlannedPath)> = None;
-        let mut tried = 0;
-        for (_, frontier_m, cells) in candidates {
-            if tried >= self.params.max_candidates {
-                break;
-            }
-            let Some(goal_m) = self.navigator.nearest_safe_point(
-                frontier_m,
-                self.params.goal_reach_m,
-                Some(region),
-            ) else {
-                self.blacklist.push(frontier_m);
-                continue;
-            };
-            if self.blacklisted(goal_m) {
-                continue;
-            }
-            tried += 1;
-            match self.navigator.plan(here, goal_m, self.replan.start_reach_m) {
-                Ok(path) => {
-                    let score = path.length_m() - self.params.gain_m_per_cell * cells as f64;
-                    if best.as_ref().is_none_or(|(s, _, _)| score < *s) {
-                        best = Some((score, Target { frontier_m, goal_m }, path));
-                    }
-                }
-                Err(_) => self.blacklist.push(goal_m),
-            }
-        }
-        let (_, target, path) = best?;
-        self.phase = Phase::Exploring {
-            target: Some(target),
-        };
-        let (waypoints, mode) = self.navigator.follow(&path, robot, None);
-        self.report.plans += 1;
-        Some(MissionStep::Follow { waypoints, mode })
-    }
-
-    fn go_home(&mut self, inputs: &MissionInputs) -> MissionStep {
-        let Some(start) = self.start else {
-            return MissionStep::Failed("explore has no start pose".into());
-        };
-        let robot = [inputs.estimate.x_m, inputs.estimate.y_m];
-        match self
-            .navigator
-            .plan(robot, [start.x_m, start.y_m], self.replan.start_reach_m)
-        {
-            Ok(path) => {
-                let (waypoints, mode) =
-                    self.navigator
-                        .follow(&path, &inputs.estimate, Some(start.theta_rad));
-                self.report.plans += 1;
-                MissionStep::Follow { waypoints, mode }
-            }
-            Err(e) => MissionStep::Failed(format!("no path home: {e}")),
-        }
+        self.frontiers_found = frontiers.len();
+        self.asked = true;
+        MissionStep::Plan(PlanGoal::Choice(Choice {
+            candidates: candidates
+                .into_iter()
+                .map(|(_, point_m, cells)| Candidate {
+                    point_m,
+                    bonus_m: params.gain_m_per_cell * cells as f64,
+                })
+                .collect(),
+            goal_reach_m: params.goal_reach_m,
+            max_tried: params.max_candidates,
+            avoid_m: self.blacklist.clone(),
+            avoid_radius_m: params.blacklist_radius_m,
+            otherwise: self.start.map(|start| PointGoal {
+                point_m: [start.x_m, start.y_m],
+                heading_rad: Some(start.theta_rad),
+                through_unknown: false,
+            }),
+        }))
     }
 
     /// Whether a frontier cell still lies within two cells of `p`.
@@ -249,10 +217,7 @@ impl MissionBehaviour for ExploreMission {
                 "explore needs the map SLAM builds (--estimator slam)".into(),
             );
         };
-        if self.phase == Phase::ReturningHome
-            && inputs.path_finished()
-            && self.navigator.path().is_some()
-        {
+        if self.phase == Phase::ReturningHome && inputs.path_finished() && self.driving {
             if let Some(start) = self.start {
                 let e = inputs.estimate;
                 self.report.return_home_error_m =
@@ -263,13 +228,12 @@ impl MissionBehaviour for ExploreMission {
             return MissionStep::Succeeded;
         }
         let robot = [inputs.estimate.x_m, inputs.estimate.y_m];
-        let reached = inputs.path_finished() && self.navigator.path().is_some();
-        let due = inputs.now_s - self.last_replan_s >= self.replan.period_s;
-        if !due && !reached {
+        let reached = inputs.path_finished() && self.driving;
+        // The planner rebuilds its grid at its rate and when its path finishes: decide then
+        // (and at once the first time).
+        if self.asked && !inputs.plan.refreshed {
             return MissionStep::Continue;
         }
-        self.last_replan_s = inputs.now_s;
-        self.navigator.update_map(map);
         self.report.explored_free_area_m2 = map
             .cells
             .iter()
@@ -278,61 +242,90 @@ impl MissionBehaviour for ExploreMission {
             * map.geometry().resolution_m.powi(2);
 
         if self.phase == Phase::ReturningHome {
-            if self.navigator.path_still_safe() {
-                return MissionStep::Continue;
-            }
-            return self.go_home(inputs);
+            // The way home stands with the planner, which replans it when it turns unsafe.
+            return MissionStep::Continue;
         }
 
-        let frontiers = self.search.find(map, self.params.min_frontier_cells);
+        let params = inputs.planner.exploration;
+        let progress_timeout_s = inputs.planner.replan.progress_timeout_s;
+        let frontiers = self.search.find(map, params.min_frontier_cells);
         if let Phase::Exploring {
             target: Some(target),
         } = self.phase
         {
             let distance = (target.goal_m[0] - robot[0]).hypot(target.goal_m[1] - robot[1]);
             if reached || !Self::still_frontier(&frontiers, map, target.frontier_m) {
-                self.drop_target(false);
-            } else if !self.navigator.path_still_safe() {
+                self.drop_target(false, inputs.now_s);
+            } else if !inputs.plan.path_safe {
                 // Replan to the same goal, or choose another when it is gone.
-                self.drop_target(false);
+                self.drop_target(false, inputs.now_s);
             } else if distance + 0.1 < self.progress.0 {
                 self.progress = (distance, inputs.now_s);
                 return MissionStep::Continue;
-            } else if inputs.now_s - self.progress.1 > self.replan.progress_timeout_s {
+            } else if inputs.now_s - self.progress.1 > progress_timeout_s {
                 tracing::info!(
                     "explore: no progress towards ({:.2}, {:.2}) for {:.0} s: blacklisted",
                     target.goal_m[0],
                     target.goal_m[1],
-                    self.replan.progress_timeout_s
+                    progress_timeout_s
                 );
-                self.drop_target(true);
+                self.drop_target(true, inputs.now_s);
             } else {
                 return MissionStep::Continue;
             }
         }
-        if let Some(step) = self.choose(&frontiers, map, &inputs.estimate) {
-            self.progress = (f64::INFINITY, inputs.now_s);
-            return step;
-        }
-        if self
-            .navigator
-            .safe_start(robot, self.replan.start_reach_m)
-            .is_none()
-        {
-            return MissionStep::Failed(
-                "explore: the robot is not near any safe cell of its map".into(),
+        self.choose(&frontiers, map, inputs)
+    }
+
+    fn answer(&mut self, answer: &PlanAnswer, now_s: f64) -> MissionStep {
+        self.blacklist.extend_from_slice(&answer.unreachable_m);
+        let otherwise = match &answer.outcome {
+            PlanOutcome::Planned { otherwise, .. } | PlanOutcome::Failed { otherwise, .. } => {
+                *otherwise
+            }
+        };
+        if otherwise {
+            tracing::info!(
+                "explore: no reachable frontier left at {now_s:.1} s ({} found, {} blacklisted \
+                 goals): going home",
+                self.frontiers_found,
+                self.report.goals_blacklisted
             );
+            self.report.exploration_done_s = Some(now_s);
+            self.phase = Phase::ReturningHome;
         }
-        tracing::info!(
-            "explore: no reachable frontier left at {:.1} s ({} found, {} blacklisted goals): \
-             going home",
-            inputs.now_s,
-            frontiers.len(),
-            self.report.goals_blacklisted
-        );
-        self.report.exploration_done_s = Some(inputs.now_s);
-        self.phase = Phase::ReturningHome;
-        self.go_home(inputs)
+        match &answer.outcome {
+            PlanOutcome::Planned {
+                goal_m,
+                candidate_m,
+                ..
+            } => {
+                if let (Some(frontier_m), Phase::Exploring { target }) =
+                    (candidate_m, &mut self.phase)
+                {
+                    *target = Some(Target {
+                        frontier_m: *frontier_m,
+                        goal_m: *goal_m,
+                    });
+                    self.progress = (f64::INFINITY, now_s);
+                }
+                // A way home replanned by the planner counts as a plan too.
+                self.driving = true;
+                self.report.plans += 1;
+                MissionStep::Continue
+            }
+            PlanOutcome::Failed { error, .. } if self.phase == Phase::ReturningHome => {
+                MissionStep::Failed(format!("no path home: {error}"))
+            }
+            PlanOutcome::Failed {
+                error: NavigationError::NoSafeStart,
+                ..
+            } => MissionStep::Failed(
+                "explore: the robot is not near any safe cell of its map".into(),
+            ),
+            // A choice with no way home to fall back on: only before the start.
+            PlanOutcome::Failed { .. } => MissionStep::Failed("explore has no start pose".into()),
+        }
     }
 
     fn goal(&self) -> Option<Waypoint> {

@@ -1,6 +1,8 @@
-//! Planning and replanning towards one goal on the robot's own map: shared by `goto`, `explore`
-//! and the way home.
+//! Planning on the robot's own map: one planning grid, one A* planner and the path being
+//! driven. The planning system (`crate::systems::planning`) owns them and answers the
+//! missions' requests with them.
 
+use super::plan_request::Choice;
 use crate::algorithms::planning::{
     NoPath, PlannedPath, Planner, PlannerParams, PlanningGrid, path_is_safe,
 };
@@ -17,12 +19,14 @@ pub enum NavigationError {
     /// The planner found no path.
     #[error("{0}")]
     NoPath(NoPath),
+    /// None of a choice's candidates can be reached.
+    #[error("no candidate goal can be reached")]
+    NoCandidate,
 }
 
 /// One planning grid and one planner with their buffers, and the path being driven.
 #[derive(Clone, Debug, Default)]
 pub struct Navigator {
-    params: PlannerParams,
     grid: PlanningGrid,
     planner: Planner,
     /// The path given to the follower (map frame), if any.
@@ -32,17 +36,9 @@ pub struct Navigator {
 }
 
 impl Navigator {
-    /// A navigator planning with `params`.
-    pub fn new(params: PlannerParams) -> Self {
-        Self {
-            params,
-            ..Self::default()
-        }
-    }
-
-    /// Rebuild the planning grid from `map` (reusing its buffers).
-    pub fn update_map(&mut self, map: &OccupancyGrid) {
-        self.grid.rebuild(map, &self.params);
+    /// Rebuild the planning grid from `map` for `params` (reusing its buffers).
+    pub fn update_map(&mut self, map: &OccupancyGrid, params: &PlannerParams) {
+        self.grid.rebuild(map, params);
         self.has_grid = true;
     }
 
@@ -138,6 +134,58 @@ impl Navigator {
             path.waypoints.insert(0, robot);
         }
         Ok(path)
+    }
+
+    /// The best reachable candidate of `choice` from `robot`: its index, its goal and the path
+    /// there (None: none can be reached). Candidates without a safe goal near them and goals
+    /// without a path are pushed to `unreachable` (and avoided for the rest of the choice).
+    /// Fails when the robot is not near any safe cell.
+    pub fn choose(
+        &mut self,
+        choice: &Choice,
+        robot: [f64; 2],
+        start_reach_m: f64,
+        unreachable: &mut Vec<[f64; 2]>,
+    ) -> Result<Option<(usize, [f64; 2], PlannedPath)>, NavigationError> {
+        let region = self
+            .safe_start(robot, start_reach_m)
+            .and_then(|p| self.region_at(p))
+            .ok_or(NavigationError::NoSafeStart)?;
+        let avoided = |p: [f64; 2], found: &[[f64; 2]]| {
+            let r = choice.avoid_radius_m;
+            choice
+                .avoid_m
+                .iter()
+                .chain(found)
+                .any(|b| (b[0] - p[0]).hypot(b[1] - p[1]) < r)
+        };
+        let mut best: Option<(f64, usize, [f64; 2], PlannedPath)> = None;
+        let mut tried = 0;
+        for (index, candidate) in choice.candidates.iter().enumerate() {
+            if tried >= choice.max_tried {
+                break;
+            }
+            let Some(goal_m) =
+                self.nearest_safe_point(candidate.point_m, choice.goal_reach_m, Some(region))
+            else {
+                unreachable.push(candidate.point_m);
+                continue;
+            };
+            if avoided(goal_m, unreachable) {
+                continue;
+            }
+            tried += 1;
+            match self.plan(robot, goal_m, start_reach_m) {
+                Ok(path) => {
+                    let score = path.length_m() - candidate.bonus_m;
+                    if best.as_ref().is_none_or(|(s, ..)| score < *s) {
+                        best = Some((score, index, goal_m, path));
+                    }
+                }
+                Err(_) => unreachable.push(goal_m),
+            }
+        }
+        Ok(best.map(|(_, index, goal_m, path)| (index, goal_m, path)))
     }
 
     /// Remember `path` as the one being driven and turn it into the follower's waypoints,

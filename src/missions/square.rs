@@ -58,20 +58,25 @@ impl MissionBehaviour for SquareMission {
 mod tests {
     use super::*;
     use crate::components::PathStatus;
+    use crate::config::{ConfigFile, PlannerConfig};
 
-    fn inputs(status: Option<PathStatus>) -> MissionInputs<'static> {
+    fn inputs(status: Option<PathStatus>, planner: &PlannerConfig) -> MissionInputs<'_> {
         MissionInputs {
             now_s: 1.0,
             estimate: Pose2::default(),
             path_status: status,
             path_waypoint: 0,
             map: None,
+            planner,
+            plan: Default::default(),
         }
     }
 
     #[test]
     fn drives_the_corners_and_ends_at_the_start() {
         let start = Pose2::new(1.0, 2.0, 0.5);
+        let planner = PlannerConfig::embedded().expect("embedded planner.ron");
+        let inputs = |status| inputs(status, &planner);
         let mut m = SquareMission::default();
         assert_eq!(m.goal(), None, "no goal before the start");
         let MissionStep::Follow { waypoints, mode } = m.start(start) else {

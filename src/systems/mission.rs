@@ -1,13 +1,14 @@
-//! Plan stage: the mission's state machine (`crate::missions`) turns a goal into a `Path` for
-//! the follower.
+//! Plan stage: the mission's state machine (`crate::missions`) gives the follower a `Path`, or
+//! asks the planning system (`crate::systems::planning`) for a goal and takes its answer.
 
+use super::planning::Planning;
 use crate::components::*;
 use crate::config::ConfigSet;
-use crate::config::ControlConfig;
+use crate::config::{ControlConfig, PlannerConfig};
 use crate::geometry::Pose2;
 use crate::missions::{
     ExploreMission, GotoMission, MissionBehaviour, MissionInputs, MissionStep, PathMission,
-    SquareMission,
+    PlanReply, PlanRequest, SquareMission,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -62,7 +63,6 @@ pub struct Mission {
     /// The estimated pose when the mission started driving.
     pub start_pose: Option<Pose2>,
     behaviour: Box<dyn MissionBehaviour>,
-    path_id: u64,
 }
 
 impl std::fmt::Debug for Mission {
@@ -77,22 +77,17 @@ impl std::fmt::Debug for Mission {
 
 impl Mission {
     /// A mission that has not started. `waypoints` are the path's (`path`), or the goal
-    /// (`goto`, one waypoint); `configs` give the planner's parameters.
-    pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>, configs: &ConfigSet) -> Self {
-        let planner = configs.planner_params();
-        let replan = configs.planner.replan;
+    /// (`goto`, one waypoint). The missions read `planner.ron` live from the `PlannerConfig`
+    /// resource, not from `_configs` (kept for the callers).
+    pub fn new(kind: MissionKind, waypoints: Vec<Waypoint>, _configs: &ConfigSet) -> Self {
         let behaviour: Box<dyn MissionBehaviour> = match kind {
             MissionKind::Square => Box::new(SquareMission::default()),
             MissionKind::Path => Box::new(PathMission::new(waypoints)),
             MissionKind::Goto => match waypoints.first() {
-                Some(&goal) => Box::new(GotoMission::new(goal, planner, replan)),
+                Some(&goal) => Box::new(GotoMission::new(goal)),
                 None => Box::new(PathMission::new(Vec::new())),
             },
-            MissionKind::Explore => Box::new(ExploreMission::new(
-                configs.planner.exploration,
-                planner,
-                replan,
-            )),
+            MissionKind::Explore => Box::new(ExploreMission::new()),
         };
         Self::with_behaviour(kind, behaviour)
     }
@@ -104,7 +99,6 @@ impl Mission {
             status: MissionStatus::Waiting,
             start_pose: None,
             behaviour,
-            path_id: 0,
         }
     }
 
@@ -124,25 +118,30 @@ impl Mission {
         SquareMission::corners(start)
     }
 
-    /// Apply a mission's answer: a new path for the follower, or a new status.
-    fn apply(&mut self, step: MissionStep, path: &mut Path, now_s: f64) {
-        let mut give = |waypoints: Vec<Waypoint>, mode: FollowMode, id: &mut u64| {
-            *id += 1;
-            *path = Path {
-                waypoints,
-                mode,
-                id: *id,
-            };
+    /// Apply a mission's answer: a new path for the follower, a request to the planner, or a
+    /// new status (a finished mission withdraws its request).
+    fn apply(&mut self, step: MissionStep, path: &mut Path, request: &mut PlanRequest, now_s: f64) {
+        let give = |waypoints: Vec<Waypoint>, mode: FollowMode| Path {
+            waypoints,
+            mode,
+            id: path.id + 1,
         };
         match step {
             MissionStep::Continue => {}
-            MissionStep::Follow { waypoints, mode } => give(waypoints, mode, &mut self.path_id),
-            MissionStep::Hold => give(Vec::new(), FollowMode::PointToPoint, &mut self.path_id),
+            MissionStep::Follow { waypoints, mode } => *path = give(waypoints, mode),
+            MissionStep::Plan(goal) => {
+                request.id += 1;
+                request.goal = Some(goal);
+            }
+            MissionStep::Hold => *path = give(Vec::new(), FollowMode::PointToPoint),
             MissionStep::Succeeded => self.status = MissionStatus::Succeeded,
             MissionStep::Failed(reason) => {
                 tracing::warn!("mission {:?} failed at {now_s:.1} s: {reason}", self.kind);
                 self.status = MissionStatus::Failed(reason);
             }
+        }
+        if self.status.is_finished() {
+            request.goal = None;
         }
     }
 }
@@ -172,11 +171,15 @@ pub fn link_health_mission_system(
 
 /// Start the mission after the start delay (and, where the estimator must converge first,
 /// after it has), then step the mission's state machine each tick.
+#[allow(clippy::too_many_arguments)]
 pub fn mission_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
+    planner: Res<PlannerConfig>,
     slam: Option<Res<crate::config::SlamConfig>>,
+    planning: Res<Planning>,
     mut mission: ResMut<Mission>,
+    mut request: ResMut<PlanRequest>,
     mut query: Query<
         (
             &EstimatedPose,
@@ -190,6 +193,8 @@ pub fn mission_system(
 ) {
     for (estimate, mut path, progress, localization, map) in &mut query {
         if mission.status.is_finished() {
+            // Finished here or failed by another system (a lost link): nothing to plan.
+            request.goal = None;
             continue;
         }
         // A robot that must know where it is first waits for its estimator, never driving
@@ -226,22 +231,45 @@ pub fn mission_system(
                 mission.start_pose = Some(start);
                 mission.status = MissionStatus::Running;
                 let step = mission.behaviour.start(start);
-                mission.apply(step, &mut path, clock.now_s);
+                mission.apply(step, &mut path, &mut request, clock.now_s);
             }
             MissionStatus::Running => {
-                let current = progress.path_id == mission.path_id && mission.path_id > 0;
+                let current = progress.path_id == path.id && path.id > 0;
                 let inputs = MissionInputs {
                     now_s: clock.now_s,
                     estimate: estimate.0,
                     path_status: current.then_some(progress.status),
                     path_waypoint: if current { progress.waypoint } else { 0 },
                     map: map.map(|m| &m.grid),
+                    planner: &planner,
+                    plan: planning.view(clock.now_s),
                 };
                 let step = mission.behaviour.update(&inputs);
-                mission.apply(step, &mut path, clock.now_s);
+                mission.apply(step, &mut path, &mut request, clock.now_s);
             }
             _ => {}
         }
+    }
+}
+
+/// Plan stage, after the planning system: hand the planner's answer to the mission in the
+/// tick it was made (a goal that cannot be reached fails the mission at once).
+pub fn mission_answer_system(
+    clock: Res<Clock>,
+    mut mission: ResMut<Mission>,
+    mut reply: ResMut<PlanReply>,
+    mut request: ResMut<PlanRequest>,
+    mut query: Query<&mut Path, With<Robot>>,
+) {
+    let Some(answer) = reply.0.take() else {
+        return;
+    };
+    if mission.status != MissionStatus::Running {
+        return;
+    }
+    for mut path in &mut query {
+        let step = mission.behaviour.answer(&answer, clock.now_s);
+        mission.apply(step, &mut path, &mut request, clock.now_s);
     }
 }
 
@@ -377,18 +405,24 @@ mod tests {
         assert_eq!(square.goal(), None, "no goal before the start");
         let mut path = Path::default();
         let start = Pose2::new(1.0, 2.0, 0.5);
+        let mut request = PlanRequest::default();
         let step = square.behaviour.start(start);
-        square.apply(step, &mut path, 0.0);
+        square.apply(step, &mut path, &mut request, 0.0);
         assert_eq!(path.id, 1);
         assert_eq!(path.waypoints.len(), 4);
         assert_eq!(square.goal().map(|g| (g.x_m, g.y_m)), Some((1.0, 2.0)));
-        square.apply(MissionStep::Hold, &mut path, 0.0);
+        square.apply(MissionStep::Hold, &mut path, &mut request, 0.0);
         assert_eq!(
             (path.id, path.waypoints.len()),
             (2, 0),
             "hold: an empty new path"
         );
-        square.apply(MissionStep::Failed("x".into()), &mut path, 0.0);
+        square.apply(
+            MissionStep::Failed("x".into()),
+            &mut path,
+            &mut request,
+            0.0,
+        );
         assert_eq!(square.status, MissionStatus::Failed("x".into()));
     }
 }

@@ -6,6 +6,7 @@ pub mod forklift;
 pub mod localization;
 pub mod mission;
 pub mod odometry;
+pub mod planning;
 pub mod record;
 pub mod recording;
 pub mod run_series;
@@ -62,11 +63,21 @@ impl RobotPlugin for CorePlugin {
         world.insert_resource(self.estimator.rng(seed));
         world.init_resource::<RunStats>();
         world.init_resource::<run_series::RunSeries>();
+        world.init_resource::<planning::Planning>();
+        world.init_resource::<crate::missions::PlanRequest>();
+        world.init_resource::<crate::missions::PlanReply>();
         estimator::add_estimator_systems(schedule);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
             mission::link_health_mission_system.in_set(RobotSystems::Estimate),
-            mission::mission_system.in_set(RobotSystems::Plan),
+            (
+                planning::planning_refresh_system,
+                mission::mission_system,
+                planning::planning_system,
+                mission::mission_answer_system,
+            )
+                .chain()
+                .in_set(RobotSystems::Plan),
             (
                 follower::follow_path_system,
                 localization::localize_turn_system,

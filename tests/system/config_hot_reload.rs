@@ -1,7 +1,8 @@
 //! System test of config hot reload: a saved valid edit of `control.ron` replaces the
 //! `ControlConfig` resource within a second; an invalid edit is rejected with the file, the
 //! line and the field, and the previous values stay in force. An applied edit names the
-//! fields it changed, from what to what.
+//! fields it changed, from what to what. `planner.ron` is live too (the next plan of a running
+//! exploration uses it); `slam.ron`'s start-up fields ask for a restart.
 
 use crate::common;
 use bevy_ecs::world::World;
@@ -47,6 +48,16 @@ fn spawn_realtime_sim(
     out: &Path,
     max_sim_time_s: &str,
 ) -> (Child, mpsc::Receiver<(Instant, String)>) {
+    spawn_realtime_sim_with(config, out, max_sim_time_s, &[])
+}
+
+/// [`spawn_realtime_sim`] with more arguments (a mission, an estimator).
+fn spawn_realtime_sim_with(
+    config: &Path,
+    out: &Path,
+    max_sim_time_s: &str,
+    args: &[&str],
+) -> (Child, mpsc::Receiver<(Instant, String)>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_botlab"))
         .args([
             "sim",
@@ -56,6 +67,7 @@ fn spawn_realtime_sim(
             "--config",
         ])
         .arg(config)
+        .args(args)
         .arg("--out")
         .arg(out)
         .stderr(Stdio::piped())
@@ -445,6 +457,167 @@ fn running_sim_says_when_a_save_changed_nothing() {
     assert!(
         summary.contains("\"config_reloads_applied\": 0"),
         "{summary}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `planner.ron` is live in a running `botlab sim --realtime --mission explore --estimator
+/// slam`: raising `mission_safety_margin_m` to 1 m is applied, and the next plan is made for
+/// a 1.1 m radius (the planner logs the radius of each plan), where the first was made for
+/// robot.ron's 0.1 m plus the default 0.08 m. An edit of a `slam.ron` field read only at
+/// start-up is refused, asking for a restart.
+#[test]
+fn running_explore_plans_with_an_edited_planner_ron_and_slam_ron_asks_for_a_restart() {
+    let dir = temp_dir("live-planner");
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = dir.join("config");
+    ConfigSet::write_defaults(&config, true).expect("defaults");
+    let (mut child, rx) = spawn_realtime_sim_with(
+        &config,
+        &dir.join("out"),
+        "30",
+        &["--mission", "explore", "--estimator", "slam"],
+    );
+    let mut seen = Vec::new();
+    let mut wait_for = |what: &str, needle: &dyn Fn(&str) -> bool| -> String {
+        let deadline = Instant::now() + Duration::from_secs(15);
+        while let Ok((_, line)) =
+            rx.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            seen.push(line.clone());
+            if needle(&line) {
+                return line;
+            }
+        }
+        panic!(
+            "{what}: not logged within 15 s; the log:\n{}",
+            seen.join("\n")
+        );
+    };
+    let first = wait_for("the first plan", &|l| l.contains("planning at"));
+    assert!(
+        first.contains("for a robot radius of 0.180 m"),
+        "robot.ron's 0.1 m plus planner.ron's 0.08 m: {first}"
+    );
+
+    // A restart-only slam.ron field: refused, naming the field and asking for a restart.
+    let slam = config.join("slam.ron");
+    let text = std::fs::read_to_string(&slam).expect("slam.ron");
+    let edited = text.replacen(
+        "known_map_sigma_hit_m: 0.05",
+        "known_map_sigma_hit_m: 0.1",
+        1,
+    );
+    assert_ne!(edited, text, "default slam.ron layout");
+    std::fs::write(&slam, &edited).expect("save slam.ron");
+    let line = wait_for("the slam.ron refusal", &|l| l.contains("slam.ron"));
+    assert!(
+        line.contains(&format!(
+            "slam.ron:{}: field `localization.known_map_sigma_hit_m`",
+            line_of(&edited, "known_map_sigma_hit_m: 0.1")
+        )) && line.contains("only when botlab is restarted")
+            && line.contains("keeping the previous values"),
+        "{line}"
+    );
+
+    let planner = config.join("planner.ron");
+    let text = std::fs::read_to_string(&planner).expect("planner.ron");
+    let edited = text.replacen(
+        "mission_safety_margin_m: 0.08",
+        "mission_safety_margin_m: 1.0",
+        1,
+    );
+    assert_ne!(edited, text, "default planner.ron layout");
+    std::fs::write(&planner, &edited).expect("save planner.ron");
+    let line = wait_for("the planner.ron reload", &|l| l.contains("planner.ron"));
+    assert!(
+        line.contains("applied planner.ron: mission_safety_margin_m 0.08 -> 1.0"),
+        "{line}"
+    );
+    // The next plan (a path, or none: no cell near the robot may be safe for 1.1 m) is made
+    // for the new radius.
+    let next = wait_for("the next plan", &|l| l.contains("planning at"));
+    assert!(next.contains("for a robot radius of 1.100 m"), "{next}");
+    // What the mission makes of it depends on where the robot is (no safe cell near it:
+    // failed; no frontier reachable: home): the run ends cleanly either way.
+    let status = child.wait().expect("exit");
+    assert!(matches!(status.code(), Some(0 | 3)), "{status}");
+    let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
+    assert!(
+        summary.contains("\"config_reloads_applied\": 1"),
+        "{summary}"
+    );
+    assert!(
+        summary.contains("\"config_reloads_rejected\": 1"),
+        "{summary}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `slam.ron`'s fields read only at start-up (the map SLAM builds on the robot, a known map's
+/// likelihood field, the filter's start) are refused during a run, naming the field and asking
+/// for a restart; a live field of the same file applies.
+#[test]
+fn restart_only_slam_fields_are_refused_while_running() {
+    use botlab::config::{ConfigFile, SlamConfig};
+    let dir = temp_dir("slam-restart");
+    ConfigSet::write_defaults(&dir, true).expect("defaults");
+    let mut world = World::new();
+    let initial = SlamConfig::embedded().expect("slam");
+    world.insert_resource(initial.clone());
+    let mut watcher = ConfigWatcher::new(&dir).expect("watch");
+    let path = dir.join("slam.ron");
+    let text = std::fs::read_to_string(&path).expect("slam.ron");
+    for (from, to, field) in [
+        ("width_m: 10.0", "width_m: 12.0", "map.width_m"),
+        (
+            "resolution_m: 0.05",
+            "resolution_m: 0.025",
+            "map.resolution_m",
+        ),
+        (
+            "known_map_sigma_hit_m: 0.05",
+            "known_map_sigma_hit_m: 0.1",
+            "localization.known_map_sigma_hit_m",
+        ),
+        (
+            "tracking_particles: 1000",
+            "tracking_particles: 500",
+            "localization.tracking_particles",
+        ),
+    ] {
+        let edited = text.replacen(from, to, 1);
+        assert_ne!(edited, text, "default slam.ron layout: {from}");
+        std::fs::write(&path, &edited).expect("save");
+        let (outcomes, took) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+        assert!(took.is_some(), "{field}: no reaction to the edit");
+        let [
+            ReloadOutcome::Rejected(ConfigError::Range {
+                field: named,
+                line,
+                message,
+                ..
+            }),
+        ] = outcomes.as_slice()
+        else {
+            panic!("{field}: expected one refusal, got {outcomes:?}");
+        };
+        assert_eq!(named, field);
+        assert_eq!(*line, line_of(&edited, to), "{field}");
+        assert!(message.contains("restarted"), "{field}: {message}");
+        assert_eq!(world.resource::<SlamConfig>(), &initial, "{field}");
+    }
+    // A live field (the mapper's, read at every scan) applies.
+    let edited = text.replacen("hit_depth_m: 0.02", "hit_depth_m: 0.03", 1);
+    std::fs::write(&path, &edited).expect("save");
+    let (outcomes, _) = poll_until(&mut watcher, &mut world, |_, o| !o.is_empty());
+    assert!(
+        matches!(
+            outcomes.as_slice(),
+            [ReloadOutcome::Applied { file: "slam.ron", changes }]
+                if changes.len() == 1 && changes[0].to_string() == "mapping.hit_depth_m 0.02 -> 0.03"
+        ),
+        "{outcomes:?}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -33,6 +33,15 @@ impl PlannerConfig {
             unknown_is_obstacle: self.unknown_is_obstacle,
         }
     }
+
+    /// The planner's parameters for missions (`goto`, `explore`): for robot.ron's
+    /// `robot_radius_m` plus `mission_safety_margin_m`.
+    pub fn mission_params(
+        &self,
+        robot_radius_m: f64,
+    ) -> crate::algorithms::planning::PlannerParams {
+        self.params(robot_radius_m + self.mission_safety_margin_m)
+    }
 }
 
 impl ConfigFile for PlannerConfig {

@@ -72,10 +72,19 @@ pub struct SlamConfig {
 impl ConfigFile for SlamConfig {
     const FILE_NAME: &'static str = "slam.ron";
     const DEFAULT_TEXT: &'static str = include_str!("../../../assets/config/slam.ron");
+    /// Read once, when the run starts: the map SLAM builds on the robot (its size fixed when
+    /// the map is made), a known map's likelihood field (built once, its map never changes),
+    /// and the filter's start (spread and particles, used by the scan that starts the filter).
+    const RESTART_ONLY: &'static [&'static str] = &[
+        "map",
+        "localization.known_map_sigma_hit_m",
+        "localization.tracking_particles",
+        "localization.start_std_xy_m",
+        "localization.start_std_theta_rad",
+        "localization.global_particles",
+    ];
     fn check(&self, c: &mut Checker) {
-        if let Err(message) = self.mapping.validate() {
-            c.require("mapping", false, &message);
-        }
+        self.mapping.check(c, "mapping");
         self.filter.check(c, "filter");
         let l = &self.localization;
         c.range(
@@ -148,5 +157,47 @@ impl ConfigFile for SlamConfig {
         c.range("map.width_m", self.map.width_m, 0.5, 1000.0);
         c.range("map.height_m", self.map.height_m, 0.5, 1000.0);
         c.range("map.resolution_m", self.map.resolution_m, 0.005, 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigError;
+
+    /// The mapper's fields are checked with their dotted paths and the line they are on.
+    #[test]
+    fn a_bad_mapping_field_is_named_by_its_dotted_path_and_line() {
+        let text = SlamConfig::DEFAULT_TEXT.replacen("hit_depth_m: 0.02", "hit_depth_m: -0.01", 1);
+        assert_ne!(text, SlamConfig::DEFAULT_TEXT, "default slam.ron layout");
+        let line = text
+            .lines()
+            .position(|l| l.contains("hit_depth_m: -0.01"))
+            .expect("line")
+            + 1;
+        let err = SlamConfig::parse(&text, "slam.ron").expect_err("a negative depth");
+        let ConfigError::Range {
+            field, line: at, ..
+        } = &err
+        else {
+            panic!("expected a range error, got {err}");
+        };
+        assert_eq!(
+            (field.as_str(), *at),
+            ("mapping.hit_depth_m", line),
+            "{err}"
+        );
+
+        let text = SlamConfig::DEFAULT_TEXT.replacen(
+            "        max_range_m: 8.0,",
+            "        max_range_m: 0.1,",
+            1,
+        );
+        let err = SlamConfig::parse(&text, "slam.ron").expect_err("max below min");
+        assert!(
+            matches!(&err, ConfigError::Range { field, message, .. }
+                if field == "mapping.max_range_m" && message.contains("min_range_m (0.15)")),
+            "{err}"
+        );
     }
 }
