@@ -165,7 +165,7 @@ pub fn run_robot(
         .start(Pose2::default())
         .core(CoreStack {
             estimator: estimator.estimator,
-            mission: Mission::new(options.mission.mission, waypoints, &configs),
+            mission: Mission::new(options.mission.mission, waypoints),
             recorder,
             known_map,
             init: estimator.init,

@@ -171,11 +171,7 @@ pub fn build_sim_app(
         .start(options.start)
         .core(CoreStack {
             estimator: options.estimator.estimator,
-            mission: Mission::new(
-                options.mission.mission,
-                setup.waypoints.clone(),
-                &setup.configs,
-            ),
+            mission: Mission::new(options.mission.mission, setup.waypoints.clone()),
             recorder,
             known_map: setup.known_map.clone(),
             init: options.estimator.init,

@@ -201,7 +201,7 @@ pub fn run_replay(
         start: recorded.start,
         core: CoreStack {
             estimator,
-            mission: Mission::new(recorded.mission, waypoints, &configs),
+            mission: Mission::new(recorded.mission, waypoints),
             recorder: trajectory,
             known_map,
             init: recorded.init,

@@ -302,7 +302,6 @@ mod tests {
                 mission: crate::systems::Mission::new(
                     crate::systems::MissionKind::Square,
                     Vec::new(),
-                    &configs,
                 ),
                 recorder: crate::systems::TrajectoryRecorder::new(Box::new(std::io::sink())),
                 known_map: None,
