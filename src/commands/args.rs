@@ -67,7 +67,7 @@ impl Default for EstimatorArgs {
 #[derive(clap::Args, Clone, Debug, Default)]
 pub struct OutputArgs {
     /// Output folder; default: a new folder under ./botlab-out/.
-    #[arg(long = "out", value_name = "OUT")]
+    #[arg(long = "out", value_name = "DIR")]
     pub out_dir: Option<PathBuf>,
     /// Write into a `--out` folder that is not empty.
     #[arg(long)]

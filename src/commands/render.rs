@@ -46,7 +46,7 @@ pub struct RenderOptions {
     /// The recording (`run.mcap`).
     pub file: PathBuf,
     /// Output folder; default: the recording's folder.
-    #[arg(long = "out")]
+    #[arg(long = "out", value_name = "DIR")]
     pub out_dir: Option<PathBuf>,
     /// Replace an existing `map.png` and `plots/` there (a run's own, by default).
     #[arg(long)]

@@ -46,12 +46,13 @@ pub struct RobotOptions {
     /// Stop after this many seconds.
     #[arg(
         long = "max-time",
+        value_name = "SECONDS",
         default_value_t = 300.0,
         allow_negative_numbers = true
     )]
     pub max_time_s: f64,
     /// Config folder (watched: saved edits apply while running).
-    #[arg(long = "config")]
+    #[arg(long = "config", value_name = "DIR")]
     pub config_dir: Option<PathBuf>,
     #[command(flatten)]
     pub output: OutputArgs,

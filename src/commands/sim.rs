@@ -41,6 +41,7 @@ pub struct SimOptions {
     /// Stop after this much simulated time, seconds.
     #[arg(
         long = "max-sim-time",
+        value_name = "SECONDS",
         default_value_t = 120.0,
         allow_negative_numbers = true
     )]
@@ -49,7 +50,7 @@ pub struct SimOptions {
     #[arg(long)]
     pub realtime: bool,
     /// Config folder; files missing there use the embedded defaults.
-    #[arg(long = "config")]
+    #[arg(long = "config", value_name = "DIR")]
     pub config_dir: Option<PathBuf>,
     #[command(flatten)]
     pub output: OutputArgs,

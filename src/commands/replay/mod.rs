@@ -32,7 +32,7 @@ pub struct ReplayOptions {
     #[arg(long)]
     pub map: Option<PathBuf>,
     /// Config folder (default: the configuration stored in the recording).
-    #[arg(long = "config")]
+    #[arg(long = "config", value_name = "DIR")]
     pub config_dir: Option<PathBuf>,
     #[command(flatten)]
     pub output: OutputArgs,
