@@ -15,7 +15,6 @@ use crate::components::*;
 use crate::config::{
     CalibrationConfig, ConfigSet, EncoderSpec, RobotConfig, WheelCommandCorrection,
 };
-use crate::hardware::board::BoardGeneration;
 use crate::map::OccupancyGrid;
 use crate::schedule::{RobotApp, RobotSystems};
 use bevy_ecs::prelude::*;
@@ -155,15 +154,7 @@ pub fn calibrate_sim(
                 app.step();
             }
             let after = encoders(&mut app);
-            let dt = after.time_s - before.time_s;
-            let (left, right) = configs
-                .robot
-                .encoder(crate::sim::SIM_BOARD)
-                .wheel_speeds_rad_s(
-                    (before.left_ticks, before.right_ticks),
-                    (after.left_ticks, after.right_ticks),
-                    dt,
-                );
+            let (left, right) = after.speeds_since(&before).unwrap_or((0.0, 0.0));
             let (li, ri) = if sign > 0.0 { (0, 2) } else { (1, 3) };
             // A wheel that did not turn (below its friction) tells nothing about the line.
             if left.abs() > 0.5 {
@@ -210,10 +201,11 @@ fn encoders(app: &mut RobotApp) -> WheelEncoders {
 pub trait VelocityRig {
     /// Command a body velocity (m/s, rad/s) and hold it for `seconds`.
     fn drive(&mut self, linear_m_s: f64, angular_rad_s: f64, seconds: f64) -> Result<(), String>;
-    /// Newest cumulative encoder counts (left, right) and their time, s.
+    /// Newest cumulative encoder counts (left, right) as the board reports them, and their
+    /// time, s.
     fn encoders(&mut self) -> Result<(i64, i64, f64), String>;
-    /// The control board's firmware generation (which encoder section of `robot.ron` applies).
-    fn board(&self) -> BoardGeneration;
+    /// The encoder section of `robot.ron` that applies to this board.
+    fn encoder(&self) -> EncoderSpec;
     /// The board's own odometry position (x, y), m, if it reports one.
     fn board_position(&mut self) -> Option<(f64, f64)>;
 }
@@ -231,7 +223,7 @@ pub fn calibrate_board(
     measure_s: f64,
 ) -> Result<(CalibrationConfig, Vec<FitReport>), CalibrationError> {
     let geometry = robot.geometry();
-    let encoder = *robot.encoder(rig.board());
+    let encoder = rig.encoder();
     // (commanded wheel rad/s, measured wheel rad/s) for LF, LR, RF, RR.
     let mut points: [Vec<(f64, f64)>; 4] = Default::default();
     for &speed in &PORT_SPEEDS_M_S {
@@ -400,23 +392,6 @@ pub fn measure_encoders(
     Ok((spec, measured))
 }
 
-/// `robot.ron` with `board`'s encoder section replaced by `spec`.
-pub fn robot_ron_with_encoders(
-    robot: &RobotConfig,
-    board: BoardGeneration,
-    spec: EncoderSpec,
-    how: &str,
-) -> String {
-    let mut robot = robot.clone();
-    match board {
-        BoardGeneration::W23 => robot.encoders.w23 = spec,
-        BoardGeneration::Current => robot.encoders.current = spec,
-    }
-    let body =
-        ron::ser::to_string_pretty(&robot, ron::ser::PrettyConfig::default()).unwrap_or_default();
-    format!("// Robot geometry and sensors; the {board} encoders measured by `{how}`.\n{body}\n")
-}
-
 /// The calibration as a commented RON file.
 pub fn calibration_ron(
     calibration: &CalibrationConfig,
@@ -459,7 +434,7 @@ mod tests {
             };
             let l = actual(wheels.left_rad_s, self.gains[0], self.gains[1]);
             let r = actual(wheels.right_rad_s, self.gains[2], self.gains[3]);
-            let encoder = self.robot.encoder(self.board());
+            let encoder = self.encoder();
             let per_rad = encoder.counts_per_revolution / TAU;
             self.ticks.0 += l * seconds * per_rad * f64::from(encoder.left_polarity);
             self.ticks.1 += r * seconds * per_rad * f64::from(encoder.right_polarity);
@@ -473,9 +448,9 @@ mod tests {
                 self.time_s,
             ))
         }
-        fn board(&self) -> BoardGeneration {
+        fn encoder(&self) -> EncoderSpec {
             // Mirrored slots: the right count falls forward, which the fit must undo.
-            BoardGeneration::Current
+            self.robot.encoders.current
         }
         fn board_position(&mut self) -> Option<(f64, f64)> {
             None
@@ -532,20 +507,6 @@ mod tests {
         assert!(encoder_spec_from_turns(3.0, w(11_232, 0), w(4680, 0)).is_err());
         assert!(encoder_spec_from_turns(3.0, w(11_232, 5000), w(11_232, 0)).is_err());
         assert!(encoder_spec_from_turns(0.0, w(1, 0), w(1, 0)).is_err());
-    }
-
-    #[test]
-    fn encoder_section_written_parses_back() {
-        let robot = RobotConfig::embedded().expect("robot");
-        let spec = EncoderSpec {
-            counts_per_revolution: 1558.0,
-            left_polarity: -1,
-            right_polarity: 1,
-        };
-        let text = robot_ron_with_encoders(&robot, BoardGeneration::W23, spec, "test");
-        let back = RobotConfig::parse(&text, "robot.ron").expect("valid");
-        assert_eq!(back.encoders.w23, spec);
-        assert_eq!(back.encoders.current, robot.encoders.current);
     }
 
     #[test]

@@ -471,8 +471,9 @@ fn monitor(
 
 fn calibrate_encoders(args: EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     use botlab::app::write_new_file;
-    use botlab::calibration::{measure_encoders, robot_ron_with_encoders};
+    use botlab::calibration::measure_encoders;
     use botlab::config::ConfigSet;
+    use botlab::hardware::board::robot_ron_with_encoders;
     if let Some(out) = &args.out
         && out.exists()
         && !args.force
@@ -522,7 +523,7 @@ fn calibrate_encoders(args: EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> Ex
             return ExitCode::FAILURE;
         }
     };
-    let configured = configs.robot.encoder(board);
+    let configured = board.encoder(&configs.robot.encoders);
     println!(
         "measured: {:.1} counts per wheel turn, left polarity {:+}, right polarity {:+} (robot.ron {board}: {:.1}, {:+}, {:+})",
         spec.counts_per_revolution,

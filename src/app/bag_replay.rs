@@ -103,7 +103,6 @@ pub fn run_bag_replay(
         },
         feed: ReplayFeed::with_pose_odometry(bag.ticks),
         slam_geometry: slam_map_geometry(&configs.slam, &bag.start),
-        board: crate::hardware::board::BoardGeneration::Current,
         // No run.mcap: the bag is the recording.
         mcap: None,
         announcement,

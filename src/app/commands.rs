@@ -29,8 +29,9 @@ struct ReplayLabels<'a> {
     slam_geometry: GridGeometry,
     /// The waypoint file's text (`path` missions).
     waypoints: Option<String>,
-    /// The board generation of the encoder counts.
-    board: crate::hardware::board::BoardGeneration,
+    /// The control board the run drove, if any (informative since format 3; formats 1 and 2
+    /// needed it to read their counts).
+    board: Option<crate::hardware::board::BoardGeneration>,
     labels: &'a RunLabels<'a>,
 }
 
@@ -62,7 +63,6 @@ fn run_metadata(run: &ReplayLabels) -> BTreeMap<String, String> {
         ("estimator", labels.estimator.name().to_string()),
         ("mission", mission_name(labels.mission)),
         ("init", init_name(run.init).to_string()),
-        ("board", run.board.name().to_string()),
         ("world", labels.world.to_string()),
         ("slam_origin_x_m", g.origin_x_m.to_string()),
         ("slam_origin_y_m", g.origin_y_m.to_string()),
@@ -75,6 +75,9 @@ fn run_metadata(run: &ReplayLabels) -> BTreeMap<String, String> {
     .collect();
     if let Some(text) = &run.waypoints {
         meta.insert("waypoints".into(), text.clone());
+    }
+    if let Some(board) = run.board {
+        meta.insert("board".into(), board.name().to_string());
     }
     meta
 }
@@ -132,7 +135,6 @@ pub(super) struct FeedReplay<'a> {
     pub core: CoreStack,
     pub feed: ReplayFeed,
     pub slam_geometry: GridGeometry,
-    pub board: crate::hardware::board::BoardGeneration,
     /// The replay's own `run.mcap`, when it records one.
     pub mcap: Option<Recorder>,
     /// The line that says what runs, given before the run starts.
@@ -158,7 +160,6 @@ pub(super) fn run_feed_replay(
         .build(Platform::Replay {
             feed: replay.feed,
             slam_geometry: replay.slam_geometry,
-            board: replay.board,
         });
     start_recording(&mut app, replay.mcap, progress);
     progress(&replay.announcement);
@@ -230,7 +231,7 @@ pub fn run_sim(
         init: options.init,
         slam_geometry: *setup.world.geometry(),
         waypoints,
-        board: crate::sim::SIM_BOARD,
+        board: None,
         labels: &labels,
     };
     let mcap = open_recorder(&options.recording, &out, &replay_labels)?;
@@ -377,7 +378,7 @@ pub fn run_robot(
         init: options.init,
         slam_geometry: slam_map_geometry(&configs.slam, &Pose2::default()),
         waypoints,
-        board,
+        board: Some(board),
         labels: &labels,
     };
     let mcap = match open_recorder(&options.recording, &out, &replay_labels) {
@@ -428,7 +429,7 @@ pub fn run_replay(
     }
     let started_at = SystemTime::now();
     let file = options.file.as_path();
-    let recording = load_recording(file)?;
+    let mut recording = load_recording(file)?;
     let bad_label = |key: &str, text: &str| crate::replay::ReplayError {
         file: file.display().to_string(),
         message: format!("metadata: `{key}` = `{text}` is not valid"),
@@ -448,10 +449,15 @@ pub fn run_replay(
     let mission_text = recording.label(file, "mission")?;
     let mission = <MissionKind as clap::ValueEnum>::from_str(mission_text, false)
         .map_err(|_| bad_label("mission", mission_text))?;
-    let board = match recording.label(file, "board")? {
-        "w23" => crate::hardware::board::BoardGeneration::W23,
-        "current" => crate::hardware::board::BoardGeneration::Current,
-        other => return Err(bad_label("board", other).into()),
+    // Formats 1 and 2 hold the board's own counts: its encoder section reads them.
+    let board = if recording.board_counts || recording.run.contains_key("board") {
+        let name = recording.label(file, "board")?;
+        Some(
+            crate::hardware::board::BoardGeneration::from_name(name)
+                .ok_or_else(|| bad_label("board", name))?,
+        )
+    } else {
+        None
     };
     let init = match recording.label(file, "init")? {
         "pose" => FilterInit::AtStart,
@@ -511,6 +517,9 @@ pub fn run_replay(
         start,
         started_at,
     };
+    if let Some(board) = board {
+        recording.resolve_board_counts(board.encoder(&configs.robot.encoders));
+    }
     let feed = ReplayFeed::new(recording.ticks);
     let replay_labels = ReplayLabels {
         init,
@@ -540,7 +549,6 @@ pub fn run_replay(
         },
         feed,
         slam_geometry,
-        board,
         mcap,
         announcement,
         end_of_feed_succeeds: false,

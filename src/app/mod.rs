@@ -115,8 +115,6 @@ pub enum Platform {
         feed: ReplayFeed,
         /// The recorded run's SLAM map geometry.
         slam_geometry: GridGeometry,
-        /// The board generation whose encoders the recording's counts came from.
-        board: crate::hardware::board::BoardGeneration,
     },
 }
 
@@ -232,9 +230,8 @@ impl<'a> AppBuilder<'a> {
             Platform::Hardware(links) => {
                 app.add_plugin(&HardwarePlugin { links });
             }
-            Platform::Replay { feed, board, .. } => {
+            Platform::Replay { feed, .. } => {
                 app.world.insert_resource(feed);
-                app.world.insert_resource(board);
                 app.add_plugin(&ReplayPlugin);
             }
         }

@@ -1,17 +1,82 @@
 use bevy_ecs::prelude::Component;
 
-/// Cumulative wheel encoder counts, as the control board reports them (polarity not yet
-/// applied).
+/// Cumulative wheel rotation: what every platform plugin hands the core. The plugin applies
+/// its encoder's sign (both counts grow when the robot drives forward) and gives its
+/// resolution, so nothing in the core knows which board, simulator or recording it came from.
+///
+/// Whole counts rather than radians: the difference of two readings is exact, so odometry
+/// does the same arithmetic wherever the wheel started. [`WheelEncoders::left_rad`] and
+/// [`WheelEncoders::right_rad`] give the angles.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
 pub struct WheelEncoders {
-    /// Left wheel, counts.
-    pub left_ticks: i64,
-    /// Right wheel, counts.
-    pub right_ticks: i64,
+    /// Left wheel, counts, forward positive.
+    pub left_counts: i64,
+    /// Right wheel, counts, forward positive.
+    pub right_counts: i64,
+    /// Counts per wheel revolution (the plugin's encoder resolution; 0 before the first
+    /// reading).
+    pub counts_per_revolution: f64,
     /// Time of the reading on the schedule clock, s.
     pub time_s: f64,
     /// Increments with every new reading (0: none yet).
     pub sequence: u64,
+}
+
+impl WheelEncoders {
+    /// Wheel rotation per count, rad.
+    pub fn rad_per_count(&self) -> f64 {
+        std::f64::consts::TAU / self.counts_per_revolution
+    }
+
+    /// Left wheel angle since the counter's zero, rad, forward positive.
+    pub fn left_rad(&self) -> f64 {
+        self.left_counts as f64 * self.rad_per_count()
+    }
+
+    /// Right wheel angle since the counter's zero, rad, forward positive.
+    pub fn right_rad(&self) -> f64 {
+        self.right_counts as f64 * self.rad_per_count()
+    }
+
+    /// Mean wheel speeds (left, right), rad/s, from `before` (left, right counts) to this
+    /// reading over `dt_s`.
+    pub fn speeds_from(&self, before: (i64, i64), dt_s: f64) -> (f64, f64) {
+        let per_count = self.rad_per_count() / dt_s;
+        (
+            self.left_counts.wrapping_sub(before.0) as f64 * per_count,
+            self.right_counts.wrapping_sub(before.1) as f64 * per_count,
+        )
+    }
+
+    /// Mean wheel speeds (left, right), rad/s, since the reading `before`; None when there
+    /// was none (sequence 0) or no time passed.
+    pub fn speeds_since(&self, before: &WheelEncoders) -> Option<(f64, f64)> {
+        let dt_s = self.time_s - before.time_s;
+        (before.sequence > 0 && dt_s > 0.0)
+            .then(|| self.speeds_from((before.left_counts, before.right_counts), dt_s))
+    }
+}
+
+/// The wheel speeds the encoders measured, written by the platform plugin with each new
+/// reading (from the counts since the reading before).
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub struct MeasuredWheelSpeeds {
+    /// Left wheel, rad/s, forward positive.
+    pub left_rad_s: f64,
+    /// Right wheel, rad/s, forward positive.
+    pub right_rad_s: f64,
+}
+
+impl MeasuredWheelSpeeds {
+    /// The speeds from `before` to `now`, if they can be measured; otherwise unchanged.
+    pub fn update(&mut self, before: &WheelEncoders, now: &WheelEncoders) {
+        if let Some((left_rad_s, right_rad_s)) = now.speeds_since(before) {
+            *self = Self {
+                left_rad_s,
+                right_rad_s,
+            };
+        }
+    }
 }
 
 /// Inertial measurement: the z-axis gyro is what odometry uses.
@@ -238,6 +303,39 @@ mod tests {
         ccw.angles_rad.swap(3, 4);
         let err = ccw.check_contract().expect_err("a clockwise step");
         assert!(err.contains("not in counter-clockwise"), "{err}");
+    }
+
+    #[test]
+    fn encoder_angles_and_speeds_follow_the_counts() {
+        let before = WheelEncoders {
+            left_counts: 100,
+            right_counts: -50,
+            counts_per_revolution: 400.0,
+            time_s: 1.0,
+            sequence: 1,
+        };
+        let now = WheelEncoders {
+            left_counts: 300,
+            right_counts: 150,
+            time_s: 1.5,
+            sequence: 2,
+            ..before
+        };
+        let quarter = std::f64::consts::FRAC_PI_2;
+        assert!((before.left_rad() - quarter).abs() < 1e-12);
+        assert!((before.right_rad() + 0.5 * quarter).abs() < 1e-12);
+        // 200 counts of 400 a turn in 0.5 s: one turn per second on both wheels.
+        let (left, right) = now.speeds_since(&before).expect("measurable");
+        let turn = std::f64::consts::TAU;
+        assert!((left - turn).abs() < 1e-12 && (right - turn).abs() < 1e-12);
+        let mut measured = MeasuredWheelSpeeds::default();
+        measured.update(&before, &now);
+        assert_eq!((measured.left_rad_s, measured.right_rad_s), (left, right));
+        // No reading before, or no time between: nothing measured, the last value stays.
+        assert_eq!(now.speeds_since(&WheelEncoders::default()), None);
+        assert_eq!(now.speeds_since(&now), None);
+        measured.update(&now, &now);
+        assert_eq!(measured.left_rad_s, left);
     }
 
     #[test]

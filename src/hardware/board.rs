@@ -1,13 +1,15 @@
 //! The two MBot control-board firmware generations, telling them apart from the byte stream
-//! (`shared/specs/mbot-serial-current.md` section 8), and their keep-alive timing.
+//! (`shared/specs/mbot-serial-current.md` section 8), their keep-alive timing, and which
+//! `robot.ron` encoder section each one's counts follow (the only place that picks one: the
+//! plugin hands the core forward-positive counts, so nothing else knows the board).
 
 use super::mbot_serial::{self, MbotMessage, MotorCommandMsg, RawFrame, Timesync};
 use super::mbot_serial_current::{self as current, CurrentMessage, Twist2dMsg};
-use bevy_ecs::prelude::Resource;
+use crate::config::{BoardEncoders, EncoderSpec, RobotConfig};
 use std::time::Duration;
 
 /// A control-board firmware generation. Same framing, different topics and payloads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Resource, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BoardGeneration {
     /// ROB550 W23 firmware (`mbot-serial.md`): topics 240/220/210, 50 Hz.
@@ -23,6 +25,29 @@ impl BoardGeneration {
         match self {
             Self::W23 => "w23",
             Self::Current => "current",
+        }
+    }
+
+    /// The generation named `name` ([`BoardGeneration::name`]), if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::W23, Self::Current]
+            .into_iter()
+            .find(|g| g.name() == name)
+    }
+
+    /// This generation's section of `robot.ron`'s `encoders`.
+    pub fn encoder(self, encoders: &BoardEncoders) -> &EncoderSpec {
+        match self {
+            Self::W23 => &encoders.w23,
+            Self::Current => &encoders.current,
+        }
+    }
+
+    /// This generation's section of `robot.ron`'s `encoders`, to replace.
+    pub fn encoder_mut(self, encoders: &mut BoardEncoders) -> &mut EncoderSpec {
+        match self {
+            Self::W23 => &mut encoders.w23,
+            Self::Current => &mut encoders.current,
         }
     }
 
@@ -89,13 +114,25 @@ impl std::str::FromStr for BoardChoice {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "auto" => Ok(Self::Auto),
-            "w23" => Ok(Self::Only(BoardGeneration::W23)),
-            "current" => Ok(Self::Only(BoardGeneration::Current)),
-            other => Err(format!(
-                "unknown board `{other}`: expected w23, current or auto"
-            )),
+            other => BoardGeneration::from_name(other)
+                .map(Self::Only)
+                .ok_or_else(|| format!("unknown board `{other}`: expected w23, current or auto")),
         }
     }
+}
+
+/// `robot.ron` with `board`'s encoder section replaced by `spec` (`botlab calibrate encoders`).
+pub fn robot_ron_with_encoders(
+    robot: &RobotConfig,
+    board: BoardGeneration,
+    spec: EncoderSpec,
+    how: &str,
+) -> String {
+    let mut robot = robot.clone();
+    *board.encoder_mut(&mut robot.encoders) = spec;
+    let body =
+        ron::ser::to_string_pretty(&robot, ron::ser::PrettyConfig::default()).unwrap_or_default();
+    format!("// Robot geometry and sensors; the {board} encoders measured by `{how}`.\n{body}\n")
 }
 
 /// The generation a well-formed frame proves, if it is decisive (spec section 8 table).
@@ -286,6 +323,33 @@ mod tests {
         }
         assert!(worst < Duration::from_millis(300), "worst gap {worst:?}");
         assert!(sent > 300 * 3, "{sent} timesyncs");
+    }
+
+    #[test]
+    fn each_generation_names_its_encoder_section() {
+        use crate::config::ConfigFile;
+        let robot = RobotConfig::embedded().expect("robot");
+        for board in [BoardGeneration::W23, BoardGeneration::Current] {
+            assert_eq!(BoardGeneration::from_name(board.name()), Some(board));
+        }
+        assert_eq!(BoardGeneration::from_name("auto"), None);
+        assert_eq!(
+            BoardGeneration::W23.encoder(&robot.encoders),
+            &robot.encoders.w23
+        );
+        assert_eq!(
+            BoardGeneration::Current.encoder(&robot.encoders),
+            &robot.encoders.current
+        );
+        let spec = EncoderSpec {
+            counts_per_revolution: 1558.0,
+            left_polarity: -1,
+            right_polarity: 1,
+        };
+        let text = robot_ron_with_encoders(&robot, BoardGeneration::W23, spec, "test");
+        let back = RobotConfig::parse(&text, "robot.ron").expect("valid");
+        assert_eq!(back.encoders.w23, spec);
+        assert_eq!(back.encoders.current, robot.encoders.current);
     }
 
     #[test]

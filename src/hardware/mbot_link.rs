@@ -760,7 +760,6 @@ mod tests {
         world.insert_resource(crate::resources::Clock::new(0.02));
         world.insert_resource(configs.robot.clone());
         world.insert_resource(configs.control.clone());
-        world.insert_resource(BoardGeneration::W23);
         world.insert_resource(HardwareLinks::new(
             handle.clone(),
             None,

@@ -1,13 +1,15 @@
 //! The hardware plugin: the real robot behind the same components as the simulator.
 //! Sense copies what the link threads received into the sensor components (never blocking on
-//! a port); Actuate hands the velocity command to the MBot link.
+//! a port), the encoder counts turned by the board's encoder section into forward-positive
+//! counts with their resolution, and the wheel speeds they measure; Actuate hands the velocity
+//! command to the MBot link and writes the wheel speeds it asks the board for.
 
 use super::board::BoardGeneration;
 use super::gripper_link::GripperHandle;
 use super::lidar_link::{LidarHandle, revolution_scan};
 use super::mbot_link::MbotHandle;
 use crate::components::*;
-use crate::config::{CalibrationConfig, RobotConfig};
+use crate::config::{CalibrationConfig, EncoderSpec, RobotConfig};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
@@ -68,7 +70,6 @@ pub struct HardwarePlugin {
 impl RobotPlugin for HardwarePlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(self.links.clone());
-        world.insert_resource(self.links.board);
         if self.links.gripper.is_some() {
             let params = world.resource::<RobotConfig>().forklift;
             let robots: Vec<Entity> = world
@@ -94,10 +95,12 @@ impl RobotPlugin for HardwarePlugin {
 /// then the newest encoder, IMU and lidar data from the link threads.
 pub fn hardware_sense_system(
     mut clock: ResMut<Clock>,
+    robot: Res<RobotConfig>,
     mut links: ResMut<HardwareLinks>,
     mut query: Query<
         (
             &mut WheelEncoders,
+            &mut MeasuredWheelSpeeds,
             &mut Imu,
             &mut LidarScan,
             &mut LinkHealth,
@@ -112,7 +115,7 @@ pub fn hardware_sense_system(
     let mut lidar_status = links.lidar.as_ref().map(LidarHandle::status);
     let lidar = lidar_status.as_mut().and_then(|l| l.latest.take());
     let gripper_status = links.gripper.as_ref().map(GripperHandle::status);
-    for (mut encoders, mut imu, mut scan, mut health) in &mut query {
+    for (mut encoders, mut measured, mut imu, mut scan, mut health) in &mut query {
         let now_s = clock.now_s;
         let mbot = device_link(
             health.mbot.as_ref(),
@@ -161,12 +164,18 @@ pub fn hardware_sense_system(
         if let Some((e, received)) = status.encoders
             && status.encoder_frames != links.seen_encoder_frames
         {
-            *encoders = WheelEncoders {
-                left_ticks: e.left_ticks,
-                right_ticks: e.right_ticks,
+            // `encoders` is restart-only: the section stays the one the run started with.
+            let encoder: &EncoderSpec = links.board.encoder(&robot.encoders);
+            let (left_counts, right_counts) = encoder.signed_ticks(e.left_ticks, e.right_ticks);
+            let reading = WheelEncoders {
+                left_counts,
+                right_counts,
+                counts_per_revolution: encoder.counts_per_revolution,
                 time_s: since_start(received),
                 sequence: encoders.sequence + 1,
             };
+            measured.update(&encoders, &reading);
+            *encoders = reading;
         }
         if let Some((i, received)) = status.imu
             && status.imu_frames != links.seen_imu_frames
@@ -272,40 +281,44 @@ pub fn hardware_forklift_actuate_system(
     }
 }
 
-/// Actuate: apply the calibrated per-wheel command correction and hand the body velocity to
-/// the MBot link (which sends it at the board's rate, or zero when stale).
+/// Actuate: apply the calibrated per-wheel command correction, hand the body velocity of the
+/// corrected wheel speeds to the MBot link (which sends it at the board's rate, or zero when
+/// stale) and write those wheel speeds as the board's targets (`WheelSpeedCommand`).
 pub fn hardware_actuate_system(
     links: Res<HardwareLinks>,
     robot: Res<RobotConfig>,
     calibration: Res<CalibrationConfig>,
-    query: Query<&VelocityCommand, With<Robot>>,
+    mut query: Query<(&VelocityCommand, &mut WheelSpeedCommand), With<Robot>>,
 ) {
-    for command in &query {
-        let (v, w) = corrected_body_velocity(
+    for (command, mut wheels) in &mut query {
+        let corrected = corrected_wheel_speeds(
             &robot,
             &calibration,
             command.linear_m_s,
             command.angular_rad_s,
         );
+        *wheels = WheelSpeedCommand {
+            left_rad_s: corrected.left_rad_s,
+            right_rad_s: corrected.right_rad_s,
+        };
+        let (v, w) = robot.geometry().wheels_to_body(corrected);
         links.mbot.set_velocity(v as f32, w as f32);
     }
 }
 
-/// The body velocity to send so that the wheels turn as `linear, angular` asks, given the
-/// calibrated per-wheel gain and offset of the board's own wheel loop.
-pub fn corrected_body_velocity(
+/// The wheel speeds to ask the board for so that the wheels turn as `linear, angular` asks,
+/// given the calibrated per-wheel gain and offset of the board's own wheel loop.
+pub fn corrected_wheel_speeds(
     robot: &RobotConfig,
     calibration: &CalibrationConfig,
     linear_m_s: f64,
     angular_rad_s: f64,
-) -> (f64, f64) {
-    let geometry = robot.geometry();
-    let wheels = geometry.body_to_wheels(linear_m_s, angular_rad_s);
-    let corrected = crate::algorithms::kinematics::WheelSpeeds {
+) -> crate::algorithms::kinematics::WheelSpeeds {
+    let wheels = robot.geometry().body_to_wheels(linear_m_s, angular_rad_s);
+    crate::algorithms::kinematics::WheelSpeeds {
         left_rad_s: calibration.left_command.apply(wheels.left_rad_s),
         right_rad_s: calibration.right_command.apply(wheels.right_rad_s),
-    };
-    geometry.wheels_to_body(corrected)
+    }
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@ use super::board::{BoardChoice, BoardGeneration};
 use super::mbot_link::{MbotHandle, MbotLink, MbotLinkConfig};
 use super::port::serial_opener;
 use crate::calibration::VelocityRig;
-use crate::config::ConfigSet;
+use crate::config::{ConfigSet, EncoderSpec};
 use std::time::{Duration, Instant};
 
 /// The MBot link, driven step by step.
@@ -12,6 +12,7 @@ pub struct LinkRig<'a> {
     link: Option<MbotLink>,
     handle: MbotHandle,
     board: BoardGeneration,
+    encoder: EncoderSpec,
     period: Duration,
     started: Instant,
     stop: &'a dyn Fn() -> bool,
@@ -48,6 +49,7 @@ impl<'a> LinkRig<'a> {
             link: Some(link),
             handle,
             board,
+            encoder: *board.encoder(&configs.robot.encoders),
             period,
             started: Instant::now(),
             stop,
@@ -107,8 +109,8 @@ impl VelocityRig for LinkRig<'_> {
         Ok((e.left_ticks, e.right_ticks, t))
     }
 
-    fn board(&self) -> BoardGeneration {
-        self.board
+    fn encoder(&self) -> EncoderSpec {
+        self.encoder
     }
 
     fn board_position(&mut self) -> Option<(f64, f64)> {

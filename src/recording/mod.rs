@@ -32,11 +32,15 @@ pub const RECORDING_FILE: &str = "run.mcap";
 pub const RUN_METADATA: &str = "botlab/run";
 /// Name of the metadata record holding each config file's text, by file name.
 pub const CONFIG_METADATA: &str = "botlab/config";
-/// Version of the recording layout, in [`RUN_METADATA`] as `format`: 2 has the raw inputs in
-/// protobuf (`/raw/tick`, `/raw/scan`), 1 had them in JSON ([`raw`]).
-pub const FORMAT: &str = "botlab-recording/2";
+/// Version of the recording layout, in [`RUN_METADATA`] as `format`: 3 has the encoder
+/// readings as the core got them (forward-positive counts with their resolution), 2 had the
+/// board's own counts (its polarity; the `board` label names its encoder section), both with
+/// the raw inputs in protobuf (`/raw/tick`, `/raw/scan`); 1 had them in JSON ([`raw`]).
+pub const FORMAT: &str = "botlab-recording/3";
 /// The layouts replay reads.
-pub const READABLE_FORMATS: [&str; 2] = ["botlab-recording/1", FORMAT];
+pub const READABLE_FORMATS: [&str; 3] = ["botlab-recording/1", "botlab-recording/2", FORMAT];
+/// The layouts whose encoder readings are the control board's own counts.
+pub const BOARD_COUNT_FORMATS: [&str; 2] = ["botlab-recording/1", "botlab-recording/2"];
 
 /// Where a run's channels go.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -215,10 +219,6 @@ pub struct LastWritten {
     pub imu_sequence: u64,
     /// See `encoders_sequence`.
     pub scan_sequence: u64,
-    /// The last encoder reading (ticks, time), for measured wheel speeds.
-    pub encoders: Option<(i64, i64, f64)>,
-    /// The last measured wheel speeds, rad/s.
-    pub measured_rad_s: (f64, f64),
     /// The link health last written (the default, no links, is not written).
     pub link: crate::components::LinkHealth,
 }

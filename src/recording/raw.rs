@@ -1,13 +1,16 @@
 //! The raw sensor channels: what Sense produced each tick, exactly, so that `botlab replay`
 //! can feed the core the same inputs.
 //!
-//! Format 2 (written now): `/raw/tick` (the clock, and the encoder and gyro readings that
-//! arrived that tick) and `/raw/scan` (each revolution's four per-beam vectors) in protobuf,
+//! Format 3 (written now): `/raw/tick` (the clock, and the encoder and gyro readings that
+//! arrived that tick, the encoders as the core gets them: forward-positive counts and their
+//! resolution) and `/raw/scan` (each revolution's four per-beam vectors) in protobuf,
 //! with a schema the Foxglove app decodes and plots. Protobuf keeps floats bit for bit and
 //! packs a scan's vectors as raw little-endian arrays: encoding one costs a copy, where JSON
-//! spent about 30 % of the recording's time formatting 1,440 floats a revolution. Format 1 (JSON
-//! `/raw/clock`, `/raw/encoders`, `/raw/imu`, `/raw/scan`) is still read. `/raw/link` is JSON
-//! in both: it is written only when the link health changes.
+//! spent about 30 % of the recording's time formatting 1,440 floats a revolution. Format 2 (the
+//! same messages with the control board's own counts, no resolution) and format 1 (JSON
+//! `/raw/clock`, `/raw/encoders`, `/raw/imu`, `/raw/scan`, board counts too) are still read:
+//! replay turns their counts with the recorded board's encoder section. `/raw/link` is JSON
+//! in all: it is written only when the link health changes.
 
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -19,7 +22,7 @@ pub const TICK_SCHEMA: &str = "botlab.RawTick";
 /// Schema (protobuf message) name of [`SCAN_TOPIC`] in format 2.
 pub const SCAN_SCHEMA: &str = "botlab.RawScan";
 
-/// One tick of format 2: the schedule clock after Sense, and the readings that arrived.
+/// One tick of formats 2 and 3: the schedule clock after Sense, and the readings that arrived.
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct RawTickMessage {
     /// Tick number (`Clock::tick`).
@@ -36,21 +39,26 @@ pub struct RawTickMessage {
     pub imu: Option<GyroReading>,
 }
 
-/// An encoder reading inside a [`RawTickMessage`].
+/// An encoder reading inside a [`RawTickMessage`]: format 3's is the
+/// [`WheelEncoders`](crate::components::WheelEncoders) the core got; format 2's has the
+/// board's own counts (its polarity) and no resolution (0).
 #[derive(Clone, Copy, PartialEq, prost::Message)]
 pub struct EncoderReading {
-    /// Left wheel, counts (board polarity).
+    /// Left wheel, counts (format 3: forward positive; 2: board polarity).
     #[prost(sint64, tag = "1")]
-    pub left_ticks: i64,
+    pub left_counts: i64,
     /// Right wheel, counts.
     #[prost(sint64, tag = "2")]
-    pub right_ticks: i64,
+    pub right_counts: i64,
     /// Reading time, s.
     #[prost(double, tag = "3")]
     pub time_s: f64,
     /// The reading's sequence number.
     #[prost(uint64, tag = "4")]
     pub sequence: u64,
+    /// Counts per wheel revolution (format 3).
+    #[prost(double, tag = "5")]
+    pub counts_per_revolution: f64,
 }
 
 /// A gyro reading inside a [`RawTickMessage`].
@@ -101,17 +109,6 @@ impl RawTickMessage {
         }
     }
 
-    /// The encoder reading, as format 1 held it.
-    pub fn raw_encoders(&self) -> Option<RawEncoders> {
-        self.encoders.map(|e| RawEncoders {
-            tick: self.tick,
-            left_ticks: e.left_ticks,
-            right_ticks: e.right_ticks,
-            time_s: e.time_s,
-            sequence: e.sequence,
-        })
-    }
-
     /// The gyro reading, as format 1 held it.
     pub fn raw_imu(&self) -> Option<RawImu> {
         self.imu.map(|g| RawImu {
@@ -144,7 +141,8 @@ pub struct RawClock {
     pub now_s: f64,
 }
 
-/// A new encoder reading (written on the tick it arrived).
+/// Format 1's `/raw/encoders`: a new encoder reading, the board's own counts (written on the
+/// tick it arrived).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RawEncoders {
     /// Tick it arrived on.

@@ -65,10 +65,11 @@ pub fn protobuf_schema() -> Vec<u8> {
             message(
                 "EncoderReading",
                 vec![
-                    one("left_ticks", 1, Type::Sint64),
-                    one("right_ticks", 2, Type::Sint64),
+                    one("left_counts", 1, Type::Sint64),
+                    one("right_counts", 2, Type::Sint64),
                     one("time_s", 3, Type::Double),
                     one("sequence", 4, Type::Uint64),
+                    one("counts_per_revolution", 5, Type::Double),
                 ],
             ),
             message(
@@ -212,10 +213,11 @@ mod tests {
             tick: 7,
             now_s: 0.14,
             encoders: Some(EncoderReading {
-                left_ticks: -3,
-                right_ticks: 5,
+                left_counts: -3,
+                right_counts: 5,
                 time_s: 0.13,
                 sequence: 2,
+                counts_per_revolution: 3744.0,
             }),
             imu: Some(GyroReading {
                 gyro_z_rad_s: -0.5,
@@ -275,7 +277,7 @@ mod tests {
             "every declared field is encoded, and only those"
         );
         // sint64 is zigzag-encoded: -3 is 5 on the wire (int64 would be ten bytes of 0xFF...).
-        assert_eq!(seen["EncoderReading.left_ticks"], 5);
+        assert_eq!(seen["EncoderReading.left_counts"], 5);
         assert_eq!(seen["RawTick.tick"], 7);
         // And back, bit for bit.
         assert_eq!(RawTickMessage::decode(&tick.encode_to_vec()[..]), Ok(tick));

@@ -2,16 +2,19 @@
 //! tick, so the core runs unchanged on what the robot sensed. With the configuration, seed,
 //! start pose and mission the recording holds, the core computes exactly what it computed
 //! then (the determinism contract, `tests/system/replay.rs`). A ROS 2 bag ([`bag`]) plays
-//! through the same feed, with odometry poses in place of encoder readings.
+//! through the same feed, with odometry poses in place of encoder readings. Like the other
+//! platforms, replay writes the measured wheel speeds with each encoder reading and, in
+//! Actuate, the wheel targets of the body command (what a control board would be asked).
 
 pub mod bag;
 
 use crate::components::*;
+use crate::config::{EncoderSpec, RobotConfig};
 use crate::recording::raw::{
     CLOCK_TOPIC, ENCODERS_TOPIC, IMU_TOPIC, LINK_TOPIC, RawClock, RawEncoders, RawImu, RawLink,
     RawScan, RawScanMessage, RawTickMessage, SCAN_TOPIC, TICK_TOPIC,
 };
-use crate::recording::{CONFIG_METADATA, READABLE_FORMATS, RUN_METADATA};
+use crate::recording::{BOARD_COUNT_FORMATS, CONFIG_METADATA, READABLE_FORMATS, RUN_METADATA};
 use crate::resources::Clock;
 use crate::schedule::{RobotPlugin, RobotSystems};
 use bevy_ecs::prelude::*;
@@ -34,8 +37,9 @@ pub struct ReplayError {
 pub struct ReplayTick {
     /// The clock after Sense.
     pub clock: Option<RawClock>,
-    /// A new encoder reading.
-    pub encoders: Option<RawEncoders>,
+    /// A new encoder reading, as Sense hands it to the core (until
+    /// [`Recording::resolve_board_counts`], formats 1 and 2's hold the board's own counts).
+    pub encoders: Option<WheelEncoders>,
     /// A new gyro reading.
     pub imu: Option<RawImu>,
     /// A new lidar revolution.
@@ -56,6 +60,10 @@ pub struct Recording {
     pub configs: BTreeMap<String, String>,
     /// Ticks in order, each with its clock.
     pub ticks: Vec<ReplayTick>,
+    /// Formats 1 and 2 recorded the control board's own counts (its polarity) without their
+    /// resolution: the ticks' readings hold them as recorded, with no resolution, until
+    /// [`Recording::resolve_board_counts`] turns them with the recorded board's encoders.
+    pub board_counts: bool,
 }
 
 impl Recording {
@@ -65,6 +73,22 @@ impl Recording {
             .get(key)
             .map(String::as_str)
             .ok_or_else(|| error(file, format!("metadata `{RUN_METADATA}` has no `{key}`")))
+    }
+
+    /// Turn the board counts of a format 1 or 2 recording into the readings the core got,
+    /// with `board`, the encoder section of the board the recording names (`board` label).
+    /// Nothing to do for format 3, whose readings are already the core's.
+    pub fn resolve_board_counts(&mut self, board: &EncoderSpec) {
+        if !self.board_counts {
+            return;
+        }
+        for reading in self.ticks.iter_mut().filter_map(|t| t.encoders.as_mut()) {
+            let (left, right) = board.signed_ticks(reading.left_counts, reading.right_counts);
+            reading.left_counts = left;
+            reading.right_counts = right;
+            reading.counts_per_revolution = board.counts_per_revolution;
+        }
+        self.board_counts = false;
     }
 
     /// A run label parsed as a number (or anything `FromStr`), or an error naming it.
@@ -122,7 +146,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 file,
                 format!(
                     "recording format `{other}`, this botlab reads {}",
-                    READABLE_FORMATS.map(|f| format!("`{f}`")).join(" and ")
+                    READABLE_FORMATS.map(|f| format!("`{f}`")).join(", ")
                 ),
             ));
         }
@@ -133,6 +157,10 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
             ));
         }
     }
+    recording.board_counts = recording
+        .run
+        .get("format")
+        .is_some_and(|f| BOARD_COUNT_FORMATS.contains(&f.as_str()));
     let mut ticks: BTreeMap<u64, ReplayTick> = BTreeMap::new();
     let stream = mcap::MessageStream::new(bytes)
         .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?;
@@ -148,7 +176,31 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 let tick = RawTickMessage::decode(data).map_err(|e| bad(&e))?;
                 let inputs = ticks.entry(tick.tick).or_default();
                 inputs.clock = Some(tick.clock());
-                inputs.encoders = tick.raw_encoders();
+                inputs.encoders = match tick.encoders {
+                    Some(e) if !recording.board_counts => {
+                        let resolution = e.counts_per_revolution;
+                        if !(resolution.is_finite() && resolution > 0.0) {
+                            return Err(bad(&format!(
+                                "encoder counts_per_revolution {resolution} is not a resolution"
+                            )));
+                        }
+                        Some(WheelEncoders {
+                            left_counts: e.left_counts,
+                            right_counts: e.right_counts,
+                            counts_per_revolution: resolution,
+                            time_s: e.time_s,
+                            sequence: e.sequence,
+                        })
+                    }
+                    // Format 2: the board's counts, resolved later.
+                    Some(e) => Some(board_reading(
+                        e.left_counts,
+                        e.right_counts,
+                        e.time_s,
+                        e.sequence,
+                    )),
+                    None => None,
+                };
                 inputs.imu = tick.raw_imu();
             }
             CLOCK_TOPIC => {
@@ -156,8 +208,13 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 ticks.entry(clock.tick).or_default().clock = Some(clock);
             }
             ENCODERS_TOPIC => {
-                let reading: RawEncoders = serde_json::from_slice(data).map_err(|e| bad(&e))?;
-                ticks.entry(reading.tick).or_default().encoders = Some(reading);
+                let r: RawEncoders = serde_json::from_slice(data).map_err(|e| bad(&e))?;
+                ticks.entry(r.tick).or_default().encoders = Some(board_reading(
+                    r.left_ticks,
+                    r.right_ticks,
+                    r.time_s,
+                    r.sequence,
+                ));
             }
             IMU_TOPIC => {
                 let reading: RawImu = serde_json::from_slice(data).map_err(|e| bad(&e))?;
@@ -208,6 +265,17 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
     Ok(recording)
 }
 
+/// A reading of the board's own counts (formats 1 and 2), to be resolved with its encoders.
+fn board_reading(left: i64, right: i64, time_s: f64, sequence: u64) -> WheelEncoders {
+    WheelEncoders {
+        left_counts: left,
+        right_counts: right,
+        counts_per_revolution: 0.0,
+        time_s,
+        sequence,
+    }
+}
+
 /// The recorded ticks still to play.
 #[derive(Resource, Debug, Default)]
 pub struct ReplayFeed {
@@ -251,8 +319,9 @@ impl ReplayFeed {
     }
 }
 
-/// Supplies Sense (clock, encoders, gyro, lidar, link health) from the [`ReplayFeed`] in the world (an
-/// empty one if none); Actuate goes nowhere.
+/// Supplies Sense (clock, encoders and the wheel speeds they measure, gyro, lidar, link health)
+/// from the [`ReplayFeed`] in the world (an empty one if none); Actuate turns the body command
+/// into wheel targets and goes no further.
 pub struct ReplayPlugin;
 
 impl RobotPlugin for ReplayPlugin {
@@ -267,7 +336,10 @@ impl RobotPlugin for ReplayPlugin {
                 world.entity_mut(robot).insert(OdometryInput::default());
             }
         }
-        schedule.add_systems(replay_sense_system.in_set(RobotSystems::Sense));
+        schedule.add_systems((
+            replay_sense_system.in_set(RobotSystems::Sense),
+            replay_actuate_system.in_set(RobotSystems::Actuate),
+        ));
     }
 }
 
@@ -278,6 +350,7 @@ pub fn replay_sense_system(
     mut query: Query<
         (
             &mut WheelEncoders,
+            &mut MeasuredWheelSpeeds,
             &mut Imu,
             &mut LidarScan,
             Option<&mut OdometryInput>,
@@ -298,17 +371,13 @@ pub fn replay_sense_system(
     if !tick.odometry.is_empty() {
         feed.odometry_batches += 1;
     }
-    for (mut encoders, mut imu, mut scan, input, health) in &mut query {
+    for (mut encoders, mut measured, mut imu, mut scan, input, health) in &mut query {
         if let (Some(report), Some(mut health)) = (tick.link.take(), health) {
             *health = report;
         }
-        if let Some(e) = tick.encoders {
-            *encoders = WheelEncoders {
-                left_ticks: e.left_ticks,
-                right_ticks: e.right_ticks,
-                time_s: e.time_s,
-                sequence: e.sequence,
-            };
+        if let Some(reading) = tick.encoders {
+            measured.update(&encoders, &reading);
+            *encoders = reading;
         }
         if let Some(i) = tick.imu {
             *imu = Imu {
@@ -326,6 +395,23 @@ pub fn replay_sense_system(
             input.poses = std::mem::take(&mut tick.odometry);
             input.sequence = feed.odometry_batches;
         }
+    }
+}
+
+/// Actuate: the body command's wheel targets, as the simulated board computes them (no
+/// calibration correction: there is no board to correct for).
+pub fn replay_actuate_system(
+    robot: Res<RobotConfig>,
+    mut query: Query<(&VelocityCommand, &mut WheelSpeedCommand), With<Robot>>,
+) {
+    for (command, mut wheels) in &mut query {
+        let targets = robot
+            .geometry()
+            .body_to_wheels(command.linear_m_s, command.angular_rad_s);
+        *wheels = WheelSpeedCommand {
+            left_rad_s: targets.left_rad_s,
+            right_rad_s: targets.right_rad_s,
+        };
     }
 }
 
@@ -373,7 +459,7 @@ mod tests {
     }
 
     #[test]
-    fn both_formats_read_back_the_same_ticks() {
+    fn every_format_reads_back_the_same_ticks() {
         let scan = LidarScan {
             ranges_m: vec![1.25, 0.0, 3.5],
             angles_rad: vec![0.0, 2.1, -2.1],
@@ -429,14 +515,39 @@ mod tests {
                 ),
             ],
         );
-        let tick = |tick: u64, now_s: f64, with_readings: bool| RawTickMessage {
+        // The board counts of formats 1 and 2 on a board whose right count falls forward,
+        // and the reading the core got from them (format 3).
+        let board = EncoderSpec {
+            counts_per_revolution: 3744.0,
+            left_polarity: 1,
+            right_polarity: -1,
+        };
+        let reading = WheelEncoders {
+            left_counts: -40,
+            right_counts: -41,
+            counts_per_revolution: 3744.0,
+            time_s: 0.039,
+            sequence: 2,
+        };
+        let tick = |tick: u64, now_s: f64, with_readings: bool, core_counts: bool| RawTickMessage {
             tick,
             now_s,
-            encoders: with_readings.then_some(EncoderReading {
-                left_ticks: encoders.left_ticks,
-                right_ticks: encoders.right_ticks,
-                time_s: encoders.time_s,
-                sequence: encoders.sequence,
+            encoders: with_readings.then_some(if core_counts {
+                EncoderReading {
+                    left_counts: reading.left_counts,
+                    right_counts: reading.right_counts,
+                    time_s: reading.time_s,
+                    sequence: reading.sequence,
+                    counts_per_revolution: reading.counts_per_revolution,
+                }
+            } else {
+                EncoderReading {
+                    left_counts: encoders.left_ticks,
+                    right_counts: encoders.right_ticks,
+                    time_s: encoders.time_s,
+                    sequence: encoders.sequence,
+                    counts_per_revolution: 0.0,
+                }
             }),
             imu: with_readings.then_some(GyroReading {
                 gyro_z_rad_s: imu.gyro_z_rad_s,
@@ -444,29 +555,49 @@ mod tests {
                 sequence: imu.sequence,
             }),
         };
-        let format_2 = recording_file(
-            crate::recording::FORMAT,
-            &[
-                (TICK_TOPIC, "protobuf", tick(1, 0.02, false).encode_to_vec()),
-                (
-                    SCAN_TOPIC,
-                    "protobuf",
-                    RawScanMessage {
-                        tick: 2,
-                        sequence: 1,
-                        ranges_m: scan.ranges_m.clone(),
-                        angles_rad: scan.angles_rad.clone(),
-                        quality: scan.quality.clone(),
-                        times_s: scan.times_s.clone(),
-                    }
-                    .encode_to_vec(),
-                ),
-                (TICK_TOPIC, "protobuf", tick(2, 0.04, true).encode_to_vec()),
-            ],
-        );
+        let protobuf_file = |format: &str, core_counts: bool| {
+            recording_file(
+                format,
+                &[
+                    (
+                        TICK_TOPIC,
+                        "protobuf",
+                        tick(1, 0.02, false, core_counts).encode_to_vec(),
+                    ),
+                    (
+                        SCAN_TOPIC,
+                        "protobuf",
+                        RawScanMessage {
+                            tick: 2,
+                            sequence: 1,
+                            ranges_m: scan.ranges_m.clone(),
+                            angles_rad: scan.angles_rad.clone(),
+                            quality: scan.quality.clone(),
+                            times_s: scan.times_s.clone(),
+                        }
+                        .encode_to_vec(),
+                    ),
+                    (
+                        TICK_TOPIC,
+                        "protobuf",
+                        tick(2, 0.04, true, core_counts).encode_to_vec(),
+                    ),
+                ],
+            )
+        };
+        let format_2 = protobuf_file("botlab-recording/2", false);
+        let format_3 = protobuf_file(crate::recording::FORMAT, true);
         let file = Path::new("run.mcap");
-        let one = parse_recording(&format_1, file).expect("format 1 reads");
-        let two = parse_recording(&format_2, file).expect("format 2 reads");
+        let mut one = parse_recording(&format_1, file).expect("format 1 reads");
+        let mut two = parse_recording(&format_2, file).expect("format 2 reads");
+        let mut three = parse_recording(&format_3, file).expect("format 3 reads");
+        assert_eq!(
+            (one.board_counts, two.board_counts, three.board_counts),
+            (true, true, false)
+        );
+        for recording in [&mut one, &mut two, &mut three] {
+            recording.resolve_board_counts(&board);
+        }
         let expected = vec![
             ReplayTick {
                 clock: Some(RawClock {
@@ -480,7 +611,7 @@ mod tests {
                     tick: 2,
                     now_s: 0.04,
                 }),
-                encoders: Some(encoders),
+                encoders: Some(reading),
                 imu: Some(imu),
                 scan: Some(scan),
                 ..ReplayTick::default()
@@ -488,13 +619,34 @@ mod tests {
         ];
         assert_eq!(one.ticks, expected);
         assert_eq!(two.ticks, expected);
+        assert_eq!(three.ticks, expected);
+        assert!(!one.board_counts && !two.board_counts);
+        // Resolving twice changes nothing.
+        one.resolve_board_counts(&board);
+        assert_eq!(one.ticks, expected);
+
+        // A format 3 reading without a resolution is refused, not integrated as infinities.
+        let mut bad = tick(2, 0.04, true, true);
+        if let Some(e) = bad.encoders.as_mut() {
+            e.counts_per_revolution = 0.0;
+        }
+        let no_resolution = recording_file(
+            crate::recording::FORMAT,
+            &[(TICK_TOPIC, "protobuf", bad.encode_to_vec())],
+        );
+        let err = parse_recording(&no_resolution, file).unwrap_err();
+        assert!(
+            err.message.contains("counts_per_revolution"),
+            "{}",
+            err.message
+        );
 
         let err = parse_recording(&recording_file("botlab-recording/9", &[]), file).unwrap_err();
         assert!(
             err.message.contains("`botlab-recording/9`")
                 && err
                     .message
-                    .contains("`botlab-recording/1` and `botlab-recording/2`"),
+                    .contains("`botlab-recording/1`, `botlab-recording/2`, `botlab-recording/3`"),
             "{}",
             err.message
         );

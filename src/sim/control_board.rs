@@ -7,12 +7,12 @@ use crate::config::{CalibrationConfig, ControlConfig, RobotConfig};
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
 
-/// Wheel loops and the encoder reading they last saw.
+/// Wheel loops and the encoder counts they last saw.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SimControlBoard {
     left: WheelSpeedLoop,
     right: WheelSpeedLoop,
-    last_ticks: Option<(i64, i64)>,
+    last_counts: Option<(i64, i64)>,
 }
 
 impl SimControlBoard {
@@ -45,11 +45,9 @@ pub fn sim_control_board_system(
     let dt = clock.period_s;
     let board = &mut *board;
     for (command, encoders, mut wheel_command, mut duty) in &mut query {
-        let ticks = (encoders.left_ticks, encoders.right_ticks);
-        let last = board.last_ticks.replace(ticks).unwrap_or(ticks);
-        let (measured_left, measured_right) = robot
-            .encoder(super::SIM_BOARD)
-            .wheel_speeds_rad_s(last, ticks, dt);
+        let counts = (encoders.left_counts, encoders.right_counts);
+        let last = board.last_counts.replace(counts).unwrap_or(counts);
+        let (measured_left, measured_right) = encoders.speeds_from(last, dt);
         let targets = robot
             .geometry()
             .body_to_wheels(command.linear_m_s, command.angular_rad_s);

@@ -36,9 +36,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::f64::consts::TAU;
 
-/// The control board the simulator models (its encoders' resolution and sign).
-pub const SIM_BOARD: crate::hardware::board::BoardGeneration =
-    crate::hardware::board::BoardGeneration::Current;
+/// The encoders the simulator models: a current-firmware board's section of `robot.ron`. Only
+/// its resolution matters: the simulated board hands the core forward-positive counts, as
+/// every plugin does, so it has no wiring sign to undo.
+pub fn simulated_encoder(robot: &RobotConfig) -> &crate::config::EncoderSpec {
+    &robot.encoders.current
+}
 
 /// The simulator's true pose of the robot. Outputs and tests only.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
@@ -131,7 +134,6 @@ pub struct SimPlugin {
 
 impl RobotPlugin for SimPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
-        world.insert_resource(SIM_BOARD);
         world.insert_resource(SimWorld(self.world.clone()));
         let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
         world.insert_resource(SimRng::for_seed(seed));
@@ -198,6 +200,7 @@ pub fn sim_sense_system(
             &MotorDuty,
             &mut TruePose,
             &mut WheelEncoders,
+            &mut MeasuredWheelSpeeds,
             &mut Imu,
             &mut LidarScan,
         ),
@@ -213,7 +216,7 @@ pub fn sim_sense_system(
     let rng = &mut rng.0;
     let state = &mut *state;
     let geometry = &sim.true_geometry;
-    for (duty, mut truth, mut encoders, mut imu, mut scan) in &mut query {
+    for (duty, mut truth, mut encoders, mut measured, mut imu, mut scan) in &mut query {
         // Slip: this period's ground speed differs from the wheel's by a random fraction.
         let slip_left = 1.0 + sim.slip_noise_std * rng.sample::<f64, _>(StandardNormal);
         let slip_right = 1.0 + sim.slip_noise_std * rng.sample::<f64, _>(StandardNormal);
@@ -270,16 +273,16 @@ pub fn sim_sense_system(
                 *scan = done;
             }
         }
-        let encoder = robot_config.encoder(SIM_BOARD);
-        let counts = encoder.counts_per_revolution;
-        *encoders = WheelEncoders {
-            left_ticks: (state.left_angle_rad / TAU * counts).floor() as i64
-                * i64::from(encoder.left_polarity),
-            right_ticks: (state.right_angle_rad / TAU * counts).floor() as i64
-                * i64::from(encoder.right_polarity),
+        let counts = simulated_encoder(&robot_config).counts_per_revolution;
+        let reading = WheelEncoders {
+            left_counts: (state.left_angle_rad / TAU * counts).floor() as i64,
+            right_counts: (state.right_angle_rad / TAU * counts).floor() as i64,
+            counts_per_revolution: counts,
             time_s: clock.now_s,
             sequence: encoders.sequence + 1,
         };
+        measured.update(&encoders, &reading);
+        *encoders = reading;
         *imu = Imu {
             gyro_z_rad_s: heading_change / period
                 + sim.gyro.bias_rad_s

@@ -29,6 +29,7 @@ pub fn spawn_robot(world: &mut World, start: Pose2) -> Entity {
             WheelOdometryPose(start),
             EstimatedPose(start),
             WheelEncoders::default(),
+            MeasuredWheelSpeeds::default(),
             Imu::default(),
             LidarScan::default(),
             (

@@ -3,7 +3,6 @@
 use crate::algorithms::odometry::{gyrodometry_step, wheel_odometry_step};
 use crate::components::*;
 use crate::config::{ControlConfig, RobotConfig};
-use crate::hardware::board::BoardGeneration;
 use bevy_ecs::prelude::*;
 
 /// Odometry bookkeeping between readings.
@@ -38,7 +37,6 @@ impl OdometryState {
 /// may have restarted its counters.
 pub fn odometry_system(
     robot: Res<RobotConfig>,
-    board: Res<BoardGeneration>,
     control: Res<ControlConfig>,
     mut query: Query<
         (
@@ -55,10 +53,6 @@ pub fn odometry_system(
         With<Robot>,
     >,
 ) {
-    let encoder = robot.encoder(*board);
-    let metres_per_count = robot
-        .geometry()
-        .metres_per_count(encoder.counts_per_revolution);
     for (encoders, imu, command, mut state, mut wheel_pose, mut pose, mut history, input, link) in
         &mut query
     {
@@ -77,7 +71,9 @@ pub fn odometry_system(
         }
         state.last_sequence = encoders.sequence;
         'reading: {
-            let (left, right) = encoder.signed_ticks(encoders.left_ticks, encoders.right_ticks);
+            // The plugin's counts: forward positive, at its resolution.
+            let (left, right) = (encoders.left_counts, encoders.right_counts);
+            let counts_per_revolution = encoders.counts_per_revolution;
             let Some((last_left, last_right, last_time)) =
                 state.last.replace((left, right, encoders.time_s))
             else {
@@ -88,7 +84,7 @@ pub fn odometry_system(
             let dt = (encoders.time_s - last_time).max(0.0);
             // Faster than 5 wheel turns per second (1.3 m/s on an MBot) is no real motion: a
             // corrupt reading or restarted counters. Take it as the new reference, move nothing.
-            let limit = 5.0 * encoder.counts_per_revolution * dt.max(robot.control_period_s());
+            let limit = 5.0 * counts_per_revolution * dt.max(robot.control_period_s());
             if dl_counts.unsigned_abs() as f64 > limit || dr_counts.unsigned_abs() as f64 > limit {
                 state.encoder_jumps += 1;
                 tracing::warn!(
@@ -105,6 +101,7 @@ pub fn odometry_system(
                 state.gyro_bias_rad_s +=
                     control.gyro_bias_learning_rate * (imu.gyro_z_rad_s - state.gyro_bias_rad_s);
             }
+            let metres_per_count = robot.geometry().metres_per_count(counts_per_revolution);
             let dl = dl_counts as f64 * metres_per_count;
             let dr = dr_counts as f64 * metres_per_count;
             wheel_pose.0 = wheel_odometry_step(wheel_pose.0, dl, dr, robot.track_width_m);
@@ -159,11 +156,12 @@ mod tests {
     use crate::config::ConfigFile;
     use crate::geometry::Pose2;
 
+    /// The encoders' resolution in these tests, counts per wheel turn.
+    const COUNTS_PER_REVOLUTION: f64 = 1560.0;
+
     fn world() -> (World, Schedule, Entity) {
         let mut world = World::new();
         world.insert_resource(RobotConfig::embedded().expect("robot"));
-        // Both W23 counters count up when driving forward.
-        world.insert_resource(BoardGeneration::W23);
         world.insert_resource(ControlConfig::embedded().expect("control"));
         let robot = crate::systems::spawn_robot(&mut world, Pose2::default());
         let mut schedule = Schedule::default();
@@ -174,8 +172,9 @@ mod tests {
     fn feed(world: &mut World, robot: Entity, ticks: (i64, i64), gyro: f64, k: u64) {
         let mut e = world.entity_mut(robot);
         *e.get_mut::<WheelEncoders>().expect("encoders") = WheelEncoders {
-            left_ticks: ticks.0,
-            right_ticks: ticks.1,
+            left_counts: ticks.0,
+            right_counts: ticks.1,
+            counts_per_revolution: COUNTS_PER_REVOLUTION,
             time_s: k as f64 * 0.02,
             sequence: k,
         };
@@ -262,8 +261,7 @@ mod tests {
     fn a_new_link_generation_makes_the_next_reading_a_new_reference() {
         let metres = |counts: f64| {
             let robot = RobotConfig::embedded().expect("robot");
-            let cpr = robot.encoder(BoardGeneration::W23).counts_per_revolution;
-            counts * robot.geometry().metres_per_count(cpr)
+            counts * robot.geometry().metres_per_count(COUNTS_PER_REVOLUTION)
         };
         // Reconnected: the restart to 0 is a new reference, then 100 counts forward again.
         let (pose, resets) = restarted_counters(true);

@@ -1,6 +1,6 @@
 //! Record stage: the core's channels of `run.mcap` and the live view (see
 //! [`crate::recording`]). Runs only when a [`Recorder`] is in the world. The simulator's
-//! truth channel is the simulator's own ([`crate::sim::recording`]).
+//! truth channel is the simulator's own (`sim/recording.rs`).
 
 use crate::algorithms::particle_filter::effective_sample_size;
 use crate::components::*;
@@ -60,7 +60,6 @@ pub struct ScanMessages {
 pub fn record_sensors_system(
     clock: Res<Clock>,
     robot: Res<RobotConfig>,
-    board: Option<Res<crate::hardware::board::BoardGeneration>>,
     mut recorder: ResMut<Recorder>,
     mut scan_messages: ResMut<ScanMessages>,
     query: Query<(&WheelEncoders, &Imu, &LidarScan, Option<&LinkHealth>), With<Robot>>,
@@ -92,20 +91,12 @@ pub fn record_sensors_system(
         if encoders.sequence != recorder.last_written.encoders_sequence {
             recorder.last_written.encoders_sequence = encoders.sequence;
             tick.encoders = Some(EncoderReading {
-                left_ticks: encoders.left_ticks,
-                right_ticks: encoders.right_ticks,
+                left_counts: encoders.left_counts,
+                right_counts: encoders.right_counts,
                 time_s: encoders.time_s,
                 sequence: encoders.sequence,
+                counts_per_revolution: encoders.counts_per_revolution,
             });
-            let now = (encoders.left_ticks, encoders.right_ticks, encoders.time_s);
-            if let Some((l, r, before_s)) = recorder.last_written.encoders.replace(now) {
-                let dt = encoders.time_s - before_s;
-                if dt > 0.0 {
-                    recorder.last_written.measured_rad_s = robot
-                        .encoder(board.as_deref().copied().unwrap_or(crate::sim::SIM_BOARD))
-                        .wheel_speeds_rad_s((l, r), (now.0, now.1), dt);
-                }
-            }
         }
         if imu.sequence != recorder.last_written.imu_sequence {
             recorder.last_written.imu_sequence = imu.sequence;
@@ -324,11 +315,19 @@ pub fn record_final_state(world: &mut World) {
 pub fn record_plan_system(
     clock: Res<Clock>,
     mut recorder: ResMut<Recorder>,
-    query: Query<(&Path, &VelocityCommand, &WheelSpeedCommand), With<Robot>>,
+    query: Query<
+        (
+            &Path,
+            &VelocityCommand,
+            &WheelSpeedCommand,
+            &MeasuredWheelSpeeds,
+        ),
+        With<Robot>,
+    >,
 ) {
     let t = clock.now_s;
     let recorder = &mut *recorder;
-    for (path, command, wheels) in &query {
+    for (path, command, wheels, measured) in &query {
         let due = recorder
             .last_written
             .path
@@ -344,14 +343,13 @@ pub fn record_plan_system(
             },
             t,
         );
-        let (measured_left, measured_right) = recorder.last_written.measured_rad_s;
         recorder.log_protobuf(
             |t: &Topics| &t.wheel_speeds,
             &WheelSpeeds {
                 commanded_left_rad_s: wheels.left_rad_s,
                 commanded_right_rad_s: wheels.right_rad_s,
-                measured_left_rad_s: measured_left,
-                measured_right_rad_s: measured_right,
+                measured_left_rad_s: measured.left_rad_s,
+                measured_right_rad_s: measured.right_rad_s,
             },
             t,
         );

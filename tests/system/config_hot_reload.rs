@@ -345,9 +345,8 @@ fn restart_only_robot_fields_are_refused_while_running() {
     assert_eq!(field, "encoders.w23.left_polarity");
     assert_eq!(*line, line_of(&flipped, "left_polarity"));
     assert!(message.contains("restart"), "{message}");
-    let board = botlab::hardware::board::BoardGeneration::W23;
     assert_eq!(
-        world.resource::<RobotConfig>().encoder(board).left_polarity,
+        world.resource::<RobotConfig>().encoders.w23.left_polarity,
         1
     );
     // A live-safe field of the same file applies.

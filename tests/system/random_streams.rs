@@ -75,7 +75,7 @@ fn estimator_draws_never_change_the_simulated_sensors() {
     assert!(scans >= 70, "{scans} lidar revolutions");
     assert!(
         many.last()
-            .is_some_and(|t| t.encoders.left_ticks.abs() > 1000),
+            .is_some_and(|t| t.encoders.left_counts.abs() > 1000),
         "the robot drove"
     );
     for (k, (a, b)) in few.iter().zip(&many).enumerate() {

@@ -34,6 +34,103 @@ on_each_board! {
     mbot_monitor_prints_the_generation_live_data_and_error_counts => monitor,
     calibrate_encoders_measures_counts_per_turn_within_1_percent => calibrate_encoders,
     port_calibration_refuses_counts_10_percent_off_the_board => wrong_counts_refused,
+    wheel_speeds_carry_the_commanded_and_measured_speeds_while_driving => wheel_speeds_recorded,
+}
+
+/// `/wheel_speeds` and `/cmd_vel` of `run.mcap`, by log time: (commanded, measured) of each
+/// tick, and the body command of the same tick.
+fn recorded_wheel_speeds(
+    file: &Path,
+) -> Vec<(
+    botlab::recording::telemetry::WheelSpeeds,
+    botlab::recording::telemetry::VelocityCommand,
+)> {
+    use botlab::recording::telemetry::{VelocityCommand, WheelSpeeds, decode};
+    use std::collections::BTreeMap;
+    let bytes = std::fs::read(file).expect("run.mcap written");
+    let mut wheels: BTreeMap<u64, WheelSpeeds> = BTreeMap::new();
+    let mut commands: BTreeMap<u64, VelocityCommand> = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).expect("readable MCAP") {
+        let message = message.expect("message");
+        let encoding = message.channel.message_encoding.as_str();
+        match message.channel.topic.as_str() {
+            "/wheel_speeds" => {
+                let speeds = decode(encoding, &message.data).expect("WheelSpeeds");
+                wheels.insert(message.log_time, speeds);
+            }
+            "/cmd_vel" => {
+                let command = decode(encoding, &message.data).expect("VelocityCommand");
+                commands.insert(message.log_time, command);
+            }
+            _ => {}
+        }
+    }
+    wheels
+        .into_iter()
+        .filter_map(|(t, w)| commands.get(&t).map(|c| (w, *c)))
+        .collect()
+}
+
+/// On the robot the hardware plugin writes the wheel speeds it asks the board for (the body
+/// command's wheel targets after the calibration's correction) and those the encoders
+/// measure: `/wheel_speeds` shows them while the robot drives, not zeros.
+fn wheel_speeds_recorded(firmware: Firmware) {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::of(firmware)).expect("mbot emulator");
+    let out = out_dir(&format!("wheel-speeds-{}", other(firmware).0));
+    // Long enough to drive the square's first side; cut short by the time limit.
+    let mut child = spawn_run(
+        &mbot,
+        None,
+        &out,
+        &["--mission", "square", "--max-time", "8"],
+    );
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    let stderr = stderr_of(&mut child);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(status.code().is_some(), "{status}\n{stderr}");
+    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
+    let geometry = configs.robot.geometry();
+    let ticks = recorded_wheel_speeds(&out.join("run.mcap"));
+    assert!(
+        ticks.len() > 200,
+        "{} ticks with /wheel_speeds",
+        ticks.len()
+    );
+    // Ticks driving forward at more than 0.1 m/s (the square's sides).
+    let driving: Vec<_> = ticks.iter().filter(|(_, c)| c.linear_m_s > 0.1).collect();
+    assert!(
+        driving.len() > 50,
+        "{} of {} ticks drive forward",
+        driving.len(),
+        ticks.len()
+    );
+    let (mut commanded_sum, mut measured_sum) = (0.0, 0.0);
+    for (wheels, command) in &driving {
+        let targets = geometry.body_to_wheels(command.linear_m_s, command.angular_rad_s);
+        let expected = [
+            configs.calibration.left_command.apply(targets.left_rad_s),
+            configs.calibration.right_command.apply(targets.right_rad_s),
+        ];
+        let commanded = [wheels.commanded_left_rad_s, wheels.commanded_right_rad_s];
+        for (c, e) in commanded.iter().zip(expected) {
+            assert!(
+                e > 2.0 && (c - e).abs() < 1e-9,
+                "commanded {commanded:?}, the command's wheel targets {expected:?}"
+            );
+        }
+        commanded_sum += commanded[0] + commanded[1];
+        measured_sum += wheels.measured_left_rad_s + wheels.measured_right_rad_s;
+    }
+    // The board's wheel loop follows its targets: what the encoders measured over the
+    // driving ticks is near what was commanded (both wheels forward, as the counts say
+    // after the board's polarity is undone).
+    let ratio = measured_sum / commanded_sum;
+    println!(
+        "{firmware:?}: {} driving ticks of {}, measured / commanded wheel speed {ratio:.3}",
+        driving.len(),
+        ticks.len()
+    );
+    assert!((0.8..1.2).contains(&ratio), "measured / commanded {ratio}");
 }
 
 /// `botlab calibrate encoders`: the emulated person turns each wheel when asked.
@@ -97,7 +194,7 @@ fn calibrate_encoders(firmware: Firmware) {
         Firmware::W23 => botlab::hardware::board::BoardGeneration::W23,
         Firmware::Current => botlab::hardware::board::BoardGeneration::Current,
     };
-    let spec = robot.encoder(board);
+    let spec = board.encoder(&robot.encoders);
     let error = (spec.counts_per_revolution - config.counts_per_revolution).abs()
         / config.counts_per_revolution;
     println!(

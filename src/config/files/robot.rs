@@ -3,7 +3,6 @@
 use crate::algorithms::forklift::ForkliftParams;
 use crate::algorithms::kinematics::DiffDriveGeometry;
 use crate::config::{Checker, ConfigFile};
-use crate::hardware::board::BoardGeneration;
 use bevy_ecs::prelude::Resource;
 use serde::{Deserialize, Serialize};
 
@@ -27,8 +26,9 @@ pub struct RobotConfig {
     pub wheel_radius_m: f64,
     /// Distance between the wheels, m.
     pub track_width_m: f64,
-    /// Encoder resolution and sign per control-board firmware generation: `botlab run`
-    /// takes the section of the board it detects; the simulator models a `current` board.
+    /// Encoder resolution and sign per control-board firmware generation: the hardware plugin
+    /// takes the section of the board it detects (and turns its counts into the core's
+    /// forward-positive ones); the simulator models a `current` board's resolution.
     pub encoders: BoardEncoders,
     /// Radius of the robot's footprint, m.
     pub robot_radius_m: f64,
@@ -54,14 +54,6 @@ impl RobotConfig {
     pub fn control_period_s(&self) -> f64 {
         1.0 / self.control_rate_hz
     }
-
-    /// The encoders of a board of generation `board`.
-    pub fn encoder(&self, board: BoardGeneration) -> &EncoderSpec {
-        match board {
-            BoardGeneration::W23 => &self.encoders.w23,
-            BoardGeneration::Current => &self.encoders.current,
-        }
-    }
 }
 
 /// One board generation's encoders.
@@ -76,7 +68,8 @@ pub struct EncoderSpec {
     pub right_polarity: i8,
 }
 
-/// `robot.ron` `encoders`: one section per firmware generation.
+/// `robot.ron` `encoders`: one section per firmware generation (data only: the hardware
+/// plugin's `BoardGeneration::encoder` picks the section of the board it found).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoardEncoders {
