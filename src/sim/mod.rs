@@ -173,6 +173,10 @@ impl RobotPlugin for SimPlugin {
             recording::record_true_pose_system
                 .run_if(resource_exists::<crate::recording::Recorder>)
                 .in_set(RobotSystems::Record),
+            recording::trajectory_truth_system
+                .run_if(resource_exists::<crate::systems::TrajectoryRecorder>)
+                .in_set(RobotSystems::Record)
+                .before(crate::systems::record::record_system),
             (
                 control_board::sim_control_board_system,
                 sim_forklift_actuate_system,

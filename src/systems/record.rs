@@ -3,7 +3,6 @@
 use crate::components::*;
 use crate::geometry::Pose2;
 use crate::resources::Clock;
-use crate::sim::TruePose;
 use bevy_ecs::prelude::*;
 use std::io::Write;
 
@@ -14,9 +13,15 @@ pub const TRAJECTORY_HEADER: &str =
 /// Streams one trajectory row per tick, flushed every 50 rows (one second at 50 Hz), so a run
 /// that is killed outright loses at most its last second; a normal end, Ctrl-C or SIGTERM
 /// flushes everything. The first write error is kept and reported, later rows are dropped.
+///
+/// The truth columns are the platform's: a simulator hands this tick's true pose in
+/// ([`TrajectoryRecorder::truth_columns`]) before the row is written; elsewhere they stay
+/// empty. The recorder only writes it out: nothing reads the truth back from it.
 #[derive(Resource)]
 pub struct TrajectoryRecorder {
     writer: Box<dyn Write + Send + Sync>,
+    /// The true pose for the next row, if the platform has one.
+    truth: Option<Pose2>,
     /// The first write error, if any.
     pub error: Option<String>,
     /// Rows written.
@@ -31,9 +36,16 @@ impl TrajectoryRecorder {
             .map(|e| e.to_string());
         Self {
             writer,
+            truth: None,
             error,
             rows: 0,
         }
+    }
+
+    /// The true pose for this tick's row (the simulator's, in Record before
+    /// [`record_system`]).
+    pub fn truth_columns(&mut self, truth: Pose2) {
+        self.truth = Some(truth);
     }
 
     /// A recorder that discards everything (benchmarks).
@@ -49,7 +61,8 @@ impl TrajectoryRecorder {
         self.writer.flush().map_err(|e| e.to_string())
     }
 
-    fn write_row(&mut self, t: f64, truth: Option<Pose2>, est: Pose2, odom: Pose2) {
+    fn write_row(&mut self, t: f64, est: Pose2, odom: Pose2) {
+        let truth = self.truth.take();
         if self.error.is_some() {
             return;
         }
@@ -88,17 +101,17 @@ pub struct RunStats {
     last_odometry: Option<Pose2>,
 }
 
-/// Write this tick's row and update the totals. Truth columns are filled only where a
-/// simulator provides `TruePose` (outputs may read the truth; estimators may not).
+/// Write this tick's row and update the totals. The truth columns hold what the platform
+/// handed in this tick (only a simulator has a truth).
 pub fn record_system(
     clock: Res<Clock>,
     mut recorder: ResMut<TrajectoryRecorder>,
     mut stats: ResMut<RunStats>,
-    query: Query<(&EstimatedPose, &OdometryPose, &LidarScan, Option<&TruePose>), With<Robot>>,
+    query: Query<(&EstimatedPose, &OdometryPose, &LidarScan), With<Robot>>,
 ) {
-    for (estimate, odometry, scan, truth) in &query {
+    for (estimate, odometry, scan) in &query {
         stats.lidar_scans = scan.sequence;
-        recorder.write_row(clock.now_s, truth.map(|t| t.0), estimate.0, odometry.0);
+        recorder.write_row(clock.now_s, estimate.0, odometry.0);
         if let Some(last) = stats.last_odometry {
             stats.odometry_distance_m += last.distance_to(&odometry.0);
         }

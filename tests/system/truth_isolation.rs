@@ -4,15 +4,14 @@
 //! the true pose, the true map and the true wheel speeds. An estimator, planner or controller
 //! that read them would look perfect in simulation and fail on the real MBot, where they do not
 //! exist, and nothing else would catch it: the sim tests would only get better. So these names
-//! may appear only in the simulator itself (`src/sim/`), in the recorder that writes the truth
-//! columns of `trajectory.csv` (`src/systems/record.rs`) in the app builder that gives the
-//! simulator its model (`src/app/mod.rs`) and the outputs that write `summary.json`
+//! may appear only in the simulator itself (`src/sim/`, which also hands the truth columns of
+//! `trajectory.csv` to the trajectory recorder), in the app builder that gives the simulator
+//! its model (`src/app/mod.rs`) and the outputs that write `summary.json`
 //! (`src/app/outputs.rs`).
 //!
 //! Those file exemptions are wide, so a second test checks what actually runs: it builds the
 //! simulated app with every estimator and asks bevy_ecs for each scheduled system's data
-//! access. Only the simulator's own systems and the trajectory recorder may read or write a
-//! truth component or resource.
+//! access. Only the simulator's own systems may read or write a truth component or resource.
 
 use bevy_ecs::component::ComponentId;
 use bevy_ecs::system::SystemAccess;
@@ -47,7 +46,6 @@ const TRUTH_NAMES: [&str; 10] = [
 /// Allowed, relative to the crate root with `/` separators.
 fn allowed(relative: &str, name: &str) -> bool {
     relative.starts_with("src/sim/")
-        || relative == "src/systems/record.rs"
         || relative == "src/app/mod.rs"
         || relative == "src/app/outputs.rs"
         || (matches!(name, "SimConfig" | "TrueGeometry") && relative.starts_with("src/config/"))
@@ -145,7 +143,7 @@ fn ground_truth_is_read_only_by_the_simulator_and_the_outputs() {
     assert!(
         offences.is_empty(),
         "ground truth (TruePose, SimWorld, SimState) is named outside src/sim/, \
-         src/systems/record.rs, src/app/mod.rs and src/app/outputs.rs; estimators, planners and controllers must \
+         src/app/mod.rs and src/app/outputs.rs; estimators, planners and controllers must \
          never read it:\n{}",
         offences.join("\n")
     );
@@ -179,9 +177,9 @@ fn truth_ids(world: &bevy_ecs::world::World) -> Vec<(&'static str, ComponentId)>
         .collect()
 }
 
-/// Systems that may touch the truth: the simulator's, and the recorder's truth columns.
+/// Systems that may touch the truth: the simulator's (its recorders too).
 fn may_touch_truth(system: &str) -> bool {
-    system.starts_with("botlab::sim::") || system.starts_with("botlab::systems::record::")
+    system.starts_with("botlab::sim::")
 }
 
 /// Systems of `app`'s schedule that access the truth: (allowed ones, offences).
