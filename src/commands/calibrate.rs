@@ -72,8 +72,9 @@ pub struct EncoderCalibrateArgs {
 
 fn calibrate_encoders(args: &EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     use crate::app::write_new_file;
-    use crate::calibration::{measure_encoders, robot_ron_with_encoders};
+    use crate::calibration::measure_encoders;
     use crate::config::ConfigSet;
+    use crate::hardware::board::robot_ron_with_encoders;
     if let Some(out) = &args.out
         && out.exists()
         && !args.force
@@ -123,7 +124,7 @@ fn calibrate_encoders(args: &EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> E
             return ExitCode::FAILURE;
         }
     };
-    let configured = configs.robot.encoder(board);
+    let configured = board.encoder(&configs.robot.encoders);
     println!(
         "measured: {:.1} counts per wheel turn, left polarity {:+}, right polarity {:+} (robot.ron {board}: {:.1}, {:+}, {:+})",
         spec.counts_per_revolution,

@@ -188,7 +188,7 @@ pub fn run_robot(
         estimator: estimator.estimator,
         mission: options.mission.mission,
         init: estimator.init,
-        board: board.name().to_string(),
+        board: Some(board.name().to_string()),
         world: map_name.clone(),
         slam_map: slam_map_geometry(&configs.slam, &Pose2::default()),
         waypoints: match &options.mission.waypoints {

@@ -231,7 +231,7 @@ pub fn run_sim(
         estimator: options.estimator.estimator,
         mission: options.mission.mission,
         init: options.estimator.init,
-        board: crate::sim::SIM_BOARD.name().to_string(),
+        board: None,
         world: setup.world_name.clone(),
         slam_map: *setup.world.geometry(),
         waypoints,

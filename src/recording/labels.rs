@@ -31,8 +31,10 @@ pub struct RecordedRun {
     pub mission: MissionKind,
     /// How the particle filter started.
     pub init: FilterInit,
-    /// The control board's firmware generation whose encoder counts `/raw/tick` holds.
-    pub board: String,
+    /// The control board the run drove (`run` only). Formats 1 and 2 needed it to read their
+    /// encoder counts (the board's own); since format 3 `/raw/tick` holds the core's.
+    #[serde(default)]
+    pub board: Option<String>,
     /// Where the world (sim) or known map came from.
     pub world: String,
     /// The SLAM map's geometry.
@@ -74,7 +76,7 @@ impl RecordedRun {
             estimator: flat.choice("estimator")?,
             mission: flat.choice("mission")?,
             init: flat.choice("init")?,
-            board: flat.text("board")?.to_string(),
+            board: metadata.get("board").cloned(),
             world: flat.text("world").unwrap_or("unknown").to_string(),
             slam_map: GridGeometry::new(
                 flat.parsed("slam_origin_x_m")?,
@@ -130,7 +132,7 @@ mod tests {
             estimator: EstimatorKind::MCL,
             mission: MissionKind::Goto,
             init: FilterInit::Global,
-            board: "current".into(),
+            board: Some("current".into()),
             world: "maps/rooms.map".into(),
             slam_map: GridGeometry::new(-5.0, -5.0, 200, 200, 0.05),
             waypoints: Some("1 2\n".into()),

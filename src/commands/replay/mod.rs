@@ -51,7 +51,6 @@ pub struct FeedReplay<'a> {
     pub core: CoreStack,
     pub feed: ReplayFeed,
     pub slam_geometry: GridGeometry,
-    pub board: crate::hardware::board::BoardGeneration,
     /// The replay's own `run.mcap`, when it records one.
     pub mcap: Option<Recorder>,
     /// The line that says what runs, given before the run starts.
@@ -77,7 +76,6 @@ pub fn run_feed_replay(
         .build(Platform::Replay {
             feed: replay.feed,
             slam_geometry: replay.slam_geometry,
-            board: replay.board,
         });
     start_recording(&mut app, replay.mcap, progress);
     progress(&replay.announcement);
@@ -114,7 +112,7 @@ pub fn run_replay(
     }
     let started_at = SystemTime::now();
     let file = options.file.as_path();
-    let recording = load_recording(file)?;
+    let mut recording = load_recording(file)?;
     let recorded = RecordedRun::from_metadata(&recording.run).map_err(|message| {
         crate::replay::ReplayError {
             file: file.display().to_string(),
@@ -122,14 +120,25 @@ pub fn run_replay(
         }
     })?;
     let estimator = options.estimator.unwrap_or(recorded.estimator);
-    let board = match recorded.board.as_str() {
-        "w23" => crate::hardware::board::BoardGeneration::W23,
-        "current" => crate::hardware::board::BoardGeneration::Current,
-        other => {
+    // Formats 1 and 2 hold the board's own counts: its encoder section reads them.
+    let board = match (recording.board_counts, &recorded.board) {
+        (false, _) => None,
+        (true, Some(name)) => Some(
+            crate::hardware::board::BoardGeneration::from_name(name).ok_or_else(|| {
+                crate::replay::ReplayError {
+                    file: file.display().to_string(),
+                    message: format!(
+                        "metadata `{}`: `board` = `{name}` is not valid",
+                        crate::recording::RUN_METADATA
+                    ),
+                }
+            })?,
+        ),
+        (true, None) => {
             return Err(crate::replay::ReplayError {
                 file: file.display().to_string(),
                 message: format!(
-                    "metadata `{}`: `board` = `{other}` is not valid",
+                    "metadata `{}` has no `board`: the recording's encoder counts cannot be read",
                     crate::recording::RUN_METADATA
                 ),
             }
@@ -181,6 +190,9 @@ pub fn run_replay(
         start: recorded.start,
         started_at,
     };
+    if let Some(board) = board {
+        recording.resolve_board_counts(board.encoder(&configs.robot.encoders));
+    }
     let feed = ReplayFeed::new(recording.ticks);
     let replayed = RecordedRun {
         command: "replay".into(),
@@ -208,7 +220,6 @@ pub fn run_replay(
         },
         feed,
         slam_geometry: recorded.slam_map,
-        board,
         mcap,
         announcement,
         end_of_feed_succeeds: false,
