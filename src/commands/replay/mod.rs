@@ -9,6 +9,7 @@ use crate::app::{
     AppBuilder, CoreStack, OutDir, Outcome, Platform, RunError, RunLabels, RunSummary,
     close_recorder, run_until_done,
 };
+use crate::config::BoardEncoders;
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
 use crate::map::GridGeometry;
@@ -120,28 +121,22 @@ pub fn run_replay(
         }
     })?;
     let estimator = options.estimator.unwrap_or(recorded.estimator);
-    // Formats 1 and 2 hold the board's own counts: its encoder section reads them.
-    let board = match (recording.board_counts, &recorded.board) {
+    let bad_label = |message: String| crate::replay::ReplayError {
+        file: file.display().to_string(),
+        message: format!("metadata `{}`: {message}", crate::recording::RUN_METADATA),
+    };
+    let board_section = match (recording.board_counts, &recorded.board) {
         (false, _) => None,
-        (true, Some(name)) => Some(
-            crate::hardware::board::BoardGeneration::from_name(name).ok_or_else(|| {
-                crate::replay::ReplayError {
-                    file: file.display().to_string(),
-                    message: format!(
-                        "metadata `{}`: `board` = `{name}` is not valid",
-                        crate::recording::RUN_METADATA
-                    ),
-                }
-            })?,
-        ),
+        (true, Some(name)) if BoardEncoders::SECTIONS.contains(&name.as_str()) => {
+            Some(name.clone())
+        }
+        (true, Some(name)) => {
+            return Err(bad_label(format!("`board` = `{name}` is not valid")).into());
+        }
         (true, None) => {
-            return Err(crate::replay::ReplayError {
-                file: file.display().to_string(),
-                message: format!(
-                    "metadata `{}` has no `board`: the recording's encoder counts cannot be read",
-                    crate::recording::RUN_METADATA
-                ),
-            }
+            return Err(bad_label(
+                "no `board`: the recording's encoder counts cannot be read".into(),
+            )
             .into());
         }
     };
@@ -190,8 +185,15 @@ pub fn run_replay(
         start: recorded.start,
         started_at,
     };
-    if let Some(board) = board {
-        recording.resolve_board_counts(board.encoder(&configs.robot.encoders));
+    // Formats 1 and 2 hold the board's own counts: robot.ron's section of the recorded
+    // board reads them.
+    if let Some(name) = &board_section {
+        let section = configs
+            .robot
+            .encoders
+            .named(name)
+            .ok_or_else(|| bad_label(format!("`board` = `{name}` is not valid")))?;
+        recording.resolve_board_counts(section);
     }
     let feed = ReplayFeed::new(recording.ticks);
     let replayed = RecordedRun {

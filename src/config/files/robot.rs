@@ -79,6 +79,21 @@ pub struct BoardEncoders {
     pub current: EncoderSpec,
 }
 
+impl BoardEncoders {
+    /// The sections' names, as `robot.ron` and recordings spell them.
+    pub const SECTIONS: [&'static str; 2] = ["w23", "current"];
+
+    /// The section named `name` in `robot.ron` (`w23`, `current`): how a recording that
+    /// names its board by its section reads that board's counts.
+    pub fn named(&self, name: &str) -> Option<&EncoderSpec> {
+        match name {
+            "w23" => Some(&self.w23),
+            "current" => Some(&self.current),
+            _ => None,
+        }
+    }
+}
+
 impl EncoderSpec {
     /// Encoder counts as the board reports them, turned so that forward counts up.
     pub fn signed_ticks(&self, left_ticks: i64, right_ticks: i64) -> (i64, i64) {
