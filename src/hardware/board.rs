@@ -1,7 +1,8 @@
 //! The two MBot control-board firmware generations, telling them apart from the byte stream
 //! (`shared/specs/mbot-serial-current.md` section 8), and their keep-alive timing.
 
-use super::mbot_serial::{self, MbotMessage, MotorCommandMsg, RawFrame, Timesync};
+use super::mbot_frame::RawFrame;
+use super::mbot_serial::{self, MbotMessage, MotorCommandMsg, Timesync};
 use super::mbot_serial_current::{self as current, CurrentMessage, Twist2dMsg};
 use bevy_ecs::prelude::Resource;
 use std::time::Duration;

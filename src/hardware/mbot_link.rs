@@ -5,9 +5,9 @@
 
 use super::board::{BoardChoice, BoardGeneration, GenerationDetector, KeepAlive};
 use super::link_thread::{LinkThread, lock};
-use super::mbot_serial::{
-    AnyTopic, DecodeError, DecoderStats, FrameDecoderOf, MbotMessage, RawFrame,
-};
+use super::mbot_frame::{AnyTopic, DecodeError, DecoderStats, FrameDecoderOf, RawFrame};
+use super::mbot_reading::{BoardReading, EncoderReading, ImuReading, OdometryReading};
+use super::mbot_serial::MbotMessage;
 use super::mbot_serial_current::CurrentMessage;
 use super::port::{PortOpener, SerialStream, is_no_data};
 use std::io::Write;
@@ -40,35 +40,6 @@ impl Default for MbotLinkConfig {
             board: BoardChoice::Auto,
         }
     }
-}
-
-/// Encoder counts as the board sent them (raw: before the configured polarity).
-/// Current generation: slot 0 is left, slot 1 right.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct EncoderReading {
-    /// Board clock plus sync offset, us.
-    pub utime_us: u64,
-    pub left_ticks: i64,
-    pub right_ticks: i64,
-    /// Counts since the board's previous tick.
-    pub left_delta: i32,
-    pub right_delta: i32,
-}
-
-/// The IMU value botlab uses.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct ImuReading {
-    pub utime_us: u64,
-    /// Yaw rate, rad/s, counter-clockwise positive (W23 sends deg/s: converted).
-    pub gyro_z_rad_s: f32,
-}
-
-/// The board's own odometry (for display only).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct OdometryReading {
-    pub x_m: f32,
-    pub y_m: f32,
-    pub theta_rad: f32,
 }
 
 /// What the link has received and done; a snapshot is cheap to take.
@@ -491,14 +462,18 @@ fn absorb(
                 None => continue,
             },
         };
-        let decoded = match generation {
-            BoardGeneration::W23 => MbotMessage::decode_payload(frame.topic, &frame.payload)
-                .map(|m| absorb_w23(&mut s.status, m, now)),
-            BoardGeneration::Current => CurrentMessage::decode_payload(frame.topic, &frame.payload)
-                .map(|m| absorb_current(&mut s.status, m, now)),
+        // Each generation's codec names what it read in the one vocabulary of both.
+        let reading = match generation {
+            BoardGeneration::W23 => {
+                MbotMessage::decode_payload(frame.topic, &frame.payload).map(|m| m.reading())
+            }
+            BoardGeneration::Current => {
+                CurrentMessage::decode_payload(frame.topic, &frame.payload).map(|m| m.reading())
+            }
         };
-        match decoded {
-            Ok(()) => {}
+        match reading {
+            Ok(Some(reading)) => absorb_reading(&mut s.status, reading, now),
+            Ok(None) => {}
             Err(DecodeError::UnknownTopic { .. }) => session.refused.unknown_topic += 1,
             Err(DecodeError::WrongLength { .. }) => session.refused.wrong_length += 1,
         }
@@ -507,70 +482,18 @@ fn absorb(
     detected
 }
 
-fn absorb_w23(status: &mut MbotStatus, message: MbotMessage, now: Instant) {
-    match message {
-        MbotMessage::Encoders(e) => {
-            let reading = EncoderReading {
-                utime_us: e.utime_us,
-                left_ticks: e.left_ticks,
-                right_ticks: e.right_ticks,
-                left_delta: i32::from(e.left_delta),
-                right_delta: i32::from(e.right_delta),
-            };
-            status.encoders = Some((reading, now));
+/// Keep a reading of either generation in the status.
+fn absorb_reading(status: &mut MbotStatus, reading: BoardReading, now: Instant) {
+    match reading {
+        BoardReading::Encoders(e) => {
+            status.encoders = Some((e, now));
             status.encoder_frames += 1;
         }
-        MbotMessage::Imu(i) => {
-            let reading = ImuReading {
-                utime_us: i.utime_us,
-                gyro_z_rad_s: i.gyro_deg_s[2].to_radians(),
-            };
-            status.imu = Some((reading, now));
+        BoardReading::Imu(i) => {
+            status.imu = Some((i, now));
             status.imu_frames += 1;
         }
-        MbotMessage::Odometry(o) => {
-            status.odometry = Some(OdometryReading {
-                x_m: o.x_m,
-                y_m: o.y_m,
-                theta_rad: o.theta_rad,
-            })
-        }
-        _ => {}
-    }
-}
-
-fn absorb_current(status: &mut MbotStatus, message: CurrentMessage, now: Instant) {
-    let utime = |t: i64| u64::try_from(t).unwrap_or(0);
-    match message {
-        CurrentMessage::Encoders(e) => {
-            let [left_ticks, right_ticks, _] = e.ticks;
-            let [left_delta, right_delta, _] = e.delta_ticks;
-            let reading = EncoderReading {
-                utime_us: utime(e.utime_us),
-                left_ticks,
-                right_ticks,
-                left_delta,
-                right_delta,
-            };
-            status.encoders = Some((reading, now));
-            status.encoder_frames += 1;
-        }
-        CurrentMessage::Imu(i) => {
-            let reading = ImuReading {
-                utime_us: utime(i.utime_us),
-                gyro_z_rad_s: i.gyro_rad_s[2],
-            };
-            status.imu = Some((reading, now));
-            status.imu_frames += 1;
-        }
-        CurrentMessage::Odometry(o) => {
-            status.odometry = Some(OdometryReading {
-                x_m: o.x_m,
-                y_m: o.y_m,
-                theta_rad: o.theta_rad,
-            })
-        }
-        _ => {}
+        BoardReading::Odometry(o) => status.odometry = Some(o),
     }
 }
 

@@ -1,33 +1,12 @@
-//! MBot Pi <-> Pico serial protocol (ROB550 W23 firmware generation).
-//!
-//! Message types, a frame encoder and a streaming, resynchronising frame
-//! decoder for the rosserial-style framing used on the Pico's binary CDC port:
-//!
-//! ```text
-//! FF FE len_lo len_hi len_chk topic_lo topic_hi payload[len] msg_chk
-//! ```
+//! MBot Pi <-> Pico serial protocol (ROB550 W23 firmware generation,
+//! `shared/specs/mbot-serial.md`): the topics, the packed message payloads and their
+//! decoder's [`Protocol`]. The framing, shared with the current generation, is
+//! [`super::mbot_frame`].
 //!
 //! All multi-byte values are little-endian, floats are IEEE-754 binary32.
-//! `len_chk` covers the two length bytes, `msg_chk` covers the topic id and the
-//! payload; for both, `(sum of covered bytes + checksum) % 256 == 255`.
 
-use thiserror::Error;
-
-/// First byte of every frame.
-pub const SYNC: u8 = 0xFF;
-/// Second byte of every frame (rosserial "Hydro+" protocol version).
-pub const VERSION: u8 = 0xFE;
-/// Sync, version, 2 length bytes, length checksum, 2 topic bytes.
-pub const HEADER_LEN: usize = 7;
-/// Message checksum.
-pub const FOOTER_LEN: usize = 1;
-/// Largest payload the encoder emits. The reference firmware computes the low
-/// length byte as `len % 255`, so it would mis-frame lengths >= 255.
-pub const MAX_ENCODE_PAYLOAD_LEN: usize = 254;
-/// Largest payload length the decoder accepts in a header (longer is rejected).
-pub const MAX_DECODE_PAYLOAD_LEN: usize = 255;
-/// Largest frame the decoder ever buffers; bounds its memory.
-pub const MAX_FRAME_LEN: usize = HEADER_LEN + MAX_DECODE_PAYLOAD_LEN + FOOTER_LEN;
+use super::mbot_frame::{DecodeError, FrameDecoderOf, Protocol, build_frame};
+use super::mbot_reading::{BoardReading, EncoderReading, ImuReading, OdometryReading};
 
 /// Pi -> Pico: wall-clock timestamp ([`Timesync`]).
 pub const TOPIC_TIMESYNC: u16 = 201;
@@ -55,29 +34,6 @@ pub fn expected_payload_len(topic: u16) -> Option<usize> {
         TOPIC_ENCODERS | TOPIC_RESET_ENCODERS => Some(EncodersMsg::PAYLOAD_LEN),
         _ => None,
     }
-}
-
-/// Why a frame could not be built.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
-pub enum EncodeError {
-    #[error(
-        "payload of {len} bytes is too long: at most {MAX_ENCODE_PAYLOAD_LEN} bytes \
-         (the reference firmware mis-encodes lengths >= 255)"
-    )]
-    PayloadTooLong { len: usize },
-}
-
-/// Why a payload could not be decoded into an [`MbotMessage`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
-pub enum DecodeError {
-    #[error("unknown topic id {topic}")]
-    UnknownTopic { topic: u16 },
-    #[error("topic {topic} expects a {expected}-byte payload, got {actual} bytes")]
-    WrongLength {
-        topic: u16,
-        expected: usize,
-        actual: usize,
-    },
 }
 
 /// Time synchronisation (topic 201). The Pico uses only the first one it
@@ -361,17 +317,32 @@ impl MbotMessage {
         // Only reachable if a layout and its PAYLOAD_LEN disagreed.
         msg.ok_or(wrong_length)
     }
-}
 
-/// What a [`FrameDecoder`] needs from a firmware generation: the payload length of each
-/// topic it knows, and how to turn a checked payload into a message.
-pub trait Protocol {
-    /// The messages of this generation.
-    type Message;
-    /// Payload length of a known topic, `None` for any topic of any length.
-    fn expected_payload_len(topic: u16) -> Option<usize>;
-    /// Decode a checksum-verified payload.
-    fn decode_payload(topic: u16, payload: &[u8]) -> Result<Self::Message, DecodeError>;
+    /// What botlab takes from this message, in botlab's units (the gyro in rad/s).
+    pub fn reading(&self) -> Option<BoardReading> {
+        match *self {
+            Self::Encoders(e) => Some(BoardReading::Encoders(EncoderReading {
+                utime_us: e.utime_us,
+                left_ticks: e.left_ticks,
+                right_ticks: e.right_ticks,
+                left_delta: i32::from(e.left_delta),
+                right_delta: i32::from(e.right_delta),
+            })),
+            Self::Imu(i) => Some(BoardReading::Imu(ImuReading {
+                utime_us: i.utime_us,
+                gyro_z_rad_s: i.gyro_deg_s[2].to_radians(),
+            })),
+            Self::Odometry(o) => Some(BoardReading::Odometry(OdometryReading {
+                x_m: o.x_m,
+                y_m: o.y_m,
+                theta_rad: o.theta_rad,
+            })),
+            Self::Timesync(_)
+            | Self::ResetOdometry(_)
+            | Self::MotorCommand(_)
+            | Self::ResetEncoders(_) => None,
+        }
+    }
 }
 
 /// The W23 generation's topics and payloads ([`MbotMessage`]).
@@ -388,282 +359,16 @@ impl Protocol for W23 {
     }
 }
 
-/// A well-formed frame of any topic, payload not interpreted: what the generation detector
-/// and a link that speaks more than one generation read.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct RawFrame {
-    pub topic: u16,
-    pub payload: Vec<u8>,
-}
-
-/// Frames of any topic and length (both generations share the framing).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct AnyTopic;
-
-impl Protocol for AnyTopic {
-    type Message = RawFrame;
-    fn expected_payload_len(_topic: u16) -> Option<usize> {
-        None
-    }
-    fn decode_payload(topic: u16, payload: &[u8]) -> Result<RawFrame, DecodeError> {
-        Ok(RawFrame {
-            topic,
-            payload: payload.to_vec(),
-        })
-    }
-}
-
-/// Frame an arbitrary payload. Refuses payloads of 255 bytes or more, which
-/// the reference firmware cannot frame correctly.
-pub fn encode_frame(topic: u16, payload: &[u8]) -> Result<Vec<u8>, EncodeError> {
-    if payload.len() > MAX_ENCODE_PAYLOAD_LEN {
-        return Err(EncodeError::PayloadTooLong { len: payload.len() });
-    }
-    Ok(build_frame(topic, payload))
-}
-
-/// Frame without the length check; callers guarantee `payload.len() <= 254`.
-pub(crate) fn build_frame(topic: u16, payload: &[u8]) -> Vec<u8> {
-    let len = payload.len();
-    // Masks, not `% 255` as in the reference encoder (see the spec's bug notes).
-    let len_lo = (len & 0xFF) as u8;
-    let len_hi = ((len >> 8) & 0xFF) as u8;
-    let topic_lo = (topic & 0xFF) as u8;
-    let topic_hi = (topic >> 8) as u8;
-    let len_chk = 0xFF - sum8(&[len_lo, len_hi]);
-    let msg_chk = 0xFF - sum8(&[topic_lo, topic_hi]).wrapping_add(sum8(payload));
-
-    let mut frame = Vec::with_capacity(HEADER_LEN + len + FOOTER_LEN);
-    frame.extend_from_slice(&[SYNC, VERSION, len_lo, len_hi, len_chk, topic_lo, topic_hi]);
-    frame.extend_from_slice(payload);
-    frame.push(msg_chk);
-    frame
-}
-
-/// Sum of bytes modulo 256.
-fn sum8(bytes: &[u8]) -> u8 {
-    bytes.iter().fold(0u8, |acc, &b| acc.wrapping_add(b))
-}
-
-/// Counters kept by [`FrameDecoder`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct DecoderStats {
-    /// Frames decoded into messages.
-    pub frames_ok: u64,
-    /// Headers whose `len_chk` did not match.
-    pub length_checksum_errors: u64,
-    /// Frames whose `msg_chk` did not match.
-    pub message_checksum_errors: u64,
-    /// Headers with a length over 255, or not matching a known topic's layout.
-    pub wrong_length: u64,
-    /// Well-formed frames with a topic this module does not decode.
-    pub unknown_topic: u64,
-    /// Input bytes removed without becoming part of a decoded message
-    /// (hunt skips, dropped sync bytes, whole unknown-topic frames).
-    pub bytes_discarded: u64,
-    /// Pending partial frames dropped by [`FrameDecoder::expire_partial`].
-    pub partial_timeouts: u64,
-}
-
-/// Streaming decoder: feed it whatever `read` returned, get whole messages back.
-///
-/// Any rejected candidate frame costs only its sync byte; the hunt resumes at
-/// the next byte, so a real frame starting inside a bad one is still found.
-/// Memory is bounded by [`MAX_FRAME_LEN`] bytes regardless of input.
-#[derive(Debug, Clone)]
-pub struct FrameDecoderOf<P: Protocol> {
-    /// Unconsumed input. Between calls it is empty or holds exactly one
-    /// incomplete candidate frame (starting with `SYNC`), so it stays
-    /// shorter than `MAX_FRAME_LEN`.
-    buf: Vec<u8>,
-    stats: DecoderStats,
-    protocol: std::marker::PhantomData<P>,
-}
-
 /// The W23 decoder.
 pub type FrameDecoder = FrameDecoderOf<W23>;
-
-impl<P: Protocol> Default for FrameDecoderOf<P> {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-/// Outcome of one parsing step at the front of the buffer.
-enum Step<M> {
-    /// The front is an incomplete candidate frame (or the buffer is empty).
-    NeedMore,
-    /// Bytes were dropped or skipped; look again.
-    Continue,
-    Message(M),
-}
-
-impl<P: Protocol> FrameDecoderOf<P> {
-    pub fn new() -> Self {
-        Self {
-            buf: Vec::with_capacity(MAX_FRAME_LEN),
-            stats: DecoderStats::default(),
-            protocol: std::marker::PhantomData,
-        }
-    }
-
-    /// Feed received bytes; returns the messages completed by them, in order.
-    pub fn push(&mut self, mut bytes: &[u8]) -> Vec<P::Message> {
-        let mut out = Vec::new();
-        while !bytes.is_empty() {
-            let room = MAX_FRAME_LEN.saturating_sub(self.buf.len());
-            if room == 0 {
-                // Unreachable: parsing always resolves a full-size buffer.
-                // Kept so that a logic error can never grow memory or spin.
-                self.discard(1);
-                continue;
-            }
-            let (now, later) = bytes.split_at(room.min(bytes.len()));
-            self.buf.extend_from_slice(now);
-            bytes = later;
-            self.parse(&mut out);
-        }
-        out
-    }
-
-    /// Call when no byte has arrived for the frame timeout (50-100 ms).
-    ///
-    /// Drops the pending partial frame's sync byte (counted in
-    /// `partial_timeouts`) and re-parses the rest of the buffered bytes, which
-    /// may contain complete frames (returned) or the start of another frame
-    /// (kept). Does nothing if no partial frame is pending.
-    pub fn expire_partial(&mut self) -> Vec<P::Message> {
-        let mut out = Vec::new();
-        if self.has_partial() {
-            self.stats.partial_timeouts = self.stats.partial_timeouts.saturating_add(1);
-            self.discard(1);
-            self.parse(&mut out);
-        }
-        out
-    }
-
-    /// True if an incomplete candidate frame is buffered.
-    pub fn has_partial(&self) -> bool {
-        !self.buf.is_empty()
-    }
-
-    /// Number of buffered, not yet resolved bytes (always `< MAX_FRAME_LEN`
-    /// between calls).
-    pub fn buffered_len(&self) -> usize {
-        self.buf.len()
-    }
-
-    pub fn stats(&self) -> &DecoderStats {
-        &self.stats
-    }
-
-    fn parse(&mut self, out: &mut Vec<P::Message>) {
-        loop {
-            match self.step() {
-                Step::NeedMore => return,
-                Step::Continue => {}
-                Step::Message(m) => out.push(m),
-            }
-        }
-    }
-
-    fn step(&mut self) -> Step<P::Message> {
-        let Some(&first) = self.buf.first() else {
-            return Step::NeedMore;
-        };
-        if first != SYNC {
-            let junk = self
-                .buf
-                .iter()
-                .position(|&b| b == SYNC)
-                .unwrap_or(self.buf.len());
-            self.discard(junk);
-            return Step::Continue;
-        }
-        match self.buf.get(1) {
-            None => return Step::NeedMore,
-            Some(&VERSION) => {}
-            // Rule 1: the offending byte may itself be a sync byte.
-            Some(_) => return self.reject(),
-        }
-
-        let Some(&[len_lo, len_hi, len_chk]) = self.buf.get(2..5) else {
-            return Step::NeedMore;
-        };
-        if sum8(&[len_lo, len_hi, len_chk]) != 0xFF {
-            bump(&mut self.stats.length_checksum_errors, 1);
-            return self.reject();
-        }
-        let payload_len = usize::from(len_lo) | (usize::from(len_hi) << 8);
-        if payload_len > MAX_DECODE_PAYLOAD_LEN {
-            bump(&mut self.stats.wrong_length, 1);
-            return self.reject();
-        }
-
-        let Some(&[topic_lo, topic_hi]) = self.buf.get(5..7) else {
-            return Step::NeedMore;
-        };
-        let topic = u16::from(topic_lo) | (u16::from(topic_hi) << 8);
-        let expected = P::expected_payload_len(topic);
-        // Reject early rather than wait for a payload of the wrong size.
-        if expected.is_some_and(|n| n != payload_len) {
-            bump(&mut self.stats.wrong_length, 1);
-            return self.reject();
-        }
-
-        let frame_len = HEADER_LEN + payload_len + FOOTER_LEN;
-        let Some(frame) = self.buf.get(..frame_len) else {
-            return Step::NeedMore;
-        };
-        // msg_chk covers topic + payload; including it the sum must be 0xFF.
-        let covered = frame.get(5..).unwrap_or_default();
-        if sum8(covered) != 0xFF {
-            bump(&mut self.stats.message_checksum_errors, 1);
-            return self.reject();
-        }
-        let payload = frame
-            .get(HEADER_LEN..HEADER_LEN + payload_len)
-            .unwrap_or_default();
-        match P::decode_payload(topic, payload) {
-            Ok(msg) => {
-                bump(&mut self.stats.frames_ok, 1);
-                self.buf.drain(..frame_len);
-                Step::Message(msg)
-            }
-            Err(DecodeError::UnknownTopic { .. }) => {
-                bump(&mut self.stats.unknown_topic, 1);
-                self.discard(frame_len);
-                Step::Continue
-            }
-            Err(DecodeError::WrongLength { .. }) => {
-                bump(&mut self.stats.wrong_length, 1);
-                self.reject()
-            }
-        }
-    }
-
-    /// Drop only the sync byte of a bad candidate and hunt on from the next
-    /// byte: a real frame may start inside the rejected one (rules 1, 2, 5).
-    fn reject(&mut self) -> Step<P::Message> {
-        self.discard(1);
-        Step::Continue
-    }
-
-    fn discard(&mut self, n: usize) {
-        let n = n.min(self.buf.len());
-        self.buf.drain(..n);
-        bump(&mut self.stats.bytes_discarded, n as u64);
-    }
-}
-
-/// Counters saturate instead of overflowing (no panics in debug builds).
-fn bump(counter: &mut u64, n: u64) {
-    *counter = counter.saturating_add(n);
-}
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hardware::mbot_frame::{
+        DecoderStats, EncodeError, FOOTER_LEN, HEADER_LEN, MAX_FRAME_LEN, SYNC, VERSION,
+        encode_frame,
+    };
     use proptest::prelude::*;
     use proptest::sample::Index;
 
@@ -881,6 +586,44 @@ mod tests {
         let err = encode_frame(7, &[0; 255]).unwrap_err();
         assert_eq!(err, EncodeError::PayloadTooLong { len: 255 });
         assert!(err.to_string().contains("255 bytes is too long"));
+    }
+
+    #[test]
+    fn readings_are_in_botlab_units() {
+        let imu = MbotMessage::Imu(ImuMsg {
+            utime_us: 5,
+            gyro_deg_s: [1.0, 2.0, 90.0],
+            ..ImuMsg::default()
+        });
+        let Some(BoardReading::Imu(reading)) = imu.reading() else {
+            panic!("an IMU reading");
+        };
+        assert_eq!(reading.utime_us, 5);
+        // The board sends deg/s; botlab's gyro is in rad/s.
+        assert!((reading.gyro_z_rad_s - std::f32::consts::FRAC_PI_2).abs() < 1e-6);
+        let encoders = MbotMessage::Encoders(EncodersMsg {
+            utime_us: 7,
+            left_ticks: -1,
+            right_ticks: i64::MAX,
+            left_delta: i16::MIN,
+            right_delta: 3,
+        });
+        assert_eq!(
+            encoders.reading(),
+            Some(BoardReading::Encoders(EncoderReading {
+                utime_us: 7,
+                left_ticks: -1,
+                right_ticks: i64::MAX,
+                left_delta: -32_768,
+                right_delta: 3,
+            }))
+        );
+        // What the Pi sends, or a reset, is nothing botlab reads.
+        assert_eq!(motor_example().reading(), None);
+        assert_eq!(
+            MbotMessage::ResetEncoders(EncodersMsg::default()).reading(),
+            None
+        );
     }
 
     // ---- decoder ----

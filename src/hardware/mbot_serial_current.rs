@@ -1,10 +1,11 @@
 //! MBot Pi <-> Pico serial protocol of the current `mbot_firmware` generation (v1.0 to v1.2
 //! and `main`; `shared/specs/mbot-serial-current.md`).
 //!
-//! The framing is the W23 one ([`super::mbot_serial`]); topics and payloads differ. Every
+//! The framing is the W23 one ([`super::mbot_frame`]); topics and payloads differ. Every
 //! payload is the packed little-endian C struct of the spec's section 4.
 
-use super::mbot_serial::{DecodeError, Protocol, build_frame};
+use super::mbot_frame::{DecodeError, Protocol, build_frame};
+use super::mbot_reading::{BoardReading, EncoderReading, ImuReading, OdometryReading};
 
 /// Pi -> board: timestamp; the board stops when none came for more than 1 s.
 pub const TOPIC_TIMESYNC: u16 = 201;
@@ -254,9 +255,48 @@ impl CurrentMessage {
         };
         message.ok_or(wrong_length)
     }
+
+    /// What botlab takes from this message: slots 0 and 1 are the left and right wheels; a
+    /// board time before the epoch (negative) reads as 0.
+    pub fn reading(&self) -> Option<BoardReading> {
+        let utime = |t: i64| u64::try_from(t).unwrap_or(0);
+        match *self {
+            Self::Encoders(e) => {
+                let [left_ticks, right_ticks, _] = e.ticks;
+                let [left_delta, right_delta, _] = e.delta_ticks;
+                Some(BoardReading::Encoders(EncoderReading {
+                    utime_us: utime(e.utime_us),
+                    left_ticks,
+                    right_ticks,
+                    left_delta,
+                    right_delta,
+                }))
+            }
+            Self::Imu(i) => Some(BoardReading::Imu(ImuReading {
+                utime_us: utime(i.utime_us),
+                gyro_z_rad_s: i.gyro_rad_s[2],
+            })),
+            Self::Odometry(o) => Some(BoardReading::Odometry(OdometryReading {
+                x_m: o.x_m,
+                y_m: o.y_m,
+                theta_rad: o.theta_rad,
+            })),
+            Self::Timesync { .. }
+            | Self::OdometryReset(_)
+            | Self::VelocityCommand(_)
+            | Self::Velocity(_)
+            | Self::EncodersReset(_)
+            | Self::AnalogIn(_)
+            | Self::MotorPwmCommand(_)
+            | Self::MotorVelCommand(_)
+            | Self::MotorVel(_)
+            | Self::MotorPwm(_)
+            | Self::BalbotFeedback => None,
+        }
+    }
 }
 
-/// The current generation's topics for [`super::mbot_serial::FrameDecoderOf`].
+/// The current generation's topics for [`super::mbot_frame::FrameDecoderOf`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Current;
 
@@ -364,7 +404,7 @@ impl Reader<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hardware::mbot_serial::FrameDecoderOf;
+    use crate::hardware::mbot_frame::FrameDecoderOf;
 
     fn hex(text: &str) -> Vec<u8> {
         text.split_whitespace()
@@ -499,6 +539,42 @@ mod tests {
         assert!(decoder.push(&stream).is_empty());
         assert_eq!(decoder.stats().unknown_topic, 1);
         assert!(decoder.stats().wrong_length >= 1);
+    }
+
+    #[test]
+    fn readings_take_the_wheel_slots_and_clamp_the_time() {
+        let encoders = CurrentMessage::Encoders(EncodersMsg {
+            utime_us: -4,
+            ticks: [11, -22, 33],
+            delta_ticks: [1, -2, 3],
+            delta_time_us: 4545,
+        });
+        assert_eq!(
+            encoders.reading(),
+            Some(BoardReading::Encoders(EncoderReading {
+                utime_us: 0,
+                left_ticks: 11,
+                right_ticks: -22,
+                left_delta: 1,
+                right_delta: -2,
+            }))
+        );
+        let imu = CurrentMessage::Imu(ImuMsg {
+            utime_us: UTIME,
+            gyro_rad_s: [0.1, 0.2, 0.5],
+            ..ImuMsg::default()
+        });
+        assert_eq!(
+            imu.reading(),
+            Some(BoardReading::Imu(ImuReading {
+                utime_us: UTIME as u64,
+                gyro_z_rad_s: 0.5,
+            }))
+        );
+        assert_eq!(
+            CurrentMessage::MotorVel(SlotsMsg::default()).reading(),
+            None
+        );
     }
 
     #[test]

@@ -594,7 +594,7 @@ fn emulator_ports_can_be_reopened() {
 /// the next timesync.
 #[test]
 fn current_board_emulator_streams_mirrored_counts_and_stops_without_timesyncs() {
-    use botlab::hardware::mbot_serial::FrameDecoderOf;
+    use botlab::hardware::mbot_frame::FrameDecoderOf;
     use botlab::hardware::mbot_serial_current::{Current, CurrentMessage, Twist2dMsg};
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::current()).expect("spawn MBot emulator");
     let mut port = open(&mbot.port_path());
