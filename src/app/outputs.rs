@@ -337,74 +337,48 @@ fn write_built_map(app: &mut RobotApp, dir: &Path) -> Result<(), crate::map::Map
 /// `map.png` (the built map, or the world, or an empty canvas around the path; the true,
 /// estimated and planned paths, the final particles, the frontiers) and `plots/`.
 fn write_pictures(app: &mut RobotApp, dir: &Path) -> Result<(), super::pictures::PictureError> {
-    use super::pictures::{MapLayers, read_trajectory, write_map_png, write_plots};
+    use super::pictures::{MapSources, read_trajectory, write_map_png, write_plots};
     let trajectory = read_trajectory(&dir.join("trajectory.csv"))?;
-    let mut layers = MapLayers::default();
-    // At most ~5,000 points per path keep the picture quick to draw.
-    let step = (trajectory.len() / 5000).max(1);
-    for row in trajectory.iter().step_by(step) {
-        if let Some(t) = row.truth {
-            layers.true_path.push([t[0], t[1]]);
-        }
-        layers
-            .estimated_path
-            .push([row.estimate[0], row.estimate[1]]);
-    }
     let series = app
         .world
         .get_resource::<crate::systems::run_series::RunSeries>()
         .cloned()
         .unwrap_or_default();
-    layers.planned_path = series.planned_path.clone();
+    let mut particles = Vec::new();
     if let Some(filter) = app.world.query::<&ParticleFilter>().iter(&app.world).next() {
         let set = &filter.particles;
         let step = (set.len() / 3000).max(1);
         for i in (0..set.len()).step_by(step) {
-            layers
-                .particles
-                .push([f64::from(set.xs()[i]), f64::from(set.ys()[i])]);
+            particles.push([f64::from(set.xs()[i]), f64::from(set.ys()[i])]);
         }
     }
-    let built = app
+    let robot_map = app
         .world
         .query::<&RobotMap>()
         .iter(&app.world)
         .next()
         .map(|m| m.grid.clone());
-    let map = match built {
-        Some(map) => {
-            if app.world.get_resource::<EstimatorKind>() == Some(&EstimatorKind::Slam) {
-                layers.frontiers = super::pictures::frontier_points(&map);
-            }
-            map
-        }
-        None => match app.world.get_resource::<crate::sim::SimWorld>() {
-            Some(world) => world.0.clone(),
-            None => canvas_around(&layers.estimated_path),
-        },
+    // The world is drawn only where the robot has no map of its own.
+    let world = match robot_map {
+        Some(_) => None,
+        None => app
+            .world
+            .get_resource::<crate::sim::SimWorld>()
+            .map(|world| world.0.clone()),
     };
+    let (map, layers) = MapSources {
+        trajectory: &trajectory,
+        planned_path: &series.planned_path,
+        particles,
+        robot_map,
+        mapping: app.world.get_resource::<EstimatorKind>() == Some(&EstimatorKind::Slam),
+        world,
+        ..MapSources::default()
+    }
+    .picture();
     write_map_png(&map, &layers, &dir.join("map.png"))?;
     write_plots(&dir.join("plots"), &trajectory, &series.samples)?;
     Ok(())
-}
-
-/// An all-unknown 5 cm grid around `points` with a 1 m margin (a run without any map).
-pub(crate) fn canvas_around(points: &[[f64; 2]]) -> crate::map::OccupancyGrid {
-    let (mut x0, mut y0, mut x1, mut y1) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for p in points
-        .iter()
-        .filter(|p| p[0].is_finite() && p[1].is_finite())
-    {
-        x0 = x0.min(p[0]);
-        y0 = y0.min(p[1]);
-        x1 = x1.max(p[0]);
-        y1 = y1.max(p[1]);
-    }
-    let res = 0.05;
-    let (x0, y0) = (x0.max(-50.0) - 1.0, y0.max(-50.0) - 1.0);
-    let width = (((x1.min(50.0) + 1.0 - x0) / res).ceil() as usize).max(1);
-    let height = (((y1.min(50.0) + 1.0 - y0) / res).ceil() as usize).max(1);
-    crate::map::OccupancyGrid::filled(crate::map::GridGeometry::new(x0, y0, width, height, res), 0)
 }
 
 /// `time` as an RFC 3339 UTC timestamp with milliseconds, e.g. `2026-03-01T09:05:07.250Z`

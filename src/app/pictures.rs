@@ -44,6 +44,93 @@ pub struct MapLayers {
     pub frontiers: Vec<[f64; 2]>,
 }
 
+/// Where `map.png` takes its layers and its background from: what a run has at its end, and
+/// what `botlab render` reads back from the run's recording. [`MapSources::picture`] turns
+/// either into the same picture.
+#[derive(Clone, Debug, Default)]
+pub struct MapSources<'a> {
+    /// Each estimate, with the truth of the same tick where the run had it.
+    pub trajectory: &'a [TrajectoryRow],
+    /// The true path on its own, drawn when no trajectory row carries the truth (a
+    /// recording whose `/true_pose` times do not match `/pose`'s).
+    pub true_path: &'a [[f64; 2]],
+    /// The last planned path, m.
+    pub planned_path: &'a [[f64; 2]],
+    /// The final particles, m.
+    pub particles: Vec<[f64; 2]>,
+    /// The robot's own map (built by SLAM, or the map it localized in).
+    pub robot_map: Option<OccupancyGrid>,
+    /// SLAM built `robot_map`: its frontiers are drawn.
+    pub mapping: bool,
+    /// What to draw on without a robot map: the simulated world, if known.
+    pub world: Option<OccupancyGrid>,
+}
+
+/// At most about this many points of a path are drawn: more would only slow the drawing.
+const MAX_PATH_POINTS: usize = 5000;
+
+/// Every `n`-th point, so that at most about [`MAX_PATH_POINTS`] remain.
+fn path_stride(len: usize) -> usize {
+    (len / MAX_PATH_POINTS).max(1)
+}
+
+impl MapSources<'_> {
+    /// The map to draw on (the robot's map, else the world, else an empty canvas around the
+    /// estimated path) and the layers.
+    pub fn picture(self) -> (OccupancyGrid, MapLayers) {
+        let mut layers = MapLayers::default();
+        for row in self
+            .trajectory
+            .iter()
+            .step_by(path_stride(self.trajectory.len()))
+        {
+            if let Some(t) = row.truth {
+                layers.true_path.push([t[0], t[1]]);
+            }
+            layers
+                .estimated_path
+                .push([row.estimate[0], row.estimate[1]]);
+        }
+        if layers.true_path.is_empty() {
+            let step = path_stride(self.true_path.len());
+            layers.true_path = self.true_path.iter().step_by(step).copied().collect();
+        }
+        layers.planned_path = self.planned_path.to_vec();
+        layers.particles = self.particles;
+        let map = match self.robot_map {
+            Some(map) => {
+                if self.mapping {
+                    layers.frontiers = frontier_points(&map);
+                }
+                map
+            }
+            None => self
+                .world
+                .unwrap_or_else(|| canvas_around(&layers.estimated_path)),
+        };
+        (map, layers)
+    }
+}
+
+/// An all-unknown 5 cm grid around `points` with a 1 m margin (a run without any map).
+pub fn canvas_around(points: &[[f64; 2]]) -> OccupancyGrid {
+    let (mut x0, mut y0, mut x1, mut y1) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for p in points
+        .iter()
+        .filter(|p| p[0].is_finite() && p[1].is_finite())
+    {
+        x0 = x0.min(p[0]);
+        y0 = y0.min(p[1]);
+        x1 = x1.max(p[0]);
+        y1 = y1.max(p[1]);
+    }
+    let res = 0.05;
+    let (x0, y0) = (x0.max(-50.0) - 1.0, y0.max(-50.0) - 1.0);
+    let width = (((x1.min(50.0) + 1.0 - x0) / res).ceil() as usize).max(1);
+    let height = (((y1.min(50.0) + 1.0 - y0) / res).ceil() as usize).max(1);
+    OccupancyGrid::filled(crate::map::GridGeometry::new(x0, y0, width, height, res), 0)
+}
+
 /// A picture could not be drawn or written.
 #[derive(Debug, thiserror::Error)]
 #[error("{path}: {message}")]
@@ -204,7 +291,7 @@ pub fn write_map_png(
 
 /// The centres of the frontier cells of `map` (frontiers of at least 3 cells), as the
 /// picture's frontier layer.
-pub fn frontier_points(map: &OccupancyGrid) -> Vec<[f64; 2]> {
+fn frontier_points(map: &OccupancyGrid) -> Vec<[f64; 2]> {
     let g = *map.geometry();
     crate::algorithms::frontiers::FrontierSearch::new()
         .find(map, 3)

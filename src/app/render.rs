@@ -3,7 +3,7 @@
 //! channels decode with the SDK's own protobuf types; `/wheel_speeds` and `/particle_stats`
 //! are JSON. A channel the recording lacks leaves its layer or plot out (and says so).
 
-use super::pictures::{self, MapLayers, PictureError, TrajectoryRow};
+use super::pictures::{self, MapSources, PictureError, TrajectoryRow};
 use crate::map::{GridGeometry, OccupancyGrid};
 use crate::recording::RUN_METADATA;
 use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
@@ -356,30 +356,8 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
         missing("/particle_stats", "the particle filter plot");
     }
     let trajectory = run.trajectory();
-    let mut layers = MapLayers::default();
-    // At most ~5,000 points per path, as the run draws them.
-    let step = (trajectory.len() / 5000).max(1);
-    for row in trajectory.iter().step_by(step) {
-        if let Some(t) = row.truth {
-            layers.true_path.push([t[0], t[1]]);
-        }
-        layers
-            .estimated_path
-            .push([row.estimate[0], row.estimate[1]]);
-    }
-    if layers.true_path.is_empty() && !run.true_path.is_empty() {
-        let step = (run.true_path.len() / 5000).max(1);
-        layers.true_path = run.true_path.iter().step_by(step).copied().collect();
-    }
-    layers.planned_path = run.planned_path.clone();
-    layers.particles = run.particles.clone();
-    let map = match &run.map {
-        Some(map) => {
-            if estimator == Some("slam") {
-                layers.frontiers = pictures::frontier_points(map);
-            }
-            map.clone()
-        }
+    let world = match run.map {
+        Some(_) => None,
         None => {
             let world = recorded_world(&run.labels);
             report.left_out.push(format!(
@@ -390,9 +368,19 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
                     "drawn on an empty canvas"
                 }
             ));
-            world.unwrap_or_else(|| super::outputs::canvas_around(&layers.estimated_path))
+            world
         }
     };
+    let (map, layers) = MapSources {
+        trajectory: &trajectory,
+        true_path: &run.true_path,
+        planned_path: &run.planned_path,
+        particles: run.particles.clone(),
+        robot_map: run.map.clone(),
+        mapping: estimator == Some("slam"),
+        world,
+    }
+    .picture();
     let map_png = out_dir.join("map.png");
     pictures::write_map_png(&map, &layers, &map_png)?;
     report.written.push(map_png);
