@@ -9,6 +9,7 @@
 //! `/raw/clock`, `/raw/encoders`, `/raw/imu`, `/raw/scan`) is still read. `/raw/link` is JSON
 //! in both: it is written only when the link health changes.
 
+use super::schema::schema_message;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 
@@ -19,77 +20,87 @@ pub const TICK_SCHEMA: &str = "botlab.RawTick";
 /// Schema (protobuf message) name of [`SCAN_TOPIC`] in format 2.
 pub const SCAN_SCHEMA: &str = "botlab.RawScan";
 
-/// One tick of format 2: the schedule clock after Sense, and the readings that arrived.
-#[derive(Clone, PartialEq, prost::Message)]
-pub struct RawTickMessage {
-    /// Tick number (`Clock::tick`).
-    #[prost(uint64, tag = "1")]
-    pub tick: u64,
-    /// Time since start, s.
-    #[prost(double, tag = "2")]
-    pub now_s: f64,
-    /// A new encoder reading, if one arrived this tick.
-    #[prost(message, optional, tag = "3")]
-    pub encoders: Option<EncoderReading>,
-    /// A new gyro reading, if one arrived this tick.
-    #[prost(message, optional, tag = "4")]
-    pub imu: Option<GyroReading>,
+schema_message! {
+    #[schema_name = "RawTick"]
+    /// One tick of format 2: the schedule clock after Sense, and the readings that arrived.
+    #[derive(Clone, PartialEq, prost::Message)]
+    pub struct RawTickMessage {
+        /// Tick number (`Clock::tick`).
+        #[prost(uint64, tag = "1")]
+        pub tick: u64,
+        /// Time since start, s.
+        #[prost(double, tag = "2")]
+        pub now_s: f64,
+        /// A new encoder reading, if one arrived this tick.
+        #[prost(message, optional, tag = "3")]
+        pub encoders: Option<EncoderReading>,
+        /// A new gyro reading, if one arrived this tick.
+        #[prost(message, optional, tag = "4")]
+        pub imu: Option<GyroReading>,
+    }
 }
 
-/// An encoder reading inside a [`RawTickMessage`].
-#[derive(Clone, Copy, PartialEq, prost::Message)]
-pub struct EncoderReading {
-    /// Left wheel, counts (board polarity).
-    #[prost(sint64, tag = "1")]
-    pub left_ticks: i64,
-    /// Right wheel, counts.
-    #[prost(sint64, tag = "2")]
-    pub right_ticks: i64,
-    /// Reading time, s.
-    #[prost(double, tag = "3")]
-    pub time_s: f64,
-    /// The reading's sequence number.
-    #[prost(uint64, tag = "4")]
-    pub sequence: u64,
+schema_message! {
+    /// An encoder reading inside a [`RawTickMessage`].
+    #[derive(Clone, Copy, PartialEq, prost::Message)]
+    pub struct EncoderReading {
+        /// Left wheel, counts (board polarity).
+        #[prost(sint64, tag = "1")]
+        pub left_ticks: i64,
+        /// Right wheel, counts.
+        #[prost(sint64, tag = "2")]
+        pub right_ticks: i64,
+        /// Reading time, s.
+        #[prost(double, tag = "3")]
+        pub time_s: f64,
+        /// The reading's sequence number.
+        #[prost(uint64, tag = "4")]
+        pub sequence: u64,
+    }
 }
 
-/// A gyro reading inside a [`RawTickMessage`].
-#[derive(Clone, Copy, PartialEq, prost::Message)]
-pub struct GyroReading {
-    /// Turn rate about z, rad/s.
-    #[prost(double, tag = "1")]
-    pub gyro_z_rad_s: f64,
-    /// Reading time, s.
-    #[prost(double, tag = "2")]
-    pub time_s: f64,
-    /// The reading's sequence number.
-    #[prost(uint64, tag = "3")]
-    pub sequence: u64,
+schema_message! {
+    /// A gyro reading inside a [`RawTickMessage`].
+    #[derive(Clone, Copy, PartialEq, prost::Message)]
+    pub struct GyroReading {
+        /// Turn rate about z, rad/s.
+        #[prost(double, tag = "1")]
+        pub gyro_z_rad_s: f64,
+        /// Reading time, s.
+        #[prost(double, tag = "2")]
+        pub time_s: f64,
+        /// The reading's sequence number.
+        #[prost(uint64, tag = "3")]
+        pub sequence: u64,
+    }
 }
 
-/// A lidar revolution of format 2, with every beam's angle, range, quality and time (the
-/// [`LidarScan`](crate::components::LidarScan) contract's four vectors). The recorder keeps
-/// one and refills its vectors in place.
-#[derive(Clone, PartialEq, prost::Message)]
-pub struct RawScanMessage {
-    /// Tick it arrived on.
-    #[prost(uint64, tag = "1")]
-    pub tick: u64,
-    /// The revolution's sequence number.
-    #[prost(uint64, tag = "2")]
-    pub sequence: u64,
-    /// Range per beam, m (0: no return).
-    #[prost(float, repeated, tag = "3")]
-    pub ranges_m: Vec<f32>,
-    /// Angle per beam in the robot frame, rad.
-    #[prost(float, repeated, tag = "4")]
-    pub angles_rad: Vec<f32>,
-    /// Quality per beam, one byte each.
-    #[prost(bytes = "vec", tag = "5")]
-    pub quality: Vec<u8>,
-    /// Acquisition time per beam, s.
-    #[prost(double, repeated, tag = "6")]
-    pub times_s: Vec<f64>,
+schema_message! {
+    #[schema_name = "RawScan"]
+    /// A lidar revolution of format 2, with every beam's angle, range, quality and time (the
+    /// [`LidarScan`](crate::components::LidarScan) contract's four vectors). The recorder keeps
+    /// one and refills its vectors in place.
+    #[derive(Clone, PartialEq, prost::Message)]
+    pub struct RawScanMessage {
+        /// Tick it arrived on.
+        #[prost(uint64, tag = "1")]
+        pub tick: u64,
+        /// The revolution's sequence number.
+        #[prost(uint64, tag = "2")]
+        pub sequence: u64,
+        /// Range per beam, m (0: no return).
+        #[prost(float, repeated, tag = "3")]
+        pub ranges_m: Vec<f32>,
+        /// Angle per beam in the robot frame, rad.
+        #[prost(float, repeated, tag = "4")]
+        pub angles_rad: Vec<f32>,
+        /// Quality per beam, one byte each.
+        #[prost(bytes = "vec", tag = "5")]
+        pub quality: Vec<u8>,
+        /// Acquisition time per beam, s.
+        #[prost(double, repeated, tag = "6")]
+        pub times_s: Vec<f64>,
+    }
 }
 
 impl RawTickMessage {

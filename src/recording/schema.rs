@@ -1,6 +1,14 @@
 //! The protobuf schema of botlab's own channels: the raw sensor inputs ([`super::raw`]) and
 //! the plotted telemetry ([`super::telemetry`]), one `FileDescriptorSet` (package `botlab`)
 //! built with `prost-types`, so that the Foxglove app decodes every channel with no set-up.
+//!
+//! Each message is declared once, as a `prost` struct inside [`schema_message!`]: the struct
+//! and its attributes pass through unchanged (the encoding is prost's own), and the same field
+//! attributes give its descriptor. A `.proto` compiled at build time would be the other single
+//! source, but building its compiler (`protox`), its code generator (`prost-build`) and their
+//! dependencies (40 more build units: regex, logos, prost-reflect, miette, petgraph...) costs
+//! about 175 CPU-seconds, about 1.5 minutes on CI's 2 cores, in every clean build; this
+//! costs none.
 
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
@@ -12,112 +20,215 @@ pub const WHEEL_SPEEDS_SCHEMA: &str = "botlab.WheelSpeeds";
 /// Schema name of `/particle_stats`.
 pub const PARTICLE_STATS_SCHEMA: &str = "botlab.ParticleStats";
 
-/// The protobuf schema of botlab's own messages (a serialized `FileDescriptorSet`, as MCAP and
-/// the Foxglove app take it; each channel names its message in it). Field numbers and types
-/// match the messages' `prost` attributes; the test `schema_describes_what_is_encoded` checks
-/// them against encoded bytes.
-pub fn protobuf_schema() -> Vec<u8> {
-    use prost::Message;
-    let field = |name: &str, number: i32, ty: Type, label: Label, type_name: Option<&str>| {
-        FieldDescriptorProto {
-            name: Some(name.to_string()),
-            number: Some(number),
-            label: Some(label as i32),
-            r#type: Some(ty as i32),
-            type_name: type_name.map(str::to_string),
-            json_name: Some(name.to_string()),
+/// The protobuf package of every botlab message.
+const PACKAGE: &str = "botlab";
+
+/// A message of the schema, as [`schema_message!`] declares it.
+pub trait SchemaMessage {
+    /// Its name in package `botlab` (`RawTick` for `botlab.RawTick`).
+    const NAME: &'static str;
+    /// Its fields, in declaration order.
+    fn fields() -> Vec<FieldDescriptorProto>;
+
+    /// Its descriptor.
+    fn descriptor() -> DescriptorProto {
+        DescriptorProto {
+            name: Some(Self::NAME.to_string()),
+            field: Self::fields(),
             ..Default::default()
         }
-    };
-    let one = |name: &str, number: i32, ty: Type| field(name, number, ty, Label::Optional, None);
-    let many = |name: &str, number: i32, ty: Type| field(name, number, ty, Label::Repeated, None);
-    let message = |name: &str, fields: Vec<FieldDescriptorProto>| DescriptorProto {
-        name: Some(name.to_string()),
-        field: fields,
-        ..Default::default()
-    };
+    }
+}
+
+/// A field that holds a nested message (prost declares them `Option<T>`): its type's full name.
+pub trait NestedMessage {
+    fn type_name() -> String;
+}
+
+impl<T: SchemaMessage> NestedMessage for Option<T> {
+    fn type_name() -> String {
+        format!(".{PACKAGE}.{}", T::NAME)
+    }
+}
+
+/// The protobuf schema of botlab's own messages (a serialized `FileDescriptorSet`, as MCAP and
+/// the Foxglove app take it; each channel names its message in it).
+pub fn protobuf_schema() -> Vec<u8> {
+    use super::raw::{EncoderReading, GyroReading, RawScanMessage, RawTickMessage};
+    use super::telemetry::{ParticleStats, VelocityCommand, WheelSpeeds};
+    use prost::Message;
     let file = FileDescriptorProto {
-        name: Some("botlab.proto".to_string()),
-        package: Some("botlab".to_string()),
+        name: Some(format!("{PACKAGE}.proto")),
+        package: Some(PACKAGE.to_string()),
         syntax: Some("proto3".to_string()),
         message_type: vec![
-            message(
-                "RawTick",
-                vec![
-                    one("tick", 1, Type::Uint64),
-                    one("now_s", 2, Type::Double),
-                    field(
-                        "encoders",
-                        3,
-                        Type::Message,
-                        Label::Optional,
-                        Some(".botlab.EncoderReading"),
-                    ),
-                    field(
-                        "imu",
-                        4,
-                        Type::Message,
-                        Label::Optional,
-                        Some(".botlab.GyroReading"),
-                    ),
-                ],
-            ),
-            message(
-                "EncoderReading",
-                vec![
-                    one("left_ticks", 1, Type::Sint64),
-                    one("right_ticks", 2, Type::Sint64),
-                    one("time_s", 3, Type::Double),
-                    one("sequence", 4, Type::Uint64),
-                ],
-            ),
-            message(
-                "GyroReading",
-                vec![
-                    one("gyro_z_rad_s", 1, Type::Double),
-                    one("time_s", 2, Type::Double),
-                    one("sequence", 3, Type::Uint64),
-                ],
-            ),
-            message(
-                "VelocityCommand",
-                vec![
-                    one("linear_m_s", 1, Type::Double),
-                    one("angular_rad_s", 2, Type::Double),
-                ],
-            ),
-            message(
-                "WheelSpeeds",
-                vec![
-                    one("commanded_left_rad_s", 1, Type::Double),
-                    one("commanded_right_rad_s", 2, Type::Double),
-                    one("measured_left_rad_s", 3, Type::Double),
-                    one("measured_right_rad_s", 4, Type::Double),
-                ],
-            ),
-            message(
-                "ParticleStats",
-                vec![
-                    one("particles", 1, Type::Uint64),
-                    one("effective_sample_size", 2, Type::Double),
-                ],
-            ),
-            message(
-                "RawScan",
-                vec![
-                    one("tick", 1, Type::Uint64),
-                    one("sequence", 2, Type::Uint64),
-                    many("ranges_m", 3, Type::Float),
-                    many("angles_rad", 4, Type::Float),
-                    one("quality", 5, Type::Bytes),
-                    many("times_s", 6, Type::Double),
-                ],
-            ),
+            RawTickMessage::descriptor(),
+            EncoderReading::descriptor(),
+            GyroReading::descriptor(),
+            VelocityCommand::descriptor(),
+            WheelSpeeds::descriptor(),
+            ParticleStats::descriptor(),
+            RawScanMessage::descriptor(),
         ],
         ..Default::default()
     };
     FileDescriptorSet { file: vec![file] }.encode_to_vec()
 }
+
+/// One field's descriptor (proto3: a scalar or message is `optional`, a vector `repeated`).
+pub fn field_descriptor(
+    name: &str,
+    number: i32,
+    ty: Type,
+    label: Label,
+    type_name: Option<String>,
+) -> FieldDescriptorProto {
+    FieldDescriptorProto {
+        name: Some(name.to_string()),
+        number: Some(number),
+        label: Some(label as i32),
+        r#type: Some(ty as i32),
+        type_name,
+        json_name: Some(name.to_string()),
+        ..Default::default()
+    }
+}
+
+/// A `prost` tag (`tag = "3"`) as a field number; evaluated at compile time, so that a tag
+/// that is not a decimal number fails the build.
+pub const fn tag_number(tag: &str) -> i32 {
+    let digits = tag.as_bytes();
+    assert!(!digits.is_empty(), "a prost tag is a decimal number");
+    let mut number = 0i32;
+    let mut i = 0;
+    while i < digits.len() {
+        let digit = digits[i];
+        assert!(digit.is_ascii_digit(), "a prost tag is a decimal number");
+        number = number * 10 + (digit - b'0') as i32;
+        i += 1;
+    }
+    number
+}
+
+/// Declare a message of the schema: a `prost` struct, written as usual, whose fields carry
+/// `#[prost(...)]` attributes and doc comments only. It is emitted as written, and
+/// implements [`SchemaMessage`] from the same attributes. Its schema name is the struct's,
+/// or the one given first as `#[schema_name = "..."]`.
+macro_rules! schema_message {
+    (
+        #[schema_name = $schema_name:expr]
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident {
+            $(
+                $(#[doc = $doc:literal])*
+                #[prost($($attr:tt)*)]
+                $field_vis:vis $field:ident: $ty:ty,
+            )*
+        }
+    ) => {
+        $(#[$meta])*
+        $vis struct $name {
+            $(
+                $(#[doc = $doc])*
+                #[prost($($attr)*)]
+                $field_vis $field: $ty,
+            )*
+        }
+
+        impl $crate::recording::schema::SchemaMessage for $name {
+            const NAME: &'static str = $schema_name;
+            fn fields() -> Vec<::prost_types::FieldDescriptorProto> {
+                vec![$(
+                    $crate::recording::schema::schema_field!(stringify!($field), $ty, $($attr)*)
+                ),*]
+            }
+        }
+    };
+    (
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident { $($fields:tt)* }
+    ) => {
+        $crate::recording::schema::schema_message! {
+            #[schema_name = stringify!($name)]
+            $(#[$meta])*
+            $vis struct $name { $($fields)* }
+        }
+    };
+}
+
+/// The descriptor of one field from its `prost` attribute (the kinds botlab's messages use;
+/// any other fails to compile).
+macro_rules! schema_field {
+    ($name:expr, $ty:ty, message, optional, tag = $tag:literal) => {
+        $crate::recording::schema::field_descriptor(
+            $name,
+            const { $crate::recording::schema::tag_number($tag) },
+            ::prost_types::field_descriptor_proto::Type::Message,
+            ::prost_types::field_descriptor_proto::Label::Optional,
+            Some(<$ty as $crate::recording::schema::NestedMessage>::type_name()),
+        )
+    };
+    ($name:expr, $ty:ty, bytes = "vec", tag = $tag:literal) => {
+        $crate::recording::schema::field_descriptor(
+            $name,
+            const { $crate::recording::schema::tag_number($tag) },
+            ::prost_types::field_descriptor_proto::Type::Bytes,
+            ::prost_types::field_descriptor_proto::Label::Optional,
+            None,
+        )
+    };
+    ($name:expr, $ty:ty, $scalar:ident, repeated, tag = $tag:literal) => {
+        $crate::recording::schema::field_descriptor(
+            $name,
+            const { $crate::recording::schema::tag_number($tag) },
+            $crate::recording::schema::scalar_type!($scalar),
+            ::prost_types::field_descriptor_proto::Label::Repeated,
+            None,
+        )
+    };
+    ($name:expr, $ty:ty, $scalar:ident, tag = $tag:literal) => {
+        $crate::recording::schema::field_descriptor(
+            $name,
+            const { $crate::recording::schema::tag_number($tag) },
+            $crate::recording::schema::scalar_type!($scalar),
+            ::prost_types::field_descriptor_proto::Label::Optional,
+            None,
+        )
+    };
+}
+
+/// A `prost` scalar kind as its descriptor type (those the messages use, and their kin).
+macro_rules! scalar_type {
+    (double) => {
+        ::prost_types::field_descriptor_proto::Type::Double
+    };
+    (float) => {
+        ::prost_types::field_descriptor_proto::Type::Float
+    };
+    (int32) => {
+        ::prost_types::field_descriptor_proto::Type::Int32
+    };
+    (int64) => {
+        ::prost_types::field_descriptor_proto::Type::Int64
+    };
+    (uint32) => {
+        ::prost_types::field_descriptor_proto::Type::Uint32
+    };
+    (uint64) => {
+        ::prost_types::field_descriptor_proto::Type::Uint64
+    };
+    (sint32) => {
+        ::prost_types::field_descriptor_proto::Type::Sint32
+    };
+    (sint64) => {
+        ::prost_types::field_descriptor_proto::Type::Sint64
+    };
+    (bool) => {
+        ::prost_types::field_descriptor_proto::Type::Bool
+    };
+}
+
+pub(crate) use {scalar_type, schema_field, schema_message};
 
 #[cfg(test)]
 mod tests {
@@ -184,6 +295,27 @@ mod tests {
             }
             seen.insert(name, value);
         }
+    }
+
+    #[test]
+    fn each_prost_kind_is_the_protobuf_type_of_its_name() {
+        // The wire walk below cannot tell sint64 from int64 (both varints): check the table.
+        let kinds = [
+            ("double", scalar_type!(double)),
+            ("float", scalar_type!(float)),
+            ("int32", scalar_type!(int32)),
+            ("int64", scalar_type!(int64)),
+            ("uint32", scalar_type!(uint32)),
+            ("uint64", scalar_type!(uint64)),
+            ("sint32", scalar_type!(sint32)),
+            ("sint64", scalar_type!(sint64)),
+            ("bool", scalar_type!(bool)),
+        ];
+        for (kind, ty) in kinds {
+            assert_eq!(ty.as_str_name(), format!("TYPE_{}", kind.to_uppercase()));
+        }
+        assert_eq!(tag_number("1"), 1);
+        assert_eq!(tag_number("536870911"), 536_870_911);
     }
 
     #[test]

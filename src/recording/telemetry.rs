@@ -3,45 +3,52 @@
 //! JSON cost a float formatting per number, every tick. Format 1 recordings had them in JSON
 //! with the same field names, which these types also read.
 
+use super::schema::schema_message;
 use serde::Deserialize;
 
-/// `/cmd_vel`: the body velocity command.
-#[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
-pub struct VelocityCommand {
-    /// Forward speed, m/s.
-    #[prost(double, tag = "1")]
-    pub linear_m_s: f64,
-    /// Turn rate, rad/s.
-    #[prost(double, tag = "2")]
-    pub angular_rad_s: f64,
+schema_message! {
+    /// `/cmd_vel`: the body velocity command.
+    #[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
+    pub struct VelocityCommand {
+        /// Forward speed, m/s.
+        #[prost(double, tag = "1")]
+        pub linear_m_s: f64,
+        /// Turn rate, rad/s.
+        #[prost(double, tag = "2")]
+        pub angular_rad_s: f64,
+    }
 }
 
-/// `/wheel_speeds`: the board's targets and the speeds the encoders measured.
-#[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
-pub struct WheelSpeeds {
-    /// Left target, rad/s.
-    #[prost(double, tag = "1")]
-    pub commanded_left_rad_s: f64,
-    /// Right target, rad/s.
-    #[prost(double, tag = "2")]
-    pub commanded_right_rad_s: f64,
-    /// Left, measured by the encoders, rad/s.
-    #[prost(double, tag = "3")]
-    pub measured_left_rad_s: f64,
-    /// Right, measured, rad/s.
-    #[prost(double, tag = "4")]
-    pub measured_right_rad_s: f64,
+schema_message! {
+    /// `/wheel_speeds`: the board's targets and the speeds the encoders measured.
+    #[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
+    pub struct WheelSpeeds {
+        /// Left target, rad/s.
+        #[prost(double, tag = "1")]
+        pub commanded_left_rad_s: f64,
+        /// Right target, rad/s.
+        #[prost(double, tag = "2")]
+        pub commanded_right_rad_s: f64,
+        /// Left, measured by the encoders, rad/s.
+        #[prost(double, tag = "3")]
+        pub measured_left_rad_s: f64,
+        /// Right, measured, rad/s.
+        #[prost(double, tag = "4")]
+        pub measured_right_rad_s: f64,
+    }
 }
 
-/// `/particle_stats`: the particle filter's size and effective sample size.
-#[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
-pub struct ParticleStats {
-    /// Particles in the set.
-    #[prost(uint64, tag = "1")]
-    pub particles: u64,
-    /// Effective sample size of their weights.
-    #[prost(double, tag = "2")]
-    pub effective_sample_size: f64,
+schema_message! {
+    /// `/particle_stats`: the particle filter's size and effective sample size.
+    #[derive(Clone, Copy, PartialEq, prost::Message, Deserialize)]
+    pub struct ParticleStats {
+        /// Particles in the set.
+        #[prost(uint64, tag = "1")]
+        pub particles: u64,
+        /// Effective sample size of their weights.
+        #[prost(double, tag = "2")]
+        pub effective_sample_size: f64,
+    }
 }
 
 /// Decode a message of these channels: protobuf (format 2) or JSON (format 1), as the
