@@ -3,7 +3,8 @@
 //! `robot.ron` encoder section each one's counts follow (the only place that picks one: the
 //! plugin hands the core forward-positive counts, so nothing else knows the board).
 
-use super::mbot_serial::{self, MbotMessage, MotorCommandMsg, RawFrame, Timesync};
+use super::mbot_frame::RawFrame;
+use super::mbot_serial::{self, MbotMessage, MotorCommandMsg, Timesync};
 use super::mbot_serial_current::{self as current, CurrentMessage, Twist2dMsg};
 use crate::config::{BoardEncoders, EncoderSpec, RobotConfig};
 use std::time::Duration;

@@ -12,6 +12,7 @@
 //! replay turns their counts with the recorded board's encoder section. `/raw/link` is JSON
 //! in all: it is written only when the link health changes.
 
+use super::schema::schema_message;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
 
@@ -22,82 +23,93 @@ pub const TICK_SCHEMA: &str = "botlab.RawTick";
 /// Schema (protobuf message) name of [`SCAN_TOPIC`] in format 2.
 pub const SCAN_SCHEMA: &str = "botlab.RawScan";
 
-/// One tick of formats 2 and 3: the schedule clock after Sense, and the readings that arrived.
-#[derive(Clone, PartialEq, prost::Message)]
-pub struct RawTickMessage {
-    /// Tick number (`Clock::tick`).
-    #[prost(uint64, tag = "1")]
-    pub tick: u64,
-    /// Time since start, s.
-    #[prost(double, tag = "2")]
-    pub now_s: f64,
-    /// A new encoder reading, if one arrived this tick.
-    #[prost(message, optional, tag = "3")]
-    pub encoders: Option<EncoderReading>,
-    /// A new gyro reading, if one arrived this tick.
-    #[prost(message, optional, tag = "4")]
-    pub imu: Option<GyroReading>,
+schema_message! {
+    #[schema_name = "RawTick"]
+    /// One tick of formats 2 and 3: the schedule clock after Sense, and the readings that
+    /// arrived.
+    #[derive(Clone, PartialEq, prost::Message)]
+    pub struct RawTickMessage {
+        /// Tick number (`Clock::tick`).
+        #[prost(uint64, tag = "1")]
+        pub tick: u64,
+        /// Time since start, s.
+        #[prost(double, tag = "2")]
+        pub now_s: f64,
+        /// A new encoder reading, if one arrived this tick.
+        #[prost(message, optional, tag = "3")]
+        pub encoders: Option<EncoderReading>,
+        /// A new gyro reading, if one arrived this tick.
+        #[prost(message, optional, tag = "4")]
+        pub imu: Option<GyroReading>,
+    }
 }
 
-/// An encoder reading inside a [`RawTickMessage`]: format 3's is the
-/// [`WheelEncoders`](crate::components::WheelEncoders) the core got; format 2's has the
-/// board's own counts (its polarity) and no resolution (0).
-#[derive(Clone, Copy, PartialEq, prost::Message)]
-pub struct EncoderReading {
-    /// Left wheel, counts (format 3: forward positive; 2: board polarity).
-    #[prost(sint64, tag = "1")]
-    pub left_counts: i64,
-    /// Right wheel, counts.
-    #[prost(sint64, tag = "2")]
-    pub right_counts: i64,
-    /// Reading time, s.
-    #[prost(double, tag = "3")]
-    pub time_s: f64,
-    /// The reading's sequence number.
-    #[prost(uint64, tag = "4")]
-    pub sequence: u64,
-    /// Counts per wheel revolution (format 3).
-    #[prost(double, tag = "5")]
-    pub counts_per_revolution: f64,
+schema_message! {
+    /// An encoder reading inside a [`RawTickMessage`]: format 3's is the
+    /// [`WheelEncoders`](crate::components::WheelEncoders) the core got; format 2's has the
+    /// board's own counts (its polarity) and no resolution (0).
+    #[derive(Clone, Copy, PartialEq, prost::Message)]
+    pub struct EncoderReading {
+        /// Left wheel, counts (format 3: forward positive; 2: board polarity).
+        #[prost(sint64, tag = "1")]
+        pub left_counts: i64,
+        /// Right wheel, counts.
+        #[prost(sint64, tag = "2")]
+        pub right_counts: i64,
+        /// Reading time, s.
+        #[prost(double, tag = "3")]
+        pub time_s: f64,
+        /// The reading's sequence number.
+        #[prost(uint64, tag = "4")]
+        pub sequence: u64,
+        /// Counts per wheel revolution (format 3).
+        #[prost(double, tag = "5")]
+        pub counts_per_revolution: f64,
+    }
 }
 
-/// A gyro reading inside a [`RawTickMessage`].
-#[derive(Clone, Copy, PartialEq, prost::Message)]
-pub struct GyroReading {
-    /// Turn rate about z, rad/s.
-    #[prost(double, tag = "1")]
-    pub gyro_z_rad_s: f64,
-    /// Reading time, s.
-    #[prost(double, tag = "2")]
-    pub time_s: f64,
-    /// The reading's sequence number.
-    #[prost(uint64, tag = "3")]
-    pub sequence: u64,
+schema_message! {
+    /// A gyro reading inside a [`RawTickMessage`].
+    #[derive(Clone, Copy, PartialEq, prost::Message)]
+    pub struct GyroReading {
+        /// Turn rate about z, rad/s.
+        #[prost(double, tag = "1")]
+        pub gyro_z_rad_s: f64,
+        /// Reading time, s.
+        #[prost(double, tag = "2")]
+        pub time_s: f64,
+        /// The reading's sequence number.
+        #[prost(uint64, tag = "3")]
+        pub sequence: u64,
+    }
 }
 
-/// A lidar revolution of format 2, with every beam's angle, range, quality and time (the
-/// [`LidarScan`](crate::components::LidarScan) contract's four vectors). The recorder keeps
-/// one and refills its vectors in place.
-#[derive(Clone, PartialEq, prost::Message)]
-pub struct RawScanMessage {
-    /// Tick it arrived on.
-    #[prost(uint64, tag = "1")]
-    pub tick: u64,
-    /// The revolution's sequence number.
-    #[prost(uint64, tag = "2")]
-    pub sequence: u64,
-    /// Range per beam, m (0: no return).
-    #[prost(float, repeated, tag = "3")]
-    pub ranges_m: Vec<f32>,
-    /// Angle per beam in the robot frame, rad.
-    #[prost(float, repeated, tag = "4")]
-    pub angles_rad: Vec<f32>,
-    /// Quality per beam, one byte each.
-    #[prost(bytes = "vec", tag = "5")]
-    pub quality: Vec<u8>,
-    /// Acquisition time per beam, s.
-    #[prost(double, repeated, tag = "6")]
-    pub times_s: Vec<f64>,
+schema_message! {
+    #[schema_name = "RawScan"]
+    /// A lidar revolution of format 2, with every beam's angle, range, quality and time (the
+    /// [`LidarScan`](crate::components::LidarScan) contract's four vectors). The recorder keeps
+    /// one and refills its vectors in place.
+    #[derive(Clone, PartialEq, prost::Message)]
+    pub struct RawScanMessage {
+        /// Tick it arrived on.
+        #[prost(uint64, tag = "1")]
+        pub tick: u64,
+        /// The revolution's sequence number.
+        #[prost(uint64, tag = "2")]
+        pub sequence: u64,
+        /// Range per beam, m (0: no return).
+        #[prost(float, repeated, tag = "3")]
+        pub ranges_m: Vec<f32>,
+        /// Angle per beam in the robot frame, rad.
+        #[prost(float, repeated, tag = "4")]
+        pub angles_rad: Vec<f32>,
+        /// Quality per beam, one byte each.
+        #[prost(bytes = "vec", tag = "5")]
+        pub quality: Vec<u8>,
+        /// Acquisition time per beam, s.
+        #[prost(double, repeated, tag = "6")]
+        pub times_s: Vec<f64>,
+    }
 }
 
 impl RawTickMessage {
