@@ -143,7 +143,7 @@ fn report(result: Result<(RunSummary, PathBuf), RunError>) -> ExitCode {
             // The simulator's truth overrules a robot that believes it succeeded.
             let truth_failed = summary.truth_check.as_ref().filter(|t| !t.passed);
             if let Some(check) = truth_failed {
-                tracing::error!("truth check failed: {}", check.reason);
+                tracing::error!(target: "botlab", "truth check failed: {}", check.reason);
             }
             match (&summary.outcome, truth_failed) {
                 (Outcome::Succeeded, None) => ExitCode::SUCCESS,

@@ -232,6 +232,6 @@ pub fn run_robot(
 
 /// `botlab run` on the command line: run, print the summary, exit 0 on success.
 pub fn main(options: &RobotOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
-    let mut progress = |line: &str| tracing::info!("{line}");
+    let mut progress = |line: &str| tracing::info!(target: "botlab", "{line}");
     super::report(run_robot(options, stop, &mut progress))
 }

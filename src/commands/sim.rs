@@ -263,6 +263,6 @@ pub fn run_sim(
 
 /// `botlab sim` on the command line: run, print the summary, exit 0 on success.
 pub fn main(options: &SimOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
-    let mut progress = |line: &str| tracing::info!("{line}");
+    let mut progress = |line: &str| tracing::info!(target: "botlab", "{line}");
     super::report(run_sim(options, stop, &mut progress))
 }

@@ -231,6 +231,6 @@ pub fn run_replay(
 
 /// `botlab replay` on the command line: run, print the summary, exit 0 on success.
 pub fn main(options: &ReplayOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
-    let mut progress = |line: &str| tracing::info!("{line}");
+    let mut progress = |line: &str| tracing::info!(target: "botlab", "{line}");
     super::report(run_replay(options, stop, &mut progress))
 }
