@@ -4,7 +4,9 @@
 //! Estimate, Map, Plan, Control, Actuate, Record. The [`systems::CorePlugin`] is the same on
 //! every robot; the [`sim::SimPlugin`] or the hardware plugin supplies Sense and Actuate.
 
-#![forbid(unsafe_code)]
+// No unsafe code but the one opt-out of the sensor model's hot loop
+// (`LikelihoodField::score`), whose bounds it proves; `forbid` would not let it exist.
+#![deny(unsafe_code)]
 // ECS queries name their component tuples inline; factoring each into a type alias hides them.
 #![allow(clippy::type_complexity)]
 

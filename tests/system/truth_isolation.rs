@@ -150,6 +150,31 @@ fn ground_truth_is_read_only_by_the_simulator_and_the_outputs() {
     );
 }
 
+/// The crate denies unsafe code; the one place allowed to opt out is the sensor model's
+/// hot loop (`LikelihoodField::score`, whose bounds it proves). A second opt-out fails here.
+#[test]
+fn unsafe_code_is_allowed_in_one_function_only() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut allows = Vec::new();
+    for file in &files {
+        let text = std::fs::read_to_string(file).unwrap_or_else(|e| panic!("{e}"));
+        for (number, line) in text.lines().enumerate() {
+            if line.contains("allow(unsafe_code)") {
+                allows.push(format!("{}:{}", file.display(), number + 1));
+            }
+        }
+    }
+    assert_eq!(allows.len(), 1, "{allows:?}");
+    assert!(
+        allows[0].contains("particle_filter/sensor.rs"),
+        "{allows:?}"
+    );
+    let lib = std::fs::read_to_string(src.join("lib.rs")).expect("lib.rs");
+    assert!(lib.contains("#![deny(unsafe_code)]"));
+}
+
 #[test]
 fn the_identifier_match_is_whole_words() {
     assert!(mentions("use crate::sim::TruePose;", "TruePose"));

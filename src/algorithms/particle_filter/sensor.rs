@@ -323,6 +323,8 @@ impl LikelihoodField {
     /// for a particle whose scan may leave the table). Four
     /// accumulators in a fixed order: the result depends on the pose and scan only.
     #[inline]
+    // The crate's one `unsafe` block (see the SAFETY note in the loop).
+    #[allow(unsafe_code)]
     pub fn score(&self, beams: &ScanEndpoints, x_m: f32, y_m: f32, theta_rad: f32) -> f32 {
         let (s, c) = theta_rad.sin_cos();
         let pad = self.pad as f32;
@@ -349,10 +351,14 @@ impl LikelihoodField {
                 for lane in 0..4 {
                     let fx = px + c * qx[lane] - s * qy[lane];
                     let fy = py + s * qx[lane] + c * qy[lane];
-                    // `on_table` holds, so fx and fy are finite and in [0, stride) x
-                    // [0, rows): the cast is exact truncation, the same cell as `lookup`
-                    // gives (a saturating cast, but never saturating here).
-                    let (ix, iy) = (fx as i32, fy as i32);
+                    // SAFETY: `on_table` holds, so fx and fy are finite and in
+                    // [0, stride) x [0, rows), well inside i32: the conversion is exact
+                    // truncation, the same cell as `lookup` gives. The saturating `as`
+                    // cast gives the same cells but costs 35-55 % of the whole sensor model
+                    // (its checks keep the four lanes from vectorising; measured with
+                    // `botlab bench`: 326-338 us against 502-571 us for 1,000 particles).
+                    let (ix, iy): (i32, i32) =
+                        unsafe { (fx.to_int_unchecked(), fy.to_int_unchecked()) };
                     acc[lane] += self.table[iy as usize * self.stride + ix as usize];
                 }
             }
