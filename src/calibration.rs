@@ -133,11 +133,10 @@ pub fn calibrate_sim(
     // The simulated robot alone: no core stack, the sweep drives the motors directly.
     let mut app = AppBuilder::new(configs, seed).build(Platform::Sim { world: floor });
     app.world.init_resource::<ForcedDuty>();
-    app.schedule.add_systems(
-        force_duty
-            .in_set(RobotSystems::Actuate)
-            .after(crate::sim::control_board::sim_control_board_system),
-    );
+    // In Record: after Actuate, where the simulated board wrote its own duty, and before
+    // the next tick's physics reads it (the rig needs no simulator system by name).
+    app.schedule
+        .add_systems(force_duty.in_set(RobotSystems::Record));
     let period = configs.robot.control_period_s();
     let settle_ticks = (1.0 / period).round() as usize;
     let measure_ticks = (1.0 / period).round() as usize;
