@@ -32,6 +32,9 @@ pub enum Outcome {
     TimedOut,
     /// Stopped by the user.
     Interrupted,
+    /// A replay's recording ended before its mission did (the recorded run timed out or was
+    /// cut off, or the replay runs another estimator or mission than the recording's).
+    RecordingEnded,
 }
 
 /// A pose for the summary.

@@ -8,6 +8,7 @@ use crate::map::{GridGeometry, OccupancyGrid};
 use crate::recording::RUN_METADATA;
 use crate::recording::labels::RecordedRun as RunLabels;
 use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
+use crate::replay::{McapFile, Recovered};
 use crate::systems::run_series::{RunSeries, SeriesSample};
 use foxglove::Decode;
 use foxglove::messages::{Grid, PoseInFrame, PosesInFrame};
@@ -87,10 +88,9 @@ pub struct RecordedRun {
     pub wheel_speeds: Vec<(f64, [f64; 2], [f64; 2])>,
     /// `/particle_stats`: time, particles, effective sample size.
     pub particle_stats: Vec<(f64, usize, f64)>,
+    /// For a file without its summary (a run cut off): how much of it was read.
+    pub recovered: Option<Recovered>,
 }
-
-/// The bytes an MCAP file starts and ends with.
-const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 fn seconds(nanos: u64) -> f64 {
     nanos as f64 * 1e-9
@@ -160,38 +160,18 @@ fn points(poses: &PosesInFrame) -> Vec<[f64; 2]> {
 
 /// Decode the recording in `bytes` (`file` names it in errors).
 pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, RenderError> {
-    // The reader's own errors for these two ("bad magic number", "ended in the middle of a
-    // record") do not say which case it is.
-    if !bytes.starts_with(MCAP_MAGIC) {
-        return Err(error(
-            file,
-            "not an MCAP file (it does not start with the MCAP magic)",
-        ));
-    }
-    if bytes.len() < 2 * MCAP_MAGIC.len() || !bytes.ends_with(MCAP_MAGIC) {
-        return Err(error(
-            file,
-            "the MCAP file is truncated (no footer: was the run killed before it closed the recording?)",
-        ));
-    }
-    let summary = crate::replay::read_summary(bytes).map_err(|message| error(file, message))?;
-    let mut run = RecordedRun::default();
-    for index in &summary.metadata_indexes {
-        if index.name == RUN_METADATA {
-            let metadata = mcap::read::metadata(bytes, index)
-                .map_err(|e| error(file, format!("metadata `{}`: {e}", index.name)))?;
-            run.labels = metadata.metadata;
-        }
-    }
-    let stream = mcap::MessageStream::new(bytes)
-        .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?;
+    // A file without its footer (a killed run) is read up to its last complete chunk.
+    let mcap = McapFile::open(bytes).map_err(|message| error(file, message))?;
+    let mut run = RecordedRun {
+        labels: mcap.metadata.get(RUN_METADATA).cloned().unwrap_or_default(),
+        ..RecordedRun::default()
+    };
     let mut last_map: Option<Vec<u8>> = None;
     let mut next_speed_s = f64::NEG_INFINITY;
-    for (n, message) in stream.enumerate() {
-        let message = message.map_err(|e| error(file, format!("message {n}: {e}")))?;
+    let read = mcap.for_each_message(|n, message| {
         let topic = message.channel.topic.as_str();
         let data: &[u8] = &message.data;
-        let bad = |e: &dyn std::fmt::Display| error(file, format!("{topic} message {n}: {e}"));
+        let bad = |e: &dyn std::fmt::Display| format!("{topic} message {n}: {e}");
         let t_s = seconds(message.log_time);
         match topic {
             "/map" => last_map = Some(data.to_vec()),
@@ -240,7 +220,9 @@ pub fn read_recorded_run(bytes: &[u8], file: &Path) -> Result<RecordedRun, Rende
         if !run.topics.contains(topic) {
             run.topics.insert(topic.to_string());
         }
-    }
+        Ok(())
+    });
+    run.recovered = read.map_err(|message| error(file, message))?;
     // Only the last map is decoded: the earlier ones are superseded.
     if let Some(data) = last_map {
         let grid = Grid::decode(&data[..]).map_err(|e| error(file, format!("/map: {e}")))?;
@@ -343,6 +325,9 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
         ..RenderReport::default()
     };
     let name = file.display();
+    if let Some(recovered) = &run.recovered {
+        report.left_out.push(recovered.describe(file));
+    }
     let mut missing = |topic: &str, what: &str| {
         if !run.topics.contains(topic) {
             report

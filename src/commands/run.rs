@@ -14,7 +14,7 @@ use crate::app::{
 use crate::config::{ConfigSet, ConfigWatcher};
 use crate::geometry::Pose2;
 use crate::hardware::board::BoardChoice;
-use crate::recording::labels::RecordedRun;
+use crate::recording::labels::{RecordedRun, recorded_known_map};
 use crate::systems::Mission;
 use crate::systems::estimators::slam::slam_map_geometry;
 use std::path::PathBuf;
@@ -90,6 +90,8 @@ pub fn run_robot(
         estimator.map.as_deref(),
         estimator.init,
     )?;
+    // The labels' copy of the known map, taken before the map goes to the core.
+    let recorded_map = recorded_known_map(known_map.as_ref(), estimator.map.as_deref());
     let map_name = match &estimator.map {
         Some(path) => path.display().to_string(),
         None => "none".to_string(),
@@ -195,6 +197,9 @@ pub fn run_robot(
             Some(path) => std::fs::read_to_string(path).ok(),
             None => None,
         },
+        goal: options.mission.goal.map(Into::into),
+        known_map: recorded_map,
+        kidnap: None,
     };
     let mcap = match open_recorder(&options.recording, &out, &recorded) {
         Ok(r) => r,

@@ -14,7 +14,7 @@ use crate::components::Waypoint;
 use crate::config::{ConfigSet, ConfigWatcher};
 use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
-use crate::recording::labels::RecordedRun;
+use crate::recording::labels::{RecordedKidnap, RecordedRun, recorded_known_map};
 use crate::schedule::RobotApp;
 use crate::sim::collision::disc_collides;
 use crate::sim::kidnap::Kidnap;
@@ -235,6 +235,12 @@ pub fn run_sim(
         world: setup.world_name.clone(),
         slam_map: *setup.world.geometry(),
         waypoints,
+        goal: options.mission.goal.map(Into::into),
+        known_map: recorded_known_map(setup.known_map.as_ref(), options.estimator.map.as_deref()),
+        kidnap: options.kidnap.map(|k| RecordedKidnap {
+            at_s: k.at_s,
+            pose: k.pose,
+        }),
     };
     let mcap = open_recorder(&options.recording, &out, &recorded)?;
     let mut app = build_sim_app(&setup, options, recorder);

@@ -44,6 +44,11 @@ pub const READABLE_FORMATS: [&str; 3] = ["botlab-recording/1", "botlab-recording
 /// The layouts whose encoder readings are the control board's own counts.
 pub const BOARD_COUNT_FORMATS: [&str; 2] = ["botlab-recording/1", "botlab-recording/2"];
 
+/// Run time between the file's chunk ends, s. A chunk is written whole when it ends, so a run
+/// killed (or its power cut) loses at most this much of its recording, and a file without its
+/// summary is still read up to its last complete chunk (`crate::replay::McapFile`).
+pub const CHUNK_PERIOD_S: f64 = 0.5;
+
 /// Where a run's channels go.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct RecordingOptions {
@@ -164,6 +169,8 @@ pub struct Recorder {
     server: Option<WebSocketServerHandle>,
     file: Option<PathBuf>,
     buffer: Vec<u8>,
+    /// Run time at which the open chunk is ended and handed to the file.
+    next_chunk_end_s: f64,
     /// Messages that failed to encode (kept, not fatal: the run goes on).
     pub encode_errors: u64,
     /// The topics.
@@ -302,6 +309,8 @@ impl Recorder {
                     .context(&context)
                     .create(NoSeek::new(writer))
                     .map_err(|e| error(&e))?;
+                // Metadata right after the header, before the first chunk: a file cut off
+                // mid-run still has its labels and configuration.
                 handle
                     .write_metadata(RUN_METADATA, run_metadata)
                     .map_err(|e| error(&e))?;
@@ -333,6 +342,7 @@ impl Recorder {
             server,
             file: options.file.clone(),
             buffer: Vec::with_capacity(64 * 1024),
+            next_chunk_end_s: CHUNK_PERIOD_S,
             encode_errors: 0,
             topics,
             last_written: LastWritten::default(),
@@ -389,6 +399,13 @@ impl Recorder {
         let topic = pick(&self.topics);
         if !topic.is_wanted() {
             return;
+        }
+        if t_s >= self.next_chunk_end_s {
+            self.next_chunk_end_s = t_s + CHUNK_PERIOD_S;
+            if let Some(mcap) = &self.mcap {
+                // A failed write stops the I/O thread, and `close` reports it.
+                let _ = mcap.flush();
+            }
         }
         self.buffer.clear();
         if encode(&mut self.buffer) {

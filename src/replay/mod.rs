@@ -64,6 +64,8 @@ pub struct Recording {
     /// resolution: the ticks' readings hold them as recorded, with no resolution, until
     /// [`Recording::resolve_board_counts`] turns them with the recorded board's encoders.
     pub board_counts: bool,
+    /// For a file without its summary (a run cut off): how much of it was read.
+    pub recovered: Option<Recovered>,
 }
 
 impl Recording {
@@ -116,28 +118,171 @@ pub fn load_recording(file: &Path) -> Result<Recording, ReplayError> {
     parse_recording(&bytes, file)
 }
 
-/// The summary section of a recording in memory, or why there is none (shared by replay and
-/// `botlab render`).
-pub fn read_summary(bytes: &[u8]) -> Result<mcap::read::Summary, String> {
-    mcap::read::Summary::read(bytes)
-        .map_err(|e| format!("not a readable MCAP file: {e}"))?
-        .ok_or_else(|| {
-            "the MCAP file has no summary section (was the run killed before it finished?)".into()
+/// The bytes an MCAP file starts and ends with.
+pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// An MCAP file in memory, opened for reading (shared by replay and `botlab render`): its
+/// metadata records, and whether it is whole. A file without its summary (a run killed, or
+/// its power cut, before it closed the recording) is read from its start: every complete
+/// record up to where it was cut off.
+pub struct McapFile<'a> {
+    bytes: &'a [u8],
+    /// The metadata records, by name.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Whether the file has its summary and footer.
+    pub complete: bool,
+}
+
+/// What a file without its summary held.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recovered {
+    /// Messages read, those of its complete chunks.
+    pub messages: usize,
+    /// Log time of the last of them, s (0 if none).
+    pub end_s: f64,
+}
+
+impl Recovered {
+    /// The log line that says so.
+    pub fn describe(&self, file: &Path) -> String {
+        format!(
+            "{}: the file has no summary (the run was cut off before it closed the recording): \
+             recovered {:.2} s, {} messages, from its complete chunks",
+            file.display(),
+            self.end_s,
+            self.messages
+        )
+    }
+}
+
+impl<'a> McapFile<'a> {
+    /// Open `bytes`: a whole file through its summary, one without a footer by reading it
+    /// from the start.
+    pub fn open(bytes: &'a [u8]) -> Result<Self, String> {
+        if !bytes.starts_with(MCAP_MAGIC) {
+            return Err("not an MCAP file (it does not start with the MCAP magic)".into());
+        }
+        let complete = bytes.len() >= 2 * MCAP_MAGIC.len() && bytes.ends_with(MCAP_MAGIC);
+        let mut metadata = BTreeMap::new();
+        if complete {
+            let summary = mcap::read::Summary::read(bytes)
+                .map_err(|e| format!("not a readable MCAP file: {e}"))?
+                .ok_or("the MCAP file has no summary section")?;
+            for index in &summary.metadata_indexes {
+                let record = mcap::read::metadata(bytes, index)
+                    .map_err(|e| format!("metadata `{}`: {e}", index.name))?;
+                metadata.insert(record.name, record.metadata);
+            }
+        } else {
+            // Up to the first record that was not written whole.
+            for record in Self::records(bytes).map_while(Result::ok) {
+                if let mcap::records::Record::Metadata(record) = record {
+                    metadata.insert(record.name, record.metadata);
+                }
+            }
+        }
+        Ok(Self {
+            bytes,
+            metadata,
+            complete,
         })
+    }
+
+    /// The top-level records of a file whose end may be missing.
+    fn records(bytes: &[u8]) -> mcap::read::LinearReader<'_> {
+        mcap::read::LinearReader::new_with_options(
+            bytes,
+            mcap::read::Options::IgnoreEndMagic.into(),
+        )
+        .expect("a linear reader of bytes in memory is built without reading")
+    }
+
+    /// Hand every message, in file order, with its index, to `on_message` (its error ends
+    /// the reading). For a file without its summary, the messages of its complete chunks
+    /// and what they add up to.
+    pub fn for_each_message(
+        &self,
+        mut on_message: impl FnMut(usize, &mcap::Message) -> Result<(), String>,
+    ) -> Result<Option<Recovered>, String> {
+        if self.complete {
+            let stream = mcap::MessageStream::new(self.bytes)
+                .map_err(|e| format!("not a readable MCAP file: {e}"))?;
+            for (n, message) in stream.enumerate() {
+                let message = message.map_err(|e| format!("message {n}: {e}"))?;
+                on_message(n, &message)?;
+            }
+            return Ok(None);
+        }
+        let mut channels = mcap::read::ChannelAccumulator::default();
+        let mut recovered = Recovered {
+            messages: 0,
+            end_s: 0.0,
+        };
+        let mut on_record = |record: mcap::records::Record, recovered: &mut Recovered| {
+            use mcap::records::Record;
+            match record {
+                Record::Schema { header, data } => channels
+                    .add_schema(header, std::borrow::Cow::Owned(data.into_owned()))
+                    .map_err(|e| e.to_string()),
+                Record::Channel(channel) => {
+                    channels.add_channel(channel).map_err(|e| e.to_string())
+                }
+                Record::Message { header, data } => {
+                    let n = recovered.messages;
+                    let channel = channels.get(header.channel_id).ok_or_else(|| {
+                        format!("message {n}: channel {} is not defined", header.channel_id)
+                    })?;
+                    let message = mcap::Message {
+                        channel,
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data,
+                    };
+                    on_message(n, &message)?;
+                    recovered.messages += 1;
+                    recovered.end_s = header.log_time as f64 * 1e-9;
+                    Ok(())
+                }
+                _ => Ok(()),
+            }
+        };
+        // Stops at the first record not written whole: the cut.
+        for record in Self::records(self.bytes).map_while(Result::ok) {
+            match record {
+                mcap::records::Record::Chunk { header, data } => {
+                    // A chunk read whole was written whole: an error in it is damage, not
+                    // the cut.
+                    let inner = mcap::read::ChunkReader::new(header, &data)
+                        .map_err(|e| format!("chunk: {e}"))?;
+                    for record in inner {
+                        on_record(record.map_err(|e| format!("chunk: {e}"))?, &mut recovered)?;
+                    }
+                }
+                mcap::records::Record::DataEnd(_) => break,
+                other => on_record(other, &mut recovered)?,
+            }
+        }
+        if recovered.messages == 0 {
+            return Err(
+                "the MCAP file is truncated (no footer) before its first complete chunk: \
+                 no message to read"
+                    .into(),
+            );
+        }
+        Ok(Some(recovered))
+    }
 }
 
 /// [`load_recording`] of bytes in memory (`file` names them in errors).
 pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayError> {
-    let summary = read_summary(bytes).map_err(|message| error(file, message))?;
+    let mcap = McapFile::open(bytes).map_err(|message| error(file, message))?;
     let mut recording = Recording::default();
-    for index in &summary.metadata_indexes {
-        let metadata = mcap::read::metadata(bytes, index)
-            .map_err(|e| error(file, format!("metadata `{}`: {e}", index.name)))?;
-        match metadata.name.as_str() {
-            RUN_METADATA => recording.run = metadata.metadata,
-            CONFIG_METADATA => recording.configs = metadata.metadata,
-            _ => {}
-        }
+    if let Some(run) = mcap.metadata.get(RUN_METADATA) {
+        recording.run = run.clone();
+    }
+    if let Some(configs) = mcap.metadata.get(CONFIG_METADATA) {
+        recording.configs = configs.clone();
     }
     match recording.run.get("format") {
         Some(format) if READABLE_FORMATS.contains(&format.as_str()) => {}
@@ -162,12 +307,10 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
         .get("format")
         .is_some_and(|f| BOARD_COUNT_FORMATS.contains(&f.as_str()));
     let mut ticks: BTreeMap<u64, ReplayTick> = BTreeMap::new();
-    let stream = mcap::MessageStream::new(bytes)
-        .map_err(|e| error(file, format!("not a readable MCAP file: {e}")))?;
-    for (n, message) in stream.enumerate() {
-        let message = message.map_err(|e| error(file, format!("message {n}: {e}")))?;
+    let board_counts = recording.board_counts;
+    let read = mcap.for_each_message(|n, message| {
         let topic = message.channel.topic.as_str();
-        let bad = |e: &dyn std::fmt::Display| error(file, format!("{topic} message {n}: {e}"));
+        let bad = |e: &dyn std::fmt::Display| format!("{topic} message {n}: {e}");
         let data = &message.data[..];
         // Format 2 writes protobuf, format 1 JSON; the channel says which.
         let protobuf = message.channel.message_encoding == "protobuf";
@@ -177,7 +320,7 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 let inputs = ticks.entry(tick.tick).or_default();
                 inputs.clock = Some(tick.clock());
                 inputs.encoders = match tick.encoders {
-                    Some(e) if !recording.board_counts => {
+                    Some(e) if !board_counts => {
                         let resolution = e.counts_per_revolution;
                         if !(resolution.is_finite() && resolution > 0.0) {
                             return Err(bad(&format!(
@@ -246,6 +389,13 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
             }
             _ => {}
         }
+        Ok(())
+    });
+    recording.recovered = read.map_err(|message| error(file, message))?;
+    if recording.recovered.is_some() {
+        // The cut may have fallen between a tick's messages (a chunk full before the tick
+        // was): its last tick may lack a reading, so it is not replayed.
+        ticks.pop_last();
     }
     for (tick, inputs) in &ticks {
         if inputs.clock.is_none() {
@@ -660,6 +810,79 @@ mod tests {
             "{}",
             err.message
         );
+    }
+
+    #[test]
+    fn a_file_cut_off_reads_up_to_its_last_complete_chunk() {
+        let mut writer = mcap::Writer::new(Cursor::new(Vec::new())).expect("writer");
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: RUN_METADATA.to_string(),
+                metadata: BTreeMap::from([(
+                    "format".to_string(),
+                    crate::recording::FORMAT.to_string(),
+                )]),
+            })
+            .expect("metadata");
+        let channel = writer
+            .add_channel(0, TICK_TOPIC, "protobuf", &BTreeMap::new())
+            .expect("channel");
+        // One chunk per tick, as a run's chunk period ends them.
+        for tick in 1..=5u64 {
+            let message = RawTickMessage {
+                tick,
+                now_s: tick as f64 * 0.02,
+                encoders: None,
+                imu: None,
+            };
+            writer
+                .write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence: tick as u32,
+                        log_time: tick * 20_000_000,
+                        publish_time: tick * 20_000_000,
+                    },
+                    &message.encode_to_vec(),
+                )
+                .expect("message");
+            writer.flush().expect("chunk ends");
+        }
+        writer.finish().expect("finish");
+        let whole = writer.into_inner().into_inner();
+        // Where each chunk record ends: records are an opcode, a little-endian u64 length
+        // and the body.
+        let mut chunk_ends = Vec::new();
+        let mut offset = MCAP_MAGIC.len();
+        while let Some(length) = whole.get(offset + 1..offset + 9) {
+            let opcode = whole[offset];
+            let length = u64::from_le_bytes(length.try_into().expect("8 bytes"));
+            offset += 9 + usize::try_from(length).expect("fits");
+            if opcode == mcap::records::op::CHUNK {
+                chunk_ends.push(offset);
+            }
+        }
+        assert_eq!(chunk_ends.len(), 5);
+        let file = Path::new("run.mcap");
+        let complete = parse_recording(&whole, file).expect("whole");
+        assert_eq!((complete.ticks.len(), complete.recovered), (5, None));
+        // Cut inside the fourth chunk: three complete chunks, the last tick of which is not
+        // replayed (a cut may fall between a tick's messages).
+        let cut = &whole[..chunk_ends[3] - 5];
+        let recovered = parse_recording(cut, file).expect("the complete chunks read");
+        assert_eq!(recovered.run["format"], crate::recording::FORMAT);
+        let read = recovered.recovered.clone().expect("recovered");
+        assert_eq!(read.messages, 3);
+        assert_eq!(read.end_s, 60_000_000.0 * 1e-9);
+        let ticks: Vec<u64> = recovered
+            .ticks
+            .iter()
+            .filter_map(|t| t.clock.map(|c| c.tick))
+            .collect();
+        assert_eq!(ticks, [1, 2]);
+        // Cut before the first chunk ends: nothing to replay, and it says why.
+        let err = parse_recording(&whole[..chunk_ends[0] - 5], file).unwrap_err();
+        assert!(err.message.contains("truncated"), "{}", err.message);
     }
 
     #[test]

@@ -9,14 +9,16 @@ use crate::app::{
     AppBuilder, CoreStack, OutDir, Outcome, Platform, RunError, RunLabels, RunSummary,
     close_recorder, run_until_done,
 };
+use crate::components::FilterInit;
 use crate::config::BoardEncoders;
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
 use crate::map::GridGeometry;
+use crate::map::OccupancyGrid;
 use crate::recording::Recorder;
-use crate::recording::labels::RecordedRun;
+use crate::recording::labels::{RecordedMap, RecordedRun, recorded_known_map};
 use crate::replay::{ReplayFeed, load_recording};
-use crate::systems::{EstimatorKind, Mission};
+use crate::systems::{EstimatorKind, Mission, MissionKind};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
 
@@ -89,8 +91,16 @@ pub fn run_feed_replay(
         stop,
         progress,
     );
+    // The replay's time limit is the feed's end: running out of time is running out of
+    // recording.
     let outcome = match outcome {
         Outcome::TimedOut if replay.end_of_feed_succeeds => Outcome::Succeeded,
+        Outcome::TimedOut => {
+            progress(&format!(
+                "the recording ended at {end_s:.2} s, before the mission did"
+            ));
+            Outcome::RecordingEnded
+        }
         other => other,
     };
     let wall = started.elapsed().as_secs_f64();
@@ -114,6 +124,9 @@ pub fn run_replay(
     let started_at = SystemTime::now();
     let file = options.file.as_path();
     let mut recording = load_recording(file)?;
+    if let Some(recovered) = &recording.recovered {
+        progress(&recovered.describe(file));
+    }
     let recorded = RecordedRun::from_metadata(&recording.run).map_err(|message| {
         crate::replay::ReplayError {
             file: file.display().to_string(),
@@ -140,14 +153,23 @@ pub fn run_replay(
             .into());
         }
     };
-    let waypoints = match &recorded.waypoints {
-        Some(text) => crate::waypoints::parse_waypoints(
+    let waypoints = match (recorded.mission, &recorded.waypoints, recorded.goal) {
+        (_, Some(text), _) => crate::waypoints::parse_waypoints(
             text,
             &format!("{} (recorded waypoints)", file.display()),
         )?,
-        None => Vec::new(),
+        // A goto mission's goal is its one waypoint, as `sim` and `run` hand it over.
+        (MissionKind::Goto, None, Some(goal)) => vec![goal.into()],
+        (MissionKind::Goto, None, None) => {
+            return Err(bad_label(
+                "no `goal`: the goto mission cannot be replayed (recorded before goals were kept)"
+                    .into(),
+            )
+            .into());
+        }
+        (_, None, _) => Vec::new(),
     };
-    let known_map = check_estimator_map(estimator, options.map.as_deref(), recorded.init)?;
+    let (known_map, recorded_map, init) = replay_known_map(options, &recorded, estimator)?;
     let out = OutDir::choose(
         options.output.out_dir.as_deref(),
         options.output.force,
@@ -199,6 +221,8 @@ pub fn run_replay(
     let replayed = RecordedRun {
         command: "replay".into(),
         estimator,
+        init,
+        known_map: recorded_map,
         ..recorded.clone()
     };
     let mcap = open_recorder(&options.recording, &out, &replayed)?;
@@ -218,7 +242,7 @@ pub fn run_replay(
             mission: Mission::new(recorded.mission, waypoints),
             recorder: trajectory,
             known_map,
-            init: recorded.init,
+            init,
         },
         feed,
         slam_geometry: recorded.slam_map,
@@ -227,6 +251,49 @@ pub fn run_replay(
         end_of_feed_succeeds: false,
     };
     run_feed_replay(replay, out, &labels, stop, progress)
+}
+
+/// The known map of a replay, its labels' record and the filter's start: `--map` if given,
+/// else the recording's own map when the estimator needs one. A recorded `--init global` is
+/// kept for an estimator that can start that way and dropped for one that cannot (`--estimator
+/// odometry` on an MCL run's recording starts at the start pose, as it always does).
+fn replay_known_map(
+    options: &ReplayOptions,
+    recorded: &RecordedRun,
+    estimator: EstimatorKind,
+) -> Result<(Option<OccupancyGrid>, Option<RecordedMap>, FilterInit), RunError> {
+    let needs = estimator.needs();
+    let init = match recorded.init {
+        FilterInit::Global if !needs.global_init => FilterInit::AtStart,
+        init => init,
+    };
+    if let Some(path) = &options.map {
+        let grid = check_estimator_map(estimator, Some(path), init)?;
+        let record = recorded_known_map(grid.as_ref(), Some(path));
+        return Ok((grid, record, init));
+    }
+    if !needs.known_map {
+        return Ok((None, None, init));
+    }
+    match &recorded.known_map {
+        Some(record) => {
+            let grid = record
+                .grid()
+                .map_err(|message| crate::replay::ReplayError {
+                    file: options.file.display().to_string(),
+                    message: format!("metadata `{}`: {message}", crate::recording::RUN_METADATA),
+                })?;
+            Ok((Some(grid), Some(record.clone()), init))
+        }
+        None => Err(RunError::argument(
+            "--map",
+            format!(
+                "`{}` needs a known map and the recording holds none (recorded before maps \
+                 were kept, or by another estimator): give --map FILE",
+                estimator.name()
+            ),
+        )),
+    }
 }
 
 /// `botlab replay` on the command line: run, print the summary, exit 0 on success.
