@@ -153,7 +153,7 @@ fn a_recording_without_a_map_renders_on_the_world_and_says_so() {
 }
 
 #[test]
-fn garbage_and_truncated_recordings_are_clear_errors() {
+fn garbage_is_a_clear_error_and_a_truncated_recording_renders_what_it_holds() {
     let dir = temp_dir("bad");
     let garbage = dir.join("garbage.mcap");
     std::fs::write(&garbage, b"this is not an MCAP file at all").expect("write");
@@ -167,8 +167,9 @@ fn garbage_and_truncated_recordings_are_clear_errors() {
 
     let run = sim_run("truncated", &[]);
     let bytes = std::fs::read(run.join("run.mcap")).expect("the run's recording");
+    // Cut before its first chunk ended: nothing to draw, and it says why.
     let truncated = dir.join("truncated.mcap");
-    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    std::fs::write(&truncated, &bytes[..200]).expect("write");
     let output = botlab(&["render"], &[&truncated]);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
@@ -177,6 +178,17 @@ fn garbage_and_truncated_recordings_are_clear_errors() {
         "{stderr}"
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
+    // Cut half way (as a killed run leaves it): its complete chunks are drawn, and it says
+    // how much it recovered.
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    let output = botlab(&["render"], &[&truncated]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("no summary") && stderr.contains("recovered"),
+        "{stderr}"
+    );
+    assert!(dir.join("map.png").is_file());
 
     let missing = dir.join("no-such.mcap");
     let output = botlab(&["render"], &[&missing]);
