@@ -214,6 +214,52 @@ pub fn check_estimator_map(
     }
 }
 
+/// A `--goal` on the robot's known map (`mcl --map`): inside it and not in an occupied cell
+/// under the robot's disc of `robot_radius_m`; the planner would refuse it after the start.
+pub fn check_goal_on_map(
+    goal: &Waypoint,
+    map: &OccupancyGrid,
+    map_path: &Path,
+    robot_radius_m: f64,
+) -> Result<(), RunError> {
+    let (x, y) = (goal.x_m, goal.y_m);
+    let Some((cx, cy)) = map.cell_of(x, y) else {
+        return Err(RunError::argument(
+            "--goal",
+            format!(
+                "({x:.3}, {y:.3}) is outside the known map {} (x {:.2}..{:.2} m, y {:.2}..{:.2} m)",
+                map_path.display(),
+                map.origin_x_m,
+                map.origin_x_m + map.width_m(),
+                map.origin_y_m,
+                map.origin_y_m + map.height_m()
+            ),
+        ));
+    };
+    let res = map.resolution_m;
+    let reach = (robot_radius_m / res).ceil() as i64;
+    let in_wall = (-reach..=reach)
+        .flat_map(|dy| (-reach..=reach).map(move |dx| (cx + dx, cy + dy)))
+        .any(|(gx, gy)| {
+            // The nearest point of the cell to the goal, within the radius: under the disc.
+            let x0 = map.origin_x_m + gx as f64 * res;
+            let y0 = map.origin_y_m + gy as f64 * res;
+            let (nx, ny) = (x.clamp(x0, x0 + res), y.clamp(y0, y0 + res));
+            map.is_occupied(gx, gy)
+                && (nx - x).powi(2) + (ny - y).powi(2) < robot_radius_m * robot_radius_m
+        });
+    if in_wall {
+        return Err(RunError::argument(
+            "--goal",
+            format!(
+                "({x:.3}, {y:.3}) puts the robot inside a wall of the known map {}",
+                map_path.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// `text`'s comma-separated numbers, each named X, Y, THETA in errors; all finite.
 pub fn comma_numbers(text: &str) -> Result<Vec<f64>, String> {
     text.split(',')

@@ -3,8 +3,8 @@
 //! always a zero motor command.
 
 use super::args::{
-    EstimatorArgs, MissionArgs, OutputArgs, RecordFlags, check_estimator_map, check_time_limit,
-    mission_waypoints,
+    EstimatorArgs, MissionArgs, OutputArgs, RecordFlags, check_estimator_map, check_goal_on_map,
+    check_time_limit, mission_waypoints,
 };
 use crate::app::run_recording::{open_recorder, start_recording};
 use crate::app::{
@@ -90,6 +90,10 @@ pub fn run_robot(
         estimator.map.as_deref(),
         estimator.init,
     )?;
+    if let (Some(goal), Some(map), Some(path)) = (&options.mission.goal, &known_map, &estimator.map)
+    {
+        check_goal_on_map(goal, map, path, configs.robot.robot_radius_m)?;
+    }
     let map_name = match &estimator.map {
         Some(path) => path.display().to_string(),
         None => "none".to_string(),

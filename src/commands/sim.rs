@@ -3,7 +3,7 @@
 
 use super::args::{
     EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, EstimatorArgs, MissionArgs, OutputArgs, RecordFlags,
-    check_estimator_map, check_time_limit, mission_waypoints, parse_pose,
+    check_estimator_map, check_goal_on_map, check_time_limit, mission_waypoints, parse_pose,
 };
 use crate::app::run_recording::{open_recorder, start_recording};
 use crate::app::{
@@ -16,8 +16,9 @@ use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
 use crate::recording::labels::RecordedRun;
 use crate::schedule::RobotApp;
-use crate::sim::collision::disc_collides;
+use crate::sim::collision::{Solid, disc_contact};
 use crate::sim::kidnap::Kidnap;
+use crate::sim::reach::Reachable;
 use crate::systems::{Mission, TrajectoryRecorder};
 use std::path::PathBuf;
 use std::time::{Instant, SystemTime};
@@ -79,32 +80,65 @@ impl Default for SimOptions {
     }
 }
 
-/// The start pose must leave the robot's disc clear of the world's walls and inside it.
+/// A place for the robot's disc of `robot_radius_m` at `(x, y)` in `world`: inside the world
+/// and clear of its walls and unknown cells (walls for the simulator), and, when `reach` is
+/// given, reachable from the start. The error names `option`.
+pub fn check_place(
+    option: &'static str,
+    world: &OccupancyGrid,
+    world_name: &str,
+    (x, y): (f64, f64),
+    robot_radius_m: f64,
+    reach: Option<&Reachable>,
+) -> Result<(), RunError> {
+    let r = robot_radius_m;
+    let (x0, y0) = (world.origin_x_m, world.origin_y_m);
+    let (x1, y1) = (x0 + world.width_m(), y0 + world.height_m());
+    let contact = disc_contact(world, x, y, r);
+    let centre_inside = world.cell_of(x, y).is_some();
+    let disc_inside = x - r >= x0 && x + r <= x1 && y - r >= y0 && y + r <= y1;
+    // A wall under the disc is named before the edge it may also cross.
+    let message = if !centre_inside
+        || (contact != Some(Solid::Wall) && (!disc_inside || contact == Some(Solid::Outside)))
+    {
+        format!(
+            "({x:.3}, {y:.3}) puts the robot outside the world {world_name} \
+             (x {x0:.2}..{x1:.2} m, y {y0:.2}..{y1:.2} m)"
+        )
+    } else if contact == Some(Solid::Wall) {
+        format!("({x:.3}, {y:.3}) puts the robot inside a wall of {world_name}")
+    } else if contact == Some(Solid::Unknown) {
+        format!(
+            "({x:.3}, {y:.3}) is in unknown space of {world_name} (the robot's {r} m radius \
+             overlaps unknown cells, which are walls for the simulator)"
+        )
+    } else if reach.is_some_and(|reach| !reach.contains(x, y)) {
+        format!(
+            "({x:.3}, {y:.3}) cannot be reached from the start in {world_name}: no way there \
+             is wide enough for the robot ({r} m radius)"
+        )
+    } else {
+        return Ok(());
+    };
+    Err(RunError::argument(option, message))
+}
+
+/// The start pose must leave the robot's disc inside the world and clear of its walls and
+/// unknown cells.
 pub fn check_start(
     world: &OccupancyGrid,
     world_name: &str,
     start: Pose2,
     robot_radius_m: f64,
 ) -> Result<(), RunError> {
-    let (x, y, r) = (start.x_m, start.y_m, robot_radius_m);
-    let (x0, y0) = (world.origin_x_m, world.origin_y_m);
-    let (x1, y1) = (x0 + world.width_m(), y0 + world.height_m());
-    if disc_collides(world, x, y, r) {
-        return Err(RunError::argument(
-            "--start",
-            format!("({x:.3}, {y:.3}) puts the robot inside a wall of {world_name}"),
-        ));
-    }
-    if x - r < x0 || x + r > x1 || y - r < y0 || y + r > y1 {
-        return Err(RunError::argument(
-            "--start",
-            format!(
-                "({x:.3}, {y:.3}) puts the robot outside the world {world_name} \
-                 (x {x0:.2}..{x1:.2} m, y {y0:.2}..{y1:.2} m)"
-            ),
-        ));
-    }
-    Ok(())
+    check_place(
+        "--start",
+        world,
+        world_name,
+        (start.x_m, start.y_m),
+        robot_radius_m,
+        None,
+    )
 }
 
 /// Inputs of a simulated run, loaded and checked.
@@ -147,10 +181,23 @@ impl SimSetup {
             estimator.map.as_deref(),
             estimator.init,
         )?;
+        let radius = configs.robot.robot_radius_m;
+        // Built only when a place beyond the start is to be checked.
+        let reach = (options.kidnap.is_some() || options.mission.goal.is_some())
+            .then(|| Reachable::from_start(&world, options.start.x_m, options.start.y_m, radius));
         if let Some(kidnap) = &options.kidnap {
             kidnap
-                .check(&world, configs.robot.robot_radius_m)
+                .check(&world, radius)
                 .map_err(|message| RunError::argument("--kidnap", message))?;
+            let at = (kidnap.pose.x_m, kidnap.pose.y_m);
+            check_place("--kidnap", &world, &world_name, at, radius, reach.as_ref())?;
+        }
+        if let Some(goal) = &options.mission.goal {
+            let at = (goal.x_m, goal.y_m);
+            check_place("--goal", &world, &world_name, at, radius, reach.as_ref())?;
+            if let (Some(map), Some(path)) = (&known_map, &estimator.map) {
+                check_goal_on_map(goal, map, path, radius)?;
+            }
         }
         Ok(Self {
             configs,

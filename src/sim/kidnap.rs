@@ -7,7 +7,7 @@ use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
 use crate::resources::Clock;
 use crate::sim::TruePose;
-use crate::sim::collision::disc_collides;
+use crate::sim::collision::{Solid, disc_contact};
 use crate::sim::metrics::TruthMetrics;
 use bevy_ecs::prelude::*;
 
@@ -52,7 +52,8 @@ impl Kidnap {
 
     /// Refuse a kidnap the simulator cannot carry out: a non-finite or negative time, a pose
     /// outside `world`, or one where the robot's disc of `robot_radius_m` would overlap a wall
-    /// (it could never move again). The message names the pose, for a bad-argument report.
+    /// or an unknown cell (it could never move again). Whether the pose can be reached from the
+    /// start is the caller's check (`botlab sim` makes it). The message names the pose, for a bad-argument report.
     pub fn check(&self, world: &OccupancyGrid, robot_radius_m: f64) -> Result<(), String> {
         let p = self.pose;
         if !(self.at_s.is_finite() && self.at_s >= 0.0) {
@@ -64,7 +65,8 @@ impl Kidnap {
         if !(p.x_m.is_finite() && p.y_m.is_finite() && p.theta_rad.is_finite()) {
             return Err(format!("kidnap pose {p:?} is not finite"));
         }
-        if world.cell_of(p.x_m, p.y_m).is_none() {
+        let contact = disc_contact(world, p.x_m, p.y_m, robot_radius_m);
+        if world.cell_of(p.x_m, p.y_m).is_none() || contact == Some(Solid::Outside) {
             return Err(format!(
                 "kidnap pose ({}, {}) is outside the world (x {} to {} m, y {} to {} m)",
                 p.x_m,
@@ -75,14 +77,19 @@ impl Kidnap {
                 world.origin_y_m + world.height_m()
             ));
         }
-        if disc_collides(world, p.x_m, p.y_m, robot_radius_m) {
-            return Err(format!(
+        match contact {
+            Some(Solid::Wall) => Err(format!(
                 "kidnap pose ({}, {}) is inside a wall: the robot ({robot_radius_m} m radius) \
                  would overlap an occupied cell",
                 p.x_m, p.y_m
-            ));
+            )),
+            Some(_) => Err(format!(
+                "kidnap pose ({}, {}) is in unknown space: the robot ({robot_radius_m} m \
+                 radius) would overlap an unknown cell, a wall for the simulator",
+                p.x_m, p.y_m
+            )),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 
@@ -131,6 +138,7 @@ mod tests {
 
     fn world() -> OccupancyGrid {
         let mut w = OccupancyGrid::new(-1.0, -1.0, 40, 40, 0.05);
+        w.cells.fill(-127);
         for y in 0..40 {
             w.set(20, y, 127); // a wall at x = 0.0 .. 0.05
         }
@@ -177,6 +185,12 @@ mod tests {
         let e = at(1.5, 0.0).check(&w, 0.1).unwrap_err();
         assert!(e.contains("outside the world"), "{e}");
         assert!(at(f64::NAN, 0.0).check(&w, 0.1).is_err());
+        let mut unknown = w.clone();
+        unknown.set(30, 26, 0); // x 0.50..0.55, y 0.30..0.35
+        let e = at(0.5, 0.3).check(&unknown, 0.1).unwrap_err();
+        assert!(e.contains("unknown space"), "{e}");
+        let e = at(-0.93, 0.3).check(&w, 0.1).unwrap_err();
+        assert!(e.contains("outside the world"), "disc over the edge: {e}");
         let late = Kidnap {
             at_s: f64::INFINITY,
             ..at(0.5, 0.3)

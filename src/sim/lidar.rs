@@ -3,7 +3,7 @@
 //! the contract of [`LidarScan`]: clockwise acquisition order, every beam kept (0.0 and
 //! quality 0 for no return), robot-frame angles, each beam's own time.
 
-use crate::algorithms::raycast::cast_ray;
+use crate::algorithms::ray_walk::walk_segment;
 use crate::components::LidarScan;
 use crate::config::{LidarModel, LidarMount};
 use crate::geometry::{Pose2, wrap_angle};
@@ -13,6 +13,7 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::f64::consts::TAU;
+use std::ops::ControlFlow;
 
 /// Quality the simulated lidar reports for a return (the RPLidar's scale is 0..63; 47 is the
 /// protocol spec's worked example of a clean return).
@@ -21,6 +22,54 @@ pub const RETURN_QUALITY: u8 = 47;
 /// How far past the entry point a hit is looked up, in cells: the ray enters the wall cell
 /// exactly on its boundary, where rounding could pick the free cell before it.
 const ENDPOINT_NUDGE_CELLS: f64 = 1e-3;
+
+/// Distance (m) from `(x_m, y_m)` along `angle_rad` to the first solid world cell
+/// ([`crate::sim::collision::is_solid`]: a wall or an unknown cell) within `max_range_m`,
+/// where the ray enters it (0 when it starts in one); a ray that leaves the grid ends where it
+/// leaves, the outside being solid too. None when the range ends in free cells.
+pub fn cast_to_solid(
+    world: &OccupancyGrid,
+    x_m: f64,
+    y_m: f64,
+    angle_rad: f64,
+    max_range_m: f64,
+) -> Option<f64> {
+    if world.cell_of(x_m, y_m).is_none() {
+        return Some(0.0);
+    }
+    let (dy, dx) = angle_rad.sin_cos();
+    let end = (x_m + max_range_m * dx, y_m + max_range_m * dy);
+    let mut hit = None;
+    let _ = walk_segment(world.geometry(), (x_m, y_m), end, |cell| {
+        if world
+            .cells
+            .get(cell.index)
+            .is_some_and(|&v| crate::sim::collision::is_solid(v))
+        {
+            hit = Some(cell.entry_m);
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    });
+    if hit.is_none() && world.cell_of(end.0, end.1).is_none() {
+        // Where the ray leaves the grid's box: the nearest of the two sides it heads for.
+        let (x0, y0) = (world.origin_x_m, world.origin_y_m);
+        let (x1, y1) = (x0 + world.width_m(), y0 + world.height_m());
+        let to_side = |p: f64, d: f64, low: f64, high: f64| {
+            if d > 0.0 {
+                (high - p) / d
+            } else if d < 0.0 {
+                (low - p) / d
+            } else {
+                f64::INFINITY
+            }
+        };
+        let exit = to_side(x_m, dx, x0, x1).min(to_side(y_m, dy, y0, y1));
+        hit = Some(exit.clamp(0.0, max_range_m));
+    }
+    hit
+}
 
 /// Revolution in progress.
 #[derive(Clone, Debug, Default)]
@@ -73,7 +122,7 @@ impl SimLidar {
             let angle_robot = wrap_angle(mount.yaw_rad - cw);
             let (sx, sy) = pose.transform_point(mount.x_m, mount.y_m);
             let heading = pose.theta_rad + angle_robot;
-            let hit = cast_ray(world, sx, sy, heading, model.max_range_m);
+            let hit = cast_to_solid(world, sx, sy, heading, model.max_range_m);
             let dropped =
                 model.dropout_probability > 0.0 && rng.random_bool(model.dropout_probability);
             let range = match hit {
@@ -130,7 +179,33 @@ fn wrap_angle_f32(angle_rad: f64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algorithms::raycast::tests::room;
+
+    /// The ray caster's 2 m x 2 m walled room, its inside known free.
+    fn room() -> OccupancyGrid {
+        let mut grid = crate::algorithms::raycast::tests::room();
+        for v in grid.cells.iter_mut().filter(|v| **v == 0) {
+            *v = -127;
+        }
+        grid
+    }
+
+    #[test]
+    fn unknown_cells_and_the_outside_return_as_walls() {
+        let mut grid = room();
+        // An unknown cell at x 0.50..0.55 in the row of y = 0; the east wall is at 0.95.
+        grid.set(30, 20, 0);
+        let r = cast_to_solid(&grid, 0.0, 0.01, 0.0, 5.0).expect("hit");
+        assert!((r - 0.5).abs() < 1e-9, "{r}");
+        // Open the west wall's row: the ray leaves the grid at x = -1.
+        grid.set(0, 20, -127);
+        let r = cast_to_solid(&grid, 0.0, 0.01, std::f64::consts::PI, 5.0).expect("hit");
+        assert!((r - 1.0).abs() < 1e-9, "{r}");
+        assert_eq!(cast_to_solid(&grid, 0.0, 0.01, 0.0, 0.4), None, "in range");
+        assert_eq!(cast_to_solid(&grid, 3.0, 0.0, 0.0, 5.0), Some(0.0));
+        // The ray caster of the maps (mapping, filters) still passes unknown cells.
+        let through = crate::algorithms::raycast::cast_ray(&grid, 0.0, 0.01, 0.0, 5.0);
+        assert!((through.expect("hit") - 0.95).abs() < 1e-9);
+    }
     use rand::SeedableRng;
 
     fn model() -> LidarModel {

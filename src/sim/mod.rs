@@ -15,6 +15,7 @@ pub mod kidnap;
 pub mod lidar;
 pub mod metrics;
 pub mod motor;
+pub mod reach;
 pub mod recording;
 pub mod truth_check;
 

@@ -1,6 +1,6 @@
 //! System test of `--mission goto`: planning on the robot's map and driving there, on a known
 //! map (`mcl --map`) and on the map SLAM is building (the goal starts out of sight); a goal in
-//! a wall fails at once with the reason; the mission's arguments are checked.
+//! a wall is refused before the run; the mission's arguments are checked.
 
 use crate::common;
 use common::temp_dir;
@@ -104,16 +104,13 @@ fn a_goal_in_a_wall_fails_with_the_reason() {
             &map,
         ],
     );
-    assert_eq!(code, Some(3), "{stderr}");
-    let s = summary.expect("summary");
-    let failed = s["outcome"]["failed"]
-        .as_str()
-        .expect("failed with a reason");
+    // Refused before the run (issue 18): exit 2, the option named, nothing written.
+    assert_eq!(code, Some(2), "{stderr}");
     assert!(
-        failed.contains("no path to the goal") && failed.contains("not safe"),
-        "{failed}"
+        stderr.contains("error: --goal: (0.925, 1.925) puts the robot inside a wall"),
+        "{stderr}"
     );
-    assert!(s["distance_driven_m"].as_f64().expect("number") < 0.01);
+    assert!(summary.is_none(), "a summary was written");
 }
 
 #[test]
