@@ -71,19 +71,11 @@ pub struct EncoderCalibrateArgs {
 }
 
 fn calibrate_encoders(args: &EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
-    use crate::app::write_new_file;
     use crate::calibration::measure_encoders;
     use crate::config::ConfigSet;
     use crate::hardware::board::robot_ron_with_encoders;
-    if let Some(out) = &args.out
-        && out.exists()
-        && !args.force
-    {
-        eprintln!(
-            "error: --out: {} exists; pass --force to overwrite it",
-            out.display()
-        );
-        return ExitCode::from(2);
+    if let Err(code) = super::refuse_existing_out(args.out.as_deref(), args.force) {
+        return code;
     }
     if !(args.turns.is_finite() && args.turns > 0.0) {
         eprintln!(
@@ -135,45 +127,46 @@ fn calibrate_encoders(args: &EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> E
         configured.right_polarity
     );
     let how = format!("botlab calibrate encoders --port {port}");
-    match &args.out {
-        Some(out) => {
-            let text = robot_ron_with_encoders(&configs.robot, board, spec, &how);
-            match write_new_file("--out", out, &text, args.force) {
-                Ok(()) => {
-                    println!("wrote {}", out.display());
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::from(e.exit_status())
-                }
-            }
-        }
-        None => {
-            println!("not written (pass --out FILE to write robot.ron)");
+    write_out(args.out.as_deref(), args.force, "robot.ron", || {
+        robot_ron_with_encoders(&configs.robot, board, spec, &how)
+    })
+}
+
+/// Write the text `make` gives to `--out` (saying so), or say that nothing was written and
+/// how to write `what`.
+fn write_out(
+    out: Option<&std::path::Path>,
+    force: bool,
+    what: &str,
+    make: impl FnOnce() -> String,
+) -> ExitCode {
+    let Some(out) = out else {
+        println!("not written (pass --out FILE to write {what})");
+        return ExitCode::SUCCESS;
+    };
+    match crate::app::write_new_file("--out", out, &make(), force) {
+        Ok(()) => {
+            println!("wrote {}", out.display());
             ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_status())
         }
     }
 }
 
 /// `botlab calibrate`: fit the motion calibration (or, with `encoders`, measure the encoders).
 pub fn main(args: &CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
-    use crate::app::{motor_fit_vs_truth, write_new_file};
+    use crate::app::motor_fit_vs_truth;
     use crate::calibration::{calibrate_board, calibrate_sim, calibration_ron};
     use crate::config::ConfigSet;
     if let Some(CalibrateWhat::Encoders(encoder_args)) = &args.what {
         return calibrate_encoders(encoder_args, stop);
     }
     // Refuse an existing file before driving anything.
-    if let Some(out) = &args.out
-        && out.exists()
-        && !args.force
-    {
-        eprintln!(
-            "error: --out: {} exists; pass --force to overwrite it",
-            out.display()
-        );
-        return ExitCode::from(2);
+    if let Err(code) = super::refuse_existing_out(args.out.as_deref(), args.force) {
+        return code;
     }
     let configs = match ConfigSet::load(args.config.as_deref()) {
         Ok(c) => c,
@@ -232,21 +225,7 @@ pub fn main(args: &CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
             );
         }
     }
-    let text = calibration_ron(&calibration, &how, &reports);
-    match &args.out {
-        Some(out) => match write_new_file("--out", out, &text, args.force) {
-            Ok(()) => {
-                println!("wrote {}", out.display());
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(e.exit_status())
-            }
-        },
-        None => {
-            println!("not written (pass --out FILE to write the calibration)");
-            ExitCode::SUCCESS
-        }
-    }
+    write_out(args.out.as_deref(), args.force, "the calibration", || {
+        calibration_ron(&calibration, &how, &reports)
+    })
 }

@@ -103,6 +103,21 @@ pub fn print_out(text: &str) -> ExitCode {
     }
 }
 
+/// Refuse an existing `--out` file before any work (exit 2) unless `--force`; the
+/// commands that write one file (`plan`, `calibrate`) check this before they drive or plan.
+fn refuse_existing_out(out: Option<&Path>, force: bool) -> Result<(), ExitCode> {
+    match out {
+        Some(out) if out.exists() && !force => {
+            eprintln!(
+                "error: --out: {} exists; pass --force to overwrite it",
+                out.display()
+            );
+            Err(ExitCode::from(2))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// A config folder that cannot be watched for edits.
 fn watch_error(dir: &Path, e: impl std::fmt::Display) -> RunError {
     RunError::Output {

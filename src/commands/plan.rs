@@ -121,16 +121,8 @@ pub fn run_plan(options: &PlanOptions) -> Result<PlanReport, PlanCommandError> {
 /// `botlab plan`: the path's poses on stdout (and `--out` as a waypoint file); exit 3 when
 /// there is no path.
 pub fn main(options: &PlanOptions) -> ExitCode {
-    // Refuse an existing file before any work.
-    if let Some(out) = &options.out
-        && out.exists()
-        && !options.force
-    {
-        eprintln!(
-            "error: --out: {} exists; pass --force to overwrite it",
-            out.display()
-        );
-        return ExitCode::from(2);
+    if let Err(code) = super::refuse_existing_out(options.out.as_deref(), options.force) {
+        return code;
     }
     let report = match run_plan(options) {
         Ok(r) => r,
