@@ -4,8 +4,9 @@ use crate::config::LidarMount;
 use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
 use foxglove::messages::{
-    FrameTransform, Grid, LaserScan, PackedElementField, Pose, PoseInFrame, Quaternion, Timestamp,
-    Vector2, Vector3, packed_element_field::NumericType,
+    Color, Duration, FrameTransform, Grid, LaserScan, LinePrimitive, PackedElementField, Point3,
+    Pose, PoseInFrame, Quaternion, SceneEntity, SceneUpdate, TextPrimitive, Timestamp, Vector2,
+    Vector3, line_primitive, packed_element_field::NumericType,
 };
 
 /// Frame of the estimate (the robot's map).
@@ -172,6 +173,122 @@ pub fn grid_message(t_s: f64, frame: &str, grid: &OccupancyGrid) -> Grid {
     }
 }
 
+/// What the collision guard decided on one tick, for `/guard`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GuardDrawing {
+    /// The command before the guard (m/s, rad/s).
+    pub commanded: (f64, f64),
+    /// The command let through.
+    pub guarded: (f64, f64),
+    /// The share of the command let through (1: untouched, 0: stopped).
+    pub fraction: f64,
+    /// Radius of the disc kept clear (robot radius plus margin), m.
+    pub guard_radius_m: f64,
+    /// Arc length the guarded command reaches, held then braked, m.
+    pub reach_m: f64,
+}
+
+/// Segments of the drawn circles.
+const DISC_SEGMENTS: usize = 32;
+/// Segments of the drawn arc.
+const ARC_SEGMENTS: usize = 16;
+
+/// `/guard` as a Foxglove scene in the robot's frame (`base_link`), one entity replaced each
+/// message: the disc kept clear around the robot, the arc the guarded command drives (held,
+/// then braked) and the disc where it would stop. Green when the command went through,
+/// amber when slowed, red when stopped; the text gives the share let through.
+pub fn guard_scene(t_s: f64, guard: &GuardDrawing) -> SceneUpdate {
+    let colour = if guard.fraction >= 1.0 {
+        Color {
+            r: 0.1,
+            g: 0.75,
+            b: 0.2,
+            a: 0.9,
+        }
+    } else if guard.fraction > 0.0 {
+        Color {
+            r: 1.0,
+            g: 0.6,
+            b: 0.0,
+            a: 0.9,
+        }
+    } else {
+        Color {
+            r: 0.9,
+            g: 0.1,
+            b: 0.1,
+            a: 0.9,
+        }
+    };
+    let arc: Vec<Point3> =
+        crate::algorithms::collision_guard::arc_points(guard.guarded, guard.reach_m, ARC_SEGMENTS)
+            .map(|(x, y)| Point3 { x, y, z: 0.0 })
+            .collect();
+    let end = arc.last().copied().unwrap_or(Point3 {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+    });
+    let line = |r#type: line_primitive::Type, points: Vec<Point3>| LinePrimitive {
+        r#type: r#type as i32,
+        pose: Some(pose3(&Pose2::default())),
+        thickness: 0.01,
+        scale_invariant: false,
+        points,
+        color: Some(colour),
+        colors: Vec::new(),
+        indices: Vec::new(),
+    };
+    let circle = |centre: Point3| {
+        (0..DISC_SEGMENTS)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / DISC_SEGMENTS as f64;
+                Point3 {
+                    x: centre.x + guard.guard_radius_m * a.cos(),
+                    y: centre.y + guard.guard_radius_m * a.sin(),
+                    z: 0.0,
+                }
+            })
+            .collect::<Vec<_>>()
+    };
+    let origin = Point3 {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+    };
+    let mut lines = vec![line(line_primitive::Type::LineLoop, circle(origin))];
+    if guard.reach_m > 0.0 {
+        lines.push(line(line_primitive::Type::LineStrip, arc));
+        lines.push(line(line_primitive::Type::LineLoop, circle(end)));
+    }
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![SceneEntity {
+            timestamp: Some(timestamp(t_s)),
+            frame_id: BASE_FRAME.to_string(),
+            id: "guard".to_string(),
+            // Gone half a second after the guard stops reporting (a run that ended).
+            lifetime: Some(Duration::new(0, 500_000_000)),
+            frame_locked: true,
+            lines,
+            texts: vec![TextPrimitive {
+                pose: Some(pose3(&Pose2::new(0.0, guard.guard_radius_m + 0.05, 0.0))),
+                billboard: true,
+                font_size: 12.0,
+                scale_invariant: true,
+                color: Some(colour),
+                text: format!(
+                    "guard {:.0} %: {:.2} m/s {:.2} rad/s",
+                    100.0 * guard.fraction,
+                    guard.guarded.0,
+                    guard.guarded.1
+                ),
+            }],
+            ..SceneEntity::default()
+        }],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -245,5 +362,61 @@ mod tests {
         assert_eq!(message.data[1] as i8, -127);
         let origin = message.pose.unwrap().position.unwrap();
         assert_eq!((origin.x, origin.y), (-1.0, -2.0));
+    }
+
+    /// Driving straight at 0.2 m/s with 0.3 m of reach: green, the disc, the arc ending
+    /// 0.3 m ahead and the disc there; stopped: red, the disc alone.
+    #[test]
+    fn the_guard_scene_draws_the_disc_the_arc_and_where_it_stops() {
+        let free = GuardDrawing {
+            commanded: (0.2, 0.0),
+            guarded: (0.2, 0.0),
+            fraction: 1.0,
+            guard_radius_m: 0.13,
+            reach_m: 0.3,
+        };
+        let scene = guard_scene(1.5, &free);
+        let entity = &scene.entities[0];
+        assert_eq!(entity.frame_id, BASE_FRAME);
+        assert_eq!(entity.lines.len(), 3);
+        let end = entity.lines[1].points.last().expect("arc");
+        assert!((end.x - 0.3).abs() < 1e-9 && end.y.abs() < 1e-9, "{end:?}");
+        for p in &entity.lines[2].points {
+            assert!(((p.x - 0.3).hypot(p.y) - 0.13).abs() < 1e-9);
+        }
+        assert!(entity.lines[0].color.is_some_and(|c| c.g > c.r));
+
+        // A left turn bends the arc to +y.
+        let turning = guard_scene(
+            1.5,
+            &GuardDrawing {
+                guarded: (0.2, 1.0),
+                ..free
+            },
+        );
+        let end = turning.entities[0].lines[1]
+            .points
+            .last()
+            .copied()
+            .expect("arc");
+        assert!(end.y > 0.0, "{end:?}");
+
+        let stopped = guard_scene(
+            2.0,
+            &GuardDrawing {
+                guarded: (0.0, 0.0),
+                fraction: 0.0,
+                reach_m: 0.0,
+                ..free
+            },
+        );
+        let entity = &stopped.entities[0];
+        assert_eq!(entity.lines.len(), 1);
+        assert!(entity.lines[0].color.is_some_and(|c| c.r > c.g));
+        assert!(
+            entity.texts[0].text.starts_with("guard 0 %"),
+            "{}",
+            entity.texts[0].text
+        );
     }
 }

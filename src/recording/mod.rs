@@ -210,6 +210,8 @@ pub struct Topics {
     pub cmd_vel: Topic,
     /// Commanded and measured wheel speeds.
     pub wheel_speeds: Topic,
+    /// The collision guard's disc and arc (a Foxglove scene in `base_link`), at most 10 Hz.
+    pub guard: Topic,
     /// map → odom → base_link → laser.
     pub tf: Topic,
     /// Raw: the clock every tick, with the encoder and gyro readings that arrived.
@@ -233,6 +235,8 @@ pub struct LastWritten {
     pub particle_stats_s: Option<f64>,
     /// `/path`: time and path id.
     pub path: Option<(f64, u64)>,
+    /// `/guard`: time and whether the guard held the command back.
+    pub guard: Option<(f64, bool)>,
     /// Sequence numbers of the last encoder, gyro and scan readings written.
     pub encoders_sequence: u64,
     /// See `encoders_sequence`.
@@ -245,7 +249,9 @@ pub struct LastWritten {
 
 impl Topics {
     fn new(context: &Arc<Context>) -> Self {
-        use foxglove::messages::{FrameTransforms, Grid, LaserScan, PoseInFrame, PosesInFrame};
+        use foxglove::messages::{
+            FrameTransforms, Grid, LaserScan, PoseInFrame, PosesInFrame, SceneUpdate,
+        };
         let botlab_schema = schema::protobuf_schema();
         Self {
             scan: Topic::typed::<LaserScan>(context, "/scan"),
@@ -273,6 +279,7 @@ impl Topics {
                 schema::WHEEL_SPEEDS_SCHEMA,
                 botlab_schema.clone(),
             ),
+            guard: Topic::typed::<SceneUpdate>(context, "/guard"),
             tf: Topic::typed::<FrameTransforms>(context, "/tf"),
             raw_tick: Topic::protobuf(
                 context,

@@ -257,37 +257,47 @@ impl Planning {
         Some((PlanReason::PathUnsafe, None))
     }
 
-    /// Log why a plan was made, at most once a second, and why none could be.
+    /// Log why a plan was made or why none could be, at most once a second: a mission stuck
+    /// on an unreachable goal can ask every tick, and a line per tick would bury the rest.
+    /// The line counts the answers it stands for.
     fn log(&mut self, now_s: f64, params: &PlannerParams, outcome: &PlanOutcome) {
+        if let Some(line) = self.log_line(now_s, params, outcome) {
+            tracing::info!("{line}");
+        }
+    }
+
+    /// The line [`Self::log`] writes for this answer, or None within a second of the last.
+    fn log_line(
+        &mut self,
+        now_s: f64,
+        params: &PlannerParams,
+        outcome: &PlanOutcome,
+    ) -> Option<String> {
         let (last_s, since) = self.logged;
-        // A failure is always told: it ends a mission or changes its course.
-        let failed = matches!(outcome, PlanOutcome::Failed { .. });
-        if now_s - last_s < LOG_PERIOD_S && !failed {
+        if now_s - last_s < LOG_PERIOD_S {
             self.logged.1 += 1;
-            return;
+            return None;
         }
         let more = if since > 0 {
             format!(" ({since} more since the last line)")
         } else {
             String::new()
         };
-        match outcome {
+        self.logged = (now_s, 0);
+        Some(match outcome {
             PlanOutcome::Planned { goal_m, reason, .. } => {
                 let length_m = self.driving().path().map_or(0.0, path_length_m);
-                tracing::info!(
+                format!(
                     "planning at {now_s:.1} s: {reason}: a path to ({:.2}, {:.2}), {length_m:.2} \
                      m, for a robot radius of {:.3} m{more}",
-                    goal_m[0],
-                    goal_m[1],
-                    params.robot_radius_m
-                );
+                    goal_m[0], goal_m[1], params.robot_radius_m
+                )
             }
-            PlanOutcome::Failed { error, .. } => tracing::info!(
+            PlanOutcome::Failed { error, .. } => format!(
                 "planning at {now_s:.1} s: no path for a robot radius of {:.3} m: {error}{more}",
                 params.robot_radius_m
             ),
-        }
-        self.logged = (now_s, 0);
+        })
     }
 }
 
@@ -542,6 +552,54 @@ mod tests {
                 })
             ),
             "{answer:?}"
+        );
+    }
+    /// A mission that asks every tick (50 Hz for 10 s, failing and succeeding in turn) gets
+    /// at most a line a second, and each line counts the answers it stands for.
+    #[test]
+    fn plan_lines_come_at_most_once_a_second_even_when_every_plan_fails() {
+        let configs = ConfigSet::load(None).expect("embedded defaults");
+        let params = mission_params(&configs.planner, &configs.robot);
+        let mut planning = Planning::default();
+        let failed = PlanOutcome::Failed {
+            error: NavigationError::NoSafeStart,
+            otherwise: false,
+        };
+        let planned = PlanOutcome::Planned {
+            goal_m: [1.0, 2.0],
+            candidate_m: None,
+            otherwise: false,
+            reason: PlanReason::PathUnsafe,
+        };
+        let mut lines = Vec::new();
+        for tick in 0..500 {
+            let now_s = f64::from(tick) * 0.02;
+            let outcome = if tick % 3 == 0 { &planned } else { &failed };
+            if let Some(line) = planning.log_line(now_s, &params, outcome) {
+                lines.push((now_s, line));
+            }
+        }
+        assert!(
+            lines.len() <= 10,
+            "{} lines in 10 s: {lines:?}",
+            lines.len()
+        );
+        assert!(lines.len() >= 9, "{lines:?}");
+        for pair in lines.windows(2) {
+            assert!(pair[1].0 - pair[0].0 >= LOG_PERIOD_S - 1e-9, "{pair:?}");
+        }
+        // After the first, each line says how many answers it stood for (50 a second).
+        assert!(
+            lines[1].1.contains("(49 more since the last line)"),
+            "{lines:?}"
+        );
+        assert!(
+            lines.iter().any(|(_, l)| l.contains("no path")),
+            "{lines:?}"
+        );
+        assert!(
+            lines.iter().any(|(_, l)| l.contains("no longer safe")),
+            "{lines:?}"
         );
     }
 }

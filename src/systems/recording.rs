@@ -6,7 +6,8 @@ use crate::algorithms::particle_filter::effective_sample_size;
 use crate::components::*;
 use crate::config::RobotConfig;
 use crate::recording::messages::{
-    MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, pose_in_frame, pose3, tf_chain, timestamp,
+    GuardDrawing, MAP_FRAME, ODOM_FRAME, fill_laser_scan, grid_message, guard_scene, pose_in_frame,
+    pose3, tf_chain, timestamp,
 };
 use crate::recording::raw::{EncoderReading, GyroReading, RawLink, RawScanMessage, RawTickMessage};
 use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
@@ -27,6 +28,9 @@ pub const PARTICLE_STATS_PERIOD_S: f64 = 0.2;
 pub const MAX_PARTICLES: usize = 300;
 /// The path is written when it changes and again this often (for late live viewers), s.
 pub const PATH_PERIOD_S: f64 = 5.0;
+/// The guard's scene is written at most this often, s, and at once when the guard starts or
+/// stops holding the command back.
+pub const GUARD_PERIOD_S: f64 = 0.1;
 
 /// The core's recording systems; needs a [`Recorder`] resource (they skip without one).
 pub struct RecordingPlugin;
@@ -39,6 +43,7 @@ impl RobotPlugin for RecordingPlugin {
                 record_sensors_system,
                 record_estimate_system,
                 record_plan_system,
+                record_guard_system,
             )
                 .chain()
                 .run_if(resource_exists::<Recorder>)
@@ -135,6 +140,39 @@ pub fn record_sensors_system(
     // One message a tick: the clock, with whatever readings arrived (replay needs every tick,
     // with or without readings).
     recorder.log_protobuf(|t: &Topics| &t.raw_tick, &tick, t);
+}
+
+/// `/guard`: the guard's last decision as a scene (absent with the guard off).
+pub fn record_guard_system(
+    clock: Res<Clock>,
+    guard: Option<Res<crate::systems::guard::Guard>>,
+    mut recorder: ResMut<Recorder>,
+) {
+    let Some(frame) = guard.as_ref().and_then(|g| g.last) else {
+        return;
+    };
+    let t = clock.now_s;
+    let acting = frame.fraction < 1.0;
+    let due = recorder
+        .last_written
+        .guard
+        .is_none_or(|(last, was_acting)| was_acting != acting || t - last >= GUARD_PERIOD_S);
+    if !due || !recorder.wants(|t: &Topics| &t.guard) {
+        return;
+    }
+    recorder.last_written.guard = Some((t, acting));
+    let drawing = GuardDrawing {
+        commanded: frame.commanded,
+        guarded: frame.guarded,
+        fraction: frame.fraction,
+        guard_radius_m: frame.guard_radius_m,
+        reach_m: frame.reach_m,
+    };
+    recorder.log(
+        |t: &Topics| &t.guard,
+        &guard_scene(frame.time_s, &drawing),
+        t,
+    );
 }
 
 /// Make `to` a copy of `from`, reusing its allocation.

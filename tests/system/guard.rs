@@ -90,6 +90,64 @@ fn a_square_laid_into_a_wall_stops_short_of_it() {
     let (output, summary) = sim(&dir, &["--start", "2.0,-1.0,0", "--max-sim-time", "90"]);
     assert_guarded(&summary);
     assert_blocked_by_the_guard(&output, &summary);
+    assert_guard_drawn(&dir.join("out/run.mcap"), &summary);
+}
+
+/// `/guard` in `run.mcap`: one scene entity in `base_link` per message, at most 10 Hz, its
+/// first circle the disc kept clear (robot radius + margin); the stops drawn red with no arc
+/// ahead, the free drives green with an arc and a second disc where it would stop.
+fn assert_guard_drawn(mcap: &Path, summary: &serde_json::Value) {
+    use prost::Message;
+    let scenes = common::stream(mcap, "/guard");
+    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
+    let radius = configs.robot.robot_radius_m + configs.control.guard.margin_m;
+    let (mut stopped, mut free) = (0, 0);
+    let mut last_ns = None::<u64>;
+    let mut close_pairs = 0;
+    for (t_ns, bytes) in &scenes {
+        let scene = foxglove::messages::SceneUpdate::decode(bytes.as_slice()).expect("SceneUpdate");
+        assert_eq!(scene.entities.len(), 1);
+        let entity = &scene.entities[0];
+        assert_eq!(entity.frame_id, "base_link");
+        let disc = &entity.lines[0];
+        for p in &disc.points {
+            assert!((p.x.hypot(p.y) - radius).abs() < 1e-6, "disc point {p:?}");
+        }
+        let red = disc.color.is_some_and(|c| c.r > 0.8 && c.g < 0.2);
+        let green = disc.color.is_some_and(|c| c.g > 0.6 && c.r < 0.2);
+        if red {
+            stopped += 1;
+            assert_eq!(entity.lines.len(), 1, "a stop draws no arc");
+            assert!(entity.texts[0].text.starts_with("guard 0 %"));
+        }
+        if green && entity.lines.len() == 3 {
+            free += 1;
+        }
+        // Closer than 0.1 s only where the guard started or stopped acting.
+        if let Some(last) = last_ns
+            && t_ns - last < 99_000_000
+        {
+            close_pairs += 1;
+        }
+        last_ns = Some(*t_ns);
+    }
+    println!(
+        "/guard: {} scenes, {stopped} stopped, {free} free",
+        scenes.len()
+    );
+    assert!(stopped >= 1 && free >= 1, "{stopped} stopped, {free} free");
+    let seconds = common::number(summary, &["sim_time_s"]);
+    assert!(
+        (scenes.len() as f64) <= 10.0 * seconds + 2.0 * f64::from(close_pairs) + 1.0,
+        "{} scenes in {seconds} s",
+        scenes.len()
+    );
+    let changes = common::number(&summary["guard"], &["stops"])
+        + common::number(&summary["guard"], &["slowdowns"]);
+    assert!(
+        f64::from(close_pairs) <= 2.0 * changes + 2.0,
+        "{close_pairs} scenes within 0.1 s of the last, {changes} stops and slowdowns"
+    );
 }
 
 #[test]

@@ -32,6 +32,7 @@ mod random_streams;
 mod recording;
 mod render;
 mod replay;
+mod robot_guard;
 mod robot_replay;
 mod robot_run;
 mod robot_world_lidar;

@@ -83,6 +83,7 @@ fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
         ("/cmd_vel", "botlab.VelocityCommand"),
         ("/wheel_speeds", "botlab.WheelSpeeds"),
         ("/tf", "foxglove.FrameTransforms"),
+        ("/guard", "foxglove.SceneUpdate"),
         ("/raw/tick", "botlab.RawTick"),
         ("/raw/scan", "botlab.RawScan"),
     ];
