@@ -92,6 +92,8 @@ fn sim_writes_summary_and_trajectory() {
 
     let summary_text = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
     let summary: serde_json::Value = serde_json::from_str(&summary_text).expect("valid JSON");
+    crate::common::assert_no_silent_stall(&summary, &out_dir);
+    crate::common::assert_no_collision_under_the_guard(&summary, &out_dir);
     assert_eq!(summary["outcome"], "succeeded", "{summary_text}");
     let ticks = summary["ticks"].as_u64().expect("ticks is an integer");
     assert!(ticks > 0, "{summary_text}");

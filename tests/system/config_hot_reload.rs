@@ -314,6 +314,7 @@ fn running_sim_applies_edits_and_rejects_bad_ones() {
     let status = child.wait().expect("exit");
     // 4 s is less than the square takes: the run ends on its time limit, cleanly.
     assert_eq!(status.code(), Some(3), "timed out: {status}");
+    crate::common::summary(&dir.join("out"));
     let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
     assert!(
         summary.contains("\"config_reloads_applied\": 1"),
@@ -452,6 +453,7 @@ fn running_sim_says_when_a_save_changed_nothing() {
     );
     assert!(!all.contains("applied control.ron"), "{all}");
     assert_eq!(status.code(), Some(3), "timed out: {status}");
+    crate::common::summary(&dir.join("out"));
     let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
     assert!(
         summary.contains("\"config_reloads_applied\": 0"),
@@ -541,6 +543,7 @@ fn running_explore_plans_with_an_edited_planner_ron_and_slam_ron_asks_for_a_rest
     // failed; no frontier reachable: home): the run ends cleanly either way.
     let status = child.wait().expect("exit");
     assert!(matches!(status.code(), Some(0 | 3)), "{status}");
+    crate::common::summary(&dir.join("out"));
     let summary = std::fs::read_to_string(dir.join("out/summary.json")).expect("summary");
     assert!(
         summary.contains("\"config_reloads_applied\": 1"),

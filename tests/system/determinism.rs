@@ -53,6 +53,7 @@ fn run_square(seed: u64) -> Run {
         &mut |_| {},
     );
     assert_eq!(outcome, Outcome::Succeeded, "seed {seed}");
+    crate::common::assert_sound_run(&app, &format!("square seed {seed}"));
     let mut recorder = app.world.resource_mut::<TrajectoryRecorder>();
     recorder.flush().expect("no write error");
     let rows_reported = recorder.rows;

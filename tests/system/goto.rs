@@ -27,9 +27,11 @@ fn sim(name: &str, args: &[&str]) -> (Option<i32>, String, Option<serde_json::Va
         .arg("--force")
         .output()
         .expect("run botlab");
-    let summary = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .map(|t| serde_json::from_str(&t).expect("summary is JSON"));
+    // Read through the shared harness: no silent stall, no collision under the guard.
+    let summary = dir
+        .join("summary.json")
+        .is_file()
+        .then(|| crate::common::summary(&dir));
     let _ = std::fs::remove_dir_all(&dir);
     (
         output.status.code(),

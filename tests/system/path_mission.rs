@@ -75,6 +75,7 @@ fn pure_pursuit_follows_a_waypoint_file_and_ends_on_the_last_point() {
     assert!(end_error < 0.02, "end error {end_error}");
     assert!(heading_error < 0.03, "heading error {heading_error}");
     assert_eq!(app.world.resource::<SimStats>().collisions, 0);
+    crate::common::assert_sound_run(&app, "path");
 }
 
 /// A waypoint file that does not start at the robot: every waypoint is still visited (the
@@ -97,6 +98,7 @@ fn every_waypoint_is_visited_when_the_file_does_not_start_at_the_robot() {
         app.world.resource::<Mission>().status,
         MissionStatus::Succeeded
     );
+    crate::common::assert_sound_run(&app, "path2");
     println!("closest approach to each waypoint: {closest:.3?} m");
     // Pure pursuit rounds corners by design; it must still pass each one closely.
     assert!(closest.iter().all(|&c| c < 0.12), "{closest:?}");
@@ -126,6 +128,7 @@ fn drive_path(name: &str, text: &str) -> PathRun {
             break;
         }
     }
+    crate::common::assert_sound_run(&app, name);
     let stats = *app.world.resource::<SimStats>();
     PathRun {
         status: app.world.resource::<Mission>().status.clone(),

@@ -88,6 +88,7 @@ fn run_square(seed: u64, start: Pose2) -> Figures {
         }
     };
 
+    crate::common::assert_sound_run(&app, &format!("square seed {seed}"));
     let clock = *app.world.resource::<Clock>();
     let estimate = single::<EstimatedPose>(&mut app.world).0;
     let truth = single::<TruePose>(&mut app.world).0;
@@ -165,6 +166,7 @@ fn square_seed_1_from_origin() {
         &mut |_| progress_lines += 1,
     );
     assert_eq!(outcome, Outcome::Succeeded);
+    crate::common::assert_sound_run(&app, "square seed 1 through run_until_done");
     assert_eq!((applied, rejected), (0, 0), "no watcher, no reloads");
     assert_eq!(app.world.resource::<Clock>().tick, f.ticks);
     assert_eq!(

@@ -73,6 +73,7 @@ fn app_with(behaviour: Box<dyn MissionBehaviour>) -> RobotApp {
 
 fn run(app: &mut RobotApp) -> (Outcome, f64) {
     let (outcome, _, _) = run_until_done(app, 300.0, false, None, &|| false, &mut |_| {});
+    crate::common::assert_sound_run(app, "watchdog run");
     let now = app.world.resource::<botlab::resources::Clock>().now_s;
     (outcome, now)
 }

@@ -121,6 +121,7 @@ fn step_response(name: &str, linear_m_s: f64, angular_rad_s: f64) -> (Response, 
         0,
         "{name}: the free world has no walls"
     );
+    crate::common::assert_sound_run(&app, name);
     let truth = app.world.get::<TruePose>(robot).expect("true pose").0;
 
     let l = analyse(step_time_s, targets.left_rad_s, &left);

@@ -70,7 +70,8 @@ pub fn number(v: &serde_json::Value, path: &[&str]) -> f64 {
 }
 
 /// `summary.json` of a run's output folder. Every run read through here is also checked for
-/// a silent stall (`assert_no_silent_stall`).
+/// a silent stall (`assert_no_silent_stall`) and, with the guard on, for collisions
+/// (`assert_no_collision_under_the_guard`).
 pub fn summary(dir: &Path) -> serde_json::Value {
     let path = dir.join("summary.json");
     let text =
@@ -78,7 +79,45 @@ pub fn summary(dir: &Path) -> serde_json::Value {
     let summary =
         serde_json::from_str(&text).unwrap_or_else(|e| panic!("parse {}: {e}", path.display()));
     assert_no_silent_stall(&summary, &path);
+    assert_no_collision_under_the_guard(&summary, &path);
     summary
+}
+
+/// Issue 19: with the collision guard on, no simulated run touches a wall, whatever its
+/// mission, estimator or world. Only a run with `--no-guard` (no `guard` section) may.
+pub fn assert_no_collision_under_the_guard(summary: &serde_json::Value, from: &Path) {
+    let Some(collisions) = summary["collisions"].as_u64() else {
+        return;
+    };
+    if summary["guard"].is_null() {
+        return;
+    }
+    assert_eq!(
+        collisions,
+        0,
+        "{}: {collisions} collisions with the guard on",
+        from.display()
+    );
+}
+
+/// The same two checks for a run stepped in the test's own process (`run_until_done` or a
+/// tick loop): the simulator's truth metrics and collision count in `app`'s world.
+pub fn assert_sound_run(app: &botlab::schedule::RobotApp, what: &str) {
+    let world = &app.world;
+    if let Some(metrics) = world.get_resource::<botlab::sim::TruthMetrics>() {
+        let timeout = botlab::config::WatchdogConfig::default().no_progress_timeout_s;
+        let still = metrics.longest_still_running_s;
+        assert!(
+            still <= timeout + 1.0,
+            "{what}: the robot stood still for {still:.1} s with its mission running (the \
+             watchdog's timeout is {timeout} s)"
+        );
+    }
+    let guard_on = !world.contains_resource::<botlab::systems::guard::GuardOff>()
+        && world.contains_resource::<botlab::systems::guard::Guard>();
+    if guard_on && let Some(stats) = world.get_resource::<botlab::sim::SimStats>() {
+        assert_eq!(stats.collisions, 0, "{what}: collisions with the guard on");
+    }
 }
 
 /// Issue 19: a true robot never stands still with its mission running for longer than the
