@@ -3,7 +3,6 @@
 //! 0.6 m ahead, so that thousands of remembered returns lie near the robot and its arc.
 
 use botlab::algorithms::collision_guard::{CollisionGuard, GuardParams, ScanBeams};
-use botlab::algorithms::motion::VelocityLimits;
 use botlab::geometry::{Pose2, wrap_angle};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::f64::consts::TAU;
@@ -19,18 +18,10 @@ const HALF_WIDTH_M: f64 = 0.25;
 const END_WALL_X_M: f64 = 1.5;
 const SPEED_M_S: f64 = 0.25;
 
+/// The shipped setting: the embedded robot.ron and control.ron, as `sim` and `run` use them.
 fn params() -> GuardParams {
-    GuardParams {
-        robot_radius_m: 0.1,
-        margin_m: 0.05,
-        horizon_s: 0.4,
-        limits: VelocityLimits {
-            max_linear_m_s: 0.3,
-            max_angular_rad_s: 2.0,
-            max_linear_accel_m_s2: 0.6,
-            max_angular_accel_rad_s2: 4.0,
-        },
-    }
+    let configs = botlab::config::ConfigSet::load(None).expect("embedded config");
+    botlab::systems::guard::guard_params(&configs.control, &configs.robot)
 }
 
 /// The robot driving along the corridor's axis at `SPEED_M_S`.
@@ -100,6 +91,7 @@ fn beams(r: &Revolution) -> ScanBeams<'_> {
 
 fn guard(c: &mut Criterion) {
     let p = params();
+    // The 2 s of memory (control.ron's `memory_s`).
     let memory_s = 2.0;
     // 2 s of driving: 11 revolutions in the memory, the newest ending now.
     let now_s = 4.0;
