@@ -27,3 +27,4 @@ pub mod schedule;
 pub mod sim;
 pub mod systems;
 pub mod waypoints;
+pub mod worlds;

@@ -16,6 +16,7 @@
 //! | `config init` | [`config`] |
 //! | `teleop sim`, `teleop run` | [`teleop`] |
 //! | `forklift raise\|lower\|status` | [`forklift`] |
+//! | `world maze` | [`world`] |
 
 pub mod args;
 pub mod astar_test;
@@ -30,6 +31,7 @@ pub mod replay;
 pub mod run;
 pub mod sim;
 pub mod teleop;
+pub mod world;
 
 use crate::app::{Outcome, RunError, RunSummary};
 use clap::{Parser, Subcommand};
@@ -79,6 +81,9 @@ pub enum Command {
     Teleop(teleop::TeleopCommand),
     /// Raise or lower the forklift, or read where it is (its XL-320 servo).
     Forklift(forklift::ForkliftOptions),
+    /// Generate a world (map, start pose, tour) from a seed.
+    #[command(subcommand)]
+    World(world::WorldCommand),
 }
 
 impl Cli {
@@ -97,6 +102,7 @@ impl Cli {
             Command::AstarTest(options) => astar_test::main(options),
             Command::Teleop(command) => teleop::main(command, stop),
             Command::Forklift(options) => forklift::main(options, stop),
+            Command::World(command) => world::main(command),
         }
     }
 }

@@ -23,6 +23,7 @@ mod forklift_cli;
 mod foxglove_console;
 mod goto;
 mod guard;
+mod maze_explore;
 mod mcl;
 mod monitor;
 mod outputs;

@@ -1,0 +1,187 @@
+//! Exploration of a generated maze (issues 19 and 20): `botlab world maze` makes a maze of
+//! 0.5 m cells with 0.1 m walls and a few loops, about 6 m x 6 m, and `sim --mission explore
+//! --estimator slam` explores it. Issue 19 asks only that the run ends by itself within 900 s
+//! of simulated time, succeeded or failed with a reason (before the watchdog, this kind of
+//! maze stood still from t = 430 s to the limit and timed out), with no collision and no
+//! silent stall (checked by `common::summary`); how well it explores is issue 20's to raise.
+//! Also: `botlab world`'s files and its errors.
+
+use crate::common;
+use common::{number, summary, temp_dir};
+use std::path::Path;
+use std::process::{Command, Output};
+
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+/// Issue 19's limit for the maze exploration, s.
+const MAX_SIM_TIME_S: f64 = 900.0;
+
+fn botlab(args: &[&str], out: &Path) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run botlab")
+}
+
+/// Generates the issue's maze with `seed` into `dir` and returns the start pose's text.
+fn generate_maze(seed: u64, dir: &Path) -> String {
+    let seed = seed.to_string();
+    let output = botlab(
+        &[
+            "world",
+            "maze",
+            "--seed",
+            &seed,
+            "--cell-size-m",
+            "0.5",
+            "--wall-cells",
+            "2",
+            "--loops",
+            "3",
+            "--width-m",
+            "6",
+            "--height-m",
+            "6",
+        ],
+        dir,
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(0), "world maze:\n{stderr}");
+    let start = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
+    start.trim().to_string()
+}
+
+#[test]
+fn exploring_a_generated_maze_ends_with_a_reason_and_no_collision() {
+    for seed in [1u64, 2] {
+        let dir = temp_dir(&format!("maze-explore-seed{seed}"));
+        let start = generate_maze(seed, &dir);
+        let world = dir.join("world.map");
+        let run = dir.join("run");
+        let begun = std::time::Instant::now();
+        let output = Command::new(BIN)
+            .args(["sim", "--mission", "explore", "--estimator", "slam"])
+            .arg("--world")
+            .arg(&world)
+            .args(["--start", &start, "--seed", &seed.to_string()])
+            .args(["--max-sim-time", &MAX_SIM_TIME_S.to_string()])
+            .arg("--out")
+            .arg(&run)
+            .output()
+            .expect("run botlab sim");
+        let wall_s = begun.elapsed().as_secs_f64();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let what = format!("maze seed {seed}");
+        // Also: no silent stall (the standstill check of every summary read).
+        let s = summary(&run);
+        let code = output.status.code();
+        assert!(
+            matches!(code, Some(0) | Some(3)),
+            "{what}: exit {code:?}:\n{stderr}"
+        );
+        let sim_time = number(&s, &["sim_time_s"]);
+        let reason = s["outcome"]["failed"].as_str();
+        eprintln!(
+            "{what}: outcome {} after {sim_time:.1} s simulated ({wall_s:.1} s wall); coverage \
+             {}; SLAM position RMS {} m, heading RMS {} rad (odometry {} m); collisions {}; \
+             longest still while running {} s",
+            s["outcome"],
+            s["exploration_coverage"]["reachable_free_known_fraction"],
+            s["truth_metrics"]["estimate"]["position_rms_m"],
+            s["truth_metrics"]["estimate"]["heading_rms_rad"],
+            s["truth_metrics"]["odometry"]["position_rms_m"],
+            s["collisions"],
+            s["truth_metrics"]["longest_still_running_s"],
+        );
+        assert!(
+            s["outcome"] == "succeeded" || reason.is_some_and(|r| !r.trim().is_empty()),
+            "{what}: ended {} (neither succeeded nor failed with a reason) at {sim_time:.1} s",
+            s["outcome"]
+        );
+        assert!(
+            sim_time <= MAX_SIM_TIME_S,
+            "{what}: ran {sim_time} s, past the limit"
+        );
+        assert_eq!(s["collisions"], 0, "{what}: collisions");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn world_maze_writes_a_map_a_start_and_a_tour_the_simulator_takes() {
+    let dir = temp_dir("world-maze-files");
+    let start = generate_maze(5, &dir);
+    let map = std::fs::read_to_string(dir.join("world.map")).expect("world.map");
+    let grid = botlab::map::parse_map(&map, "world.map").expect("a .map file");
+    let tour = botlab::waypoints::load_waypoints(&dir.join("tour.txt")).expect("waypoints");
+    assert!(tour.len() >= 10, "{} tour points", tour.len());
+    // The same seed writes the same files; `--force` is needed to overwrite them.
+    let again = temp_dir("world-maze-files-again");
+    assert_eq!(generate_maze(5, &again), start);
+    for file in ["world.map", "start.txt", "tour.txt"] {
+        let a = std::fs::read(dir.join(file)).expect("first");
+        let b = std::fs::read(again.join(file)).expect("second");
+        assert!(a == b, "{file} differs between two runs of one seed");
+    }
+    let refused = botlab(&["world", "maze"], &dir);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--force"));
+    // The simulator takes the start (and checks it is clear of the walls) and the tour: a
+    // path mission along the first few points, under the planner's rule the tour keeps.
+    let first: String = std::fs::read_to_string(dir.join("tour.txt"))
+        .expect("tour")
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .take(4)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(dir.join("short.txt"), first).expect("write");
+    let run = dir.join("run");
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "path", "--estimator", "odometry"])
+        .arg("--world")
+        .arg(dir.join("world.map"))
+        .args(["--start", &start, "--waypoints"])
+        .arg(dir.join("short.txt"))
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("run botlab sim");
+    let s = summary(&run);
+    assert_eq!(
+        s["outcome"],
+        "succeeded",
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(s["collisions"], 0);
+    assert!(grid.width > 100 && grid.height > 100);
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&again);
+}
+
+#[test]
+fn world_maze_names_the_bad_option() {
+    let dir = temp_dir("world-maze-errors");
+    for (option, value, says) in [
+        ("--cell-size-m", "0.3", "--cell-size-m"),
+        ("--cell-size-m", "0.43", "--cell-size-m"),
+        ("--cell-size-m", "nan", "--cell-size-m"),
+        ("--wall-cells", "4", "--wall-cells"),
+        ("--wall-cells", "9", "--wall-cells"),
+        ("--wall-cells", "-1", "--wall-cells"),
+        ("--loops", "10000", "--loops"),
+        ("--width-m", "0.5", "--width-m"),
+        ("--height-m", "1e9", "--height-m"),
+        ("--seed", "x", "--seed"),
+    ] {
+        let output = botlab(&["world", "maze", option, value], &dir);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{option} {value}:\n{stderr}");
+        assert!(stderr.contains(says), "{option} {value}:\n{stderr}");
+        assert!(!stderr.contains("panicked"), "{option} {value}:\n{stderr}");
+    }
+    assert!(!dir.join("world.map").exists(), "nothing written");
+    let _ = std::fs::remove_dir_all(&dir);
+}
