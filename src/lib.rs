@@ -16,6 +16,7 @@ pub mod calibration;
 pub mod commands;
 pub mod components;
 pub mod config;
+pub mod eval;
 pub mod geometry;
 pub mod hardware;
 pub mod map;

@@ -17,12 +17,14 @@
 //! | `teleop sim`, `teleop run` | [`teleop`] |
 //! | `forklift raise\|lower\|status` | [`forklift`] |
 //! | `world maze` | [`world`] |
+//! | `eval` | [`eval`] |
 
 pub mod args;
 pub mod astar_test;
 pub mod bench;
 pub mod calibrate;
 pub mod config;
+pub mod eval;
 pub mod forklift;
 pub mod monitor;
 pub mod plan;
@@ -84,6 +86,8 @@ pub enum Command {
     /// Generate a world (map, start pose, tour) from a seed.
     #[command(subcommand)]
     World(world::WorldCommand),
+    /// Run an evaluation campaign: world kinds x seeds x tasks, on every core.
+    Eval(eval::EvalOptions),
 }
 
 impl Cli {
@@ -103,6 +107,7 @@ impl Cli {
             Command::Teleop(command) => teleop::main(command, stop),
             Command::Forklift(options) => forklift::main(options, stop),
             Command::World(command) => world::main(command),
+            Command::Eval(options) => eval::main(options, stop),
         }
     }
 }

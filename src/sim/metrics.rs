@@ -121,6 +121,34 @@ pub struct TruthMetrics {
     pub still_since: Option<(f64, Pose2)>,
     /// The longest such standstill, s: a mission that runs must be doing something.
     pub longest_still_running_s: f64,
+    /// Each time the filter reported a lock (its status turned `Locked`): when, and how far
+    /// the estimate then was from the truth.
+    pub locks: Vec<LockRecord>,
+    /// Whether the filter's status was `Locked` on the last tick measured.
+    pub reported_locked: bool,
+}
+
+/// A lock the filter reported, against the truth.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LockRecord {
+    /// When, s.
+    pub time_s: f64,
+    /// Estimate against the truth then, m.
+    pub position_error_m: f64,
+    /// ... and rad.
+    pub heading_error_rad: f64,
+}
+
+impl LockRecord {
+    /// Issue 19's bound for a wrong lock: more than 0.3 m ...
+    pub const WRONG_M: f64 = 0.3;
+    /// ... or 10 degrees from the truth.
+    pub const WRONG_RAD: f64 = 10.0 * std::f64::consts::PI / 180.0;
+
+    /// A lock on a pose the issue calls wrong.
+    pub fn is_wrong(&self) -> bool {
+        !(self.position_error_m <= Self::WRONG_M && self.heading_error_rad <= Self::WRONG_RAD)
+    }
 }
 
 impl Default for TruthMetrics {
@@ -151,6 +179,8 @@ impl TruthMetrics {
             locked_now: false,
             still_since: None,
             longest_still_running_s: 0.0,
+            locks: Vec::new(),
+            reported_locked: false,
         }
     }
 
@@ -175,6 +205,25 @@ impl TruthMetrics {
         if let Some((since, _)) = self.still_since {
             self.longest_still_running_s = self.longest_still_running_s.max(time_s - since);
         }
+    }
+
+    /// Add the filter's reported state at `time_s` (`locked`: its status is `Locked`): a turn
+    /// to locked records the estimate's error against the truth.
+    pub fn update_reported_lock(
+        &mut self,
+        time_s: f64,
+        truth: &Pose2,
+        estimate: &Pose2,
+        locked: bool,
+    ) {
+        if locked && !self.reported_locked {
+            self.locks.push(LockRecord {
+                time_s,
+                position_error_m: estimate.distance_to(truth),
+                heading_error_rad: estimate.heading_error_to(truth),
+            });
+        }
+        self.reported_locked = locked;
     }
 
     /// The simulator moved the true robot at `time_s`: relock is measured from here.
@@ -245,13 +294,15 @@ impl TruthMetrics {
             unlocked_ticks_after_lock: self.unlocked_ticks_after_lock,
             locked_at_end: self.locked_now,
             longest_still_running_s: self.longest_still_running_s,
+            reported_locks: self.locks.clone(),
+            wrong_locks: self.locks.iter().filter(|l| l.is_wrong()).count(),
         }
     }
 }
 
 /// [`TruthMetrics`] for `summary.json` (times in s on the schedule clock; `null` for what did
 /// not happen).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TruthMetricsReport {
     /// The estimate against the truth.
     pub estimate: ErrorReport,
@@ -282,6 +333,10 @@ pub struct TruthMetricsReport {
     /// The longest time the true robot stood still (1 cm, 0.02 rad) while its mission was
     /// `Running`, s: the tests bound it by the watchdog's timeout.
     pub longest_still_running_s: f64,
+    /// Every lock the filter reported (its status turned `Locked`), against the truth.
+    pub reported_locks: Vec<LockRecord>,
+    /// Those more than 0.3 m or 10 degrees from the truth.
+    pub wrong_locks: usize,
 }
 
 /// Record: add this tick's errors of `EstimatedPose` and `OdometryPose` against `TruePose`.
@@ -290,12 +345,23 @@ pub fn truth_metrics_system(
     clock: Res<Clock>,
     mut metrics: ResMut<TruthMetrics>,
     mission: Option<Res<crate::systems::Mission>>,
-    query: Query<(&TruePose, &EstimatedPose, &OdometryPose), With<Robot>>,
+    query: Query<
+        (
+            &TruePose,
+            &EstimatedPose,
+            &OdometryPose,
+            Option<&crate::components::LocalizationStatus>,
+        ),
+        With<Robot>,
+    >,
 ) {
     let running = mission.is_some_and(|m| m.status == crate::systems::MissionStatus::Running);
-    for (truth, estimate, odometry) in &query {
+    for (truth, estimate, odometry, status) in &query {
         metrics.update(clock.now_s, &truth.0, &estimate.0, &odometry.0);
         metrics.update_standstill(clock.now_s, &truth.0, running);
+        let locked =
+            status.is_some_and(|s| s.state == crate::components::LocalizationState::Locked);
+        metrics.update_reported_lock(clock.now_s, &truth.0, &estimate.0, locked);
     }
 }
 

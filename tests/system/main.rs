@@ -16,6 +16,7 @@ mod config_errors;
 mod config_hot_reload;
 mod determinism;
 mod emulators_smoke;
+mod eval;
 mod explore;
 mod first_week;
 mod forklift;
