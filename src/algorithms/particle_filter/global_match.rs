@@ -143,26 +143,221 @@ pub struct PoseMatch {
 /// The refined poses polished with every point: a few per twin for a handful of twins.
 const POLISHED: usize = 32;
 
-/// A coarse lattice node: centre, heading index and its optimistic score.
+/// Levels of the search tree above the lattice nodes: a level-`L` block holds `2^L` x `2^L`
+/// coarse cells at one heading (3: blocks of 1.2 m at the 0.15 m lattice step).
+const BLOCK_LEVELS: usize = 3;
+
+/// Slack, in fine cells, of a block's pooling window over the span of its nodes' look-ups (a
+/// look-up's cell is the floor of a rounded quotient; the window must hold every one).
+const WINDOW_SLACK_CELLS: usize = 3;
+
+/// One entry of the best-first search: a block of lattice nodes (`level` >= 1) or a single
+/// node (`level` 0), at one heading, with the sum of its points' optimistic scores. A block's
+/// bound is at least each of its nodes' bounds, so nodes come out in the order of their own
+/// bounds.
 #[derive(Clone, Copy, Debug)]
-struct Node {
-    x: f32,
-    y: f32,
-    heading: usize,
-    /// Sum of the points' optimistic scores.
+struct Entry {
     bound: f32,
+    level: u8,
+    heading: u16,
+    /// Block (or, at level 0, lattice cell) index from the lattice's lowest cell.
+    bx: u32,
+    by: u32,
 }
 
-/// The search's buffers, reused between checks.
+impl Entry {
+    /// Heap order: the higher bound first; at equal bounds a block before a node (its nodes
+    /// may tie), and nodes by heading, then x, then y (the order the full sort gives).
+    fn key_cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.bound
+            .total_cmp(&other.bound)
+            .then((self.level > 0).cmp(&(other.level > 0)))
+            .then(other.heading.cmp(&self.heading))
+            .then(other.bx.cmp(&self.bx))
+            .then(other.by.cmp(&self.by))
+    }
+}
+
+impl PartialEq for Entry {
+    fn eq(&self, other: &Self) -> bool {
+        self.key_cmp(other).is_eq()
+    }
+}
+impl Eq for Entry {}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.key_cmp(other)
+    }
+}
+
+/// The coarse lattice of one set of free cells: a dense bitmap of the coarse cells holding a
+/// free cell, and per block level how many of them each block holds.
+#[derive(Clone, Debug, Default)]
+struct Lattice {
+    /// What it was built from: free cells' count and content hash, the step's bits.
+    source: Option<(usize, u64, u32)>,
+    /// Lowest coarse cell index (x, y).
+    origin: [i32; 2],
+    /// Coarse cells per side of the bounding box.
+    size: [usize; 2],
+    /// Per level (0: the cells themselves), row-major over that level's blocks: nodes held.
+    counts: Vec<Vec<u32>>,
+}
+
+impl Lattice {
+    fn rebuild(&mut self, free_cells: &[[f32; 2]], step: f32, source: (usize, u64, u32)) {
+        self.source = Some(source);
+        let key = |c: &[f32; 2]| ((c[0] / step).floor() as i32, (c[1] / step).floor() as i32);
+        let finite = || {
+            free_cells
+                .iter()
+                .filter(|c| c[0].is_finite() && c[1].is_finite())
+        };
+        let (mut lo, mut hi) = ([i32::MAX; 2], [i32::MIN; 2]);
+        for c in finite() {
+            let k = key(c);
+            lo = [lo[0].min(k.0), lo[1].min(k.1)];
+            hi = [hi[0].max(k.0), hi[1].max(k.1)];
+        }
+        self.counts.clear();
+        if lo[0] > hi[0] {
+            self.size = [0, 0];
+            return;
+        }
+        self.origin = lo;
+        self.size = [
+            (i64::from(hi[0]) - i64::from(lo[0]) + 1) as usize,
+            (i64::from(hi[1]) - i64::from(lo[1]) + 1) as usize,
+        ];
+        let mut cells = vec![0u32; self.size[0] * self.size[1]];
+        for c in finite() {
+            let k = key(c);
+            let (ix, iy) = ((k.0 - lo[0]) as usize, (k.1 - lo[1]) as usize);
+            cells[iy * self.size[0] + ix] = 1;
+        }
+        self.counts.push(cells);
+        for level in 1..=BLOCK_LEVELS {
+            let [w, h] = self.level_size(level);
+            let [cw, _] = self.level_size(level - 1);
+            let below = &self.counts[level - 1];
+            let mut blocks = vec![0u32; w * h];
+            for (i, &n) in below.iter().enumerate() {
+                let (x, y) = (i % cw, i / cw);
+                blocks[(y / 2) * w + x / 2] += n;
+            }
+            self.counts.push(blocks);
+        }
+    }
+
+    /// Blocks per side at `level`.
+    fn level_size(&self, level: usize) -> [usize; 2] {
+        let b = 1usize << level;
+        [self.size[0].div_ceil(b), self.size[1].div_ceil(b)]
+    }
+
+    /// Nodes in block (`bx`, `by`) of `level`.
+    fn count(&self, level: usize, bx: u32, by: u32) -> u32 {
+        let [w, h] = self.level_size(level);
+        let (bx, by) = (bx as usize, by as usize);
+        if bx >= w || by >= h {
+            return 0;
+        }
+        self.counts[level][by * w + bx]
+    }
+
+    /// Centre of coarse cell `i` (from `origin`) along `axis`, exactly as a node's centre.
+    #[inline(always)]
+    fn centre(&self, axis: usize, i: u32, step: f32) -> f32 {
+        ((self.origin[axis] + i as i32) as f32 + 0.5) * step
+    }
+}
+
+/// The distance grid min-pooled per block level: cell `i` holds the least distance over the
+/// `window` x `window` cells from `i` up (clipped at the grid's edge; NaN counted as 0), the
+/// Cartographer precomputation turned to distances.
+#[derive(Clone, Debug, Default)]
+struct Pooled {
+    /// What it was built from: the geometry's bits, the cell count and content hash, the step.
+    source: Option<([u64; 3], [usize; 2], usize, u64, u32)>,
+    /// Per level 1..=BLOCK_LEVELS: the window (cells) and the pooled grid.
+    levels: Vec<(usize, Vec<f32>)>,
+}
+
+impl Pooled {
+    fn rebuild(
+        &mut self,
+        map: &DistanceMap,
+        step: f32,
+        source: ([u64; 3], [usize; 2], usize, u64, u32),
+    ) {
+        self.source = Some(source);
+        self.levels.clear();
+        let g = map.geometry;
+        let (w, h) = (g.width, g.height);
+        let cell_steps = step / g.resolution_m as f32;
+        let base: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let d = map.distances_m.get(i).copied().unwrap_or(f32::INFINITY);
+                if d.is_nan() { 0.0 } else { d }
+            })
+            .collect();
+        let mut scratch = Vec::new();
+        for level in 1..=BLOCK_LEVELS {
+            let span = ((1usize << level) - 1) as f32 * cell_steps;
+            let window = span.ceil() as usize + WINDOW_SLACK_CELLS;
+            let mut grid = base.clone();
+            pool_min(&mut grid, &mut scratch, w, h, window);
+            self.levels.push((window, grid));
+        }
+    }
+}
+
+/// `grid` (`w` x `h`, row-major) becomes its running minimum over `window` cells from each
+/// cell up, first along x, then along y (separable), by doubling windows: O(cells x log).
+fn pool_min(grid: &mut [f32], scratch: &mut Vec<f32>, w: usize, h: usize, window: usize) {
+    for (stride, len, lines, line_step) in [(1, w, h, w), (w, h, w, 1)] {
+        let mut covered = 1usize;
+        while covered < window {
+            let shift = covered.min(window - covered);
+            scratch.clear();
+            scratch.extend_from_slice(grid);
+            for line in 0..lines {
+                let start = line * line_step;
+                for i in 0..len.saturating_sub(shift) {
+                    let a = start + i * stride;
+                    grid[a] = scratch[a].min(scratch[a + shift * stride]);
+                }
+            }
+            covered += shift;
+        }
+    }
+}
+
+/// FNV-1a over 32-bit words: the caches' fingerprint of their input.
+fn fingerprint(words: impl Iterator<Item = u32>) -> u64 {
+    words.fold(0xcbf2_9ce4_8422_2325, |h, w| {
+        (h ^ u64::from(w)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// The search's caches (lattice and pooled grids, rebuilt only when their input changes) and
+/// buffers, reused between checks.
 #[derive(Clone, Debug, Default)]
 pub struct GlobalMatcher {
-    positions: Vec<[f32; 2]>,
+    lattice: Lattice,
+    pooled: Pooled,
+    in_range: Vec<[f32; 2]>,
     coarse_points: Vec<[f32; 2]>,
     coarse_slack: Vec<f32>,
+    /// Per heading, the coarse points rotated (heading-major).
     rotated: Vec<[f32; 2]>,
-    nodes: Vec<Node>,
+    heap: std::collections::BinaryHeap<Entry>,
     refined: Vec<PoseMatch>,
-    cells: std::collections::HashSet<(i32, i32)>,
 }
 
 impl GlobalMatcher {
@@ -172,6 +367,17 @@ impl GlobalMatcher {
     /// heading. Empty when there are no points or no free cells. Returns whether the search
     /// was exhaustive: false when `max_refined` nodes were refined while others could still
     /// come near the best (then a pose not in `out` may be as good).
+    ///
+    /// The lattice is one node per coarse cell holding a free cell, at the cell's centre, per
+    /// coarse heading. A node's bound: a pose anywhere in its cell and heading sector moves
+    /// each point by at most half the cell's diagonal plus range x half the sector (the
+    /// distance is 1-Lipschitz), so the bound of its points' lowered distances bounds every
+    /// covered pose's score. Nodes are refined in order of bound until none left can reach
+    /// `near_best_ratio` of the best (or `max_refined` is hit). That order comes from a
+    /// best-first branch and bound over blocks of nodes, whose bound takes each point's
+    /// distance from the min-pooled grid (cached per map): a block is opened only when its
+    /// bound can still reach the best, and the result is that of bounding and sorting every
+    /// node (`tests::the_branch_and_bound_refines_what_the_full_sort_refines`).
     pub fn near_best_poses(
         &mut self,
         map: &DistanceMap,
@@ -182,101 +388,111 @@ impl GlobalMatcher {
     ) -> bool {
         out.clear();
         let max_r = params.max_point_range_m as f32;
-        let points_in_range = || {
+        self.in_range.clear();
+        self.in_range.extend(
             points
                 .iter()
                 .copied()
-                .filter(move |p| p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r)
-        };
-        let total = points_in_range().count();
-        if total == 0 || free_cells.is_empty() {
+                .filter(|p| p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r),
+        );
+        if self.in_range.is_empty() || free_cells.is_empty() {
             return true;
         }
         let step = params.coarse_xy_step_m.max(0.01) as f32;
         let headings = params.coarse_headings.max(4);
         let dtheta = std::f32::consts::TAU / headings as f32;
         let tol = params.inlier_distance_m as f32;
-        // The lattice: one node per coarse cell holding a free cell, at the cell's centre.
-        self.cells.clear();
-        self.positions.clear();
-        for c in free_cells {
-            if !(c[0].is_finite() && c[1].is_finite()) {
-                continue;
-            }
-            let key = ((c[0] / step).floor() as i32, (c[1] / step).floor() as i32);
-            if self.cells.insert(key) {
-                self.positions
-                    .push([(key.0 as f32 + 0.5) * step, (key.1 as f32 + 0.5) * step]);
-            }
+        self.refresh_caches(map, free_cells, step);
+        if self.lattice.size[0] == 0 {
+            return true;
         }
-        // Optimistic per point: a pose anywhere in the node's cell and heading sector moves
-        // the point by at most half the cell's diagonal plus range x half the sector (the
-        // distance is 1-Lipschitz), so the node's count bounds every covered pose's count.
         self.coarse_points.clear();
         self.coarse_slack.clear();
         let half_diag = step * std::f32::consts::FRAC_1_SQRT_2;
-        for p in points_in_range().step_by(params.coarse_point_stride.max(1)) {
+        for &p in self
+            .in_range
+            .iter()
+            .step_by(params.coarse_point_stride.max(1))
+        {
             self.coarse_points.push(p);
             self.coarse_slack
                 .push(half_diag + p[0].hypot(p[1]) * 0.5 * dtheta);
         }
         let coarse_total = self.coarse_points.len().max(1) as f32;
-        self.nodes.clear();
+        let n = self.coarse_points.len();
+        self.rotated.clear();
         for h in 0..headings {
             let (s, c) = (h as f32 * dtheta).sin_cos();
-            self.rotated.clear();
             self.rotated.extend(
                 self.coarse_points
                     .iter()
                     .map(|p| [c * p[0] - s * p[1], s * p[0] + c * p[1]]),
             );
-            for pos in &self.positions {
-                let mut bound = 0.0f32;
-                for (q, &slack) in self.rotated.iter().zip(&self.coarse_slack) {
-                    let d = map.distance_at(pos[0] + q[0], pos[1] + q[1]);
-                    bound += point_score((d - slack).max(0.0), tol);
+        }
+        // The roots: every top-level block holding a node, at every heading.
+        self.heap.clear();
+        let top = BLOCK_LEVELS;
+        let [tw, th] = self.lattice.level_size(top);
+        for h in 0..headings {
+            for by in 0..th as u32 {
+                for bx in 0..tw as u32 {
+                    if self.lattice.count(top, bx, by) > 0 {
+                        let bound = self.bound(map, top, h, bx, by, n, step, tol);
+                        self.heap.push(Entry {
+                            bound,
+                            level: top as u8,
+                            heading: h as u16,
+                            bx,
+                            by,
+                        });
+                    }
                 }
-                self.nodes.push(Node {
-                    x: pos[0],
-                    y: pos[1],
-                    heading: h,
-                    bound,
-                });
             }
         }
-        self.nodes.sort_unstable_by(|a, b| {
-            b.bound
-                .total_cmp(&a.bound)
-                .then(a.heading.cmp(&b.heading))
-                .then(a.x.total_cmp(&b.x))
-                .then(a.y.total_cmp(&b.y))
-        });
-        // Branch and bound, one level: refine nodes in order of their bound until none left
-        // can reach `near_best_ratio` of the best refined score (or the cost bound is hit).
+        // Branch and bound: open blocks and refine nodes in order of their bound until none
+        // left can reach `near_best_ratio` of the best refined score (or the cost bound is hit).
         self.refined.clear();
         let mut best = 0.0f64;
         let fine = params.fine_steps.max(1);
         let mut exhaustive = true;
-        for (i, node) in self.nodes.iter().enumerate() {
-            let bound = f64::from(node.bound / coarse_total);
+        while let Some(entry) = self.heap.pop() {
+            let bound = f64::from(entry.bound / coarse_total);
             if bound < params.near_best_ratio * best {
                 break;
             }
-            if i >= params.max_refined.max(1) {
+            let h = usize::from(entry.heading);
+            if entry.level > 0 {
+                let level = usize::from(entry.level) - 1;
+                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                    let (bx, by) = (entry.bx * 2 + dx, entry.by * 2 + dy);
+                    if self.lattice.count(level, bx, by) > 0 {
+                        let bound = self.bound(map, level, h, bx, by, n, step, tol);
+                        self.heap.push(Entry {
+                            bound,
+                            level: level as u8,
+                            heading: entry.heading,
+                            bx,
+                            by,
+                        });
+                    }
+                }
+                continue;
+            }
+            if self.refined.len() >= params.max_refined.max(1) {
                 exhaustive = false;
                 break;
             }
             let centre = Pose2::new(
-                f64::from(node.x),
-                f64::from(node.y),
-                f64::from(node.heading as f32 * dtheta),
+                f64::from(self.lattice.centre(0, entry.bx, step)),
+                f64::from(self.lattice.centre(1, entry.by, step)),
+                f64::from(h as f32 * dtheta),
             );
             // The node's best sub-pose by the coarse points, then its score by all points:
             // the full set costs eight times more, once per node instead of 125 times.
-            let sub = refine(
+            let sub = refine_in_range(
                 map,
                 &self.coarse_points,
-                params,
+                tol,
                 &centre,
                 f64::from(step),
                 f64::from(dtheta),
@@ -284,7 +500,7 @@ impl GlobalMatcher {
             );
             let m = PoseMatch {
                 pose: sub.pose,
-                inlier_fraction: inlier_fraction(map, points, params, &sub.pose),
+                inlier_fraction: score_in_range(map, &self.in_range, tol, &sub.pose),
             };
             best = best.max(m.inlier_fraction);
             self.refined.push(m);
@@ -295,10 +511,10 @@ impl GlobalMatcher {
         // off the best), then keep the distinct ones near the best.
         let polish = self.refined.len().min(POLISHED);
         for m in &mut self.refined[..polish] {
-            *m = refine(
+            *m = refine_in_range(
                 map,
-                points,
-                params,
+                &self.in_range,
+                tol,
                 &m.pose,
                 f64::from(step) / fine as f64,
                 f64::from(dtheta) / fine as f64,
@@ -321,6 +537,191 @@ impl GlobalMatcher {
         }
         exhaustive
     }
+
+    /// The points of the last search that were in range (robot frame), in their order.
+    pub fn points_in_range(&self) -> &[[f32; 2]] {
+        &self.in_range
+    }
+
+    /// Rebuilds the lattice and the pooled grids if their input changed.
+    fn refresh_caches(&mut self, map: &DistanceMap, free_cells: &[[f32; 2]], step: f32) {
+        let cells = (
+            free_cells.len(),
+            fingerprint(
+                free_cells
+                    .iter()
+                    .flat_map(|c| [c[0].to_bits(), c[1].to_bits()]),
+            ),
+            step.to_bits(),
+        );
+        if self.lattice.source != Some(cells) {
+            self.lattice.rebuild(free_cells, step, cells);
+        }
+        let g = map.geometry;
+        let grid = (
+            [
+                g.origin_x_m.to_bits(),
+                g.origin_y_m.to_bits(),
+                g.resolution_m.to_bits(),
+            ],
+            [g.width, g.height],
+            map.distances_m.len(),
+            fingerprint(map.distances_m.iter().map(|d| d.to_bits())),
+            step.to_bits(),
+        );
+        if self.pooled.source != Some(grid) {
+            self.pooled.rebuild(map, step, grid);
+        }
+    }
+
+    /// Sum of the coarse points' optimistic scores (of `n`) over block (`bx`, `by`) of
+    /// `level` at heading `h`. At level 0 it is the node's own bound, each point's distance
+    /// looked up where the node's centre puts it; above, the least distance over the cells
+    /// where any of the block's nodes would look it up (the pooled grid), so that it is at
+    /// least each node's bound, term by term and so in the rounded sum too.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn bound(
+        &self,
+        map: &DistanceMap,
+        level: usize,
+        h: usize,
+        bx: u32,
+        by: u32,
+        n: usize,
+        step: f32,
+        tol: f32,
+    ) -> f32 {
+        let rotated = &self.rotated[h * n..(h + 1) * n];
+        let mut bound = 0.0f32;
+        if level == 0 {
+            let pos = [
+                self.lattice.centre(0, bx, step),
+                self.lattice.centre(1, by, step),
+            ];
+            for (q, &slack) in rotated.iter().zip(&self.coarse_slack) {
+                let d = map.distance_at(pos[0] + q[0], pos[1] + q[1]);
+                bound += point_score((d - slack).max(0.0), tol);
+            }
+            return bound;
+        }
+        let g = map.geometry;
+        let (ox, oy, res) = (
+            g.origin_x_m as f32,
+            g.origin_y_m as f32,
+            g.resolution_m as f32,
+        );
+        let b = 1u32 << level;
+        let last = |axis: usize, first: u32| {
+            (first + b - 1).min(self.lattice.size[axis].saturating_sub(1) as u32)
+        };
+        let (kx0, ky0) = (bx * b, by * b);
+        let (kx1, ky1) = (last(0, kx0), last(1, ky0));
+        let (x0, x1) = (
+            self.lattice.centre(0, kx0, step),
+            self.lattice.centre(0, kx1, step),
+        );
+        let (y0, y1) = (
+            self.lattice.centre(1, ky0, step),
+            self.lattice.centre(1, ky1, step),
+        );
+        let (window, pooled) = &self.pooled.levels[level - 1];
+        let window = *window;
+        for (q, &slack) in rotated.iter().zip(&self.coarse_slack) {
+            // The cells the block's nodes look this point up in span [lo, hi] per axis (the
+            // node's own arithmetic, monotone in the node's centre).
+            let span = |a: f32, b: f32, q: f32, o: f32, len: usize| -> Option<(usize, usize)> {
+                let (lo, hi) = ((a + q - o) / res, (b + q - o) / res);
+                if hi.is_nan() || hi < 0.0 || lo >= len as f32 {
+                    return None;
+                }
+                let lo = if lo >= 0.0 { lo as usize } else { 0 };
+                Some((lo, (hi as usize).min(len - 1)))
+            };
+            let d = match (
+                span(x0, x1, q[0], ox, g.width),
+                span(y0, y1, q[1], oy, g.height),
+            ) {
+                (Some((xl, xh)), Some((yl, yh))) => {
+                    if xh - xl < window && yh - yl < window {
+                        pooled[yl * g.width + xl]
+                    } else {
+                        // Wider than the window (cannot happen at a sane step): no lower
+                        // bound but zero is safe.
+                        0.0
+                    }
+                }
+                // Off the grid for every node: each of them looks up infinity.
+                _ => f32::INFINITY,
+            };
+            bound += point_score((d - slack).max(0.0), tol);
+        }
+        bound
+    }
+}
+
+/// What the evidence check found.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Evidence {
+    /// The filter's pose, and no other, explains the recent scans.
+    Unique,
+    /// One other pose explains them better than the filter's.
+    Elsewhere(Vec<Pose2>),
+    /// Several poses explain them alike (the filter's among them if it is one).
+    Several(Vec<Pose2>),
+    /// The search hit its cost bound before it could rule the other poses out: no lock yet.
+    Inconclusive,
+}
+
+/// The evidence check: search the whole map (`free_cells`) for poses that explain `points`
+/// (robot frame) nearly as well as the best, and compare with the filter's `best` pose. At
+/// most `max_candidates` poses are returned; `matches` receives the search's near-best poses.
+#[allow(clippy::too_many_arguments)]
+pub fn evidence_check(
+    matcher: &mut GlobalMatcher,
+    map: &DistanceMap,
+    free_cells: &[[f32; 2]],
+    points: &[[f32; 2]],
+    best: &Pose2,
+    params: &GlobalMatchParams,
+    max_candidates: usize,
+    matches: &mut Vec<PoseMatch>,
+) -> Evidence {
+    let exhaustive = matcher.near_best_poses(map, free_cells, points, params, matches);
+    // The filter's own pose, polished on the fine lattice.
+    let own = refine_in_range(
+        map,
+        matcher.points_in_range(),
+        params.inlier_distance_m as f32,
+        best,
+        params.coarse_xy_step_m,
+        std::f64::consts::TAU / params.coarse_headings.max(4) as f64,
+        params.fine_steps,
+    );
+    let top = matches
+        .first()
+        .map_or(0.0, |m| m.inlier_fraction)
+        .max(own.inlier_fraction);
+    let good = |f: f64| f >= params.near_best_ratio * top;
+    let mut poses = Vec::new();
+    if good(own.inlier_fraction) {
+        poses.push(own.pose);
+    }
+    for m in matches.iter() {
+        if poses.len() >= max_candidates {
+            break;
+        }
+        if good(m.inlier_fraction) && poses.iter().all(|p| distinct_poses(p, &m.pose, params)) {
+            poses.push(m.pose);
+        }
+    }
+    match poses.len() {
+        0 | 1 if !exhaustive => Evidence::Inconclusive,
+        0 => Evidence::Unique,
+        1 if good(own.inlier_fraction) => Evidence::Unique,
+        1 => Evidence::Elsewhere(poses),
+        _ => Evidence::Several(poses),
+    }
 }
 
 /// Whether two poses are different hypotheses (further apart than `distinct_xy_m`, or
@@ -337,13 +738,34 @@ pub fn inlier_fraction(
     params: &GlobalMatchParams,
     pose: &Pose2,
 ) -> f64 {
+    score::<true>(map, points, params, pose)
+}
+
+/// [`inlier_fraction`] of points already known to be finite and within
+/// `max_point_range_m` (no range check per point): the same sum in the same order.
+fn score_in_range(map: &DistanceMap, points: &[[f32; 2]], tol_m: f32, pose: &Pose2) -> f64 {
+    let params = GlobalMatchParams {
+        inlier_distance_m: f64::from(tol_m),
+        ..GlobalMatchParams::default()
+    };
+    score::<false>(map, points, &params, pose)
+}
+
+/// The graded inlier fraction, with (`CHECK_RANGE`) or without the per-point range check.
+#[inline(always)]
+fn score<const CHECK_RANGE: bool>(
+    map: &DistanceMap,
+    points: &[[f32; 2]],
+    params: &GlobalMatchParams,
+    pose: &Pose2,
+) -> f64 {
     let max_r = params.max_point_range_m as f32;
     let tol = params.inlier_distance_m as f32;
     let (s, c) = (pose.theta_rad as f32).sin_cos();
     let (px, py) = (pose.x_m as f32, pose.y_m as f32);
     let (mut used, mut score) = (0u32, 0.0f32);
     for p in points {
-        if !(p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r) {
+        if CHECK_RANGE && !(p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r) {
             continue;
         }
         used += 1;
@@ -378,6 +800,61 @@ pub fn refine(
     theta_step_rad: f64,
     fine: usize,
 ) -> PoseMatch {
+    refine_with(centre, xy_step_m, theta_step_rad, fine, |pose| {
+        inlier_fraction(map, points, params, pose)
+    })
+}
+
+/// [`refine`] of points already in range (see [`score_in_range`]), the same poses in the
+/// same order with the same result; a pose is dropped as soon as its partial sum cannot
+/// reach the best's: the rest of its points score at most 1 each, and the factor covers the
+/// f32 rounding of adding them (each addition rounds up by at most 2^-24 relative).
+fn refine_in_range(
+    map: &DistanceMap,
+    points: &[[f32; 2]],
+    tol_m: f32,
+    centre: &Pose2,
+    xy_step_m: f64,
+    theta_step_rad: f64,
+    fine: usize,
+) -> PoseMatch {
+    let n = points.len();
+    if n == 0 {
+        return refine_with(centre, xy_step_m, theta_step_rad, fine, |_| 0.0);
+    }
+    let mut best_sum = f64::NEG_INFINITY;
+    refine_with(centre, xy_step_m, theta_step_rad, fine, |pose| {
+        let (s, c) = (pose.theta_rad as f32).sin_cos();
+        let (px, py) = (pose.x_m as f32, pose.y_m as f32);
+        let mut score = 0.0f32;
+        for (k, p) in points.iter().enumerate() {
+            if k % 16 == 0 && k > 0 {
+                let left = (n - k) as f64;
+                let reach = (f64::from(score) + left) * (1.0 + left * 1.2e-7);
+                if reach < best_sum {
+                    // Below the best: `refine_with` keeps only a better pose.
+                    return -1.0;
+                }
+            }
+            score += point_score(
+                map.distance_at(px + c * p[0] - s * p[1], py + s * p[0] + c * p[1]),
+                tol_m,
+            );
+        }
+        best_sum = best_sum.max(f64::from(score));
+        f64::from(score) / n as f64
+    })
+}
+
+/// The fine lattice around `centre`, each pose scored by `score`; the first best wins.
+#[inline(always)]
+fn refine_with(
+    centre: &Pose2,
+    xy_step_m: f64,
+    theta_step_rad: f64,
+    fine: usize,
+    mut score: impl FnMut(&Pose2) -> f64,
+) -> PoseMatch {
     let fine = fine.max(1) as i64;
     let (dxy, dth) = (xy_step_m / fine as f64, theta_step_rad / fine as f64);
     let half = fine / 2;
@@ -393,7 +870,7 @@ pub fn refine(
                     centre.y_m + iy as f64 * dxy,
                     wrap_angle(centre.theta_rad + it as f64 * dth),
                 );
-                let f = inlier_fraction(map, points, params, &pose);
+                let f = score(&pose);
                 if f > best.inlier_fraction {
                     best = PoseMatch {
                         pose,
@@ -542,6 +1019,334 @@ mod tests {
         assert_eq!(out.len(), 1, "{out:?}");
         assert!(!distinct_poses(&out[0].pose, &truth, &params), "{out:?}");
         assert!(out[0].inlier_fraction > 0.8, "{out:?}");
+    }
+
+    // The search as it was before the branch and bound over pooled blocks, kept to show that
+    // the new one gives the same answers.
+    /// A coarse lattice node: centre, heading index and its optimistic score.
+    #[derive(Clone, Copy, Debug)]
+    struct Node {
+        x: f32,
+        y: f32,
+        heading: usize,
+        /// Sum of the points' optimistic scores.
+        bound: f32,
+    }
+
+    /// The search before its branch and bound: every node bounded, all sorted (verbatim).
+    #[derive(Clone, Debug, Default)]
+    struct ReferenceMatcher {
+        positions: Vec<[f32; 2]>,
+        coarse_points: Vec<[f32; 2]>,
+        coarse_slack: Vec<f32>,
+        rotated: Vec<[f32; 2]>,
+        nodes: Vec<Node>,
+        refined: Vec<PoseMatch>,
+        cells: std::collections::HashSet<(i32, i32)>,
+    }
+
+    impl ReferenceMatcher {
+        /// Every distinct pose (by `distinct_xy_m` / `distinct_theta_rad`) that explains at least
+        /// `near_best_ratio` of what the best pose explains of `points` (robot frame, m), best
+        /// first, into `out`. The robot may be on any of `free_cells` (centres, m) with any
+        /// heading. Empty when there are no points or no free cells. Returns whether the search
+        /// was exhaustive: false when `max_refined` nodes were refined while others could still
+        /// come near the best (then a pose not in `out` may be as good).
+        fn near_best_poses(
+            &mut self,
+            map: &DistanceMap,
+            free_cells: &[[f32; 2]],
+            points: &[[f32; 2]],
+            params: &GlobalMatchParams,
+            out: &mut Vec<PoseMatch>,
+        ) -> bool {
+            out.clear();
+            let max_r = params.max_point_range_m as f32;
+            let points_in_range = || {
+                points.iter().copied().filter(move |p| {
+                    p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r
+                })
+            };
+            let total = points_in_range().count();
+            if total == 0 || free_cells.is_empty() {
+                return true;
+            }
+            let step = params.coarse_xy_step_m.max(0.01) as f32;
+            let headings = params.coarse_headings.max(4);
+            let dtheta = std::f32::consts::TAU / headings as f32;
+            let tol = params.inlier_distance_m as f32;
+            // The lattice: one node per coarse cell holding a free cell, at the cell's centre.
+            self.cells.clear();
+            self.positions.clear();
+            for c in free_cells {
+                if !(c[0].is_finite() && c[1].is_finite()) {
+                    continue;
+                }
+                let key = ((c[0] / step).floor() as i32, (c[1] / step).floor() as i32);
+                if self.cells.insert(key) {
+                    self.positions
+                        .push([(key.0 as f32 + 0.5) * step, (key.1 as f32 + 0.5) * step]);
+                }
+            }
+            // Optimistic per point: a pose anywhere in the node's cell and heading sector moves
+            // the point by at most half the cell's diagonal plus range x half the sector (the
+            // distance is 1-Lipschitz), so the node's count bounds every covered pose's count.
+            self.coarse_points.clear();
+            self.coarse_slack.clear();
+            let half_diag = step * std::f32::consts::FRAC_1_SQRT_2;
+            for p in points_in_range().step_by(params.coarse_point_stride.max(1)) {
+                self.coarse_points.push(p);
+                self.coarse_slack
+                    .push(half_diag + p[0].hypot(p[1]) * 0.5 * dtheta);
+            }
+            let coarse_total = self.coarse_points.len().max(1) as f32;
+            self.nodes.clear();
+            for h in 0..headings {
+                let (s, c) = (h as f32 * dtheta).sin_cos();
+                self.rotated.clear();
+                self.rotated.extend(
+                    self.coarse_points
+                        .iter()
+                        .map(|p| [c * p[0] - s * p[1], s * p[0] + c * p[1]]),
+                );
+                for pos in &self.positions {
+                    let mut bound = 0.0f32;
+                    for (q, &slack) in self.rotated.iter().zip(&self.coarse_slack) {
+                        let d = map.distance_at(pos[0] + q[0], pos[1] + q[1]);
+                        bound += point_score((d - slack).max(0.0), tol);
+                    }
+                    self.nodes.push(Node {
+                        x: pos[0],
+                        y: pos[1],
+                        heading: h,
+                        bound,
+                    });
+                }
+            }
+            self.nodes.sort_unstable_by(|a, b| {
+                b.bound
+                    .total_cmp(&a.bound)
+                    .then(a.heading.cmp(&b.heading))
+                    .then(a.x.total_cmp(&b.x))
+                    .then(a.y.total_cmp(&b.y))
+            });
+            // Branch and bound, one level: refine nodes in order of their bound until none left
+            // can reach `near_best_ratio` of the best refined score (or the cost bound is hit).
+            self.refined.clear();
+            let mut best = 0.0f64;
+            let fine = params.fine_steps.max(1);
+            let mut exhaustive = true;
+            for (i, node) in self.nodes.iter().enumerate() {
+                let bound = f64::from(node.bound / coarse_total);
+                if bound < params.near_best_ratio * best {
+                    break;
+                }
+                if i >= params.max_refined.max(1) {
+                    exhaustive = false;
+                    break;
+                }
+                let centre = Pose2::new(
+                    f64::from(node.x),
+                    f64::from(node.y),
+                    f64::from(node.heading as f32 * dtheta),
+                );
+                // The node's best sub-pose by the coarse points, then its score by all points:
+                // the full set costs eight times more, once per node instead of 125 times.
+                let sub = refine(
+                    map,
+                    &self.coarse_points,
+                    params,
+                    &centre,
+                    f64::from(step),
+                    f64::from(dtheta),
+                    fine,
+                );
+                let m = PoseMatch {
+                    pose: sub.pose,
+                    inlier_fraction: inlier_fraction(map, points, params, &sub.pose),
+                };
+                best = best.max(m.inlier_fraction);
+                self.refined.push(m);
+            }
+            self.refined
+                .sort_unstable_by(|a, b| b.inlier_fraction.total_cmp(&a.inlier_fraction));
+            // Polish the leaders with every point (a sub-pose chosen on a subset may be a step
+            // off the best), then keep the distinct ones near the best.
+            let polish = self.refined.len().min(POLISHED);
+            for m in &mut self.refined[..polish] {
+                *m = refine(
+                    map,
+                    points,
+                    params,
+                    &m.pose,
+                    f64::from(step) / fine as f64,
+                    f64::from(dtheta) / fine as f64,
+                    2,
+                );
+            }
+            best = self.refined[..polish]
+                .iter()
+                .map(|m| m.inlier_fraction)
+                .fold(best, f64::max);
+            self.refined
+                .sort_unstable_by(|a, b| b.inlier_fraction.total_cmp(&a.inlier_fraction));
+            for m in &self.refined {
+                if m.inlier_fraction < params.near_best_ratio * best || best <= 0.0 {
+                    break;
+                }
+                if out.iter().all(|o| distinct_poses(&o.pose, &m.pose, params)) {
+                    out.push(*m);
+                }
+            }
+            exhaustive
+        }
+    }
+
+    /// Scenes for comparing searches: both room worlds, poses in either room, points from one
+    /// scan or (shifted) two.
+    fn scenes() -> Vec<(Vec<f32>, GridGeometry, Vec<[f32; 2]>, Vec<[f32; 2]>)> {
+        let mut out = Vec::new();
+        for boxed in [false, true] {
+            let (d, g, free) = two_rooms(boxed);
+            let map = DistanceMap {
+                distances_m: &d,
+                geometry: &g,
+            };
+            for truth in [
+                Pose2::new(0.6, 0.8, 0.3),
+                Pose2::new(3.5, 0.6, 0.2),
+                Pose2::new(4.3, 1.1, -2.0),
+                Pose2::new(1.0, 1.0, 1.0),
+            ] {
+                let mut points = scan_from(&map, &truth);
+                // A second keyframe 0.3 m on, in the first one's frame.
+                let on = truth.compose(&Pose2::new(0.3, 0.0, 0.5));
+                let rel = truth.between(&on);
+                for p in scan_from(&map, &on) {
+                    let (x, y) = rel.transform_point(f64::from(p[0]), f64::from(p[1]));
+                    points.push([x as f32, y as f32]);
+                }
+                out.push((d.clone(), g, free.clone(), points));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_branch_and_bound_refines_what_the_full_sort_refines() {
+        // The same poses, scores and verdict, bit for bit, as bounding every node and sorting
+        // them: with the shipped ratio and others, and with a cost bound that is hit.
+        let mut matcher = GlobalMatcher::default();
+        let mut compared = 0;
+        for (d, g, free, points) in scenes() {
+            let map = DistanceMap {
+                distances_m: &d,
+                geometry: &g,
+            };
+            for (ratio, max_refined, stride) in
+                [(0.97, 400, 8), (0.93, 400, 8), (0.8, 30, 3), (0.5, 2000, 1)]
+            {
+                let params = GlobalMatchParams {
+                    near_best_ratio: ratio,
+                    max_refined,
+                    coarse_point_stride: stride,
+                    ..GlobalMatchParams::default()
+                };
+                let (mut fast, mut slow) = (Vec::new(), Vec::new());
+                let fast_exhaustive =
+                    matcher.near_best_poses(&map, &free, &points, &params, &mut fast);
+                let slow_exhaustive = ReferenceMatcher::default()
+                    .near_best_poses(&map, &free, &points, &params, &mut slow);
+                assert_eq!(fast, slow, "ratio {ratio}, max {max_refined}");
+                assert_eq!(fast_exhaustive, slow_exhaustive);
+                assert!(!fast.is_empty());
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 32);
+    }
+
+    #[test]
+    fn pruning_finds_the_best_score_of_the_exhaustive_search_on_the_same_lattice() {
+        // Exhaustive: every node of the lattice refined (no bound can stop it at ratio 0).
+        for (d, g, free, points) in scenes() {
+            let map = DistanceMap {
+                distances_m: &d,
+                geometry: &g,
+            };
+            let params = GlobalMatchParams::default();
+            let all = GlobalMatchParams {
+                near_best_ratio: 0.0,
+                max_refined: usize::MAX,
+                ..params
+            };
+            let (mut pruned, mut exhaustive) = (Vec::new(), Vec::new());
+            assert!(GlobalMatcher::default().near_best_poses(
+                &map,
+                &free,
+                &points,
+                &params,
+                &mut pruned
+            ));
+            assert!(GlobalMatcher::default().near_best_poses(
+                &map,
+                &free,
+                &points,
+                &all,
+                &mut exhaustive
+            ));
+            assert_eq!(
+                pruned[0].inlier_fraction, exhaustive[0].inlier_fraction,
+                "{pruned:?}\n{exhaustive:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn pooling_takes_the_least_distance_over_the_window() {
+        let (w, h) = (13, 7);
+        let grid: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 101) as f32).collect();
+        for window in [1, 2, 3, 5, 9, 21] {
+            let mut pooled = grid.clone();
+            pool_min(&mut pooled, &mut Vec::new(), w, h, window);
+            for y in 0..h {
+                for x in 0..w {
+                    let naive = (y..(y + window).min(h))
+                        .flat_map(|yy| (x..(x + window).min(w)).map(move |xx| (xx, yy)))
+                        .map(|(xx, yy)| grid[yy * w + xx])
+                        .fold(f32::INFINITY, f32::min);
+                    assert_eq!(pooled[y * w + x], naive, "window {window} at ({x}, {y})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_caches_follow_a_changed_map() {
+        // A search on the box-less world, then on the boxed one with the same matcher: the
+        // same answer as a fresh matcher's (the pooled grid was rebuilt).
+        let (d0, g0, free0) = two_rooms(false);
+        let (d1, g1, free1) = two_rooms(true);
+        let truth = Pose2::new(3.5, 0.6, 0.2);
+        let params = GlobalMatchParams::default();
+        let mut matcher = GlobalMatcher::default();
+        let mut out = Vec::new();
+        let m0 = DistanceMap {
+            distances_m: &d0,
+            geometry: &g0,
+        };
+        matcher.near_best_poses(&m0, &free0, &scan_from(&m0, &truth), &params, &mut out);
+        assert!(out.len() >= 2);
+        let m1 = DistanceMap {
+            distances_m: &d1,
+            geometry: &g1,
+        };
+        let points = scan_from(&m1, &truth);
+        matcher.near_best_poses(&m1, &free1, &points, &params, &mut out);
+        let mut fresh = Vec::new();
+        GlobalMatcher::default().near_best_poses(&m1, &free1, &points, &params, &mut fresh);
+        assert_eq!(out, fresh);
+        assert_eq!(out.len(), 1);
     }
 
     #[test]

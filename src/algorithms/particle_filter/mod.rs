@@ -31,8 +31,8 @@ pub use clusters::{Candidate, find_clusters};
 pub use disambiguate::{StraightMove, choose_disambiguating_move};
 pub use estimate::{EstimateParams, PoseEstimate, estimate_pose};
 pub use global_match::{
-    DistanceMap, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses, inlier_fraction,
-    refine, reseed_around,
+    DistanceMap, Evidence, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses,
+    evidence_check, inlier_fraction, refine, reseed_around,
 };
 pub use init::{FreeCells, init_around, init_global};
 pub use keyframes::{KeyframePolicy, ScanKeyframes};

@@ -5,9 +5,9 @@
 
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
-    Candidate, DistanceMap, FreeCells, KeyframePolicy, LikelihoodField, OdometryMotion,
-    SensorModelParams, apply_action_model, distinct_poses, estimate_pose, find_clusters,
-    init_around, init_global, moved_enough, refine, resample_if_needed, reseed_around,
+    Candidate, DistanceMap, Evidence, FreeCells, KeyframePolicy, LikelihoodField, OdometryMotion,
+    SensorModelParams, apply_action_model, distinct_poses, estimate_pose, evidence_check,
+    find_clusters, init_around, init_global, moved_enough, resample_if_needed, reseed_around,
     sensor_update, sensor_update_parallel,
 };
 use crate::components::*;
@@ -462,15 +462,38 @@ fn update_known_map_state(
         filter.rule_held_updates = 0;
         filter.rule_held_rotation_rad = 0.0;
     }
+    tracing::trace!(
+        "t = {now_s:.1} s: {:?}, rule {rule} (held {} updates, {:.2} rad), fit dropped \
+         {fit_dropped}, clusters {:?}",
+        status.state,
+        filter.rule_held_updates,
+        filter.rule_held_rotation_rad,
+        filter
+            .clusters
+            .iter()
+            .map(|c| (c.pose, c.weight))
+            .collect::<Vec<_>>()
+    );
     let held = filter.rule_held_updates >= l.confirm_scans
         || filter.rule_held_rotation_rad >= std::f64::consts::TAU;
     if held {
         let started = std::time::Instant::now();
-        let verdict = evidence_check(filter, likelihood, config, best);
+        let verdict = check_evidence(filter, likelihood, config, best);
         let took = started.elapsed().as_secs_f64();
         status.evidence_checks += 1;
         status.evidence_check_total_s += took;
         status.evidence_check_max_s = status.evidence_check_max_s.max(took);
+        tracing::debug!(
+            "evidence check at t = {now_s:.1} s on {} keyframes ({:.1} ms): {verdict:?}; \
+             near-best {:?}",
+            filter.keyframes.len(),
+            took * 1e3,
+            filter
+                .matches
+                .iter()
+                .map(|m| (m.pose, m.inlier_fraction))
+                .collect::<Vec<_>>()
+        );
         filter.rule_held_updates = 0;
         filter.rule_held_rotation_rad = 0.0;
         match verdict {
@@ -550,28 +573,14 @@ fn update_known_map_state(
     }
 }
 
-/// What the evidence check found.
-enum Evidence {
-    /// The filter's pose, and no other, explains the recent scans.
-    Unique,
-    /// One other pose explains them better than the filter's.
-    Elsewhere(Vec<Pose2>),
-    /// Several poses explain them alike (the filter's among them if it is one).
-    Several(Vec<Pose2>),
-    /// The search hit its cost bound before it could rule the other poses out: no lock yet.
-    Inconclusive,
-}
-
-/// The evidence check: search the whole map for poses that explain the recent keyframes
-/// (inlier fraction) nearly as well as the best, and compare with the filter's `best`.
-fn evidence_check(
+/// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
+fn check_evidence(
     filter: &mut ParticleFilter,
     likelihood: &MapLikelihood,
     config: &SlamConfig,
     best: &Pose2,
 ) -> Evidence {
     let l = &config.localization;
-    let params = &l.global_match;
     let Some(distances) = &likelihood.distances else {
         return Evidence::Unique;
     };
@@ -582,48 +591,16 @@ fn evidence_check(
         distances_m: &distances.cells,
         geometry: distances.geometry(),
     };
-    let exhaustive = filter.matcher.near_best_poses(
+    evidence_check(
+        &mut filter.matcher,
         &map,
         &filter.free_cells,
         &filter.match_points,
-        params,
-        &mut filter.matches,
-    );
-    // The filter's own pose, polished on the fine lattice.
-    let own = refine(
-        &map,
-        &filter.match_points,
-        params,
         best,
-        params.coarse_xy_step_m,
-        std::f64::consts::TAU / params.coarse_headings.max(4) as f64,
-        params.fine_steps,
-    );
-    let top = filter
-        .matches
-        .first()
-        .map_or(0.0, |m| m.inlier_fraction)
-        .max(own.inlier_fraction);
-    let good = |f: f64| f >= params.near_best_ratio * top;
-    let mut poses = Vec::new();
-    if good(own.inlier_fraction) {
-        poses.push(own.pose);
-    }
-    for m in &filter.matches {
-        if poses.len() >= l.max_candidates {
-            break;
-        }
-        if good(m.inlier_fraction) && poses.iter().all(|p| distinct_poses(p, &m.pose, params)) {
-            poses.push(m.pose);
-        }
-    }
-    match poses.len() {
-        0 | 1 if !exhaustive => Evidence::Inconclusive,
-        0 => Evidence::Unique,
-        1 if good(own.inlier_fraction) => Evidence::Unique,
-        1 => Evidence::Elsewhere(poses),
-        _ => Evidence::Several(poses),
-    }
+        &l.global_match,
+        l.max_candidates,
+        &mut filter.matches,
+    )
 }
 
 /// Re-initialises the filter around `pose` (map frame; e.g. an operator's initial pose):
