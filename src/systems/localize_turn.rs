@@ -93,16 +93,21 @@ pub fn localize_turn_system(
                 distances_m: &distances.cells,
                 geometry: distances.geometry(),
             };
-            match choose_disambiguating_move(&map.grid, &field, &poses, l.disambiguate_clearance_m)
-            {
+            match choose_disambiguating_move(
+                &map.grid,
+                &field,
+                &poses,
+                l.disambiguate_clearance_m,
+                &l.global_match,
+            ) {
                 Some(m) => {
                     tracing::info!(
                         "localization ambiguous: driving {:.1} m at {:+.0} deg (robot frame) \
-                         to tell {} candidates apart (their scans there differ by {:.2} m a beam)",
+                         to tell {} candidates apart (the others leave {:.0} % of each one's scan there unexplained)",
                         m.length_m,
                         m.direction_rad.to_degrees(),
                         poses.len(),
-                        m.disagreement_m
+                        m.unexplained_share * 1e2
                     );
                     drive.current = Some(MoveInProgress {
                         start: odometry.0,

@@ -169,8 +169,11 @@ fn asymmetric_worlds_lock_within_20_s() {
 }
 
 #[test]
-#[ignore = "8 of 10 seeds lock within 20 s (108 and 110 at 25 and 27 s, correctly): open"]
 fn identical_rooms_with_a_box_in_view_lock_within_20_s() {
-    // A corner room with a box in view.
+    // A corner room with a box in view. Its half-turn twin (the opposite corner room) has its
+    // box 0.22 m from the same spot, so the twin explains about 93 % of what the truth does
+    // from the start: the robot must drive to a view the twin explains worse (on seeds
+    // 101-110 all lock within 8.4 s; with moves chosen by beam differences 108 and 110 took
+    // 25 and 27 s).
     locks_within_20_s("maps/identical_rooms.map", "-2.9,-1.2,0.5");
 }
