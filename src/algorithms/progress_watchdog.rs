@@ -34,10 +34,14 @@ pub struct ProgressSample {
     pub distance_to_target_m: Option<f64>,
     /// Known (not unknown) cells of the map being built, when one is.
     pub known_cells: Option<usize>,
-    /// The mission waits for the estimator (turning in place counts).
+    /// The mission waits for the estimator (turning, or driving a move to tell candidate
+    /// poses apart, counts).
     pub localizing: bool,
     /// Odometry heading, rad (turns are summed from its changes).
     pub heading_rad: f64,
+    /// Odometry position, m (while localizing, `min_progress_m` from where progress was last
+    /// counted is progress).
+    pub position_m: [f64; 2],
 }
 
 /// What the watchdog makes of it.
@@ -67,6 +71,8 @@ pub struct ProgressWatchdog {
     known_cells: Option<usize>,
     turned_rad: f64,
     last_heading_rad: Option<f64>,
+    /// Odometry position when progress was last counted (None: take the next sample's).
+    moved_from_m: Option<[f64; 2]>,
     in_a_row: u32,
     /// The run's figures.
     pub report: WatchdogReport,
@@ -116,7 +122,12 @@ impl ProgressWatchdog {
             self.turned_rad += crate::geometry::wrap_angle(s.heading_rad - last).abs();
         }
         self.last_heading_rad = Some(s.heading_rad);
-        if s.localizing && self.turned_rad >= limits.min_localizing_turn_rad {
+        let from = *self.moved_from_m.get_or_insert(s.position_m);
+        let moved_m = (s.position_m[0] - from[0]).hypot(s.position_m[1] - from[1]);
+        if s.localizing
+            && (self.turned_rad >= limits.min_localizing_turn_rad
+                || moved_m >= limits.min_progress_m)
+        {
             progressed = true;
         }
         if progressed {
@@ -150,6 +161,7 @@ impl ProgressWatchdog {
     fn progress_at(&mut self, now_s: f64) {
         self.last_progress_s = Some(now_s);
         self.turned_rad = 0.0;
+        self.moved_from_m = None;
     }
 }
 
@@ -173,6 +185,7 @@ mod tests {
             known_cells: None,
             localizing: false,
             heading_rad: 0.0,
+            position_m: [0.0, 0.0],
         }
     }
 
@@ -262,5 +275,35 @@ mod tests {
         w.observe(&s, &LIMITS);
         assert_eq!(w.recoveries_in_a_row(), 0);
         assert_eq!(w.report.recoveries, 2);
+    }
+
+    /// A move driven to tell candidate poses apart (a straight 1.5 m at 0.12 m/s) is
+    /// progress while localizing; the same drive back and forth over 5 cm is not.
+    #[test]
+    fn driving_a_move_while_localizing_is_progress_and_dithering_is_not() {
+        let mut w = ProgressWatchdog::default();
+        for i in 0..125 {
+            let t = f64::from(i) * 0.1;
+            let mut s = sample(t);
+            s.localizing = true;
+            s.distance_to_target_m = None;
+            s.position_m = [0.012 * f64::from(i), 0.0];
+            assert_eq!(
+                w.observe(&s, &LIMITS),
+                WatchdogVerdict::Progressing,
+                "t = {t}"
+            );
+        }
+        assert!(w.report.longest_without_progress_s < 1.0);
+        let mut w = ProgressWatchdog::default();
+        let mut stalled = false;
+        for i in 0..200 {
+            let mut s = sample(f64::from(i) * 0.1);
+            s.localizing = true;
+            s.distance_to_target_m = None;
+            s.position_m = [0.05 * f64::from(i % 2), 0.0];
+            stalled |= matches!(w.observe(&s, &LIMITS), WatchdogVerdict::Stalled(_));
+        }
+        assert!(stalled, "5 cm back and forth is not progress");
     }
 }

@@ -100,6 +100,7 @@ pub fn watchdog_system(
             localizing: mission.status == MissionStatus::Localizing
                 || localization.is_some_and(|l| l.required && !l.converged),
             heading_rad: odometry.0.theta_rad,
+            position_m: [odometry.0.x_m, odometry.0.y_m],
         };
         let WatchdogVerdict::Stalled(for_s) = state.watchdog.observe(&sample, &limits) else {
             continue;
