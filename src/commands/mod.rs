@@ -16,7 +16,7 @@
 //! | `config init` | [`config`] |
 //! | `teleop sim`, `teleop run` | [`teleop`] |
 //! | `forklift raise\|lower\|status` | [`forklift`] |
-//! | `world maze` | [`world`] |
+//! | `world maze\|rooms` | [`world`] |
 
 pub mod args;
 pub mod astar_test;

@@ -4,7 +4,9 @@
 
 use crate::app::{RunError, write_new_file};
 use crate::config::ConfigSet;
-use crate::worlds::{GeneratedWorld, MazeParams, check_tour, generate_maze, leak_from};
+use crate::worlds::{
+    GeneratedWorld, MazeParams, RoomsParams, check_tour, generate_maze, generate_rooms, leak_from,
+};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -14,6 +16,18 @@ pub enum WorldCommand {
     /// A maze of square cells: a perfect maze (recursive backtracker) with `--loops` walls
     /// knocked out.
     Maze(MazeOptions),
+    /// A grid of square rooms, a door through every shared wall, boxes in the rooms;
+    /// `--identical` makes every room the same.
+    Rooms(RoomsOptions),
+}
+
+impl WorldCommand {
+    fn output(&self) -> &OutputArgs {
+        match self {
+            Self::Maze(options) => &options.output,
+            Self::Rooms(options) => &options.output,
+        }
+    }
 }
 
 /// Where a generated world goes.
@@ -65,22 +79,75 @@ pub struct MazeOptions {
     pub output: OutputArgs,
 }
 
+/// What `botlab world rooms` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RoomsOptions {
+    /// Seed of the generator (the same seed, the same rooms).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Rooms along x (1 to 20).
+    #[arg(long = "rooms-x", default_value_t = 3, allow_negative_numbers = true)]
+    pub rooms_x: u32,
+    /// Rooms along y (1 to 20).
+    #[arg(long = "rooms-y", default_value_t = 2, allow_negative_numbers = true)]
+    pub rooms_y: u32,
+    /// Inside width of a room, m: 1.5 to 6, a whole number of 0.05 m cells.
+    #[arg(
+        long = "room-size-m",
+        default_value_t = 2.8,
+        allow_negative_numbers = true
+    )]
+    pub room_size_m: f64,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Door width, m (whole 0.05 m cells).
+    #[arg(long = "door-m", default_value_t = 0.8, allow_negative_numbers = true)]
+    pub door_m: f64,
+    /// Boxes per room, 0 to 4 (0.3 m to 0.5 m square, clear of the tour).
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true)]
+    pub boxes: u32,
+    /// Every room the same: doors in the middle of the walls, the same boxes.
+    #[arg(long)]
+    pub identical: bool,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
 /// The world of `command`, checked (closed, tour reachable by the missions' planner rule);
 /// errors name the option.
 pub fn generate(command: &WorldCommand) -> Result<GeneratedWorld, RunError> {
-    let WorldCommand::Maze(options) = command;
-    let configs = ConfigSet::load(options.output.config_dir.as_deref())?;
+    let configs = ConfigSet::load(command.output().config_dir.as_deref())?;
     let planner = configs.planner.mission_params(configs.robot.robot_radius_m);
-    let params = MazeParams {
-        seed: options.seed,
-        cell_size_m: options.cell_size_m,
-        wall_cells: options.wall_cells,
-        loops: options.loops,
-        width_m: options.width_m,
-        height_m: options.height_m,
-        robot_radius_m: planner.robot_radius_m,
-    };
-    let world = generate_maze(&params).map_err(|e| RunError::argument(e.option, e.message))?;
+    let robot_radius_m = planner.robot_radius_m;
+    let world = match command {
+        WorldCommand::Maze(o) => generate_maze(&MazeParams {
+            seed: o.seed,
+            cell_size_m: o.cell_size_m,
+            wall_cells: o.wall_cells,
+            loops: o.loops,
+            width_m: o.width_m,
+            height_m: o.height_m,
+            robot_radius_m,
+        }),
+        WorldCommand::Rooms(o) => generate_rooms(&RoomsParams {
+            seed: o.seed,
+            rooms_x: o.rooms_x,
+            rooms_y: o.rooms_y,
+            room_size_m: o.room_size_m,
+            wall_cells: o.wall_cells,
+            door_m: o.door_m,
+            boxes: o.boxes,
+            identical: o.identical,
+            robot_radius_m,
+        }),
+    }
+    .map_err(|e| RunError::argument(e.option, e.message))?;
     // The generator's own guarantees, checked on what is written (a failure is a bug here).
     let start = [world.start.x_m, world.start.y_m];
     if let Some((x, y)) = leak_from(&world.grid, start) {
@@ -149,10 +216,9 @@ pub fn write_world(
 
 /// `botlab world KIND`: generate, check and write; exit 2 for a bad option.
 pub fn main(command: &WorldCommand) -> ExitCode {
-    let WorldCommand::Maze(options) = command;
-    let written = generate(command).and_then(|world| {
-        write_world(&world, &options.output.out, options.output.force).map(|f| (world, f))
-    });
+    let output = command.output();
+    let written = generate(command)
+        .and_then(|world| write_world(&world, &output.out, output.force).map(|f| (world, f)));
     let (world, files) = match written {
         Ok(w) => w,
         Err(e) => {

@@ -484,7 +484,7 @@ mod tests {
         let error = |change: fn(&mut MazeParams)| {
             let mut p = MazeParams::default();
             change(&mut p);
-            generate_maze(&p).expect_err("invalid").option
+            generate_maze(&p).map(|_| ()).expect_err("invalid").option
         };
         assert_eq!(error(|p| p.cell_size_m = 0.3), "--cell-size-m");
         assert_eq!(error(|p| p.cell_size_m = 1.5), "--cell-size-m");

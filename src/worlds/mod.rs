@@ -2,7 +2,8 @@
 //! world map, a start pose and a waypoint tour through all of it, for trying the stack on
 //! worlds it was never tuned on.
 //!
-//! * [`maze`]: a maze of square cells (recursive backtracker, then loops knocked through).
+//! * [`maze`]: a maze of square cells (recursive backtracker, then loops knocked through);
+//! * [`rooms`]: a grid of rooms joined by doors, with boxes, optionally all identical.
 //!
 //! Every world is drawn at [`RESOLUTION_M`]: walls occupied (log-odds 127), the inside free
 //! (-127), the outside of the building unknown (0), the outer wall closed. All random draws come
@@ -11,6 +12,7 @@
 //! every world passes (the unit tests run them; `botlab world` runs them before writing).
 
 pub mod maze;
+pub mod rooms;
 
 use crate::algorithms::planning::{PlannerParams, PlanningGrid, segment_is_safe};
 use crate::geometry::Pose2;
@@ -18,6 +20,7 @@ use crate::map::{LOG_ODDS_FREE, LOG_ODDS_OCCUPIED, OccupancyGrid};
 use thiserror::Error;
 
 pub use maze::{MazeParams, generate_maze};
+pub use rooms::{RoomsParams, generate_rooms};
 
 /// Cell side of every generated world, m (the shipped worlds' resolution).
 pub const RESOLUTION_M: f64 = 0.05;

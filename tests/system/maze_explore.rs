@@ -185,3 +185,39 @@ fn world_maze_names_the_bad_option() {
     assert!(!dir.join("world.map").exists(), "nothing written");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn world_rooms_writes_identical_rooms_the_simulator_drives() {
+    let dir = temp_dir("world-rooms");
+    let output = botlab(&["world", "rooms", "--seed", "3", "--identical"], &dir);
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let start = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
+    // The whole tour, by odometry: 3 x 2 rooms, through each door both ways.
+    let run = dir.join("run");
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "path", "--estimator", "odometry"])
+        .arg("--world")
+        .arg(dir.join("world.map"))
+        .args(["--start", start.trim(), "--waypoints"])
+        .arg(dir.join("tour.txt"))
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("run botlab sim");
+    let s = summary(&run);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(s["outcome"], "succeeded", "{stderr}");
+    assert_eq!(s["collisions"], 0, "{stderr}");
+    for (option, value) in [("--door-m", "0.3"), ("--boxes", "5"), ("--rooms-x", "0")] {
+        let output = botlab(&["world", "rooms", option, value], &dir);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(2), "{option} {value}:\n{stderr}");
+        assert!(stderr.contains(option), "{option} {value}:\n{stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
