@@ -433,9 +433,43 @@ mod tests {
                 .map(|cell| room_cells(&world.grid, cell))
                 .collect()
         };
+        // Along the middle of the wall between two rooms (wall cells across, room cells
+        // along, from the room's low side): which cells are open.
+        let openings = |world: &GeneratedWorld| -> Vec<Vec<bool>> {
+            let (room, wall, pitch) = (56usize, 2usize, 58usize);
+            let mut walls = Vec::new();
+            for j in 0..2 {
+                for i in 0..3 {
+                    let (x0, y0) = (5 + i * pitch + wall, 5 + j * pitch + wall);
+                    if i < 2 {
+                        let x = (x0 + room) as i64;
+                        walls.push(
+                            (0..room)
+                                .map(|k| world.grid.get(x, (y0 + k) as i64) < 0)
+                                .collect(),
+                        );
+                    }
+                    if j < 1 {
+                        let y = (y0 + room) as i64;
+                        walls.push(
+                            (0..room)
+                                .map(|k| world.grid.get((x0 + k) as i64, y) < 0)
+                                .collect(),
+                        );
+                    }
+                }
+            }
+            walls
+        };
+        // A centred 0.8 m door: 16 cells from cell 20 on.
+        let centred: Vec<bool> = (0..56).map(|k| (20..36).contains(&k)).collect();
         for seed in 1..=3 {
             let same = all(&rooms(seed, true));
             assert!(same.iter().all(|r| r == &same[0]), "seed {seed}");
+            let doors = openings(&rooms(seed, true));
+            assert_eq!(doors.len(), 7);
+            assert!(doors.iter().all(|d| d == &centred), "seed {seed}");
+            assert!(openings(&rooms(seed, false)).iter().any(|d| d != &centred));
             let differ = all(&rooms(seed, false));
             assert!(differ.iter().any(|r| r != &differ[0]), "seed {seed}");
         }
