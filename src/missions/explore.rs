@@ -9,7 +9,7 @@
 //! reaches it or the robot makes no progress towards it in time.
 
 use super::plan_request::{Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome, PointGoal};
-use super::{MissionBehaviour, MissionInputs, MissionStep, NavigationError};
+use super::{MissionBehaviour, MissionInputs, MissionStep, NavigationError, ProgressMeter};
 use crate::algorithms::frontiers::{Frontier, FrontierSearch};
 use crate::components::Waypoint;
 use crate::geometry::Pose2;
@@ -93,8 +93,8 @@ pub struct ExploreMission {
     driving: bool,
     /// Frontiers found at the latest choice (for the log when none is reachable).
     frontiers_found: usize,
-    /// Best distance to the current goal and when it was reached.
-    progress: (f64, f64),
+    /// Progress along the path to the current goal.
+    progress: ProgressMeter,
     report: ExploreReport,
 }
 
@@ -115,7 +115,7 @@ impl ExploreMission {
             asked: false,
             driving: false,
             frontiers_found: 0,
-            progress: (f64::INFINITY, 0.0),
+            progress: ProgressMeter::new(0.0),
             report: ExploreReport::default(),
         }
     }
@@ -139,7 +139,7 @@ impl ExploreMission {
             }
         }
         self.driving = false;
-        self.progress = (f64::INFINITY, now_s);
+        self.progress = ProgressMeter::new(now_s);
     }
 
     /// Ask the planner for the best reachable frontier, and for the way home if none is.
@@ -259,10 +259,14 @@ impl MissionBehaviour for ExploreMission {
             } else if !inputs.plan.path_safe {
                 // Replan to the same goal, or choose another when it is gone.
                 self.drop_target(false, inputs.now_s);
-            } else if distance + 0.1 < self.progress.0 {
-                self.progress = (distance, inputs.now_s);
+            } else if self.progress.observe(
+                // Along the path (a maze winds away from its goal), else straight.
+                inputs.remaining_path_m.unwrap_or(distance),
+                inputs.path_id,
+                inputs.now_s,
+            ) {
                 return MissionStep::Continue;
-            } else if inputs.now_s - self.progress.1 > progress_timeout_s {
+            } else if self.progress.stalled_for_s(inputs.now_s) > progress_timeout_s {
                 tracing::info!(
                     "explore: no progress towards ({:.2}, {:.2}) for {:.0} s: blacklisted",
                     target.goal_m[0],
@@ -307,7 +311,7 @@ impl MissionBehaviour for ExploreMission {
                         frontier_m: *frontier_m,
                         goal_m: *goal_m,
                     });
-                    self.progress = (f64::INFINITY, now_s);
+                    self.progress = ProgressMeter::new(now_s);
                 }
                 // A way home replanned by the planner counts as a plan too.
                 self.driving = true;

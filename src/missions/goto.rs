@@ -3,7 +3,7 @@
 //! safe.
 
 use super::plan_request::{PlanAnswer, PlanGoal, PlanOutcome, PointGoal};
-use super::{MissionBehaviour, MissionInputs, MissionStep};
+use super::{MissionBehaviour, MissionInputs, MissionStep, ProgressMeter};
 use crate::components::Waypoint;
 use crate::geometry::Pose2;
 
@@ -39,8 +39,8 @@ pub struct GotoMission {
     asked: bool,
     /// The planner has given a path to the goal.
     driving: bool,
-    /// Best distance to the goal so far and when it was reached.
-    progress: (f64, f64),
+    /// Progress along the path to the goal.
+    progress: Option<ProgressMeter>,
 }
 
 impl GotoMission {
@@ -51,7 +51,7 @@ impl GotoMission {
             goal,
             asked: false,
             driving: false,
-            progress: (f64::INFINITY, 0.0),
+            progress: None,
         }
     }
 }
@@ -73,11 +73,16 @@ impl MissionBehaviour for GotoMission {
         let goal = [self.goal.x_m, self.goal.y_m];
         let distance = (goal[0] - robot[0]).hypot(goal[1] - robot[1]);
         let timeout_s = inputs.planner.replan.progress_timeout_s;
-        if distance + 0.1 < self.progress.0 {
-            self.progress = (distance, inputs.now_s);
-        } else if inputs.now_s - self.progress.1 > timeout_s {
+        // Along the path when there is one (a maze winds away from its goal), else straight.
+        let to_go = inputs.remaining_path_m.unwrap_or(distance);
+        let meter = self
+            .progress
+            .get_or_insert_with(|| ProgressMeter::new(inputs.now_s));
+        meter.observe(to_go, inputs.path_id, inputs.now_s);
+        if meter.stalled_for_s(inputs.now_s) > timeout_s {
             return MissionStep::Failed(format!(
-                "no progress towards the goal for {timeout_s:.0} s ({distance:.2} m away)"
+                "no progress towards the goal for {timeout_s:.0} s ({to_go:.2} m to go along \
+                 the path, {distance:.2} m straight)"
             ));
         }
         if self.asked {

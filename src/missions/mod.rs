@@ -50,6 +50,71 @@ pub struct MissionInputs<'a> {
     pub planner: &'a PlannerConfig,
     /// What the planner knows of its path this tick.
     pub plan: PlanView,
+    /// Length still to drive along the mission's latest path, from the estimate to the
+    /// waypoint being driven to and on to the end, m (None: no path being followed).
+    pub remaining_path_m: Option<f64>,
+    /// The latest path's id (a replan gives a new one).
+    pub path_id: u64,
+}
+
+/// Progress towards a goal measured along the path driven, not as the crow flies: in a
+/// maze the robot drives away from its goal for long stretches while getting closer to it.
+/// A new path (a replan) sets a new reference without counting as progress.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProgressMeter {
+    best_m: f64,
+    since_s: f64,
+    path_id: Option<u64>,
+}
+
+impl ProgressMeter {
+    /// Closer by this much than the best so far is progress, m.
+    pub const STEP_M: f64 = 0.1;
+
+    /// A meter that starts counting at `now_s`.
+    pub fn new(now_s: f64) -> Self {
+        Self {
+            best_m: f64::INFINITY,
+            since_s: now_s,
+            path_id: None,
+        }
+    }
+
+    /// Take this tick's distance to go (`remaining_m` on path `path_id`); true when it is
+    /// progress.
+    pub fn observe(&mut self, remaining_m: f64, path_id: u64, now_s: f64) -> bool {
+        if self.path_id != Some(path_id) {
+            self.path_id = Some(path_id);
+            if self.best_m.is_finite() {
+                // A replanned path: its length is the new reference, the clock runs on.
+                self.best_m = remaining_m;
+                return false;
+            }
+        }
+        if remaining_m + Self::STEP_M < self.best_m {
+            self.best_m = remaining_m;
+            self.since_s = now_s;
+            return true;
+        }
+        false
+    }
+
+    /// Time since the last progress, s.
+    pub fn stalled_for_s(&self, now_s: f64) -> f64 {
+        now_s - self.since_s
+    }
+}
+
+/// Length along `waypoints` from `at` to waypoint `next` and on to the end, m.
+pub fn remaining_path_length_m(at: [f64; 2], waypoints: &[[f64; 2]], next: usize) -> f64 {
+    let Some(first) = waypoints.get(next) else {
+        return 0.0;
+    };
+    let mut length = (first[0] - at[0]).hypot(first[1] - at[1]);
+    for w in waypoints[next..].windows(2) {
+        length += (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+    }
+    length
 }
 
 impl MissionInputs<'_> {
@@ -99,5 +164,47 @@ pub trait MissionBehaviour: Send + Sync + 'static {
     /// Mission-specific results for `summary.json` (e.g. explored area), if any.
     fn report(&self) -> Option<serde_json::Value> {
         None
+    }
+}
+
+#[cfg(test)]
+mod progress_tests {
+    use super::*;
+
+    #[test]
+    fn the_remaining_length_runs_along_the_path_from_the_robot() {
+        let path = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]];
+        // At (1, 0) driving to waypoint 1: 1 + 2 + 2.
+        assert!((remaining_path_length_m([1.0, 0.0], &path, 1) - 5.0).abs() < 1e-12);
+        assert_eq!(remaining_path_length_m([0.0, 2.0], &path, 4), 0.0);
+    }
+
+    /// A winding path whose end stays 1 m away as the crow flies while the robot drives
+    /// along it: progress every 0.1 m; a replanned longer path is no progress and no stall.
+    #[test]
+    fn progress_is_counted_along_the_path_and_a_replan_resets_the_reference_only() {
+        let mut meter = ProgressMeter::new(0.0);
+        let mut progressed = 0;
+        for i in 0..100 {
+            let t = f64::from(i) * 0.1;
+            // 0.05 m/s along a 10 m path.
+            if meter.observe(10.0 - 0.05 * t, 1, t) {
+                progressed += 1;
+            }
+        }
+        assert!(progressed >= 4, "{progressed}");
+        assert!(meter.stalled_for_s(9.9) < 2.1);
+        // A replan to a 12 m path: not progress, the clock runs on from the last progress.
+        let since = meter.stalled_for_s(10.0);
+        assert!(!meter.observe(12.0, 2, 10.0));
+        assert!((meter.stalled_for_s(10.0) - since).abs() < 1e-12);
+        // Then driving it is progress again.
+        assert!(meter.observe(11.8, 2, 14.0));
+        assert_eq!(meter.stalled_for_s(14.0), 0.0);
+        // Standing still is not.
+        for i in 0..100 {
+            assert!(!meter.observe(11.8, 2, 14.0 + f64::from(i) * 0.1));
+        }
+        assert!(meter.stalled_for_s(24.0) >= 9.9);
     }
 }

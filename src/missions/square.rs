@@ -69,6 +69,8 @@ mod tests {
             map: None,
             planner,
             plan: Default::default(),
+            remaining_path_m: None,
+            path_id: 0,
         }
     }
 

@@ -310,6 +310,15 @@ pub fn mission_system(
             }
             MissionStatus::Running => {
                 let current = progress.path_id == path.id && path.id > 0;
+                let remaining_path_m = (current && !path.waypoints.is_empty()).then(|| {
+                    let points: Vec<[f64; 2]> =
+                        path.waypoints.iter().map(|w| [w.x_m, w.y_m]).collect();
+                    crate::missions::remaining_path_length_m(
+                        [estimate.0.x_m, estimate.0.y_m],
+                        &points,
+                        progress.waypoint,
+                    )
+                });
                 let inputs = MissionInputs {
                     now_s: clock.now_s,
                     estimate: estimate.0,
@@ -318,6 +327,8 @@ pub fn mission_system(
                     map: map.map(|m| &m.grid),
                     planner: &planner,
                     plan: planning.view(clock.now_s),
+                    remaining_path_m,
+                    path_id: path.id,
                 };
                 let step = mission.behaviour.update(&inputs);
                 mission.apply(step, &mut path, &mut request, clock.now_s);
