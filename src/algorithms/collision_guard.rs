@@ -236,6 +236,51 @@ pub fn safe_fraction(
     }
 }
 
+/// How far the disc may drive straight, forward (`forward`) or backwards, before it would break
+/// the guard's rule for the returns `points` (robot frame), m: a return outside the guard
+/// radius must stay outside it, and none may come closer than the closest is now (the rule of
+/// [`safe_fraction`], without its reach limit). Infinite: nothing in the way.
+pub fn straight_free_m(points: &[(f64, f64)], forward: bool, guard_radius_m: f64) -> f64 {
+    let closest_sq = points
+        .iter()
+        .fold(f64::INFINITY, |m, &(x, y)| m.min(x * x + y * y));
+    let threshold_sq = guard_radius_m.powi(2).min(closest_sq);
+    let sx = if forward { 1.0 } else { -1.0 };
+    points.iter().fold(f64::INFINITY, |free, &(px, py)| {
+        let px = px * sx;
+        let contact = if px * px + py * py <= threshold_sq {
+            if px > 0.0 { 0.0 } else { f64::INFINITY }
+        } else if py * py >= threshold_sq {
+            f64::INFINITY
+        } else {
+            let entry = px - (threshold_sq - py * py).sqrt();
+            if entry >= 0.0 { entry } else { f64::INFINITY }
+        };
+        free.min(contact)
+    })
+}
+
+/// Which way a blocked robot backs off (true: forward): the way `preferred_forward` says (away
+/// from the nearest returns) when that way is free for `distance_m`, else the way with more
+/// free room, so that a back-off is not itself stopped at once while the other way is open.
+pub fn back_off_forward(
+    points: &[(f64, f64)],
+    preferred_forward: bool,
+    distance_m: f64,
+    guard_radius_m: f64,
+) -> bool {
+    let preferred = straight_free_m(points, preferred_forward, guard_radius_m);
+    if preferred >= distance_m {
+        return preferred_forward;
+    }
+    let other = straight_free_m(points, !preferred_forward, guard_radius_m);
+    if other > preferred {
+        !preferred_forward
+    } else {
+        preferred_forward
+    }
+}
+
 /// Points along the arc that (v, w) drives for `length_m`, robot frame, start included: for
 /// drawing the prediction. `n` segments (at least 1).
 pub fn arc_points(
@@ -429,6 +474,26 @@ impl CollisionGuard {
         let keep = params.memory_radius_m();
         self.memory.add_scan(scan, keep, pose_at);
         self.memory.prune(now_s, memory_s, robot, keep);
+    }
+
+    /// Which way the robot at `robot` backs off `distance_m` (true: forward), the free
+    /// direction's way preferred ([`back_off_forward`]), from the returns within `radius_m`.
+    pub fn back_off_forward(
+        &mut self,
+        robot: &Pose2,
+        preferred_forward: bool,
+        distance_m: f64,
+        params: &GuardParams,
+    ) -> bool {
+        let radius_m = distance_m + 2.0 * params.guard_radius_m();
+        self.memory
+            .robot_frame_points(robot, radius_m, &mut self.points);
+        back_off_forward(
+            &self.points,
+            preferred_forward,
+            distance_m,
+            params.guard_radius_m(),
+        )
     }
 
     /// The verdict on `command` for the robot at `robot` (odometry frame). The closest return
@@ -718,5 +783,43 @@ mod tests {
         for p in &out {
             assert!((p.0 - 0.52).abs() < 1e-6, "{p:?}");
         }
+    }
+
+    #[test]
+    fn straight_free_room_is_where_the_disc_meets_the_guard_radius() {
+        let r = 0.15;
+        // A wall 0.5 m ahead: forward the disc may go 0.35 m, backwards as far as it likes.
+        let ahead = wall_ahead(0.5);
+        assert!((straight_free_m(&ahead, true, r) - 0.35).abs() < 1e-9);
+        assert_eq!(straight_free_m(&ahead, false, r), f64::INFINITY);
+        // A post already inside the guard radius, a little ahead on the left: no forward move
+        // at all (it would come closer), backwards free.
+        let post = [(0.02, 0.13)];
+        assert_eq!(straight_free_m(&post, true, r), 0.0);
+        assert_eq!(straight_free_m(&post, false, r), f64::INFINITY);
+        // Beside the path, further than the radius: nothing in the way either way.
+        assert_eq!(straight_free_m(&[(0.3, 0.2)], true, r), f64::INFINITY);
+        assert_eq!(straight_free_m(&[], true, r), f64::INFINITY);
+    }
+
+    #[test]
+    fn a_back_off_takes_the_free_way_when_the_preferred_one_is_blocked() {
+        let r = 0.15;
+        // The post just ahead blocks forward; preferring forward, the robot backs off.
+        let post = [(0.02, 0.13)];
+        assert!(!back_off_forward(&post, true, 0.15, r));
+        assert!(!back_off_forward(&post, false, 0.15, r));
+        // Walls both ways, the one behind nearer: forward, whatever was preferred.
+        let mut both = wall_ahead(0.45);
+        both.extend(wall_ahead(-0.2));
+        assert!(back_off_forward(&both, false, 0.15, r));
+        // Both ways free for the distance: the preferred way.
+        let far = [(1.0, 0.0), (-1.0, 0.0)];
+        assert!(back_off_forward(&far, true, 0.15, r));
+        assert!(!back_off_forward(&far, false, 0.15, r));
+        // Both ways equally blocked: the preferred way.
+        let boxed = [(0.05, 0.12), (-0.05, 0.12)];
+        assert!(back_off_forward(&boxed, true, 0.15, r));
+        assert!(!back_off_forward(&boxed, false, 0.15, r));
     }
 }

@@ -5,6 +5,7 @@ use crate::algorithms::pure_pursuit::{PursuitProgress, pure_pursuit};
 use crate::components::*;
 use crate::config::ControlConfig;
 use crate::resources::Clock;
+use crate::systems::guard::Guard;
 use bevy_ecs::prelude::*;
 
 /// Follower state between ticks.
@@ -26,10 +27,12 @@ pub struct FollowerState {
 
 /// Follow the path. With stale encoder data, or while `LinkHealth` says the MBot link is lost,
 /// the command is zero at once (a safe stop), and the follower resumes, ramping up from
-/// standstill, when data and link are back.
+/// standstill, when data and link are back. A point the collision guard holds the robot short
+/// of, within `pursuit.goal_tolerance_m`, counts as reached ([`point_to_drive_to`]).
 pub fn follow_path_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
+    guard: Option<Res<Guard>>,
     mut query: Query<
         (
             &EstimatedPose,
@@ -70,7 +73,8 @@ pub fn follow_path_system(
             };
             continue;
         }
-        let desired = step(&mut state, path, &estimate.0, &control, dt);
+        let held = guard.as_ref().is_some_and(|g| g.is_blocked());
+        let desired = step(&mut state, path, &estimate.0, &control, held, dt);
         progress.path_id = path.id;
         progress.waypoint = state.waypoint;
         progress.status = if path.waypoints.is_empty() {
@@ -98,14 +102,36 @@ pub fn follow_path_system(
     }
 }
 
+/// Where rotate-translate-rotate drives to for `target` from `pose`: the target itself, or,
+/// while the collision guard holds the robot still (`held`) within `tolerance_m` of it, the
+/// robot's own place, so that the point counts as reached and the move goes on (its final
+/// turn, the next point). A planned point next to a wall (a goal at the edge of the safe cells,
+/// a corner by a post) can lie a few millimetres inside the guard's disc once the lidar's
+/// noise is counted; waiting there would only end in a back-off and the same point again.
+pub fn point_to_drive_to(
+    pose: &crate::geometry::Pose2,
+    target: (f64, f64),
+    held: bool,
+    tolerance_m: f64,
+) -> (f64, f64) {
+    let near = (target.0 - pose.x_m).hypot(target.1 - pose.y_m) <= tolerance_m;
+    if held && near {
+        (pose.x_m, pose.y_m)
+    } else {
+        target
+    }
+}
+
 /// One controller step; advances `state.waypoint` past reached waypoints.
 fn step(
     state: &mut FollowerState,
     path: &Path,
     pose: &crate::geometry::Pose2,
     control: &ControlConfig,
+    held: bool,
     dt: f64,
 ) -> (f64, f64) {
+    let tolerance_m = control.pursuit.goal_tolerance_m;
     let Some(last) = path.waypoints.last().copied() else {
         return (0.0, 0.0);
     };
@@ -114,7 +140,7 @@ fn step(
             while let Some(target) = path.waypoints.get(state.waypoint).copied() {
                 let desired = state.rtr.update(
                     pose,
-                    (target.x_m, target.y_m),
+                    point_to_drive_to(pose, (target.x_m, target.y_m), held, tolerance_m),
                     target.heading_rad,
                     &control.translation_pid,
                     &control.rotation_pid,
@@ -145,7 +171,7 @@ fn step(
             // Close in on the last point precisely and turn to its heading.
             let desired = state.rtr.update(
                 pose,
-                (last.x_m, last.y_m),
+                point_to_drive_to(pose, (last.x_m, last.y_m), held, tolerance_m),
                 last.heading_rad,
                 &control.translation_pid,
                 &control.rotation_pid,
@@ -238,5 +264,52 @@ mod tests {
         );
         // Ramping up from standstill again, not jumping back to the speed before the loss.
         assert!(commands[29].linear_m_s < healthy[29].linear_m_s);
+    }
+
+    #[test]
+    fn a_point_is_reached_where_the_guard_holds_the_robot_within_the_tolerance() {
+        let pose = Pose2::new(1.0, 2.0, 0.3);
+        let target = (1.015, 2.0);
+        assert_eq!(point_to_drive_to(&pose, target, true, 0.02), (1.0, 2.0));
+        assert_eq!(point_to_drive_to(&pose, target, false, 0.02), target);
+        assert_eq!(point_to_drive_to(&pose, target, true, 0.01), target);
+    }
+
+    /// The follower's path status after one tick, 1.5 cm short of the path's one point, with
+    /// the guard holding the robot (`held`) or not.
+    fn status_short_of_the_point(held: bool) -> PathStatus {
+        let mut world = World::new();
+        world.insert_resource(ControlConfig::embedded().expect("control"));
+        world.insert_resource(Clock::new(0.02));
+        let mut guard = Guard::default();
+        guard.blocked_since_s = held.then_some(0.0);
+        world.insert_resource(guard);
+        let robot = crate::systems::spawn_robot(&mut world, Pose2::new(0.985, 0.0, 0.0));
+        world.get_mut::<EstimatedPose>(robot).expect("estimate").0 = Pose2::new(0.985, 0.0, 0.0);
+        *world.get_mut::<Path>(robot).expect("path") = Path {
+            waypoints: vec![Waypoint {
+                x_m: 1.0,
+                y_m: 0.0,
+                heading_rad: None,
+            }],
+            mode: FollowMode::PointToPoint,
+            id: 1,
+        };
+        world.resource_mut::<Clock>().now_s = 0.02;
+        *world.get_mut::<WheelEncoders>(robot).expect("encoders") = WheelEncoders {
+            time_s: 0.02,
+            sequence: 1,
+            ..WheelEncoders::default()
+        };
+        let mut schedule = Schedule::default();
+        schedule.add_systems(follow_path_system);
+        schedule.run(&mut world);
+        world.get::<PathProgress>(robot).expect("progress").status
+    }
+
+    #[test]
+    fn a_guard_held_robot_near_its_point_finishes_the_path() {
+        assert_eq!(status_short_of_the_point(true), PathStatus::Finished);
+        assert_eq!(status_short_of_the_point(false), PathStatus::Following);
     }
 }

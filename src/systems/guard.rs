@@ -195,8 +195,14 @@ pub fn guard_system(
                     .memory()
                     .free_direction(&robot, FREE_DIRECTION_RADIUS_M);
                 // Straight forward or back, whichever leads away (back when the returns are
-                // beside the robot: undo what it drove).
-                let forward = away.is_some_and(|(x, _)| x > 0.3);
+                // beside the robot: undo what it drove), unless that way is stopped at once
+                // and the other is freer (a back-off into the wall burns a recovery).
+                let forward = guard.guard.back_off_forward(
+                    &robot,
+                    away.is_some_and(|(x, _)| x > 0.3),
+                    BACK_OFF_DISTANCE_M,
+                    &params,
+                );
                 let speed_m_s = if forward {
                     BACK_OFF_SPEED_M_S
                 } else {
