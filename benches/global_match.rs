@@ -4,7 +4,7 @@
 //! built as the `mcl` estimator builds them and the embedded `slam.ron` settings.
 
 use botlab::algorithms::particle_filter::{
-    DistanceMap, GlobalMatcher, KeyframePolicy, ScanKeyframes, evidence_check,
+    DistanceMap, GlobalMatcher, ScanKeyframes, evidence_check,
 };
 use botlab::algorithms::raycast::cast_ray;
 use botlab::components::FilterInit;
@@ -37,7 +37,6 @@ struct Scene {
 /// it does while localizing): one per 0.45 rad, each a 360-beam scan ray-cast on the map.
 fn scene(grid: OccupancyGrid, start: Pose2) -> Scene {
     let config = SlamConfig::embedded().expect("embedded slam.ron");
-    let l = &config.localization;
     let geometry = *grid.geometry();
     let (map, likelihood, filter, _) =
         localization_components(&config, Some(grid), geometry, FilterInit::Global);
@@ -49,14 +48,7 @@ fn scene(grid: OccupancyGrid, start: Pose2) -> Scene {
         y_m: 0.0,
         yaw_rad: 0.0,
     };
-    let policy = KeyframePolicy {
-        capacity: l.keyframes,
-        min_distance_m: l.keyframe_distance_m,
-        min_rotation_rad: l.keyframe_rotation_rad,
-        beam_stride: config.filter.sensor.beam_stride.max(1) * 2,
-        min_range_m: config.filter.sensor.min_range_m,
-        max_range_m: l.global_match.max_point_range_m,
-    };
+    let policy = botlab::systems::estimators::particle_filter::keyframe_policy(&config);
     let mut keyframes = ScanKeyframes::default();
     let mut pose = start;
     let (mut ranges, mut angles) = (Vec::new(), Vec::new());

@@ -30,6 +30,20 @@ pub enum ParticleFilterRole {
 /// The particle filter's set-up: its components on the robot (the map `known`, or an empty
 /// one of the platform's geometry), the estimate of a global start, and its four chained
 /// systems in [`EstimateSteps::Estimator`].
+/// When a scan becomes a keyframe of the evidence check, from slam.ron (the bench builds its
+/// keyframes through this too, so that it measures what the robot runs).
+pub fn keyframe_policy(config: &SlamConfig) -> KeyframePolicy {
+    let l = &config.localization;
+    KeyframePolicy {
+        capacity: l.keyframes,
+        min_distance_m: l.keyframe_distance_m,
+        min_rotation_rad: l.keyframe_rotation_rad,
+        beam_stride: config.filter.sensor.beam_stride.max(1) * 2,
+        min_range_m: config.filter.sensor.min_range_m,
+        max_range_m: l.global_match.max_point_range_m,
+    }
+}
+
 pub fn add_particle_filter(
     world: &mut World,
     schedule: &mut Schedule,
@@ -348,14 +362,7 @@ pub fn pf_resample_system(
         );
         let l = &config.localization;
         if *role == ParticleFilterRole::KnownMap {
-            let policy = KeyframePolicy {
-                capacity: l.keyframes,
-                min_distance_m: l.keyframe_distance_m,
-                min_rotation_rad: l.keyframe_rotation_rad,
-                beam_stride: config.filter.sensor.beam_stride.max(1) * 2,
-                min_range_m: config.filter.sensor.min_range_m,
-                max_range_m: l.global_match.max_point_range_m,
-            };
+            let policy = keyframe_policy(&config);
             filter.keyframes.offer(
                 &filter.scan_odometry,
                 &filter.deskewed_ranges_m,
