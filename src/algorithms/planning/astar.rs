@@ -1,6 +1,7 @@
 //! A* on a [`PlanningGrid`]: 8-connected, no corner cutting, octile heuristic, step costs that
 //! grow near obstacles; the cell path shortened into few safe straight segments.
 
+use super::landmarks::{LANDMARKS, Landmarks};
 use super::planning_grid::{BLOCKED, PlanningGrid};
 use super::shortening::shorten;
 use std::collections::BinaryHeap;
@@ -75,13 +76,27 @@ struct CellState {
     parent: u32,
     /// Cost from the start, cells.
     g: f32,
+    /// The heuristic's bound to the goal, cells, computed once when the cell is first reached.
+    h: f32,
 }
 
-/// The A* planner. It owns its buffers (per-cell search state stamped with a generation, the
-/// open list, the cell path, the shortening's candidates), so planning again and again on a
-/// map allocates only the returned waypoints.
+/// When the planner builds landmark tables ([`Landmarks`]) for a grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LandmarkPolicy {
+    /// Never: the octile heuristic only.
+    Never,
+    /// Once the octile searches on one grid version have expanded as many cells as building
+    /// the tables would (a Dijkstra per landmark, and one to seed the choice, over the largest
+    /// region): the rent-or-buy rule, so the tables never cost more than the searches
+    /// already done on that grid. A map rebuilt every replan with few searches on each never
+    /// pays for them; a map searched again and again does once.
+    #[default]
+    WhenWorthIt,
+}
+
+/// The per-cell search state, the open list and the last path: what one search fills.
 #[derive(Clone, Debug, Default)]
-pub struct Planner {
+struct Search {
     cells: Vec<CellState>,
     generation: u32,
     /// Open list; see [`open_key`].
@@ -89,7 +104,21 @@ pub struct Planner {
     path: Vec<u32>,
     /// Cost from the start to each cell of `path`, m.
     path_costs_m: Vec<f64>,
+}
+
+/// The A* planner. It owns its buffers (per-cell search state stamped with a generation, the
+/// open list, the cell path, the shortening's candidates), so planning again and again on a
+/// map allocates only the returned waypoints (and, once per grid version when
+/// [`LandmarkPolicy::WhenWorthIt`] finds them worth it, the landmark tables).
+#[derive(Clone, Debug, Default)]
+pub struct Planner {
+    search: Search,
     candidates: Vec<([f64; 2], f64)>,
+    policy: LandmarkPolicy,
+    /// Tables of one grid version; used only on a grid of that version.
+    landmarks: Option<Landmarks>,
+    /// Cells expanded by octile searches on one grid version: (version, cells).
+    octile_expanded: (u64, usize),
 }
 
 /// Heap key: the lowest f first and, among equal f, the highest g (the node nearest the goal),
@@ -100,9 +129,35 @@ fn open_key(f: f32, g: f32) -> u64 {
 }
 
 impl Planner {
-    /// A planner with empty buffers; they grow on first use.
+    /// A planner with empty buffers; they grow on first use. It builds landmark tables when
+    /// they are worth it ([`LandmarkPolicy::WhenWorthIt`]).
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A planner that builds landmark tables by `policy`.
+    pub fn with_policy(policy: LandmarkPolicy) -> Self {
+        Self {
+            policy,
+            ..Self::default()
+        }
+    }
+
+    /// Builds landmark tables for `grid` now (unless it already has them), whatever the
+    /// policy: for a caller that knows it will search one map many times.
+    pub fn build_landmarks(&mut self, grid: &PlanningGrid) {
+        if !self.has_landmarks_for(grid) {
+            self.landmarks = Landmarks::build(grid);
+        }
+    }
+
+    /// Whether the planner holds landmark tables built for `grid`'s version.
+    pub fn has_landmarks_for(&self, grid: &PlanningGrid) -> bool {
+        grid.version() != 0
+            && self
+                .landmarks
+                .as_ref()
+                .is_some_and(|l| l.version() == grid.version())
     }
 
     /// Plans on `grid` from the point `start` to the point `goal` (m, map frame).
@@ -110,7 +165,9 @@ impl Planner {
     /// A start or goal outside the map, in an unsafe cell or in another connected region
     /// answers at once; otherwise A* finds the cheapest grid path (steps of 1 or sqrt 2 cells,
     /// each weighted by the entered cell's step cost, no diagonal past an unsafe cell), which is
-    /// then shortened into straight segments that stay in safe cells.
+    /// then shortened into straight segments that stay in safe cells. With landmark tables for
+    /// this grid (and the start's region) the heuristic is the larger of the octile distance
+    /// and the landmark bound; either is admissible and consistent, so the path is cheapest.
     pub fn plan(
         &mut self,
         grid: &PlanningGrid,
@@ -134,16 +191,27 @@ impl Planner {
             return Err(NoPath::Unreachable);
         }
         let padded = |(x, y): (i64, i64)| grid.padded(x, y).ok_or(NoPath::Unreachable);
-        let expanded = self.search(grid, padded(start_cell)?, padded(goal_cell)?)?;
+        let (start_padded, goal_padded) = (padded(start_cell)?, padded(goal_cell)?);
+        let landmarks = self
+            .landmarks
+            .as_ref()
+            .filter(|l| grid.version() != 0 && l.version() == grid.version())
+            .filter(|l| l.region() == start_region);
+        let expanded = self
+            .search
+            .run(grid, start_padded, goal_padded, landmarks)?;
+        if landmarks.is_none() {
+            self.count_octile_search(grid, start_region, expanded);
+        }
         let mut path = PlannedPath {
             waypoints: Vec::new(),
-            grid_cells: self.path.len(),
+            grid_cells: self.search.path.len(),
             expanded,
         };
         shorten(
             grid,
-            &self.path,
-            &self.path_costs_m,
+            &self.search.path,
+            &self.search.path_costs_m,
             start,
             goal,
             &mut self.candidates,
@@ -152,9 +220,87 @@ impl Planner {
         Ok(path)
     }
 
-    /// A* from padded cell `start` to `goal`; the cell path goes into `self.path`. Returns
-    /// the number of expanded cells.
-    fn search(&mut self, grid: &PlanningGrid, start: usize, goal: usize) -> Result<usize, NoPath> {
+    /// Counts an octile search's expansions on `grid`, building landmark tables for the next
+    /// searches once they are worth it (see [`LandmarkPolicy::WhenWorthIt`]).
+    fn count_octile_search(&mut self, grid: &PlanningGrid, region: u32, expanded: usize) {
+        if self.policy == LandmarkPolicy::Never || grid.version() == 0 {
+            return;
+        }
+        if self.octile_expanded.0 != grid.version() {
+            self.octile_expanded = (grid.version(), 0);
+        }
+        self.octile_expanded.1 += expanded;
+        let table_cost = (LANDMARKS + 1) * grid.largest_region_cells();
+        if self.octile_expanded.1 >= table_cost
+            && grid.largest_region() == Some(region)
+            && !self.has_landmarks_for(grid)
+        {
+            self.landmarks = Landmarks::build(grid);
+        }
+    }
+
+    /// The cost of the last successful plan's grid path (start cell centre to goal cell
+    /// centre, step lengths times step costs), m.
+    pub fn last_grid_cost_m(&self) -> f64 {
+        self.search.path_costs_m.last().copied().unwrap_or(0.0)
+    }
+
+    /// The grid path of the last successful plan, as cells (x, y) from start to goal.
+    pub fn last_grid_path(&self, grid: &PlanningGrid) -> Vec<(usize, usize)> {
+        let stride = grid.stride().max(1);
+        self.search
+            .path
+            .iter()
+            .map(|&p| {
+                let p = p as usize;
+                (
+                    (p % stride).saturating_sub(1),
+                    (p / stride).saturating_sub(1),
+                )
+            })
+            .collect()
+    }
+}
+
+impl Search {
+    /// A* from padded cell `start` to `goal`, with the landmark bound when `landmarks` (built
+    /// for this grid and the start's region) are given; the cell path goes into `self.path`.
+    /// Returns the number of expanded cells.
+    fn run(
+        &mut self,
+        grid: &PlanningGrid,
+        start: usize,
+        goal: usize,
+        landmarks: Option<&Landmarks>,
+    ) -> Result<usize, NoPath> {
+        let stride = grid.stride();
+        let (goal_x, goal_y) = ((goal % stride) as f32, (goal / stride) as f32);
+        // Octile distance to the goal, cells; from coordinates, so that no neighbour costs a
+        // division. Every step costs at least its length, so it is a lower bound.
+        let octile = move |x: f32, y: f32| {
+            let (dx, dy) = ((x - goal_x).abs(), (y - goal_y).abs());
+            dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
+        };
+        match landmarks {
+            None => self.astar(grid, start, goal, |_, x, y| octile(x, y)),
+            Some(tables) => {
+                let goal_row = *tables.row(goal);
+                self.astar(grid, start, goal, |cell, x, y| {
+                    octile(x, y).max(Landmarks::bound(tables.row(cell), &goal_row))
+                })
+            }
+        }
+    }
+
+    /// A* with `heuristic(padded cell, x, y)`, a consistent lower bound to `goal`, cells.
+    #[inline(always)]
+    fn astar(
+        &mut self,
+        grid: &PlanningGrid,
+        start: usize,
+        goal: usize,
+        heuristic: impl Fn(usize, f32, f32) -> f32,
+    ) -> Result<usize, NoPath> {
         let costs = grid.step_costs();
         let stride = grid.stride();
         if self.cells.len() != costs.len() {
@@ -169,25 +315,17 @@ impl Planner {
             self.generation = 1;
         }
         let generation = self.generation;
-        let (goal_x, goal_y) = ((goal % stride) as f32, (goal / stride) as f32);
-        // Octile distance to the goal, cells; from coordinates, so that no neighbour costs a
-        // division.
-        let heuristic = |x: f32, y: f32| {
-            let (dx, dy) = ((x - goal_x).abs(), (y - goal_y).abs());
-            dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
-        };
         self.open.clear();
+        let start_xy = ((start % stride) as f32, (start / stride) as f32);
+        let start_h = heuristic(start, start_xy.0, start_xy.1);
         self.cells[start] = CellState {
             stamp: generation,
             closed: false,
             parent: start as u32,
             g: 0.0,
+            h: start_h,
         };
-        let start_xy = ((start % stride) as f32, (start / stride) as f32);
-        self.open.push((
-            open_key(heuristic(start_xy.0, start_xy.1), 0.0),
-            start as u32,
-        ));
+        self.open.push((open_key(start_h, 0.0), start as u32));
         let mut expanded = 0;
         while let Some((_, cell)) = self.open.pop() {
             let cell = cell as usize;
@@ -219,6 +357,7 @@ impl Planner {
                         closed: false,
                         parent: cell as u32,
                         g: g_new,
+                        h: heuristic(n, nx, ny),
                     };
                 } else if s.closed || g_new >= s.g {
                     return;
@@ -226,8 +365,7 @@ impl Planner {
                     s.g = g_new;
                     s.parent = cell as u32;
                 }
-                self.open
-                    .push((open_key(g_new + heuristic(nx, ny), g_new), n as u32));
+                self.open.push((open_key(g_new + s.h, g_new), n as u32));
             };
             relax(left, x - 1.0, y, 1.0);
             relax(right, x + 1.0, y, 1.0);
@@ -268,21 +406,6 @@ impl Planner {
         }
         self.path.reverse();
         self.path_costs_m.reverse();
-    }
-
-    /// The grid path of the last successful plan, as cells (x, y) from start to goal.
-    pub fn last_grid_path(&self, grid: &PlanningGrid) -> Vec<(usize, usize)> {
-        let stride = grid.stride().max(1);
-        self.path
-            .iter()
-            .map(|&p| {
-                let p = p as usize;
-                (
-                    (p % stride).saturating_sub(1),
-                    (p / stride).saturating_sub(1),
-                )
-            })
-            .collect()
     }
 }
 
@@ -445,7 +568,7 @@ mod tests {
         let grid = PlanningGrid::new(&map, &open_params());
         let mut planner = Planner::new();
         let first = planner.plan(&grid, [0.5, 0.5], [3.5, 0.5]).expect("path");
-        planner.generation = u32::MAX - 1;
+        planner.search.generation = u32::MAX - 1;
         for _ in 0..3 {
             assert_eq!(
                 planner.plan(&grid, [0.5, 0.5], [3.5, 0.5]),

@@ -3,6 +3,10 @@
 
 use super::obstacle_distance::ObstacleDistanceGrid;
 use crate::map::{GridGeometry, OccupancyGrid};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// The next grid version ([`PlanningGrid::version`]); 0 is never given out.
+static NEXT_VERSION: AtomicU64 = AtomicU64::new(1);
 
 /// The planner's parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -64,8 +68,16 @@ pub struct PlanningGrid {
     stride: usize,
     /// Number of regions.
     regions: u32,
+    /// The largest region and its cell count (None without safe cells).
+    largest_region: Option<(u32, usize)>,
     /// Breadth-first queue of the labelling, kept for the next rebuild.
     queue: Vec<u32>,
+    /// Identifies the step costs: a rebuild that changes any (or the row length) takes a new
+    /// version, one that leaves them all as they were keeps it. Tables computed from a grid
+    /// (the planner's landmarks) are valid exactly while the version is theirs.
+    version: u64,
+    /// The step costs before the last rebuild, to tell whether it changed them.
+    previous_step_cost: Vec<f32>,
 }
 
 impl PlanningGrid {
@@ -82,7 +94,16 @@ impl PlanningGrid {
         self.params = *params;
         self.obstacles.compute(map, params.unknown_is_obstacle);
         self.safe_above_m = unsafe_distance_limit_m(params.robot_radius_m, map.resolution_m);
+        let previous_stride = self.stride;
+        std::mem::swap(&mut self.step_cost, &mut self.previous_step_cost);
         self.fill_step_costs();
+        // Region labels follow from the step costs alone, so equal costs keep the version.
+        let unchanged = self.version != 0
+            && previous_stride == self.stride
+            && self.previous_step_cost == self.step_cost;
+        if !unchanged {
+            self.version = NEXT_VERSION.fetch_add(1, Ordering::Relaxed);
+        }
         self.label_regions();
     }
 
@@ -115,6 +136,7 @@ impl PlanningGrid {
         self.region.clear();
         self.region.resize(self.step_cost.len(), NO_REGION);
         self.regions = 0;
+        self.largest_region = None;
         let stride = self.stride;
         for seed in 0..self.step_cost.len() {
             if self.step_cost[seed] == BLOCKED || self.region[seed] != NO_REGION {
@@ -136,6 +158,12 @@ impl PlanningGrid {
                         self.queue.push(n as u32);
                     }
                 }
+            }
+            if self
+                .largest_region
+                .is_none_or(|(_, size)| self.queue.len() > size)
+            {
+                self.largest_region = Some((label, self.queue.len()));
             }
         }
     }
@@ -172,6 +200,26 @@ impl PlanningGrid {
     /// Number of connected regions of safe cells.
     pub fn region_count(&self) -> u32 {
         self.regions
+    }
+
+    /// The largest connected region (the first of equal ones), None without safe cells.
+    pub fn largest_region(&self) -> Option<u32> {
+        self.largest_region.map(|(label, _)| label)
+    }
+
+    /// Cells of the largest connected region (0 without safe cells).
+    pub fn largest_region_cells(&self) -> usize {
+        self.largest_region.map_or(0, |(_, size)| size)
+    }
+
+    /// The version of the step costs: equal versions mean equal costs (see the field).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Region labels of the padded cells (0: unsafe).
+    pub(crate) fn region_labels(&self) -> &[u32] {
+        &self.region
     }
 
     /// Padded index of cell (x, y), or `None` outside the map.
