@@ -21,7 +21,8 @@ use std::time::{Duration, Instant};
 /// `botlab eval` options.
 #[derive(Args, Debug, Clone)]
 pub struct EvalOptions {
-    /// World kinds, comma-separated (see `botlab world --help`).
+    /// World kinds, comma-separated: maze, rooms, office, cluttered, corridor, open,
+    /// symmetric (see `botlab world --help`).
     #[arg(long, value_delimiter = ',', default_value = "maze")]
     pub kinds: Vec<String>,
     /// Seeds: `1-30`, `5`, `1,4,9`, `1-3,10001-10003`. Tune on 1-100; report on 10001-10100.

@@ -5,7 +5,9 @@
 use crate::app::{RunError, write_new_file};
 use crate::config::ConfigSet;
 use crate::worlds::{
-    GeneratedWorld, MazeParams, RoomsParams, check_tour, generate_maze, generate_rooms, leak_from,
+    ClutteredParams, CorridorParams, GeneratedWorld, MazeParams, OfficeParams, OpenParams,
+    RoomsParams, SymmetricParams, Symmetry, check_tour, generate_cluttered, generate_corridor,
+    generate_maze, generate_office, generate_open, generate_rooms, generate_symmetric, leak_from,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,6 +21,18 @@ pub enum WorldCommand {
     /// A grid of square rooms, a door through every shared wall, boxes in the rooms;
     /// `--identical` makes every room the same.
     Rooms(RoomsOptions),
+    /// A corridor with a row of rooms off each side, each through its own door, desks in
+    /// the rooms.
+    Office(OfficeOptions),
+    /// A hall full of boxes and pillars, kept clear of a back-and-forth tour.
+    Cluttered(ClutteredOptions),
+    /// Long featureless corridors joined at right angles (an L, U, S, ...): scans alias
+    /// along them.
+    Corridor(CorridorOptions),
+    /// A large hall with few features, its far walls beyond the lidar's range (sim.ron).
+    Open(OpenOptions),
+    /// A hall whose boxes and walls repeat under a half turn or a mirror.
+    Symmetric(SymmetricOptions),
 }
 
 impl WorldCommand {
@@ -26,6 +40,11 @@ impl WorldCommand {
         match self {
             Self::Maze(options) => &options.output,
             Self::Rooms(options) => &options.output,
+            Self::Office(options) => &options.output,
+            Self::Cluttered(options) => &options.output,
+            Self::Corridor(options) => &options.output,
+            Self::Open(options) => &options.output,
+            Self::Symmetric(options) => &options.output,
         }
     }
 }
@@ -119,6 +138,216 @@ pub struct RoomsOptions {
     pub output: OutputArgs,
 }
 
+/// What `botlab world office` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct OfficeOptions {
+    /// Seed of the generator (the same seed, the same office).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Length of the corridor, m: 3 to 48, a whole number of 0.05 m cells.
+    #[arg(
+        long = "length-m",
+        default_value_t = 8.0,
+        allow_negative_numbers = true
+    )]
+    pub length_m: f64,
+    /// Width of the corridor, m: 0.8 to 3.
+    #[arg(
+        long = "corridor-m",
+        default_value_t = 1.4,
+        allow_negative_numbers = true
+    )]
+    pub corridor_m: f64,
+    /// Width of a room along the corridor, about, m: 1.5 to 8 (as many rooms as fit, each
+    /// within a quarter of their average).
+    #[arg(
+        long = "room-width-m",
+        default_value_t = 2.5,
+        allow_negative_numbers = true
+    )]
+    pub room_width_m: f64,
+    /// Depth of a room away from the corridor, m: 1.5 to 8.
+    #[arg(
+        long = "room-depth-m",
+        default_value_t = 2.5,
+        allow_negative_numbers = true
+    )]
+    pub room_depth_m: f64,
+    /// Door width, m (whole 0.05 m cells).
+    #[arg(long = "door-m", default_value_t = 0.8, allow_negative_numbers = true)]
+    pub door_m: f64,
+    /// Desks per room, 0 to 4 (0.3 m to 0.6 m, clear of the tour).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub boxes: u32,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// What `botlab world cluttered` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ClutteredOptions {
+    /// Seed of the generator (the same seed, the same hall).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Width of the hall, walls included, m (up to 50).
+    #[arg(long = "width-m", default_value_t = 8.0, allow_negative_numbers = true)]
+    pub width_m: f64,
+    /// Height of the hall, m (up to 50).
+    #[arg(
+        long = "height-m",
+        default_value_t = 8.0,
+        allow_negative_numbers = true
+    )]
+    pub height_m: f64,
+    /// Boxes to place, 0 to 200 (0.3 m to 0.9 m a side; those that find no place clear of
+    /// the tour are left out).
+    #[arg(long, default_value_t = 12, allow_negative_numbers = true)]
+    pub boxes: u32,
+    /// Pillars to place, 0 to 200 (0.08 m to 0.2 m radius).
+    #[arg(long, default_value_t = 8, allow_negative_numbers = true)]
+    pub pillars: u32,
+    /// Distance between the tour's lanes, m: 1 to 5.
+    #[arg(long = "lane-m", default_value_t = 1.6, allow_negative_numbers = true)]
+    pub lane_m: f64,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// What `botlab world corridor` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct CorridorOptions {
+    /// Seed of the generator (the same seed, the same corridors).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Straight legs, 1 to 6, joined at right angles (2: an L; 3: a U, S or Z).
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true)]
+    pub legs: u32,
+    /// Longest leg, corner to corner on the centre line, m: 3 to 40; each leg is drawn
+    /// between half of it and all of it.
+    #[arg(
+        long = "length-m",
+        default_value_t = 8.0,
+        allow_negative_numbers = true
+    )]
+    pub length_m: f64,
+    /// Width of the corridor, m: 0.6 to 2.
+    #[arg(
+        long = "corridor-m",
+        default_value_t = 1.2,
+        allow_negative_numbers = true
+    )]
+    pub corridor_m: f64,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// What `botlab world open` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct OpenOptions {
+    /// Seed of the generator (the same seed, the same hall).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Width of the hall, walls included, m (up to 50); the longer side's inside must exceed
+    /// the lidar's range (sim.ron `lidar.max_range_m`).
+    #[arg(
+        long = "width-m",
+        default_value_t = 18.0,
+        allow_negative_numbers = true
+    )]
+    pub width_m: f64,
+    /// Height of the hall, m (up to 50).
+    #[arg(
+        long = "height-m",
+        default_value_t = 12.0,
+        allow_negative_numbers = true
+    )]
+    pub height_m: f64,
+    /// Pillars to place, 0 to 50 (0.1 m to 0.25 m radius, 1 m apart).
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true)]
+    pub pillars: u32,
+    /// Boxes to place, 0 to 50 (0.4 m to 1 m a side).
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true)]
+    pub boxes: u32,
+    /// Distance between the tour's lanes, m: 1 to 5.
+    #[arg(long = "lane-m", default_value_t = 3.0, allow_negative_numbers = true)]
+    pub lane_m: f64,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
+/// What `botlab world symmetric` takes.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SymmetricOptions {
+    /// Seed of the generator (the same seed, the same hall).
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// The hall's symmetry: the half turn about its centre, the mirror across its vertical
+    /// centre line, or both mirrors.
+    #[arg(long, value_enum, default_value_t = Symmetry::HalfTurn)]
+    pub symmetry: Symmetry,
+    /// Width of the hall, walls included, m (up to 50).
+    #[arg(long = "width-m", default_value_t = 8.0, allow_negative_numbers = true)]
+    pub width_m: f64,
+    /// Height of the hall, m (up to 50).
+    #[arg(
+        long = "height-m",
+        default_value_t = 6.0,
+        allow_negative_numbers = true
+    )]
+    pub height_m: f64,
+    /// Boxes to draw, 0 to 50, each copied by the symmetry (0.3 m to 0.8 m a side).
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true)]
+    pub boxes: u32,
+    /// Free-standing walls to draw, 0 to 50, each copied (1 m to 3 m long).
+    #[arg(long, default_value_t = 2, allow_negative_numbers = true)]
+    pub walls: u32,
+    /// Distance between the tour's lanes, m: 1 to 5.
+    #[arg(long = "lane-m", default_value_t = 1.5, allow_negative_numbers = true)]
+    pub lane_m: f64,
+    /// Wall thickness, 0.05 m cells: 1 to 4.
+    #[arg(
+        long = "wall-cells",
+        default_value_t = 2,
+        allow_negative_numbers = true
+    )]
+    pub wall_cells: u32,
+    /// Output folder and config.
+    #[command(flatten)]
+    pub output: OutputArgs,
+}
+
 /// The world of `command`, checked (closed, tour reachable by the missions' planner rule);
 /// errors name the option.
 pub fn generate(command: &WorldCommand) -> Result<GeneratedWorld, RunError> {
@@ -144,6 +373,57 @@ pub fn generate(command: &WorldCommand) -> Result<GeneratedWorld, RunError> {
             door_m: o.door_m,
             boxes: o.boxes,
             identical: o.identical,
+            robot_radius_m,
+        }),
+        WorldCommand::Office(o) => generate_office(&OfficeParams {
+            seed: o.seed,
+            length_m: o.length_m,
+            corridor_m: o.corridor_m,
+            room_width_m: o.room_width_m,
+            room_depth_m: o.room_depth_m,
+            door_m: o.door_m,
+            boxes: o.boxes,
+            wall_cells: o.wall_cells,
+            robot_radius_m,
+        }),
+        WorldCommand::Cluttered(o) => generate_cluttered(&ClutteredParams {
+            seed: o.seed,
+            width_m: o.width_m,
+            height_m: o.height_m,
+            boxes: o.boxes,
+            pillars: o.pillars,
+            lane_m: o.lane_m,
+            wall_cells: o.wall_cells,
+            robot_radius_m,
+        }),
+        WorldCommand::Corridor(o) => generate_corridor(&CorridorParams {
+            seed: o.seed,
+            legs: o.legs,
+            length_m: o.length_m,
+            corridor_m: o.corridor_m,
+            wall_cells: o.wall_cells,
+            robot_radius_m,
+        }),
+        WorldCommand::Open(o) => generate_open(&OpenParams {
+            seed: o.seed,
+            width_m: o.width_m,
+            height_m: o.height_m,
+            pillars: o.pillars,
+            boxes: o.boxes,
+            lane_m: o.lane_m,
+            wall_cells: o.wall_cells,
+            lidar_range_m: configs.sim.lidar.max_range_m,
+            robot_radius_m,
+        }),
+        WorldCommand::Symmetric(o) => generate_symmetric(&SymmetricParams {
+            seed: o.seed,
+            symmetry: o.symmetry,
+            width_m: o.width_m,
+            height_m: o.height_m,
+            boxes: o.boxes,
+            walls: o.walls,
+            lane_m: o.lane_m,
+            wall_cells: o.wall_cells,
             robot_radius_m,
         }),
     }

@@ -349,16 +349,10 @@ pub fn generate_maze(params: &MazeParams) -> Result<GeneratedWorld, WorldError> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algorithms::planning::{Planner, PlannerParams};
+    use crate::algorithms::planning::Planner;
+    use crate::worlds::test_support::mission_params;
     use crate::worlds::{check_tour, leak_from};
     use proptest::prelude::*;
-
-    /// The missions' planner parameters for the shipped robot (robot.ron 0.1 m + planner.ron's
-    /// 0.08 m margin, the rest planner.ron's defaults).
-    fn mission_params() -> PlannerParams {
-        let configs = crate::config::ConfigSet::load(None).expect("embedded defaults");
-        configs.planner.mission_params(configs.robot.robot_radius_m)
-    }
 
     fn maze(seed: u64) -> GeneratedWorld {
         generate_maze(&MazeParams {

@@ -354,15 +354,11 @@ pub fn generate_rooms(params: &RoomsParams) -> Result<GeneratedWorld, WorldError
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algorithms::planning::{Planner, PlannerParams, PlanningGrid};
+    use crate::algorithms::planning::{Planner, PlanningGrid};
     use crate::map::OccupancyGrid;
+    use crate::worlds::test_support::mission_params;
     use crate::worlds::{check_tour, leak_from};
     use proptest::prelude::*;
-
-    fn mission_params() -> PlannerParams {
-        let configs = crate::config::ConfigSet::load(None).expect("embedded defaults");
-        configs.planner.mission_params(configs.robot.robot_radius_m)
-    }
 
     fn rooms(seed: u64, identical: bool) -> GeneratedWorld {
         generate_rooms(&RoomsParams {

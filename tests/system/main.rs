@@ -48,3 +48,4 @@ mod truth_check;
 mod truth_isolation;
 mod watchdog;
 mod wheel_speed_step;
+mod world_kinds;
