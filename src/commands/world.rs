@@ -315,8 +315,8 @@ pub struct SymmetricOptions {
     pub seed: u64,
     /// The hall's symmetry: the half turn about its centre, the mirror across its vertical
     /// centre line, or both mirrors.
-    #[arg(long, value_enum, default_value_t = Symmetry::HalfTurn)]
-    pub symmetry: Symmetry,
+    #[arg(long, value_enum, default_value_t = SymmetryOption::HalfTurn)]
+    pub symmetry: SymmetryOption,
     /// Width of the hall, walls included, m (up to 50).
     #[arg(long = "width-m", default_value_t = 8.0, allow_negative_numbers = true)]
     pub width_m: f64,
@@ -346,6 +346,27 @@ pub struct SymmetricOptions {
     /// Output folder and config.
     #[command(flatten)]
     pub output: OutputArgs,
+}
+
+/// `--symmetry`'s values (the generator's [`Symmetry`], spelled for the command line).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SymmetryOption {
+    /// The half turn about the centre (2-fold rotational symmetry).
+    HalfTurn,
+    /// The mirror across the vertical centre line.
+    Mirror,
+    /// Both mirrors (and so the half turn).
+    Both,
+}
+
+impl From<SymmetryOption> for Symmetry {
+    fn from(option: SymmetryOption) -> Self {
+        match option {
+            SymmetryOption::HalfTurn => Self::HalfTurn,
+            SymmetryOption::Mirror => Self::Mirror,
+            SymmetryOption::Both => Self::Both,
+        }
+    }
 }
 
 /// The world of `command`, checked (closed, tour reachable by the missions' planner rule);
@@ -417,7 +438,7 @@ pub fn generate(command: &WorldCommand) -> Result<GeneratedWorld, RunError> {
         }),
         WorldCommand::Symmetric(o) => generate_symmetric(&SymmetricParams {
             seed: o.seed,
-            symmetry: o.symmetry,
+            symmetry: o.symmetry.into(),
             width_m: o.width_m,
             height_m: o.height_m,
             boxes: o.boxes,

@@ -13,7 +13,7 @@ use super::{CellMap, GeneratedWorld, Hall, Obstacle, Placement, RESOLUTION_M, Wo
 use rand::RngExt;
 
 /// Which symmetry the hall has.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Symmetry {
     /// The half turn about the centre (2-fold rotational symmetry).
     HalfTurn,
