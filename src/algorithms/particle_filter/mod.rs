@@ -23,6 +23,7 @@ mod estimate;
 mod global_match;
 mod init;
 mod keyframes;
+mod odometry_gate;
 mod resample;
 mod sensor;
 
@@ -36,6 +37,9 @@ pub use global_match::{
 };
 pub use init::{FreeCells, init_around, init_global};
 pub use keyframes::{KeyframePolicy, ScanKeyframes};
+pub use odometry_gate::{
+    GateCorrection, MotionNoise, OdometryGate, OdometryGateParams, shift_particles,
+};
 pub use resample::{
     RecoveryAverages, ResampleReport, ResamplingParams, effective_sample_size, kld_particle_count,
     resample_if_needed, systematic_resample,
@@ -64,6 +68,8 @@ pub struct ParticleFilterParams {
     pub resampling: ResamplingParams,
     /// Clustering of the published pose.
     pub estimate: EstimateParams,
+    /// SLAM only: how far the estimate may leave odometry's (see `odometry_gate`).
+    pub odometry_gate: OdometryGateParams,
 }
 
 impl ParticleFilterParams {
@@ -74,6 +80,8 @@ impl ParticleFilterParams {
         self.resampling
             .check(checker, &format!("{prefix}.resampling"));
         self.estimate.check(checker, &format!("{prefix}.estimate"));
+        self.odometry_gate
+            .check(checker, &format!("{prefix}.odometry_gate"));
     }
 }
 

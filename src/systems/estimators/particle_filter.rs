@@ -5,10 +5,10 @@
 
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
-    Candidate, DistanceMap, Evidence, FreeCells, KeyframePolicy, LikelihoodField, OdometryMotion,
-    SensorModelParams, apply_action_model, distinct_poses, estimate_pose, evidence_check,
-    find_clusters, init_around, init_global, moved_enough, resample_if_needed, reseed_around,
-    sensor_update, sensor_update_parallel,
+    Candidate, DistanceMap, Evidence, FreeCells, KeyframePolicy, LikelihoodField, MotionNoise,
+    OdometryGate, OdometryMotion, SensorModelParams, apply_action_model, distinct_poses,
+    estimate_pose, evidence_check, find_clusters, init_around, init_global, moved_enough,
+    resample_if_needed, reseed_around, sensor_update, sensor_update_parallel, shift_particles,
 };
 use crate::components::*;
 use crate::config::{RobotConfig, SlamConfig};
@@ -26,6 +26,10 @@ pub enum ParticleFilterRole {
     /// MCL on a known map: random injection when the fit drops; lost when it stays low.
     KnownMap,
 }
+
+/// SLAM's odometry gate (`particle_filter::OdometryGate`), on the robot of a mapping filter.
+#[derive(Component, Clone, Debug, Default)]
+pub struct SlamOdometryGate(pub OdometryGate);
 
 /// The particle filter's set-up: its components on the robot (the map `known`, or an empty
 /// one of the platform's geometry), the estimate of a global start, and its four chained
@@ -53,6 +57,11 @@ pub fn add_particle_filter(
             .insert(EstimatedPose(Pose2::new(sx / n, sy / n, 0.0)));
     }
     world.entity_mut(setup.robot).insert(parts);
+    if role == ParticleFilterRole::Mapping {
+        world
+            .entity_mut(setup.robot)
+            .insert(SlamOdometryGate::default());
+    }
     world.insert_resource(role);
     schedule.add_systems(
         (
@@ -326,9 +335,17 @@ pub fn pf_resample_system(
     clock: Res<Clock>,
     role: Res<ParticleFilterRole>,
     mut rng: ResMut<EstimatorRng>,
-    mut query: Query<(&mut ParticleFilter, &mut LocalizationStatus, &MapLikelihood), With<Robot>>,
+    mut query: Query<
+        (
+            &mut ParticleFilter,
+            &mut LocalizationStatus,
+            &MapLikelihood,
+            Option<&mut SlamOdometryGate>,
+        ),
+        With<Robot>,
+    >,
 ) {
-    for (mut filter, mut status, likelihood) in &mut query {
+    for (mut filter, mut status, likelihood, gate) in &mut query {
         let filter = &mut *filter;
         if filter.step != FilterStep::Updated || filter.updates == 0 {
             continue;
@@ -370,7 +387,11 @@ pub fn pf_resample_system(
             l.max_candidates,
             &mut filter.clusters,
         );
-        if let Some(e) = estimate_pose(&mut filter.particles, &config.filter.estimate) {
+        let mut estimate = estimate_pose(&mut filter.particles, &config.filter.estimate);
+        if let (Some(e), Some(mut gate)) = (&mut estimate, gate) {
+            gate_against_odometry(&mut gate.0, filter, e, &config);
+        }
+        if let Some(e) = estimate {
             status.std_xy_m = e.covariance[0][0].max(e.covariance[1][1]).max(0.0).sqrt();
             status.std_theta_rad = e.covariance[2][2].max(0.0).sqrt();
             status.cluster_weight = e.cluster_weight;
@@ -416,6 +437,40 @@ pub fn pf_resample_system(
         }
         filter.rule_last_theta_rad = Some(filter.scan_odometry.theta_rad);
         status.particles = filter.particles.len();
+    }
+}
+
+/// SLAM's odometry gate on this update's estimate `e`: when the estimate left odometry's
+/// further than the action model's noise allows, the particles and `e` move back rigidly.
+fn gate_against_odometry(
+    gate: &mut OdometryGate,
+    filter: &mut ParticleFilter,
+    e: &mut crate::algorithms::particle_filter::PoseEstimate,
+    config: &SlamConfig,
+) {
+    let action = &config.filter.action;
+    let noise = gate
+        .last_odometry()
+        .and_then(|last| {
+            OdometryMotion::between(&last, &filter.scan_odometry, action.in_place_translation_m)
+        })
+        .map_or(MotionNoise::default(), |motion| {
+            MotionNoise::of(&motion, action)
+        });
+    if let Some(correction) = gate.update(
+        &e.pose,
+        &filter.scan_odometry,
+        noise,
+        &config.filter.odometry_gate,
+    ) {
+        shift_particles(&mut filter.particles, &correction);
+        e.pose = correction.apply_to(&e.pose);
+        tracing::trace!(
+            "odometry gate: estimate moved back by ({:+.4}, {:+.4}) m, {:+.4} rad",
+            correction.dx_m,
+            correction.dy_m,
+            correction.dtheta_rad
+        );
     }
 }
 
