@@ -29,6 +29,8 @@ pub struct MapLikelihood {
     pub obstacles: Option<Grid<bool>>,
     /// Metres from each cell to the nearest obstacle.
     pub distances: Option<Grid<f32>>,
+    /// Metres from each obstacle cell to the nearest known-free cell (its depth).
+    pub depths: Option<Grid<f32>>,
     /// Distance-transform workspace.
     pub transform: DistanceTransform,
 }

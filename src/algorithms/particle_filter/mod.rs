@@ -46,7 +46,7 @@ pub use resample::{
 };
 pub use sensor::{
     LikelihoodField, LikelihoodFieldError, ScanEndpoints, SensorModelParams, SensorUpdate,
-    sensor_update, sensor_update_parallel,
+    sensor_update, sensor_update_parallel, use_depth_inside_obstacles,
 };
 
 use crate::config::Checker;

@@ -32,6 +32,9 @@ pub struct SensorModelParams {
     /// many beams): at 1 a single scan can collapse the weights onto one particle; values
     /// below 1 temper that overconfidence.
     pub likelihood_scale: f64,
+    /// An endpoint inside an obstacle scores by its depth from the obstacle's free side
+    /// (see [`use_depth_inside_obstacles`]); false: every obstacle cell scores as a hit.
+    pub score_depth_in_obstacles: bool,
 }
 
 impl Default for SensorModelParams {
@@ -45,6 +48,25 @@ impl Default for SensorModelParams {
             beam_stride: 4,
             outside_log_likelihood: None,
             likelihood_scale: 0.5,
+            score_depth_in_obstacles: true,
+        }
+    }
+}
+
+/// Makes a distance field two-sided: each obstacle cell (distance 0 in `distances_m`) takes
+/// its depth, the distance from it to the nearest known-free cell (`depths_m`, same cells).
+///
+/// A one-sided field scores every endpoint inside a wall as a perfect hit, so a pose that
+/// pushes endpoints into walls loses nothing, while one that leaves them short of a wall
+/// does: against 0.1 m walls (or walls a SLAM map has doubled) the best fit leans into the
+/// walls. In generated 0.5 m mazes that pulled the heading 0.3 degrees an update against the
+/// true map at the true pose, and SLAM ran away (3.8 cm RMS, 72 % of the walls occupied, on
+/// maze seed 2's tour, where odometry alone had 1.6 cm). Scored by depth, an endpoint's fit
+/// is symmetric about the wall's face. Mismatched lengths change the common cells only.
+pub fn use_depth_inside_obstacles(distances_m: &mut [f32], depths_m: &[f32]) {
+    for (d, &depth) in distances_m.iter_mut().zip(depths_m) {
+        if *d == 0.0 {
+            *d = depth;
         }
     }
 }
@@ -560,6 +582,26 @@ pub(crate) mod tests {
         y_m: 0.0,
         yaw_rad: 0.0,
     };
+
+    #[test]
+    fn obstacle_cells_take_their_depth_and_free_cells_keep_their_distance() {
+        // A 3-cell wall (cells 0-2, free side at cell 3) and a free cell 2 cells out.
+        let mut distances = [0.0, 0.0, 0.0, 0.05, 0.1];
+        let depths = [0.15, 0.1, 0.05, 0.0, 0.0];
+        use_depth_inside_obstacles(&mut distances, &depths);
+        assert_eq!(distances, [0.15, 0.1, 0.05, 0.05, 0.1]);
+        // The face's cells score alike from both sides; deeper in scores worse.
+        let p = SensorModelParams::default();
+        assert_eq!(
+            p.log_likelihood_at(f64::from(distances[2])),
+            p.log_likelihood_at(f64::from(distances[3]))
+        );
+        assert!(p.log_likelihood_at(f64::from(distances[0])) < p.log_likelihood_at(0.05));
+        // Shorter depth lists change only the cells they cover.
+        let mut short = [0.0, 0.0];
+        use_depth_inside_obstacles(&mut short, &[0.2]);
+        assert_eq!(short, [0.2, 0.0]);
+    }
 
     #[test]
     fn true_pose_scores_higher_than_offset_poses() {

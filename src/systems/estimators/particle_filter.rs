@@ -9,6 +9,7 @@ use crate::algorithms::particle_filter::{
     OdometryGate, OdometryMotion, SensorModelParams, apply_action_model, distinct_poses,
     estimate_pose, evidence_check, find_clusters, init_around, init_global, moved_enough,
     resample_if_needed, reseed_around, sensor_update, sensor_update_parallel, shift_particles,
+    use_depth_inside_obstacles,
 };
 use crate::components::*;
 use crate::config::{RobotConfig, SlamConfig};
@@ -139,6 +140,32 @@ pub fn refresh_likelihood(
     likelihood
         .transform
         .compute_clamped(obstacles, |&o| o, cap, distances);
+    if params.score_depth_in_obstacles && any_obstacle {
+        // The same mask, turned to the known-free cells: each obstacle cell's depth.
+        for y in 0..fine.height {
+            let row = (y / f) * g.width;
+            for x in 0..fine.width {
+                obstacles.cells[y * fine.width + x] = map.grid.cells[row + x / f] < 0;
+            }
+        }
+        let depths = likelihood
+            .depths
+            .get_or_insert_with(|| Grid::filled(fine, f32::INFINITY));
+        if *depths.geometry() != fine {
+            depths.reshape(fine, f32::INFINITY);
+        }
+        likelihood
+            .transform
+            .compute_clamped(obstacles, |&free| free, cap, depths);
+        use_depth_inside_obstacles(&mut distances.cells, &depths.cells);
+        // Back to the obstacle mask, which the field's users read.
+        for y in 0..fine.height {
+            let row = (y / f) * g.width;
+            for x in 0..fine.width {
+                obstacles.cells[y * fine.width + x] = map.grid.cells[row + x / f] > threshold;
+            }
+        }
+    }
     likelihood.revision = map.revision;
     // The transform measures centre to centre, but a beam ends on an obstacle cell's face,
     // half a (fine) cell before its centre: measured from the face, a true endpoint scores
