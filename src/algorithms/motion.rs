@@ -61,6 +61,35 @@ pub struct RtrParams {
     pub position_tolerance_m: f64,
     /// Closer than this to the target, hold the segment heading instead of aiming at the point, m.
     pub aim_hold_distance_m: f64,
+    /// Braking deceleration onto the target point, m/s^2: the forward speed is at least
+    /// `sqrt(2 * braking_decel_m_s2 * d)` for the distance `d` left, the quickest approach
+    /// that can still stop on the point. A proportional law alone decays exponentially and
+    /// creeps through the last centimetres (2.5 s from 0.2 m to 5 mm at kp 1.5, at every
+    /// corner of a planned path). 0: the PID alone.
+    #[serde(default)]
+    pub braking_decel_m_s2: f64,
+    /// The same for the turns in place, rad/s^2: the turn rate is at least
+    /// `sqrt(2 * braking_decel_rad_s2 * |error|)`. 0: the PID alone.
+    #[serde(default)]
+    pub braking_decel_rad_s2: f64,
+}
+
+/// The PID's output, raised to the braking curve `sqrt(2 * decel * (|error| - tolerance))`
+/// when that is faster in the same direction. The curve reaches zero at the tolerance, so
+/// the robot arrives at the PID's own slow speed there rather than overshooting by what the
+/// wheels' lag carries on (the curve never reverses or exceeds what braking allows).
+fn at_least_braking_curve(pid_output: f64, error: f64, decel: f64, tolerance: f64) -> f64 {
+    if decel <= 0.0 || pid_output * error < 0.0 {
+        return pid_output;
+    }
+    let braking = (2.0 * decel * (error.abs() - tolerance).max(0.0))
+        .sqrt()
+        .copysign(error);
+    if braking.abs() > pid_output.abs() {
+        braking
+    } else {
+        pid_output
+    }
 }
 
 /// Where the rotate-translate-rotate controller is.
@@ -121,7 +150,16 @@ impl RotateTranslateRotate {
                     self.segment_heading_rad = dy.atan2(dx);
                     self.enter(RtrPhase::Translate);
                 } else {
-                    return (0.0, self.rotation.update(rotation_gains, error, dt_s));
+                    let w = self.rotation.update(rotation_gains, error, dt_s);
+                    return (
+                        0.0,
+                        at_least_braking_curve(
+                            w,
+                            error,
+                            params.braking_decel_rad_s2,
+                            params.heading_tolerance_rad,
+                        ),
+                    );
                 }
             }
         }
@@ -137,10 +175,14 @@ impl RotateTranslateRotate {
                     self.segment_heading_rad
                 };
                 let heading_error = wrap_angle(aim - pose.theta_rad);
-                let v = self
-                    .translation
-                    .update(translation_gains, along, dt_s)
-                    .max(0.0);
+                let v = self.translation.update(translation_gains, along, dt_s);
+                let v = at_least_braking_curve(
+                    v,
+                    along,
+                    params.braking_decel_m_s2,
+                    params.position_tolerance_m,
+                )
+                .max(0.0);
                 let w = self.rotation.update(rotation_gains, heading_error, dt_s);
                 return (v, w);
             }
@@ -152,7 +194,16 @@ impl RotateTranslateRotate {
                     if error.abs() <= params.heading_tolerance_rad {
                         self.enter(RtrPhase::Done);
                     } else {
-                        return (0.0, self.rotation.update(rotation_gains, error, dt_s));
+                        let w = self.rotation.update(rotation_gains, error, dt_s);
+                        return (
+                            0.0,
+                            at_least_braking_curve(
+                                w,
+                                error,
+                                params.braking_decel_rad_s2,
+                                params.heading_tolerance_rad,
+                            ),
+                        );
                     }
                 }
                 None => self.enter(RtrPhase::Done),
@@ -194,11 +245,23 @@ mod tests {
 
     /// Integrate the unicycle under the controller and return the final pose.
     fn drive(start: Pose2, target: (f64, f64), heading: Option<f64>) -> (Pose2, usize) {
-        let params = RtrParams {
-            heading_tolerance_rad: 0.01,
-            position_tolerance_m: 0.005,
-            aim_hold_distance_m: 0.05,
-        };
+        drive_with(start, target, heading, &PID_ONLY)
+    }
+
+    const PID_ONLY: RtrParams = RtrParams {
+        heading_tolerance_rad: 0.01,
+        position_tolerance_m: 0.005,
+        aim_hold_distance_m: 0.05,
+        braking_decel_m_s2: 0.0,
+        braking_decel_rad_s2: 0.0,
+    };
+
+    fn drive_with(
+        start: Pose2,
+        target: (f64, f64),
+        heading: Option<f64>,
+        params: &RtrParams,
+    ) -> (Pose2, usize) {
         let mut rtr = RotateTranslateRotate::default();
         let (mut pose, dt) = (start, 0.02);
         let mut command = (0.0, 0.0);
@@ -209,7 +272,7 @@ mod tests {
                 heading,
                 &PidGains::new(1.5, 0.0, 0.0),
                 &PidGains::new(3.0, 0.0, 0.0),
-                &params,
+                params,
                 dt,
             );
             if rtr.phase() == RtrPhase::Done {
@@ -241,5 +304,31 @@ mod tests {
         let (pose, _) = drive(Pose2::new(1.0, 1.0, 0.0), (1.0, 1.0), Some(-2.0));
         assert!(pose.distance_to(&Pose2::new(1.0, 1.0, 0.0)) < 1e-9);
         assert!((pose.theta_rad + 2.0).abs() < 0.02);
+    }
+
+    #[test]
+    fn the_braking_curves_arrive_as_precisely_and_sooner() {
+        // Half of LIMITS' accelerations: a curve the acceleration limit can always follow.
+        let braking = RtrParams {
+            braking_decel_m_s2: 0.5,
+            braking_decel_rad_s2: 2.5,
+            ..PID_ONLY
+        };
+        for (start, target, heading) in [
+            (Pose2::new(0.0, 0.0, 0.0), (0.5, 0.0), Some(1.57)),
+            (Pose2::new(0.0, 0.0, 0.0), (-1.0, 0.5), Some(1.0)),
+            (Pose2::new(0.2, -0.3, 2.0), (0.2, 0.2), None),
+        ] {
+            let (pid_pose, pid_steps) = drive_with(start, target, heading, &PID_ONLY);
+            let (pose, steps) = drive_with(start, target, heading, &braking);
+            let goal = Pose2::new(target.0, target.1, 0.0);
+            assert!(pose.distance_to(&goal) < 0.01, "{pose:?}");
+            if let Some(h) = heading {
+                assert!(wrap_angle(pose.theta_rad - h).abs() < 0.02, "{pose:?}");
+            }
+            assert!(pid_pose.distance_to(&goal) < 0.01);
+            // At least a second sooner: the proportional law's exponential tails are gone.
+            assert!(steps + 50 <= pid_steps, "{steps} against {pid_steps} steps");
+        }
     }
 }

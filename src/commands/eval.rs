@@ -63,6 +63,8 @@ struct WorldFiles {
     tour: PathBuf,
     /// The tour's point farthest from the start, "x,y" (goto's goal).
     far_point: String,
+    /// The tour's length from the start, m: what explore is timed against.
+    tour_length_m: f64,
 }
 
 impl WorldFiles {
@@ -89,13 +91,33 @@ impl WorldFiles {
                 d(a).total_cmp(&d(b))
             })
             .ok_or_else(|| format!("{}: no waypoints", tour.display()))?;
+        let tour_length_m = points
+            .iter()
+            .scan([start_pose.x_m, start_pose.y_m], |at, w| {
+                let step = (w.x_m - at[0]).hypot(w.y_m - at[1]);
+                *at = [w.x_m, w.y_m];
+                Some(step)
+            })
+            .sum();
         Ok(Self {
             map,
             start,
             tour,
             far_point: format!("{},{}", far.x_m, far.y_m),
+            tour_length_m,
         })
     }
+}
+
+/// Explore's time limit in campaigns, in tour times (the tour's length at cruise speed).
+const EXPLORE_LIMIT_TOUR_TIMES: f64 = 3.0;
+
+/// The embedded control.ron's cruise speed (what the runs drive at), m/s.
+fn cruise_m_s() -> f64 {
+    use crate::config::ConfigFile;
+    crate::config::ControlConfig::embedded()
+        .map(|c| c.pursuit.cruise_speed_m_s)
+        .unwrap_or(0.25)
 }
 
 /// The `botlab sim` arguments of `spec` in `world`, into `out`.
@@ -119,11 +141,18 @@ fn sim_args(spec: &RunSpec, world: &WorldFiles, out: &Path, no_record: bool) -> 
             "--estimator".into(),
             "slam".into(),
         ],
+        // Explore is timed against the tour (issue 20's goal: 1.5 times the tour at cruise
+        // speed, median); the limit leaves room to measure a slower run rather than cut it.
         Task::Explore => vec![
             "--mission".into(),
             "explore".into(),
             "--estimator".into(),
             "slam".into(),
+            "--max-sim-time".into(),
+            format!(
+                "{:.0}",
+                EXPLORE_LIMIT_TOUR_TIMES * world.tour_length_m / cruise_m_s() + 60.0
+            ),
         ],
         Task::MclGlobal => vec![
             "--mission".into(),
@@ -226,7 +255,13 @@ fn run_one(
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
     match summary {
         // 0 and 3 are a run that ended (succeeded, or failed for a reason it gave).
-        Some(s) if code == 0 || code == 3 => RunRow::from_summary(spec, &s, code, wall_s),
+        Some(s) if code == 0 || code == 3 => {
+            let mut row = RunRow::from_summary(spec, &s, code, wall_s);
+            if spec.task == Task::Explore {
+                row.tour_times = row.sim_time_s / (world.tour_length_m / cruise_m_s());
+            }
+            row
+        }
         _ => RunRow::error(spec, code, wall_s, format!("exit {code}: {tail}")),
     }
 }

@@ -161,6 +161,8 @@ pub struct RunRow {
     pub wrong_locks: f64,
     /// Distance the true robot drove, m.
     pub distance_m: f64,
+    /// Explore: simulated time over the tour's time (its length at cruise speed).
+    pub tour_times: f64,
     /// The run's folder, relative to the campaign's.
     pub folder: String,
 }
@@ -250,6 +252,7 @@ impl RunRow {
             first_lock_s: num(summary, &["localization", "first_converged_s"]),
             wrong_locks: num(metrics, &["wrong_locks"]),
             distance_m: num(summary, &["distance_driven_m"]),
+            tour_times: f64::NAN,
             folder: format!("runs/{}", spec.folder()),
         }
     }
@@ -261,7 +264,7 @@ impl RunRow {
 }
 
 /// The columns of `eval.csv`, in order.
-pub const CSV_COLUMNS: [&str; 25] = [
+pub const CSV_COLUMNS: [&str; 26] = [
     "kind",
     "seed",
     "task",
@@ -285,6 +288,7 @@ pub const CSV_COLUMNS: [&str; 25] = [
     "first_lock_s",
     "wrong_locks",
     "distance_m",
+    "tour_times",
     "folder",
     "succeeded",
 ];
@@ -330,6 +334,7 @@ pub fn csv(rows: &[RunRow]) -> String {
             r.first_lock_s,
             r.wrong_locks,
             r.distance_m,
+            r.tour_times,
         ];
         let mut fields = vec![
             csv_field(&r.kind),
@@ -464,6 +469,12 @@ fn figures(task: Task) -> Vec<Figure> {
                 value: |r| r.home_error_m,
             },
             sim_time,
+            Figure {
+                name: "time / tour time",
+                better: Better::Lower,
+                scale: 1.0,
+                value: |r| r.tour_times,
+            },
             position,
             walls,
         ],

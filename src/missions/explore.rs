@@ -29,6 +29,11 @@ pub struct ExploreParams {
     pub max_candidates: usize,
     /// A goal within this of a blacklisted one is blacklisted too, m.
     pub blacklist_radius_m: f64,
+    /// Metres of path one radian of turning in place is worth when choosing between
+    /// frontiers (planned paths are driven point to point, stopping and turning at each
+    /// corner): about cruise speed over the average turn rate.
+    #[serde(default)]
+    pub turn_cost_m_per_rad: f64,
 }
 
 impl Default for ExploreParams {
@@ -39,6 +44,7 @@ impl Default for ExploreParams {
             gain_m_per_cell: 0.01,
             max_candidates: 8,
             blacklist_radius_m: 0.25,
+            turn_cost_m_per_rad: 0.2,
         }
     }
 }
@@ -60,6 +66,17 @@ struct Target {
     goal_m: [f64; 2],
 }
 
+/// Why a target is dropped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Dropped {
+    /// Reached, or its frontier is gone, or its path turned unsafe (chosen again if need be).
+    Done,
+    /// Its goal does not reveal its frontier: the goal is given up, the frontier is not.
+    GoalGivenUp,
+    /// No progress towards it: goal and frontier are given up.
+    GivenUp,
+}
+
 /// Counters for `summary.json`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ExploreReport {
@@ -73,6 +90,10 @@ pub struct ExploreReport {
     pub explored_free_area_m2: f64,
     /// When the last frontier was cleared, s (None: not yet).
     pub exploration_done_s: Option<f64>,
+    /// Frontiers still on the map when exploration ended (none reachable; None: not ended).
+    /// More than 0 means parts of the map stayed unknown: behind passages the planner's
+    /// radius does not fit, or frontiers given up.
+    pub frontiers_left: Option<usize>,
     /// Distance between the estimate and the start pose at the end, m.
     pub return_home_error_m: Option<f64>,
     /// Heading between the estimate and the start pose at the end, rad.
@@ -95,6 +116,8 @@ pub struct ExploreMission {
     frontiers_found: usize,
     /// Progress along the path to the current goal.
     progress: ProgressMeter,
+    /// The last goal reached while its frontier was still there.
+    reached_unseen: Option<[f64; 2]>,
     report: ExploreReport,
 }
 
@@ -116,6 +139,7 @@ impl ExploreMission {
             driving: false,
             frontiers_found: 0,
             progress: ProgressMeter::new(0.0),
+            reached_unseen: None,
             report: ExploreReport::default(),
         }
     }
@@ -126,16 +150,21 @@ impl ExploreMission {
             .any(|b| (b[0] - p[0]).hypot(b[1] - p[1]) < radius_m)
     }
 
-    fn drop_target(&mut self, blacklist: bool, now_s: f64) {
+    fn drop_target(&mut self, why: Dropped, now_s: f64) {
         if let Phase::Exploring { target } = &mut self.phase
             && let Some(t) = target.take()
         {
-            if blacklist {
-                self.blacklist.push(t.goal_m);
-                self.blacklist.push(t.frontier_m);
-                self.report.goals_blacklisted += 1;
-            } else {
-                self.report.frontiers_visited += 1;
+            match why {
+                Dropped::Done => self.report.frontiers_visited += 1,
+                Dropped::GoalGivenUp => {
+                    self.blacklist.push(t.goal_m);
+                    self.report.goals_blacklisted += 1;
+                }
+                Dropped::GivenUp => {
+                    self.blacklist.push(t.goal_m);
+                    self.blacklist.push(t.frontier_m);
+                    self.report.goals_blacklisted += 1;
+                }
             }
         }
         self.driving = false;
@@ -152,24 +181,40 @@ impl ExploreMission {
         let params = &inputs.planner.exploration;
         let here = [inputs.estimate.x_m, inputs.estimate.y_m];
         let g = *map.geometry();
-        // Per frontier: its cell nearest to the robot.
-        let mut candidates: Vec<(f64, [f64; 2], usize)> = frontiers
-            .iter()
-            .map(|f| {
-                let (d, p) = f
-                    .cells
+        // Per frontier: its cell nearest to the robot, and further cells spread along it
+        // (each more than goal_reach_m from those already taken). The nearest cell alone can
+        // lie where no safe goal is within reach (a narrow end by a wall) while the rest of
+        // the frontier has one; giving the frontier up there ended exploration with whole
+        // corridors unknown.
+        let spacing_m = params.goal_reach_m.max(g.resolution_m);
+        let mut candidates: Vec<(f64, [f64; 2], usize)> = Vec::new();
+        for f in frontiers {
+            let mut cells: Vec<(f64, [f64; 2])> = f
+                .cells
+                .iter()
+                .map(|&(x, y)| {
+                    let (px, py) = g.cell_center(x as i64, y as i64);
+                    ((px - here[0]).hypot(py - here[1]), [px, py])
+                })
+                .collect();
+            cells.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let first = candidates.len();
+            for (d, p) in cells {
+                let spread = candidates[first..]
                     .iter()
-                    .map(|&(x, y)| {
-                        let (px, py) = g.cell_center(x as i64, y as i64);
-                        ((px - here[0]).hypot(py - here[1]), [px, py])
-                    })
-                    .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .unwrap_or((f64::INFINITY, f.centroid_m));
-                (d, p, f.len())
-            })
-            .filter(|(_, p, _)| !self.blacklisted(*p, params.blacklist_radius_m))
-            .collect();
+                    .all(|(_, q, _)| (q[0] - p[0]).hypot(q[1] - p[1]) > spacing_m);
+                if spread && !self.blacklisted(p, params.blacklist_radius_m) {
+                    candidates.push((d, p, f.len()));
+                }
+            }
+        }
         candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+        tracing::debug!(
+            "explore: {} frontiers, {} candidate points at {:.1} s",
+            frontiers.len(),
+            candidates.len(),
+            inputs.now_s
+        );
         self.frontiers_found = frontiers.len();
         self.asked = true;
         MissionStep::Plan(PlanGoal::Choice(Choice {
@@ -184,6 +229,7 @@ impl ExploreMission {
             max_tried: params.max_candidates,
             avoid_m: self.blacklist.clone(),
             avoid_radius_m: params.blacklist_radius_m,
+            turn_cost_m_per_rad: params.turn_cost_m_per_rad,
             otherwise: self.start.map(|start| PointGoal {
                 point_m: [start.x_m, start.y_m],
                 heading_rad: Some(start.theta_rad),
@@ -254,11 +300,33 @@ impl MissionBehaviour for ExploreMission {
         } = self.phase
         {
             let distance = (target.goal_m[0] - robot[0]).hypot(target.goal_m[1] - robot[1]);
-            if reached || !Self::still_frontier(&frontiers, map, target.frontier_m) {
-                self.drop_target(false, inputs.now_s);
+            let still_frontier = Self::still_frontier(&frontiers, map, target.frontier_m);
+            let again = self.reached_unseen.is_some_and(|g| {
+                (g[0] - target.goal_m[0]).hypot(g[1] - target.goal_m[1]) < params.blacklist_radius_m
+            });
+            if reached && still_frontier && again {
+                // Its goal was reached twice in a row and the frontier is still there: it
+                // cannot be seen from any goal within reach, and choosing it again would
+                // only plan the same empty path, tick after tick (a beam seen through two
+                // doorways leaves a free streak one cell wide with no safe cell near its
+                // far end). Once is not enough: the map has not taken the scans from the
+                // goal yet when the goal is reached.
+                tracing::info!(
+                    "explore: reached ({:.2}, {:.2}) twice but its frontier is still \
+                     unknown: given up",
+                    target.goal_m[0],
+                    target.goal_m[1]
+                );
+                // Only the goal is given up, not the frontier: another goal nearer to it (once
+                // the map has more safe cells there) may still see it.
+                self.reached_unseen = None;
+                self.drop_target(Dropped::GoalGivenUp, inputs.now_s);
+            } else if reached || !still_frontier {
+                self.reached_unseen = (reached && still_frontier).then_some(target.goal_m);
+                self.drop_target(Dropped::Done, inputs.now_s);
             } else if !inputs.plan.path_safe {
                 // Replan to the same goal, or choose another when it is gone.
-                self.drop_target(false, inputs.now_s);
+                self.drop_target(Dropped::Done, inputs.now_s);
             } else if self.progress.observe(
                 // Along the path (a maze winds away from its goal), else straight.
                 inputs.remaining_path_m.unwrap_or(distance),
@@ -273,7 +341,7 @@ impl MissionBehaviour for ExploreMission {
                     target.goal_m[1],
                     progress_timeout_s
                 );
-                self.drop_target(true, inputs.now_s);
+                self.drop_target(Dropped::GivenUp, inputs.now_s);
             } else {
                 return MissionStep::Continue;
             }
@@ -282,7 +350,10 @@ impl MissionBehaviour for ExploreMission {
     }
 
     fn answer(&mut self, answer: &PlanAnswer, now_s: f64) -> MissionStep {
-        self.blacklist.extend_from_slice(&answer.unreachable_m);
+        // The candidates the planner could not reach are not given up: unreachable is a
+        // state of today's map (a corridor just glimpsed has no safe cell yet, with unknown
+        // cells on both sides), and the next choice asks again. Giving them up for good
+        // ended mazes' exploration with corridors never entered.
         let otherwise = match &answer.outcome {
             PlanOutcome::Planned { otherwise, .. } | PlanOutcome::Failed { otherwise, .. } => {
                 *otherwise
@@ -296,6 +367,7 @@ impl MissionBehaviour for ExploreMission {
                 self.report.goals_blacklisted
             );
             self.report.exploration_done_s = Some(now_s);
+            self.report.frontiers_left = Some(self.frontiers_found);
             self.phase = Phase::ReturningHome;
         }
         match &answer.outcome {

@@ -144,6 +144,7 @@ impl Navigator {
         &mut self,
         choice: &Choice,
         robot: [f64; 2],
+        heading_rad: f64,
         start_reach_m: f64,
         unreachable: &mut Vec<[f64; 2]>,
     ) -> Result<Option<(usize, [f64; 2], PlannedPath)>, NavigationError> {
@@ -168,16 +169,33 @@ impl Navigator {
             let Some(goal_m) =
                 self.nearest_safe_point(candidate.point_m, choice.goal_reach_m, Some(region))
             else {
+                tracing::debug!(
+                    "choice: no safe goal within {:.2} m of ({:.2}, {:.2})",
+                    choice.goal_reach_m,
+                    candidate.point_m[0],
+                    candidate.point_m[1]
+                );
                 unreachable.push(candidate.point_m);
                 continue;
             };
             if avoided(goal_m, unreachable) {
+                tracing::debug!(
+                    "choice: goal ({:.2}, {:.2}) is near one given up",
+                    goal_m[0],
+                    goal_m[1]
+                );
                 continue;
             }
             tried += 1;
-            match self.plan(robot, goal_m, start_reach_m) {
+            let planned = self.plan(robot, goal_m, start_reach_m);
+            if let Err(e) = &planned {
+                tracing::debug!("choice: goal ({:.2}, {:.2}): {e}", goal_m[0], goal_m[1]);
+            }
+            match planned {
                 Ok(path) => {
-                    let score = path.length_m() - candidate.bonus_m;
+                    let score = path.length_m()
+                        + choice.turn_cost_m_per_rad * turning_rad(&path, heading_rad)
+                        - candidate.bonus_m;
                     if best.as_ref().is_none_or(|(s, ..)| score < *s) {
                         best = Some((score, index, goal_m, path));
                     }
@@ -226,4 +244,21 @@ impl Navigator {
     pub fn path(&self) -> Option<&[[f64; 2]]> {
         self.path.as_deref()
     }
+}
+
+/// The turning in place a point-to-point drive of `path` takes from `heading_rad`: the first
+/// turn onto the first segment and every corner's, rad.
+pub fn turning_rad(path: &PlannedPath, heading_rad: f64) -> f64 {
+    let mut heading = heading_rad;
+    let mut total = 0.0;
+    for segment in path.waypoints.windows(2) {
+        let (dx, dy) = (segment[1][0] - segment[0][0], segment[1][1] - segment[0][1]);
+        if dx.hypot(dy) < 1e-9 {
+            continue;
+        }
+        let direction = dy.atan2(dx);
+        total += crate::geometry::wrap_angle(direction - heading).abs();
+        heading = direction;
+    }
+    total
 }

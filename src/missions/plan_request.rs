@@ -42,6 +42,10 @@ pub struct Choice {
     pub avoid_m: Vec<[f64; 2]>,
     /// See `avoid_m`, m.
     pub avoid_radius_m: f64,
+    /// Metres of path one radian of turning in place is worth when comparing candidates:
+    /// paths are driven point to point, so each corner (and the first turn from the robot's
+    /// heading) costs a stop and a turn. 0: paths compare by length alone.
+    pub turn_cost_m_per_rad: f64,
     /// Where to go when no candidate can be reached (kept and replanned like a point goal).
     pub otherwise: Option<PointGoal>,
 }

@@ -164,7 +164,10 @@ impl Planning {
         unreachable: &mut Vec<[f64; 2]>,
     ) -> PlanOutcome {
         let reason = PlanReason::NewRequest;
-        match self.known.choose(choice, robot, reach_m, unreachable) {
+        match self
+            .known
+            .choose(choice, robot, estimate.0.theta_rad, reach_m, unreachable)
+        {
             Err(error) => PlanOutcome::Failed {
                 error,
                 otherwise: false,

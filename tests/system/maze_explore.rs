@@ -3,7 +3,8 @@
 //! --estimator slam` explores it. Issue 19 asks only that the run ends by itself within 900 s
 //! of simulated time, succeeded or failed with a reason (before the watchdog, this kind of
 //! maze stood still from t = 430 s to the limit and timed out), with no collision and no
-//! silent stall (checked by `common::summary`); how well it explores is issue 20's to raise.
+//! silent stall (checked by `common::summary`). Issue 20 raises that to its goals: success,
+//! 95 % coverage, home within 5 cm and 5 degrees, at most 1.5 times the tour's time.
 //! Also: `botlab world`'s files and its errors.
 
 use crate::common;
@@ -104,8 +105,53 @@ fn exploring_a_generated_maze_ends_with_a_reason_and_no_collision() {
             "{what}: ran {sim_time} s, past the limit"
         );
         assert_eq!(s["collisions"], 0, "{what}: collisions");
+        // Issue 20's goals for explore: it succeeds, knows at least 95 % of the reachable
+        // free area, comes home within 5 cm and 5 degrees, and takes at most 1.5 times the
+        // tour's time (the generator's tour through every cell, at cruise speed).
+        let coverage = number(
+            &s,
+            &["exploration_coverage", "reachable_free_known_fraction"],
+        );
+        let tour_s = tour_length_m(&dir, &start) / cruise_m_s();
+        assert_eq!(s["outcome"], "succeeded", "{what}");
+        assert!(coverage >= 0.95, "{what}: coverage {coverage}");
+        assert!(
+            number(&s, &["truth_check", "true_end_error_m"]) <= 0.05
+                && number(&s, &["truth_check", "true_end_heading_error_rad"]) <= 5f64.to_radians(),
+            "{what}: home {}",
+            s["truth_check"]
+        );
+        assert!(
+            sim_time <= 1.5 * tour_s,
+            "{what}: {sim_time:.0} s against a tour of {tour_s:.0} s"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
+}
+
+/// The length of `dir`'s tour.txt from the start pose `start` ("x,y,theta"), m.
+fn tour_length_m(dir: &Path, start: &str) -> f64 {
+    let tour = botlab::waypoints::load_waypoints(&dir.join("tour.txt")).expect("tour.txt");
+    let mut at: Vec<f64> = start
+        .split(',')
+        .take(2)
+        .map(|v| v.trim().parse().expect("start"))
+        .collect();
+    let mut length_m = 0.0;
+    for w in &tour {
+        length_m += (w.x_m - at[0]).hypot(w.y_m - at[1]);
+        at = vec![w.x_m, w.y_m];
+    }
+    length_m
+}
+
+/// The shipped control.ron's cruise speed, m/s.
+fn cruise_m_s() -> f64 {
+    use botlab::config::ConfigFile;
+    botlab::config::ControlConfig::embedded()
+        .expect("control.ron")
+        .pursuit
+        .cruise_speed_m_s
 }
 
 #[test]

@@ -187,12 +187,12 @@ fn is_log_line(line: &str) -> bool {
 fn progress_and_log_lines_share_one_style() {
     let dir = temp_dir("style");
     let out_arg = dir.join("out").display().to_string();
-    // 25 s of simulated time: the start line and two progress lines, then a time-out.
-    let out = botlab(&["sim", "--max-sim-time", "25", "--out", &out_arg], &dir);
+    // 21 s of simulated time: the start line and two progress lines, then a time-out.
+    let out = botlab(&["sim", "--max-sim-time", "21", "--out", &out_arg], &dir);
     assert_eq!(
         out.status.code(),
         Some(3),
-        "the square takes longer than 25 s"
+        "the square takes longer than 21 s"
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
     let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();

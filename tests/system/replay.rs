@@ -42,7 +42,7 @@ fn replaying_a_slam_run_reproduces_its_pose_stream_exactly() {
             "--seed",
             "5",
             "--max-sim-time",
-            "25",
+            "21",
         ],
         &recorded,
     );

@@ -183,6 +183,19 @@ impl ConfigFile for ControlConfig {
             0.0,
             1.0,
         );
+        // The braking curves must be ones the acceleration limits can follow (0: off).
+        c.range(
+            "rtr.braking_decel_m_s2",
+            self.rtr.braking_decel_m_s2,
+            0.0,
+            self.limits.max_linear_accel_m_s2.max(0.0),
+        );
+        c.range(
+            "rtr.braking_decel_rad_s2",
+            self.rtr.braking_decel_rad_s2,
+            0.0,
+            self.limits.max_angular_accel_rad_s2.max(0.0),
+        );
         c.range("pursuit.lookahead_m", self.pursuit.lookahead_m, 0.01, 5.0);
         c.range(
             "pursuit.cruise_speed_m_s",

@@ -95,5 +95,11 @@ impl ConfigFile for PlannerConfig {
             0.0,
             5.0,
         );
+        c.range(
+            "exploration.turn_cost_m_per_rad",
+            e.turn_cost_m_per_rad,
+            0.0,
+            10.0,
+        );
     }
 }
