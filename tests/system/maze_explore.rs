@@ -129,6 +129,58 @@ fn exploring_a_generated_maze_ends_with_a_reason_and_no_collision() {
     }
 }
 
+#[test]
+fn a_slam_tour_of_a_generated_maze_meets_the_issues_bounds() {
+    // Issue 20's per-run goals for a SLAM tour, on the maze of the exploration test (seed 3,
+    // not one the exploration runs): the whole tour through every cell (120 m) driven, SLAM
+    // within 2 cm and 1 degree RMS and no worse than odometry, the seen walls occupied and
+    // the built free cells truly free. Before the two-sided likelihood field the fit leaned
+    // into the 0.1 m walls: 3.7 cm RMS, walls doubled (80 % occupied), tours blocked.
+    let seed = 3u64;
+    let dir = temp_dir(&format!("maze-tour-seed{seed}"));
+    let start = generate_maze(seed, &dir);
+    let run = dir.join("run");
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "path", "--estimator", "slam"])
+        .arg("--world")
+        .arg(dir.join("world.map"))
+        .arg("--waypoints")
+        .arg(dir.join("tour.txt"))
+        .args([
+            "--start",
+            &start,
+            "--seed",
+            &seed.to_string(),
+            "--no-record",
+        ])
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("run botlab sim");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let s = summary(&run);
+    assert_eq!(s["outcome"], "succeeded", "{stderr}");
+    let rms = number(&s, &["truth_metrics", "estimate", "position_rms_m"]);
+    let heading_deg = number(&s, &["truth_metrics", "estimate", "heading_rms_deg"]);
+    let odometry = number(&s, &["truth_metrics", "odometry", "position_rms_m"]);
+    let walls = number(&s, &["map_agreement", "seen_walls_occupied_fraction"]);
+    let free = number(&s, &["map_agreement", "built_free_truly_free_fraction"]);
+    eprintln!(
+        "maze tour seed {seed}: SLAM {rms:.4} m / {heading_deg:.2} deg RMS, odometry \
+         {odometry:.4} m; walls occupied {walls:.4}, free truly free {free:.4}"
+    );
+    assert!(
+        rms <= 0.02 && heading_deg <= 1.0,
+        "SLAM {rms} m, {heading_deg} deg"
+    );
+    assert!(
+        rms <= odometry,
+        "SLAM {rms} m against odometry {odometry} m"
+    );
+    assert!(walls >= 0.95 && free >= 0.98, "walls {walls}, free {free}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The length of `dir`'s tour.txt from the start pose `start` ("x,y,theta"), m.
 fn tour_length_m(dir: &Path, start: &str) -> f64 {
     let tour = botlab::waypoints::load_waypoints(&dir.join("tour.txt")).expect("tour.txt");
