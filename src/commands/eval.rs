@@ -64,12 +64,14 @@ struct WorldFiles {
     tour: PathBuf,
     /// The tour's point farthest from the start, "x,y" (goto's goal).
     far_point: String,
-    /// The tour's length from the start, m: what explore is timed against.
-    tour_length_m: f64,
+    /// The tour's length from the start at the runs' cruise speed, s: what explore is timed
+    /// against.
+    tour_time_s: f64,
 }
 
 impl WorldFiles {
-    fn read(dir: &Path) -> Result<Self, String> {
+    /// The files in `dir`; `cruise_m_s` is the speed the runs drive at (the tour's time).
+    fn read(dir: &Path, cruise_m_s: f64) -> Result<Self, String> {
         let map = dir.join("world.map");
         let tour = dir.join("tour.txt");
         let start_file = dir.join("start.txt");
@@ -92,7 +94,7 @@ impl WorldFiles {
                 d(a).total_cmp(&d(b))
             })
             .ok_or_else(|| format!("{}: no waypoints", tour.display()))?;
-        let tour_length_m = points
+        let tour_length_m: f64 = points
             .iter()
             .scan([start_pose.x_m, start_pose.y_m], |at, w| {
                 let step = (w.x_m - at[0]).hypot(w.y_m - at[1]);
@@ -105,21 +107,13 @@ impl WorldFiles {
             start,
             tour,
             far_point: format!("{},{}", far.x_m, far.y_m),
-            tour_length_m,
+            tour_time_s: tour_length_m / cruise_m_s,
         })
     }
 }
 
 /// Explore's time limit in campaigns, in tour times (the tour's length at cruise speed).
 const EXPLORE_LIMIT_TOUR_TIMES: f64 = 3.0;
-
-/// The embedded control.ron's cruise speed (what the runs drive at), m/s.
-fn cruise_m_s() -> f64 {
-    use crate::config::ConfigFile;
-    crate::config::ControlConfig::embedded()
-        .map(|c| c.pursuit.cruise_speed_m_s)
-        .unwrap_or(0.25)
-}
 
 /// The `botlab sim` arguments of `spec` in `world`, into `out`.
 fn sim_args(spec: &RunSpec, world: &WorldFiles, out: &Path, no_record: bool) -> Vec<String> {
@@ -150,10 +144,7 @@ fn sim_args(spec: &RunSpec, world: &WorldFiles, out: &Path, no_record: bool) -> 
             "--estimator".into(),
             "slam".into(),
             "--max-sim-time".into(),
-            format!(
-                "{:.0}",
-                EXPLORE_LIMIT_TOUR_TIMES * world.tour_length_m / cruise_m_s() + 60.0
-            ),
+            format!("{:.0}", EXPLORE_LIMIT_TOUR_TIMES * world.tour_time_s + 60.0),
         ],
         Task::MclGlobal => vec![
             "--mission".into(),
@@ -259,7 +250,7 @@ fn run_one(
         Some(s) if code == 0 || code == 3 => {
             let mut row = RunRow::from_summary(spec, &s, code, wall_s);
             if spec.task == Task::Explore {
-                row.tour_times = row.sim_time_s / (world.tour_length_m / cruise_m_s());
+                row.tour_times = row.sim_time_s / world.tour_time_s;
             }
             row
         }
@@ -292,6 +283,14 @@ fn campaign(options: &EvalOptions, stop: &dyn Fn() -> bool) -> Result<ExitCode, 
         ));
     }
     let exe = std::env::current_exe().map_err(|e| format!("cannot find botlab itself: {e}"))?;
+    // The runs take the embedded config, so they drive at its cruise speed.
+    let cruise_m_s = {
+        use crate::config::ConfigFile;
+        crate::config::ControlConfig::embedded()
+            .map_err(|e| format!("the embedded control.ron: {e}"))?
+            .pursuit
+            .cruise_speed_m_s
+    };
     let out = options
         .out_dir
         .clone()
@@ -334,7 +333,7 @@ fn campaign(options: &EvalOptions, stop: &dyn Fn() -> bool) -> Result<ExitCode, 
                 return Err(format!("--kinds {kind}: {tail}"));
             }
             let files = if code == 0 {
-                WorldFiles::read(&dir)
+                WorldFiles::read(&dir, cruise_m_s)
             } else {
                 Err(format!(
                     "botlab world {kind} --seed {seed}: exit {code}: {tail}"
