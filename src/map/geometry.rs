@@ -1,6 +1,18 @@
 //! Where a grid lies in the world: origin, cell size and extent, and the conversions between
 //! cells and world coordinates.
 
+/// The 8 neighbours of a grid cell, as (dx, dy): the 4 sides first, then the diagonals.
+pub const NEIGHBOURS_8: [(i64, i64); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+];
+
 /// Geometry of an axis-aligned grid of square cells, row-major with x fastest and row 0 at the
 /// bottom (smallest global y).
 ///

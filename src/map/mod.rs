@@ -19,7 +19,7 @@ pub mod test_worlds;
 pub use botlab_format::*;
 pub use error::{MAX_CELLS, MapError};
 pub use files::*;
-pub use geometry::GridGeometry;
+pub use geometry::{GridGeometry, NEIGHBOURS_8};
 pub use grid::Grid;
 pub use occupancy_grid::*;
 pub use ros_format::*;

@@ -33,7 +33,7 @@ impl Reachable {
         let limit = radius_m as f32;
         let passable = |x: i64, y: i64| distance.get(x, y).is_some_and(|d| d > limit);
         while let Some((x, y)) = queue.pop_front() {
-            for (dx, dy) in NEIGHBOURS {
+            for (dx, dy) in crate::map::NEIGHBOURS_8 {
                 let (nx, ny) = (x + dx, y + dy);
                 if !passable(nx, ny) {
                     continue;
@@ -57,22 +57,10 @@ impl Reachable {
             return false;
         };
         std::iter::once((0, 0))
-            .chain(NEIGHBOURS)
+            .chain(crate::map::NEIGHBOURS_8)
             .any(|(dx, dy)| self.reached.cell(x + dx, y + dy).copied().unwrap_or(false))
     }
 }
-
-/// The 8 neighbours of a cell.
-const NEIGHBOURS: [(i64, i64); 8] = [
-    (1, 0),
-    (-1, 0),
-    (0, 1),
-    (0, -1),
-    (1, 1),
-    (1, -1),
-    (-1, 1),
-    (-1, -1),
-];
 
 #[cfg(test)]
 mod tests {

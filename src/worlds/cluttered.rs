@@ -6,7 +6,7 @@
 //! plus 0.1 m) and of the others (0.1 m); one that finds no such place in a few tries is left
 //! out, so a crowded hall gets fewer than asked (the description says how many).
 
-use super::{GeneratedWorld, Hall, Placement, RESOLUTION_M, WorldError};
+use super::{GeneratedWorld, Hall, Placement, RESOLUTION_M, WorldError, at_most};
 
 /// What `generate_cluttered` builds.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -56,11 +56,8 @@ const OBSTACLE_GAP: f64 = 2.0;
 
 impl ClutteredParams {
     fn hall(&self) -> Result<Hall, WorldError> {
-        for (option, n) in [("--boxes", self.boxes), ("--pillars", self.pillars)] {
-            if n > 200 {
-                return Err(WorldError::new(option, format!("{n} is not in 0..=200")));
-            }
-        }
+        at_most("--boxes", self.boxes, 200)?;
+        at_most("--pillars", self.pillars, 200)?;
         let hall = Hall::new(
             self.width_m,
             self.height_m,

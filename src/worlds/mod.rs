@@ -44,17 +44,6 @@ pub const RESOLUTION_M: f64 = 0.05;
 pub const MAX_SIZE_M: f64 = 50.0;
 /// Unknown cells around the building on every side, so that its outside is unknown.
 const MARGIN_CELLS: usize = 5;
-/// The 8 neighbours of a cell, as (dx, dy).
-const NEIGHBOURS_8: [(i64, i64); 8] = [
-    (1, 0),
-    (-1, 0),
-    (0, 1),
-    (0, -1),
-    (1, 1),
-    (1, -1),
-    (-1, 1),
-    (-1, -1),
-];
 /// Room an obstacle leaves beyond the planning radius to the tour's segments, m (more than
 /// the half-cell diagonal by which a cell the segment crosses can lie off it).
 const OBSTACLE_CLEARANCE_M: f64 = 0.1;
@@ -105,6 +94,14 @@ impl WorldError {
             message: message.into(),
         }
     }
+}
+
+/// A count option of at most `max`, or an error naming `option`.
+fn at_most(option: &'static str, n: u32, max: u32) -> Result<(), WorldError> {
+    if n > max {
+        return Err(WorldError::new(option, format!("{n} is not in 0..={max}")));
+    }
+    Ok(())
 }
 
 /// A metre length as a whole number of [`RESOLUTION_M`] cells, or an error naming `option`
@@ -525,7 +522,7 @@ pub fn leak_from(grid: &OccupancyGrid, start: [f64; 2]) -> Option<(i64, i64)> {
         if on_edge || grid.get(x, y) == 0 {
             return Some((x, y));
         }
-        for (dx, dy) in NEIGHBOURS_8 {
+        for (dx, dy) in crate::map::NEIGHBOURS_8 {
             let (nx, ny) = (x + dx, y + dy);
             let Some(i) = geometry.checked_index(nx, ny) else {
                 continue;

@@ -9,7 +9,7 @@
 //! same way; at the far end it comes back down the corridor to the start.
 
 use super::{
-    CellMap, GeneratedWorld, MAX_SIZE_M, Obstacle, Placement, RESOLUTION_M, WorldError,
+    CellMap, GeneratedWorld, MAX_SIZE_M, Obstacle, Placement, RESOLUTION_M, WorldError, at_most,
     check_range, whole_cells,
 };
 use crate::algorithms::planning::unsafe_distance_limit_m;
@@ -111,12 +111,7 @@ impl OfficeParams {
                 ));
             }
         }
-        if self.boxes > 4 {
-            return Err(WorldError::new(
-                "--boxes",
-                format!("{} is not in 0..=4", self.boxes),
-            ));
-        }
+        at_most("--boxes", self.boxes, 4)?;
         if room_width > length {
             return Err(WorldError::new(
                 "--room-width-m",

@@ -5,7 +5,7 @@
 //!
 //! The tour is a back-and-forth through the hall, lanes `lane_m` apart.
 
-use super::{CellMap, GeneratedWorld, Hall, Placement, RESOLUTION_M, WorldError};
+use super::{CellMap, GeneratedWorld, Hall, Placement, RESOLUTION_M, WorldError, at_most};
 
 /// What `generate_open` builds.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -57,11 +57,8 @@ const OBSTACLE_GAP: f64 = 20.0;
 
 impl OpenParams {
     fn hall(&self) -> Result<Hall, WorldError> {
-        for (option, n) in [("--pillars", self.pillars), ("--boxes", self.boxes)] {
-            if n > 50 {
-                return Err(WorldError::new(option, format!("{n} is not in 0..=50")));
-            }
-        }
+        at_most("--pillars", self.pillars, 50)?;
+        at_most("--boxes", self.boxes, 50)?;
         let hall = Hall::new(
             self.width_m,
             self.height_m,

@@ -10,7 +10,7 @@
 //! centre to its doors, so that the tour stays in cells the planner calls safe.
 
 use super::{
-    Canvas, GeneratedWorld, MAX_SIZE_M, RESOLUTION_M, WorldError, check_range, whole_cells,
+    Canvas, GeneratedWorld, MAX_SIZE_M, RESOLUTION_M, WorldError, at_most, check_range, whole_cells,
 };
 use crate::algorithms::planning::unsafe_distance_limit_m;
 use crate::geometry::Pose2;
@@ -131,12 +131,7 @@ impl RoomsParams {
                 ),
             ));
         }
-        if self.boxes > 4 {
-            return Err(WorldError::new(
-                "--boxes",
-                format!("{} is not in 0..=4", self.boxes),
-            ));
-        }
+        at_most("--boxes", self.boxes, 4)?;
         let pitch = room + wall;
         for (option, n) in [("--rooms-x", self.rooms_x), ("--rooms-y", self.rooms_y)] {
             let size_m = (n as usize * pitch + wall) as f64 * RESOLUTION_M;

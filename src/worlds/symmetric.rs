@@ -9,7 +9,9 @@
 //! copies keep the tour clear too. The tour is a back-and-forth through the whole hall,
 //! lanes `lane_m` apart, so it covers both halves.
 
-use super::{CellMap, GeneratedWorld, Hall, Obstacle, Placement, RESOLUTION_M, WorldError};
+use super::{
+    CellMap, GeneratedWorld, Hall, Obstacle, Placement, RESOLUTION_M, WorldError, at_most,
+};
 use rand::RngExt;
 
 /// Which symmetry the hall has.
@@ -98,11 +100,8 @@ const OBSTACLE_GAP: f64 = 4.0;
 
 impl SymmetricParams {
     fn hall(&self) -> Result<Hall, WorldError> {
-        for (option, n) in [("--boxes", self.boxes), ("--walls", self.walls)] {
-            if n > 50 {
-                return Err(WorldError::new(option, format!("{n} is not in 0..=50")));
-            }
-        }
+        at_most("--boxes", self.boxes, 50)?;
+        at_most("--walls", self.walls, 50)?;
         let hall = Hall::new(
             self.width_m,
             self.height_m,

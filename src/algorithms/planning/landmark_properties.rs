@@ -31,16 +31,7 @@ fn reference_cost_m(grid: &PlanningGrid, from: (i64, i64), to: (i64, i64)) -> Op
         if cell as usize == b {
             return Some(d * grid.geometry().resolution_m);
         }
-        for (dx, dy) in [
-            (1, 0),
-            (-1, 0),
-            (0, 1),
-            (0, -1),
-            (1, 1),
-            (1, -1),
-            (-1, 1),
-            (-1, -1),
-        ] {
+        for (dx, dy) in crate::map::NEIGHBOURS_8 {
             let n = cell + dx + dy * stride;
             let diagonal = dx != 0 && dy != 0;
             if !open(n) || (diagonal && !(open(cell + dx) && open(cell + dy * stride))) {

@@ -57,16 +57,7 @@ fn shortest_cells(safe: &[bool], w: i64, h: i64, from: (i64, i64), to: (i64, i64
         if (x, y) == to {
             return Some(d);
         }
-        for (dx, dy) in [
-            (1, 0),
-            (-1, 0),
-            (0, 1),
-            (0, -1),
-            (1, 1),
-            (1, -1),
-            (-1, 1),
-            (-1, -1),
-        ] {
+        for (dx, dy) in crate::map::NEIGHBOURS_8 {
             let (nx, ny) = (x + dx, y + dy);
             let diagonal = dx != 0 && dy != 0;
             if !ok(nx, ny) || (diagonal && !(ok(x + dx, y) && ok(x, y + dy))) {
