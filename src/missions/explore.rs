@@ -294,7 +294,9 @@ impl MissionBehaviour for ExploreMission {
 
         let params = inputs.planner.exploration;
         let progress_timeout_s = inputs.planner.replan.progress_timeout_s;
-        let frontiers = self.search.find(map, params.min_frontier_cells);
+        let frontiers =
+            self.search
+                .find_roomy(map, params.min_frontier_cells, inputs.safe_radius_m);
         if let Phase::Exploring {
             target: Some(target),
         } = self.phase

@@ -55,6 +55,9 @@ pub struct MissionInputs<'a> {
     pub remaining_path_m: Option<f64>,
     /// The latest path's id (a replan gives a new one).
     pub path_id: u64,
+    /// The radius missions plan for (robot.ron's robot_radius_m plus planner.ron's
+    /// mission_safety_margin_m): a safe cell has no occupied cell within it, m.
+    pub safe_radius_m: f64,
 }
 
 /// Progress towards a goal measured along the path driven, not as the crow flies: in a

@@ -71,6 +71,7 @@ mod tests {
             plan: Default::default(),
             remaining_path_m: None,
             path_id: 0,
+            safe_radius_m: 0.18,
         }
     }
 

@@ -236,6 +236,7 @@ pub fn mission_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
     planner: Res<PlannerConfig>,
+    robot: Res<crate::config::RobotConfig>,
     slam: Option<Res<crate::config::SlamConfig>>,
     planning: Res<Planning>,
     mut mission: ResMut<Mission>,
@@ -329,6 +330,7 @@ pub fn mission_system(
                     plan: planning.view(clock.now_s),
                     remaining_path_m,
                     path_id: path.id,
+                    safe_radius_m: robot.robot_radius_m + planner.mission_safety_margin_m,
                 };
                 let step = mission.behaviour.update(&inputs);
                 mission.apply(step, &mut path, &mut request, clock.now_s);
