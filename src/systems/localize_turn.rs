@@ -1,49 +1,63 @@
 //! Control stage, after the path follower: while the estimator localizes, turn in place; while
-//! it is ambiguous, drive short straight moves to where its candidates would see different
-//! things.
+//! it is ambiguous, drive a short path to where its candidates would see different things,
+//! and turn there to gather scans of that view.
 
-use crate::algorithms::particle_filter::{DistanceMap, choose_disambiguating_move};
+use crate::algorithms::particle_filter::{DistanceMap, choose_disambiguating_path};
 use crate::components::*;
 use crate::config::SlamConfig;
 use crate::geometry::{Pose2, wrap_angle};
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
 
-/// A disambiguating move being driven, in the odometry frame.
-#[derive(Clone, Copy, Debug)]
+/// A disambiguating path being driven, in the odometry frame.
+#[derive(Clone, Debug)]
 pub struct MoveInProgress {
-    /// Odometry pose where it started.
-    start: Pose2,
-    /// Direction to drive, odometry frame, rad.
-    heading_rad: f64,
-    /// Length, m.
-    length_m: f64,
-    /// Give up after this time (a move that cannot be finished), s.
+    /// Corners and end, odometry frame, m.
+    waypoints: Vec<[f64; 2]>,
+    /// The waypoint driven to.
+    next: usize,
+    /// Where the segment to it started, odometry frame, m.
+    segment_start: [f64; 2],
+    /// Whether the robot has turned to face the segment (it turns in place first).
+    aligned: bool,
+    /// Give up after this time (a path that cannot be finished), s.
     deadline_s: f64,
 }
 
-/// The system's memory: its own last command (to ramp from) and the move it drives.
+/// The system's memory: its own last command (to ramp from) and the path it drives.
 #[derive(Default)]
 pub struct LocalizeDrive {
     last_command: Option<(f64, f64)>,
     current: Option<MoveInProgress>,
-    /// No new move is chosen before this time, s ...
+    /// No new path is chosen before this time (the robot turns meanwhile: at a telling view,
+    /// so that the keyframes come from it), s.
     next_choice_s: f64,
-    /// ... and meanwhile the robot stands (after a move, to let scans in) rather than turns
-    /// (when no move told the candidates apart).
-    standing: bool,
+    /// Where the robot last turned at a view (odometry frame) and how many candidates there
+    /// were then: a view that told none of them apart is left for another.
+    looked_from: Option<([f64; 2], usize)>,
 }
 
-/// Gain of the heading correction while driving a move, 1/s.
+/// Gain of the heading correction while driving a segment, 1/s.
 const HEADING_GAIN: f64 = 2.0;
-/// Heading error below which the move's straight part starts, rad.
+/// Heading error below which a segment's straight part starts, rad ...
 const ALIGNED_RAD: f64 = 0.08;
+/// ... and above which the robot stops to turn to it again, rad.
+const REALIGN_RAD: f64 = 0.5;
+/// A waypoint closer than this counts as reached, m.
+const REACHED_M: f64 = 0.03;
+/// After a look that told no candidate apart, the next view is at least this far along a
+/// path, m ...
+const MOVE_ON_M: f64 = 0.3;
+/// ... when the robot is still within this of where it looked, m.
+const SAME_SPOT_M: f64 = 0.1;
+/// A candidate with this much of the filter's weight near it is tracked by the filter.
+const TRACKED_WEIGHT: f64 = 0.01;
 
 /// Control stage, after the path follower: while the mission waits for the estimator
 /// (`Localizing`), or a robot that must know where it is has lost its lock, gather scans
 /// instead of driving on a guess: turn in place, or, when the filter is ambiguous, drive the
-/// short straight move whose end point tells its candidates apart best (free for every
-/// candidate on the map; the collision guard filters the command after this system).
+/// short path whose end tells its candidates apart best (free for every candidate on the
+/// map; the collision guard filters the command after this system), and turn there.
 #[allow(clippy::too_many_arguments)]
 pub fn localize_turn_system(
     clock: Res<Clock>,
@@ -76,6 +90,9 @@ pub fn localize_turn_system(
         }
         let l = slam.as_ref().map(|s| s.localization);
         let rate = l.map_or(0.8, |l| l.localize_turn_rate_rad_s);
+        let speed = l.map_or(0.12, |l| l.disambiguate_speed_m_s);
+        // Half a turn at a telling view: its scans fill the keyframes (one each 0.4 rad).
+        let dwell_s = std::f64::consts::PI / rate;
         let ambiguous =
             status.state == LocalizationState::Ambiguous && status.candidates.len() >= 2;
         if !ambiguous {
@@ -93,61 +110,81 @@ pub fn localize_turn_system(
                 distances_m: &distances.cells,
                 geometry: distances.geometry(),
             };
-            match choose_disambiguating_move(
+            let o = odometry.0;
+            let min_length_m = match drive.looked_from {
+                Some((at, count))
+                    if (o.x_m - at[0]).hypot(o.y_m - at[1]) < SAME_SPOT_M
+                        && poses.len() >= count =>
+                {
+                    MOVE_ON_M
+                }
+                _ => 0.0,
+            };
+            // The candidates the filter still tracks (heaviest first; at least the heaviest):
+            // the path must be free for each of them.
+            let tracked = status
+                .candidates
+                .iter()
+                .filter(|c| c.weight >= TRACKED_WEIGHT)
+                .count()
+                .max(1);
+            match choose_disambiguating_path(
                 &map.grid,
                 &field,
                 &poses,
+                tracked,
                 l.disambiguate_clearance_m,
+                min_length_m,
                 &l.global_match,
             ) {
-                Some(m) => {
+                Some(path) if !path.waypoints.is_empty() => {
                     tracing::info!(
-                        "localization ambiguous: driving {:.1} m at {:+.0} deg (robot frame) \
-                         to tell {} candidates apart (the others leave {:.0} % of each one's scan there unexplained)",
-                        m.length_m,
-                        m.direction_rad.to_degrees(),
+                        "localization ambiguous at t = {now:.1} s: driving {:.1} m ({} \
+                         segments) to a view that tells {:.0} % of the pairs of {} candidates apart",
+                        path.length_m,
+                        path.waypoints.len(),
+                        path.told_apart_share * 1e2,
                         poses.len(),
-                        m.unexplained_share * 1e2
                     );
                     drive.current = Some(MoveInProgress {
-                        start: odometry.0,
-                        heading_rad: wrap_angle(odometry.0.theta_rad + m.direction_rad),
-                        length_m: m.length_m,
+                        waypoints: path
+                            .waypoints
+                            .iter()
+                            .map(|w| {
+                                let (x, y) = o.transform_point(w[0], w[1]);
+                                [x, y]
+                            })
+                            .collect(),
+                        next: 0,
+                        segment_start: [o.x_m, o.y_m],
+                        aligned: false,
                         deadline_s: now
-                            + m.length_m / l.disambiguate_speed_m_s
-                            + std::f64::consts::PI / rate
+                            + path.length_m / speed
+                            + (path.waypoints.len() as f64 + 1.0) * std::f64::consts::PI / rate
                             + 5.0,
                     });
                 }
-                // Nothing tells them apart from here: turn and look again in a while.
-                None => {
-                    drive.next_choice_s = now + 3.0;
-                    drive.standing = false;
+                // Here is the most telling view: turn and look.
+                Some(_) => {
+                    drive.next_choice_s = now + dwell_s;
+                    drive.looked_from = Some(([o.x_m, o.y_m], poses.len()));
                 }
+                // Nothing tells them apart from here: turn and look again in a while.
+                None => drive.next_choice_s = now + 3.0,
             }
         }
-        let speed = l.map_or(0.12, |l| l.disambiguate_speed_m_s);
-        let target = match drive.current {
-            Some(m) => {
-                let done_m = {
-                    let (dx, dy) = (odometry.0.x_m - m.start.x_m, odometry.0.y_m - m.start.y_m);
-                    dx * m.heading_rad.cos() + dy * m.heading_rad.sin()
-                };
-                let error = wrap_angle(m.heading_rad - odometry.0.theta_rad);
-                if done_m >= m.length_m || now >= m.deadline_s {
-                    // Stop, and let a few scans in before the next choice.
+        let target = match drive.current.as_mut() {
+            Some(m) => match follow(m, &odometry.0, now, speed, rate) {
+                Some(target) => target,
+                None => {
+                    // Arrived (or gave up): turn at the view, so that the keyframes see it.
                     drive.current = None;
-                    drive.next_choice_s = now + 1.0;
-                    drive.standing = true;
-                    (0.0, 0.0)
-                } else if done_m <= 0.0 && error.abs() > ALIGNED_RAD {
-                    (0.0, rate.copysign(error).clamp(-rate, rate))
-                } else {
-                    let omega = (HEADING_GAIN * error).clamp(-rate, rate);
-                    (speed, omega)
+                    drive.next_choice_s = now + dwell_s;
+                    let o = odometry.0;
+                    drive.looked_from = Some(([o.x_m, o.y_m], status.candidates.len()));
+                    (0.0, rate)
                 }
-            }
-            None if ambiguous && drive.standing && now < drive.next_choice_s => (0.0, 0.0),
+            },
             None => (0.0, rate),
         };
         // Ramp from this system's own last command: the follower writes a fresh (often zero)
@@ -168,5 +205,52 @@ pub fn localize_turn_system(
             angular_rad_s,
             time_s: now,
         };
+    }
+}
+
+/// The command that drives `m` on from odometry pose `at` (turn to each segment, then drive
+/// it with a heading correction), or `None` when the path is done or past its deadline.
+fn follow(
+    m: &mut MoveInProgress,
+    at: &Pose2,
+    now_s: f64,
+    speed_m_s: f64,
+    rate_rad_s: f64,
+) -> Option<(f64, f64)> {
+    if now_s >= m.deadline_s {
+        return None;
+    }
+    loop {
+        let w = *m.waypoints.get(m.next)?;
+        let (sx, sy) = (w[0] - m.segment_start[0], w[1] - m.segment_start[1]);
+        let length = sx.hypot(sy);
+        // Progress along the segment (the robot may pass a waypoint a little to its side).
+        let done = if length > 1e-9 {
+            ((at.x_m - m.segment_start[0]) * sx + (at.y_m - m.segment_start[1]) * sy) / length
+        } else {
+            length
+        };
+        let (dx, dy) = (w[0] - at.x_m, w[1] - at.y_m);
+        if dx.hypot(dy) < REACHED_M || done >= length {
+            m.next += 1;
+            m.segment_start = w;
+            m.aligned = false;
+            continue;
+        }
+        let error = wrap_angle(dy.atan2(dx) - at.theta_rad);
+        if m.aligned && error.abs() > REALIGN_RAD {
+            m.aligned = false;
+        }
+        if !m.aligned && error.abs() <= ALIGNED_RAD {
+            m.aligned = true;
+        }
+        return Some(if m.aligned {
+            (
+                speed_m_s,
+                (HEADING_GAIN * error).clamp(-rate_rad_s, rate_rad_s),
+            )
+        } else {
+            (0.0, rate_rad_s.copysign(error))
+        });
     }
 }

@@ -25,6 +25,7 @@ mod foxglove_console;
 mod goto;
 mod guard;
 mod maze_explore;
+mod maze_mcl;
 mod mcl;
 mod monitor;
 mod outputs;

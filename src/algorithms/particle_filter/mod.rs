@@ -29,7 +29,7 @@ mod sensor;
 
 pub use action::{ActionModelParams, OdometryMotion, apply_action_model, moved_enough};
 pub use clusters::{Candidate, find_clusters};
-pub use disambiguate::{StraightMove, choose_disambiguating_move};
+pub use disambiguate::{DisambiguatingPath, MAX_PATH_M, choose_disambiguating_path};
 pub use estimate::{EstimateParams, PoseEstimate, estimate_pose};
 pub use global_match::{
     DistanceMap, Evidence, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses,
