@@ -1,10 +1,11 @@
 //! Cost of one evidence check (issue 19, point 3): the whole-map correlative search of the
 //! last 8 keyframes (360-beam scans, thinned as the estimator thins them) on the
 //! four_rooms and identical_rooms test worlds, with the map, distance grid and free cells
-//! built as the `mcl` estimator builds them and the embedded `slam.ron` settings.
+//! built as the `mcl` estimator builds them and the embedded `slam.ron` settings (the beams'
+//! free-space check included, as `global_match.free_space` says).
 
 use botlab::algorithms::particle_filter::{
-    DistanceMap, GlobalMatcher, ScanKeyframes, evidence_check,
+    DistanceMap, FreeSpace, GlobalMatcher, ScanKeyframes, evidence_check,
 };
 use botlab::algorithms::raycast::cast_ray;
 use botlab::components::FilterInit;
@@ -30,6 +31,10 @@ struct Scene {
     geometry: botlab::map::GridGeometry,
     free_cells: Vec<[f32; 2]>,
     points: Vec<[f32; 2]>,
+    /// Each point's beam origin.
+    origins: Vec<[f32; 2]>,
+    /// The obstacle cells of the distance grid.
+    obstacles: Vec<bool>,
     pose: Pose2,
 }
 
@@ -40,6 +45,10 @@ fn scene(grid: OccupancyGrid, start: Pose2) -> Scene {
     let geometry = *grid.geometry();
     let (map, likelihood, filter, _) =
         localization_components(&config, Some(grid), geometry, FilterInit::Global);
+    let obstacles = likelihood
+        .obstacles
+        .expect("a known map has an obstacle grid")
+        .cells;
     let distances = likelihood
         .distances
         .expect("a known map has a distance grid");
@@ -67,13 +76,15 @@ fn scene(grid: OccupancyGrid, start: Pose2) -> Scene {
         pose = pose.compose(&Pose2::new(forward, 0.0, 0.45));
     }
     let current = pose.compose(&Pose2::new(0.0, 0.0, -0.45));
-    let mut points = Vec::new();
-    keyframes.points_relative_to(&current, &mut points);
+    let (mut points, mut origins) = (Vec::new(), Vec::new());
+    keyframes.beams_relative_to(&current, &mut points, &mut origins);
     Scene {
         geometry: *distances.geometry(),
         distances: distances.cells,
         free_cells: filter.free_cells,
         points,
+        origins,
+        obstacles,
         pose: current,
     }
 }
@@ -97,6 +108,11 @@ fn bench_evidence_check(c: &mut Criterion) {
             distances_m: &s.distances,
             geometry: &s.geometry,
         };
+        let free_space = FreeSpace {
+            origins: &s.origins,
+            obstacles: &s.obstacles,
+        };
+        let free_space = l.global_match.free_space.then_some(&free_space);
         let mut matcher = GlobalMatcher::default();
         let mut matches = Vec::new();
         let mut check = || {
@@ -105,6 +121,7 @@ fn bench_evidence_check(c: &mut Criterion) {
                 &map,
                 &s.free_cells,
                 black_box(&s.points),
+                free_space,
                 &s.pose,
                 &l.global_match,
                 l.max_candidates,

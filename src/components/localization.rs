@@ -127,12 +127,18 @@ pub struct ParticleFilter {
     pub matcher: GlobalMatcher,
     /// The keyframes' points relative to the current scan's pose.
     pub match_points: Vec<[f32; 2]>,
+    /// Each of `match_points`' beam origins (the evidence check's free-space term).
+    pub match_origins: Vec<[f32; 2]>,
     /// The evidence check's near-best poses.
     pub matches: Vec<PoseMatch>,
     /// The last ambiguous check's candidate poses (map frame) ...
     pub evidence_poses: Vec<Pose2>,
     /// ... and the odometry pose they refer to.
     pub evidence_odometry: Pose2,
+    /// `evidence_poses` are every pose that explained the scans (an exhaustive check's, not
+    /// cut at `max_candidates`), or what a tracked check kept of such a set: the robot is at
+    /// one of them.
+    pub evidence_complete: bool,
 }
 
 impl ParticleFilter {
@@ -164,9 +170,11 @@ impl ParticleFilter {
             keyframes: ScanKeyframes::default(),
             matcher: GlobalMatcher::default(),
             match_points: Vec::new(),
+            match_origins: Vec::new(),
             matches: Vec::new(),
             evidence_poses: Vec::new(),
             evidence_odometry: Pose2::default(),
+            evidence_complete: false,
         }
     }
 

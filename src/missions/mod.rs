@@ -55,6 +55,11 @@ pub struct MissionInputs<'a> {
     pub remaining_path_m: Option<f64>,
     /// The latest path's id (a replan gives a new one).
     pub path_id: u64,
+    /// The robot's radius (robot.ron), m.
+    pub robot_radius_m: f64,
+    /// The mission started only once the estimator had localized the robot (a global
+    /// start): where the robot is may have nothing to do with the mission's plan.
+    pub started_after_localizing: bool,
 }
 
 /// Progress towards a goal measured along the path driven, not as the crow flies: in a

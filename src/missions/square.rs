@@ -71,6 +71,8 @@ mod tests {
             plan: Default::default(),
             remaining_path_m: None,
             path_id: 0,
+            robot_radius_m: 0.1,
+            started_after_localizing: false,
         }
     }
 

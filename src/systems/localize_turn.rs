@@ -22,6 +22,10 @@ pub struct MoveInProgress {
     aligned: bool,
     /// Give up after this time (a path that cannot be finished), s.
     deadline_s: f64,
+    /// The odometry pose when the robot last moved, and when: a robot that stands still
+    /// (the collision guard stopped it: the path is not free where the robot truly is) gives
+    /// the path up after `STALL_S`.
+    moved_at: (Pose2, f64),
 }
 
 /// The system's memory: its own last command (to ramp from) and the path it drives.
@@ -50,6 +54,11 @@ const REACHED_M: f64 = 0.03;
 const MOVE_ON_M: f64 = 0.3;
 /// ... when the robot is still within this of where it looked, m.
 const SAME_SPOT_M: f64 = 0.1;
+/// A move during which the robot has not moved for this long is given up, s.
+const STALL_S: f64 = 2.0;
+/// Moving: this far or this much turned since the last mark, m and rad.
+const MOVED_M: f64 = 0.01;
+const MOVED_RAD: f64 = 0.05;
 /// A candidate with this much of the filter's weight near it is tracked by the filter.
 const TRACKED_WEIGHT: f64 = 0.01;
 
@@ -162,6 +171,7 @@ pub fn localize_turn_system(
                             + path.length_m / speed
                             + (path.waypoints.len() as f64 + 1.0) * std::f64::consts::PI / rate
                             + 5.0,
+                        moved_at: (o, now),
                     });
                 }
                 // Here is the most telling view: turn and look.
@@ -218,6 +228,17 @@ fn follow(
     rate_rad_s: f64,
 ) -> Option<(f64, f64)> {
     if now_s >= m.deadline_s {
+        return None;
+    }
+    let (mark, since_s) = m.moved_at;
+    if mark.distance_to(at) > MOVED_M || wrap_angle(at.theta_rad - mark.theta_rad).abs() > MOVED_RAD
+    {
+        m.moved_at = (*at, now_s);
+    } else if now_s - since_s > STALL_S {
+        tracing::info!(
+            "localization: the robot has not moved for {STALL_S:.0} s on its way to a view \
+             (stopped by the guard): giving that path up"
+        );
         return None;
     }
     loop {

@@ -66,6 +66,9 @@ pub struct Mission {
     pub status: MissionStatus,
     /// The estimated pose when the mission started driving.
     pub start_pose: Option<Pose2>,
+    /// The mission started only once the estimator had localized the robot (a global start):
+    /// the robot may have driven off to localize, and its pose is new to the mission.
+    pub started_after_localizing: bool,
     behaviour: Box<dyn MissionBehaviour>,
 }
 
@@ -103,6 +106,7 @@ impl Mission {
             kind,
             status: MissionStatus::Waiting,
             start_pose: None,
+            started_after_localizing: false,
             behaviour,
         }
     }
@@ -144,7 +148,11 @@ impl Mission {
         };
         match step {
             MissionStep::Continue => {}
-            MissionStep::Follow { waypoints, mode } => *path = give(waypoints, mode),
+            MissionStep::Follow { waypoints, mode } => {
+                // The mission's own path replaces whatever the planner was asked for.
+                *path = give(waypoints, mode);
+                request.goal = None;
+            }
             MissionStep::Plan(goal) => {
                 request.id += 1;
                 request.goal = Some(goal);
@@ -236,6 +244,7 @@ pub fn mission_system(
     clock: Res<Clock>,
     control: Res<ControlConfig>,
     planner: Res<PlannerConfig>,
+    robot: Res<crate::config::RobotConfig>,
     slam: Option<Res<crate::config::SlamConfig>>,
     planning: Res<Planning>,
     mut mission: ResMut<Mission>,
@@ -294,6 +303,7 @@ pub fn mission_system(
             {
                 let start = estimate.0;
                 mission.start_pose = Some(start);
+                mission.started_after_localizing = mission.status == MissionStatus::Localizing;
                 mission.status = MissionStatus::Running;
                 let step = mission.behaviour.start(start);
                 mission.apply(step, &mut path, &mut request, clock.now_s);
@@ -329,6 +339,8 @@ pub fn mission_system(
                     plan: planning.view(clock.now_s),
                     remaining_path_m,
                     path_id: path.id,
+                    robot_radius_m: robot.robot_radius_m,
+                    started_after_localizing: mission.started_after_localizing,
                 };
                 let step = mission.behaviour.update(&inputs);
                 mission.apply(step, &mut path, &mut request, clock.now_s);

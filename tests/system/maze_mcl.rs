@@ -1,14 +1,14 @@
 //! Global MCL in a generated maze (issue 20): `botlab world maze` (0.5 m cells, 0.1 m walls, 3
 //! loops, 6 m x 6 m) and `sim --estimator mcl --init global --map` on its tour. Every cell
-//! looks like many others, so the evidence check finds a dozen poses that explain the scans
-//! alike and the robot must drive to views where they differ, round corners. Before the
-//! disambiguating paths, no straight move was free with 0.2 m clearance for every candidate
-//! in a 0.4 m corridor, and the robot only turned in place: 0.02 m driven in 60 s on seeds
-//! 1-5. Asserted here: it drives to tell them apart (at least 0.5 m; 1.0-3.0 m on seeds 1-10),
-//! with no collision, and no lock on a pose more than 0.3 m or 10 degrees from the truth.
-//! It does not yet lock within the 60 s: the twins still explain 96-98 % of what the truth
-//! does after every view (see the report of branch maze-mcl); when they stop doing so, this
-//! test should also assert the lock.
+//! looks like many others: scored by their hits alone, a dozen poses explained the scans
+//! within 2-4 % of the truth, and the robot never locked in 60 s (seeds 1-10). Two things
+//! tell them apart now: a point counts only if its beam reached it through free space (a
+//! wrong pose's beams cross walls), and once an exhaustive check has listed every pose that
+//! explains the scans, each new keyframe is checked against those candidates alone (the
+//! search over the whole map is too costly to finish in a maze). Asserted here, on seeds 1
+//! and 3 (tuning seeds; locks at 3.3 and 8.6 s): it locks within 20 s, every lock is within
+//! 0.3 m and 10 degrees of the truth, no collision, and the path mission then drives its tour
+//! (the first leg planned round the walls when the robot drove off to localize).
 //!
 //! The truth is read here only, from `trajectory.csv`, at the times the log says it locked.
 
@@ -38,7 +38,7 @@ fn error_at(csv: &Path, t: f64) -> (f64, f64) {
 }
 
 #[test]
-fn in_a_generated_maze_the_ambiguous_robot_drives_to_tell_twins_apart_and_never_locks_wrong() {
+fn in_a_generated_maze_global_mcl_locks_within_20_s_on_the_truth_and_drives_the_tour() {
     for seed in [1u64, 3] {
         let dir = temp_dir(&format!("maze-mcl-seed{seed}"));
         let s = seed.to_string();
@@ -100,12 +100,11 @@ fn in_a_generated_maze_the_ambiguous_robot_drives_to_tell_twins_apart_and_never_
                 h.to_degrees()
             );
         }
-        if locks.is_empty() {
-            assert!(
-                stderr.contains("localization ambiguous:"),
-                "maze seed {seed}: neither a lock nor an ambiguity\n{stderr}"
-            );
-        }
+        let first = locks.first().copied();
+        assert!(
+            first.is_some_and(|t| t <= 20.0),
+            "maze seed {seed}: no lock within 20 s (first: {first:?})\n{stderr}"
+        );
         let s = summary(&out);
         let driven = number(&s, &["distance_driven_m"]);
         println!(
@@ -113,9 +112,14 @@ fn in_a_generated_maze_the_ambiguous_robot_drives_to_tell_twins_apart_and_never_
             output.status.code()
         );
         assert_eq!(number(&s, &["collisions"]), 0.0, "maze seed {seed}");
+        // Locked by 20 s, the tour is driven for the rest of the 62 s (cruise 0.25 m/s).
         assert!(
-            driven >= 0.5,
-            "maze seed {seed}: drove only {driven:.2} m to tell the candidates apart\n{stderr}"
+            driven >= 5.0,
+            "maze seed {seed}: drove only {driven:.2} m after locking\n{stderr}"
+        );
+        assert!(
+            !stderr.contains("mission Path failed"),
+            "maze seed {seed}: the path mission failed\n{stderr}"
         );
         let _ = std::fs::remove_dir_all(&dir);
     }

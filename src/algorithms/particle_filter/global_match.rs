@@ -54,6 +54,66 @@ impl DistanceMap<'_> {
     }
 }
 
+/// What the beams passed through, for the free-space half of the score: a scan point is
+/// explained only if its beam reached it through free space. Hits alone cannot tell a maze's
+/// twin poses apart: with walls every half metre, a point put anywhere is likely to lie near
+/// some wall, but a beam put at a wrong pose crosses the walls on its way.
+#[derive(Clone, Copy, Debug)]
+pub struct FreeSpace<'a> {
+    /// Where each point's beam started (robot frame, m), one per scan point, in their order.
+    pub origins: &'a [[f32; 2]],
+    /// The obstacle cells, row-major over the distance map's geometry.
+    pub obstacles: &'a [bool],
+}
+
+/// Whether the beam from world point `o` reaches `e` through free space up to `margin_m`
+/// short of it (the endpoint's own error is the hit term's business). Steps over the grid by
+/// the free cells' distances to the nearest obstacle (sphere tracing), at most half a cell
+/// at a time near obstacles, so that no obstacle cell on the way is stepped over. Off the
+/// grid there is nothing to contradict the beam.
+#[inline]
+fn beam_clear(
+    map: &DistanceMap,
+    obstacles: &[bool],
+    o: [f32; 2],
+    e: [f32; 2],
+    margin_m: f32,
+) -> bool {
+    let (dx, dy) = (e[0] - o[0], e[1] - o[1]);
+    let length = dx.hypot(dy);
+    let reach = length - margin_m;
+    // Also NaN: nothing to trace.
+    if reach.is_nan() || reach <= 0.0 {
+        return true;
+    }
+    let (ux, uy) = (dx / length, dy / length);
+    let g = map.geometry;
+    let res = g.resolution_m as f32;
+    let (ox, oy) = (g.origin_x_m as f32, g.origin_y_m as f32);
+    // A cell's distance is between cell centres: the obstacle may be up to a cell's
+    // diagonal nearer to a point inside the cell.
+    let slack = res * std::f32::consts::SQRT_2;
+    let mut t = 0.0f32;
+    while t <= reach {
+        let fx = (o[0] + ux * t - ox) / res;
+        let fy = (o[1] + uy * t - oy) / res;
+        if !(fx >= 0.0 && fy >= 0.0) {
+            return true;
+        }
+        let (ix, iy) = (fx as usize, fy as usize);
+        if ix >= g.width || iy >= g.height {
+            return true;
+        }
+        let i = iy * g.width + ix;
+        if obstacles.get(i).copied().unwrap_or(false) {
+            return false;
+        }
+        let d = map.distances_m.get(i).copied().unwrap_or(0.0);
+        t += (d - slack).max(0.5 * res);
+    }
+    true
+}
+
 /// The evidence check's settings (`slam.ron` `localization.global_match`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,6 +140,9 @@ pub struct GlobalMatchParams {
     pub distinct_theta_rad: f64,
     /// Scan points beyond this range are left out (their heading error grows with range), m.
     pub max_point_range_m: f64,
+    /// A point is explained only if its beam reached it through free space (see
+    /// [`FreeSpace`]); false scores the hits alone.
+    pub free_space: bool,
 }
 
 impl Default for GlobalMatchParams {
@@ -95,6 +158,7 @@ impl Default for GlobalMatchParams {
             distinct_xy_m: 0.3,
             distinct_theta_rad: 10f64.to_radians(),
             max_point_range_m: 5.0,
+            free_space: true,
         }
     }
 }
@@ -352,6 +416,8 @@ pub struct GlobalMatcher {
     lattice: Lattice,
     pooled: Pooled,
     in_range: Vec<[f32; 2]>,
+    /// The beams' origins of `in_range` (with a free-space check), in their order.
+    in_range_origins: Vec<[f32; 2]>,
     coarse_points: Vec<[f32; 2]>,
     coarse_slack: Vec<f32>,
     /// Per heading, the coarse points rotated (heading-major).
@@ -378,23 +444,22 @@ impl GlobalMatcher {
     /// distance from the min-pooled grid (cached per map): a block is opened only when its
     /// bound can still reach the best, and the result is that of bounding and sorting every
     /// node (`tests::the_branch_and_bound_refines_what_the_full_sort_refines`).
+    ///
+    /// With `free_space`, a point counts only if its beam is clear (see [`FreeSpace`]); the
+    /// bounds stay those of the hits alone, which are at least the combined score, so the
+    /// search still misses no pose near the best.
     pub fn near_best_poses(
         &mut self,
         map: &DistanceMap,
         free_cells: &[[f32; 2]],
         points: &[[f32; 2]],
+        free_space: Option<&FreeSpace>,
         params: &GlobalMatchParams,
         out: &mut Vec<PoseMatch>,
     ) -> bool {
         out.clear();
-        let max_r = params.max_point_range_m as f32;
-        self.in_range.clear();
-        self.in_range.extend(
-            points
-                .iter()
-                .copied()
-                .filter(|p| p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r),
-        );
+        self.keep_in_range(points, free_space, params);
+        let obstacles = free_space.map(|f| f.obstacles);
         if self.in_range.is_empty() || free_cells.is_empty() {
             return true;
         }
@@ -500,7 +565,14 @@ impl GlobalMatcher {
             );
             let m = PoseMatch {
                 pose: sub.pose,
-                inlier_fraction: score_in_range(map, &self.in_range, tol, &sub.pose),
+                inlier_fraction: full_score(
+                    map,
+                    &self.in_range,
+                    &self.in_range_origins,
+                    obstacles,
+                    tol,
+                    &sub.pose,
+                ),
             };
             best = best.max(m.inlier_fraction);
             self.refined.push(m);
@@ -511,7 +583,7 @@ impl GlobalMatcher {
         // off the best), then keep the distinct ones near the best.
         let polish = self.refined.len().min(POLISHED);
         for m in &mut self.refined[..polish] {
-            *m = refine_in_range(
+            let polished = refine_in_range(
                 map,
                 &self.in_range,
                 tol,
@@ -520,6 +592,28 @@ impl GlobalMatcher {
                 f64::from(dtheta) / fine as f64,
                 2,
             );
+            *m = match obstacles {
+                // Polished by the hits, kept if the beams agree at least as well.
+                Some(_) => {
+                    let f = full_score(
+                        map,
+                        &self.in_range,
+                        &self.in_range_origins,
+                        obstacles,
+                        tol,
+                        &polished.pose,
+                    );
+                    if f >= m.inlier_fraction {
+                        PoseMatch {
+                            pose: polished.pose,
+                            inlier_fraction: f,
+                        }
+                    } else {
+                        *m
+                    }
+                }
+                None => polished,
+            };
         }
         best = self.refined[..polish]
             .iter()
@@ -538,9 +632,41 @@ impl GlobalMatcher {
         exhaustive
     }
 
+    /// Keeps the finite `points` within `max_point_range_m` (and their origins).
+    fn keep_in_range(
+        &mut self,
+        points: &[[f32; 2]],
+        free_space: Option<&FreeSpace>,
+        params: &GlobalMatchParams,
+    ) {
+        let max_r = params.max_point_range_m as f32;
+        self.in_range.clear();
+        self.in_range_origins.clear();
+        let in_range =
+            |p: &[f32; 2]| p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r;
+        match free_space {
+            Some(f) => {
+                for (p, o) in points.iter().zip(f.origins) {
+                    if in_range(p) && o[0].is_finite() && o[1].is_finite() {
+                        self.in_range.push(*p);
+                        self.in_range_origins.push(*o);
+                    }
+                }
+            }
+            None => self
+                .in_range
+                .extend(points.iter().copied().filter(|p| in_range(p))),
+        }
+    }
+
     /// The points of the last search that were in range (robot frame), in their order.
     pub fn points_in_range(&self) -> &[[f32; 2]] {
         &self.in_range
+    }
+
+    /// The beams' origins of [`Self::points_in_range`] (empty without a free-space check).
+    pub fn origins_in_range(&self) -> &[[f32; 2]] {
+        &self.in_range_origins
     }
 
     /// Rebuilds the lattice and the pooled grids if their input changed.
@@ -676,28 +802,41 @@ pub enum Evidence {
 /// The evidence check: search the whole map (`free_cells`) for poses that explain `points`
 /// (robot frame) nearly as well as the best, and compare with the filter's `best` pose. At
 /// most `max_candidates` poses are returned; `matches` receives the search's near-best poses.
+/// With `free_space` the score counts a point only if its beam is clear.
 #[allow(clippy::too_many_arguments)]
 pub fn evidence_check(
     matcher: &mut GlobalMatcher,
     map: &DistanceMap,
     free_cells: &[[f32; 2]],
     points: &[[f32; 2]],
+    free_space: Option<&FreeSpace>,
     best: &Pose2,
     params: &GlobalMatchParams,
     max_candidates: usize,
     matches: &mut Vec<PoseMatch>,
 ) -> Evidence {
-    let exhaustive = matcher.near_best_poses(map, free_cells, points, params, matches);
-    // The filter's own pose, polished on the fine lattice.
-    let own = refine_in_range(
+    let exhaustive = matcher.near_best_poses(map, free_cells, points, free_space, params, matches);
+    // The filter's own pose, polished on the fine lattice (by the hits), then scored.
+    let tol = params.inlier_distance_m as f32;
+    let mut own = refine_in_range(
         map,
         matcher.points_in_range(),
-        params.inlier_distance_m as f32,
+        tol,
         best,
         params.coarse_xy_step_m,
         std::f64::consts::TAU / params.coarse_headings.max(4) as f64,
         params.fine_steps,
     );
+    if let Some(f) = free_space {
+        own.inlier_fraction = score_free(
+            map,
+            matcher.points_in_range(),
+            matcher.origins_in_range(),
+            f.obstacles,
+            tol,
+            &own.pose,
+        );
+    }
     let top = matches
         .first()
         .map_or(0.0, |m| m.inlier_fraction)
@@ -718,6 +857,87 @@ pub fn evidence_check(
     match poses.len() {
         0 | 1 if !exhaustive => Evidence::Inconclusive,
         0 => Evidence::Unique,
+        1 if good(own.inlier_fraction) => Evidence::Unique,
+        1 => Evidence::Elsewhere(poses),
+        _ => Evidence::Several(poses),
+    }
+}
+
+/// The evidence check over a complete set of candidates: the poses that an exhaustive check
+/// left (every pose on the map that explained the scans then), carried to now by odometry.
+/// The robot is at one of them, so the poses elsewhere need no search again: each candidate
+/// is polished within half a coarse step (the odometry's drift since is far less) and scored
+/// on the recent scans, and the verdict is the exhaustive check's rule over them. When the
+/// map's search is too costly to finish (a maze, where nearly every pose explains the hits
+/// alike until the beams' free space is looked at), this is what still tells the candidates
+/// apart. The filter's `best` counts only near one of them: a pose the exhaustive check ruled
+/// out cannot be the robot's (then: `Inconclusive`).
+#[allow(clippy::too_many_arguments)]
+pub fn tracked_evidence_check(
+    matcher: &mut GlobalMatcher,
+    map: &DistanceMap,
+    points: &[[f32; 2]],
+    free_space: Option<&FreeSpace>,
+    best: &Pose2,
+    candidates: &[Pose2],
+    params: &GlobalMatchParams,
+    scored: &mut Vec<PoseMatch>,
+) -> Evidence {
+    scored.clear();
+    if candidates.is_empty() || candidates.iter().all(|c| distinct_poses(c, best, params)) {
+        return Evidence::Inconclusive;
+    }
+    matcher.keep_in_range(points, free_space, params);
+    let tol = params.inlier_distance_m as f32;
+    let step = params.coarse_xy_step_m;
+    let dtheta = std::f64::consts::TAU / params.coarse_headings.max(4) as f64;
+    let obstacles = free_space.map(|f| f.obstacles);
+    let polish = |centre: &Pose2| {
+        let m = refine_in_range(
+            map,
+            &matcher.in_range,
+            tol,
+            centre,
+            step,
+            dtheta,
+            params.fine_steps,
+        );
+        PoseMatch {
+            pose: m.pose,
+            inlier_fraction: full_score(
+                map,
+                &matcher.in_range,
+                &matcher.in_range_origins,
+                obstacles,
+                tol,
+                &m.pose,
+            ),
+        }
+    };
+    let own = polish(best);
+    scored.extend(
+        candidates
+            .iter()
+            .filter(|c| distinct_poses(c, best, params))
+            .map(polish),
+    );
+    scored.sort_unstable_by(|a, b| b.inlier_fraction.total_cmp(&a.inlier_fraction));
+    let top = scored
+        .first()
+        .map_or(0.0, |m| m.inlier_fraction)
+        .max(own.inlier_fraction);
+    let good = |f: f64| f >= params.near_best_ratio * top;
+    let mut poses = Vec::new();
+    if good(own.inlier_fraction) {
+        poses.push(own.pose);
+    }
+    for m in scored.iter() {
+        if good(m.inlier_fraction) && poses.iter().all(|p| distinct_poses(p, &m.pose, params)) {
+            poses.push(m.pose);
+        }
+    }
+    match poses.len() {
+        0 => Evidence::Inconclusive,
         1 if good(own.inlier_fraction) => Evidence::Unique,
         1 => Evidence::Elsewhere(poses),
         _ => Evidence::Several(poses),
@@ -749,6 +969,48 @@ fn score_in_range(map: &DistanceMap, points: &[[f32; 2]], tol_m: f32, pose: &Pos
         ..GlobalMatchParams::default()
     };
     score::<false>(map, points, &params, pose)
+}
+
+/// [`score_in_range`], or with `obstacles` [`score_free`].
+fn full_score(
+    map: &DistanceMap,
+    points: &[[f32; 2]],
+    origins: &[[f32; 2]],
+    obstacles: Option<&[bool]>,
+    tol_m: f32,
+    pose: &Pose2,
+) -> f64 {
+    match obstacles {
+        Some(obstacles) => score_free(map, points, origins, obstacles, tol_m, pose),
+        None => score_in_range(map, points, tol_m, pose),
+    }
+}
+
+/// [`score_in_range`] with each point counted only if its beam from its origin (robot frame,
+/// parallel to `points`) is clear of `obstacles` (see [`FreeSpace`]).
+pub fn score_free(
+    map: &DistanceMap,
+    points: &[[f32; 2]],
+    origins: &[[f32; 2]],
+    obstacles: &[bool],
+    tol_m: f32,
+    pose: &Pose2,
+) -> f64 {
+    if points.is_empty() {
+        return 0.0;
+    }
+    let (s, c) = (pose.theta_rad as f32).sin_cos();
+    let (px, py) = (pose.x_m as f32, pose.y_m as f32);
+    let world = |p: &[f32; 2]| [px + c * p[0] - s * p[1], py + s * p[0] + c * p[1]];
+    let mut score = 0.0f32;
+    for (p, o) in points.iter().zip(origins) {
+        let e = world(p);
+        let hit = point_score(map.distance_at(e[0], e[1]), tol_m);
+        if hit > 0.0 && beam_clear(map, obstacles, world(o), e, tol_m) {
+            score += hit;
+        }
+    }
+    f64::from(score) / points.len() as f64
 }
 
 /// The graded inlier fraction, with (`CHECK_RANGE`) or without the per-point range check.
@@ -884,6 +1146,40 @@ fn refine_with(
     best
 }
 
+/// Keeps only the particles near `pose` (not distinct from it by `params`): each of the
+/// others becomes a copy of a near one, in turn, and every particle gets the same weight. For
+/// a lock that the evidence gave while the filter still tracked other places, which the
+/// evidence has ruled out; copies keep the near cluster's own spread. Returns how many were
+/// replaced (none when no particle is near).
+pub fn keep_only_near(set: &mut ParticleSet, pose: &Pose2, params: &GlobalMatchParams) -> usize {
+    let n = set.len();
+    let near = |i: usize| {
+        let p = Pose2::new(
+            f64::from(set.xs[i]),
+            f64::from(set.ys[i]),
+            f64::from(set.thetas[i]),
+        );
+        !distinct_poses(&p, pose, params)
+    };
+    let is_near: Vec<bool> = (0..n).map(near).collect();
+    let kept: Vec<usize> = (0..n).filter(|&i| is_near[i]).collect();
+    if kept.is_empty() || kept.len() == n {
+        return 0;
+    }
+    let mut replaced = 0;
+    let mut source = kept.iter().cycle();
+    for (i, _) in is_near.iter().enumerate().filter(|(_, near)| !**near) {
+        if let Some(&k) = source.next() {
+            set.xs[i] = set.xs[k];
+            set.ys[i] = set.ys[k];
+            set.thetas[i] = set.thetas[k];
+            replaced += 1;
+        }
+    }
+    set.set_uniform_weights();
+    replaced
+}
+
 /// Replaces `share` of the particles (evenly strided through the set) by particles drawn
 /// around the `poses`, in equal parts, and gives every particle the same weight: the filter
 /// then tracks every hypothesis and the scans to come, not the past drift, decide.
@@ -925,7 +1221,7 @@ pub fn reseed_around(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
+    use rand::{RngExt, SeedableRng};
 
     /// Distances to the walls of two identical 2 m x 2 m rooms side by side (x in [0, 2] and
     /// [3, 5], y in [0, 2]), a box in the second room when `boxed`; 0.05 m cells.
@@ -995,7 +1291,7 @@ mod tests {
         let params = GlobalMatchParams::default();
         let mut matcher = GlobalMatcher::default();
         let mut out = Vec::new();
-        let exhaustive = matcher.near_best_poses(&map, &free, &points, &params, &mut out);
+        let exhaustive = matcher.near_best_poses(&map, &free, &points, None, &params, &mut out);
         assert!(exhaustive);
         // Each room is square: 4 headings x 2 rooms, all alike.
         assert!(out.len() >= 2, "{out:?}");
@@ -1015,7 +1311,7 @@ mod tests {
         let points = scan_from(&map, &truth);
         let params = GlobalMatchParams::default();
         let mut out = Vec::new();
-        GlobalMatcher::default().near_best_poses(&map, &free, &points, &params, &mut out);
+        GlobalMatcher::default().near_best_poses(&map, &free, &points, None, &params, &mut out);
         assert_eq!(out.len(), 1, "{out:?}");
         assert!(!distinct_poses(&out[0].pose, &truth, &params), "{out:?}");
         assert!(out[0].inlier_fraction > 0.8, "{out:?}");
@@ -1232,6 +1528,220 @@ mod tests {
         out
     }
 
+    /// Distances between cell centres to the nearest obstacle cell (brute force).
+    fn centre_distances(g: &GridGeometry, obstacles: &[bool]) -> Vec<f32> {
+        let walls: Vec<(f64, f64)> = (0..g.cell_count())
+            .filter(|&i| obstacles[i])
+            .map(|i| g.cell_center((i % g.width) as i64, (i / g.width) as i64))
+            .collect();
+        (0..g.cell_count())
+            .map(|i| {
+                let (x, y) = g.cell_center((i % g.width) as i64, (i / g.width) as i64);
+                walls
+                    .iter()
+                    .map(|&(wx, wy)| ((wx - x).powi(2) + (wy - y).powi(2)).sqrt())
+                    .fold(f64::INFINITY, f64::min) as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_tracked_check_decides_between_its_candidates_only() {
+        let params = GlobalMatchParams::default();
+        let mut matcher = GlobalMatcher::default();
+        let mut scored = Vec::new();
+        // Identical rooms: the twin in the other room explains the scan alike.
+        let (d, g, _) = two_rooms(false);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let truth = Pose2::new(3.5, 0.6, 0.2);
+        let twin = Pose2::new(0.5, 0.6, 0.2);
+        let points = scan_from(&map, &truth);
+        // The candidates as odometry carried them: a few centimetres off.
+        let carried = [Pose2::new(3.53, 0.58, 0.21), Pose2::new(0.48, 0.62, 0.19)];
+        let verdict = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            None,
+            &truth,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        match verdict {
+            Evidence::Several(poses) => {
+                assert_eq!(poses.len(), 2, "{poses:?}");
+                assert!(poses.iter().any(|p| !distinct_poses(p, &twin, &params)));
+            }
+            other => panic!("{other:?}"),
+        }
+        // A box in the truth's room: only the truth is left.
+        let (d, g, _) = two_rooms(true);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let points = scan_from(&map, &truth);
+        let verdict = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            None,
+            &truth,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        assert_eq!(verdict, Evidence::Unique);
+        // The filter believes the twin: the truth, a candidate, explains more.
+        let verdict = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            None,
+            &twin,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        match verdict {
+            Evidence::Elsewhere(poses) => {
+                assert!(!distinct_poses(&poses[0], &truth, &params), "{poses:?}")
+            }
+            other => panic!("{other:?}"),
+        }
+        // A filter pose the earlier check ruled out cannot be the robot's.
+        let ruled_out = Pose2::new(1.5, 1.5, -2.0);
+        let verdict = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            None,
+            &ruled_out,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        assert_eq!(verdict, Evidence::Inconclusive);
+    }
+
+    #[test]
+    fn keeping_only_the_particles_near_a_pose_copies_them_over_the_rest() {
+        let params = GlobalMatchParams::default();
+        let near = [(1.0, 1.0, 0.1), (1.02, 0.99, 0.12)];
+        let far = [(4.0, 1.0, 0.1), (1.0, 1.0, 2.0), (-3.0, 2.0, -1.0)];
+        let poses: Vec<(f32, f32, f32)> = near.iter().chain(&far).copied().collect();
+        let mut set = ParticleSet::from_poses(poses.iter().copied());
+        let at = Pose2::new(1.01, 1.0, 0.1);
+        assert_eq!(keep_only_near(&mut set, &at, &params), far.len());
+        for i in 0..set.len() {
+            let p = Pose2::new(
+                f64::from(set.xs[i]),
+                f64::from(set.ys[i]),
+                f64::from(set.thetas[i]),
+            );
+            assert!(!distinct_poses(&p, &at, &params), "{p:?}");
+        }
+        // Nothing near: the set is left as it is.
+        let nowhere = Pose2::new(-8.0, -8.0, 0.0);
+        let mut set = ParticleSet::from_poses(poses.iter().copied());
+        assert_eq!(keep_only_near(&mut set, &nowhere, &params), 0);
+        assert_eq!(set.xs[2], 4.0);
+    }
+
+    #[test]
+    fn a_beam_through_a_wall_explains_nothing() {
+        // Two one-cell walls across a corridor, at x = 1 and x = 2.
+        let g = GridGeometry::new(-0.5, -0.5, 60, 20, 0.05);
+        let mut obstacles = vec![false; g.cell_count()];
+        for iy in 0..g.height {
+            for x in [1.0, 2.0] {
+                let ix = ((x + 0.5) / 0.05) as usize;
+                obstacles[g.index(ix, iy)] = true;
+            }
+        }
+        let d = centre_distances(&g, &obstacles);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let origins = [[0.0f32, 0.0]];
+        let pose = Pose2::new(0.0, 0.1, 0.0);
+        // A point on the far wall: a hit, but its beam crosses the near wall.
+        let far = [[2.0f32, 0.0]];
+        assert!(score_in_range(&map, &far, 0.1, &pose) > 0.9);
+        assert_eq!(
+            score_free(&map, &far, &origins, &obstacles, 0.1, &pose),
+            0.0
+        );
+        // On the near wall: explained either way.
+        let near = [[1.0f32, 0.0]];
+        let hits = score_in_range(&map, &near, 0.1, &pose);
+        assert!(hits > 0.9);
+        assert_eq!(
+            score_free(&map, &near, &origins, &obstacles, 0.1, &pose),
+            hits
+        );
+    }
+
+    #[test]
+    fn the_beam_trace_steps_over_no_obstacle_cell() {
+        // Random one-cell obstacles. A beam that passes within a quarter cell of an obstacle
+        // cell's centre crosses that cell along at least 0.87 of a cell (the inscribed
+        // circle's chord), more than the trace's shortest step: it must be found blocked
+        // (when that stretch lies between the origin and the margin before the end).
+        let res = 0.05f32;
+        let g = GridGeometry::new(0.0, 0.0, 60, 60, f64::from(res));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut obstacles = vec![false; g.cell_count()];
+        for _ in 0..40 {
+            let i = rng.random_range(0..g.cell_count());
+            obstacles[i] = true;
+        }
+        let d = centre_distances(&g, &obstacles);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let centres: Vec<[f32; 2]> = (0..g.cell_count())
+            .filter(|&i| obstacles[i])
+            .map(|i| {
+                let (x, y) = g.cell_center((i % g.width) as i64, (i / g.width) as i64);
+                [x as f32, y as f32]
+            })
+            .collect();
+        let margin = 0.1f32;
+        let crosses = |o: [f32; 2], e: [f32; 2]| {
+            let (dx, dy) = (e[0] - o[0], e[1] - o[1]);
+            let length = dx.hypot(dy);
+            let (ux, uy) = (dx / length, dy / length);
+            centres.iter().any(|c| {
+                let (cx, cy) = (c[0] - o[0], c[1] - o[1]);
+                let along = cx * ux + cy * uy;
+                let across = (cx * uy - cy * ux).abs();
+                across <= res / 4.0 && along >= res / 2.0 && along <= length - margin - res / 2.0
+            })
+        };
+        let (mut crossing, mut beams) = (0, 0);
+        for _ in 0..3000 {
+            let o = [rng.random_range(0.0..3.0f32), rng.random_range(0.0..3.0f32)];
+            let e = [rng.random_range(0.0..3.0f32), rng.random_range(0.0..3.0f32)];
+            if crosses(o, e) {
+                crossing += 1;
+                assert!(
+                    !beam_clear(&map, &obstacles, o, e, margin),
+                    "{o:?} -> {e:?}"
+                );
+            }
+            beams += 1;
+        }
+        // The test means something: many beams cross an obstacle.
+        assert!(crossing > beams / 20, "{crossing} of {beams}");
+    }
+
     #[test]
     fn the_branch_and_bound_refines_what_the_full_sort_refines() {
         // The same poses, scores and verdict, bit for bit, as bounding every node and sorting
@@ -1254,7 +1764,7 @@ mod tests {
                 };
                 let (mut fast, mut slow) = (Vec::new(), Vec::new());
                 let fast_exhaustive =
-                    matcher.near_best_poses(&map, &free, &points, &params, &mut fast);
+                    matcher.near_best_poses(&map, &free, &points, None, &params, &mut fast);
                 let slow_exhaustive = ReferenceMatcher::default()
                     .near_best_poses(&map, &free, &points, &params, &mut slow);
                 assert_eq!(fast, slow, "ratio {ratio}, max {max_refined}");
@@ -1285,6 +1795,7 @@ mod tests {
                 &map,
                 &free,
                 &points,
+                None,
                 &params,
                 &mut pruned
             ));
@@ -1292,6 +1803,7 @@ mod tests {
                 &map,
                 &free,
                 &points,
+                None,
                 &all,
                 &mut exhaustive
             ));
@@ -1335,16 +1847,23 @@ mod tests {
             distances_m: &d0,
             geometry: &g0,
         };
-        matcher.near_best_poses(&m0, &free0, &scan_from(&m0, &truth), &params, &mut out);
+        matcher.near_best_poses(
+            &m0,
+            &free0,
+            &scan_from(&m0, &truth),
+            None,
+            &params,
+            &mut out,
+        );
         assert!(out.len() >= 2);
         let m1 = DistanceMap {
             distances_m: &d1,
             geometry: &g1,
         };
         let points = scan_from(&m1, &truth);
-        matcher.near_best_poses(&m1, &free1, &points, &params, &mut out);
+        matcher.near_best_poses(&m1, &free1, &points, None, &params, &mut out);
         let mut fresh = Vec::new();
-        GlobalMatcher::default().near_best_poses(&m1, &free1, &points, &params, &mut fresh);
+        GlobalMatcher::default().near_best_poses(&m1, &free1, &points, None, &params, &mut fresh);
         assert_eq!(out, fresh);
         assert_eq!(out.len(), 1);
     }

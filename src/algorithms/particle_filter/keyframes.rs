@@ -11,6 +11,8 @@ use crate::geometry::Pose2;
 pub struct ScanKeyframes {
     odometry: Vec<Pose2>,
     points: Vec<Vec<[f32; 2]>>,
+    /// Per keyframe, where its beams started: the lidar, robot frame.
+    origins: Vec<[f32; 2]>,
     /// Slot the next keyframe goes to.
     next: usize,
     /// Keyframes held.
@@ -65,6 +67,7 @@ impl ScanKeyframes {
         if self.odometry.len() != capacity {
             self.odometry.resize(capacity, Pose2::default());
             self.points.resize_with(capacity, Vec::new);
+            self.origins.resize(capacity, [0.0; 2]);
             self.clear();
         }
         if self.len > 0 {
@@ -97,6 +100,7 @@ impl ScanKeyframes {
             }
         }
         self.odometry[slot] = *odometry;
+        self.origins[slot] = [mount.x_m as f32, mount.y_m as f32];
         self.next = (slot + 1) % capacity;
         self.len = (self.len + 1).min(capacity);
         true
@@ -105,13 +109,37 @@ impl ScanKeyframes {
     /// Every keyframe's points in the robot frame of odometry pose `current`, into `out`.
     pub fn points_relative_to(&self, current: &Pose2, out: &mut Vec<[f32; 2]>) {
         out.clear();
+        self.for_each_beam(current, |p, _| out.push(p));
+    }
+
+    /// [`Self::points_relative_to`], with each point's beam origin (the lidar at its
+    /// keyframe, in the same frame) into `origins`, parallel to `points`.
+    pub fn beams_relative_to(
+        &self,
+        current: &Pose2,
+        points: &mut Vec<[f32; 2]>,
+        origins: &mut Vec<[f32; 2]>,
+    ) {
+        points.clear();
+        origins.clear();
+        self.for_each_beam(current, |p, o| {
+            points.push(p);
+            origins.push(o);
+        });
+    }
+
+    /// Each keyframe's points, newest first, with their origin, relative to `current`.
+    fn for_each_beam(&self, current: &Pose2, mut each: impl FnMut([f32; 2], [f32; 2])) {
         let capacity = self.odometry.len();
         for k in 0..self.len {
             let slot = (self.next + capacity - 1 - k) % capacity;
             let relative = current.between(&self.odometry[slot]);
+            let o = self.origins[slot];
+            let (ox, oy) = relative.transform_point(f64::from(o[0]), f64::from(o[1]));
+            let origin = [ox as f32, oy as f32];
             for p in &self.points[slot] {
                 let (x, y) = relative.transform_point(f64::from(p[0]), f64::from(p[1]));
-                out.push([x as f32, y as f32]);
+                each([x as f32, y as f32], origin);
             }
         }
     }
@@ -160,6 +188,15 @@ mod tests {
         assert!(
             (out[0][0] - 0.5).abs() < 1e-6 && out[0][1].abs() < 1e-6,
             "{out:?}"
+        );
+        // Its beam started at the first keyframe's lidar, 0.5 m behind.
+        let (mut points, mut origins) = (Vec::new(), Vec::new());
+        k.beams_relative_to(&Pose2::new(0.5, 0.0, 0.0), &mut points, &mut origins);
+        assert_eq!(points, out);
+        assert_eq!(origins.len(), 1);
+        assert!(
+            (origins[0][0] + 0.5).abs() < 1e-6 && origins[0][1].abs() < 1e-6,
+            "{origins:?}"
         );
         // A ring: the third keyframe replaces the first.
         assert!(k.offer(&Pose2::new(0.5, 0.0, 1.0), &[2.0], &[0.0], &MOUNT, &p));

@@ -32,8 +32,8 @@ pub use clusters::{Candidate, find_clusters};
 pub use disambiguate::{DisambiguatingPath, MAX_PATH_M, choose_disambiguating_path};
 pub use estimate::{EstimateParams, PoseEstimate, estimate_pose};
 pub use global_match::{
-    DistanceMap, Evidence, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses,
-    evidence_check, inlier_fraction, refine, reseed_around,
+    DistanceMap, Evidence, FreeSpace, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses,
+    evidence_check, inlier_fraction, keep_only_near, refine, reseed_around, tracked_evidence_check,
 };
 pub use init::{FreeCells, init_around, init_global};
 pub use keyframes::{KeyframePolicy, ScanKeyframes};

@@ -5,11 +5,11 @@
 
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
-    Candidate, DistanceMap, Evidence, FreeCells, KeyframePolicy, LikelihoodField, MotionNoise,
-    OdometryGate, OdometryMotion, SensorModelParams, apply_action_model, distinct_poses,
-    estimate_pose, evidence_check, find_clusters, init_around, init_global, moved_enough,
-    resample_if_needed, reseed_around, sensor_update, sensor_update_parallel, shift_particles,
-    use_depth_inside_obstacles,
+    Candidate, DistanceMap, Evidence, FreeCells, FreeSpace, GateCorrection, KeyframePolicy,
+    LikelihoodField, MotionNoise, OdometryGate, OdometryMotion, SensorModelParams,
+    apply_action_model, distinct_poses, estimate_pose, evidence_check, find_clusters, init_around,
+    init_global, keep_only_near, moved_enough, resample_if_needed, reseed_around, sensor_update,
+    sensor_update_parallel, shift_particles, tracked_evidence_check, use_depth_inside_obstacles,
 };
 use crate::components::*;
 use crate::config::{RobotConfig, SlamConfig};
@@ -405,9 +405,10 @@ pub fn pf_resample_system(
             &mut rng.0,
         );
         let l = &config.localization;
+        let mut new_keyframe = false;
         if *role == ParticleFilterRole::KnownMap {
             let policy = keyframe_policy(&config);
-            filter.keyframes.offer(
+            new_keyframe = filter.keyframes.offer(
                 &filter.scan_odometry,
                 &filter.deskewed_ranges_m,
                 &filter.deskewed_angles_rad,
@@ -425,7 +426,7 @@ pub fn pf_resample_system(
         if let (Some(e), Some(mut gate)) = (&mut estimate, gate) {
             gate_against_odometry(&mut gate.0, filter, e, &config);
         }
-        if let Some(e) = estimate {
+        if let Some(mut e) = estimate {
             status.std_xy_m = e.covariance[0][0].max(e.covariance[1][1]).max(0.0).sqrt();
             status.std_theta_rad = e.covariance[2][2].max(0.0).sqrt();
             status.cluster_weight = e.cluster_weight;
@@ -444,16 +445,20 @@ pub fn pf_resample_system(
                 }
                 ParticleFilterRole::KnownMap => {
                     let rule = tight && heavy && status.runner_up_weight <= l.max_runner_up_weight;
-                    update_known_map_state(
+                    let correction = update_known_map_state(
                         filter,
                         &mut status,
                         likelihood,
                         &config,
                         &e.pose,
                         rule,
+                        new_keyframe,
                         clock.now_s,
                         &mut rng.0,
                     );
+                    if let Some(c) = correction {
+                        e.pose = c.apply_to(&e.pose);
+                    }
                 }
             }
             status.converged = status.state == LocalizationState::Locked;
@@ -512,6 +517,13 @@ fn gate_against_odometry(
 /// drops; a lock is declared when the cluster rule (`rule`: best cluster tight and heavy,
 /// runner-up light) has held for `confirm_scans` updates or a full turn and the evidence
 /// check finds no other pose on the map that explains the recent scans nearly as well.
+/// While the candidates of an exhaustive check are tracked (ambiguous), each new keyframe
+/// (`new_keyframe`) is checked against them, whatever the cluster rule says: the filter
+/// spreads its particles over the candidates then, and the rule would wait for resampling
+/// to pick one by luck. When the one pose that explains the scans is the filter's own
+/// hypothesis a few centimetres off (along a featureless corridor, the filter's likelihood
+/// barely tells), the lock is taken there: the particles are shifted onto it, and the shift
+/// is returned for the estimate.
 #[allow(clippy::too_many_arguments)]
 fn update_known_map_state(
     filter: &mut ParticleFilter,
@@ -520,9 +532,10 @@ fn update_known_map_state(
     config: &SlamConfig,
     best: &Pose2,
     rule: bool,
+    new_keyframe: bool,
     now_s: f64,
     rng: &mut impl rand::Rng,
-) {
+) -> Option<GateCorrection> {
     let l = &config.localization;
     let fit_dropped = filter.recovery.injection_probability() > l.lost_injection_probability;
     if status.state == LocalizationState::Locked {
@@ -531,15 +544,16 @@ fn update_known_map_state(
             filter.rule_held_updates = 0;
             filter.rule_held_rotation_rad = 0.0;
             // The odometry that placed the old keyframes may not hold across what happened
-            // (a kidnap): match only scans from now on.
+            // (a kidnap): match only scans from now on, and search the whole map again.
             filter.keyframes.clear();
+            filter.evidence_complete = false;
             tracing::warn!(
                 "localization lost at t = {now_s:.1} s: the scans fit worse than they used to \
                  (injection probability {:.2}); not driving on the old pose",
                 filter.recovery.injection_probability()
             );
         }
-        return;
+        return None;
     }
     if rule && !fit_dropped {
         filter.rule_held_updates += 1;
@@ -565,16 +579,29 @@ fn update_known_map_state(
     );
     let held = filter.rule_held_updates >= l.confirm_scans
         || filter.rule_held_rotation_rad >= std::f64::consts::TAU;
-    if held {
+    let track = !held
+        && new_keyframe
+        && filter.evidence_complete
+        && status.state == LocalizationState::Ambiguous;
+    if held || track {
         let started = std::time::Instant::now();
-        let verdict = check_evidence(filter, likelihood, config, best);
+        let mut verdict = if held {
+            check_evidence(filter, likelihood, config, best)
+        } else {
+            Evidence::Inconclusive
+        };
+        let tracked = verdict == Evidence::Inconclusive && filter.evidence_complete;
+        if tracked {
+            verdict = check_tracked_evidence(filter, likelihood, config, best);
+        }
         let took = started.elapsed().as_secs_f64();
         status.evidence_checks += 1;
         status.evidence_check_total_s += took;
         status.evidence_check_max_s = status.evidence_check_max_s.max(took);
         tracing::debug!(
-            "evidence check at t = {now_s:.1} s on {} keyframes ({:.1} ms): {verdict:?}; \
+            "evidence check{} at t = {now_s:.1} s on {} keyframes ({:.1} ms): {verdict:?}; \
              near-best {:?}",
+            if tracked { " (tracked candidates)" } else { "" },
             filter.keyframes.len(),
             took * 1e3,
             filter
@@ -585,6 +612,30 @@ fn update_known_map_state(
         );
         filter.rule_held_updates = 0;
         filter.rule_held_rotation_rad = 0.0;
+        // The filter's own hypothesis, polished: the same lock, on the better pose.
+        let mut correction = None;
+        if let Evidence::Elsewhere(poses) = &verdict
+            && let [p] = poses.as_slice()
+            && !distinct_poses(p, best, &l.global_match)
+        {
+            let c = GateCorrection {
+                pivot_x_m: best.x_m,
+                pivot_y_m: best.y_m,
+                dx_m: p.x_m - best.x_m,
+                dy_m: p.y_m - best.y_m,
+                dtheta_rad: crate::geometry::wrap_angle(p.theta_rad - best.theta_rad),
+            };
+            tracing::debug!(
+                "evidence check at t = {now_s:.1} s: the filter's pose, moved by ({:+.3}, \
+                 {:+.3}) m and {:+.3} rad, explains the scans and no other pose does",
+                c.dx_m,
+                c.dy_m,
+                c.dtheta_rad
+            );
+            shift_particles(&mut filter.particles, &c);
+            correction = Some(c);
+            verdict = Evidence::Unique;
+        }
         match verdict {
             Evidence::Unique => {
                 if status.state == LocalizationState::Lost || status.first_converged_s.is_some() {
@@ -595,9 +646,14 @@ fn update_known_map_state(
                         best.theta_rad
                     );
                 }
+                if tracked {
+                    // The other candidates are ruled out: so are the particles there.
+                    keep_only_near(&mut filter.particles, best, &l.global_match);
+                }
                 status.state = LocalizationState::Locked;
                 status.candidates.clear();
-                return;
+                filter.evidence_complete = false;
+                return correction;
             }
             Evidence::Elsewhere(poses) | Evidence::Several(poses) => {
                 // Track every hypothesis the filter had lost, so that the scans to come
@@ -620,6 +676,12 @@ fn update_known_map_state(
                     l.reseed_std_theta_rad,
                     rng,
                 );
+                // A set that lists every pose explaining the scans: later checks may track it.
+                filter.evidence_complete = tracked || poses.len() < l.max_candidates;
+                if filter.evidence_complete || poses.len() >= 2 {
+                    filter.evidence_poses = poses.clone();
+                    filter.evidence_odometry = filter.scan_odometry;
+                }
                 if poses.len() >= 2 {
                     let was = status.state;
                     status.state = LocalizationState::Ambiguous;
@@ -632,8 +694,6 @@ fn update_known_map_state(
                             took * 1e3
                         );
                     }
-                    filter.evidence_poses = poses;
-                    filter.evidence_odometry = filter.scan_odometry;
                 }
             }
             Evidence::Inconclusive => {}
@@ -660,6 +720,7 @@ fn update_known_map_state(
             .candidates
             .sort_by(|a, b| b.weight.total_cmp(&a.weight));
     }
+    None
 }
 
 /// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
@@ -673,21 +734,80 @@ fn check_evidence(
     let Some(distances) = &likelihood.distances else {
         return Evidence::Unique;
     };
-    filter
-        .keyframes
-        .points_relative_to(&filter.scan_odometry, &mut filter.match_points);
+    filter.keyframes.beams_relative_to(
+        &filter.scan_odometry,
+        &mut filter.match_points,
+        &mut filter.match_origins,
+    );
     let map = DistanceMap {
         distances_m: &distances.cells,
         geometry: distances.geometry(),
     };
+    // The beams' free space, on the obstacle mask the distances were computed from.
+    let free_space = likelihood
+        .obstacles
+        .as_ref()
+        .filter(|o| l.global_match.free_space && o.geometry() == distances.geometry())
+        .map(|o| FreeSpace {
+            origins: &filter.match_origins,
+            obstacles: &o.cells,
+        });
     evidence_check(
         &mut filter.matcher,
         &map,
         &filter.free_cells,
         &filter.match_points,
+        free_space.as_ref(),
         best,
         &l.global_match,
         l.max_candidates,
+        &mut filter.matches,
+    )
+}
+
+/// The evidence check over the complete candidate set of an earlier check, carried forward
+/// by odometry (see `particle_filter::tracked_evidence_check`).
+fn check_tracked_evidence(
+    filter: &mut ParticleFilter,
+    likelihood: &MapLikelihood,
+    config: &SlamConfig,
+    best: &Pose2,
+) -> Evidence {
+    let l = &config.localization;
+    let Some(distances) = &likelihood.distances else {
+        return Evidence::Inconclusive;
+    };
+    filter.keyframes.beams_relative_to(
+        &filter.scan_odometry,
+        &mut filter.match_points,
+        &mut filter.match_origins,
+    );
+    let moved = filter.evidence_odometry.between(&filter.scan_odometry);
+    let candidates: Vec<Pose2> = filter
+        .evidence_poses
+        .iter()
+        .map(|p| p.compose(&moved))
+        .collect();
+    let map = DistanceMap {
+        distances_m: &distances.cells,
+        geometry: distances.geometry(),
+    };
+    let free_space = likelihood
+        .obstacles
+        .as_ref()
+        .filter(|o| l.global_match.free_space && o.geometry() == distances.geometry())
+        .map(|o| FreeSpace {
+            origins: &filter.match_origins,
+            obstacles: &o.cells,
+        });
+    tracked_evidence_check(
+        &mut filter.matcher,
+        &map,
+        &filter.match_points,
+        free_space.as_ref(),
+        best,
+        &candidates,
+        &l.global_match,
         &mut filter.matches,
     )
 }
@@ -715,6 +835,7 @@ pub fn reinitialise_around(
     );
     filter.recovery = Default::default();
     filter.keyframes.clear();
+    filter.evidence_complete = false;
     filter.rule_held_updates = 0;
     filter.rule_held_rotation_rad = 0.0;
     filter.clusters.clear();
