@@ -58,6 +58,9 @@ pub struct MissionInputs<'a> {
     /// The radius missions plan for (robot.ron's robot_radius_m plus planner.ron's
     /// mission_safety_margin_m): a safe cell has no occupied cell within it, m.
     pub safe_radius_m: f64,
+    /// The mission started only once the estimator had localized the robot (a global
+    /// start): where the robot is may have nothing to do with the mission's plan.
+    pub started_after_localizing: bool,
 }
 
 /// Progress towards a goal measured along the path driven, not as the crow flies: in a

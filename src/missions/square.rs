@@ -72,6 +72,7 @@ mod tests {
             remaining_path_m: None,
             path_id: 0,
             safe_radius_m: 0.18,
+            started_after_localizing: false,
         }
     }
 

@@ -1,0 +1,126 @@
+//! Global MCL in a generated maze (issue 20): `botlab world maze` (0.5 m cells, 0.1 m walls, 3
+//! loops, 6 m x 6 m) and `sim --estimator mcl --init global --map` on its tour. Every cell
+//! looks like many others: scored by their hits alone, a dozen poses explained the scans
+//! within 2-4 % of the truth, and the robot never locked in 60 s (seeds 1-10). Two things
+//! tell them apart now: a point counts only if its beam reached it through free space (a
+//! wrong pose's beams cross walls), and once an exhaustive check has listed every pose that
+//! explains the scans, each new keyframe is checked against those candidates alone (the
+//! search over the whole map is too costly to finish in a maze). Asserted here, on seeds 1
+//! and 3 (tuning seeds; locks at 3.3 and 8.6 s): it locks within 20 s, every lock is within
+//! 0.3 m and 10 degrees of the truth, no collision, and the path mission then drives its tour
+//! (the first leg planned round the walls when the robot drove off to localize).
+//!
+//! The truth is read here only, from `trajectory.csv`, at the times the log says it locked.
+
+use crate::common;
+use common::{number, summary, temp_dir};
+use std::path::Path;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+
+/// Position and heading error of the estimate against the truth at the first row at or
+/// after `t` (m, rad).
+fn error_at(csv: &Path, t: f64) -> (f64, f64) {
+    let text = std::fs::read_to_string(csv).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
+    for row in text.lines().skip(1) {
+        let f: Vec<f64> = row
+            .split(',')
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        if f.len() >= 7 && f[0] >= t - 1e-9 {
+            let d = (f[1] - f[4]).hypot(f[2] - f[5]);
+            let h = (f[3] - f[6]).sin().atan2((f[3] - f[6]).cos()).abs();
+            return (d, h);
+        }
+    }
+    panic!("no trajectory row at t = {t}");
+}
+
+#[test]
+fn in_a_generated_maze_global_mcl_locks_within_20_s_on_the_truth_and_drives_the_tour() {
+    for seed in [1u64, 3] {
+        let dir = temp_dir(&format!("maze-mcl-seed{seed}"));
+        let s = seed.to_string();
+        let world_out = Command::new(BIN)
+            .args(["world", "maze", "--seed", &s, "--out"])
+            .arg(&dir)
+            .output()
+            .expect("run botlab world");
+        assert_eq!(
+            world_out.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&world_out.stderr)
+        );
+        let start_text = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
+        let start = start_text
+            .lines()
+            .find(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
+            .expect("a start pose")
+            .trim()
+            .to_string();
+        let world = dir.join("world.map");
+        let out = dir.join("out");
+        let output = Command::new(BIN)
+            .args(["sim", "--estimator", "mcl", "--init", "global"])
+            .args(["--mission", "path", "--start", &start, "--seed", &s])
+            .arg("--world")
+            .arg(&world)
+            .arg("--map")
+            .arg(&world)
+            .arg("--waypoints")
+            .arg(dir.join("tour.txt"))
+            .args(["--max-sim-time", "62", "--no-record", "--out"])
+            .arg(&out)
+            .output()
+            .expect("run botlab sim");
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        let locks: Vec<f64> = stderr
+            .lines()
+            .filter(|l| {
+                l.contains("localization converged at t =") || l.contains("locked again at t =")
+            })
+            .filter_map(|l| {
+                l.split("t = ")
+                    .nth(1)?
+                    .split(" s")
+                    .next()?
+                    .trim()
+                    .parse()
+                    .ok()
+            })
+            .collect();
+        for &t in &locks {
+            let (p, h) = error_at(&out.join("trajectory.csv"), t);
+            assert!(
+                p <= 0.3 && h <= 10f64.to_radians(),
+                "maze seed {seed}: locked at t = {t} s on a pose {p:.2} m / {:.0} deg from the \
+                 truth\n{stderr}",
+                h.to_degrees()
+            );
+        }
+        let first = locks.first().copied();
+        assert!(
+            first.is_some_and(|t| t <= 20.0),
+            "maze seed {seed}: no lock within 20 s (first: {first:?})\n{stderr}"
+        );
+        let s = summary(&out);
+        let driven = number(&s, &["distance_driven_m"]);
+        println!(
+            "maze seed {seed}: exit {:?}, locks {locks:?}, driven {driven:.2} m",
+            output.status.code()
+        );
+        assert_eq!(number(&s, &["collisions"]), 0.0, "maze seed {seed}");
+        // Locked by 20 s, the tour is driven for the rest of the 62 s (cruise 0.25 m/s).
+        assert!(
+            driven >= 5.0,
+            "maze seed {seed}: drove only {driven:.2} m after locking\n{stderr}"
+        );
+        assert!(
+            !stderr.contains("mission Path failed"),
+            "maze seed {seed}: the path mission failed\n{stderr}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
