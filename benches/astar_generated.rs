@@ -12,7 +12,9 @@
 //! much (`LandmarkPolicy::WhenWorthIt`): the per-pair figures do NOT include that build, which
 //! is timed on its own (printed, and criterion's `.../landmarks`), once per grid version. The
 //! octile-only planner (`LandmarkPolicy::Never`, what a grid that changes every replan
-//! gets) is printed beside it, and both plans are checked to cost the same.
+//! gets) is printed beside it, and both plans are checked to cost the same. The cells the
+//! landmark search expands and the path's cells (median pair by expansions, and the largest)
+//! are printed too: the search's time follows the first.
 
 use botlab::algorithms::planning::{LandmarkPolicy, Planner, PlanningGrid};
 use botlab::config::{ConfigFile, PlannerConfig};
@@ -124,6 +126,19 @@ fn generated(c: &mut Criterion) {
         let build_ms = t.elapsed().as_secs_f64() * 1e3;
         assert!(planner.has_landmarks_for(&grid), "{name}: tables built");
         let (micros, costs, not_found) = time_pairs(&mut planner, &grid, &pairs);
+        // What the times are made of: cells expanded per search and cells of the path.
+        let mut work: Vec<(usize, usize)> = pairs
+            .iter()
+            .filter_map(|&(a, b)| planner.plan(&grid, a, b).ok())
+            .map(|p| (p.expanded, p.grid_cells))
+            .collect();
+        work.sort_unstable();
+        if let (Some(median), Some(most)) = (work.get(work.len() / 2), work.last()) {
+            println!(
+                "{name}: cells expanded / path cells, median pair {} / {}, largest {} / {}",
+                median.0, median.1, most.0, most.1
+            );
+        }
         println!(
             "{name} ({} x {} cells, {} in the largest region): {} pairs found, {not_found} not; \
              per pair with landmarks {}; octile only {}; landmark tables built in {build_ms:.1} \

@@ -100,11 +100,24 @@ impl Landmarks {
     /// The lower bound from `row` to the goal whose row is `goal`, cells.
     #[inline]
     pub(crate) fn bound(row: &[f32; LANDMARKS], goal: &[f32; LANDMARKS]) -> f32 {
-        let mut best = 0.0f32;
+        // Lane-wise differences and a halving tree of maxima, which compile to vector
+        // instructions (a running `f32::max` stays scalar: its NaN rule is not a vector max).
+        // The values are finite, and a maximum is exact in any order: the same bound.
+        let mut lanes = [0.0f32; LANDMARKS];
         for k in 0..LANDMARKS {
-            best = best.max((goal[k] - row[k]).abs());
+            lanes[k] = (goal[k] - row[k]).abs();
         }
-        best - ROUNDING_MARGIN_CELLS
+        let mut width = LANDMARKS / 2;
+        while width > 0 {
+            for k in 0..width {
+                let other = lanes[k + width];
+                if other > lanes[k] {
+                    lanes[k] = other;
+                }
+            }
+            width /= 2;
+        }
+        lanes[0] - ROUNDING_MARGIN_CELLS
     }
 }
 
