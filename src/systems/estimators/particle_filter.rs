@@ -723,6 +723,31 @@ fn update_known_map_state(
     None
 }
 
+/// The distance grid and (with `global_match.free_space`) the beams' free space on the
+/// obstacle mask the distances were computed from, for the beams starting at `origins`.
+fn evidence_maps<'a>(
+    likelihood: &'a MapLikelihood,
+    config: &SlamConfig,
+    origins: &'a [[f32; 2]],
+) -> Option<(DistanceMap<'a>, Option<FreeSpace<'a>>)> {
+    let distances = likelihood.distances.as_ref()?;
+    let map = DistanceMap {
+        distances_m: &distances.cells,
+        geometry: distances.geometry(),
+    };
+    let free_space = likelihood
+        .obstacles
+        .as_ref()
+        .filter(|o| {
+            config.localization.global_match.free_space && o.geometry() == distances.geometry()
+        })
+        .map(|o| FreeSpace {
+            origins,
+            obstacles: &o.cells,
+        });
+    Some((map, free_space))
+}
+
 /// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
 fn check_evidence(
     filter: &mut ParticleFilter,
@@ -731,27 +756,14 @@ fn check_evidence(
     best: &Pose2,
 ) -> Evidence {
     let l = &config.localization;
-    let Some(distances) = &likelihood.distances else {
-        return Evidence::Unique;
-    };
     filter.keyframes.beams_relative_to(
         &filter.scan_odometry,
         &mut filter.match_points,
         &mut filter.match_origins,
     );
-    let map = DistanceMap {
-        distances_m: &distances.cells,
-        geometry: distances.geometry(),
+    let Some((map, free_space)) = evidence_maps(likelihood, config, &filter.match_origins) else {
+        return Evidence::Unique;
     };
-    // The beams' free space, on the obstacle mask the distances were computed from.
-    let free_space = likelihood
-        .obstacles
-        .as_ref()
-        .filter(|o| l.global_match.free_space && o.geometry() == distances.geometry())
-        .map(|o| FreeSpace {
-            origins: &filter.match_origins,
-            obstacles: &o.cells,
-        });
     evidence_check(
         &mut filter.matcher,
         &map,
@@ -773,10 +785,6 @@ fn check_tracked_evidence(
     config: &SlamConfig,
     best: &Pose2,
 ) -> Evidence {
-    let l = &config.localization;
-    let Some(distances) = &likelihood.distances else {
-        return Evidence::Inconclusive;
-    };
     filter.keyframes.beams_relative_to(
         &filter.scan_odometry,
         &mut filter.match_points,
@@ -788,18 +796,9 @@ fn check_tracked_evidence(
         .iter()
         .map(|p| p.compose(&moved))
         .collect();
-    let map = DistanceMap {
-        distances_m: &distances.cells,
-        geometry: distances.geometry(),
+    let Some((map, free_space)) = evidence_maps(likelihood, config, &filter.match_origins) else {
+        return Evidence::Inconclusive;
     };
-    let free_space = likelihood
-        .obstacles
-        .as_ref()
-        .filter(|o| l.global_match.free_space && o.geometry() == distances.geometry())
-        .map(|o| FreeSpace {
-            origins: &filter.match_origins,
-            obstacles: &o.cells,
-        });
     tracked_evidence_check(
         &mut filter.matcher,
         &map,
@@ -807,7 +806,7 @@ fn check_tracked_evidence(
         free_space.as_ref(),
         best,
         &candidates,
-        &l.global_match,
+        &config.localization.global_match,
         &mut filter.matches,
     )
 }
