@@ -26,7 +26,7 @@ enum FirstLeg {
     Straight,
     /// Planned: asked for, not yet driven.
     Asked,
-    /// Planned and being driven.
+    /// Driven on its own before the path (planned, or turned to and driven straight).
     Driving,
 }
 
