@@ -10,7 +10,6 @@
 
 use crate::common;
 use common::{repo, temp_dir};
-use std::path::Path;
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
@@ -40,20 +39,11 @@ fn global_mcl(world: &str, start: &str, seed: u64, max_time: &str) -> Run {
         .output()
         .expect("run botlab");
     let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    let lock_times: Vec<f64> = stderr
-        .lines()
-        .filter(|l| {
-            l.contains("localization converged at t =") || l.contains("locked again at t =")
-        })
-        .filter_map(|l| {
-            let rest = l.split("t = ").nth(1)?;
-            rest.split(" s").next()?.trim().parse().ok()
-        })
-        .collect();
+    let lock_times = common::lock_times(&stderr);
     let locks = lock_times
         .iter()
         .map(|&t| {
-            let (p, h) = error_at(&out.join("trajectory.csv"), t);
+            let (p, h) = common::error_at(&out.join("trajectory.csv"), t);
             (t, p, h)
         })
         .collect();
@@ -65,25 +55,6 @@ fn global_mcl(world: &str, start: &str, seed: u64, max_time: &str) -> Run {
         locks,
         summary,
     }
-}
-
-/// Position and heading error of the estimate against the truth at the first row at or
-/// after `t` (the lock is declared in the tick's Estimate stage; the row is written in its
-/// Record stage).
-fn error_at(csv: &Path, t: f64) -> (f64, f64) {
-    let text = std::fs::read_to_string(csv).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
-    for row in text.lines().skip(1) {
-        let f: Vec<f64> = row
-            .split(',')
-            .map(|v| v.parse().unwrap_or(f64::NAN))
-            .collect();
-        if f.len() >= 7 && f[0] >= t - 1e-9 {
-            let d = (f[1] - f[4]).hypot(f[2] - f[5]);
-            let h = (f[3] - f[6]).sin().atan2((f[3] - f[6]).cos()).abs();
-            return (d, h);
-        }
-    }
-    panic!("no trajectory row at t = {t}");
 }
 
 /// Over the seeds: no lock on a wrong pose; each run locked correctly or ended ambiguous.

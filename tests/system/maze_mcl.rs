@@ -13,29 +13,10 @@
 //! The truth is read here only, from `trajectory.csv`, at the times the log says it locked.
 
 use crate::common;
-use common::{number, summary, temp_dir};
-use std::path::Path;
+use common::{error_at, lock_times, number, summary, temp_dir};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-
-/// Position and heading error of the estimate against the truth at the first row at or
-/// after `t` (m, rad).
-fn error_at(csv: &Path, t: f64) -> (f64, f64) {
-    let text = std::fs::read_to_string(csv).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
-    for row in text.lines().skip(1) {
-        let f: Vec<f64> = row
-            .split(',')
-            .map(|v| v.parse().unwrap_or(f64::NAN))
-            .collect();
-        if f.len() >= 7 && f[0] >= t - 1e-9 {
-            let d = (f[1] - f[4]).hypot(f[2] - f[5]);
-            let h = (f[3] - f[6]).sin().atan2((f[3] - f[6]).cos()).abs();
-            return (d, h);
-        }
-    }
-    panic!("no trajectory row at t = {t}");
-}
 
 #[test]
 fn in_a_generated_maze_global_mcl_locks_within_20_s_on_the_truth_and_drives_the_tour() {
@@ -76,21 +57,7 @@ fn in_a_generated_maze_global_mcl_locks_within_20_s_on_the_truth_and_drives_the_
             .output()
             .expect("run botlab sim");
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-        let locks: Vec<f64> = stderr
-            .lines()
-            .filter(|l| {
-                l.contains("localization converged at t =") || l.contains("locked again at t =")
-            })
-            .filter_map(|l| {
-                l.split("t = ")
-                    .nth(1)?
-                    .split(" s")
-                    .next()?
-                    .trim()
-                    .parse()
-                    .ok()
-            })
-            .collect();
+        let locks = lock_times(&stderr);
         for &t in &locks {
             let (p, h) = error_at(&out.join("trajectory.csv"), t);
             assert!(

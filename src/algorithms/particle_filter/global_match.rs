@@ -837,16 +837,36 @@ pub fn evidence_check(
             &own.pose,
         );
     }
-    let top = matches
+    let (poses, own_good) = near_best(&own, matches, params, max_candidates);
+    match poses.len() {
+        0 | 1 if !exhaustive => Evidence::Inconclusive,
+        0 => Evidence::Unique,
+        1 if own_good => Evidence::Unique,
+        1 => Evidence::Elsewhere(poses),
+        _ => Evidence::Several(poses),
+    }
+}
+
+/// The check's rule, shared by the whole-map and the tracked check: the distinct poses that
+/// explain at least `near_best_ratio` of what the best explains, the filter's `own` first if
+/// it does, then `others` (best first), at most `max_candidates`; and whether `own` does.
+fn near_best(
+    own: &PoseMatch,
+    others: &[PoseMatch],
+    params: &GlobalMatchParams,
+    max_candidates: usize,
+) -> (Vec<Pose2>, bool) {
+    let top = others
         .first()
         .map_or(0.0, |m| m.inlier_fraction)
         .max(own.inlier_fraction);
     let good = |f: f64| f >= params.near_best_ratio * top;
     let mut poses = Vec::new();
-    if good(own.inlier_fraction) {
+    let own_good = good(own.inlier_fraction);
+    if own_good {
         poses.push(own.pose);
     }
-    for m in matches.iter() {
+    for m in others {
         if poses.len() >= max_candidates {
             break;
         }
@@ -854,13 +874,7 @@ pub fn evidence_check(
             poses.push(m.pose);
         }
     }
-    match poses.len() {
-        0 | 1 if !exhaustive => Evidence::Inconclusive,
-        0 => Evidence::Unique,
-        1 if good(own.inlier_fraction) => Evidence::Unique,
-        1 => Evidence::Elsewhere(poses),
-        _ => Evidence::Several(poses),
-    }
+    (poses, own_good)
 }
 
 /// The evidence check over a complete set of candidates: the poses that an exhaustive check
@@ -922,23 +936,11 @@ pub fn tracked_evidence_check(
             .map(polish),
     );
     scored.sort_unstable_by(|a, b| b.inlier_fraction.total_cmp(&a.inlier_fraction));
-    let top = scored
-        .first()
-        .map_or(0.0, |m| m.inlier_fraction)
-        .max(own.inlier_fraction);
-    let good = |f: f64| f >= params.near_best_ratio * top;
-    let mut poses = Vec::new();
-    if good(own.inlier_fraction) {
-        poses.push(own.pose);
-    }
-    for m in scored.iter() {
-        if good(m.inlier_fraction) && poses.iter().all(|p| distinct_poses(p, &m.pose, params)) {
-            poses.push(m.pose);
-        }
-    }
+    // Every candidate is kept that is still near the best: the set only shrinks.
+    let (poses, own_good) = near_best(&own, scored, params, usize::MAX);
     match poses.len() {
         0 => Evidence::Inconclusive,
-        1 if good(own.inlier_fraction) => Evidence::Unique,
+        1 if own_good => Evidence::Unique,
         1 => Evidence::Elsewhere(poses),
         _ => Evidence::Several(poses),
     }

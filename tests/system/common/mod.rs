@@ -477,3 +477,36 @@ pub fn assert_true_path_drawn_where_it_was(
         "{far} of {drawn} true-path pixels lie more than {reach} px from the trajectory"
     );
 }
+
+/// The times (s) at which a run's log says the localization locked (first lock or again).
+pub fn lock_times(stderr: &str) -> Vec<f64> {
+    stderr
+        .lines()
+        .filter(|l| {
+            l.contains("localization converged at t =") || l.contains("locked again at t =")
+        })
+        .filter_map(|l| {
+            let rest = l.split("t = ").nth(1)?;
+            rest.split(" s").next()?.trim().parse().ok()
+        })
+        .collect()
+}
+
+/// Position and heading error of the estimate against the truth in `trajectory.csv` at the
+/// first row at or after `t` (m, rad): a lock is declared in the tick's Estimate stage, its
+/// row written in the Record stage.
+pub fn error_at(csv: &Path, t: f64) -> (f64, f64) {
+    let text = std::fs::read_to_string(csv).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
+    for row in text.lines().skip(1) {
+        let f: Vec<f64> = row
+            .split(',')
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        if f.len() >= 7 && f[0] >= t - 1e-9 {
+            let d = (f[1] - f[4]).hypot(f[2] - f[5]);
+            let h = (f[3] - f[6]).sin().atan2((f[3] - f[6]).cos()).abs();
+            return (d, h);
+        }
+    }
+    panic!("no trajectory row at t = {t}");
+}
