@@ -64,6 +64,18 @@ pub struct FreeSpace<'a> {
     pub origins: &'a [[f32; 2]],
     /// The obstacle cells, row-major over the distance map's geometry.
     pub obstacles: &'a [bool],
+    /// Points per keyframe (view) in the points and `origins`, in their order; empty: one
+    /// view. The newest views are also judged on their own ([`rule_out_by_recent_views`]).
+    pub view_sizes: &'a [usize],
+    /// The beams of the views that returned nothing within the check's range (no return, or
+    /// one further): where each would end at that range (robot frame, m). The lidar saw free
+    /// space along them, which tells poses apart where the walls one pose expects within
+    /// range are beyond it (an open hall) and no point lands anywhere to be scored.
+    pub clear_ends: &'a [[f32; 2]],
+    /// Where each of `clear_ends`' beams started (robot frame, m).
+    pub clear_origins: &'a [[f32; 2]],
+    /// Beams per view in `clear_ends`, parallel to `view_sizes`.
+    pub clear_sizes: &'a [usize],
 }
 
 /// Whether the beam from world point `o` reaches `e` through free space up to `margin_m`
@@ -418,6 +430,8 @@ pub struct GlobalMatcher {
     in_range: Vec<[f32; 2]>,
     /// The beams' origins of `in_range` (with a free-space check), in their order.
     in_range_origins: Vec<[f32; 2]>,
+    /// Where each keyframe's points end in `in_range` (one view when no sizes were given).
+    in_range_ends: Vec<usize>,
     coarse_points: Vec<[f32; 2]>,
     coarse_slack: Vec<f32>,
     /// Per heading, the coarse points rotated (heading-major).
@@ -642,20 +656,35 @@ impl GlobalMatcher {
         let max_r = params.max_point_range_m as f32;
         self.in_range.clear();
         self.in_range_origins.clear();
+        self.in_range_ends.clear();
         let in_range =
             |p: &[f32; 2]| p[0].is_finite() && p[1].is_finite() && p[0].hypot(p[1]) <= max_r;
-        match free_space {
-            Some(f) => {
-                for (p, o) in points.iter().zip(f.origins) {
-                    if in_range(p) && o[0].is_finite() && o[1].is_finite() {
-                        self.in_range.push(*p);
-                        self.in_range_origins.push(*o);
+        let whole = [points.len()];
+        let sizes = match free_space {
+            Some(f) if f.view_sizes.iter().sum::<usize>() == points.len() => f.view_sizes,
+            _ => &whole,
+        };
+        let mut start = 0;
+        for &size in sizes {
+            let view = start..start + size;
+            start += size;
+            match free_space {
+                Some(f) => {
+                    for (p, o) in points[view.clone()]
+                        .iter()
+                        .zip(f.origins.get(view).unwrap_or(&[]))
+                    {
+                        if in_range(p) && o[0].is_finite() && o[1].is_finite() {
+                            self.in_range.push(*p);
+                            self.in_range_origins.push(*o);
+                        }
                     }
                 }
+                None => self
+                    .in_range
+                    .extend(points[view].iter().copied().filter(|p| in_range(p))),
             }
-            None => self
-                .in_range
-                .extend(points.iter().copied().filter(|p| in_range(p))),
+            self.in_range_ends.push(self.in_range.len());
         }
     }
 
@@ -837,7 +866,11 @@ pub fn evidence_check(
             &own.pose,
         );
     }
-    let (poses, own_good) = near_best(&own, matches, params, max_candidates);
+    let (mut poses, mut own_good) = near_best(&own, matches, params, max_candidates);
+    let ruled_out = rule_out_by_recent_views(matcher, map, free_space, tol, params, &mut poses);
+    if own_good && ruled_out.first() == Some(&true) {
+        own_good = false;
+    }
     match poses.len() {
         0 | 1 if !exhaustive => Evidence::Inconclusive,
         0 => Evidence::Unique,
@@ -937,13 +970,111 @@ pub fn tracked_evidence_check(
     );
     scored.sort_unstable_by(|a, b| b.inlier_fraction.total_cmp(&a.inlier_fraction));
     // Every candidate is kept that is still near the best: the set only shrinks.
-    let (poses, own_good) = near_best(&own, scored, params, usize::MAX);
+    let (mut poses, mut own_good) = near_best(&own, scored, params, usize::MAX);
+    let ruled_out = rule_out_by_recent_views(matcher, map, free_space, tol, params, &mut poses);
+    if own_good && ruled_out.first() == Some(&true) {
+        own_good = false;
+    }
     match poses.len() {
         0 => Evidence::Inconclusive,
         1 if own_good => Evidence::Unique,
         1 => Evidence::Elsewhere(poses),
         _ => Evidence::Several(poses),
     }
+}
+
+/// Windows of fewer beams than this are not judged: a few beams are too few to rule a pose
+/// out by.
+const MIN_VIEW_POINTS: usize = 20;
+
+/// Drops from `poses` every pose that the newest views rule out. For each window of the `k`
+/// newest of the `n` views (keyframes), the pose's score over the window (its points: hit and
+/// beam clear; its clear beams: free to the check's range) must reach `1 - margin *
+/// sqrt(n / k)` of the best of `poses` over the window, where `margin` is the pooled check's
+/// (`1 - near_best_ratio`, which is the whole window's rule). The margin widens as the window
+/// shrinks, as a mean's noise does over fewer samples: one view must tell a pose apart by
+/// `sqrt(n)` margins, three by `sqrt(n / 3)`. Pooled over all keyframes, what the robot sees
+/// after it drove away from a symmetric spot is diluted by the views from there, which look
+/// alike; the robot's own pose explains every view. Windows of fewer than
+/// [`MIN_VIEW_POINTS`] beams are skipped. Returns per pose in its input order whether it was
+/// dropped. Needs the views of `free_space`; uses the points in range of the matcher's last
+/// [`GlobalMatcher::keep_in_range`].
+fn rule_out_by_recent_views(
+    matcher: &GlobalMatcher,
+    map: &DistanceMap,
+    free_space: Option<&FreeSpace>,
+    tol_m: f32,
+    params: &GlobalMatchParams,
+    poses: &mut Vec<Pose2>,
+) -> Vec<bool> {
+    let mut dropped = vec![false; poses.len()];
+    let Some(f) = free_space else {
+        return dropped;
+    };
+    let views = matcher.in_range_ends.len();
+    if poses.len() < 2 || views != f.clear_sizes.len() {
+        return dropped;
+    }
+    let margin = (1.0 - params.near_best_ratio).max(0.0);
+    let (mut start, mut clear_start, mut beams) = (0, 0, 0usize);
+    // Per pose, what it explains of the window so far (newest views first).
+    let mut explained = vec![0.0; poses.len()];
+    for (k, (&end, &clear)) in matcher.in_range_ends.iter().zip(f.clear_sizes).enumerate() {
+        let view = start..end;
+        let clear_view = clear_start..clear_start + clear;
+        start = end;
+        clear_start += clear;
+        beams += view.len() + clear;
+        let points = &matcher.in_range[view.clone()];
+        let origins = matcher.in_range_origins.get(view).unwrap_or(&[]);
+        let clear_ends = f.clear_ends.get(clear_view.clone()).unwrap_or(&[]);
+        let clear_origins = f.clear_origins.get(clear_view).unwrap_or(&[]);
+        for (e, pose) in explained.iter_mut().zip(poses.iter()) {
+            *e += score_free(map, points, origins, f.obstacles, tol_m, pose) * points.len() as f64
+                + clear_beams(map, clear_ends, clear_origins, f.obstacles, tol_m, pose) as f64;
+        }
+        if beams < MIN_VIEW_POINTS {
+            continue;
+        }
+        let ratio = 1.0 - margin * (views as f64 / (k + 1) as f64).sqrt();
+        let top = explained.iter().copied().fold(0.0, f64::max);
+        tracing::trace!(
+            "newest {} views ({beams} beams): {:.3?}, ratio {ratio:.3}",
+            k + 1,
+            explained
+                .iter()
+                .map(|e| e / beams as f64)
+                .collect::<Vec<_>>()
+        );
+        for (d, &e) in dropped.iter_mut().zip(&explained) {
+            *d |= e < ratio * top;
+        }
+    }
+    let mut i = 0;
+    poses.retain(|_| {
+        i += 1;
+        !dropped[i - 1]
+    });
+    dropped
+}
+
+/// How many of the beams from `origins` to `ends` (robot frame, placed at `pose`) are clear
+/// of `obstacles` to `margin_m` short of their end.
+fn clear_beams(
+    map: &DistanceMap,
+    ends: &[[f32; 2]],
+    origins: &[[f32; 2]],
+    obstacles: &[bool],
+    margin_m: f32,
+    pose: &Pose2,
+) -> usize {
+    let (s, c) = (pose.theta_rad as f32).sin_cos();
+    let (px, py) = (pose.x_m as f32, pose.y_m as f32);
+    let world = |p: &[f32; 2]| [px + c * p[0] - s * p[1], py + s * p[0] + c * p[1]];
+    ends.iter()
+        .zip(origins)
+        .filter(|(e, o)| beam_clear(map, obstacles, world(o), world(e), margin_m))
+        .count()
 }
 
 /// Whether two poses are different hypotheses (further apart than `distinct_xy_m`, or
@@ -1628,6 +1759,109 @@ mod tests {
             &mut scored,
         );
         assert_eq!(verdict, Evidence::Inconclusive);
+    }
+
+    #[test]
+    fn the_newest_view_rules_a_twin_out_though_the_pooled_views_look_alike() {
+        // slam.ron's margin.
+        let params = GlobalMatchParams {
+            near_best_ratio: 0.93,
+            ..GlobalMatchParams::default()
+        };
+        let mut matcher = GlobalMatcher::default();
+        let mut scored = Vec::new();
+        // The true room holds a box; seven keyframes look away from it, the newest looks at
+        // it from close by.
+        let (d, g, _) = two_rooms(true);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let truth = Pose2::new(3.5, 0.6, 0.2);
+        let twin = Pose2::new(0.5, 0.6, 0.2);
+        let near_box = Pose2::new(4.2, 1.2, 0.0);
+        let rel = truth.between(&near_box);
+        let mut points: Vec<[f32; 2]> = scan_from(&map, &near_box)
+            .iter()
+            .map(|p| {
+                let (x, y) = rel.transform_point(f64::from(p[0]), f64::from(p[1]));
+                [x as f32, y as f32]
+            })
+            .collect();
+        let mut origins = vec![[rel.x_m as f32, rel.y_m as f32]; points.len()];
+        let mut sizes = vec![points.len()];
+        let away: Vec<[f32; 2]> = scan_from(&map, &truth)
+            .into_iter()
+            .filter(|p| {
+                let (x, y) = truth.transform_point(f64::from(p[0]), f64::from(p[1]));
+                !((3.9..4.5).contains(&x) && (1.3..1.9).contains(&y))
+            })
+            .collect();
+        for _ in 0..7 {
+            points.extend(&away);
+            origins.extend(std::iter::repeat_n([0.0f32; 2], away.len()));
+            sizes.push(away.len());
+        }
+        let obstacles: Vec<bool> = d.iter().map(|&m| m <= 0.0).collect();
+        let no_clear = vec![0; sizes.len()];
+        let pooled_space = FreeSpace {
+            origins: &origins,
+            obstacles: &obstacles,
+            view_sizes: &[],
+            clear_ends: &[],
+            clear_origins: &[],
+            clear_sizes: &[0],
+        };
+        let views = FreeSpace {
+            view_sizes: &sizes,
+            clear_sizes: &no_clear,
+            ..pooled_space
+        };
+        let carried = [Pose2::new(3.52, 0.59, 0.21), Pose2::new(0.49, 0.61, 0.19)];
+        let pooled = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            None,
+            &truth,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        match pooled {
+            Evidence::Several(poses) => {
+                assert!(poses.iter().any(|p| !distinct_poses(p, &twin, &params)))
+            }
+            other => panic!("pooled, the twin should still fit: {other:?}"),
+        }
+        let by_view = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            Some(&views),
+            &truth,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        assert_eq!(by_view, Evidence::Unique);
+        // Believing the twin, the filter is told the truth is the one left.
+        let from_twin = tracked_evidence_check(
+            &mut matcher,
+            &map,
+            &points,
+            Some(&views),
+            &twin,
+            &carried,
+            &params,
+            &mut scored,
+        );
+        match from_twin {
+            Evidence::Elsewhere(poses) => {
+                assert!(!distinct_poses(&poses[0], &truth, &params), "{poses:?}")
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

@@ -13,6 +13,9 @@ pub struct ScanKeyframes {
     points: Vec<Vec<[f32; 2]>>,
     /// Per keyframe, where its beams started: the lidar, robot frame.
     origins: Vec<[f32; 2]>,
+    /// Per keyframe, the beams that returned nothing within `max_range_m` (no return, or a
+    /// return further): robot-frame points at that range along them.
+    clear: Vec<Vec<[f32; 2]>>,
     /// Slot the next keyframe goes to.
     next: usize,
     /// Keyframes held.
@@ -67,6 +70,7 @@ impl ScanKeyframes {
         if self.odometry.len() != capacity {
             self.odometry.resize(capacity, Pose2::default());
             self.points.resize_with(capacity, Vec::new);
+            self.clear.resize_with(capacity, Vec::new);
             self.origins.resize(capacity, [0.0; 2]);
             self.clear();
         }
@@ -82,10 +86,25 @@ impl ScanKeyframes {
         let slot = self.next;
         let buffer = &mut self.points[slot];
         buffer.clear();
+        let clear = &mut self.clear[slot];
+        clear.clear();
         let stride = policy.beam_stride.max(1);
         for (&r, &a) in ranges_m.iter().zip(angles_rad).step_by(stride) {
             let r = f64::from(r);
             let a = f64::from(a);
+            // 0 is the lidar's "no return"; NaN and negative ranges tell nothing.
+            let no_return = r == 0.0 || (r.is_finite() && r > policy.max_range_m);
+            if no_return && a.is_finite() && policy.max_range_m.is_finite() {
+                let (s, c) = a.sin_cos();
+                let (x, y) = (
+                    mount.x_m + policy.max_range_m * c,
+                    mount.y_m + policy.max_range_m * s,
+                );
+                if x.is_finite() && y.is_finite() {
+                    clear.push([x as f32, y as f32]);
+                }
+                continue;
+            }
             if !(r.is_finite()
                 && a.is_finite()
                 && r > policy.min_range_m
@@ -128,6 +147,38 @@ impl ScanKeyframes {
         });
     }
 
+    /// Per keyframe, in the order [`Self::beams_relative_to`] lists them (newest first):
+    /// how many points it holds into `sizes`; its clear beams (no return within the range)
+    /// relative to odometry pose `current` into `clear_ends` and their origins into
+    /// `clear_origins`, and how many into `clear_sizes`.
+    pub fn views_relative_to(
+        &self,
+        current: &Pose2,
+        sizes: &mut Vec<usize>,
+        clear_ends: &mut Vec<[f32; 2]>,
+        clear_origins: &mut Vec<[f32; 2]>,
+        clear_sizes: &mut Vec<usize>,
+    ) {
+        sizes.clear();
+        clear_ends.clear();
+        clear_origins.clear();
+        clear_sizes.clear();
+        let capacity = self.odometry.len();
+        for k in 0..self.len {
+            let slot = (self.next + capacity - 1 - k) % capacity;
+            sizes.push(self.points[slot].len());
+            clear_sizes.push(self.clear[slot].len());
+            let relative = current.between(&self.odometry[slot]);
+            let o = self.origins[slot];
+            let (ox, oy) = relative.transform_point(f64::from(o[0]), f64::from(o[1]));
+            for p in &self.clear[slot] {
+                let (x, y) = relative.transform_point(f64::from(p[0]), f64::from(p[1]));
+                clear_ends.push([x as f32, y as f32]);
+                clear_origins.push([ox as f32, oy as f32]);
+            }
+        }
+    }
+
     /// Each keyframe's points, newest first, with their origin, relative to `current`.
     fn for_each_beam(&self, current: &Pose2, mut each: impl FnMut([f32; 2], [f32; 2])) {
         let capacity = self.odometry.len();
@@ -163,6 +214,43 @@ mod tests {
             beam_stride: 1,
             min_range_m: 0.15,
             max_range_m: 8.0,
+        }
+    }
+
+    #[test]
+    fn beams_without_a_return_within_the_range_are_kept_as_clear_beams() {
+        let mut k = ScanKeyframes::default();
+        let p = KeyframePolicy {
+            max_range_m: 5.0,
+            ..policy()
+        };
+        // No return (0), a return beyond the range, one within it, and bad beams.
+        let ranges = [0.0, 6.5, 2.0, f32::NAN, -1.0, 0.1];
+        let angles = [0.0, std::f32::consts::FRAC_PI_2, 0.0, 1.0, 1.0, 1.0];
+        assert!(k.offer(&Pose2::new(1.0, 0.0, 0.0), &ranges, &angles, &MOUNT, &p));
+        assert!(k.offer(&Pose2::new(2.0, 0.0, 0.0), &[0.0], &[0.0], &MOUNT, &p));
+        let (mut sizes, mut ends, mut origins, mut clear_sizes) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        k.views_relative_to(
+            &Pose2::new(2.0, 0.0, 0.0),
+            &mut sizes,
+            &mut ends,
+            &mut origins,
+            &mut clear_sizes,
+        );
+        // Newest first: the second keyframe's one clear beam, then the first's two.
+        assert_eq!(sizes, [0, 1]);
+        assert_eq!(clear_sizes, [1, 2]);
+        let expected = [
+            ([5.0, 0.0], [0.0, 0.0]),
+            ([4.0, 0.0], [-1.0, 0.0]),
+            ([-1.0, 5.0], [-1.0, 0.0]),
+        ];
+        for ((e, o), (want_e, want_o)) in ends.iter().zip(&origins).zip(expected) {
+            for i in 0..2 {
+                assert!((e[i] - want_e[i]).abs() < 1e-5, "{ends:?}");
+                assert!((o[i] - want_o[i]).abs() < 1e-5, "{origins:?}");
+            }
         }
     }
 

@@ -723,12 +723,34 @@ fn update_known_map_state(
     None
 }
 
+/// The keyframes' beams relative to the current scan's pose into the filter's buffers: the
+/// points and their origins, and per view their counts and clear beams.
+fn gather_views(filter: &mut ParticleFilter) {
+    filter.keyframes.beams_relative_to(
+        &filter.scan_odometry,
+        &mut filter.match_points,
+        &mut filter.match_origins,
+    );
+    filter.keyframes.views_relative_to(
+        &filter.scan_odometry,
+        &mut filter.match_sizes,
+        &mut filter.match_clear_ends,
+        &mut filter.match_clear_origins,
+        &mut filter.match_clear_sizes,
+    );
+}
+
 /// The distance grid and (with `global_match.free_space`) the beams' free space on the
-/// obstacle mask the distances were computed from, for the beams starting at `origins`.
+/// obstacle mask the distances were computed from, for the views [`gather_views`] put in the
+/// filter's buffers.
 fn evidence_maps<'a>(
     likelihood: &'a MapLikelihood,
     config: &SlamConfig,
-    origins: &'a [[f32; 2]],
+    match_origins: &'a [[f32; 2]],
+    match_sizes: &'a [usize],
+    match_clear_ends: &'a [[f32; 2]],
+    match_clear_origins: &'a [[f32; 2]],
+    match_clear_sizes: &'a [usize],
 ) -> Option<(DistanceMap<'a>, Option<FreeSpace<'a>>)> {
     let distances = likelihood.distances.as_ref()?;
     let map = DistanceMap {
@@ -742,10 +764,30 @@ fn evidence_maps<'a>(
             config.localization.global_match.free_space && o.geometry() == distances.geometry()
         })
         .map(|o| FreeSpace {
-            origins,
+            origins: match_origins,
             obstacles: &o.cells,
+            view_sizes: match_sizes,
+            clear_ends: match_clear_ends,
+            clear_origins: match_clear_origins,
+            clear_sizes: match_clear_sizes,
         });
     Some((map, free_space))
+}
+
+/// [`evidence_maps`] on the filter's buffers (a macro: the borrows are of the fields, so that
+/// the matcher stays free to borrow mutably).
+macro_rules! filter_evidence_maps {
+    ($likelihood:expr, $config:expr, $filter:expr) => {
+        evidence_maps(
+            $likelihood,
+            $config,
+            &$filter.match_origins,
+            &$filter.match_sizes,
+            &$filter.match_clear_ends,
+            &$filter.match_clear_origins,
+            &$filter.match_clear_sizes,
+        )
+    };
 }
 
 /// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
@@ -756,12 +798,8 @@ fn check_evidence(
     best: &Pose2,
 ) -> Evidence {
     let l = &config.localization;
-    filter.keyframes.beams_relative_to(
-        &filter.scan_odometry,
-        &mut filter.match_points,
-        &mut filter.match_origins,
-    );
-    let Some((map, free_space)) = evidence_maps(likelihood, config, &filter.match_origins) else {
+    gather_views(filter);
+    let Some((map, free_space)) = filter_evidence_maps!(likelihood, config, filter) else {
         return Evidence::Unique;
     };
     evidence_check(
@@ -785,18 +823,14 @@ fn check_tracked_evidence(
     config: &SlamConfig,
     best: &Pose2,
 ) -> Evidence {
-    filter.keyframes.beams_relative_to(
-        &filter.scan_odometry,
-        &mut filter.match_points,
-        &mut filter.match_origins,
-    );
+    gather_views(filter);
     let moved = filter.evidence_odometry.between(&filter.scan_odometry);
     let candidates: Vec<Pose2> = filter
         .evidence_poses
         .iter()
         .map(|p| p.compose(&moved))
         .collect();
-    let Some((map, free_space)) = evidence_maps(likelihood, config, &filter.match_origins) else {
+    let Some((map, free_space)) = filter_evidence_maps!(likelihood, config, filter) else {
         return Evidence::Inconclusive;
     };
     tracked_evidence_check(
