@@ -16,11 +16,15 @@
 //! landmark search expands and the path's cells (median pair by expansions, and the largest)
 //! are printed too: the search's time follows the first.
 
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+
 use botlab::algorithms::planning::{LandmarkPolicy, Planner, PlanningGrid};
 use botlab::config::{ConfigFile, PlannerConfig};
 use botlab::worlds::{GeneratedWorld, MazeParams, RoomsParams, generate_maze, generate_rooms};
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::RngExt;
+use std::hash::{Hash, Hasher};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -132,6 +136,25 @@ fn generated(c: &mut Criterion) {
             .filter_map(|&(a, b)| planner.plan(&grid, a, b).ok())
             .map(|p| (p.expanded, p.grid_cells))
             .collect();
+        // The paths themselves, hashed, so that a change meant to keep the planner's answers
+        // (a faster search) can be checked to: the waypoints' bits, and the grid paths'.
+        let mut waypoints_hash = std::collections::hash_map::DefaultHasher::new();
+        let mut cells_hash = std::collections::hash_map::DefaultHasher::new();
+        for &(a, b) in &pairs {
+            if let Ok(path) = planner.plan(&grid, a, b) {
+                for p in &path.waypoints {
+                    (p[0].to_bits(), p[1].to_bits()).hash(&mut waypoints_hash);
+                }
+                planner.last_grid_path(&grid).hash(&mut cells_hash);
+            }
+        }
+        let total_expanded: usize = work.iter().map(|w| w.0).sum();
+        println!(
+            "{name}: waypoints hash {:016x}, grid paths hash {:016x}, {total_expanded} cells \
+             expanded over all pairs",
+            waypoints_hash.finish(),
+            cells_hash.finish()
+        );
         work.sort_unstable();
         if let (Some(median), Some(most)) = (work.get(work.len() / 2), work.last()) {
             println!(
@@ -157,6 +180,13 @@ fn generated(c: &mut Criterion) {
                 "{name}: the landmark search's path costs {with} m, the octile one's {without} m"
             );
         }
+        // On-CPU time of the whole set, for comparisons on a machine shared with other work
+        // (the per-pair wall-clock figures above include waiting for a core).
+        cpu_time::report_cpu_time(&format!("{name}: {PAIRS} pairs with landmarks"), 1, || {
+            for &(a, b) in &pairs {
+                let _ = black_box(planner.plan(black_box(&grid), a, b));
+            }
+        });
         c.bench_function(&format!("astar_generated/{name}_{PAIRS}_pairs"), |bench| {
             bench.iter(|| {
                 for &(a, b) in &pairs {
