@@ -262,6 +262,44 @@ impl Planner {
     }
 }
 
+/// A lower bound of the cost from a padded cell (at `x`, `y`, cells) to the search's goal,
+/// cells. A trait rather than a closure so that it can be forced inline: the compiler left the
+/// closure a call per reached cell.
+trait Bound {
+    fn bound(&self, cell: usize, x: f32, y: f32) -> f32;
+}
+
+/// Octile distance to the goal, cells; from coordinates, so that no neighbour costs a
+/// division. Every step costs at least its length, so it is a lower bound.
+#[derive(Clone, Copy)]
+struct Octile {
+    goal_x: f32,
+    goal_y: f32,
+}
+
+impl Bound for Octile {
+    #[inline(always)]
+    fn bound(&self, _: usize, x: f32, y: f32) -> f32 {
+        let (dx, dy) = ((x - self.goal_x).abs(), (y - self.goal_y).abs());
+        dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
+    }
+}
+
+/// The larger of the octile distance and the landmark bound.
+struct WithLandmarks<'a> {
+    octile: Octile,
+    tables: &'a Landmarks,
+    goal_row: [f32; LANDMARKS],
+}
+
+impl Bound for WithLandmarks<'_> {
+    #[inline(always)]
+    fn bound(&self, cell: usize, x: f32, y: f32) -> f32 {
+        let landmark = Landmarks::bound(self.tables.row(cell), &self.goal_row);
+        self.octile.bound(cell, x, y).max(landmark)
+    }
+}
+
 impl Search {
     /// A* from padded cell `start` to `goal`, with the landmark bound when `landmarks` (built
     /// for this grid and the start's region) are given; the cell path goes into `self.path`.
@@ -274,32 +312,31 @@ impl Search {
         landmarks: Option<&Landmarks>,
     ) -> Result<usize, NoPath> {
         let stride = grid.stride();
-        let (goal_x, goal_y) = ((goal % stride) as f32, (goal / stride) as f32);
-        // Octile distance to the goal, cells; from coordinates, so that no neighbour costs a
-        // division. Every step costs at least its length, so it is a lower bound.
-        let octile = move |x: f32, y: f32| {
-            let (dx, dy) = ((x - goal_x).abs(), (y - goal_y).abs());
-            dx.max(dy) + (SQRT_2 - 1.0) * dx.min(dy)
+        let octile = Octile {
+            goal_x: (goal % stride) as f32,
+            goal_y: (goal / stride) as f32,
         };
         match landmarks {
-            None => self.astar(grid, start, goal, |_, x, y| octile(x, y)),
+            None => self.astar(grid, start, goal, octile),
             Some(tables) => {
-                let goal_row = *tables.row(goal);
-                self.astar(grid, start, goal, |cell, x, y| {
-                    octile(x, y).max(Landmarks::bound(tables.row(cell), &goal_row))
-                })
+                let bound = WithLandmarks {
+                    octile,
+                    tables,
+                    goal_row: *tables.row(goal),
+                };
+                self.astar(grid, start, goal, bound)
             }
         }
     }
 
-    /// A* with `heuristic(padded cell, x, y)`, a consistent lower bound to `goal`, cells.
+    /// A* with `heuristic`, a consistent lower bound to `goal`, cells.
     #[inline(always)]
     fn astar(
         &mut self,
         grid: &PlanningGrid,
         start: usize,
         goal: usize,
-        heuristic: impl Fn(usize, f32, f32) -> f32,
+        heuristic: impl Bound,
     ) -> Result<usize, NoPath> {
         let costs = grid.step_costs();
         let stride = grid.stride();
@@ -317,7 +354,7 @@ impl Search {
         let generation = self.generation;
         self.open.clear();
         let start_xy = ((start % stride) as f32, (start / stride) as f32);
-        let start_h = heuristic(start, start_xy.0, start_xy.1);
+        let start_h = heuristic.bound(start, start_xy.0, start_xy.1);
         self.cells[start] = CellState {
             stamp: generation,
             closed: false,
@@ -343,46 +380,58 @@ impl Search {
             let (x, y) = ((cell % stride) as f32, (cell / stride) as f32);
             // The padding is blocked, so a safe cell's neighbours are all in range.
             let (left, right, down, up) = (cell - 1, cell + 1, cell - stride, cell + stride);
-            let open = [left, right, down, up].map(|n| costs[n] != BLOCKED);
-            let mut relax = |n: usize, nx: f32, ny: f32, length: f32| {
-                let step = costs[n];
-                if step == BLOCKED {
-                    return;
-                }
-                let g_new = g + length * step;
-                let s = &mut self.cells[n];
-                if s.stamp != generation {
-                    *s = CellState {
-                        stamp: generation,
-                        closed: false,
-                        parent: cell as u32,
-                        g: g_new,
-                        h: heuristic(n, nx, ny),
-                    };
-                } else if s.closed || g_new >= s.g {
-                    return;
-                } else {
-                    s.g = g_new;
-                    s.parent = cell as u32;
-                }
-                self.open.push((open_key(g_new + s.h, g_new), n as u32));
-            };
-            relax(left, x - 1.0, y, 1.0);
-            relax(right, x + 1.0, y, 1.0);
-            relax(down, x, y - 1.0, 1.0);
-            relax(up, x, y + 1.0, 1.0);
+            let open = [
+                costs[left] != BLOCKED,
+                costs[right] != BLOCKED,
+                costs[down] != BLOCKED,
+                costs[up] != BLOCKED,
+            ];
+            // A macro, not a closure: the compiler kept the closure a call per neighbour
+            // (a third of the search's time, perf).
+            macro_rules! relax {
+                ($n:expr, $nx:expr, $ny:expr, $length:expr) => {
+                    'relax: {
+                        let n: usize = $n;
+                        let step = costs[n];
+                        if step == BLOCKED {
+                            break 'relax;
+                        }
+                        let g_new = g + $length * step;
+                        let s = &mut self.cells[n];
+                        if s.stamp != generation {
+                            *s = CellState {
+                                stamp: generation,
+                                closed: false,
+                                parent: cell as u32,
+                                g: g_new,
+                                h: heuristic.bound(n, $nx, $ny),
+                            };
+                        } else if s.closed || g_new >= s.g {
+                            break 'relax;
+                        } else {
+                            s.g = g_new;
+                            s.parent = cell as u32;
+                        }
+                        self.open.push((open_key(g_new + s.h, g_new), n as u32));
+                    }
+                };
+            }
+            relax!(left, x - 1.0, y, 1.0);
+            relax!(right, x + 1.0, y, 1.0);
+            relax!(down, x, y - 1.0, 1.0);
+            relax!(up, x, y + 1.0, 1.0);
             // No corner cutting: a diagonal step needs both cells beside it open.
             if open[0] && open[2] {
-                relax(down - 1, x - 1.0, y - 1.0, SQRT_2);
+                relax!(down - 1, x - 1.0, y - 1.0, SQRT_2);
             }
             if open[1] && open[2] {
-                relax(down + 1, x + 1.0, y - 1.0, SQRT_2);
+                relax!(down + 1, x + 1.0, y - 1.0, SQRT_2);
             }
             if open[0] && open[3] {
-                relax(up - 1, x - 1.0, y + 1.0, SQRT_2);
+                relax!(up - 1, x - 1.0, y + 1.0, SQRT_2);
             }
             if open[1] && open[3] {
-                relax(up + 1, x + 1.0, y + 1.0, SQRT_2);
+                relax!(up + 1, x + 1.0, y + 1.0, SQRT_2);
             }
         }
         // Unreachable within one region; kept as an answer rather than a panic.

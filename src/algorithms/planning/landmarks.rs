@@ -92,13 +92,13 @@ impl Landmarks {
     }
 
     /// The distance row of padded cell `cell`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn row(&self, cell: usize) -> &[f32; LANDMARKS] {
         &self.distances[cell]
     }
 
     /// The lower bound from `row` to the goal whose row is `goal`, cells.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn bound(row: &[f32; LANDMARKS], goal: &[f32; LANDMARKS]) -> f32 {
         // Lane-wise differences and a halving tree of maxima, which compile to vector
         // instructions (a running `f32::max` stays scalar: its NaN rule is not a vector max).
