@@ -867,9 +867,13 @@ pub fn evidence_check(
         );
     }
     let (mut poses, mut own_good) = near_best(&own, matches, params, max_candidates);
-    let ruled_out = rule_out_by_recent_views(matcher, map, free_space, tol, params, &mut poses);
-    if own_good && ruled_out.first() == Some(&true) {
-        own_good = false;
+    // A list cut at `max_candidates` stays as it is: fewer than that poses tells the caller
+    // the set is complete, which ruling some out must not fake.
+    if poses.len() < max_candidates {
+        let ruled_out = rule_out_by_recent_views(matcher, map, free_space, tol, params, &mut poses);
+        if own_good && ruled_out.first() == Some(&true) {
+            own_good = false;
+        }
     }
     match poses.len() {
         0 | 1 if !exhaustive => Evidence::Inconclusive,
