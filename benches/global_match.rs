@@ -5,7 +5,7 @@
 //! free-space check included, as `global_match.free_space` says).
 
 use botlab::algorithms::particle_filter::{
-    DistanceMap, FreeSpace, GlobalMatcher, ScanKeyframes, evidence_check,
+    DistanceMap, FreeSpace, GlobalMatcher, KeyframeViews, ScanKeyframes, evidence_check,
 };
 use botlab::algorithms::raycast::cast_ray;
 use botlab::components::FilterInit;
@@ -35,11 +35,8 @@ struct Scene {
     origins: Vec<[f32; 2]>,
     /// The obstacle cells of the distance grid.
     obstacles: Vec<bool>,
-    /// Points per keyframe, and the keyframes' clear beams (ends, origins, counts).
-    sizes: Vec<usize>,
-    clear_ends: Vec<[f32; 2]>,
-    clear_origins: Vec<[f32; 2]>,
-    clear_sizes: Vec<usize>,
+    /// Points per keyframe, and the keyframes' clear beams.
+    views: KeyframeViews,
     pose: Pose2,
 }
 
@@ -83,20 +80,10 @@ fn scene(grid: OccupancyGrid, start: Pose2) -> Scene {
     let current = pose.compose(&Pose2::new(0.0, 0.0, -0.45));
     let (mut points, mut origins) = (Vec::new(), Vec::new());
     keyframes.beams_relative_to(&current, &mut points, &mut origins);
-    let (mut sizes, mut clear_ends, mut clear_origins, mut clear_sizes) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    keyframes.views_relative_to(
-        &current,
-        &mut sizes,
-        &mut clear_ends,
-        &mut clear_origins,
-        &mut clear_sizes,
-    );
+    let mut views = KeyframeViews::default();
+    keyframes.views_relative_to(&current, &mut views);
     Scene {
-        sizes,
-        clear_ends,
-        clear_origins,
-        clear_sizes,
+        views,
         geometry: *distances.geometry(),
         distances: distances.cells,
         free_cells: filter.free_cells,
@@ -129,10 +116,10 @@ fn bench_evidence_check(c: &mut Criterion) {
         let free_space = FreeSpace {
             origins: &s.origins,
             obstacles: &s.obstacles,
-            view_sizes: &s.sizes,
-            clear_ends: &s.clear_ends,
-            clear_origins: &s.clear_origins,
-            clear_sizes: &s.clear_sizes,
+            view_sizes: &s.views.sizes,
+            clear_ends: &s.views.clear_ends,
+            clear_origins: &s.views.clear_origins,
+            clear_sizes: &s.views.clear_sizes,
         };
         let free_space = l.global_match.free_space.then_some(&free_space);
         let mut matcher = GlobalMatcher::default();

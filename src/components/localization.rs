@@ -1,6 +1,6 @@
 use crate::algorithms::distance_transform::DistanceTransform;
 use crate::algorithms::particle_filter::{
-    Candidate, GlobalMatcher, LikelihoodField, ParticleSet, PoseEstimate, PoseMatch,
+    Candidate, GlobalMatcher, KeyframeViews, LikelihoodField, ParticleSet, PoseEstimate, PoseMatch,
     RecoveryAverages, ScanEndpoints, ScanKeyframes,
 };
 use crate::geometry::Pose2;
@@ -129,17 +129,9 @@ pub struct ParticleFilter {
     pub match_points: Vec<[f32; 2]>,
     /// Each of `match_points`' beam origins (the evidence check's free-space term).
     pub match_origins: Vec<[f32; 2]>,
-    /// Points per keyframe in `match_points`, newest first (each view is judged on its own
-    /// too).
-    pub match_sizes: Vec<usize>,
-    /// The keyframes' clear beams (no return within the check's range): their ends at that
-    /// range and their origins, relative to the current scan's pose, and how many per
-    /// keyframe.
-    pub match_clear_ends: Vec<[f32; 2]>,
-    /// See `match_clear_ends`.
-    pub match_clear_origins: Vec<[f32; 2]>,
-    /// See `match_clear_ends`.
-    pub match_clear_sizes: Vec<usize>,
+    /// Per keyframe of `match_points` (newest first), its point count and clear beams: each
+    /// view is judged on its own too.
+    pub match_views: KeyframeViews,
     /// The evidence check's near-best poses.
     pub matches: Vec<PoseMatch>,
     /// The last ambiguous check's candidate poses (map frame) ...
@@ -182,10 +174,7 @@ impl ParticleFilter {
             matcher: GlobalMatcher::default(),
             match_points: Vec::new(),
             match_origins: Vec::new(),
-            match_sizes: Vec::new(),
-            match_clear_ends: Vec::new(),
-            match_clear_origins: Vec::new(),
-            match_clear_sizes: Vec::new(),
+            match_views: KeyframeViews::default(),
             matches: Vec::new(),
             evidence_poses: Vec::new(),
             evidence_odometry: Pose2::default(),

@@ -22,6 +22,20 @@ pub struct ScanKeyframes {
     len: usize,
 }
 
+/// Per keyframe (newest first): how many points it holds, and its clear beams (no return
+/// within the range): their ends at that range, their origins, and how many.
+#[derive(Clone, Debug, Default)]
+pub struct KeyframeViews {
+    /// Points per keyframe.
+    pub sizes: Vec<usize>,
+    /// The clear beams' ends (robot frame, m).
+    pub clear_ends: Vec<[f32; 2]>,
+    /// Where each of `clear_ends`' beams started (robot frame, m).
+    pub clear_origins: Vec<[f32; 2]>,
+    /// Clear beams per keyframe.
+    pub clear_sizes: Vec<usize>,
+}
+
 /// When a scan becomes a keyframe and how it is thinned.
 #[derive(Clone, Copy, Debug)]
 pub struct KeyframePolicy {
@@ -148,33 +162,25 @@ impl ScanKeyframes {
     }
 
     /// Per keyframe, in the order [`Self::beams_relative_to`] lists them (newest first):
-    /// how many points it holds into `sizes`; its clear beams (no return within the range)
-    /// relative to odometry pose `current` into `clear_ends` and their origins into
-    /// `clear_origins`, and how many into `clear_sizes`.
-    pub fn views_relative_to(
-        &self,
-        current: &Pose2,
-        sizes: &mut Vec<usize>,
-        clear_ends: &mut Vec<[f32; 2]>,
-        clear_origins: &mut Vec<[f32; 2]>,
-        clear_sizes: &mut Vec<usize>,
-    ) {
-        sizes.clear();
-        clear_ends.clear();
-        clear_origins.clear();
-        clear_sizes.clear();
+    /// how many points it holds, and its clear beams (no return within the range) relative to
+    /// odometry pose `current`, into `out`.
+    pub fn views_relative_to(&self, current: &Pose2, out: &mut KeyframeViews) {
+        out.sizes.clear();
+        out.clear_ends.clear();
+        out.clear_origins.clear();
+        out.clear_sizes.clear();
         let capacity = self.odometry.len();
         for k in 0..self.len {
             let slot = (self.next + capacity - 1 - k) % capacity;
-            sizes.push(self.points[slot].len());
-            clear_sizes.push(self.clear[slot].len());
+            out.sizes.push(self.points[slot].len());
+            out.clear_sizes.push(self.clear[slot].len());
             let relative = current.between(&self.odometry[slot]);
             let o = self.origins[slot];
             let (ox, oy) = relative.transform_point(f64::from(o[0]), f64::from(o[1]));
             for p in &self.clear[slot] {
                 let (x, y) = relative.transform_point(f64::from(p[0]), f64::from(p[1]));
-                clear_ends.push([x as f32, y as f32]);
-                clear_origins.push([ox as f32, oy as f32]);
+                out.clear_ends.push([x as f32, y as f32]);
+                out.clear_origins.push([ox as f32, oy as f32]);
             }
         }
     }
@@ -229,15 +235,14 @@ mod tests {
         let angles = [0.0, std::f32::consts::FRAC_PI_2, 0.0, 1.0, 1.0, 1.0];
         assert!(k.offer(&Pose2::new(1.0, 0.0, 0.0), &ranges, &angles, &MOUNT, &p));
         assert!(k.offer(&Pose2::new(2.0, 0.0, 0.0), &[0.0], &[0.0], &MOUNT, &p));
-        let (mut sizes, mut ends, mut origins, mut clear_sizes) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        k.views_relative_to(
-            &Pose2::new(2.0, 0.0, 0.0),
-            &mut sizes,
-            &mut ends,
-            &mut origins,
-            &mut clear_sizes,
-        );
+        let mut views = KeyframeViews::default();
+        k.views_relative_to(&Pose2::new(2.0, 0.0, 0.0), &mut views);
+        let KeyframeViews {
+            sizes,
+            clear_ends: ends,
+            clear_origins: origins,
+            clear_sizes,
+        } = views;
         // Newest first: the second keyframe's one clear beam, then the first's two.
         assert_eq!(sizes, [0, 1]);
         assert_eq!(clear_sizes, [1, 2]);

@@ -36,7 +36,7 @@ pub use global_match::{
     evidence_check, inlier_fraction, keep_only_near, refine, reseed_around, tracked_evidence_check,
 };
 pub use init::{FreeCells, init_around, init_global};
-pub use keyframes::{KeyframePolicy, ScanKeyframes};
+pub use keyframes::{KeyframePolicy, KeyframeViews, ScanKeyframes};
 pub use odometry_gate::{
     GateCorrection, MotionNoise, OdometryGate, OdometryGateParams, shift_particles,
 };

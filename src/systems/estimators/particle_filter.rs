@@ -6,7 +6,7 @@
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
     Candidate, DistanceMap, Evidence, FreeCells, FreeSpace, GateCorrection, KeyframePolicy,
-    LikelihoodField, MotionNoise, OdometryGate, OdometryMotion, SensorModelParams,
+    KeyframeViews, LikelihoodField, MotionNoise, OdometryGate, OdometryMotion, SensorModelParams,
     apply_action_model, distinct_poses, estimate_pose, evidence_check, find_clusters, init_around,
     init_global, keep_only_near, moved_enough, resample_if_needed, reseed_around, sensor_update,
     sensor_update_parallel, shift_particles, tracked_evidence_check, use_depth_inside_obstacles,
@@ -731,13 +731,9 @@ fn gather_views(filter: &mut ParticleFilter) {
         &mut filter.match_points,
         &mut filter.match_origins,
     );
-    filter.keyframes.views_relative_to(
-        &filter.scan_odometry,
-        &mut filter.match_sizes,
-        &mut filter.match_clear_ends,
-        &mut filter.match_clear_origins,
-        &mut filter.match_clear_sizes,
-    );
+    filter
+        .keyframes
+        .views_relative_to(&filter.scan_odometry, &mut filter.match_views);
 }
 
 /// The distance grid and (with `global_match.free_space`) the beams' free space on the
@@ -746,11 +742,8 @@ fn gather_views(filter: &mut ParticleFilter) {
 fn evidence_maps<'a>(
     likelihood: &'a MapLikelihood,
     config: &SlamConfig,
-    match_origins: &'a [[f32; 2]],
-    match_sizes: &'a [usize],
-    match_clear_ends: &'a [[f32; 2]],
-    match_clear_origins: &'a [[f32; 2]],
-    match_clear_sizes: &'a [usize],
+    origins: &'a [[f32; 2]],
+    views: &'a KeyframeViews,
 ) -> Option<(DistanceMap<'a>, Option<FreeSpace<'a>>)> {
     let distances = likelihood.distances.as_ref()?;
     let map = DistanceMap {
@@ -764,30 +757,14 @@ fn evidence_maps<'a>(
             config.localization.global_match.free_space && o.geometry() == distances.geometry()
         })
         .map(|o| FreeSpace {
-            origins: match_origins,
+            origins,
             obstacles: &o.cells,
-            view_sizes: match_sizes,
-            clear_ends: match_clear_ends,
-            clear_origins: match_clear_origins,
-            clear_sizes: match_clear_sizes,
+            view_sizes: &views.sizes,
+            clear_ends: &views.clear_ends,
+            clear_origins: &views.clear_origins,
+            clear_sizes: &views.clear_sizes,
         });
     Some((map, free_space))
-}
-
-/// [`evidence_maps`] on the filter's buffers (a macro: the borrows are of the fields, so that
-/// the matcher stays free to borrow mutably).
-macro_rules! filter_evidence_maps {
-    ($likelihood:expr, $config:expr, $filter:expr) => {
-        evidence_maps(
-            $likelihood,
-            $config,
-            &$filter.match_origins,
-            &$filter.match_sizes,
-            &$filter.match_clear_ends,
-            &$filter.match_clear_origins,
-            &$filter.match_clear_sizes,
-        )
-    };
 }
 
 /// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
@@ -799,7 +776,12 @@ fn check_evidence(
 ) -> Evidence {
     let l = &config.localization;
     gather_views(filter);
-    let Some((map, free_space)) = filter_evidence_maps!(likelihood, config, filter) else {
+    let Some((map, free_space)) = evidence_maps(
+        likelihood,
+        config,
+        &filter.match_origins,
+        &filter.match_views,
+    ) else {
         return Evidence::Unique;
     };
     evidence_check(
@@ -830,7 +812,12 @@ fn check_tracked_evidence(
         .iter()
         .map(|p| p.compose(&moved))
         .collect();
-    let Some((map, free_space)) = filter_evidence_maps!(likelihood, config, filter) else {
+    let Some((map, free_space)) = evidence_maps(
+        likelihood,
+        config,
+        &filter.match_origins,
+        &filter.match_views,
+    ) else {
         return Evidence::Inconclusive;
     };
     tracked_evidence_check(
