@@ -174,12 +174,19 @@ pub struct LocalizationSummary {
     /// While ambiguous: the candidate poses `[x, y, theta, weight]`.
     pub candidates: Vec<[f64; 4]>,
     /// Evidence checks (global self-similarity searches) run, and their longest and mean
-    /// wall time, ms.
+    /// wall time, ms (a whole-map check's own time, on its worker thread).
     pub evidence_checks: u32,
     /// See `evidence_checks`.
     pub evidence_check_max_ms: f64,
     /// See `evidence_checks`.
     pub evidence_check_mean_ms: f64,
+    /// The longest the Estimate stage waited for a whole-map check's verdict, ms: what the
+    /// control loop lost. In simulation, which runs ahead of the scans' time, about the
+    /// check's time.
+    pub evidence_wait_max_ms: f64,
+    /// The longest a run in real time (the robot) would have waited: a check's time less
+    /// the scan time from its start to its verdict, ms (0: never).
+    pub evidence_wait_realtime_max_ms: f64,
     /// First convergence, s (the filter's own view; `truth_metrics` has the true lock).
     pub first_converged_s: Option<f64>,
     /// Best cluster's position and heading standard deviations, m and rad.
@@ -362,6 +369,8 @@ fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
         evidence_check_max_ms: status.evidence_check_max_s * 1e3,
         evidence_check_mean_ms: status.evidence_check_total_s * 1e3
             / f64::from(status.evidence_checks.max(1)),
+        evidence_wait_max_ms: status.evidence_wait_max_s * 1e3,
+        evidence_wait_realtime_max_ms: status.evidence_wait_realtime_max_s * 1e3,
         first_converged_s: status.first_converged_s,
         std_xy_m: status.std_xy_m,
         std_theta_rad: status.std_theta_rad,

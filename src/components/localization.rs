@@ -1,11 +1,12 @@
 use crate::algorithms::distance_transform::DistanceTransform;
 use crate::algorithms::particle_filter::{
-    Candidate, GlobalMatcher, KeyframeViews, LikelihoodField, ParticleSet, PoseEstimate, PoseMatch,
-    RecoveryAverages, ScanEndpoints, ScanKeyframes,
+    Candidate, Evidence, GlobalMatcher, KeyframeViews, LikelihoodField, ParticleSet, PoseEstimate,
+    PoseMatch, RecoveryAverages, ScanEndpoints, ScanKeyframes,
 };
 use crate::geometry::Pose2;
 use crate::map::{Grid, OccupancyGrid};
 use bevy_ecs::prelude::Component;
+use std::sync::Arc;
 
 /// The robot's own map, in the estimator's frame: the known map (`mcl`) or the one being
 /// built (`slam`). Never the simulator's world, even when it came from the same file.
@@ -72,6 +73,78 @@ pub enum FilterStep {
     Updated,
 }
 
+/// The recent keyframes' beams relative to the current scan's pose, as the evidence checks
+/// take them.
+#[derive(Clone, Debug, Default)]
+pub struct EvidenceViews {
+    /// The keyframes' points.
+    pub points: Vec<[f32; 2]>,
+    /// Each point's beam origin (the check's free-space term).
+    pub origins: Vec<[f32; 2]>,
+    /// Per keyframe (newest first), its point count and clear beams: each view is judged on
+    /// its own too.
+    pub keyframes: KeyframeViews,
+}
+
+/// One map revision's inputs of the whole-map evidence check, owned so that a worker thread
+/// can search while the schedule runs on; shared by every check on that revision (MCL's map
+/// does not change).
+#[derive(Debug)]
+pub struct EvidenceMapSnapshot {
+    /// The `RobotMap` revision they were copied from.
+    pub revision: u64,
+    /// The likelihood field's distance grid.
+    pub distances: Grid<f32>,
+    /// The obstacle mask the distances were computed from (the beams' free space), when it
+    /// is on the same grid.
+    pub obstacles: Option<Grid<bool>>,
+    /// The map's free-cell centres: where the robot may be.
+    pub free_cells: Vec<[f32; 2]>,
+}
+
+/// What a whole-map check hands back: its verdict (poses at the scan it started on), its
+/// near-best poses, the matcher with its caches, and its own time.
+#[derive(Debug)]
+pub struct EvidenceCheckOutcome {
+    /// The verdict.
+    pub verdict: Evidence,
+    /// The search's near-best poses.
+    pub matches: Vec<PoseMatch>,
+    /// The matcher, back for the next check.
+    pub matcher: GlobalMatcher,
+    /// The check's own time, s (measured where it ran).
+    pub took_s: f64,
+}
+
+/// Where a whole-map check runs: on a worker thread, or (the thread could not be started)
+/// done already, its verdict held back all the same.
+#[derive(Debug)]
+pub enum EvidenceWork {
+    /// Running on a worker thread.
+    Worker(std::thread::JoinHandle<EvidenceCheckOutcome>),
+    /// Done inline.
+    Done(Box<EvidenceCheckOutcome>),
+}
+
+/// A whole-map evidence check under way, with what it started from: its verdict is applied
+/// at a fixed scan time after `started_scan_time_s`, whatever the machine's speed.
+#[derive(Debug)]
+pub struct PendingEvidenceCheck {
+    /// The check.
+    pub work: EvidenceWork,
+    /// The scan time it started at, s.
+    pub started_scan_time_s: f64,
+    /// The odometry pose of that scan: the verdict's poses refer to it.
+    pub scan_odometry: Pose2,
+    /// The filter's best pose then.
+    pub best: Pose2,
+    /// Keyframes it matched.
+    pub keyframes: usize,
+    /// The filter restarted or lost its lock since: the verdict is of another situation and
+    /// is dropped (the matcher still comes back).
+    pub discarded: bool,
+}
+
 /// The particle filter of the `slam` and `mcl` estimators: particles (contiguous, in one
 /// component: resampling replaces the whole set every scan), the odometry they were last
 /// moved to, and the reused per-scan buffers.
@@ -123,15 +196,17 @@ pub struct ParticleFilter {
     pub rule_held_rotation_rad: f64,
     /// Recent scans for the evidence check.
     pub keyframes: ScanKeyframes,
-    /// The evidence check's search buffers.
+    /// The whole-map evidence check's search caches and buffers (on the worker while a check
+    /// runs there).
     pub matcher: GlobalMatcher,
-    /// The keyframes' points relative to the current scan's pose.
-    pub match_points: Vec<[f32; 2]>,
-    /// Each of `match_points`' beam origins (the evidence check's free-space term).
-    pub match_origins: Vec<[f32; 2]>,
-    /// Per keyframe of `match_points` (newest first), its point count and clear beams: each
-    /// view is judged on its own too.
-    pub match_views: KeyframeViews,
+    /// The tracked check's buffers (it may run while the whole-map check has the matcher).
+    pub tracked_matcher: GlobalMatcher,
+    /// The keyframes' beams relative to the current scan's pose, for the evidence checks.
+    pub views: EvidenceViews,
+    /// The whole-map check's inputs copied from the map (once per map revision).
+    pub evidence_map: Option<Arc<EvidenceMapSnapshot>>,
+    /// The whole-map check running on a worker thread, if one is.
+    pub pending_check: Option<PendingEvidenceCheck>,
     /// The evidence check's near-best poses.
     pub matches: Vec<PoseMatch>,
     /// The last ambiguous check's candidate poses (map frame) ...
@@ -172,9 +247,10 @@ impl ParticleFilter {
             rule_held_rotation_rad: 0.0,
             keyframes: ScanKeyframes::default(),
             matcher: GlobalMatcher::default(),
-            match_points: Vec::new(),
-            match_origins: Vec::new(),
-            match_views: KeyframeViews::default(),
+            tracked_matcher: GlobalMatcher::default(),
+            views: EvidenceViews::default(),
+            evidence_map: None,
+            pending_check: None,
             matches: Vec::new(),
             evidence_poses: Vec::new(),
             evidence_odometry: Pose2::default(),
@@ -248,8 +324,17 @@ pub struct LocalizationStatus {
     pub evidence_checks: u32,
     /// See `evidence_checks`.
     pub evidence_check_total_s: f64,
-    /// The longest evidence check, s.
+    /// The longest evidence check, s (a whole-map check's own time on its worker).
     pub evidence_check_max_s: f64,
+    /// How long the Estimate stage waited for whole-map checks' verdicts, in all and at most,
+    /// s: the control loop's loss. In simulation, which runs faster than the scans' time, about
+    /// each check's time.
+    pub evidence_wait_total_s: f64,
+    /// See `evidence_wait_total_s`.
+    pub evidence_wait_max_s: f64,
+    /// The longest wait a run in real time would have had (on the robot): a check's time less
+    /// the scan time between its start and its verdict, s.
+    pub evidence_wait_realtime_max_s: f64,
 }
 
 impl LocalizationStatus {

@@ -147,3 +147,92 @@ fn header_and_row_rate() {
         "rows at >= 10 Hz: max difference {max_gap} s"
     );
 }
+
+/// `summary.json` without what the clock decides: the start time, the wall times and the
+/// evidence checks' measured milliseconds.
+fn summary_without_timings(dir: &std::path::Path) -> serde_json::Value {
+    let mut s = crate::common::summary(dir);
+    for key in ["started_at", "wall_time_s", "realtime_factor"] {
+        assert!(s.get(key).is_some(), "summary.json has {key}");
+        s[key] = serde_json::Value::Null;
+    }
+    let localization = &mut s["localization"];
+    for key in [
+        "evidence_check_max_ms",
+        "evidence_check_mean_ms",
+        "evidence_wait_max_ms",
+        "evidence_wait_realtime_max_ms",
+    ] {
+        assert!(localization.get(key).is_some(), "summary.json has {key}");
+        localization[key] = serde_json::Value::Null;
+    }
+    s
+}
+
+/// Global MCL in a generated maze, twice with one seed: the whole-map evidence check runs
+/// on a worker thread, and its verdict is applied at a fixed scan whenever the worker ends,
+/// so the trajectory is the same bytes and the summary the same but for its wall timings.
+#[test]
+fn global_mcl_in_a_maze_same_seed_same_bytes() {
+    use std::process::Command;
+    const BIN: &str = env!("CARGO_BIN_EXE_botlab");
+    let dir = crate::common::temp_dir("determinism-maze-mcl");
+    let world = Command::new(BIN)
+        .args(["world", "maze", "--seed", "3", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("run botlab world");
+    assert_eq!(
+        world.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&world.stderr)
+    );
+    let start_text = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
+    let start = start_text
+        .lines()
+        .find(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
+        .expect("a start pose")
+        .trim()
+        .to_string();
+    // One output folder for both (the summary holds the command line).
+    let out = dir.join("out");
+    let run = || {
+        let output = Command::new(BIN)
+            .args(["sim", "--estimator", "mcl", "--init", "global"])
+            .args(["--mission", "path", "--start", &start, "--seed", "3"])
+            .arg("--world")
+            .arg(dir.join("world.map"))
+            .arg("--map")
+            .arg(dir.join("world.map"))
+            .arg("--waypoints")
+            .arg(dir.join("tour.txt"))
+            .args(["--max-sim-time", "15", "--no-record", "--force", "--out"])
+            .arg(&out)
+            .output()
+            .expect("run botlab sim");
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        let trajectory = std::fs::read(out.join("trajectory.csv")).expect("trajectory.csv");
+        (trajectory, summary_without_timings(&out), stderr)
+    };
+    let (a, a_summary, a_log) = run();
+    let (b, b_summary, b_log) = run();
+    let checks = a_summary["localization"]["evidence_checks"]
+        .as_u64()
+        .unwrap_or(0);
+    let locked = a_summary["localization"]["first_converged_s"].as_f64();
+    println!(
+        "maze seed 3: {} bytes of trajectory, {checks} evidence checks, first lock {locked:?} s",
+        a.len()
+    );
+    assert!(checks >= 1 && locked.is_some(), "no checked lock\n{a_log}");
+    assert!(a.len() > TRAJECTORY_HEADER.len() + 1, "rows written");
+    if a != b {
+        let first_diff = a.iter().zip(&b).position(|(x, y)| x != y).unwrap_or(0);
+        let line = a[..first_diff].iter().filter(|&&c| c == b'\n').count() + 1;
+        panic!(
+            "maze seed 3 twice: trajectories differ, first at line {line}\n{a_log}\n---\n{b_log}"
+        );
+    }
+    assert_eq!(a_summary, b_summary, "maze seed 3 twice: summaries differ");
+}

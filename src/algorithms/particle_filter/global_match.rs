@@ -922,7 +922,10 @@ fn near_best(
 /// map's search is too costly to finish (a maze, where nearly every pose explains the hits
 /// alike until the beams' free space is looked at), this is what still tells the candidates
 /// apart. The filter's `best` counts only near one of them: a pose the exhaustive check ruled
-/// out cannot be the robot's (then: `Inconclusive`).
+/// out cannot be the robot's (then: `Inconclusive`). It is scored from the candidate it is
+/// near, not from itself: polished from a particle mean, it starts off the lattice its exact
+/// twins are polished on, and in a symmetric world it outscored them by that alone (four_rooms
+/// seed 101 locked on a twin so, its mean centimetres off its candidate).
 #[allow(clippy::too_many_arguments)]
 pub fn tracked_evidence_check(
     matcher: &mut GlobalMatcher,
@@ -965,7 +968,12 @@ pub fn tracked_evidence_check(
             ),
         }
     };
-    let own = polish(best);
+    let own_candidate = candidates
+        .iter()
+        .filter(|c| !distinct_poses(c, best, params))
+        .min_by(|a, b| a.distance_to(best).total_cmp(&b.distance_to(best)))
+        .unwrap_or(best);
+    let own = polish(own_candidate);
     scored.extend(
         candidates
             .iter()
@@ -1763,6 +1771,49 @@ mod tests {
             &mut scored,
         );
         assert_eq!(verdict, Evidence::Inconclusive);
+    }
+
+    #[test]
+    fn a_tracked_check_scores_the_filter_from_its_candidate_not_its_mean() {
+        // Identical rooms, both candidates carried alike: wherever the filter's mean sits
+        // near its candidate, the twin is as good as it and the check stays undecided.
+        let params = GlobalMatchParams {
+            near_best_ratio: 0.93,
+            ..GlobalMatchParams::default()
+        };
+        let mut matcher = GlobalMatcher::default();
+        let mut scored = Vec::new();
+        let (d, g, _) = two_rooms(false);
+        let map = DistanceMap {
+            distances_m: &d,
+            geometry: &g,
+        };
+        let truth = Pose2::new(3.5, 0.6, 0.2);
+        let points = scan_from(&map, &truth);
+        let carried = [Pose2::new(3.52, 0.61, 0.2), Pose2::new(0.52, 0.61, 0.2)];
+        for (dx, dy, dtheta) in [
+            (0.0, 0.0, 0.0),
+            (0.026, 0.0, 0.0),
+            (-0.02, 0.02, 0.0),
+            (0.0, -0.03, 0.03),
+            (0.03, 0.03, -0.04),
+        ] {
+            let mean = Pose2::new(3.52 + dx, 0.61 + dy, 0.2 + dtheta);
+            let verdict = tracked_evidence_check(
+                &mut matcher,
+                &map,
+                &points,
+                None,
+                &mean,
+                &carried,
+                &params,
+                &mut scored,
+            );
+            match &verdict {
+                Evidence::Several(poses) => assert_eq!(poses.len(), 2, "{mean:?}: {poses:?}"),
+                other => panic!("{mean:?}: {other:?}"),
+            }
+        }
     }
 
     #[test]

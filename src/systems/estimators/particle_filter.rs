@@ -5,11 +5,12 @@
 
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
-    Candidate, DistanceMap, Evidence, FreeCells, FreeSpace, GateCorrection, KeyframePolicy,
-    KeyframeViews, LikelihoodField, MotionNoise, OdometryGate, OdometryMotion, SensorModelParams,
-    apply_action_model, distinct_poses, estimate_pose, evidence_check, find_clusters, init_around,
-    init_global, keep_only_near, moved_enough, resample_if_needed, reseed_around, sensor_update,
-    sensor_update_parallel, shift_particles, tracked_evidence_check, use_depth_inside_obstacles,
+    Candidate, DistanceMap, Evidence, FreeCells, FreeSpace, GateCorrection, GlobalMatchParams,
+    GlobalMatcher, KeyframePolicy, LikelihoodField, MotionNoise, OdometryGate, OdometryMotion,
+    PoseMatch, SensorModelParams, apply_action_model, distinct_poses, estimate_pose,
+    evidence_check, find_clusters, init_around, init_global, keep_only_near, moved_enough,
+    resample_if_needed, reseed_around, sensor_update, sensor_update_parallel, shift_particles,
+    tracked_evidence_check, use_depth_inside_obstacles,
 };
 use crate::components::*;
 use crate::config::{RobotConfig, SlamConfig};
@@ -17,6 +18,7 @@ use crate::geometry::Pose2;
 use crate::map::{Grid, OccupancyGrid};
 use crate::resources::{Clock, EstimatorRng};
 use bevy_ecs::prelude::*;
+use std::sync::Arc;
 
 /// What the filter's map is: the one being built (SLAM) or a known one (MCL), which decides
 /// whether a lost robot gets random particles (augmented MCL) and can count as lost.
@@ -513,10 +515,22 @@ fn gate_against_odometry(
     }
 }
 
+/// How long after a whole-map evidence check starts its verdict is applied, in scan time, s:
+/// at the first filter update at least this much later, the Estimate stage waits for the
+/// check if it is still running. The rule counts scans, not the clock, so a simulated run
+/// gives the same results on any machine; on the robot it waits only for a check longer
+/// than this (at the lidar's 5.5 Hz the verdict comes two scans, 0.36 s, after the start).
+pub const EVIDENCE_VERDICT_DELAY_S: f64 = 0.2;
+
 /// The localization state on a known map, one filter update: a lock is lost when the fit
 /// drops; a lock is declared when the cluster rule (`rule`: best cluster tight and heavy,
 /// runner-up light) has held for `confirm_scans` updates or a full turn and the evidence
 /// check finds no other pose on the map that explains the recent scans nearly as well.
+/// The whole-map check runs on a worker thread (tens to hundreds of milliseconds in a maze,
+/// which the control loop must not lose); its verdict is applied
+/// [`EVIDENCE_VERDICT_DELAY_S`] of scan time later, carried to that scan by odometry, and
+/// only while the filter still holds the hypothesis it was started with. No second one
+/// starts meanwhile.
 /// While the candidates of an exhaustive check are tracked (ambiguous), each new keyframe
 /// (`new_keyframe`) is checked against them, whatever the cluster rule says: the filter
 /// spreads its particles over the candidates then, and the rule would wait for resampling
@@ -537,6 +551,8 @@ fn update_known_map_state(
     rng: &mut impl rand::Rng,
 ) -> Option<GateCorrection> {
     let l = &config.localization;
+    // Joined whatever the state, so that the matcher (its caches) comes back.
+    let finished = take_due_check(filter, status);
     let fit_dropped = filter.recovery.injection_probability() > l.lost_injection_probability;
     if status.state == LocalizationState::Locked {
         if fit_dropped {
@@ -547,6 +563,7 @@ fn update_known_map_state(
             // (a kidnap): match only scans from now on, and search the whole map again.
             filter.keyframes.clear();
             filter.evidence_complete = false;
+            discard_pending_check(filter);
             tracing::warn!(
                 "localization lost at t = {now_s:.1} s: the scans fit worse than they used to \
                  (injection probability {:.2}); not driving on the old pose",
@@ -579,255 +596,552 @@ fn update_known_map_state(
     );
     let held = filter.rule_held_updates >= l.confirm_scans
         || filter.rule_held_rotation_rad >= std::f64::consts::TAU;
-    let track = !held
-        && new_keyframe
-        && filter.evidence_complete
-        && status.state == LocalizationState::Ambiguous;
-    if held || track {
-        let started = std::time::Instant::now();
-        let mut verdict = if held {
-            check_evidence(filter, likelihood, config, best)
-        } else {
-            Evidence::Inconclusive
-        };
+    let start_whole_map = held && filter.pending_check.is_none() && finished.is_none();
+    if let Some(finished) = finished {
+        // The whole-map verdict, then (it could not rule the others out) the tracked
+        // candidates on this scan's keyframes, as when the check ran inline.
+        let moved = finished.scan_odometry.between(&filter.scan_odometry);
+        let mut verdict = carry_verdict(
+            finished.verdict,
+            &finished.best,
+            &moved,
+            best,
+            &l.global_match,
+        );
+        let mut took = finished.took_s;
         let tracked = verdict == Evidence::Inconclusive && filter.evidence_complete;
         if tracked {
-            verdict = check_tracked_evidence(filter, likelihood, config, best);
+            let started = std::time::Instant::now();
+            let candidates = carried_evidence_poses(filter);
+            verdict = check_tracked_evidence(filter, likelihood, config, best, &candidates);
+            took += started.elapsed().as_secs_f64();
         }
+        return apply_evidence(
+            filter,
+            status,
+            config,
+            best,
+            Verdict {
+                evidence: verdict,
+                tracked,
+                took_s: took,
+                keyframes: finished.keyframes,
+            },
+            now_s,
+            rng,
+        );
+    }
+    if start_whole_map {
+        filter.rule_held_updates = 0;
+        filter.rule_held_rotation_rad = 0.0;
+        // No distance grid: nothing to check against (as before the check was moved off).
+        if !start_evidence_check(filter, likelihood, config, best) {
+            return apply_evidence(
+                filter,
+                status,
+                config,
+                best,
+                Verdict {
+                    evidence: Evidence::Unique,
+                    tracked: false,
+                    took_s: 0.0,
+                    keyframes: filter.keyframes.len(),
+                },
+                now_s,
+                rng,
+            );
+        }
+        update_candidates(filter, status, config);
+        return None;
+    }
+    let track =
+        new_keyframe && filter.evidence_complete && status.state == LocalizationState::Ambiguous;
+    if track {
+        let started = std::time::Instant::now();
+        let candidates = carried_evidence_poses(filter);
+        let verdict = check_tracked_evidence(filter, likelihood, config, best, &candidates);
         let took = started.elapsed().as_secs_f64();
         status.evidence_checks += 1;
         status.evidence_check_total_s += took;
         status.evidence_check_max_s = status.evidence_check_max_s.max(took);
-        tracing::debug!(
-            "evidence check{} at t = {now_s:.1} s on {} keyframes ({:.1} ms): {verdict:?}; \
-             near-best {:?}",
-            if tracked { " (tracked candidates)" } else { "" },
-            filter.keyframes.len(),
-            took * 1e3,
-            filter
-                .matches
-                .iter()
-                .map(|m| (m.pose, m.inlier_fraction))
-                .collect::<Vec<_>>()
-        );
         filter.rule_held_updates = 0;
         filter.rule_held_rotation_rad = 0.0;
-        // The filter's own hypothesis, polished: the same lock, on the better pose.
-        let mut correction = None;
-        if let Evidence::Elsewhere(poses) = &verdict
-            && let [p] = poses.as_slice()
-            && !distinct_poses(p, best, &l.global_match)
-        {
-            let c = GateCorrection {
-                pivot_x_m: best.x_m,
-                pivot_y_m: best.y_m,
-                dx_m: p.x_m - best.x_m,
-                dy_m: p.y_m - best.y_m,
-                dtheta_rad: crate::geometry::wrap_angle(p.theta_rad - best.theta_rad),
-            };
-            tracing::debug!(
-                "evidence check at t = {now_s:.1} s: the filter's pose, moved by ({:+.3}, \
-                 {:+.3}) m and {:+.3} rad, explains the scans and no other pose does",
-                c.dx_m,
-                c.dy_m,
-                c.dtheta_rad
-            );
-            shift_particles(&mut filter.particles, &c);
-            correction = Some(c);
-            verdict = Evidence::Unique;
-        }
-        match verdict {
-            Evidence::Unique => {
-                if status.state == LocalizationState::Lost || status.first_converged_s.is_some() {
-                    tracing::info!(
-                        "localization locked again at t = {now_s:.1} s: ({:+.3}, {:+.3}, {:+.3})",
-                        best.x_m,
-                        best.y_m,
-                        best.theta_rad
-                    );
-                }
-                if tracked {
-                    // The other candidates are ruled out: so are the particles there.
-                    keep_only_near(&mut filter.particles, best, &l.global_match);
-                }
-                status.state = LocalizationState::Locked;
-                status.candidates.clear();
-                filter.evidence_complete = false;
-                return correction;
-            }
-            Evidence::Elsewhere(poses) | Evidence::Several(poses) => {
-                // Track every hypothesis the filter had lost, so that the scans to come
-                // decide between them.
-                let missing: Vec<Pose2> = poses
-                    .iter()
-                    .filter(|p| {
-                        !filter.clusters.iter().any(|c| {
-                            c.weight >= 0.01 && !distinct_poses(&c.pose, p, &l.global_match)
-                        })
-                    })
-                    .copied()
-                    .collect();
-                let share = l.reseed_share * missing.len() as f64 / poses.len().max(1) as f64;
-                reseed_around(
-                    &mut filter.particles,
-                    &missing,
-                    share,
-                    l.reseed_std_xy_m,
-                    l.reseed_std_theta_rad,
-                    rng,
-                );
-                // A set that lists every pose explaining the scans: later checks may track it.
-                filter.evidence_complete = tracked || poses.len() < l.max_candidates;
-                if filter.evidence_complete || poses.len() >= 2 {
-                    filter.evidence_poses = poses.clone();
-                    filter.evidence_odometry = filter.scan_odometry;
-                }
-                if poses.len() >= 2 {
-                    let was = status.state;
-                    status.state = LocalizationState::Ambiguous;
-                    if was != LocalizationState::Ambiguous {
-                        tracing::warn!(
-                            "localization ambiguous at t = {now_s:.1} s: {} poses explain the \
-                             last {} scans alike (check {:.1} ms); driving to tell them apart",
-                            poses.len(),
-                            filter.keyframes.len(),
-                            took * 1e3
-                        );
-                    }
-                }
-            }
-            Evidence::Inconclusive => {}
-        }
+        return apply_evidence(
+            filter,
+            status,
+            config,
+            best,
+            Verdict {
+                evidence: verdict,
+                tracked: true,
+                took_s: took,
+                keyframes: filter.keyframes.len(),
+            },
+            now_s,
+            rng,
+        );
     }
-    if status.state == LocalizationState::Ambiguous {
-        // The candidates carried forward by odometry, each with the filter's weight near it.
-        let moved = filter.evidence_odometry.between(&filter.scan_odometry);
-        status.candidates.clear();
-        for p in &filter.evidence_poses {
-            let pose = p.compose(&moved);
-            let (weight, particles) = filter
-                .clusters
-                .iter()
-                .filter(|c| !distinct_poses(&c.pose, &pose, &l.global_match))
-                .fold((0.0, 0), |(w, n), c| (w + c.weight, n + c.particles));
-            status.candidates.push(Candidate {
-                pose,
-                weight,
-                particles,
-            });
-        }
-        status
-            .candidates
-            .sort_by(|a, b| b.weight.total_cmp(&a.weight));
-    }
+    update_candidates(filter, status, config);
     None
 }
 
-/// The keyframes' beams relative to the current scan's pose into the filter's buffers: the
-/// points and their origins, and per view their counts and clear beams.
-fn gather_views(filter: &mut ParticleFilter) {
-    filter.keyframes.beams_relative_to(
-        &filter.scan_odometry,
-        &mut filter.match_points,
-        &mut filter.match_origins,
-    );
-    filter
-        .keyframes
-        .views_relative_to(&filter.scan_odometry, &mut filter.match_views);
+/// An evidence check's verdict on this scan, with how it was reached.
+struct Verdict {
+    /// Poses in this scan's frame.
+    evidence: Evidence,
+    /// The tracked check decided (over the candidates of an earlier exhaustive check).
+    tracked: bool,
+    /// The check's time, s.
+    took_s: f64,
+    /// Keyframes matched.
+    keyframes: usize,
 }
 
-/// The distance grid and (with `global_match.free_space`) the beams' free space on the
-/// obstacle mask the distances were computed from, for the views [`gather_views`] put in the
-/// filter's buffers.
-fn evidence_maps<'a>(
-    likelihood: &'a MapLikelihood,
+/// Act on an evidence check's verdict: lock (on the filter's pose, or on the one pose that
+/// explains the scans when it is the filter's a few centimetres off), or track the
+/// hypotheses the filter lacks. Returns the shift of the particles, if any.
+fn apply_evidence(
+    filter: &mut ParticleFilter,
+    status: &mut LocalizationStatus,
     config: &SlamConfig,
-    origins: &'a [[f32; 2]],
-    views: &'a KeyframeViews,
-) -> Option<(DistanceMap<'a>, Option<FreeSpace<'a>>)> {
-    let distances = likelihood.distances.as_ref()?;
-    let map = DistanceMap {
-        distances_m: &distances.cells,
-        geometry: distances.geometry(),
-    };
-    let free_space = likelihood
-        .obstacles
-        .as_ref()
-        .filter(|o| {
-            config.localization.global_match.free_space && o.geometry() == distances.geometry()
-        })
-        .map(|o| FreeSpace {
-            origins,
-            obstacles: &o.cells,
-            view_sizes: &views.sizes,
-            clear_ends: &views.clear_ends,
-            clear_origins: &views.clear_origins,
-            clear_sizes: &views.clear_sizes,
-        });
-    Some((map, free_space))
+    best: &Pose2,
+    verdict: Verdict,
+    now_s: f64,
+    rng: &mut impl rand::Rng,
+) -> Option<GateCorrection> {
+    let l = &config.localization;
+    let Verdict {
+        evidence: mut verdict,
+        tracked,
+        took_s: took,
+        keyframes,
+    } = verdict;
+    tracing::debug!(
+        "evidence check{} at t = {now_s:.1} s on {keyframes} keyframes ({:.1} ms): \
+         {verdict:?}; near-best {:?}",
+        if tracked { " (tracked candidates)" } else { "" },
+        took * 1e3,
+        filter
+            .matches
+            .iter()
+            .map(|m| (m.pose, m.inlier_fraction))
+            .collect::<Vec<_>>()
+    );
+    // The filter's own hypothesis, polished: the same lock, on the better pose.
+    let mut correction = None;
+    if let Evidence::Elsewhere(poses) = &verdict
+        && let [p] = poses.as_slice()
+        && !distinct_poses(p, best, &l.global_match)
+    {
+        let c = GateCorrection {
+            pivot_x_m: best.x_m,
+            pivot_y_m: best.y_m,
+            dx_m: p.x_m - best.x_m,
+            dy_m: p.y_m - best.y_m,
+            dtheta_rad: crate::geometry::wrap_angle(p.theta_rad - best.theta_rad),
+        };
+        tracing::debug!(
+            "evidence check at t = {now_s:.1} s: the filter's pose, moved by ({:+.3}, \
+             {:+.3}) m and {:+.3} rad, explains the scans and no other pose does",
+            c.dx_m,
+            c.dy_m,
+            c.dtheta_rad
+        );
+        shift_particles(&mut filter.particles, &c);
+        correction = Some(c);
+        verdict = Evidence::Unique;
+    }
+    match verdict {
+        Evidence::Unique => {
+            if status.state == LocalizationState::Lost || status.first_converged_s.is_some() {
+                tracing::info!(
+                    "localization locked again at t = {now_s:.1} s: ({:+.3}, {:+.3}, {:+.3})",
+                    best.x_m,
+                    best.y_m,
+                    best.theta_rad
+                );
+            }
+            if tracked {
+                // The other candidates are ruled out: so are the particles there.
+                keep_only_near(&mut filter.particles, best, &l.global_match);
+            }
+            status.state = LocalizationState::Locked;
+            status.candidates.clear();
+            filter.evidence_complete = false;
+            // A check started before this lock judged other scans.
+            discard_pending_check(filter);
+            return correction;
+        }
+        Evidence::Elsewhere(poses) | Evidence::Several(poses) => {
+            // Track every hypothesis the filter had lost, so that the scans to come
+            // decide between them.
+            let missing: Vec<Pose2> = poses
+                .iter()
+                .filter(|p| {
+                    !filter
+                        .clusters
+                        .iter()
+                        .any(|c| c.weight >= 0.01 && !distinct_poses(&c.pose, p, &l.global_match))
+                })
+                .copied()
+                .collect();
+            let share = l.reseed_share * missing.len() as f64 / poses.len().max(1) as f64;
+            reseed_around(
+                &mut filter.particles,
+                &missing,
+                share,
+                l.reseed_std_xy_m,
+                l.reseed_std_theta_rad,
+                rng,
+            );
+            // A set that lists every pose explaining the scans: later checks may track it.
+            filter.evidence_complete = tracked || poses.len() < l.max_candidates;
+            if filter.evidence_complete || poses.len() >= 2 {
+                filter.evidence_poses = poses.clone();
+                filter.evidence_odometry = filter.scan_odometry;
+            }
+            if poses.len() >= 2 {
+                let was = status.state;
+                status.state = LocalizationState::Ambiguous;
+                if was != LocalizationState::Ambiguous {
+                    tracing::warn!(
+                        "localization ambiguous at t = {now_s:.1} s: {} poses explain the \
+                         last {keyframes} scans alike (check {:.1} ms); driving to tell them \
+                         apart",
+                        poses.len(),
+                        took * 1e3
+                    );
+                }
+            }
+        }
+        Evidence::Inconclusive => {}
+    }
+    update_candidates(filter, status, config);
+    None
 }
 
-/// The evidence check on the filter's keyframes (see `particle_filter::evidence_check`).
-fn check_evidence(
+/// While ambiguous: the candidates carried forward by odometry, each with the filter's
+/// weight near it, into the status.
+fn update_candidates(
+    filter: &ParticleFilter,
+    status: &mut LocalizationStatus,
+    config: &SlamConfig,
+) {
+    if status.state != LocalizationState::Ambiguous {
+        return;
+    }
+    let params = &config.localization.global_match;
+    let moved = filter.evidence_odometry.between(&filter.scan_odometry);
+    status.candidates.clear();
+    for p in &filter.evidence_poses {
+        let pose = p.compose(&moved);
+        let (weight, particles) = filter
+            .clusters
+            .iter()
+            .filter(|c| !distinct_poses(&c.pose, &pose, params))
+            .fold((0.0, 0), |(w, n), c| (w + c.weight, n + c.particles));
+        status.candidates.push(Candidate {
+            pose,
+            weight,
+            particles,
+        });
+    }
+    status
+        .candidates
+        .sort_by(|a, b| b.weight.total_cmp(&a.weight));
+}
+
+/// A whole-map verdict reached at an earlier scan, carried to this one: its poses moved by
+/// `moved` (the odometry from the check's scan to this one). `Unique` says the filter's pose
+/// of then (`started_best`) is the only one that explains the scans: it holds only while the
+/// filter's best now (`best`) is still that pose carried forward; otherwise the filter has
+/// moved to another hypothesis meanwhile and the verdict says nothing of it (inconclusive).
+fn carry_verdict(
+    verdict: Evidence,
+    started_best: &Pose2,
+    moved: &Pose2,
+    best: &Pose2,
+    params: &GlobalMatchParams,
+) -> Evidence {
+    let carry = |poses: Vec<Pose2>| poses.iter().map(|p| p.compose(moved)).collect();
+    match verdict {
+        Evidence::Unique if distinct_poses(&started_best.compose(moved), best, params) => {
+            Evidence::Inconclusive
+        }
+        Evidence::Elsewhere(poses) => Evidence::Elsewhere(carry(poses)),
+        Evidence::Several(poses) => Evidence::Several(carry(poses)),
+        other => other,
+    }
+}
+
+/// A whole-map check whose verdict is due (the first filter update
+/// [`EVIDENCE_VERDICT_DELAY_S`] of scan time after it started), joined, with what it was
+/// started from.
+struct FinishedCheck {
+    verdict: Evidence,
+    took_s: f64,
+    scan_odometry: Pose2,
+    best: Pose2,
+    keyframes: usize,
+}
+
+/// Join the pending whole-map check when its verdict is due (waiting for the worker if it
+/// is still searching: that wait is the control loop's loss, recorded in the status), take
+/// the matcher back, and return the verdict unless the check was discarded.
+fn take_due_check(
+    filter: &mut ParticleFilter,
+    status: &mut LocalizationStatus,
+) -> Option<FinishedCheck> {
+    let started_s = filter.pending_check.as_ref()?.started_scan_time_s;
+    let elapsed_s = filter.scan_time_s - started_s;
+    if elapsed_s < EVIDENCE_VERDICT_DELAY_S {
+        return None;
+    }
+    let pending = filter.pending_check.take()?;
+    let waiting = std::time::Instant::now();
+    let outcome = match pending.work {
+        EvidenceWork::Done(outcome) => *outcome,
+        EvidenceWork::Worker(worker) => worker.join().unwrap_or_else(|_| {
+            tracing::error!("the evidence check's worker thread panicked: no verdict");
+            EvidenceCheckOutcome {
+                verdict: Evidence::Inconclusive,
+                matches: Vec::new(),
+                matcher: GlobalMatcher::default(),
+                took_s: 0.0,
+            }
+        }),
+    };
+    let waited = waiting.elapsed().as_secs_f64();
+    status.evidence_wait_total_s += waited;
+    status.evidence_wait_max_s = status.evidence_wait_max_s.max(waited);
+    status.evidence_wait_realtime_max_s = status
+        .evidence_wait_realtime_max_s
+        .max(outcome.took_s - elapsed_s);
+    status.evidence_checks += 1;
+    status.evidence_check_total_s += outcome.took_s;
+    status.evidence_check_max_s = status.evidence_check_max_s.max(outcome.took_s);
+    filter.matcher = outcome.matcher;
+    filter.matches = outcome.matches;
+    (!pending.discarded).then_some(FinishedCheck {
+        verdict: outcome.verdict,
+        took_s: outcome.took_s,
+        scan_odometry: pending.scan_odometry,
+        best: pending.best,
+        keyframes: pending.keyframes,
+    })
+}
+
+/// The pending whole-map check, if any, judged a situation that is gone (a lock, a restart,
+/// a loss): its verdict will be dropped.
+fn discard_pending_check(filter: &mut ParticleFilter) {
+    if let Some(pending) = &mut filter.pending_check {
+        pending.discarded = true;
+    }
+}
+
+/// Start the whole-map evidence check on the filter's keyframes (see
+/// `particle_filter::evidence_check`) on a worker thread, with the matcher moved into it.
+/// Returns false when the map has no distance grid (nothing to check against).
+fn start_evidence_check(
     filter: &mut ParticleFilter,
     likelihood: &MapLikelihood,
     config: &SlamConfig,
     best: &Pose2,
-) -> Evidence {
-    let l = &config.localization;
-    gather_views(filter);
-    let Some((map, free_space)) = evidence_maps(
-        likelihood,
-        config,
-        &filter.match_origins,
-        &filter.match_views,
-    ) else {
-        return Evidence::Unique;
+) -> bool {
+    let Some(map) = evidence_map_snapshot(filter, likelihood) else {
+        return false;
     };
-    evidence_check(
-        &mut filter.matcher,
-        &map,
-        &filter.free_cells,
-        &filter.match_points,
-        free_space.as_ref(),
-        best,
-        &l.global_match,
-        l.max_candidates,
-        &mut filter.matches,
-    )
+    gather_views(filter);
+    let views = filter.views.clone();
+    let params = config.localization.global_match;
+    let max_candidates = config.localization.max_candidates;
+    let job = |matcher, matches| WholeMapJob {
+        map: map.clone(),
+        views: views.clone(),
+        best: *best,
+        params,
+        max_candidates,
+        matcher,
+        matches,
+    };
+    let on_worker = job(
+        std::mem::take(&mut filter.matcher),
+        std::mem::take(&mut filter.matches),
+    );
+    let work = match std::thread::Builder::new()
+        .name("evidence-check".into())
+        .spawn(move || on_worker.run())
+    {
+        Ok(worker) => EvidenceWork::Worker(worker),
+        Err(e) => {
+            // The loop loses the check's time, but the verdict is held back all the same, so
+            // the run stays what its seed makes it (the matcher's caches change no result).
+            tracing::warn!("evidence check: no worker thread ({e}); checking inline");
+            EvidenceWork::Done(Box::new(job(GlobalMatcher::default(), Vec::new()).run()))
+        }
+    };
+    filter.pending_check = Some(PendingEvidenceCheck {
+        work,
+        started_scan_time_s: filter.scan_time_s,
+        scan_odometry: filter.scan_odometry,
+        best: *best,
+        keyframes: filter.keyframes.len(),
+        discarded: false,
+    });
+    true
 }
 
-/// The evidence check over the complete candidate set of an earlier check, carried forward
-/// by odometry (see `particle_filter::tracked_evidence_check`).
+/// A whole-map check with everything it needs, owned: it runs on a worker thread.
+struct WholeMapJob {
+    map: Arc<EvidenceMapSnapshot>,
+    views: EvidenceViews,
+    best: Pose2,
+    params: GlobalMatchParams,
+    max_candidates: usize,
+    matcher: GlobalMatcher,
+    matches: Vec<PoseMatch>,
+}
+
+impl WholeMapJob {
+    fn run(mut self) -> EvidenceCheckOutcome {
+        let started = std::time::Instant::now();
+        let (distances, free_space) = evidence_maps(
+            &self.map.distances,
+            self.map.obstacles.as_ref(),
+            &self.params,
+            &self.views,
+        );
+        let verdict = evidence_check(
+            &mut self.matcher,
+            &distances,
+            &self.map.free_cells,
+            &self.views.points,
+            free_space.as_ref(),
+            &self.best,
+            &self.params,
+            self.max_candidates,
+            &mut self.matches,
+        );
+        EvidenceCheckOutcome {
+            verdict,
+            matches: self.matches,
+            matcher: self.matcher,
+            took_s: started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// The whole-map check's inputs from `likelihood`'s map, copied once per map revision (MCL's
+/// map never changes: once a run) and shared by the checks; None without a distance grid.
+fn evidence_map_snapshot(
+    filter: &mut ParticleFilter,
+    likelihood: &MapLikelihood,
+) -> Option<Arc<EvidenceMapSnapshot>> {
+    let distances = likelihood.distances.as_ref()?;
+    if let Some(snapshot) = &filter.evidence_map
+        && snapshot.revision == likelihood.revision
+    {
+        return Some(snapshot.clone());
+    }
+    let started = std::time::Instant::now();
+    let snapshot = Arc::new(EvidenceMapSnapshot {
+        revision: likelihood.revision,
+        distances: distances.clone(),
+        obstacles: likelihood
+            .obstacles
+            .as_ref()
+            .filter(|o| o.geometry() == distances.geometry())
+            .cloned(),
+        free_cells: filter.free_cells.clone(),
+    });
+    tracing::debug!(
+        "evidence check: map revision {} copied for the worker ({} x {} cells, {} free \
+         cells) in {:.2} ms",
+        snapshot.revision,
+        distances.geometry().width,
+        distances.geometry().height,
+        snapshot.free_cells.len(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    filter.evidence_map = Some(snapshot.clone());
+    Some(snapshot)
+}
+
+/// The keyframes' beams relative to the current scan's pose into the filter's `views`.
+fn gather_views(filter: &mut ParticleFilter) {
+    let v = &mut filter.views;
+    filter
+        .keyframes
+        .beams_relative_to(&filter.scan_odometry, &mut v.points, &mut v.origins);
+    filter
+        .keyframes
+        .views_relative_to(&filter.scan_odometry, &mut v.keyframes);
+}
+
+/// The distance grid and (with `global_match.free_space`) the beams' free space on the
+/// obstacle mask the distances were computed from, for `views`.
+fn evidence_maps<'a>(
+    distances: &'a Grid<f32>,
+    obstacles: Option<&'a Grid<bool>>,
+    params: &GlobalMatchParams,
+    views: &'a EvidenceViews,
+) -> (DistanceMap<'a>, Option<FreeSpace<'a>>) {
+    let map = DistanceMap {
+        distances_m: &distances.cells,
+        geometry: distances.geometry(),
+    };
+    let free_space = obstacles
+        .filter(|o| params.free_space && o.geometry() == distances.geometry())
+        .map(|o| FreeSpace {
+            origins: &views.origins,
+            obstacles: &o.cells,
+            view_sizes: &views.keyframes.sizes,
+            clear_ends: &views.keyframes.clear_ends,
+            clear_origins: &views.keyframes.clear_origins,
+            clear_sizes: &views.keyframes.clear_sizes,
+        });
+    (map, free_space)
+}
+
+/// The last ambiguous check's candidates carried forward by odometry to this scan.
+fn carried_evidence_poses(filter: &ParticleFilter) -> Vec<Pose2> {
+    let moved = filter.evidence_odometry.between(&filter.scan_odometry);
+    filter
+        .evidence_poses
+        .iter()
+        .map(|p| p.compose(&moved))
+        .collect()
+}
+
+/// The evidence check over `candidates` (this scan's frame), the complete candidate set of
+/// an earlier check (see `particle_filter::tracked_evidence_check`), inline: it matches only
+/// the candidates (about a millisecond).
 fn check_tracked_evidence(
     filter: &mut ParticleFilter,
     likelihood: &MapLikelihood,
     config: &SlamConfig,
     best: &Pose2,
+    candidates: &[Pose2],
 ) -> Evidence {
     gather_views(filter);
-    let moved = filter.evidence_odometry.between(&filter.scan_odometry);
-    let candidates: Vec<Pose2> = filter
-        .evidence_poses
-        .iter()
-        .map(|p| p.compose(&moved))
-        .collect();
-    let Some((map, free_space)) = evidence_maps(
-        likelihood,
-        config,
-        &filter.match_origins,
-        &filter.match_views,
-    ) else {
+    let Some(distances) = likelihood.distances.as_ref() else {
         return Evidence::Inconclusive;
     };
+    let params = &config.localization.global_match;
+    let (map, free_space) = evidence_maps(
+        distances,
+        likelihood.obstacles.as_ref(),
+        params,
+        &filter.views,
+    );
     tracked_evidence_check(
-        &mut filter.matcher,
+        &mut filter.tracked_matcher,
         &map,
-        &filter.match_points,
+        &filter.views.points,
         free_space.as_ref(),
         best,
-        &candidates,
-        &config.localization.global_match,
+        candidates,
+        params,
         &mut filter.matches,
     )
 }
@@ -856,6 +1170,7 @@ pub fn reinitialise_around(
     filter.recovery = Default::default();
     filter.keyframes.clear();
     filter.evidence_complete = false;
+    discard_pending_check(filter);
     filter.rule_held_updates = 0;
     filter.rule_held_rotation_rad = 0.0;
     filter.clusters.clear();
@@ -960,4 +1275,71 @@ pub fn restart_filter_around(
     filter.estimate =
         estimate_pose(&mut filter.particles, &config.filter.estimate).map(|e| (e, *odometry));
     status.particles = filter.particles.len();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn near(a: &Pose2, b: &Pose2) -> bool {
+        (a.x_m - b.x_m).abs() < 1e-9
+            && (a.y_m - b.y_m).abs() < 1e-9
+            && crate::geometry::wrap_angle(a.theta_rad - b.theta_rad).abs() < 1e-9
+    }
+
+    #[test]
+    fn a_unique_verdict_holds_only_while_the_filter_keeps_the_pose_it_was_started_with() {
+        let params = GlobalMatchParams::default();
+        let started = Pose2::new(1.0, 2.0, 0.5);
+        // Since the check's scan the robot drove 0.1 m and turned 0.4 rad.
+        let moved = Pose2::new(0.1, 0.0, 0.4);
+        let carried = started.compose(&moved);
+        let unique =
+            |best: &Pose2| carry_verdict(Evidence::Unique, &started, &moved, best, &params);
+        assert_eq!(unique(&carried), Evidence::Unique);
+        let nudged = Pose2::new(carried.x_m + 0.05, carried.y_m, carried.theta_rad - 0.05);
+        assert_eq!(
+            unique(&nudged),
+            Evidence::Unique,
+            "the same hypothesis, refined"
+        );
+        // Not carried forward: the pose of then is 0.4 rad off the robot's now.
+        assert_eq!(unique(&started), Evidence::Inconclusive);
+        // The filter jumped to a twin 2 m away meanwhile: the check said nothing of it.
+        let twin = Pose2::new(carried.x_m + 2.0, carried.y_m, carried.theta_rad);
+        assert_eq!(unique(&twin), Evidence::Inconclusive);
+    }
+
+    #[test]
+    fn a_verdicts_poses_are_carried_by_the_odometry_since_its_scan() {
+        let params = GlobalMatchParams::default();
+        let moved = Pose2::new(0.2, 0.0, 0.3);
+        let poses = vec![
+            Pose2::new(1.0, 2.0, 0.0),
+            Pose2::new(-1.0, 0.0, std::f64::consts::PI),
+        ];
+        // Forward 0.2 m along each pose's own heading, then the turn.
+        let expected = [
+            Pose2::new(1.2, 2.0, 0.3),
+            Pose2::new(-1.2, 0.0, std::f64::consts::PI + 0.3),
+        ];
+        let best = Pose2::new(5.0, 5.0, 0.0);
+        for verdict in [
+            Evidence::Several(poses.clone()),
+            Evidence::Elsewhere(poses.clone()),
+        ] {
+            let carried = match carry_verdict(verdict, &poses[0], &moved, &best, &params) {
+                Evidence::Several(c) | Evidence::Elsewhere(c) => c,
+                other => panic!("{other:?}"),
+            };
+            assert_eq!(carried.len(), 2);
+            for (c, e) in carried.iter().zip(&expected) {
+                assert!(near(c, e), "{c:?} != {e:?}");
+            }
+        }
+        assert_eq!(
+            carry_verdict(Evidence::Inconclusive, &poses[0], &moved, &best, &params),
+            Evidence::Inconclusive
+        );
+    }
 }
