@@ -46,6 +46,10 @@ pub struct EvalOptions {
     /// Do not write each run's `run.mcap` (faster; the folders keep the rest).
     #[arg(long)]
     pub no_record: bool,
+    /// Config folder every world and run takes (as `botlab sim --config`); default: the
+    /// embedded defaults. Checked before any run.
+    #[arg(long = "config", value_name = "DIR")]
+    pub config_dir: Option<PathBuf>,
 }
 
 /// Parsed `--seeds`.
@@ -116,7 +120,13 @@ impl WorldFiles {
 const EXPLORE_LIMIT_TOUR_TIMES: f64 = 3.0;
 
 /// The `botlab sim` arguments of `spec` in `world`, into `out`.
-fn sim_args(spec: &RunSpec, world: &WorldFiles, out: &Path, no_record: bool) -> Vec<String> {
+fn sim_args(
+    spec: &RunSpec,
+    world: &WorldFiles,
+    out: &Path,
+    no_record: bool,
+    config_dir: Option<&Path>,
+) -> Vec<String> {
     let path = |p: &Path| p.display().to_string();
     let mut args: Vec<String> = vec![
         "sim".into(),
@@ -171,6 +181,9 @@ fn sim_args(spec: &RunSpec, world: &WorldFiles, out: &Path, no_record: bool) -> 
     args.extend(["--out".into(), path(out), "--force".into()]);
     if no_record {
         args.push("--no-record".into());
+    }
+    if let Some(dir) = config_dir {
+        args.extend(["--config".into(), path(dir)]);
     }
     args
 }
@@ -235,7 +248,13 @@ fn run_one(
         Err(e) => return RunRow::error(spec, -1, 0.0, format!("world: {e}")),
     };
     let out = runs_dir.join(spec.folder());
-    let args = sim_args(spec, world, &out, options.no_record);
+    let args = sim_args(
+        spec,
+        world,
+        &out,
+        options.no_record,
+        options.config_dir.as_deref(),
+    );
     let timeout = Duration::from_secs_f64(options.run_timeout.max(1.0));
     let (code, tail) = match run_child(exe, &args, timeout) {
         Ok(r) => r,
@@ -283,14 +302,13 @@ fn campaign(options: &EvalOptions, stop: &dyn Fn() -> bool) -> Result<ExitCode, 
         ));
     }
     let exe = std::env::current_exe().map_err(|e| format!("cannot find botlab itself: {e}"))?;
-    // The runs take the embedded config, so they drive at its cruise speed.
-    let cruise_m_s = {
-        use crate::config::ConfigFile;
-        crate::config::ControlConfig::embedded()
-            .map_err(|e| format!("the embedded control.ron: {e}"))?
-            .pursuit
-            .cruise_speed_m_s
-    };
+    // The runs drive at the config's cruise speed. A bad config folder stops the campaign
+    // here, with the file and field, rather than failing every run alike.
+    let cruise_m_s = crate::config::ConfigSet::load(options.config_dir.as_deref())
+        .map_err(|e| format!("--config: {e}"))?
+        .control
+        .pursuit
+        .cruise_speed_m_s;
     let out = options
         .out_dir
         .clone()
@@ -319,7 +337,7 @@ fn campaign(options: &EvalOptions, stop: &dyn Fn() -> bool) -> Result<ExitCode, 
     for kind in &options.kinds {
         for &seed in &options.seeds.0 {
             let dir = worlds_dir.join(format!("{kind}-{seed}"));
-            let args: Vec<String> = vec![
+            let mut args: Vec<String> = vec![
                 "world".into(),
                 kind.clone(),
                 "--seed".into(),
@@ -328,6 +346,9 @@ fn campaign(options: &EvalOptions, stop: &dyn Fn() -> bool) -> Result<ExitCode, 
                 dir.display().to_string(),
                 "--force".into(),
             ];
+            if let Some(config) = &options.config_dir {
+                args.extend(["--config".into(), config.display().to_string()]);
+            }
             let (code, tail) = run_child(&exe, &args, Duration::from_secs(120))?;
             if code == 2 {
                 return Err(format!("--kinds {kind}: {tail}"));

@@ -33,9 +33,24 @@ fn eval(dir: &Path, args: &[&str]) -> Output {
 #[test]
 fn a_small_campaign_runs_every_cell_of_the_matrix_and_gates_the_figures() {
     let dir = common::temp_dir("eval-small");
+    // A config folder of the user's (here: the defaults, marked), taken by every run.
+    let config = common::temp_dir("eval-small-config");
+    std::fs::create_dir_all(&config).expect("config dir");
+    let marked = format!(
+        "{}\n// eval --config marker\n",
+        botlab::config::CONFIG_FILES
+            .iter()
+            .find(|e| e.file_name == "control.ron")
+            .expect("control.ron")
+            .default_text
+    );
+    std::fs::write(config.join("control.ron"), &marked).expect("control.ron");
+    let config_arg = config.display().to_string();
     let output = eval(
         &dir,
         &[
+            "--config",
+            &config_arg,
             "--kinds",
             "maze",
             "--seeds",
@@ -74,6 +89,8 @@ fn a_small_campaign_runs_every_cell_of_the_matrix_and_gates_the_figures() {
         for file in ["summary.json", "map.png", "run.mcap", "trajectory.csv"] {
             assert!(folder.join(file).is_file(), "{}: {file}", folder.display());
         }
+        let used = std::fs::read_to_string(folder.join("config/control.ron")).expect("config");
+        assert_eq!(used, marked, "{}: the run took --config", folder.display());
         // The gate: every run ends by itself, succeeded or failed saying why, with no
         // collision and no lock on a wrong pose.
         let outcome = row["outcome"].as_str().unwrap_or_default();
@@ -121,4 +138,17 @@ fn bad_campaign_arguments_exit_2_naming_the_option() {
         assert!(stderr.contains(names), "{args:?}: {stderr}");
         assert!(!stderr.contains("panicked"), "{stderr}");
     }
+    // A malformed config file stops the campaign before any run, naming the file.
+    let config = dir.join("bad-config");
+    std::fs::create_dir_all(&config).expect("config dir");
+    std::fs::write(config.join("slam.ron"), "(").expect("slam.ron");
+    let out = dir.join("with-bad-config");
+    let output = eval(&out, &["--config", &config.display().to_string()]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("--config") && stderr.contains("slam.ron"),
+        "{stderr}"
+    );
+    assert!(!out.join("runs").exists(), "no run started");
 }
