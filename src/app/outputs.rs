@@ -158,6 +158,9 @@ pub struct RunSummary {
     pub guard: Option<crate::systems::guard::GuardReport>,
     /// What the progress watchdog saw and did.
     pub watchdog: Option<crate::algorithms::progress_watchdog::WatchdogReport>,
+    /// The Kümmerle relation metric's headline (`replay LOG --relations FILE`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub relations: Option<crate::eval::relations::RelationsHeadline>,
 }
 
 /// The particle filter at the end of a run.
@@ -307,6 +310,7 @@ pub fn summarize(
             .world
             .get_resource::<crate::systems::watchdog::Watchdog>()
             .map(|w| w.watchdog.report),
+        relations: None,
     }
 }
 
@@ -522,6 +526,9 @@ fn civil_from_days(days: i64) -> (i64, u32, u32) {
     (year, month, day)
 }
 
+/// The estimated pose at each scan of a CARMEN log, by the scan's log timestamp.
+pub const SCAN_POSES_FILE: &str = "scan_poses.csv";
+
 /// A run's output folder, checked but not yet created.
 #[derive(Clone, Debug)]
 pub struct OutDir {
@@ -628,18 +635,28 @@ impl OutDir {
             .flush()
             .map_err(|e| self.error(Some(&trajectory_path), e))?;
         write_built_map(app, &self.path).map_err(|e| self.error(None, e))?;
+        // A log whose scans have timestamps: the estimate at each, for the relation metric.
+        if let Some(poses) = app.world.get_resource::<crate::replay::carmen::ScanPoses>() {
+            let path = self.path.join(SCAN_POSES_FILE);
+            std::fs::write(&path, crate::eval::relations::scan_poses_csv(&poses.poses))
+                .map_err(|e| self.error(Some(&path), e))?;
+        }
         // Pictures help, but a run's data matter more: a picture that cannot be drawn is
         // reported, and the summary is still written.
         if let Err(e) = write_pictures(app, &self.path) {
             tracing::warn!("pictures: {e}");
         }
         let summary = summarize(app, labels, outcome, wall_time_s, reloads);
-        let summary_path = self.path.join("summary.json");
-        let json = serde_json::to_string_pretty(&summary)
-            .map_err(|e| self.error(Some(&summary_path), e))?;
-        std::fs::write(&summary_path, json + "\n")
-            .map_err(|e| self.error(Some(&summary_path), e))?;
+        self.write_summary(&summary)?;
         Ok(summary)
+    }
+
+    /// Write (or rewrite) `summary.json`.
+    pub fn write_summary(&self, summary: &RunSummary) -> Result<(), RunError> {
+        let summary_path = self.path.join("summary.json");
+        let json = serde_json::to_string_pretty(summary)
+            .map_err(|e| self.error(Some(&summary_path), e))?;
+        std::fs::write(&summary_path, json + "\n").map_err(|e| self.error(Some(&summary_path), e))
     }
 }
 

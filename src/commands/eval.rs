@@ -20,7 +20,11 @@ use std::time::{Duration, Instant};
 
 /// `botlab eval` options.
 #[derive(Args, Debug, Clone)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct EvalOptions {
+    /// Instead of a campaign: a measure of one run.
+    #[command(subcommand)]
+    pub command: Option<EvalCommand>,
     /// World kinds, comma-separated: maze, rooms, office, cluttered, corridor, open,
     /// symmetric (see `botlab world --help`).
     #[arg(long, value_delimiter = ',', default_value = "maze")]
@@ -46,6 +50,90 @@ pub struct EvalOptions {
     /// Do not write each run's `run.mcap` (faster; the folders keep the rest).
     #[arg(long)]
     pub no_record: bool,
+}
+
+/// `botlab eval`'s measures of one run.
+#[derive(clap::Subcommand, Debug, Clone)]
+pub enum EvalCommand {
+    /// The Kümmerle relation metric of a CARMEN log replay (its `scan_poses.csv`): writes
+    /// RUN_DIR/relations.json.
+    Relations(RelationsOptions),
+}
+
+/// `botlab eval relations` options.
+#[derive(Args, Debug, Clone)]
+pub struct RelationsOptions {
+    /// The log's relations (`t1 t2 x y z roll pitch yaw` a line).
+    #[arg(long, value_name = "FILE")]
+    pub relations: PathBuf,
+    /// The replay's output folder.
+    pub run_dir: PathBuf,
+}
+
+/// Read a relations file (`--relations`).
+pub fn read_relations(
+    path: &Path,
+) -> Result<Vec<crate::eval::relations::Relation>, crate::app::RunError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        crate::app::RunError::argument("--relations", format!("{}: {e}", path.display()))
+    })?;
+    crate::eval::relations::parse_relations(&text, &path.display().to_string())
+        .map_err(|e| crate::app::RunError::argument("--relations", e))
+}
+
+/// The relation metric of the run in `run_dir` (its `scan_poses.csv`) against `relations`
+/// (read from `relations_file`), written to `run_dir/relations.json` with the file's name.
+pub fn write_relations(
+    run_dir: &Path,
+    relations_file: &Path,
+    relations: &[crate::eval::relations::Relation],
+) -> Result<crate::eval::relations::RelationsReport, crate::app::RunError> {
+    use crate::app::RunError;
+    let poses_path = run_dir.join(crate::app::outputs::SCAN_POSES_FILE);
+    let output = |path: &Path, message: String| RunError::Output {
+        what: path.display().to_string(),
+        message,
+    };
+    let text = std::fs::read_to_string(&poses_path).map_err(|e| {
+        output(
+            &poses_path,
+            format!("{e} (a CARMEN log replay writes it: `botlab replay LOG --out DIR`)"),
+        )
+    })?;
+    let poses = crate::eval::relations::parse_scan_poses(&text, &poses_path.display().to_string())
+        .map_err(|e| output(&poses_path, e))?;
+    let report = crate::eval::relations::evaluate(relations, &poses);
+    #[derive(serde::Serialize)]
+    struct RelationsJson<'a> {
+        relations_file: String,
+        #[serde(flatten)]
+        report: &'a crate::eval::relations::RelationsReport,
+    }
+    let json_path = run_dir.join("relations.json");
+    let json = serde_json::to_string_pretty(&RelationsJson {
+        relations_file: relations_file.display().to_string(),
+        report: &report,
+    })
+    .map_err(|e| output(&json_path, e.to_string()))?;
+    std::fs::write(&json_path, json + "\n").map_err(|e| output(&json_path, e.to_string()))?;
+    Ok(report)
+}
+
+/// `botlab eval relations`.
+fn relations_main(options: &RelationsOptions) -> ExitCode {
+    let result = read_relations(&options.relations)
+        .and_then(|relations| write_relations(&options.run_dir, &options.relations, &relations));
+    match result {
+        Ok(report) => {
+            println!("{}", report.describe());
+            println!("wrote {}", options.run_dir.join("relations.json").display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_status())
+        }
+    }
 }
 
 /// Parsed `--seeds`.
@@ -260,6 +348,9 @@ fn run_one(
 
 /// `botlab eval`.
 pub fn main(options: &EvalOptions, stop: &dyn Fn() -> bool) -> ExitCode {
+    if let Some(EvalCommand::Relations(relations)) = &options.command {
+        return relations_main(relations);
+    }
     match campaign(options, stop) {
         Ok(code) => code,
         Err(e) => {

@@ -3,6 +3,8 @@
 //! percentile and worst per task and world kind). Running the matrix is the command's
 //! (`commands::eval`); everything here is a plain function on plain data.
 
+pub mod relations;
+
 use serde::Serialize;
 use std::fmt::Write as _;
 

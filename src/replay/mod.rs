@@ -7,6 +7,7 @@
 //! Actuate, the wheel targets of the body command (what a control board would be asked).
 
 pub mod bag;
+pub mod carmen;
 
 use crate::components::*;
 use crate::config::{EncoderSpec, RobotConfig};
@@ -433,6 +434,9 @@ pub struct ReplayFeed {
     next: usize,
     pose_odometry: bool,
     odometry_batches: u64,
+    /// Each scan's log timestamp (scan k at k - 1), for a feed whose scans have one (a
+    /// CARMEN log): the replay then records the estimated pose at each scan.
+    scan_stamps: Option<Vec<f64>>,
 }
 
 impl ReplayFeed {
@@ -443,6 +447,16 @@ impl ReplayFeed {
             next: 0,
             pose_odometry: false,
             odometry_batches: 0,
+            scan_stamps: None,
+        }
+    }
+
+    /// This feed with each scan's log timestamp (scan k, by its `sequence`, at k - 1): the
+    /// replay records the estimated pose at each scan ([`carmen::ScanPoses`]).
+    pub fn with_scan_stamps(self, stamps: Vec<f64>) -> Self {
+        Self {
+            scan_stamps: Some(stamps),
+            ..self
         }
     }
 
@@ -485,6 +499,10 @@ impl RobotPlugin for ReplayPlugin {
             for robot in robots {
                 world.entity_mut(robot).insert(OdometryInput::default());
             }
+        }
+        if let Some(stamps) = world.resource_mut::<ReplayFeed>().scan_stamps.take() {
+            world.insert_resource(carmen::ScanPoses::new(stamps));
+            schedule.add_systems(carmen::scan_pose_system.in_set(RobotSystems::Record));
         }
         schedule.add_systems((
             replay_sense_system.in_set(RobotSystems::Sense),

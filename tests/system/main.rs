@@ -11,6 +11,7 @@ mod ambiguity;
 mod astar_suite;
 mod bench_cmd;
 mod calibration;
+mod carmen;
 mod cli;
 mod config_errors;
 mod config_hot_reload;

@@ -19,7 +19,7 @@ use std::time::SystemTime;
 
 /// A bag's robot was driven by whoever recorded it: the mission only holds, and never ends
 /// on its own (the replay ends with the bag).
-struct WatchMission;
+pub(super) struct WatchMission;
 
 impl MissionBehaviour for WatchMission {
     fn start(&mut self, _start: Pose2) -> MissionStep {

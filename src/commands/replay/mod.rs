@@ -2,6 +2,7 @@
 //! `sim`, `run` or `replay`), or SLAM on a ROS 2 bag ([`bag`]).
 
 pub mod bag;
+pub mod carmen;
 
 use super::args::{OutputArgs, RecordFlags, check_estimator_map, check_map_save_period};
 use crate::app::run_recording::{RunRecording, bind_live, open_recorder, start_recording};
@@ -24,8 +25,9 @@ use std::time::{Instant, SystemTime};
 /// Everything `botlab replay` takes from the command line.
 #[derive(clap::Args, Clone, Debug)]
 pub struct ReplayOptions {
-    /// The recording (`run.mcap` of a `sim`, `run` or `replay`), or a ROS 2 bag (its folder or
-    /// `.mcap` file: SLAM on its scans and odometry).
+    /// The recording (`run.mcap` of a `sim`, `run` or `replay`), a ROS 2 bag (its folder or
+    /// `.mcap` file), or a CARMEN log (`.clf`, `.log`, `.gfs.log`, optionally `.bz2`): SLAM on
+    /// a bag's or log's scans and odometry.
     pub file: PathBuf,
     /// Estimator (default: the recorded run's; `slam` for a ROS 2 bag).
     #[arg(long, value_enum)]
@@ -42,6 +44,10 @@ pub struct ReplayOptions {
     pub recording: RecordFlags,
     #[command(flatten)]
     pub topics: crate::replay::bag::BagTopics,
+    /// A CARMEN log's Kümmerle relations (`t1 t2 x y z roll pitch yaw` a line): the relation
+    /// metric of the replay's trajectory, in `relations.json` and `summary.json`.
+    #[arg(long, value_name = "FILE")]
+    pub relations: Option<PathBuf>,
 }
 
 /// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
@@ -117,6 +123,15 @@ pub fn run_replay(
     stop: &dyn Fn() -> bool,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(RunSummary, PathBuf), RunError> {
+    if crate::replay::carmen::is_carmen_log(&options.file) {
+        return carmen::run_carmen_replay(options, stop, progress);
+    }
+    if options.relations.is_some() {
+        return Err(RunError::argument(
+            "--relations",
+            "only a CARMEN log's scans carry the log timestamps relations name",
+        ));
+    }
     if crate::replay::bag::is_ros2_bag(&options.file) {
         return bag::run_bag_replay(options, stop, progress);
     }
