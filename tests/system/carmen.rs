@@ -19,9 +19,11 @@ const RELATIONS: u64 = 48;
 /// - odometry: 0.018 ± 0.028 m, 1.45 ± 0.89°.
 ///
 /// The translational bound leaves SLAM a 35 % margin, and odometry is under it too: on 120 s
-/// without a loop SLAM does not beat the log's odometry in position, and the bound catches a
-/// reader, a scan pose or a metric gone wrong (a beam a step off, a pose at the wrong scan:
-/// tenths of a metre). The rotational bound leaves SLAM a 38 % margin and odometry fails it.
+/// without a loop SLAM does not beat the log's odometry in position. The rotational bound
+/// leaves SLAM a 38 % margin and odometry fails it. What the bounds catch: scan poses taken
+/// at the tick instead of at the scan (with a 4° beam error as well: 0.068 m, failed). What
+/// they do not: every beam turned by 4° (0.035 m, 0.54°: SLAM absorbs a constant mount
+/// error); the beam angles are the unit tests' (src/replay/carmen.rs).
 const LOCAL_TRANSLATIONAL_BOUND_M: f64 = 0.04;
 /// See [`LOCAL_TRANSLATIONAL_BOUND_M`], degrees.
 const LOCAL_ROTATIONAL_BOUND_DEG: f64 = 0.6;
