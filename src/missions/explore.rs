@@ -6,7 +6,8 @@
 //! the best trade of path length against size (the planner chooses among the candidates the
 //! mission names); the goal is the safe cell nearest to the frontier cell closest to the
 //! robot. A target is dropped when it stops being a frontier, and blacklisted when no path
-//! reaches it or the robot makes no progress towards it in time.
+//! reaches it or the robot makes no progress towards it in time. A goal the collision guard
+//! has backed the robot off from twice in a row is given up, its frontier is not.
 
 use super::plan_request::{Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome, PointGoal};
 use super::{MissionBehaviour, MissionInputs, MissionStep, NavigationError, ProgressMeter};
@@ -118,6 +119,14 @@ pub struct ExploreMission {
     progress: ProgressMeter,
     /// The last goal reached while its frontier was still there.
     reached_unseen: Option<[f64; 2]>,
+    /// The goal of the last target the collision guard backed the robot off from.
+    backed_off_from: Option<[f64; 2]>,
+    /// `blacklist_radius_m` at the latest update (planner.ron is read live): goals closer
+    /// than this are the same goal.
+    same_goal_m: f64,
+    /// Choose at the next update, not waiting for the planner's next grid (the target was
+    /// given up between two).
+    choose_now: bool,
     report: ExploreReport,
 }
 
@@ -140,6 +149,9 @@ impl ExploreMission {
             frontiers_found: 0,
             progress: ProgressMeter::new(0.0),
             reached_unseen: None,
+            backed_off_from: None,
+            same_goal_m: ExploreParams::default().blacklist_radius_m,
+            choose_now: false,
             report: ExploreReport::default(),
         }
     }
@@ -217,6 +229,7 @@ impl ExploreMission {
         );
         self.frontiers_found = frontiers.len();
         self.asked = true;
+        self.choose_now = false;
         MissionStep::Plan(PlanGoal::Choice(Choice {
             candidates: candidates
                 .into_iter()
@@ -273,11 +286,12 @@ impl MissionBehaviour for ExploreMission {
             }
             return MissionStep::Succeeded;
         }
+        self.same_goal_m = inputs.planner.exploration.blacklist_radius_m;
         let robot = [inputs.estimate.x_m, inputs.estimate.y_m];
         let reached = inputs.path_finished() && self.driving;
         // The planner rebuilds its grid at its rate and when its path finishes: decide then
         // (and at once the first time).
-        if self.asked && !inputs.plan.refreshed {
+        if self.asked && !inputs.plan.refreshed && !self.choose_now {
             return MissionStep::Continue;
         }
         self.report.explored_free_area_m2 = map
@@ -406,6 +420,38 @@ impl MissionBehaviour for ExploreMission {
         }
     }
 
+    /// A frontier's goal is one place among many to see it from: one the guard has backed
+    /// the robot off from twice in a row (a goal at the edge of the safe cells by a wall end
+    /// that the estimate puts a centimetre or two too far away) is given up and another
+    /// chosen, rather than driven to again until the guard's recoveries run out and the
+    /// mission fails. The first back-off only replans: the map may now show what held the
+    /// robot, and the goal may be the only one its frontier has.
+    fn backed_off(&mut self, now_s: f64) -> Option<MissionStep> {
+        let Phase::Exploring {
+            target: Some(target),
+        } = self.phase
+        else {
+            return None;
+        };
+        let again = self.backed_off_from.is_some_and(|g| {
+            (g[0] - target.goal_m[0]).hypot(g[1] - target.goal_m[1]) < self.same_goal_m
+        });
+        if !again {
+            self.backed_off_from = Some(target.goal_m);
+            return None;
+        }
+        self.backed_off_from = None;
+        tracing::info!(
+            "explore: the guard backed the robot off twice on its way to ({:.2}, {:.2}): goal \
+             given up",
+            target.goal_m[0],
+            target.goal_m[1]
+        );
+        self.drop_target(Dropped::GoalGivenUp, now_s);
+        self.choose_now = true;
+        Some(MissionStep::Hold)
+    }
+
     fn goal(&self) -> Option<Waypoint> {
         self.start.map(|s| Waypoint {
             x_m: s.x_m,
@@ -416,5 +462,56 @@ impl MissionBehaviour for ExploreMission {
 
     fn report(&self) -> Option<serde_json::Value> {
         serde_json::to_value(self.report).ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An exploration driving to the frontier goal `goal_m`.
+    fn exploring_to(goal_m: [f64; 2]) -> ExploreMission {
+        let mut mission = ExploreMission::new();
+        mission.phase = Phase::Exploring {
+            target: Some(Target {
+                frontier_m: [goal_m[0] + 0.4, goal_m[1]],
+                goal_m,
+            }),
+        };
+        mission
+    }
+
+    #[test]
+    fn a_goal_the_guard_backs_the_robot_off_from_twice_in_a_row_is_given_up() {
+        let goal = [0.625, -1.425];
+        let mut mission = exploring_to(goal);
+        // The first back-off replans to the same goal (the mission's default).
+        assert_eq!(mission.backed_off(10.0), None);
+        assert!(mission.blacklist.is_empty());
+        // The replan chose the same goal again, a cell over: given up, its frontier is not,
+        // and the next update chooses at once (no wait for the planner's next grid).
+        mission = ExploreMission {
+            phase: exploring_to([goal[0] + 0.05, goal[1]]).phase,
+            ..mission
+        };
+        assert_eq!(mission.backed_off(16.0), Some(MissionStep::Hold));
+        assert_eq!(mission.blacklist, vec![[goal[0] + 0.05, goal[1]]]);
+        assert_eq!(mission.report.goals_blacklisted, 1);
+        assert_eq!(mission.phase, Phase::Exploring { target: None });
+        assert!(mission.choose_now);
+        // Without a target (choosing, or on the way home) the default replan stands.
+        assert_eq!(mission.backed_off(17.0), None);
+    }
+
+    #[test]
+    fn back_offs_on_the_way_to_different_goals_are_not_in_a_row() {
+        let mut mission = exploring_to([0.0, 0.0]);
+        assert_eq!(mission.backed_off(10.0), None);
+        mission.phase = exploring_to([1.0, 0.0]).phase;
+        assert_eq!(mission.backed_off(20.0), None);
+        assert!(mission.blacklist.is_empty());
+        // The second goal's second back-off is in a row.
+        assert_eq!(mission.backed_off(30.0), Some(MissionStep::Hold));
+        assert_eq!(mission.blacklist, vec![[1.0, 0.0]]);
     }
 }

@@ -164,6 +164,12 @@ pub trait MissionBehaviour: Send + Sync + 'static {
     fn answer(&mut self, _answer: &PlanAnswer, _now_s: f64) -> MissionStep {
         MissionStep::Continue
     }
+    /// The collision guard held the robot still and has backed it off. None: go on as
+    /// before (the planner's goal is planned again from here, or the rest of the mission's
+    /// own path is driven again); a step: what to do instead.
+    fn backed_off(&mut self, _now_s: f64) -> Option<MissionStep> {
+        None
+    }
     /// Where the mission should end, in the estimator's frame (None: not known yet). The
     /// simulator's truth check compares the true end pose with it.
     fn goal(&self) -> Option<Waypoint>;

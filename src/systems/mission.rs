@@ -171,8 +171,9 @@ impl Mission {
 }
 
 impl Mission {
-    /// The collision guard backed the robot off (replan from here: the planner's goal again,
-    /// or the rest of the path), or gave up on a blocked robot (fail, saying where).
+    /// The collision guard backed the robot off (what the mission says, by default replan
+    /// from here: the planner's goal again, or the rest of the path), or gave up on a blocked
+    /// robot (fail, saying where).
     fn answer_guard(
         &mut self,
         guard_request: Option<super::guard::GuardRequest>,
@@ -180,10 +181,14 @@ impl Mission {
         path: &mut Path,
         progress: &PathProgress,
         request: &mut PlanRequest,
+        now_s: f64,
     ) {
         use super::guard::GuardRequest;
         match guard_request {
-            Some(GuardRequest::Replan) => replan_from_here(path, progress, request),
+            Some(GuardRequest::Replan) => match self.behaviour.backed_off(now_s) {
+                Some(step) => self.apply(step, path, request, now_s),
+                None => replan_from_here(path, progress, request),
+            },
             Some(GuardRequest::GiveUp) => {
                 let reason = format!("blocked at ({:.2}, {:.2})", estimate.x_m, estimate.y_m);
                 tracing::warn!("mission {:?} failed: {reason}", self.kind);
@@ -316,6 +321,7 @@ pub fn mission_system(
                     &mut path,
                     progress,
                     &mut request,
+                    clock.now_s,
                 );
             }
             MissionStatus::Running => {
