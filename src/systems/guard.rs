@@ -97,6 +97,13 @@ pub struct Guard {
     /// The last decision.
     pub last: Option<GuardFrame>,
     back_off: Option<BackOff>,
+    /// Back-offs of a blocked mission since it last reached a waypoint (or finished a path):
+    /// `max_recoveries` of them in a row fail it. Counted over the whole run instead, a long
+    /// exploration failed on its third block, each at a different wall end minutes apart.
+    recoveries_in_a_row: u32,
+    /// The path and waypoint driven to when last looked (a later waypoint of the same path is
+    /// progress; a new path, as a replan makes, is not by itself).
+    progress_mark: Option<(u64, usize)>,
     /// The progress watchdog asks for a back-off (then a replan) of a stalled mission.
     pub back_off_requested: bool,
     previous_fraction: f64,
@@ -142,6 +149,7 @@ pub fn guard_system(
             &OdometryHistory,
             &LidarScan,
             &mut VelocityCommand,
+            Option<&PathProgress>,
         ),
         With<Robot>,
     >,
@@ -156,8 +164,18 @@ pub fn guard_system(
         .as_ref()
         .is_some_and(|m| m.status == MissionStatus::Running);
     let guard = &mut *guard;
-    for (odometry, history, scan, mut command) in &mut query {
+    for (odometry, history, scan, mut command, progress) in &mut query {
         let robot = odometry.0;
+        if let Some(p) = progress {
+            let reached = match guard.progress_mark {
+                Some((path, waypoint)) if path == p.path_id => p.waypoint > waypoint,
+                _ => false,
+            } || p.status == PathStatus::Finished;
+            if reached {
+                guard.recoveries_in_a_row = 0;
+            }
+            guard.progress_mark = Some((p.path_id, p.waypoint));
+        }
         if scan.sequence != guard.scan_sequence {
             guard.scan_sequence = scan.sequence;
             let n = scan.common_len();
@@ -184,11 +202,12 @@ pub fn guard_system(
             .is_some_and(|since| now_s - since >= settings.blocked_timeout_s);
         if running && guard.back_off.is_none() && (blocked_long || requested) {
             guard.blocked_since_s = None;
-            if blocked_long && guard.report.recoveries >= settings.max_recoveries {
+            if blocked_long && guard.recoveries_in_a_row >= settings.max_recoveries {
                 guard.request = Some(GuardRequest::GiveUp);
             } else {
                 if blocked_long {
                     guard.report.recoveries += 1;
+                    guard.recoveries_in_a_row += 1;
                 }
                 let away = guard
                     .guard
@@ -211,9 +230,9 @@ pub fn guard_system(
                 let direction = if forward { "forward" } else { "backwards" };
                 if blocked_long {
                     tracing::info!(
-                        "guard: blocked for {:.1} s, backing off {direction} ({} of {})",
+                        "guard: blocked for {:.1} s, backing off {direction} ({} of {} in a row)",
                         settings.blocked_timeout_s,
-                        guard.report.recoveries,
+                        guard.recoveries_in_a_row,
                         settings.max_recoveries
                     );
                 } else {
