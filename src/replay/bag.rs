@@ -319,12 +319,7 @@ pub fn scan_to_lidar(
         ));
     }
     let n = message.ranges.len();
-    // One revolution at most: a sweep past a full turn would fold beams onto each other.
-    if n > 1 && (increment == 0.0 || increment.abs() * (n - 1) as f64 >= std::f64::consts::TAU) {
-        return Err(format!(
-            "{n} beams {increment} rad apart do not make one sweep of under a full turn"
-        ));
-    }
+    super::check_one_sweep(n, increment)?;
     let mut scan = LidarScan {
         sequence,
         ..LidarScan::default()

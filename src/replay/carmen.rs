@@ -601,12 +601,7 @@ fn scan_to_lidar(
 ) -> Result<LidarScan, String> {
     let n = scan.ranges.len();
     let increment = scan.increment_rad;
-    // One revolution at most: a sweep past a full turn would fold beams onto each other.
-    if n > 1 && (increment == 0.0 || increment.abs() * (n - 1) as f64 >= std::f64::consts::TAU) {
-        return Err(format!(
-            "{n} beams {increment} rad apart do not make one sweep of under a full turn"
-        ));
-    }
+    super::check_one_sweep(n, increment)?;
     let mut lidar = LidarScan {
         sequence,
         ..LidarScan::default()

@@ -106,6 +106,19 @@ impl Recording {
     }
 }
 
+/// `n` beams `increment_rad` apart must make one sweep of under a full turn: past a full turn
+/// beams would fold onto each other (a scan of a bag or a log that says otherwise is refused).
+pub(crate) fn check_one_sweep(n: usize, increment_rad: f64) -> Result<(), String> {
+    if n > 1
+        && (increment_rad == 0.0 || increment_rad.abs() * (n - 1) as f64 >= std::f64::consts::TAU)
+    {
+        return Err(format!(
+            "{n} beams {increment_rad} rad apart do not make one sweep of under a full turn"
+        ));
+    }
+    Ok(())
+}
+
 fn error(file: &Path, message: impl Into<String>) -> ReplayError {
     ReplayError {
         file: file.display().to_string(),

@@ -611,10 +611,9 @@ fn update_known_map_state(
         let mut took = finished.took_s;
         let tracked = verdict == Evidence::Inconclusive && filter.evidence_complete;
         if tracked {
-            let started = std::time::Instant::now();
-            let candidates = carried_evidence_poses(filter);
-            verdict = check_tracked_evidence(filter, likelihood, config, best, &candidates);
-            took += started.elapsed().as_secs_f64();
+            let (evidence, seconds) = check_tracked_evidence(filter, likelihood, config, best);
+            verdict = evidence;
+            took += seconds;
         }
         return apply_evidence(
             filter,
@@ -657,10 +656,7 @@ fn update_known_map_state(
     let track =
         new_keyframe && filter.evidence_complete && status.state == LocalizationState::Ambiguous;
     if track {
-        let started = std::time::Instant::now();
-        let candidates = carried_evidence_poses(filter);
-        let verdict = check_tracked_evidence(filter, likelihood, config, best, &candidates);
-        let took = started.elapsed().as_secs_f64();
+        let (verdict, took) = check_tracked_evidence(filter, likelihood, config, best);
         status.evidence_checks += 1;
         status.evidence_check_total_s += took;
         status.evidence_check_max_s = status.evidence_check_max_s.max(took);
@@ -1113,16 +1109,28 @@ fn carried_evidence_poses(filter: &ParticleFilter) -> Vec<Pose2> {
         .collect()
 }
 
-/// The evidence check over `candidates` (this scan's frame), the complete candidate set of
-/// an earlier check (see `particle_filter::tracked_evidence_check`), inline: it matches only
-/// the candidates (about a millisecond).
+/// The evidence check over the last ambiguous check's candidates carried to this scan (the
+/// complete candidate set of an earlier check; see `particle_filter::tracked_evidence_check`),
+/// inline: it matches only the candidates (about a millisecond). Returns the verdict and the
+/// time it took, s.
 fn check_tracked_evidence(
     filter: &mut ParticleFilter,
     likelihood: &MapLikelihood,
     config: &SlamConfig,
     best: &Pose2,
-    candidates: &[Pose2],
+) -> (Evidence, f64) {
+    let started = std::time::Instant::now();
+    let verdict = tracked_verdict(filter, likelihood, config, best);
+    (verdict, started.elapsed().as_secs_f64())
+}
+
+fn tracked_verdict(
+    filter: &mut ParticleFilter,
+    likelihood: &MapLikelihood,
+    config: &SlamConfig,
+    best: &Pose2,
 ) -> Evidence {
+    let candidates = carried_evidence_poses(filter);
     gather_views(filter);
     let Some(distances) = likelihood.distances.as_ref() else {
         return Evidence::Inconclusive;
@@ -1140,7 +1148,7 @@ fn check_tracked_evidence(
         &filter.views.points,
         free_space.as_ref(),
         best,
-        candidates,
+        &candidates,
         params,
         &mut filter.matches,
     )
