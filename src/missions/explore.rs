@@ -5,7 +5,7 @@
 //! frontiers of the map being built are found. The next target is the reachable frontier with
 //! the best trade of path length against size (the planner chooses among the candidates the
 //! mission names); the goal is the safe cell nearest to the frontier cell closest to the
-//! robot. A target is dropped when it stops being a frontier, and blacklisted when no path
+//! robot from which that cell is in sight. A target is dropped when it stops being a frontier, and blacklisted when no path
 //! reaches it or the robot makes no progress towards it in time. A goal the collision guard
 //! has backed the robot off from twice in a row is given up, its frontier is not.
 
@@ -22,7 +22,8 @@ use crate::map::{CellClass, OccupancyGrid};
 pub struct ExploreParams {
     /// Frontiers with fewer cells are ignored.
     pub min_frontier_cells: usize,
-    /// How far from a frontier cell its goal (a safe cell) may be, m.
+    /// How far from a frontier cell its goal may be, m (a safe cell with the frontier cell in
+    /// sight).
     pub goal_reach_m: f64,
     /// Metres of path a frontier cell is worth when choosing between frontiers.
     pub gain_m_per_cell: f64,
@@ -95,6 +96,9 @@ pub struct ExploreReport {
     /// More than 0 means parts of the map stayed unknown: behind passages the planner's
     /// radius does not fit, or frontiers given up.
     pub frontiers_left: Option<usize>,
+    /// The longest of those frontiers (its bounding box's diagonal), m (None: not ended; 0:
+    /// none left). An opening the robot could pass through is at least its width long.
+    pub longest_frontier_left_m: Option<f64>,
     /// Distance between the estimate and the start pose at the end, m.
     pub return_home_error_m: Option<f64>,
     /// Heading between the estimate and the start pose at the end, rad.
@@ -115,6 +119,8 @@ pub struct ExploreMission {
     driving: bool,
     /// Frontiers found at the latest choice (for the log when none is reachable).
     frontiers_found: usize,
+    /// The longest of them, m.
+    longest_frontier_m: f64,
     /// Progress along the path to the current goal.
     progress: ProgressMeter,
     /// The last goal reached while its frontier was still there.
@@ -147,6 +153,7 @@ impl ExploreMission {
             asked: false,
             driving: false,
             frontiers_found: 0,
+            longest_frontier_m: 0.0,
             progress: ProgressMeter::new(0.0),
             reached_unseen: None,
             backed_off_from: None,
@@ -228,6 +235,10 @@ impl ExploreMission {
             inputs.now_s
         );
         self.frontiers_found = frontiers.len();
+        self.longest_frontier_m = frontiers
+            .iter()
+            .map(|f| frontier_extent_m(f, g.resolution_m))
+            .fold(0.0, f64::max);
         self.asked = true;
         self.choose_now = false;
         MissionStep::Plan(PlanGoal::Choice(Choice {
@@ -377,13 +388,15 @@ impl MissionBehaviour for ExploreMission {
         };
         if otherwise {
             tracing::info!(
-                "explore: no reachable frontier left at {now_s:.1} s ({} found, {} blacklisted \
-                 goals): going home",
+                "explore: no reachable frontier left at {now_s:.1} s ({} found, the longest \
+                 {:.2} m; {} blacklisted goals): going home",
                 self.frontiers_found,
+                self.longest_frontier_m,
                 self.report.goals_blacklisted
             );
             self.report.exploration_done_s = Some(now_s);
             self.report.frontiers_left = Some(self.frontiers_found);
+            self.report.longest_frontier_left_m = Some(self.longest_frontier_m);
             self.phase = Phase::ReturningHome;
         }
         match &answer.outcome {
@@ -463,6 +476,21 @@ impl MissionBehaviour for ExploreMission {
     fn report(&self) -> Option<serde_json::Value> {
         serde_json::to_value(self.report).ok()
     }
+}
+
+/// The diagonal of `frontier`'s bounding box (whole cells), m: its length when it is a line
+/// (a frontier across a corridor or a doorway), more when it bends.
+fn frontier_extent_m(frontier: &Frontier, resolution_m: f64) -> f64 {
+    let Some(&(x0, y0)) = frontier.cells.first() else {
+        return 0.0;
+    };
+    let (mut min, mut max) = ((x0, y0), (x0, y0));
+    for &(x, y) in &frontier.cells {
+        min = (min.0.min(x), min.1.min(y));
+        max = (max.0.max(x), max.1.max(y));
+    }
+    let (w, h) = ((max.0 - min.0 + 1) as f64, (max.1 - min.1 + 1) as f64);
+    w.hypot(h) * resolution_m
 }
 
 #[cfg(test)]

@@ -6,9 +6,11 @@ use super::plan_request::Choice;
 use crate::algorithms::planning::{
     NoPath, PlannedPath, Planner, PlannerParams, PlanningGrid, path_is_safe,
 };
+use crate::algorithms::ray_walk::walk_segment;
 use crate::components::{FollowMode, Waypoint};
 use crate::geometry::Pose2;
-use crate::map::OccupancyGrid;
+use crate::map::{CellClass, OccupancyGrid};
+use std::ops::ControlFlow;
 
 /// Why no path could be given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
@@ -33,12 +35,23 @@ pub struct Navigator {
     path: Option<Vec<[f64; 2]>>,
     /// A map has been given.
     has_grid: bool,
+    /// Per map cell of the grid's map: known free. A choice's goal must see its point
+    /// through these.
+    known_free: Vec<bool>,
+    /// Safe cells near a candidate, nearest first (kept between choices).
+    near_cells: Vec<(i64, i64, i64)>,
 }
 
 impl Navigator {
     /// Rebuild the planning grid from `map` for `params` (reusing its buffers).
     pub fn update_map(&mut self, map: &OccupancyGrid, params: &PlannerParams) {
         self.grid.rebuild(map, params);
+        self.known_free.clear();
+        self.known_free.extend(
+            map.cells
+                .iter()
+                .map(|&c| CellClass::of(c) == CellClass::Free),
+        );
         self.has_grid = true;
     }
 
@@ -97,6 +110,48 @@ impl Navigator {
         best.map(|(_, (x, y))| {
             let (px, py) = g.cell_center(x, y);
             [px, py]
+        })
+    }
+
+    /// The nearest safe cell centre to `point` within `reach_m`, in `region`, that is not
+    /// `avoided` and from which `point` is in sight: the segment between the two centres
+    /// crosses known free cells only. A goal is there to see its frontier from: the nearest
+    /// safe cell alone can lie across a wall from it (a corridor whose far wall is still
+    /// unknown has no safe cell of its own, and the room beside it has), and reaching it
+    /// reveals nothing.
+    pub fn nearest_safe_point_in_sight(
+        &mut self,
+        point: [f64; 2],
+        reach_m: f64,
+        region: u32,
+        avoided: impl Fn([f64; 2]) -> bool,
+    ) -> Option<[f64; 2]> {
+        let g = *self.grid.geometry();
+        let (cx, cy) = g.cell_of(point[0], point[1])?;
+        let r = (reach_m / g.resolution_m).ceil() as i64;
+        self.near_cells.clear();
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let d2 = dx * dx + dy * dy;
+                if d2 <= r * r && self.grid.region(cx + dx, cy + dy) == Some(region) {
+                    self.near_cells.push((d2, cy + dy, cx + dx));
+                }
+            }
+        }
+        // Nearest first; ties by row and column, so the choice is the same on every machine.
+        self.near_cells.sort_unstable();
+        self.near_cells.iter().find_map(|&(_, y, x)| {
+            let (px, py) = g.cell_center(x, y);
+            let goal = [px, py];
+            let seen = walk_segment(&g, (px, py), (point[0], point[1]), |cell| {
+                if self.known_free.get(cell.index).copied().unwrap_or(false) {
+                    ControlFlow::Continue(())
+                } else {
+                    ControlFlow::Break(())
+                }
+            })
+            .is_continue();
+            (seen && !avoided(goal)).then_some(goal)
         })
     }
 
@@ -166,11 +221,16 @@ impl Navigator {
             if tried >= choice.max_tried {
                 break;
             }
-            let Some(goal_m) =
-                self.nearest_safe_point(candidate.point_m, choice.goal_reach_m, Some(region))
-            else {
+            // Goals given up (or unreachable at this choice) are skipped, not the candidate: a
+            // safe cell a little further along may still see it.
+            let Some(goal_m) = self.nearest_safe_point_in_sight(
+                candidate.point_m,
+                choice.goal_reach_m,
+                region,
+                |p| avoided(p, unreachable),
+            ) else {
                 tracing::debug!(
-                    "choice: no safe goal within {:.2} m of ({:.2}, {:.2})",
+                    "choice: no safe goal within {:.2} m that sees ({:.2}, {:.2})",
                     choice.goal_reach_m,
                     candidate.point_m[0],
                     candidate.point_m[1]
@@ -178,14 +238,6 @@ impl Navigator {
                 unreachable.push(candidate.point_m);
                 continue;
             };
-            if avoided(goal_m, unreachable) {
-                tracing::debug!(
-                    "choice: goal ({:.2}, {:.2}) is near one given up",
-                    goal_m[0],
-                    goal_m[1]
-                );
-                continue;
-            }
             tried += 1;
             let planned = self.plan(robot, goal_m, start_reach_m);
             if let Err(e) = &planned {
@@ -261,4 +313,75 @@ pub fn turning_rad(path: &PlannedPath, heading_rad: f64) -> f64 {
         heading = direction;
     }
     total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3 m x 2 m room of 5 cm cells. A wall at y = 1.0-1.05 m runs from x = 0 to 2 m. Above
+    /// it, a 0.2 m strip (y = 1.05-1.25 m) is known free and everything above is unknown,
+    /// like a corridor whose far wall has not been seen: it has no safe cell. The strip opens
+    /// onto the room beyond the wall's end (x > 2 m).
+    fn strip_behind_a_wall() -> Navigator {
+        let mut map = OccupancyGrid::new(0.0, 0.0, 60, 40, 0.05);
+        for y in 0..40 {
+            for x in 0..60 {
+                let border = x == 0 || x == 59 || y == 0;
+                let value = if border || (y == 20 && x < 40) {
+                    100
+                } else if y <= 24 {
+                    -100
+                } else {
+                    0
+                };
+                map.set(x, y, value);
+            }
+        }
+        let mut navigator = Navigator::default();
+        // The missions' radius: the robot's and the safety margin.
+        let params = PlannerParams {
+            robot_radius_m: 0.18,
+            ..PlannerParams::default()
+        };
+        navigator.update_map(&map, &params);
+        navigator
+    }
+
+    #[test]
+    fn a_choice_goal_sees_its_point_and_is_not_across_a_wall() {
+        let mut navigator = strip_behind_a_wall();
+        let region = navigator.region_at([2.5, 0.5]).expect("the room is safe");
+        // Near the strip's closed end, the nearest safe cell is in the room below the wall,
+        // from where the strip cannot be seen; no safe cell within reach sees it.
+        let closed_end = [1.0, 1.15];
+        let nearest = navigator
+            .nearest_safe_point(closed_end, 0.6, Some(region))
+            .expect("the room below is within reach");
+        assert!(nearest[1] < 1.0, "{nearest:?}");
+        assert_eq!(
+            navigator.nearest_safe_point_in_sight(closed_end, 0.6, region, |_| false),
+            None
+        );
+        // Near its open end, the goal is beyond the wall's end, with the strip in sight.
+        let open_end = [1.9, 1.15];
+        let goal = navigator
+            .nearest_safe_point_in_sight(open_end, 0.6, region, |_| false)
+            .expect("a safe cell beyond the wall's end sees the strip");
+        assert!(goal[0] > 2.0, "{goal:?}");
+        // In the open room the goal is the nearest safe cell; one avoided gives the next.
+        let in_room = [2.6, 0.6];
+        let goal = navigator
+            .nearest_safe_point_in_sight(in_room, 0.6, region, |_| false)
+            .expect("the point is a safe cell");
+        assert!((goal[0] - in_room[0]).abs() < 0.05 && (goal[1] - in_room[1]).abs() < 0.05);
+        let next = navigator
+            .nearest_safe_point_in_sight(in_room, 0.6, region, |p| p == goal)
+            .expect("another safe cell is near");
+        assert_ne!(next, goal);
+        assert!(
+            (next[0] - goal[0]).hypot(next[1] - goal[1]) < 0.075,
+            "{next:?}"
+        );
+    }
 }

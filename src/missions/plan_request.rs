@@ -29,7 +29,7 @@ pub struct Candidate {
 
 /// Drive to the best reachable of several candidates (explore's frontiers). Each candidate's
 /// goal is the safe cell nearest to its point, within `goal_reach_m`, in the robot's region
-/// of safe cells.
+/// of safe cells, from which the point is in sight through known free cells.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Choice {
     /// The candidates, in the order they are tried (nearest first).

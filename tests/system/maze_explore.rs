@@ -56,77 +56,92 @@ fn generate_maze(seed: u64, dir: &Path) -> String {
 #[test]
 fn exploring_a_generated_maze_ends_with_a_reason_and_no_collision() {
     for seed in [1u64, 2] {
-        let dir = temp_dir(&format!("maze-explore-seed{seed}"));
-        let start = generate_maze(seed, &dir);
-        let world = dir.join("world.map");
-        let run = dir.join("run");
-        let begun = std::time::Instant::now();
-        let output = Command::new(BIN)
-            .args(["sim", "--mission", "explore", "--estimator", "slam"])
-            .arg("--world")
-            .arg(&world)
-            .args(["--start", &start, "--seed", &seed.to_string()])
-            .args(["--max-sim-time", &MAX_SIM_TIME_S.to_string()])
-            .arg("--out")
-            .arg(&run)
-            .output()
-            .expect("run botlab sim");
-        let wall_s = begun.elapsed().as_secs_f64();
-        let stderr = String::from_utf8_lossy(&output.stderr);
-        let what = format!("maze seed {seed}");
-        // Also: no silent stall (the standstill check of every summary read).
-        let s = summary(&run);
-        let code = output.status.code();
-        assert!(
-            matches!(code, Some(0) | Some(3)),
-            "{what}: exit {code:?}:\n{stderr}"
-        );
-        let sim_time = number(&s, &["sim_time_s"]);
-        let reason = s["outcome"]["failed"].as_str();
-        eprintln!(
-            "{what}: outcome {} after {sim_time:.1} s simulated ({wall_s:.1} s wall); coverage \
+        explore_and_check(seed);
+    }
+}
+
+#[test]
+fn exploring_a_maze_whose_way_on_is_seen_only_from_a_corridor_mouth() {
+    // Maze seed 10035: the way into the rest of the maze is a corridor whose far wall stays
+    // unknown until the robot looks down it, so it has no safe cell. The nearest safe cells
+    // to its frontier lie across a wall, in the rooms beside it; when those were the goals,
+    // reaching them revealed nothing, both were given up, and explore went home "succeeded"
+    // at 21.7 % coverage. A goal must see its frontier: the corridor's mouth does.
+    explore_and_check(10035);
+}
+
+/// Explores the issue's maze of `seed` and checks issue 19's and 20's bounds.
+fn explore_and_check(seed: u64) {
+    let dir = temp_dir(&format!("maze-explore-seed{seed}"));
+    let start = generate_maze(seed, &dir);
+    let world = dir.join("world.map");
+    let run = dir.join("run");
+    let begun = std::time::Instant::now();
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "explore", "--estimator", "slam"])
+        .arg("--world")
+        .arg(&world)
+        .args(["--start", &start, "--seed", &seed.to_string()])
+        .args(["--max-sim-time", &MAX_SIM_TIME_S.to_string()])
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("run botlab sim");
+    let wall_s = begun.elapsed().as_secs_f64();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let what = format!("maze seed {seed}");
+    // Also: no silent stall (the standstill check of every summary read).
+    let s = summary(&run);
+    let code = output.status.code();
+    assert!(
+        matches!(code, Some(0) | Some(3)),
+        "{what}: exit {code:?}:\n{stderr}"
+    );
+    let sim_time = number(&s, &["sim_time_s"]);
+    let reason = s["outcome"]["failed"].as_str();
+    eprintln!(
+        "{what}: outcome {} after {sim_time:.1} s simulated ({wall_s:.1} s wall); coverage \
              {}; SLAM position RMS {} m, heading RMS {} rad (odometry {} m); collisions {}; \
              longest still while running {} s",
-            s["outcome"],
-            s["exploration_coverage"]["reachable_free_known_fraction"],
-            s["truth_metrics"]["estimate"]["position_rms_m"],
-            s["truth_metrics"]["estimate"]["heading_rms_rad"],
-            s["truth_metrics"]["odometry"]["position_rms_m"],
-            s["collisions"],
-            s["truth_metrics"]["longest_still_running_s"],
-        );
-        assert!(
-            s["outcome"] == "succeeded" || reason.is_some_and(|r| !r.trim().is_empty()),
-            "{what}: ended {} (neither succeeded nor failed with a reason) at {sim_time:.1} s",
-            s["outcome"]
-        );
-        assert!(
-            sim_time <= MAX_SIM_TIME_S,
-            "{what}: ran {sim_time} s, past the limit"
-        );
-        assert_eq!(s["collisions"], 0, "{what}: collisions");
-        // Issue 20's goals for explore: it succeeds, knows at least 95 % of the reachable
-        // free area, comes home within 5 cm and 5 degrees, and takes at most 1.5 times the
-        // tour's time (the generator's tour through every cell, at cruise speed).
-        let coverage = number(
-            &s,
-            &["exploration_coverage", "reachable_free_known_fraction"],
-        );
-        let tour_s = tour_length_m(&dir, &start) / cruise_m_s();
-        assert_eq!(s["outcome"], "succeeded", "{what}");
-        assert!(coverage >= 0.95, "{what}: coverage {coverage}");
-        assert!(
-            number(&s, &["truth_check", "true_end_error_m"]) <= 0.05
-                && number(&s, &["truth_check", "true_end_heading_error_rad"]) <= 5f64.to_radians(),
-            "{what}: home {}",
-            s["truth_check"]
-        );
-        assert!(
-            sim_time <= 1.5 * tour_s,
-            "{what}: {sim_time:.0} s against a tour of {tour_s:.0} s"
-        );
-        let _ = std::fs::remove_dir_all(&dir);
-    }
+        s["outcome"],
+        s["exploration_coverage"]["reachable_free_known_fraction"],
+        s["truth_metrics"]["estimate"]["position_rms_m"],
+        s["truth_metrics"]["estimate"]["heading_rms_rad"],
+        s["truth_metrics"]["odometry"]["position_rms_m"],
+        s["collisions"],
+        s["truth_metrics"]["longest_still_running_s"],
+    );
+    assert!(
+        s["outcome"] == "succeeded" || reason.is_some_and(|r| !r.trim().is_empty()),
+        "{what}: ended {} (neither succeeded nor failed with a reason) at {sim_time:.1} s",
+        s["outcome"]
+    );
+    assert!(
+        sim_time <= MAX_SIM_TIME_S,
+        "{what}: ran {sim_time} s, past the limit"
+    );
+    assert_eq!(s["collisions"], 0, "{what}: collisions");
+    // Issue 20's goals for explore: it succeeds, knows at least 95 % of the reachable
+    // free area, comes home within 5 cm and 5 degrees, and takes at most 1.5 times the
+    // tour's time (the generator's tour through every cell, at cruise speed).
+    let coverage = number(
+        &s,
+        &["exploration_coverage", "reachable_free_known_fraction"],
+    );
+    let tour_s = tour_length_m(&dir, &start) / cruise_m_s();
+    assert_eq!(s["outcome"], "succeeded", "{what}");
+    assert!(coverage >= 0.95, "{what}: coverage {coverage}");
+    assert!(
+        number(&s, &["truth_check", "true_end_error_m"]) <= 0.05
+            && number(&s, &["truth_check", "true_end_heading_error_rad"]) <= 5f64.to_radians(),
+        "{what}: home {}",
+        s["truth_check"]
+    );
+    assert!(
+        sim_time <= 1.5 * tour_s,
+        "{what}: {sim_time:.0} s against a tour of {tour_s:.0} s"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
