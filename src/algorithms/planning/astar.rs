@@ -362,9 +362,11 @@ impl Search {
             g: 0.0,
             h: start_h,
         };
-        self.open.push((open_key(start_h, 0.0), start as u32));
+        // The entry to pop next when it is known without the heap: the best new entry of an
+        // expansion that beats the heap's top (see below).
+        let mut next = Some((open_key(start_h, 0.0), start as u32));
         let mut expanded = 0;
-        while let Some((_, cell)) = self.open.pop() {
+        while let Some((_, cell)) = next.take().or_else(|| self.open.pop()) {
             let cell = cell as usize;
             let state = &mut self.cells[cell];
             if state.closed {
@@ -378,6 +380,10 @@ impl Search {
             }
             let g = state.g;
             let (x, y) = ((cell % stride) as f32, (cell / stride) as f32);
+            // The best entry of this expansion, held back from the heap: under a tight bound
+            // it is most often the next to pop (f unchanged, g larger), and then it skips a
+            // push and a pop, the heap's whole cost, at the same order of pops.
+            let mut best: Option<(u64, u32)> = None;
             // The padding is blocked, so a safe cell's neighbours are all in range.
             let (left, right, down, up) = (cell - 1, cell + 1, cell - stride, cell + stride);
             let open = [
@@ -412,7 +418,15 @@ impl Search {
                             s.g = g_new;
                             s.parent = cell as u32;
                         }
-                        self.open.push((open_key(g_new + s.h, g_new), n as u32));
+                        let entry = (open_key(g_new + s.h, g_new), n as u32);
+                        match best {
+                            Some(held) if held > entry => self.open.push(entry),
+                            Some(held) => {
+                                self.open.push(held);
+                                best = Some(entry);
+                            }
+                            None => best = Some(entry),
+                        }
                     }
                 };
             }
@@ -432,6 +446,15 @@ impl Search {
             }
             if open[1] && open[3] {
                 relax!(up + 1, x + 1.0, y + 1.0, SQRT_2);
+            }
+            // Entries are distinct (a cell is pushed again only with a lower g), so the held
+            // entry beats the top or loses to it: popping it next is the heap's own order.
+            if let Some(held) = best {
+                if self.open.peek().is_none_or(|&top| held > top) {
+                    next = Some(held);
+                } else {
+                    self.open.push(held);
+                }
             }
         }
         // Unreachable within one region; kept as an answer rather than a panic.
@@ -463,6 +486,7 @@ mod tests {
     use super::super::{PlannerParams, path_is_safe};
     use super::*;
     use crate::map::OccupancyGrid;
+    use std::collections::BinaryHeap;
 
     fn open_params() -> PlannerParams {
         PlannerParams {
@@ -609,6 +633,155 @@ mod tests {
         let kept = near_wall(&open_params());
         assert!(plain < 0.21, "{plain}");
         assert!(kept > 0.3, "{kept}");
+    }
+
+    /// Plain A* with `std`'s heap and every entry pushed: the order of pops (so the expansions
+    /// and the path) that the planner's search must keep. Returns the padded cell path and the
+    /// cells expanded.
+    fn reference_search(
+        grid: &PlanningGrid,
+        start: usize,
+        goal: usize,
+        heuristic: &impl Bound,
+    ) -> Option<(Vec<u32>, usize)> {
+        let (costs, stride) = (grid.step_costs(), grid.stride() as isize);
+        let xy = |c: usize| ((c as isize % stride) as f32, (c as isize / stride) as f32);
+        let h = |c: usize| heuristic.bound(c, xy(c).0, xy(c).1);
+        let mut g = vec![f32::INFINITY; costs.len()];
+        let mut h_of = vec![0.0f32; costs.len()];
+        let mut parent = vec![0usize; costs.len()];
+        let mut closed = vec![false; costs.len()];
+        let mut open = BinaryHeap::new();
+        (g[start], h_of[start], parent[start]) = (0.0, h(start), start);
+        open.push((open_key(h_of[start], 0.0), start as u32));
+        let mut expanded = 0;
+        let free = |c: isize| costs[c as usize] != BLOCKED;
+        while let Some((_, cell)) = open.pop() {
+            let cell = cell as usize;
+            if std::mem::replace(&mut closed[cell], true) {
+                continue;
+            }
+            expanded += 1;
+            if cell == goal {
+                let mut path = vec![goal as u32];
+                while path.last() != Some(&(start as u32)) {
+                    path.push(parent[*path.last()? as usize] as u32);
+                }
+                path.reverse();
+                return Some((path, expanded));
+            }
+            let c = cell as isize;
+            // The search's order: left, right, down, up, then the diagonals.
+            for (dx, dy) in [
+                (-1, 0),
+                (1, 0),
+                (0, -1),
+                (0, 1),
+                (-1, -1),
+                (1, -1),
+                (-1, 1),
+                (1, 1),
+            ] {
+                let n = c + dx + dy * stride;
+                let diagonal = dx != 0 && dy != 0;
+                if !free(n) || (diagonal && !(free(c + dx) && free(c + dy * stride))) {
+                    continue;
+                }
+                let n = n as usize;
+                let length = if diagonal { SQRT_2 } else { 1.0 };
+                let g_new = g[cell] + length * costs[n];
+                if g[n] == f32::INFINITY {
+                    h_of[n] = h(n);
+                } else if closed[n] || g_new >= g[n] {
+                    continue;
+                }
+                (g[n], parent[n]) = (g_new, cell);
+                open.push((open_key(g_new + h_of[n], g_new), n as u32));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn search_pops_in_the_order_of_a_plain_heap_search() {
+        use crate::worlds::{MazeParams, RoomsParams, generate_maze, generate_rooms};
+        use rand::{RngExt, SeedableRng};
+        let maze = generate_maze(&MazeParams {
+            seed: 5,
+            width_m: 6.0,
+            height_m: 6.0,
+            ..MazeParams::default()
+        })
+        .expect("a maze");
+        let rooms = generate_rooms(&RoomsParams {
+            seed: 5,
+            ..RoomsParams::default()
+        })
+        .expect("rooms");
+        let params = PlannerParams {
+            robot_radius_m: 0.18,
+            ..PlannerParams::default()
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (world, landmarks) in [
+            (&maze, false),
+            (&maze, true),
+            (&rooms, false),
+            (&rooms, true),
+        ] {
+            let grid = PlanningGrid::new(&world.grid, &params);
+            let mut planner = Planner::with_policy(LandmarkPolicy::Never);
+            if landmarks {
+                planner.build_landmarks(&grid);
+            }
+            let tables = planner.landmarks.clone();
+            let geometry = *grid.geometry();
+            let region = grid.largest_region();
+            let cells: Vec<(i64, i64)> = (0..geometry.height as i64)
+                .flat_map(|y| (0..geometry.width as i64).map(move |x| (x, y)))
+                .filter(|&(x, y)| region.is_some() && grid.region(x, y) == region)
+                .collect();
+            assert!(cells.len() > 500, "{} cells", cells.len());
+            for _ in 0..30 {
+                let (a, b) = (
+                    cells[rng.random_range(0..cells.len())],
+                    cells[rng.random_range(0..cells.len())],
+                );
+                let (pa, pb) = (grid.padded(a.0, a.1), grid.padded(b.0, b.1));
+                let (Some(pa), Some(pb)) = (pa, pb) else {
+                    panic!("{a:?} or {b:?} outside");
+                };
+                let stride = grid.stride();
+                let octile = Octile {
+                    goal_x: (pb % stride) as f32,
+                    goal_y: (pb / stride) as f32,
+                };
+                let want = match &tables {
+                    Some(tables) => {
+                        let bound = WithLandmarks {
+                            octile,
+                            tables,
+                            goal_row: *tables.row(pb),
+                        };
+                        reference_search(&grid, pa, pb, &bound)
+                    }
+                    None => reference_search(&grid, pa, pb, &octile),
+                };
+                let centre = |(x, y): (i64, i64)| {
+                    let (cx, cy) = geometry.cell_center(x, y);
+                    [cx, cy]
+                };
+                let got = planner.plan(&grid, centre(a), centre(b)).expect("a path");
+                let Some((path, expanded)) = want else {
+                    panic!("the reference finds no path {a:?} -> {b:?}");
+                };
+                assert_eq!(
+                    got.expanded, expanded,
+                    "{a:?} -> {b:?}, landmarks {landmarks}"
+                );
+                assert_eq!(planner.search.path, path, "{a:?} -> {b:?}");
+            }
+        }
     }
 
     #[test]
