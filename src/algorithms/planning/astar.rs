@@ -99,8 +99,8 @@ pub enum LandmarkPolicy {
 struct Search {
     cells: Vec<CellState>,
     generation: u32,
-    /// Open list; see [`open_key`].
-    open: BinaryHeap<(u64, u32)>,
+    /// Open list of [`open_entry`]s.
+    open: BinaryHeap<u128>,
     path: Vec<u32>,
     /// Cost from the start to each cell of `path`, m.
     path_costs_m: Vec<f64>,
@@ -126,6 +126,14 @@ pub struct Planner {
 /// non-negative floats the bit patterns order as the values.
 fn open_key(f: f32, g: f32) -> u64 {
     (u64::from(!f.to_bits()) << 32) | u64::from(g.to_bits())
+}
+
+/// Open-list entry of `cell`: [`open_key`] above the cell, so that the heap's largest is the
+/// same as of `(key, cell)` pairs but compares in one 128-bit comparison (two instructions)
+/// rather than a branch per field.
+#[inline(always)]
+fn open_entry(f: f32, g: f32, cell: u32) -> u128 {
+    (u128::from(open_key(f, g)) << 32) | u128::from(cell)
 }
 
 impl Planner {
@@ -364,10 +372,10 @@ impl Search {
         };
         // The entry to pop next when it is known without the heap: the best new entry of an
         // expansion that beats the heap's top (see below).
-        let mut next = Some((open_key(start_h, 0.0), start as u32));
+        let mut next = Some(open_entry(start_h, 0.0, start as u32));
         let mut expanded = 0;
-        while let Some((_, cell)) = next.take().or_else(|| self.open.pop()) {
-            let cell = cell as usize;
+        while let Some(entry) = next.take().or_else(|| self.open.pop()) {
+            let cell = entry as u32 as usize;
             let state = &mut self.cells[cell];
             if state.closed {
                 continue; // A stale entry: the cell was reached more cheaply since.
@@ -383,7 +391,7 @@ impl Search {
             // The best entry of this expansion, held back from the heap: under a tight bound
             // it is most often the next to pop (f unchanged, g larger), and then it skips a
             // push and a pop, the heap's whole cost, at the same order of pops.
-            let mut best: Option<(u64, u32)> = None;
+            let mut best: Option<u128> = None;
             // The padding is blocked, so a safe cell's neighbours are all in range.
             let (left, right, down, up) = (cell - 1, cell + 1, cell - stride, cell + stride);
             let open = [
@@ -418,7 +426,7 @@ impl Search {
                             s.g = g_new;
                             s.parent = cell as u32;
                         }
-                        let entry = (open_key(g_new + s.h, g_new), n as u32);
+                        let entry = open_entry(g_new + s.h, g_new, n as u32);
                         match best {
                             Some(held) if held > entry => self.open.push(entry),
                             Some(held) => {
@@ -722,14 +730,21 @@ mod tests {
             robot_radius_m: 0.18,
             ..PlannerParams::default()
         };
+        // Uniform step costs too: long plateaus of equal f, where the tie-break on g decides.
+        let uniform = PlannerParams {
+            clearance_cost: 0.0,
+            ..params
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        for (world, landmarks) in [
-            (&maze, false),
-            (&maze, true),
-            (&rooms, false),
-            (&rooms, true),
+        for (map, params, landmarks) in [
+            (&maze.grid, params, false),
+            (&maze.grid, params, true),
+            (&rooms.grid, params, false),
+            (&rooms.grid, params, true),
+            (&rooms.grid, uniform, false),
+            (&rooms.grid, uniform, true),
         ] {
-            let grid = PlanningGrid::new(&world.grid, &params);
+            let grid = PlanningGrid::new(map, &params);
             let mut planner = Planner::with_policy(LandmarkPolicy::Never);
             if landmarks {
                 planner.build_landmarks(&grid);
