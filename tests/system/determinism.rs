@@ -174,41 +174,13 @@ fn summary_without_timings(dir: &std::path::Path) -> serde_json::Value {
 /// so the trajectory is the same bytes and the summary the same but for its wall timings.
 #[test]
 fn global_mcl_in_a_maze_same_seed_same_bytes() {
-    use std::process::Command;
-    const BIN: &str = env!("CARGO_BIN_EXE_botlab");
     let dir = crate::common::temp_dir("determinism-maze-mcl");
-    let world = Command::new(BIN)
-        .args(["world", "maze", "--seed", "3", "--out"])
-        .arg(&dir)
-        .output()
-        .expect("run botlab world");
-    assert_eq!(
-        world.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&world.stderr)
-    );
-    let start_text = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
-    let start = start_text
-        .lines()
-        .find(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
-        .expect("a start pose")
-        .trim()
-        .to_string();
+    let maze = crate::common::maze::generate_maze(3, &dir);
     // One output folder for both (the summary holds the command line).
     let out = dir.join("out");
     let run = || {
-        let output = Command::new(BIN)
-            .args(["sim", "--estimator", "mcl", "--init", "global"])
-            .args(["--mission", "path", "--start", &start, "--seed", "3"])
-            .arg("--world")
-            .arg(dir.join("world.map"))
-            .arg("--map")
-            .arg(dir.join("world.map"))
-            .arg("--waypoints")
-            .arg(dir.join("tour.txt"))
-            .args(["--max-sim-time", "15", "--no-record", "--force", "--out"])
-            .arg(&out)
+        let output = crate::common::maze::global_mcl_tour(&maze, 3, 15.0, &out)
+            .arg("--force")
             .output()
             .expect("run botlab sim");
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();

@@ -8,6 +8,7 @@
 //! Also: `botlab world`'s files and its errors.
 
 use crate::common;
+use common::maze::generate_maze;
 use common::{number, summary, temp_dir};
 use std::path::Path;
 use std::process::{Command, Output};
@@ -23,34 +24,6 @@ fn botlab(args: &[&str], out: &Path) -> Output {
         .arg(out)
         .output()
         .expect("run botlab")
-}
-
-/// Generates the issue's maze with `seed` into `dir` and returns the start pose's text.
-fn generate_maze(seed: u64, dir: &Path) -> String {
-    let seed = seed.to_string();
-    let output = botlab(
-        &[
-            "world",
-            "maze",
-            "--seed",
-            &seed,
-            "--cell-size-m",
-            "0.5",
-            "--wall-cells",
-            "2",
-            "--loops",
-            "3",
-            "--width-m",
-            "6",
-            "--height-m",
-            "6",
-        ],
-        dir,
-    );
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert_eq!(output.status.code(), Some(0), "world maze:\n{stderr}");
-    let start = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
-    start.trim().to_string()
 }
 
 #[test]
@@ -73,7 +46,7 @@ fn exploring_a_maze_whose_way_on_is_seen_only_from_a_corridor_mouth() {
 /// Explores the issue's maze of `seed` and checks issue 19's and 20's bounds.
 fn explore_and_check(seed: u64) {
     let dir = temp_dir(&format!("maze-explore-seed{seed}"));
-    let start = generate_maze(seed, &dir);
+    let start = generate_maze(seed, &dir).start;
     let world = dir.join("world.map");
     let run = dir.join("run");
     let begun = std::time::Instant::now();
@@ -153,7 +126,7 @@ fn a_slam_tour_of_a_generated_maze_meets_the_issues_bounds() {
     // into the 0.1 m walls: 3.7 cm RMS, walls doubled (80 % occupied), tours blocked.
     let seed = 3u64;
     let dir = temp_dir(&format!("maze-tour-seed{seed}"));
-    let start = generate_maze(seed, &dir);
+    let start = generate_maze(seed, &dir).start;
     let run = dir.join("run");
     let output = Command::new(BIN)
         .args(["sim", "--mission", "path", "--estimator", "slam"])
@@ -224,14 +197,14 @@ fn cruise_m_s() -> f64 {
 #[test]
 fn world_maze_writes_a_map_a_start_and_a_tour_the_simulator_takes() {
     let dir = temp_dir("world-maze-files");
-    let start = generate_maze(5, &dir);
+    let start = generate_maze(5, &dir).start;
     let map = std::fs::read_to_string(dir.join("world.map")).expect("world.map");
     let grid = botlab::map::parse_map(&map, "world.map").expect("a .map file");
     let tour = botlab::waypoints::load_waypoints(&dir.join("tour.txt")).expect("waypoints");
     assert!(tour.len() >= 10, "{} tour points", tour.len());
     // The same seed writes the same files; `--force` is needed to overwrite them.
     let again = temp_dir("world-maze-files-again");
-    assert_eq!(generate_maze(5, &again), start);
+    assert_eq!(generate_maze(5, &again).start, start);
     for file in ["world.map", "start.txt", "tour.txt"] {
         let a = std::fs::read(dir.join(file)).expect("first");
         let b = std::fs::read(again.join(file)).expect("second");

@@ -13,47 +13,16 @@
 //! The truth is read here only, from `trajectory.csv`, at the times the log says it locked.
 
 use crate::common;
+use common::maze::{generate_maze, global_mcl_tour};
 use common::{error_at, lock_times, number, summary, temp_dir};
-use std::process::Command;
-
-const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
 #[test]
 fn in_a_generated_maze_global_mcl_locks_within_20_s_on_the_truth_and_drives_the_tour() {
     for seed in [1u64, 3] {
         let dir = temp_dir(&format!("maze-mcl-seed{seed}"));
-        let s = seed.to_string();
-        let world_out = Command::new(BIN)
-            .args(["world", "maze", "--seed", &s, "--out"])
-            .arg(&dir)
-            .output()
-            .expect("run botlab world");
-        assert_eq!(
-            world_out.status.code(),
-            Some(0),
-            "{}",
-            String::from_utf8_lossy(&world_out.stderr)
-        );
-        let start_text = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
-        let start = start_text
-            .lines()
-            .find(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
-            .expect("a start pose")
-            .trim()
-            .to_string();
-        let world = dir.join("world.map");
+        let maze = generate_maze(seed, &dir);
         let out = dir.join("out");
-        let output = Command::new(BIN)
-            .args(["sim", "--estimator", "mcl", "--init", "global"])
-            .args(["--mission", "path", "--start", &start, "--seed", &s])
-            .arg("--world")
-            .arg(&world)
-            .arg("--map")
-            .arg(&world)
-            .arg("--waypoints")
-            .arg(dir.join("tour.txt"))
-            .args(["--max-sim-time", "62", "--no-record", "--out"])
-            .arg(&out)
+        let output = global_mcl_tour(&maze, seed, 62.0, &out)
             .output()
             .expect("run botlab sim");
         let stderr = String::from_utf8_lossy(&output.stderr).into_owned();

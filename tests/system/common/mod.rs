@@ -1,6 +1,6 @@
 //! Small helpers shared by the system tests: fresh output folders, repository paths, reads
-//! from `summary.json` and checks of the pictures a run draws. (The device emulators are in
-//! `support/`.)
+//! from `summary.json` and checks of the pictures a run draws; the generated maze in
+//! `maze`. (The device emulators are in `support/`.)
 
 // Each test binary uses a subset of these helpers.
 #![allow(dead_code)]
@@ -10,6 +10,8 @@ use botlab::map::{CellClass, GridGeometry, OccupancyGrid};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
+
+pub mod maze;
 
 /// The folder holding this test process's output folders, `botlab-tests-PID` in the system's
 /// temp folder. Made once per process; the roots of earlier test processes that have ended are
