@@ -134,6 +134,11 @@ impl Cdr {
 /// pose at its own time. Every 37th beam failed (NaN), every 53rd was too close (-inf);
 /// beams through the doorway see nothing in range (+inf).
 fn laser_scan(t: f64) -> Vec<u8> {
+    laser_scan_from(t, path)
+}
+
+/// [`laser_scan`] along the true path `pose_at` (the pose at a time).
+fn laser_scan_from(t: f64, pose_at: impl Fn(f64) -> (f64, f64, f64)) -> Vec<u8> {
     let increment = 2.0 * PI / BEAMS as f64;
     let time_increment = SCAN_PERIOD_S / BEAMS as f64;
     let mut c = Cdr::new();
@@ -147,7 +152,7 @@ fn laser_scan(t: f64) -> Vec<u8> {
     c.f32(RANGE_MAX_M);
     c.u32(BEAMS as u32);
     for i in 0..BEAMS {
-        let (x, y, theta) = path(t + i as f64 * f64::from(time_increment as f32));
+        let (x, y, theta) = pose_at(t + i as f64 * f64::from(time_increment as f32));
         let angle = -PI + i as f64 * f64::from(increment as f32);
         let range = match cast(x, y, theta + angle) {
             _ if i % 37 == 5 => f32::NAN,
@@ -215,6 +220,26 @@ fn room_messages() -> Vec<Message> {
     for k in 0..scan_count {
         let t = 0.05 + k as f64 * SCAN_PERIOD_S;
         messages.push(("/scan", t, laser_scan(t)));
+    }
+    messages.sort_by(|a, b| a.1.total_cmp(&b.1));
+    messages
+}
+
+/// A bag whose robot stands still for `still_s` before it drives the room's path (exact
+/// odometry): odometry at 50 Hz and scans at 10 Hz throughout.
+fn standing_then_driving_messages(still_s: f64) -> Vec<Message> {
+    let pose_at = move |t: f64| path((t - still_s).max(0.0));
+    let duration_s = still_s + DURATION_S;
+    let mut messages: Vec<Message> = Vec::new();
+    let odometry_count = (duration_s / ODOM_PERIOD_S).round() as usize + 1;
+    for k in 0..odometry_count {
+        let t = k as f64 * ODOM_PERIOD_S;
+        messages.push(("/odom", t, odometry(t, pose_at(t))));
+    }
+    let scan_count = (duration_s / SCAN_PERIOD_S).round() as usize;
+    for k in 0..scan_count {
+        let t = 0.05 + k as f64 * SCAN_PERIOD_S;
+        messages.push(("/scan", t, laser_scan_from(t, pose_at)));
     }
     messages.sort_by(|a, b| a.1.total_cmp(&b.1));
     messages
@@ -316,6 +341,32 @@ const SLAM_RMS_BOUND_M: f64 = 0.03;
 /// The built map's class at a point: `Some(log-odds)` inside the map.
 fn log_odds_at(map: &botlab::map::OccupancyGrid, x: f64, y: f64) -> Option<i8> {
     map.cell_of(x, y).map(|(cx, cy)| map.get(cx, cy))
+}
+
+#[test]
+fn a_bag_whose_robot_stands_still_for_half_a_minute_replays_to_its_end() {
+    // Whoever recorded the bag drove its robot: a stop longer than the progress watchdog's
+    // 20 s is theirs, not a stall to recover from (the CARMEN replay's rule too).
+    let dir = temp_dir("standing");
+    let bag = write_bag(
+        &dir,
+        "standing",
+        &standing_then_driving_messages(30.0),
+        "mcap",
+    );
+    let out = dir.join("out");
+    let output = replay(&bag, &out, &[]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "botlab replay failed:\n{stderr}");
+    let summary = crate::common::summary(&out);
+    assert_eq!(summary["outcome"], "succeeded", "{summary}");
+    assert_eq!(
+        summary["watchdog"]["recoveries"], 0,
+        "{}",
+        summary["watchdog"]
+    );
+    let sim_time = summary["sim_time_s"].as_f64().unwrap_or(0.0);
+    assert!(sim_time > 37.0, "replayed {sim_time} s of 38 s");
 }
 
 #[test]

@@ -3,37 +3,17 @@
 //! `summary.json`, the built map (`map.map`, `map.pgm` + `map.yaml`) and `map.png`. No
 //! `run.mcap`: the bag is the recording, and Foxglove opens it as it is.
 
-use super::{FeedReplay, ReplayOptions, run_feed_replay};
+use super::{FeedReplay, ReplayOptions, run_feed_replay, watched_mission};
 use crate::app::{CoreStack, OutDir, RunError, RunLabels, RunSummary};
 use crate::commands::args::check_estimator_map;
-use crate::components::{FilterInit, Waypoint};
+use crate::components::FilterInit;
 use crate::config::ConfigSet;
-use crate::geometry::Pose2;
-use crate::missions::{MissionBehaviour, MissionInputs, MissionStep};
 use crate::replay::ReplayFeed;
 use crate::replay::bag::load_bag;
 use crate::systems::estimators::slam::slam_map_geometry;
-use crate::systems::{EstimatorKind, Mission, MissionKind};
+use crate::systems::{EstimatorKind, MissionKind};
 use std::path::PathBuf;
 use std::time::SystemTime;
-
-/// A bag's robot was driven by whoever recorded it: the mission only holds, and never ends
-/// on its own (the replay ends with the bag).
-pub(super) struct WatchMission;
-
-impl MissionBehaviour for WatchMission {
-    fn start(&mut self, _start: Pose2) -> MissionStep {
-        MissionStep::Hold
-    }
-
-    fn update(&mut self, _inputs: &MissionInputs) -> MissionStep {
-        MissionStep::Continue
-    }
-
-    fn goal(&self) -> Option<Waypoint> {
-        None
-    }
-}
 
 /// Replay the ROS 2 bag `options.file` (a folder or its `.mcap`): the estimator (default
 /// SLAM) runs on its scans and odometry; the robot starts at the bag's first odometry pose,
@@ -76,7 +56,7 @@ pub fn run_bag_replay(
     let world = options.file.display().to_string();
     let labels = RunLabels {
         command: "replay",
-        mission: MissionKind::Path,
+        mission: MissionKind::Teleop,
         estimator,
         seed: 0,
         world: &world,
@@ -101,7 +81,7 @@ pub fn run_bag_replay(
         start: bag.start,
         core: CoreStack {
             estimator,
-            mission: Mission::with_behaviour(MissionKind::Path, Box::new(WatchMission)),
+            mission: watched_mission(),
             recorder: trajectory,
             known_map,
             init: FilterInit::AtStart,

@@ -4,8 +4,7 @@
 //! FILE`, the Kümmerle relation metric of that trajectory (`relations.json`, its headline
 //! in `summary.json`).
 
-use super::bag::WatchMission;
-use super::{FeedReplay, ReplayOptions, run_feed_replay};
+use super::{FeedReplay, ReplayOptions, run_feed_replay, watched_mission};
 use crate::app::{CoreStack, OutDir, RunError, RunLabels, RunSummary};
 use crate::commands::args::check_estimator_map;
 use crate::components::FilterInit;
@@ -13,7 +12,7 @@ use crate::config::ConfigSet;
 use crate::replay::ReplayFeed;
 use crate::replay::carmen::load_log;
 use crate::systems::estimators::slam::slam_map_geometry;
-use crate::systems::{EstimatorKind, Mission, MissionKind};
+use crate::systems::{EstimatorKind, MissionKind};
 use std::path::PathBuf;
 use std::time::SystemTime;
 
@@ -100,10 +99,7 @@ pub fn run_carmen_replay(
         start: log.start,
         core: CoreStack {
             estimator,
-            // Whoever recorded the log drove its robot, stopping as long as they liked: a
-            // drive by hand, which the progress watchdog leaves alone (a 20 s stop of the
-            // robot would otherwise fail the replay).
-            mission: Mission::with_behaviour(MissionKind::Teleop, Box::new(WatchMission)),
+            mission: watched_mission(),
             recorder: trajectory,
             known_map,
             init: FilterInit::AtStart,

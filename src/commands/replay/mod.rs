@@ -50,6 +50,31 @@ pub struct ReplayOptions {
     pub relations: Option<PathBuf>,
 }
 
+/// A logged robot (a ROS 2 bag's, a CARMEN log's) was driven by whoever recorded it: the
+/// mission only holds and never ends on its own (the replay ends with the log).
+struct WatchMission;
+
+impl crate::missions::MissionBehaviour for WatchMission {
+    fn start(&mut self, _start: Pose2) -> crate::missions::MissionStep {
+        crate::missions::MissionStep::Hold
+    }
+
+    fn update(&mut self, _inputs: &crate::missions::MissionInputs) -> crate::missions::MissionStep {
+        crate::missions::MissionStep::Continue
+    }
+
+    fn goal(&self) -> Option<crate::components::Waypoint> {
+        None
+    }
+}
+
+/// The mission of a logged robot's replay: a drive by hand, which the progress watchdog
+/// leaves alone. Its driver stopped as long as they liked, and a stop past the watchdog's
+/// 20 s would otherwise fail the replay.
+fn watched_mission() -> Mission {
+    Mission::with_behaviour(MissionKind::Teleop, Box::new(WatchMission))
+}
+
 /// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
 /// output folder and the summary's labels.
 pub struct FeedReplay<'a> {
