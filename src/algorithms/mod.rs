@@ -13,6 +13,7 @@ pub mod odometry;
 pub mod particle_filter;
 pub mod pid;
 pub mod planning;
+pub mod pose_graph;
 pub mod progress_watchdog;
 pub mod pure_pursuit;
 pub mod ray_walk;
