@@ -7,6 +7,7 @@ pub mod forklift;
 pub mod frontiers;
 pub mod kinematics;
 pub mod least_squares;
+pub mod loop_closure;
 pub mod mapping;
 pub mod motion;
 pub mod odometry;

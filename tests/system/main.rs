@@ -24,6 +24,7 @@ mod forklift;
 mod forklift_cli;
 mod foxglove_console;
 mod goto;
+mod graph_slam;
 mod guard;
 mod maze_explore;
 mod maze_mcl;

@@ -33,7 +33,8 @@ pub use disambiguate::{DisambiguatingPath, MAX_PATH_M, choose_disambiguating_pat
 pub use estimate::{EstimateParams, PoseEstimate, estimate_pose};
 pub use global_match::{
     DistanceMap, Evidence, FreeSpace, GlobalMatchParams, GlobalMatcher, PoseMatch, distinct_poses,
-    evidence_check, inlier_fraction, keep_only_near, refine, reseed_around, tracked_evidence_check,
+    evidence_check, inlier_fraction, keep_only_near, refine, reseed_around, score_free,
+    tracked_evidence_check,
 };
 pub use init::{FreeCells, init_around, init_global};
 pub use keyframes::{KeyframePolicy, KeyframeViews, ScanKeyframes};

@@ -10,8 +10,10 @@
 //! * [`odometry`]: gyrodometry dead reckoning;
 //! * [`particle_filter`]: the particle filter's systems (action, sensor, resample, publish);
 //! * [`slam`] and [`mcl`]: the two particle-filter estimators (SLAM also maps, in
-//!   [`slam::slam_mapping_system`]).
+//!   [`slam::slam_mapping_system`]);
+//! * [`graph_slam`]: `slam`'s front end with a pose-graph back end (loop closure).
 
+pub mod graph_slam;
 pub mod mcl;
 pub mod odometry;
 pub mod particle_filter;
@@ -78,10 +80,11 @@ pub trait EstimatorPlugin: Sync {
 pub struct EstimatorKind(&'static dyn EstimatorPlugin);
 
 /// The estimators `--estimator` chooses from, the first the default.
-pub static STANDARD_ESTIMATORS: [EstimatorKind; 3] = [
+pub static STANDARD_ESTIMATORS: [EstimatorKind; 4] = [
     EstimatorKind::ODOMETRY,
     EstimatorKind::SLAM,
     EstimatorKind::MCL,
+    EstimatorKind::GRAPH_SLAM,
 ];
 
 impl EstimatorKind {
@@ -91,6 +94,8 @@ impl EstimatorKind {
     pub const SLAM: Self = Self(&slam::Slam);
     /// Monte Carlo localization on a known map (`--map`).
     pub const MCL: Self = Self(&mcl::Mcl);
+    /// SLAM's particle filter with a pose-graph back end (loop closure).
+    pub const GRAPH_SLAM: Self = Self(&graph_slam::GraphSlam);
 
     /// The estimator of `plugin` (one outside the standard list: a test's, a student's).
     pub const fn new(plugin: &'static dyn EstimatorPlugin) -> Self {
@@ -324,7 +329,7 @@ mod tests {
         assert_eq!(shifted.stream_name(), "estimator/shifted");
         // The standard list is what the command line offers, by name.
         let names: Vec<&str> = STANDARD_ESTIMATORS.iter().map(|e| e.name()).collect();
-        assert_eq!(names, ["odometry", "slam", "mcl"]);
+        assert_eq!(names, ["odometry", "slam", "mcl", "graph-slam"]);
         assert_eq!(EstimatorKind::named("mcl"), Some(EstimatorKind::MCL));
         assert_eq!(EstimatorKind::named("shifted"), None);
     }
