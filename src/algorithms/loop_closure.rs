@@ -16,9 +16,11 @@
 //!   `window_xy_base_m + window_xy_per_m * d`, heading `window_theta_base_rad +
 //!   window_theta_per_m * d` (each capped), `d` the path travelled between the two. The window
 //!   grows with the odometry chain's uncertainty, which grows with the path.
-//! - **Submap:** the candidate's keyframe and its chain neighbours within
-//!   `submap_half_span_m` of path, placed by the graph's poses, their scan endpoints marked on
-//!   a fine grid; its distance transform is what the scan is scored on.
+//! - **Submap:** every old node (off the recent chain) within the window plus
+//!   `submap_radius_m` of the new node's pose, in the frame of the nearest (the candidate),
+//!   placed by the graph's poses, their scan endpoints marked on a fine grid; its distance
+//!   transform is what the scan is scored on. It covers the whole window, so that an aliased
+//!   place cannot win where the true one was seen but left out.
 //! - **Verification:** the best pose in the window scores at least `min_score` (graded inlier
 //!   fraction, beams through the submap's free space), no distinct pose in the window scores
 //!   `ambiguity_ratio` of it (a unique peak), and it lies within the window around the chain's
@@ -58,8 +60,11 @@ pub struct LoopClosureParams {
     /// Candidates picked for one node are at least this much path apart (one per stretch of
     /// the old chain), m.
     pub candidate_spacing_m: f64,
-    /// A submap holds the candidate's chain neighbours within this much path, m.
-    pub submap_half_span_m: f64,
+    /// A submap holds every old node within the search window plus this of the new node, m
+    /// (about what the lidar sees around it).
+    pub submap_radius_m: f64,
+    /// ... the nearest this many.
+    pub submap_max_nodes: usize,
     /// Cell size of the submap's distance grid, m.
     pub submap_resolution_m: f64,
     /// Least graded inlier fraction of an accepted match.
@@ -86,11 +91,15 @@ impl Default for LoopClosureParams {
             window_theta_base_rad: 0.2,
             window_theta_per_m: 0.01,
             window_theta_max_rad: std::f64::consts::PI,
-            max_candidates: 2,
+            // One submap covers the whole window: the nearest old node is its frame.
+            max_candidates: 1,
             candidate_spacing_m: 3.0,
-            submap_half_span_m: 3.0,
+            submap_radius_m: 3.0,
+            submap_max_nodes: 80,
             submap_resolution_m: 0.025,
-            min_score: 0.55,
+            // Measured on generated mazes (tuning seeds 1-3): true closures scored 0.9 or more,
+            // an aliased one 0.75; in rooms true ones 0.73-0.97.
+            min_score: 0.8,
             ambiguity_ratio: 0.9,
             matcher: GlobalMatchParams {
                 inlier_distance_m: 0.1,
@@ -106,7 +115,9 @@ impl Default for LoopClosureParams {
                 free_space: true,
             },
             closure_std_xy_m: 0.03,
-            closure_std_theta_rad: 0.015,
+            // Closures' headings on maze tours disagreed with a front end good to 0.2 deg by
+            // up to 3 deg (short walls): 1.7 deg.
+            closure_std_theta_rad: 0.03,
         }
     }
 }
@@ -650,14 +661,21 @@ impl BackEndJob {
         let cap = (2.0 * lc.matcher.inlier_distance_m) as f32;
         for &c in &candidates {
             let here = self.travelled_m[c];
-            let members: Vec<usize> = (0..new)
-                .filter(|&m| {
-                    (self.travelled_m[m] - here).abs() <= lc.submap_half_span_m
-                        && self.travelled_m[new] - self.travelled_m[m] >= lc.min_travel_m
-                })
-                .collect();
             let path = self.travelled_m[new] - here;
-            let (window_xy, window_theta) = lc.window(path);
+            let (window_xy, _) = lc.window(path);
+            // Every old node that may have seen where the new one can be: the whole window,
+            // so that a true pose is in the submap whenever its place was seen before (a
+            // submap of one stretch of chain lets an aliased place win, unopposed).
+            let reach = window_xy + lc.submap_radius_m;
+            let mut members: Vec<(f64, usize)> = (0..new)
+                .filter(|&m| self.travelled_m[new] - self.travelled_m[m] >= lc.min_travel_m)
+                .map(|m| (poses[m].distance_to(&poses[new]), m))
+                .filter(|(d, _)| *d <= reach)
+                .collect();
+            members.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            members.truncate(lc.submap_max_nodes);
+            let members: Vec<usize> = members.into_iter().map(|(_, m)| m).collect();
+            let window_theta = lc.window(path).1;
             let margin = window_xy + 1.0;
             let verdict = Submap::build(
                 c,
