@@ -24,14 +24,16 @@
 //! - **Verification:** the best pose in the window scores at least `min_score` (graded inlier
 //!   fraction, beams through the submap's free space), no distinct pose in the window scores
 //!   `ambiguity_ratio` of it (a unique peak), and it lies within the window around the chain's
-//!   prediction (consistent with the odometry chain). After the optimisation, a closure that
+//!   prediction (consistent with the odometry chain); and it must disagree with that prediction
+//!   by `min_disagreement_sigmas` of its own noise (a closure that merely confirms the chain
+//!   adds only the matcher's noise). After the optimisation, a closure that
 //!   the robust loss turned down (weight under 0.5) is dropped and the graph optimised again.
 
 use super::mapping::{BeamDirections, BeamPoses, MappingParams, integrate_scan};
 use super::particle_filter::{
     DistanceMap, FreeSpace, GlobalMatchParams, GlobalMatcher, PoseMatch, refine, score_free,
 };
-use super::pose_graph::{Edge, EdgeKind, Mat3, OptimiseParams, PoseGraph, optimise};
+use super::pose_graph::{Edge, EdgeKind, Mat3, OptimiseParams, PoseGraph, edge_residual, optimise};
 use crate::algorithms::distance_transform::DistanceTransform;
 use crate::config::LidarMount;
 use crate::geometry::{Pose2, wrap_angle};
@@ -79,6 +81,9 @@ pub struct LoopClosureParams {
     pub closure_std_xy_m: f64,
     /// Standard deviation of a closure's heading, rad.
     pub closure_std_theta_rad: f64,
+    /// A verified closure enters the graph only if it disagrees with the chain's prediction
+    /// by at least this many of its own standard deviations (Mahalanobis).
+    pub min_disagreement_sigmas: f64,
 }
 
 impl Default for LoopClosureParams {
@@ -118,6 +123,10 @@ impl Default for LoopClosureParams {
             // Closures' headings on maze tours disagreed with a front end good to 0.2 deg by
             // up to 3 deg (short walls): 1.7 deg.
             closure_std_theta_rad: 0.03,
+            // A front end good to half a centimetre and 0.2 deg (the simulator's SLAM) gains
+            // nothing from a closure measured to a few millimetres and half a degree, and each
+            // one turns the map downstream by its heading error (maze seed 1: 0.55 -> 1.3 cm).
+            min_disagreement_sigmas: 3.0,
         }
     }
 }
@@ -337,6 +346,9 @@ pub enum Rejection {
     Ambiguous(f64),
     /// The best pose lies outside the window around the chain's prediction.
     InconsistentWithChain,
+    /// Verified, but it agrees with the chain within `min_disagreement_sigmas` of its own
+    /// noise: it confirms the front end and would only add the matcher's noise.
+    AgreesWithChain,
 }
 
 /// A verified match: the new node's pose in the submap's (centre node's) frame.
@@ -442,10 +454,10 @@ pub fn match_and_verify(
         points,
         &polished.pose,
         search.inlier_distance_m,
-        24,
+        45,
     );
-    if refined.distance_to(&polished.pose) <= 2.0 * fine_xy
-        && wrap_angle(refined.theta_rad - polished.pose.theta_rad).abs() <= 2.0 * fine_theta
+    if refined.distance_to(&polished.pose) <= 4.0 * fine_xy
+        && wrap_angle(refined.theta_rad - polished.pose.theta_rad).abs() <= 4.0 * fine_theta
     {
         polished.pose = refined;
     }
@@ -699,6 +711,18 @@ impl BackEndJob {
                     window_theta,
                     lc,
                 )
+            });
+            let verdict = verdict.and_then(|m| {
+                let e = edge_residual(&poses[c], &poses[new], &m.relative);
+                let info = lc.closure_information();
+                let s: f64 = (0..3)
+                    .map(|r| (0..3).map(|k| e[r] * info[r][k] * e[k]).sum::<f64>())
+                    .sum();
+                if s.sqrt() < lc.min_disagreement_sigmas {
+                    Err(Rejection::AgreesWithChain)
+                } else {
+                    Ok(m)
+                }
             });
             match verdict {
                 Ok(m) => {
@@ -1065,6 +1089,7 @@ mod tests {
             }),
             matcher: GlobalMatcher::default(),
         };
+        let job_without_drift = job.clone();
         let out = job.run();
         assert!(!out.closures.is_empty(), "{:?}", out.verdicts);
         let optimised = out.optimised.expect("optimised");
@@ -1074,6 +1099,21 @@ mod tests {
             "last node {after} m off after, {before} before"
         );
         assert!(out.map.is_some(), "the poses moved: the map is rebuilt");
+        // Without the drift the chain is right: the closure is verified but not added.
+        let mut exact = job_without_drift;
+        exact.graph.nodes.clone_from(&truth);
+        for (e, pair) in exact.graph.edges.iter_mut().zip(truth.windows(2)) {
+            e.measurement = pair[0].between(&pair[1]);
+        }
+        let out = exact.run();
+        assert!(out.closures.is_empty() && out.optimised.is_none());
+        assert!(
+            out.verdicts
+                .iter()
+                .any(|(_, v)| *v == Some(Rejection::AgreesWithChain)),
+            "{:?}",
+            out.verdicts
+        );
     }
 
     #[test]

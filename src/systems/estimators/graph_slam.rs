@@ -3,10 +3,11 @@
 //!
 //! - **Keyframes:** a node every `keyframe_distance_m` or `keyframe_rotation_rad` of the front
 //!   end's motion, keeping its scan (deskewed, robot frame) and its front-end pose. The odometry
-//!   edge between consecutive nodes is the front end's relative pose, with a stated
-//!   information: standard deviations `odometry_std_xy_m + odometry_std_xy_per_m * d` and
+//!   edge between consecutive nodes is the front end's relative pose, with a stated constant
+//!   motion model: standard deviations `odometry_std_xy_m + odometry_std_xy_per_m * d` and
 //!   `odometry_std_theta_rad + odometry_std_theta_per_rad * |dθ| + odometry_std_theta_per_m *
-//!   d` (the particle filter's own spread is overconfident, issue 20).
+//!   d` (`odometry_from_spread: true` takes the particle spreads instead, inflated 3 times;
+//!   measured worse).
 //! - **Back end** (`algorithms::loop_closure`): for each new node, candidates, submap match,
 //!   verification, optimisation (Huber on closures), the map rebuilt from every kept scan at
 //!   its node's optimised pose. It runs on a worker thread with owned inputs; its result is
@@ -63,6 +64,13 @@ pub struct GraphSlamParams {
     pub odometry_std_theta_per_rad: f64,
     /// ... plus this per metre driven, rad.
     pub odometry_std_theta_per_m: f64,
+    /// Odometry edges from the front end's spread (`true`: each node's particle spread,
+    /// `spread_inflation` times the root sum of squares of the two nodes', plus the zero-motion
+    /// floors) or from the constant motion model above (`false`).
+    pub odometry_from_spread: bool,
+    /// The particle filter's spread is overconfident (issue 20: its std within a factor of 3
+    /// of the true error is the goal), so it is inflated by this.
+    pub spread_inflation: f64,
     /// A back-end result is applied this many scans after its job started.
     pub apply_after_scans: u64,
     /// Candidates and verification.
@@ -85,6 +93,10 @@ impl Default for GraphSlamParams {
             odometry_std_theta_rad: 0.005,
             odometry_std_theta_per_rad: 0.05,
             odometry_std_theta_per_m: 0.01,
+            // The spread model made maze seed 1 worse (2.1 cm against 0.8 cm): the particle
+            // cloud's heading spread is not the relative error of consecutive nodes.
+            odometry_from_spread: false,
+            spread_inflation: 3.0,
             // Two scans as the evidence check's 0.2 s at 5.5 Hz, and one more: a job matches
             // two candidates and may optimise and rebuild.
             apply_after_scans: 3,
@@ -97,6 +109,24 @@ impl Default for GraphSlamParams {
 }
 
 impl GraphSlamParams {
+    /// The information of an odometry edge between nodes whose front-end spreads (std xy m,
+    /// std theta rad) are `a` and `b`, measuring `motion`.
+    pub fn edge_information(
+        &self,
+        motion: &Pose2,
+        a: (f64, f64),
+        b: (f64, f64),
+    ) -> crate::algorithms::pose_graph::Mat3 {
+        if !self.odometry_from_spread {
+            return self.odometry_information(motion);
+        }
+        let k = self.spread_inflation;
+        diagonal_information(
+            self.odometry_std_xy_m + k * a.0.hypot(b.0),
+            self.odometry_std_theta_rad + k * a.1.hypot(b.1),
+        )
+    }
+
     /// The information of an odometry edge measuring `motion`.
     pub fn odometry_information(&self, motion: &Pose2) -> crate::algorithms::pose_graph::Mat3 {
         let d = motion.x_m.hypot(motion.y_m);
@@ -158,6 +188,8 @@ pub struct GraphSlamState {
     pub front_end: Vec<Pose2>,
     /// Each node's front-end path from the start, m.
     pub travelled_m: Vec<f64>,
+    /// Each node's front-end spread: position std (m) and heading std (rad).
+    pub spread: Vec<(f64, f64)>,
     /// Each node's scan endpoints, robot frame.
     pub node_points: Vec<Arc<Vec<[f32; 2]>>>,
     /// Every scan of a filter update, placed relative to the node before it.
@@ -184,6 +216,7 @@ impl GraphSlamState {
             graph: PoseGraph::default(),
             front_end: Vec::new(),
             travelled_m: Vec::new(),
+            spread: Vec::new(),
             node_points: Vec::new(),
             map_scans: Vec::new(),
             stats: GraphSlamStats::default(),
@@ -198,7 +231,7 @@ impl GraphSlamState {
     }
 
     /// Add a node at front-end pose `pose` with `scan`; returns its index.
-    fn add_node(&mut self, pose: Pose2, scan: &KeptScan) -> usize {
+    fn add_node(&mut self, pose: Pose2, spread: (f64, f64), scan: &KeptScan) -> usize {
         let k = self.graph.nodes.len();
         if let Some(k1) = k.checked_sub(1) {
             let motion = self.front_end[k1].between(&pose);
@@ -208,13 +241,16 @@ impl GraphSlamState {
                 from: k1,
                 to: k,
                 measurement: motion,
-                information: self.params.odometry_information(&motion),
+                information: self
+                    .params
+                    .edge_information(&motion, self.spread[k1], spread),
                 kind: EdgeKind::Odometry,
             });
         } else {
             self.graph.nodes.push(pose);
         }
         self.front_end.push(pose);
+        self.spread.push(spread);
         self.travelled_m.push(self.path_m);
         let lc = &self.params.loop_closure;
         self.node_points.push(Arc::new(scan.endpoints(
@@ -404,7 +440,14 @@ pub fn graph_slam_system(
                 &robot.lidar_mount,
             );
             if state.is_keyframe(&pose) {
-                state.add_node(pose, &kept);
+                let spread = filter.estimate.as_ref().map_or((0.0, 0.0), |(e, _)| {
+                    let c = &e.covariance;
+                    (
+                        c[0][0].max(c[1][1]).max(0.0).sqrt(),
+                        c[2][2].max(0.0).sqrt(),
+                    )
+                });
+                state.add_node(pose, spread, &kept);
                 new_node = true;
             }
             if let Some(node) = state.front_end.len().checked_sub(1) {
