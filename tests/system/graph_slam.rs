@@ -122,7 +122,7 @@ fn graph_slam_closes_loops_on_a_generated_tour_no_worse_than_slam_and_is_determi
     let slam = position_rms(&slam_out);
     let graph = position_rms(&graph_out);
     println!(
-        "position RMS: slam {slam:.4} m, graph-slam {graph:.4} m ({closures} closures applied)"
+        "position RMS: slam {slam:.4} m, graph-slam {graph:.4} m ({closures} closures verified)"
     );
     // No worse than slam: a closure is measured to millimetres, the front end to half a
     // centimetre, so each closure may move the estimate by a millimetre either way.
