@@ -614,11 +614,14 @@ fn port_calibration(firmware: Firmware) {
     assert!(last.is_zero(), "calibration ends stopped: {last:?}");
     drop(mbot);
 
-    // The square before and after, each on a fresh board with the same mismatch, all six runs
-    // at once (they share the machine's load). The closed loop on encoder odometry hides
-    // part of a wheel mismatch (the encoders see it); what is left shows as the square's
-    // largest deviation from the ideal: measured 12-17 mm before and 4-10 mm after, with
-    // single runs up to 3 mm (before) and 6 mm (after, under load 8) off their group.
+    // The square before and after, each on a fresh board with the same mismatch, a pair at a
+    // time: run k before and run k after at once, so that each pair shares the machine's
+    // load, and two real-time runs compete for the cores rather than six (all six at once
+    // under a loaded test binary once gave one run after 18 mm, far off its group). The
+    // closed loop on encoder odometry hides part of a wheel mismatch (the encoders see it);
+    // what is left shows as the square's largest deviation from the ideal: measured 12-17 mm
+    // before and 4-10 mm after, with single runs up to 3 mm (before) and 6 mm (after, under
+    // load 8) off their group.
     let config_dir = dir.join("config");
     botlab::config::ConfigSet::write_defaults(&config_dir, true).expect("defaults");
     std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
@@ -626,34 +629,30 @@ fn port_calibration(firmware: Firmware) {
     const RUNS: usize = 3;
     // (true end error, max deviation) per run.
     type Runs = Vec<(f64, f64)>;
-    let (before, after): (Runs, Runs) = std::thread::scope(|scope| {
-        let spawn = |name: String, extra: Vec<String>| {
-            let config = config.clone();
-            scope.spawn(move || {
-                let board = EmulatedMbot::spawn(config).expect("mbot emulator");
-                let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
-                square_on(&board, None, &name, &extra)
-            })
-        };
-        let before: Vec<_> = (0..RUNS)
-            .map(|k| spawn(format!("before-{k}-{}", other(firmware).0), Vec::new()))
-            .collect();
-        let after: Vec<_> = (0..RUNS)
-            .map(|k| {
-                spawn(
-                    format!("after-{k}-{}", other(firmware).0),
-                    vec!["--config".into(), config_arg.clone()],
-                )
-            })
-            .collect();
-        let join = |handles: Vec<std::thread::ScopedJoinHandle<'_, (f64, f64)>>| {
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("square run"))
-                .collect::<Vec<_>>()
-        };
-        (join(before), join(after))
-    });
+    let (mut before, mut after): (Runs, Runs) = (Vec::new(), Vec::new());
+    for k in 0..RUNS {
+        let (b, a) = std::thread::scope(|scope| {
+            let spawn = |name: String, extra: Vec<String>| {
+                let config = config.clone();
+                scope.spawn(move || {
+                    let board = EmulatedMbot::spawn(config).expect("mbot emulator");
+                    let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+                    square_on(&board, None, &name, &extra)
+                })
+            };
+            let b = spawn(format!("before-{k}-{}", other(firmware).0), Vec::new());
+            let a = spawn(
+                format!("after-{k}-{}", other(firmware).0),
+                vec!["--config".into(), config_arg.clone()],
+            );
+            (
+                b.join().expect("square run before"),
+                a.join().expect("square run after"),
+            )
+        });
+        before.push(b);
+        after.push(a);
+    }
     let mean = |runs: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64| {
         runs.iter().map(pick).sum::<f64>() / runs.len() as f64
     };
