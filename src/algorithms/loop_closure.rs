@@ -196,26 +196,16 @@ pub fn deskew_scan(
     scan_pose: &Pose2,
     mount: &LidarMount,
 ) -> KeptScan {
-    let n = ranges_m.len().min(angles_rad.len()).min(beam_poses.len());
-    let (mx, my) = (mount.x_m, mount.y_m);
-    let mut out = KeptScan {
-        ranges_m: Vec::with_capacity(n),
-        angles_rad: Vec::with_capacity(n),
-    };
-    for i in 0..n {
-        let (r, a) = (ranges_m[i], angles_rad[i]);
-        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
-            out.ranges_m.push(r);
-            out.angles_rad.push(a);
-            continue;
-        }
-        let relative = scan_pose.between(&beam_poses[i]);
-        let (s, c) = f64::from(a).sin_cos();
-        let (qx, qy) = relative.transform_point(mx + f64::from(r) * c, my + f64::from(r) * s);
-        let (dx, dy) = (qx - mx, qy - my);
-        out.ranges_m.push(dx.hypot(dy) as f32);
-        out.angles_rad.push(dy.atan2(dx) as f32);
-    }
+    let mut out = KeptScan::default();
+    super::deskew::deskew_beams_into(
+        ranges_m,
+        angles_rad,
+        beam_poses,
+        scan_pose,
+        mount,
+        &mut out.ranges_m,
+        &mut out.angles_rad,
+    );
     out
 }
 

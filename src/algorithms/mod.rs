@@ -2,6 +2,7 @@
 //! hardware; each is unit-tested on its own.
 
 pub mod collision_guard;
+pub mod deskew;
 pub mod distance_transform;
 pub mod forklift;
 pub mod frontiers;

@@ -348,25 +348,16 @@ pub fn pf_sensor_system(
 /// the scan's time. No-return and bad beams are copied unchanged (the sensor model skips
 /// them).
 fn deskew(scan: &LidarScan, robot: &RobotConfig, filter: &mut ParticleFilter) {
-    let n = scan.common_len().min(filter.beam_odometry.len());
-    let (mx, my) = (robot.lidar_mount.x_m, robot.lidar_mount.y_m);
-    filter.deskewed_ranges_m.clear();
-    filter.deskewed_angles_rad.clear();
-    for i in 0..n {
-        let (r, a) = (scan.ranges_m[i], scan.angles_rad[i]);
-        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
-            filter.deskewed_ranges_m.push(r);
-            filter.deskewed_angles_rad.push(a);
-            continue;
-        }
-        let relative = filter.scan_odometry.between(&filter.beam_odometry[i]);
-        let (s, c) = f64::from(a).sin_cos();
-        let (ex, ey) = (mx + f64::from(r) * c, my + f64::from(r) * s);
-        let (qx, qy) = relative.transform_point(ex, ey);
-        let (dx, dy) = (qx - mx, qy - my);
-        filter.deskewed_ranges_m.push(dx.hypot(dy) as f32);
-        filter.deskewed_angles_rad.push(dy.atan2(dx) as f32);
-    }
+    let n = scan.common_len();
+    crate::algorithms::deskew::deskew_beams_into(
+        &scan.ranges_m[..n],
+        &scan.angles_rad[..n],
+        &filter.beam_odometry,
+        &filter.scan_odometry,
+        &robot.lidar_mount,
+        &mut filter.deskewed_ranges_m,
+        &mut filter.deskewed_angles_rad,
+    );
 }
 
 /// Resampling (low variance, KLD-adaptive count, augmented-MCL injection on a known map),
