@@ -19,6 +19,7 @@
 pub mod cluttered;
 pub mod corridor;
 pub mod maze;
+pub mod objects;
 pub mod office;
 pub mod open;
 pub mod rooms;
@@ -33,6 +34,7 @@ use thiserror::Error;
 pub use cluttered::{ClutteredParams, generate_cluttered};
 pub use corridor::{CorridorParams, generate_corridor};
 pub use maze::{MazeParams, generate_maze};
+pub use objects::{CratePlacement, GoalZone, TagPlacement, WorldObjects};
 pub use office::{OfficeParams, generate_office};
 pub use open::{OpenParams, generate_open};
 pub use rooms::{RoomsParams, generate_rooms};
