@@ -8,6 +8,7 @@ use botlab::geometry::Pose2;
 use botlab::resources::Clock;
 use botlab::sim::lidar::SimLidar;
 use botlab::systems::TrajectoryRecorder;
+use botlab::worlds::footprint::Footprint;
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use std::hint::black_box;
@@ -63,5 +64,51 @@ fn lidar_revolution(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, square_mission, lidar_revolution);
+/// The same revolution with ten crates standing in the room (world files, issue 22): what
+/// the exact crate test adds to every beam.
+fn lidar_revolution_with_crates(c: &mut Criterion) {
+    let options = SimOptions::default();
+    let setup = SimSetup::load(&options).expect("embedded defaults load");
+    let sim: &SimConfig = &setup.configs.sim;
+    let mount = LidarMount {
+        x_m: 0.0,
+        y_m: 0.0,
+        yaw_rad: 0.0,
+    };
+    let crates: Vec<Footprint> = (0..10)
+        .map(|k| {
+            let a = f64::from(k) * 0.63;
+            Footprint::new(
+                Pose2::new(0.5 + 1.2 * a.cos(), 0.5 + 1.0 * a.sin(), a),
+                0.12,
+            )
+        })
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let period = 1.0 / sim.lidar.rotation_rate_hz;
+    c.bench_function("lidar_revolution_360_beams_10_crates", |b| {
+        let mut lidar = SimLidar::default();
+        let mut t = 0.0;
+        b.iter(|| {
+            t += period;
+            black_box(lidar.advance_recording(
+                t,
+                &Pose2::new(0.5, 0.5, 0.3),
+                &setup.world,
+                &crates,
+                &sim.lidar,
+                &mount,
+                &mut rng,
+                None,
+            ))
+        })
+    });
+}
+
+criterion_group!(
+    benches,
+    square_mission,
+    lidar_revolution,
+    lidar_revolution_with_crates
+);
 criterion_main!(benches);

@@ -131,7 +131,10 @@ pub fn calibrate_sim(
     let mut floor = OccupancyGrid::new(-30.0, -30.0, 1200, 1200, 0.05);
     floor.cells.fill(-127);
     // The simulated robot alone: no core stack, the sweep drives the motors directly.
-    let mut app = AppBuilder::new(configs, seed).build(Platform::Sim { world: floor });
+    let mut app = AppBuilder::new(configs, seed).build(Platform::Sim {
+        world: floor,
+        objects: Default::default(),
+    });
     app.world.init_resource::<ForcedDuty>();
     // In Record: after Actuate, where the simulated board wrote its own duty, and before
     // the next tick's physics reads it (the rig needs no simulator system by name).

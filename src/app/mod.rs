@@ -71,6 +71,15 @@ pub enum RunError {
     Replay(#[from] crate::replay::ReplayError),
 }
 
+impl From<crate::worlds::WorldLoadError> for RunError {
+    fn from(e: crate::worlds::WorldLoadError) -> Self {
+        match e {
+            crate::worlds::WorldLoadError::Map(e) => Self::Map(e),
+            crate::worlds::WorldLoadError::File(e) => Self::Config(e),
+        }
+    }
+}
+
 impl RunError {
     /// A bad value of `option`.
     pub fn argument(option: &'static str, message: impl Into<String>) -> Self {
@@ -97,6 +106,8 @@ pub enum Platform {
     Sim {
         /// The world grid.
         world: OccupancyGrid,
+        /// The world's tags, crates and goal zone.
+        objects: crate::worlds::WorldObjects,
     },
     /// The real MBot through its device links.
     Hardware(HardwareLinks),
@@ -174,7 +185,7 @@ impl<'a> AppBuilder<'a> {
         // SLAM's map takes the world's geometry in simulation (so maps and the truth compare
         // cell for cell), `slam.ron`'s around the start on the robot.
         let slam_geometry = match &platform {
-            Platform::Sim { world } => *world.geometry(),
+            Platform::Sim { world, .. } => *world.geometry(),
             Platform::Hardware(_) => slam_map_geometry(&configs.slam, &self.start),
             Platform::Replay { slam_geometry, .. } => *slam_geometry,
         };
@@ -201,12 +212,13 @@ impl<'a> AppBuilder<'a> {
             });
         }
         match platform {
-            Platform::Sim { world } => {
+            Platform::Sim { world, objects } => {
                 // The simulator's model is truth about the simulated robot: only simulated
                 // worlds get it.
                 app.world.insert_resource(configs.sim.clone());
                 app.add_plugin(&SimPlugin {
                     world,
+                    objects,
                     start: self.start,
                 });
             }

@@ -161,6 +161,69 @@ pub struct RunSummary {
     /// The Kümmerle relation metric's headline (`replay LOG --relations FILE`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relations: Option<crate::eval::relations::RelationsHeadline>,
+    /// Where the world file's crates ended, true (sim in a world with crates only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub crates: Vec<CrateRecord>,
+}
+
+/// A crate at the end of a simulated run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CrateRecord {
+    /// The world file's id.
+    pub id: u32,
+    /// Centre x, m.
+    pub x_m: f64,
+    /// Centre y, m.
+    pub y_m: f64,
+    /// Heading, rad.
+    pub yaw_rad: f64,
+    /// Height of its bottom, m (0 on the floor).
+    pub z_m: f64,
+    /// The crate it stands on, if any.
+    pub on: Option<u32>,
+    /// On the fork at the end.
+    pub carried: bool,
+}
+
+/// The crates' true end poses (none outside the simulator).
+fn crate_records(app: &RobotApp) -> Vec<CrateRecord> {
+    let Some(crates) = app.world.get_resource::<crate::sim::crates::SimCrates>() else {
+        return Vec::new();
+    };
+    crates
+        .crates
+        .iter()
+        .map(|c| CrateRecord {
+            id: c.placement.id,
+            x_m: c.pose.x_m,
+            y_m: c.pose.y_m,
+            yaw_rad: c.pose.theta_rad,
+            z_m: c.z_m,
+            on: c.on,
+            carried: c.carried,
+        })
+        .collect()
+}
+
+/// The world's objects as `map.png` draws them: the crates where they ended.
+fn objects_at_end(app: &RobotApp) -> crate::worlds::WorldObjects {
+    let Some(objects) = app.world.get_resource::<crate::sim::SimObjects>() else {
+        return crate::worlds::WorldObjects::default();
+    };
+    let mut objects = objects.0.clone();
+    if let Some(crates) = app.world.get_resource::<crate::sim::crates::SimCrates>() {
+        objects.crates = crates
+            .crates
+            .iter()
+            .map(|c| crate::worlds::CratePlacement {
+                x: c.pose.x_m,
+                y: c.pose.y_m,
+                yaw: c.pose.theta_rad,
+                ..c.placement
+            })
+            .collect();
+    }
+    objects
 }
 
 /// The particle filter at the end of a run.
@@ -318,6 +381,7 @@ pub fn summarize(
             .get_resource::<crate::systems::watchdog::Watchdog>()
             .map(|w| w.watchdog.report),
         relations: None,
+        crates: crate_records(app),
     }
 }
 
@@ -433,6 +497,7 @@ fn write_pictures(app: &mut RobotApp, dir: &Path) -> Result<(), super::pictures:
         robot_map,
         mapping: builds_map(app),
         world,
+        objects: objects_at_end(app),
         ..MapSources::default()
     }
     .picture();

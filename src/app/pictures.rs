@@ -6,6 +6,7 @@
 
 use crate::map::{CellClass, OccupancyGrid};
 use crate::systems::run_series::SeriesSample;
+use crate::worlds::WorldObjects;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -27,6 +28,12 @@ pub mod colours {
     pub const PARTICLES: [u8; 3] = [220, 20, 60];
     /// Frontier cells.
     pub const FRONTIERS: [u8; 3] = [190, 0, 190];
+    /// AprilTags on the walls.
+    pub const TAGS: [u8; 3] = [0, 190, 210];
+    /// Crates, at their end poses.
+    pub const CRATES: [u8; 3] = [150, 90, 30];
+    /// The goal zone's outline.
+    pub const GOAL_ZONE: [u8; 3] = [230, 190, 0];
 }
 
 /// What `map.png` shows. Empty layers are left out of the picture and the legend.
@@ -42,6 +49,8 @@ pub struct MapLayers {
     pub particles: Vec<[f64; 2]>,
     /// Frontier cells, m.
     pub frontiers: Vec<[f64; 2]>,
+    /// The world's tags, crates (at their end poses) and goal zone.
+    pub objects: WorldObjects,
 }
 
 /// Where `map.png` takes its layers and its background from: what a run has at its end, and
@@ -64,6 +73,8 @@ pub struct MapSources<'a> {
     pub mapping: bool,
     /// What to draw on without a robot map: the simulated world, if known.
     pub world: Option<OccupancyGrid>,
+    /// The world's tags, crates (where they ended) and goal zone, drawn over the map.
+    pub objects: WorldObjects,
 }
 
 /// At most about this many points of a path are drawn: more would only slow the drawing.
@@ -97,6 +108,7 @@ impl MapSources<'_> {
         }
         layers.planned_path = self.planned_path.to_vec();
         layers.particles = self.particles;
+        layers.objects = self.objects;
         let map = match self.robot_map {
             Some(map) => {
                 if self.mapping {
@@ -227,6 +239,30 @@ pub fn write_map_png(
         for p in &layers.particles {
             draw(root.draw(&Circle::new(to_px(p), 1, rgb(colours::PARTICLES).filled())))?;
         }
+        let objects = &layers.objects;
+        if let Some(zone) = &objects.goal_zone {
+            let h = 0.5 * zone.size_m;
+            let corners = [[-h, -h], [h, -h], [h, h], [-h, h], [-h, -h]]
+                .map(|[dx, dy]| to_px(&[zone.x + dx, zone.y + dy]));
+            draw(root.draw(&PathElement::new(
+                corners.to_vec(),
+                rgb(colours::GOAL_ZONE).stroke_width(2),
+            )))?;
+        }
+        for c in &objects.crates {
+            let corners: Vec<(i32, i32)> = c.footprint().corners().iter().map(to_px).collect();
+            draw(root.draw(&Polygon::new(corners, rgb(colours::CRATES).filled())))?;
+        }
+        for t in &objects.tags {
+            // A bar along the wall face, at least a few pixels long to be seen.
+            let half = (0.5 * t.size_m).max(1.5 * g.resolution_m);
+            let (s, c) = t.yaw.sin_cos();
+            let ends = [-half, half].map(|d| to_px(&[t.x - d * s, t.y + d * c]));
+            draw(root.draw(&PathElement::new(
+                ends.to_vec(),
+                rgb(colours::TAGS).stroke_width(3),
+            )))?;
+        }
         // Scale bar: 1 m (or the map's width when smaller), bottom left.
         let bar_m = if g.width_m() >= 1.5 { 1.0 } else { 0.1 };
         let bar_px = (bar_m / g.resolution_m * f64::from(scale)).round() as i32;
@@ -283,6 +319,9 @@ pub fn write_map_png(
             colours::FRONTIERS,
             !layers.frontiers.is_empty(),
         )?;
+        entry("tags", colours::TAGS, !objects.tags.is_empty())?;
+        entry("crates", colours::CRATES, !objects.crates.is_empty())?;
+        entry("goal zone", colours::GOAL_ZONE, objects.goal_zone.is_some())?;
         draw(root.present())?;
     }
     image::save_buffer(path, &buffer, width, height, image::ExtendedColorType::Rgb8)

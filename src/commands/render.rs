@@ -10,6 +10,7 @@ use crate::recording::labels::RecordedRun as RunLabels;
 use crate::recording::telemetry::{self, ParticleStats, WheelSpeeds};
 use crate::replay::{McapFile, Recovered};
 use crate::systems::run_series::{RunSeries, SeriesSample};
+use crate::worlds::WorldObjects;
 use foxglove::Decode;
 use foxglove::messages::{Grid, PoseInFrame, PosesInFrame};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -299,14 +300,23 @@ impl RecordedRun {
 }
 
 /// The world a simulated run drove in, when the recording names one that can be loaded
-/// (the embedded world, or a map file still where it was).
-fn recorded_world(labels: &BTreeMap<String, String>) -> Option<OccupancyGrid> {
+/// (the embedded world, or a map or world file still where it was), with its tags and goal
+/// zone: the recording does not hold where its crates ended, so they are left out.
+fn recorded_world(labels: &BTreeMap<String, String>) -> Option<(OccupancyGrid, WorldObjects)> {
     let name = RunLabels::from_metadata(labels).ok()?.world;
     let name = name.as_str();
     if name == super::args::EMBEDDED_WORLD_NAME {
-        return crate::map::parse_map(super::args::EMBEDDED_WORLD_TEXT, name).ok();
+        let grid = crate::map::parse_map(super::args::EMBEDDED_WORLD_TEXT, name).ok()?;
+        return Some((grid, WorldObjects::default()));
     }
-    crate::map::load_map_file(Path::new(name)).ok()
+    let (grid, objects) = crate::worlds::load_world(Path::new(name)).ok()?;
+    Some((
+        grid,
+        WorldObjects {
+            crates: Vec::new(),
+            ..objects
+        },
+    ))
 }
 
 /// `botlab render`: read the recording, write `map.png` and `plots/` into the output folder.
@@ -362,10 +372,15 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
         missing("/particle_stats", "the particle filter plot");
     }
     let trajectory = run.trajectory();
+    let recorded = recorded_world(&run.labels);
+    let objects = recorded
+        .as_ref()
+        .map(|(_, o)| o.clone())
+        .unwrap_or_default();
     let world = match run.map {
         Some(_) => None,
         None => {
-            let world = recorded_world(&run.labels);
+            let world = recorded.map(|(grid, _)| grid);
             report.left_out.push(format!(
                 "{name} has no /map: {}",
                 if world.is_some() {
@@ -385,6 +400,7 @@ pub fn run_render(options: &RenderOptions) -> Result<RenderReport, RenderError> 
         robot_map: run.map.clone(),
         mapping: estimator.is_some_and(|e| e.builds_map),
         world,
+        objects,
     }
     .picture();
     let map_png = out_dir.join("map.png");

@@ -21,13 +21,15 @@ use crate::sim::collision::{Solid, disc_contact};
 use crate::sim::kidnap::Kidnap;
 use crate::sim::reach::Reachable;
 use crate::systems::{Mission, TrajectoryRecorder};
+use crate::worlds::WorldObjects;
 use std::path::PathBuf;
 use std::time::{Instant, SystemTime};
 
 /// Everything `botlab sim` takes from the command line.
 #[derive(clap::Args, Clone, Debug)]
 pub struct SimOptions {
-    /// World map (.map or ROS .yaml); default: the embedded rooms world.
+    /// World: a map (.map or ROS .yaml), or a world file (.ron: a map with tags, crates and
+    /// a goal zone, see docs/worlds.md); default: the embedded rooms world.
     #[arg(long)]
     pub world: Option<PathBuf>,
     /// Start pose X,Y,THETA in metres and radians: the true and the estimated start.
@@ -152,6 +154,30 @@ pub fn check_start(
     )
 }
 
+/// The robot's disc at `pose` must not stand on a crate of the world. The error names
+/// `option`.
+pub fn check_clear_of_crates(
+    option: &'static str,
+    objects: &WorldObjects,
+    world_name: &str,
+    pose: Pose2,
+    robot_radius_m: f64,
+) -> Result<(), RunError> {
+    match objects.crates.iter().find(|c| {
+        c.footprint()
+            .overlaps_disc(pose.x_m, pose.y_m, robot_radius_m)
+    }) {
+        Some(c) => Err(RunError::argument(
+            option,
+            format!(
+                "({:.3}, {:.3}) puts the robot on crate {} of {world_name} (at ({}, {}))",
+                pose.x_m, pose.y_m, c.id, c.x, c.y
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Inputs of a simulated run, loaded and checked.
 #[derive(Clone, Debug)]
 pub struct SimSetup {
@@ -161,6 +187,8 @@ pub struct SimSetup {
     pub world: OccupancyGrid,
     /// Where the world came from.
     pub world_name: String,
+    /// The world's tags, crates and goal zone (none for a plain map).
+    pub objects: WorldObjects,
     /// Waypoints for a `path` mission.
     pub waypoints: Vec<Waypoint>,
     /// The robot's known map (`mcl`).
@@ -177,10 +205,14 @@ impl SimSetup {
             check_time_limit("--max-sim-time", limit)?;
         }
         let configs = ConfigSet::load(options.config_dir.as_deref())?;
-        let (world, world_name) = match &options.world {
-            Some(path) => (crate::map::load_map_file(path)?, path.display().to_string()),
+        let (world, objects, world_name) = match &options.world {
+            Some(path) => {
+                let (grid, objects) = crate::worlds::load_world(path)?;
+                (grid, objects, path.display().to_string())
+            }
             None => (
                 crate::map::parse_map(EMBEDDED_WORLD_TEXT, EMBEDDED_WORLD_NAME)?,
+                WorldObjects::default(),
                 EMBEDDED_WORLD_NAME.to_string(),
             ),
         };
@@ -188,6 +220,13 @@ impl SimSetup {
         let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
         check_start(
             &world,
+            &world_name,
+            options.start,
+            configs.robot.robot_radius_m,
+        )?;
+        check_clear_of_crates(
+            "--start",
+            &objects,
             &world_name,
             options.start,
             configs.robot.robot_radius_m,
@@ -235,6 +274,7 @@ impl SimSetup {
             configs,
             world,
             world_name,
+            objects,
             waypoints,
             known_map,
             time_limit_s,
@@ -260,6 +300,7 @@ pub fn build_sim_app(
         })
         .build(Platform::Sim {
             world: setup.world.clone(),
+            objects: setup.objects.clone(),
         });
     if let Some(kidnap) = options.kidnap {
         app.world.insert_resource(kidnap);

@@ -4,6 +4,9 @@
 
 use crate::app::{RunError, write_new_file};
 use crate::config::ConfigSet;
+use crate::worlds::WorldObjects;
+use crate::worlds::placing::{ObjectCounts, place_objects};
+use crate::worlds::world_file::world_file_text;
 use crate::worlds::{
     ClutteredParams, CorridorParams, GeneratedWorld, MazeParams, OfficeParams, OpenParams,
     RoomsParams, SymmetricParams, Symmetry, check_tour, generate_cluttered, generate_corridor,
@@ -36,6 +39,18 @@ pub enum WorldCommand {
 }
 
 impl WorldCommand {
+    fn seed(&self) -> u64 {
+        match self {
+            Self::Maze(o) => o.seed,
+            Self::Rooms(o) => o.seed,
+            Self::Office(o) => o.seed,
+            Self::Cluttered(o) => o.seed,
+            Self::Corridor(o) => o.seed,
+            Self::Open(o) => o.seed,
+            Self::Symmetric(o) => o.seed,
+        }
+    }
+
     fn output(&self) -> &OutputArgs {
         match self {
             Self::Maze(options) => &options.output,
@@ -62,6 +77,26 @@ pub struct OutputArgs {
     /// default: the embedded defaults.
     #[arg(long = "config")]
     pub config_dir: Option<PathBuf>,
+    /// AprilTags to put on the walls (0 to 200), written with the crates and the goal zone
+    /// into world.ron beside world.map (see docs/worlds.md).
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    pub tags: u32,
+    /// Crates to put on the floor where the robot can reach them (0 to 50), into world.ron.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    pub crates: u32,
+    /// A goal zone for the crates, into world.ron.
+    #[arg(long)]
+    pub goal_zone: bool,
+}
+
+impl OutputArgs {
+    fn object_counts(&self) -> ObjectCounts {
+        ObjectCounts {
+            tags: self.tags,
+            crates: self.crates,
+            goal_zone: self.goal_zone,
+        }
+    }
 }
 
 /// What `botlab world maze` takes.
@@ -464,22 +499,44 @@ pub fn generate(command: &WorldCommand) -> Result<GeneratedWorld, RunError> {
     Ok(world)
 }
 
-/// Writes `world` into `out`: world.map, start.txt (`X,Y,THETA`, as `--start` takes it) and
-/// tour.txt (a waypoint file, as `--waypoints` takes it). Returns the files written.
+/// The tags, crates and goal zone `command` asks for in `world` (None when it asks for
+/// none), placed from its seed; errors name the option.
+pub fn generate_objects(
+    command: &WorldCommand,
+    world: &GeneratedWorld,
+) -> Result<Option<WorldObjects>, RunError> {
+    let counts = command.output().object_counts();
+    if counts.is_empty() {
+        return Ok(None);
+    }
+    let configs = ConfigSet::load(command.output().config_dir.as_deref())?;
+    let planner = configs.planner.mission_params(configs.robot.robot_radius_m);
+    place_objects(world, &planner, command.seed(), counts)
+        .map(Some)
+        .map_err(|e| RunError::argument(e.option, e.message))
+}
+
+/// Writes `world` into `out`: world.map, start.txt (`X,Y,THETA`, as `--start` takes it),
+/// tour.txt (a waypoint file, as `--waypoints` takes it) and, with `objects`, world.ron (the
+/// world file naming world.map). Returns the files written.
 pub fn write_world(
     world: &GeneratedWorld,
+    objects: Option<&WorldObjects>,
     out: &Path,
     force: bool,
-) -> Result<[PathBuf; 3], RunError> {
+) -> Result<Vec<PathBuf>, RunError> {
     std::fs::create_dir_all(out).map_err(|e| RunError::Output {
         what: format!("--out {}", out.display()),
         message: e.to_string(),
     })?;
-    let files = [
+    let mut files = vec![
         out.join("world.map"),
         out.join("start.txt"),
         out.join("tour.txt"),
     ];
+    if objects.is_some() {
+        files.push(out.join("world.ron"));
+    }
     // Refuse before writing any, so that a refused run leaves the folder as it was.
     for file in &files {
         if file.exists() && !force {
@@ -508,7 +565,10 @@ pub fn write_world(
     for p in &world.tour {
         tour.push_str(&format!("{} {}\n", p[0], p[1]));
     }
-    let texts = [crate::map::write_map(&world.grid), start, tour];
+    let mut texts = vec![crate::map::write_map(&world.grid), start, tour];
+    if let Some(objects) = objects {
+        texts.push(world_file_text("world.map", objects));
+    }
     for (file, text) in files.iter().zip(&texts) {
         write_new_file("--out", file, text, true)?;
     }
@@ -518,8 +578,10 @@ pub fn write_world(
 /// `botlab world KIND`: generate, check and write; exit 2 for a bad option.
 pub fn main(command: &WorldCommand) -> ExitCode {
     let output = command.output();
-    let written = generate(command)
-        .and_then(|world| write_world(&world, &output.out, output.force).map(|f| (world, f)));
+    let written = generate(command).and_then(|world| {
+        let objects = generate_objects(command, &world)?;
+        write_world(&world, objects.as_ref(), &output.out, output.force).map(|f| (world, f))
+    });
     let (world, files) = match written {
         Ok(w) => w,
         Err(e) => {
@@ -528,19 +590,23 @@ pub fn main(command: &WorldCommand) -> ExitCode {
         }
     };
     let s = world.start;
-    let [map, start, tour] = &files;
+    let (map, tour) = (&files[0], &files[2]);
+    // With objects, the world file is what `--world` takes.
+    let world_arg = files.get(3).unwrap_or(map);
     super::print_out(&format!(
-        "{}\nstart {},{},{}; tour of {} points, {:.2} m\nwrote {}, {}, {}\nrun it: botlab sim --world {} --start {},{},{} --mission path --waypoints {}\n",
+        "{}\nstart {},{},{}; tour of {} points, {:.2} m\nwrote {}\nrun it: botlab sim --world {} --start {},{},{} --mission path --waypoints {}\n",
         world.description,
         s.x_m,
         s.y_m,
         s.theta_rad,
         world.tour.len(),
         world.tour_length_m(),
-        map.display(),
-        start.display(),
-        tour.display(),
-        map.display(),
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        world_arg.display(),
         s.x_m,
         s.y_m,
         s.theta_rad,

@@ -15,7 +15,7 @@ pub use files::*;
 pub use registry::{CONFIG_FILES, ConfigEntry, ConfigSet, is_editor_temp_file};
 pub use watcher::{ConfigWatcher, ReloadOutcome};
 
-pub(crate) use parse::field_line;
+pub(crate) use parse::{field_line, parse_ron};
 
 use bevy_ecs::prelude::Resource;
 use serde::Serialize;

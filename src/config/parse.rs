@@ -152,15 +152,61 @@ pub(crate) fn field_position(text: &str, dotted: &str) -> Option<(usize, usize)>
         .collect();
     let (mut line, mut column) = (0, 0);
     for part in dotted.split('.') {
+        // `crates[2]`: the key, then its list's third element.
+        let (key, index) = match part.split_once('[') {
+            Some((key, rest)) => (key, rest.strip_suffix(']')?.parse::<usize>().ok()),
+            None => (part, None),
+        };
         (line, column) = (line..lines.len()).find_map(|i| {
             let from = if i == line { column } else { 0 };
             lines
                 .get(i)
-                .and_then(|l| find_key(l, part, from))
+                .and_then(|l| find_key(l, key, from))
                 .map(|end| (i, end))
         })?;
+        if let Some(index) = index {
+            (line, column) = list_element(&lines, (line, column), index)?;
+        }
     }
     Some((line + 1, column))
+}
+
+/// Line and byte column of the start of element `index` of the first list `[ ... ]` at or
+/// after `from` (0-based line and byte column), skipping brackets inside strings.
+fn list_element(lines: &[&str], from: (usize, usize), index: usize) -> Option<(usize, usize)> {
+    let (mut depth, mut seen, mut in_string, mut expect_element) = (0usize, 0usize, false, false);
+    for (i, line) in lines.iter().enumerate().skip(from.0) {
+        let start = if i == from.0 { from.1 } else { 0 };
+        for (at, c) in line.get(start..)?.char_indices() {
+            if in_string {
+                in_string = c != '"';
+                continue;
+            }
+            if depth == 1 && expect_element && !c.is_whitespace() && c != ']' {
+                if seen == index {
+                    return Some((i, start + at));
+                }
+                seen += 1;
+                expect_element = false;
+            }
+            match c {
+                '"' => in_string = true,
+                '[' | '(' | '{' => {
+                    depth += 1;
+                    expect_element |= depth == 1;
+                }
+                ']' | ')' | '}' => {
+                    depth = depth.checked_sub(1)?;
+                    if depth == 0 {
+                        return None;
+                    }
+                }
+                ',' if depth == 1 => expect_element = true,
+                _ => {}
+            }
+        }
+    }
+    None
 }
 
 /// Byte offset just past the first whole-identifier `key` followed by `:` at or after `from`.

@@ -13,7 +13,7 @@ mod grid;
 mod occupancy_grid;
 mod ros_format;
 #[cfg(test)]
-mod test_support;
+pub(crate) mod test_support;
 pub mod test_worlds;
 
 pub use botlab_format::*;

@@ -3,7 +3,9 @@
 //! Kinematic, not dynamic: with torque on the fork moves towards the goal at a constant
 //! speed and stops on it; an obstruction (a jammed fork) stops it one unit short and makes
 //! it report a stall load. Load is a fixed level per situation, which is all
-//! [`Forklift`](crate::algorithms::forklift::Forklift) looks at.
+//! [`Forklift`](crate::algorithms::forklift::Forklift) looks at, plus a payload: the crates
+//! on the fork add their weight's share of the torque (`payload_permille`, set by the
+//! simulator's crates, `sim.ron`'s `fork.crate_load_permille` per crate).
 //!
 //! Units: positions in XL-320 units (0..=1023 over 0..300 degrees, ~0.29 deg/unit), speed in
 //! units/s, load in per-mille of max torque, time in seconds.
@@ -38,6 +40,9 @@ pub struct SimForkliftServo {
     pub obstruction: Option<u16>,
     /// |Present Load| after the last step, per-mille of max torque.
     pub load_permille: u16,
+    /// What the fork carries adds this to the load while torque is on, per-mille of max
+    /// torque (the crates' weight; the lever arm is taken as constant over the travel).
+    pub payload_permille: u16,
 }
 
 impl SimForkliftServo {
@@ -52,6 +57,7 @@ impl SimForkliftServo {
             speed_units_s: DEFAULT_SPEED_UNITS_S,
             obstruction: None,
             load_permille: 0,
+            payload_permille: 0,
         }
     }
 
@@ -100,9 +106,9 @@ impl SimForkliftServo {
         self.load_permille = if blocked {
             STALL_LOAD_PERMILLE
         } else if next == target {
-            HOLDING_LOAD_PERMILLE
+            HOLDING_LOAD_PERMILLE.saturating_add(self.payload_permille)
         } else {
-            MOVING_LOAD_PERMILLE
+            MOVING_LOAD_PERMILLE.saturating_add(self.payload_permille)
         };
     }
 

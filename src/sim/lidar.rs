@@ -8,7 +8,9 @@ use crate::components::LidarScan;
 use crate::config::{LidarModel, LidarMount};
 use crate::geometry::{Pose2, wrap_angle};
 use crate::map::OccupancyGrid;
+use crate::sim::crates::cast_to_crates;
 use crate::sim::metrics::SimLidarCoverage;
+use crate::worlds::footprint::Footprint;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -92,18 +94,20 @@ impl SimLidar {
         mount: &LidarMount,
         rng: &mut ChaCha8Rng,
     ) -> Option<LidarScan> {
-        self.advance_recording(until_s, pose, world, model, mount, rng, None)
+        self.advance_recording(until_s, pose, world, &[], model, mount, rng, None)
     }
 
-    /// [`SimLidar::advance`], also marking in `coverage` (over `world`'s cells) the wall cell
-    /// each reported return truly ended on (the cell hit, not the noisy endpoint; dropped and
-    /// out-of-range beams mark nothing).
+    /// [`SimLidar::advance`] in a world with `crates` standing in it (they block the beams as
+    /// walls do), also marking in `coverage` (over `world`'s cells) the wall cell each
+    /// reported return truly ended on (the cell hit, not the noisy endpoint; dropped and
+    /// out-of-range beams, and returns from a crate, mark nothing).
     #[allow(clippy::too_many_arguments)]
     pub fn advance_recording(
         &mut self,
         until_s: f64,
         pose: &Pose2,
         world: &OccupancyGrid,
+        crates: &[Footprint],
         model: &LidarModel,
         mount: &LidarMount,
         rng: &mut ChaCha8Rng,
@@ -122,7 +126,10 @@ impl SimLidar {
             let angle_robot = wrap_angle(mount.yaw_rad - cw);
             let (sx, sy) = pose.transform_point(mount.x_m, mount.y_m);
             let heading = pose.theta_rad + angle_robot;
-            let hit = cast_to_solid(world, sx, sy, heading, model.max_range_m);
+            let wall = cast_to_solid(world, sx, sy, heading, model.max_range_m);
+            let on_crate = cast_to_crates(crates, sx, sy, heading, model.max_range_m)
+                .filter(|&c| wall.is_none_or(|w| c < w));
+            let hit = on_crate.or(wall);
             let dropped =
                 model.dropout_probability > 0.0 && rng.random_bool(model.dropout_probability);
             let range = match hit {
@@ -137,6 +144,7 @@ impl SimLidar {
                 _ => 0.0,
             };
             if range > 0.0
+                && on_crate.is_none()
                 && let (Some(coverage), Some(true_range)) = (coverage.as_deref_mut(), hit)
             {
                 // The ray enters the wall cell at `true_range`: a hair further is inside it.
@@ -295,6 +303,7 @@ mod tests {
                 0.2,
                 &Pose2::default(),
                 &world,
+                &[],
                 &model(),
                 &mount,
                 &mut rng,
@@ -322,11 +331,53 @@ mod tests {
             0.2,
             &Pose2::default(),
             &world,
+            &[],
             &dropped,
             &mount,
             &mut rng,
             Some(&mut none),
         );
         assert_eq!(none.count(), 0, "dropped beams saw nothing");
+    }
+
+    #[test]
+    fn a_crate_blocks_the_beams_and_is_not_counted_as_wall_coverage() {
+        let mount = LidarMount {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: 0.0,
+        };
+        let world = room();
+        let crates = [Footprint::new(Pose2::new(0.5, 0.0, 0.0), 0.12)];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut coverage = SimLidarCoverage::for_world(&world);
+        let scan = SimLidar::default()
+            .advance_recording(
+                0.2,
+                &Pose2::default(),
+                &world,
+                &crates,
+                &model(),
+                &mount,
+                &mut rng,
+                Some(&mut coverage),
+            )
+            .expect("one revolution");
+        // Straight ahead the crate's face at 0.44 m, not the east wall at 0.95 m.
+        assert!(
+            (f64::from(scan.ranges_m[0]) - 0.44).abs() < 1e-6,
+            "{}",
+            scan.ranges_m[0]
+        );
+        assert!(
+            !coverage.is_seen(39, 20),
+            "the wall behind the crate is not seen"
+        );
+        // Away from the crate the beams are those of the empty room.
+        let empty = SimLidar::default()
+            .advance(0.2, &Pose2::default(), &world, &model(), &mount, &mut rng)
+            .expect("one revolution");
+        assert_eq!(scan.ranges_m[25..75], empty.ranges_m[25..75]);
+        assert_ne!(scan.ranges_m[0], empty.ranges_m[0]);
     }
 }

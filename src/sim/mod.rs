@@ -10,6 +10,7 @@
 
 pub mod collision;
 pub mod control_board;
+pub mod crates;
 pub mod forklift;
 pub mod kidnap;
 pub mod lidar;
@@ -31,6 +32,7 @@ use crate::geometry::Pose2;
 use crate::map::OccupancyGrid;
 use crate::resources::{Clock, RunSeed, stream_rng};
 use crate::schedule::{RobotPlugin, RobotSystems};
+use crate::worlds::WorldObjects;
 use bevy_ecs::prelude::*;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -68,6 +70,11 @@ impl SimRng {
 #[derive(Resource, Clone, Debug)]
 pub struct SimWorld(pub OccupancyGrid);
 
+/// The world file's tags, crates (as placed) and goal zone: the simulator's, and the
+/// outputs' (`map.png`); the crates as they move are [`crates::SimCrates`].
+#[derive(Resource, Clone, Debug, Default)]
+pub struct SimObjects(pub WorldObjects);
+
 /// Simulator state not visible to the robot.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct SimState {
@@ -85,6 +92,30 @@ pub struct SimState {
 /// The simulated forklift servo (truth: its exact position and any obstruction).
 #[derive(Resource, Clone, Debug)]
 pub struct SimForklift(pub forklift::SimForkliftServo);
+
+/// Sense, after the fork has moved: the crates the fork lifts, carries or puts down, and the
+/// load they put on the servo (felt from the next step on).
+pub fn sim_crates_system(
+    robot_config: Res<RobotConfig>,
+    sim: Res<SimConfig>,
+    mut crates: ResMut<crates::SimCrates>,
+    mut servo: ResMut<SimForklift>,
+    query: Query<&TruePose, With<Robot>>,
+) {
+    if crates.crates.is_empty() {
+        return;
+    }
+    let forklift = &robot_config.forklift;
+    let height = crates::fork_height_m(
+        servo.0.position,
+        forklift.lowered_position,
+        forklift.raised_position,
+        sim.fork.lift_height_m,
+    );
+    for truth in &query {
+        servo.0.payload_permille = crates.step_fork(&truth.0, height, &sim.fork);
+    }
+}
 
 /// Sense: move the simulated fork over the last period and report it like the servo would.
 pub fn sim_forklift_sense_system(
@@ -131,11 +162,15 @@ pub struct SimPlugin {
     pub world: OccupancyGrid,
     /// True start pose.
     pub start: Pose2,
+    /// The world's tags, crates and goal zone.
+    pub objects: WorldObjects,
 }
 
 impl RobotPlugin for SimPlugin {
     fn build(&self, world: &mut World, schedule: &mut Schedule) {
         world.insert_resource(SimWorld(self.world.clone()));
+        world.insert_resource(crates::SimCrates::new(&self.objects.crates));
+        world.insert_resource(SimObjects(self.objects.clone()));
         let seed = world.get_resource::<RunSeed>().map_or(0, |s| s.0);
         world.insert_resource(SimRng::for_seed(seed));
         world.init_resource::<SimState>();
@@ -163,6 +198,7 @@ impl RobotPlugin for SimPlugin {
                 sim_sense_system,
                 kidnap::sim_kidnap_system,
                 sim_forklift_sense_system,
+                sim_crates_system,
             )
                 .chain()
                 .in_set(RobotSystems::Sense),
@@ -196,6 +232,7 @@ pub fn sim_sense_system(
     robot_config: Res<RobotConfig>,
     sim: Res<SimConfig>,
     world: Res<SimWorld>,
+    crates: Res<crates::SimCrates>,
     mut state: ResMut<SimState>,
     mut stats: ResMut<SimStats>,
     mut rng: ResMut<SimRng>,
@@ -245,12 +282,9 @@ pub fn sim_sense_system(
                 pose.theta_rad + w * h,
             );
             heading_change += w * h;
-            let blocked = collision::disc_collides(
-                &world.0,
-                moved.x_m,
-                moved.y_m,
-                robot_config.robot_radius_m,
-            );
+            let radius = robot_config.robot_radius_m;
+            let blocked = collision::disc_collides(&world.0, moved.x_m, moved.y_m, radius)
+                || crates.blocks_disc(moved.x_m, moved.y_m, radius);
             if blocked {
                 // The disc may still turn in place; the wheels spin against the wall.
                 truth.0 = Pose2::new(pose.x_m, pose.y_m, moved.theta_rad);
@@ -270,6 +304,7 @@ pub fn sim_sense_system(
                 t0 + f64::from(k) * h,
                 &truth.0,
                 &world.0,
+                crates.obstacles(),
                 &sim.lidar,
                 &geometry.lidar_mount,
                 rng,

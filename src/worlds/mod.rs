@@ -18,12 +18,15 @@
 
 pub mod cluttered;
 pub mod corridor;
+pub mod footprint;
 pub mod maze;
 pub mod objects;
 pub mod office;
 pub mod open;
+pub mod placing;
 pub mod rooms;
 pub mod symmetric;
+pub mod world_file;
 
 use crate::algorithms::planning::{PlannerParams, PlanningGrid, segment_is_safe};
 use crate::geometry::Pose2;
@@ -39,6 +42,7 @@ pub use office::{OfficeParams, generate_office};
 pub use open::{OpenParams, generate_open};
 pub use rooms::{RoomsParams, generate_rooms};
 pub use symmetric::{SymmetricParams, Symmetry, generate_symmetric};
+pub use world_file::{WorldLoadError, load_world};
 
 /// Cell side of every generated world, m (the shipped worlds' resolution).
 pub const RESOLUTION_M: f64 = 0.05;

@@ -15,6 +15,7 @@ mod carmen;
 mod cli;
 mod config_errors;
 mod config_hot_reload;
+mod crates;
 mod determinism;
 mod emulators_smoke;
 mod eval;

@@ -20,15 +20,19 @@ use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
 use botlab::components::FilterInit;
 use botlab::config::SimConfig;
 use botlab::sim::control_board::SimControlBoard;
+use botlab::sim::crates::SimCrates;
 use botlab::sim::{
-    SimForklift, SimLidarCoverage, SimRng, SimState, SimWorld, TruePose, TruthMetrics,
+    SimForklift, SimLidarCoverage, SimObjects, SimRng, SimState, SimWorld, TruePose, TruthMetrics,
 };
 use botlab::systems::{EstimatorKind, TrajectoryRecorder};
 use std::path::{Path, PathBuf};
 
-const TRUTH_NAMES: [&str; 10] = [
+const TRUTH_NAMES: [&str; 12] = [
     "TruePose",
     "SimWorld",
+    // Where the world's crates truly are, and the world file's objects as placed.
+    "SimCrates",
+    "SimObjects",
     "SimState",
     "SimForklift",
     "SimControlBoard",
@@ -197,6 +201,8 @@ fn truth_ids(world: &bevy_ecs::world::World) -> Vec<(&'static str, ComponentId)>
         ("SimRng", world.component_id::<SimRng>()),
         ("TruthMetrics", world.component_id::<TruthMetrics>()),
         ("SimLidarCoverage", world.component_id::<SimLidarCoverage>()),
+        ("SimCrates", world.component_id::<SimCrates>()),
+        ("SimObjects", world.component_id::<SimObjects>()),
     ];
     ids.into_iter()
         .filter_map(|(name, id)| id.map(|id| (name, id)))

@@ -63,6 +63,7 @@ fn step_response(name: &str, linear_m_s: f64, angular_rad_s: f64) -> (Response, 
     let configs = ConfigSet::load(None).expect("embedded defaults");
     let mut app = AppBuilder::new(&configs, 1).build(Platform::Sim {
         world: free_world(),
+        objects: Default::default(),
     });
     let robot = app
         .world

@@ -11,5 +11,5 @@ pub use calibration::*;
 pub use control::*;
 pub use planner::*;
 pub use robot::*;
-pub use sim::{GyroModel, LidarModel, MotorModel, SimConfig, TrueGeometry};
+pub use sim::{ForkModel, GyroModel, LidarModel, MotorModel, SimConfig, TrueGeometry};
 pub use slam::*;

@@ -50,6 +50,39 @@ pub struct LidarModel {
     pub min_range_m: f64,
 }
 
+/// The simulated fork's tines and what a crate weighs on them (see `src/sim/crates.rs`).
+/// A crate whose near face's middle lies in the box `tines_start_m..tines_start_m +
+/// pickup_depth_m` ahead of the robot's centre and within `width_m / 2` of its axis, square
+/// to the fork, while the fork is down, is lifted when the fork rises.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForkModel {
+    /// Where the tines begin, ahead of the robot's centre, m.
+    pub tines_start_m: f64,
+    /// How deep past the tines' start a crate's near face may lie and still be lifted, m.
+    pub pickup_depth_m: f64,
+    /// Width of the box the near face's middle must lie in, m.
+    pub width_m: f64,
+    /// The tines' height at robot.ron's `raised_position`, m (0 at `lowered_position`,
+    /// linear between).
+    pub lift_height_m: f64,
+    /// What one crate adds to the servo's Present Load, per-mille of max torque.
+    pub crate_load_permille: u16,
+}
+
+impl Default for ForkModel {
+    /// The shipped `sim.ron`'s fork, for a `sim.ron` written before the fork was modelled.
+    fn default() -> Self {
+        Self {
+            tines_start_m: 0.09,
+            pickup_depth_m: 0.05,
+            width_m: 0.10,
+            lift_height_m: 0.15,
+            crate_load_permille: 150,
+        }
+    }
+}
+
 /// The simulated robot's true geometry. It differs from the nominal `robot.ron` as a real
 /// MBot's does (wheels a little unequal, the track not quite as measured, the lidar a few mm
 /// off), so that odometry computed with the nominal values drifts.
@@ -85,6 +118,9 @@ pub struct SimConfig {
     pub gyro: GyroModel,
     /// Lidar model.
     pub lidar: LidarModel,
+    /// The fork's tines and the crates' weight on them.
+    #[serde(default)]
+    pub fork: ForkModel,
 }
 
 impl ConfigFile for SimConfig {
@@ -200,5 +236,27 @@ impl ConfigFile for SimConfig {
             0.0,
             self.lidar.max_range_m,
         );
+        let f = &self.fork;
+        c.range("fork.tines_start_m", f.tines_start_m, 0.0, 1.0);
+        c.range("fork.pickup_depth_m", f.pickup_depth_m, 0.001, 0.5);
+        c.range("fork.width_m", f.width_m, 0.01, 1.0);
+        c.range("fork.lift_height_m", f.lift_height_m, 0.01, 1.0);
+        c.range(
+            "fork.crate_load_permille",
+            f64::from(f.crate_load_permille),
+            0.0,
+            500.0,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fork_default_is_the_shipped_sim_ron() {
+        let shipped = SimConfig::embedded().expect("embedded sim.ron");
+        assert_eq!(shipped.fork, ForkModel::default());
     }
 }

@@ -315,6 +315,7 @@ mod tests {
             })
             .build(crate::app::Platform::Sim {
                 world: OccupancyGrid::new(-2.0, -2.0, 80, 80, 0.05),
+                objects: Default::default(),
             });
         for _ in 0..5 {
             app.step();
