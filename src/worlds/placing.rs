@@ -142,8 +142,8 @@ pub fn place_objects(
         };
         crates.push(CratePlacement {
             id: i + 1,
-            x: p[0],
-            y: p[1],
+            x: short_decimal(p[0]),
+            y: short_decimal(p[1]),
             yaw: 0.0,
             size_m: CRATE_SIDE_M,
             tag: counts.tags + i,
@@ -271,8 +271,8 @@ fn place_goal_zone(
                 let far = (p[0] - start[0]).hypot(p[1] - start[1]) >= min_distance;
                 if far && all_free(p, 0.5 * side) {
                     return Ok(GoalZone {
-                        x: p[0],
-                        y: p[1],
+                        x: short_decimal(p[0]),
+                        y: short_decimal(p[1]),
                         size_m: side,
                     });
                 }

@@ -238,3 +238,30 @@ fn a_crate_put_down_over_another_is_stacked_on_it_and_both_lift_together() {
     assert!(crates.iter().all(|c| c.carried));
     assert!(crates[0].z_m > crates[1].z_m + 0.11, "still stacked");
 }
+
+#[test]
+fn the_shipped_world_file_loads_and_a_start_on_a_crate_is_refused() {
+    let world = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("maps/rooms_crates.ron");
+    let options = SimOptions {
+        world: Some(world.clone()),
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("maps/rooms_crates.ron loads");
+    assert_eq!(
+        (setup.objects.tags.len(), setup.objects.crates.len()),
+        (4, 3)
+    );
+    assert!(setup.objects.goal_zone.is_some());
+    let on_crate = SimOptions {
+        world: Some(world),
+        start: Pose2::new(1.05, -1.0, 0.0),
+        ..SimOptions::default()
+    };
+    let e = SimSetup::load(&on_crate)
+        .expect_err("the robot on crate 1")
+        .to_string();
+    assert!(
+        e.starts_with("--start: (1.050, -1.000) puts the robot on crate 1"),
+        "{e}"
+    );
+}
