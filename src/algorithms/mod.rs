@@ -1,6 +1,8 @@
 //! Pure algorithms on plain data. Nothing here knows about the ECS, the simulator or the
 //! hardware; each is unit-tested on its own.
 
+pub mod apriltag;
+pub mod camera;
 pub mod collision_guard;
 pub mod deskew;
 pub mod distance_transform;

@@ -3,8 +3,8 @@
 
 use super::watcher::{ReloadOutcome, reload};
 use super::{
-    CalibrationConfig, ConfigError, ConfigFile, ControlConfig, PlannerConfig, RobotConfig,
-    SimConfig, SlamConfig,
+    CalibrationConfig, CameraConfig, ConfigError, ConfigFile, ControlConfig, PlannerConfig,
+    RobotConfig, SimConfig, SlamConfig,
 };
 use bevy_ecs::world::World;
 use std::path::{Path, PathBuf};
@@ -108,6 +108,8 @@ config_files! {
     slam: SlamConfig,
     /// The A* planner.
     planner: PlannerConfig,
+    /// The camera and its simulation.
+    camera: CameraConfig,
 }
 
 /// Editor temp and backup files that appear beside a file being saved (vim's `.swp` and its

@@ -77,7 +77,8 @@ fn the_registry_lists_every_file_once_and_init_writes_each_one() {
             "sim.ron",
             "calibration.ron",
             "slam.ron",
-            "planner.ron"
+            "planner.ron",
+            "camera.ron"
         ]
     );
     let dir = temp_dir("init");

@@ -1,6 +1,7 @@
 //! The configuration file types, one module per file.
 
 mod calibration;
+mod camera;
 mod control;
 mod planner;
 mod robot;
@@ -8,6 +9,7 @@ mod sim;
 mod slam;
 
 pub use calibration::*;
+pub use camera::*;
 pub use control::*;
 pub use planner::*;
 pub use robot::*;

@@ -1,0 +1,100 @@
+//! AprilTag detection per 640 x 480 frame, one thread (issue 22's goal: at most 15 ms median):
+//! a rendered frame with one 0.08 m tag at 1 m, and a tag-free frame of a test world.
+
+use botlab::algorithms::apriltag::TagDetector;
+use botlab::algorithms::camera::test_scenes::{random_tag_free_view, robot_viewing_tag, tag_room};
+use botlab::algorithms::camera::{Renderer, SceneView};
+use botlab::config::{CameraConfig, ConfigFile};
+use botlab::resources::stream_rng;
+use criterion::{Criterion, criterion_group, criterion_main};
+use image::GrayImage;
+use std::hint::black_box;
+
+// Only `thread_cpu_ns` of the shared helper is used here (the detector runs on its worker).
+#[allow(dead_code)]
+#[path = "common/cpu_time.rs"]
+mod cpu_time;
+use cpu_time::thread_cpu_ns;
+
+/// A frame of the tag room with the tag at 1 m, 20 degrees off its normal, and a tag-free
+/// frame of the identical-rooms world.
+fn frames() -> (GrayImage, GrayImage) {
+    let config = CameraConfig::embedded().expect("embedded camera.ron");
+    let mut renderer = Renderer::new(config.camera());
+    let s = &config.sim;
+    let (grid, tag) = tag_room(5, 0.08);
+    let tags = [tag];
+    let scene = SceneView {
+        grid: &grid,
+        tags: &tags,
+        crates: &[],
+        wall_height_m: s.wall_height_m,
+        wall_tag_centre_z_m: s.wall_tag_centre_z_m,
+        crate_tag_fraction: s.crate_tag_fraction,
+    };
+    let robot = robot_viewing_tag(&tag, &config.mount, 1.0, 0.35, 0.1);
+    let mut rng = stream_rng(1, "bench/apriltag");
+    let with_tag = renderer.render(&scene, &config.mount.world_from_camera(&robot), s, &mut rng);
+    let world = botlab::map::test_worlds::identical_rooms();
+    let (robot, crates) = random_tag_free_view(&world, &mut rng);
+    let scene = SceneView {
+        grid: &world,
+        tags: &[],
+        crates: &crates,
+        ..scene
+    };
+    let tag_free = renderer.render(&scene, &config.mount.world_from_camera(&robot), s, &mut rng);
+    (with_tag, tag_free)
+}
+
+/// Median on-CPU time per detection over 21 batches of 100 ms, on the detector's worker
+/// (kornia's stages run there) plus the calling thread.
+fn report_cpu_time(name: &str, detector: &mut TagDetector, frame: &GrayImage) {
+    let mut per_call_ms = Vec::new();
+    for _ in 0..21 {
+        let (Some(own), Some(worker)) = (thread_cpu_ns(), detector.on_worker(thread_cpu_ns)) else {
+            return;
+        };
+        let mut calls = 0u32;
+        let spent = loop {
+            black_box(detector.detect(frame));
+            calls += 1;
+            let (Some(a), Some(b)) = (thread_cpu_ns(), detector.on_worker(thread_cpu_ns)) else {
+                return;
+            };
+            let spent = (a - own) + (b - worker);
+            if spent > 100_000_000 {
+                break spent;
+            }
+        };
+        per_call_ms.push(spent as f64 / 1e6 / f64::from(calls));
+    }
+    per_call_ms.sort_by(f64::total_cmp);
+    println!(
+        "{name}: median on-CPU time {:.2} ms per frame",
+        per_call_ms[10]
+    );
+}
+
+fn apriltag(c: &mut Criterion) {
+    let (with_tag, tag_free) = frames();
+    let config = CameraConfig::embedded().expect("embedded camera.ron");
+    let mut detector =
+        TagDetector::new(config.width, config.height, &config.detector).expect("detector");
+    assert_eq!(detector.detect(&with_tag).len(), 1, "the tag is found");
+    c.bench_function("apriltag_640x480_tag_at_1m", |b| {
+        b.iter(|| black_box(detector.detect(black_box(&with_tag))))
+    });
+    c.bench_function("apriltag_640x480_tag_free", |b| {
+        b.iter(|| black_box(detector.detect(black_box(&tag_free))))
+    });
+    report_cpu_time("apriltag_640x480_tag_at_1m", &mut detector, &with_tag);
+    report_cpu_time("apriltag_640x480_tag_free", &mut detector, &tag_free);
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = apriltag
+}
+criterion_main!(benches);
