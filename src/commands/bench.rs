@@ -148,6 +148,11 @@ pub struct BenchReport {
     pub planning_grid_us: StageTiming,
     /// How often the planning grid is rebuilt, Hz (`1 / replan.period_s`).
     pub planning_rate_hz: f64,
+    /// AprilTag detection on one simulated camera frame (`camera.ron`'s size and detector;
+    /// a 0.08 m tag at 1 m), on one thread.
+    pub tag_detection_us: StageTiming,
+    /// The camera's frame rate, Hz (`camera.ron`'s `rate_hz`).
+    pub camera_rate_hz: f64,
 }
 
 impl BenchReport {
@@ -172,6 +177,11 @@ impl BenchReport {
     /// Median planning-grid rebuild at the replan rate, as a fraction of one core.
     pub fn planning_load(&self) -> f64 {
         self.planning_grid_us.median * 1e-6 * self.planning_rate_hz
+    }
+
+    /// Median tag detection at the camera's rate, as a fraction of one core.
+    pub fn tag_detection_load(&self) -> f64 {
+        self.tag_detection_us.median * 1e-6 * self.camera_rate_hz
     }
 
     /// The human-readable table, with the budget against the lidar rate.
@@ -244,11 +254,18 @@ impl BenchReport {
             self.planning_rate_hz,
             100.0 * self.planning_load(),
         );
+        let _ = writeln!(
+            out,
+            "        tag detection (camera) {:.1} us per frame at {:.1} Hz = {:.2} % of one core, besides",
+            self.tag_detection_us.median,
+            self.camera_rate_hz,
+            100.0 * self.tag_detection_load(),
+        );
         out
     }
 
     /// Every stage with its name, in table order.
-    pub fn stages(&self) -> [(&'static str, StageTiming); 8] {
+    pub fn stages(&self) -> [(&'static str, StageTiming); 9] {
         [
             ("sensor_model", self.sensor_model_us),
             ("action_model", self.action_model_us),
@@ -258,6 +275,7 @@ impl BenchReport {
             ("distance_transform", self.distance_transform_us),
             ("map_refresh", self.map_refresh_us),
             ("planning_grid", self.planning_grid_us),
+            ("tag_detection", self.tag_detection_us),
         ]
     }
 }
@@ -269,6 +287,7 @@ pub fn run_bench(
     options: &BenchOptions,
     slam: &crate::config::SlamConfig,
     planner: &crate::config::PlannerConfig,
+    camera: &crate::config::CameraConfig,
     robot_radius_m: f64,
 ) -> Result<BenchReport, RunError> {
     if options.particles == 0 || options.particles > MAX_PARTICLES {
@@ -454,6 +473,7 @@ pub fn run_bench(
             black_box(grid.region_count());
         },
     );
+    let tag_detection_us = time_tag_detection(camera)?;
 
     Ok(BenchReport {
         map: map_name,
@@ -474,7 +494,45 @@ pub fn run_bench(
         map_refresh_us,
         planning_grid_us,
         planning_rate_hz: 1.0 / planner.replan.period_s,
+        tag_detection_us,
+        camera_rate_hz: camera.rate_hz,
     })
+}
+
+/// Times the AprilTag detector on a rendered frame of a 0.08 m tag at 1 m, 20 degrees off
+/// its normal (`camera.ron`'s camera, detector and image model).
+fn time_tag_detection(camera: &crate::config::CameraConfig) -> Result<StageTiming, RunError> {
+    use crate::algorithms::apriltag::TagDetector;
+    use crate::algorithms::camera::test_scenes::{robot_viewing_tag, tag_room};
+    use crate::algorithms::camera::{Renderer, SceneView};
+    let s = &camera.sim;
+    let (grid, tag) = tag_room(5, 0.08);
+    let tags = [tag];
+    let scene = SceneView {
+        grid: &grid,
+        tags: &tags,
+        crates: &[],
+        wall_height_m: s.wall_height_m,
+        wall_tag_centre_z_m: s.wall_tag_centre_z_m,
+        crate_tag_fraction: s.crate_tag_fraction,
+    };
+    let robot = robot_viewing_tag(&tag, &camera.mount, 1.0, 0.35, 0.1);
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED);
+    let frame = Renderer::new(camera.camera()).render(
+        &scene,
+        &camera.mount.world_from_camera(&robot),
+        s,
+        &mut rng,
+    );
+    let mut detector = TagDetector::new(camera.width, camera.height, &camera.detector)
+        .map_err(|e| RunError::argument("camera.ron", e.to_string()))?;
+    Ok(time_stage(
+        &mut detector,
+        |_| {},
+        |d| {
+            black_box(d.detect(&frame));
+        },
+    ))
 }
 
 /// The sequential sensor model, or the parallel one in a chosen pool.
@@ -636,7 +694,13 @@ pub fn main(options: &BenchOptions) -> std::process::ExitCode {
         }
     };
     let radius = configs.robot.robot_radius_m;
-    let report = match run_bench(options, &configs.slam, &configs.planner, radius) {
+    let report = match run_bench(
+        options,
+        &configs.slam,
+        &configs.planner,
+        &configs.camera,
+        radius,
+    ) {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: {e}");

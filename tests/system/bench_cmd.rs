@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
-const STAGES: [&str; 8] = [
+const STAGES: [&str; 9] = [
     "sensor_model",
     "action_model",
     "resample",
@@ -16,6 +16,7 @@ const STAGES: [&str; 8] = [
     "distance_transform",
     "map_refresh",
     "planning_grid",
+    "tag_detection",
 ];
 
 fn botlab(args: &[&str]) -> Output {
@@ -89,6 +90,10 @@ fn assert_document(doc: &serde_json::Value, particles: u64, threads: u64, parall
     );
     assert!(
         doc["planning_rate_hz"].as_f64().is_some_and(|r| r > 0.0),
+        "{doc}"
+    );
+    assert!(
+        doc["camera_rate_hz"].as_f64().is_some_and(|r| r > 0.0),
         "{doc}"
     );
 }
