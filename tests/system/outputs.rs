@@ -141,6 +141,7 @@ fn a_rerun_from_the_copied_config_folder_reproduces_the_trajectory() {
         names,
         [
             "calibration.ron",
+            "camera.ron",
             "control.ron",
             "planner.ron",
             "robot.ron",
