@@ -24,14 +24,7 @@ fn frames() -> (GrayImage, GrayImage) {
     let s = &config.sim;
     let (grid, tag) = tag_room(5, 0.08);
     let tags = [tag];
-    let scene = SceneView {
-        grid: &grid,
-        tags: &tags,
-        crates: &[],
-        wall_height_m: s.wall_height_m,
-        wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-        crate_tag_fraction: s.crate_tag_fraction,
-    };
+    let scene = SceneView::new(&grid, &tags, &[], s);
     let robot = robot_viewing_tag(&tag, &config.mount, 1.0, 0.35, 0.1);
     let mut rng = stream_rng(1, "bench/apriltag");
     let with_tag = renderer.render(&scene, &config.mount.world_from_camera(&robot), s, &mut rng);

@@ -18,14 +18,7 @@ fn render(c: &mut Criterion) {
     let s = config.sim;
     let (grid, tag) = tag_room(5, 0.08);
     let tags = [tag];
-    let scene = SceneView {
-        grid: &grid,
-        tags: &tags,
-        crates: &[],
-        wall_height_m: s.wall_height_m,
-        wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-        crate_tag_fraction: s.crate_tag_fraction,
-    };
+    let scene = SceneView::new(&grid, &tags, &[], &s);
     let pose =
         config
             .mount

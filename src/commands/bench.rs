@@ -508,14 +508,7 @@ fn time_tag_detection(camera: &crate::config::CameraConfig) -> Result<StageTimin
     let s = &camera.sim;
     let (grid, tag) = tag_room(5, 0.08);
     let tags = [tag];
-    let scene = SceneView {
-        grid: &grid,
-        tags: &tags,
-        crates: &[],
-        wall_height_m: s.wall_height_m,
-        wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-        crate_tag_fraction: s.crate_tag_fraction,
-    };
+    let scene = SceneView::new(&grid, &tags, &[], s);
     let robot = robot_viewing_tag(&tag, &camera.mount, 1.0, 0.35, 0.1);
     let mut rng = ChaCha8Rng::seed_from_u64(SEED);
     let frame = Renderer::new(camera.camera()).render(

@@ -29,14 +29,7 @@ fn view_of_tag(
 ) -> View {
     let (grid, tag) = tag_room(17, 0.08);
     let tags = [tag];
-    let scene = SceneView {
-        grid: &grid,
-        tags: &tags,
-        crates: &[],
-        wall_height_m: params.wall_height_m,
-        wall_tag_centre_z_m: params.wall_tag_centre_z_m,
-        crate_tag_fraction: params.crate_tag_fraction,
-    };
+    let scene = SceneView::new(&grid, &tags, &[], params);
     let robot = robot_viewing_tag(&tag, mount, distance, angle, look_offset);
     let pose = mount.world_from_camera(&robot);
     let mut rng = stream_rng(seed, "test/apriltag");

@@ -124,14 +124,7 @@ impl Bench {
         let s = self.config.sim;
         let (grid, tag) = tag_room(29, 0.08);
         let tags = [tag];
-        let scene = SceneView {
-            grid: &grid,
-            tags: &tags,
-            crates: &[],
-            wall_height_m: s.wall_height_m,
-            wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-            crate_tag_fraction: s.crate_tag_fraction,
-        };
+        let scene = SceneView::new(&grid, &tags, &[], &s);
         let mount = self.config.mount;
         let robot = robot_viewing_tag(&tag, &mount, distance, angle, look_offset);
         let map_from_camera = mount.world_from_camera(&robot);
@@ -239,14 +232,7 @@ fn far_detection_by_setting() {
                 let s = config.sim;
                 let (grid, tag) = tag_room(29, 0.08);
                 let tags = [tag];
-                let scene = SceneView {
-                    grid: &grid,
-                    tags: &tags,
-                    crates: &[],
-                    wall_height_m: s.wall_height_m,
-                    wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-                    crate_tag_fraction: s.crate_tag_fraction,
-                };
+                let scene = SceneView::new(&grid, &tags, &[], &s);
                 let robot = robot_viewing_tag(&tag, &config.mount, distance, angle, look_offset);
                 let mut rng = stream_rng(seed, "test/tag-pose");
                 let frame = renderer.render(
@@ -298,14 +284,7 @@ fn no_false_detections_on_1000_tag_free_frames() {
         let grid = &worlds[(k % 3) as usize].1;
         let mut rng = stream_rng(k, "test/tag-free");
         let (robot, crates) = random_tag_free_view(grid, &mut rng);
-        let scene = SceneView {
-            grid,
-            tags: &[],
-            crates: &crates,
-            wall_height_m: s.wall_height_m,
-            wall_tag_centre_z_m: s.wall_tag_centre_z_m,
-            crate_tag_fraction: s.crate_tag_fraction,
-        };
+        let scene = SceneView::new(grid, &[], &crates, &s);
         let frame = renderer.render(
             &scene,
             &config.mount.world_from_camera(&robot),

@@ -55,14 +55,7 @@ fn scene<'a>(
     crates: &'a [PlacedCrate],
 ) -> SceneView<'a> {
     let p = params();
-    SceneView {
-        grid,
-        tags,
-        crates,
-        wall_height_m: p.wall_height_m,
-        wall_tag_centre_z_m: p.wall_tag_centre_z_m,
-        crate_tag_fraction: p.crate_tag_fraction,
-    }
+    SceneView::new(grid, tags, crates, &p)
 }
 
 /// The clean brightness at the pixel nearest `pixel`.

@@ -39,6 +39,26 @@ pub struct SceneView<'a> {
     pub crate_tag_fraction: f64,
 }
 
+impl<'a> SceneView<'a> {
+    /// The scene of `grid`, `tags` and `crates` with the simulated image's wall height, tag
+    /// height and crate tag size.
+    pub fn new(
+        grid: &'a OccupancyGrid,
+        tags: &'a [TagPlacement],
+        crates: &'a [PlacedCrate],
+        params: &super::SimImageParams,
+    ) -> Self {
+        Self {
+            grid,
+            tags,
+            crates,
+            wall_height_m: params.wall_height_m,
+            wall_tag_centre_z_m: params.wall_tag_centre_z_m,
+            crate_tag_fraction: params.crate_tag_fraction,
+        }
+    }
+}
+
 /// A tag in the world: a flat square facing `right × up`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TagQuad {
