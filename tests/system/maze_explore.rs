@@ -119,12 +119,14 @@ fn explore_and_check(seed: u64) {
 
 #[test]
 fn a_slam_tour_of_a_generated_maze_meets_the_issues_bounds() {
-    // Issue 20's per-run goals for a SLAM tour, on the maze of the exploration test (seed 3,
-    // not one the exploration runs): the whole tour through every cell (120 m) driven, SLAM
-    // within 2 cm and 1 degree RMS and no worse than odometry, the seen walls occupied and
-    // the built free cells truly free. Before the two-sided likelihood field the fit leaned
-    // into the 0.1 m walls: 3.7 cm RMS, walls doubled (80 % occupied), tours blocked.
-    let seed = 3u64;
+    // Issue 20's per-run goals for a SLAM tour, on maze seed 11: the whole tour through every
+    // cell (117 m) driven, SLAM within 2 cm and 1 degree RMS and no worse than odometry, the
+    // seen walls occupied and the built free cells truly free. Before the two-sided
+    // likelihood field the fit leaned into the 0.1 m walls (seed 3: 3.7 cm RMS, walls doubled,
+    // tours blocked). Seed 11 is the tour whose heading then still ran away along a new
+    // corridor's half-built walls (blocked at (0.91, -1.05), 1.76 cm RMS, 6.5 cm max) until
+    // slam.ron's alpha2 matched the gyro-fused heading: 0.55 cm.
+    let seed = 11u64;
     let dir = temp_dir(&format!("maze-tour-seed{seed}"));
     let start = generate_maze(seed, &dir).start;
     let run = dir.join("run");

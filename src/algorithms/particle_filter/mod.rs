@@ -61,8 +61,12 @@ pub const MIN_LOG_WEIGHT: f64 = -700.0;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ParticleFilterParams {
-    /// Odometry motion model and update thresholds.
+    /// Odometry motion model and update thresholds, for this robot's gyro-fused odometry
+    /// (sim, `run`, and replays of botlab's own recordings).
     pub action: ActionModelParams,
+    /// The same for odometry from wheels alone, whose heading errs with the distance driven:
+    /// `replay` of CARMEN logs and ROS 2 bags takes it in place of `action`.
+    pub log_odometry_action: ActionModelParams,
     /// Likelihood-field sensor model.
     pub sensor: SensorModelParams,
     /// Resampling, KLD particle count and random injection.
@@ -77,6 +81,8 @@ impl ParticleFilterParams {
     /// Range checks, reported as `prefix.section.field`.
     pub fn check(&self, checker: &mut Checker, prefix: &str) {
         self.action.check(checker, &format!("{prefix}.action"));
+        self.log_odometry_action
+            .check(checker, &format!("{prefix}.log_odometry_action"));
         self.sensor.check(checker, &format!("{prefix}.sensor"));
         self.resampling
             .check(checker, &format!("{prefix}.resampling"));

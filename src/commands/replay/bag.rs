@@ -40,6 +40,7 @@ pub fn run_bag_replay(
         &configs.robot.lidar_mount,
         configs.robot.control_period_s(),
     )?;
+    super::use_log_odometry_action(&mut configs);
     // REP 117: a +inf range saw nothing within range_max, so the cells up to it are free
     // (unless slam.ron sets its own distance for no-return beams).
     let mapping = &mut configs.slam.mapping;

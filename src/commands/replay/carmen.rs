@@ -43,6 +43,7 @@ pub fn run_carmen_replay(
     let log = load_log(&options.file, configs.robot.control_period_s())?;
     // The log's laser, not the MBot's: the scans' angles already hold its yaw.
     configs.robot.lidar_mount = log.mount;
+    super::use_log_odometry_action(&mut configs);
     // A no-return beam saw nothing up to the sensor's maximum (unless slam.ron sets its own
     // distance for no-return beams), as for a bag.
     let mapping = &mut configs.slam.mapping;

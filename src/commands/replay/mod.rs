@@ -75,6 +75,13 @@ fn watched_mission() -> Mission {
     Mission::with_behaviour(MissionKind::Teleop, Box::new(WatchMission))
 }
 
+/// A logged robot's odometry is its wheels' alone, not gyro-fused as this robot's: its
+/// filters take slam.ron's `log_odometry_action` in place of `action` (the heading errs
+/// with the distance driven).
+fn use_log_odometry_action(configs: &mut ConfigSet) {
+    configs.slam.filter.action = configs.slam.filter.log_odometry_action;
+}
+
 /// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
 /// output folder and the summary's labels.
 pub struct FeedReplay<'a> {
@@ -343,4 +350,22 @@ fn replay_known_map(
 pub fn main(options: &ReplayOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
     let mut progress = |line: &str| tracing::info!(target: "botlab", "{line}");
     super::report(run_replay(options, stop, &mut progress))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_logs_filter_takes_the_log_odometry_action_model() {
+        let mut configs = ConfigSet::load(None).expect("the embedded config parses");
+        let log = configs.slam.filter.log_odometry_action;
+        assert_ne!(
+            configs.slam.filter.action, log,
+            "the embedded slam.ron gives the two odometries different models"
+        );
+        use_log_odometry_action(&mut configs);
+        assert_eq!(configs.slam.filter.action, log);
+        assert_eq!(configs.slam.filter.log_odometry_action, log);
+    }
 }
