@@ -337,6 +337,7 @@ mod tests {
             clearance_cost: 0.0,
             clearance_decay_per_m: 0.0,
             unknown_is_obstacle: true,
+            unknown_radius_m: None,
         }
     }
 

@@ -132,6 +132,7 @@ proptest! {
             clearance_cost,
             clearance_decay_per_m,
             unknown_is_obstacle: true,
+            unknown_radius_m: None,
         };
         let grid = PlanningGrid::new(&map, &params);
         let mut with = Planner::with_policy(LandmarkPolicy::Never);

@@ -28,6 +28,12 @@ pub struct PlannerParams {
     pub clearance_decay_per_m: f64,
     /// Unknown cells (and the outside of the map) are obstacles ([`super::is_obstacle`]).
     pub unknown_is_obstacle: bool,
+    /// With `unknown_is_obstacle`, an unknown cell makes a cell unsafe only within this
+    /// distance, m (None: `robot_radius_m`, as an occupied cell). Missions keep their safety
+    /// margin from walls but not from the unknown: a corridor's mouth whose far part is still
+    /// in a corner's shadow has no cell the margin's width from that shadow, and the robot
+    /// could never go and look (the collision guard covers a wall hidden in the unknown).
+    pub unknown_radius_m: Option<f64>,
 }
 
 impl Default for PlannerParams {
@@ -39,6 +45,7 @@ impl Default for PlannerParams {
             clearance_cost: 1.5,
             clearance_decay_per_m: 6.0,
             unknown_is_obstacle: true,
+            unknown_radius_m: None,
         }
     }
 }
@@ -58,8 +65,13 @@ const NO_REGION: u32 = 0;
 pub struct PlanningGrid {
     params: PlannerParams,
     obstacles: ObstacleDistanceGrid,
+    /// Distances to occupied cells alone, when unknown cells have their own radius.
+    occupied: ObstacleDistanceGrid,
     /// Safe iff the obstacle distance is above this, m (see [`unsafe_distance_limit_m`]).
     safe_above_m: f32,
+    /// With a smaller radius for unknown cells: safe iff the distance to occupied cells is
+    /// above `safe_above_m` and the distance to any obstacle above this, m.
+    safe_above_unknown_m: Option<f32>,
     /// Per padded cell: the cost multiplier of entering it (>= 1), or [`BLOCKED`].
     step_cost: Vec<f32>,
     /// Per padded cell: its connected region (1, 2, ...), or [`NO_REGION`] if unsafe.
@@ -94,6 +106,13 @@ impl PlanningGrid {
         self.params = *params;
         self.obstacles.compute(map, params.unknown_is_obstacle);
         self.safe_above_m = unsafe_distance_limit_m(params.robot_radius_m, map.resolution_m);
+        self.safe_above_unknown_m = params
+            .unknown_radius_m
+            .filter(|&r| params.unknown_is_obstacle && r < params.robot_radius_m)
+            .map(|r| unsafe_distance_limit_m(r, map.resolution_m));
+        if self.safe_above_unknown_m.is_some() {
+            self.occupied.compute(map, false);
+        }
         let previous_stride = self.stride;
         std::mem::swap(&mut self.step_cost, &mut self.previous_step_cost);
         self.fill_step_costs();
@@ -116,15 +135,36 @@ impl PlanningGrid {
         let safe_above = self.safe_above_m;
         let radius = self.params.robot_radius_m;
         let params = self.params;
-        for (y, row) in distance.cells.chunks(width.max(1)).enumerate().take(height) {
-            let start = (y + 1) * self.stride + 1;
-            for (cost, &d) in self.step_cost[start..start + width].iter_mut().zip(row) {
-                *cost = if d > safe_above {
-                    let room = (f64::from(d) - radius).max(0.0);
-                    (1.0 + clearance_extra(&params, room)) as f32
-                } else {
-                    BLOCKED
-                };
+        let cost_of = |d: f32| {
+            let room = (f64::from(d) - radius).max(0.0);
+            (1.0 + clearance_extra(&params, room)) as f32
+        };
+        let rows = distance.cells.chunks(width.max(1)).enumerate().take(height);
+        match self.safe_above_unknown_m {
+            None => {
+                for (y, row) in rows {
+                    let start = (y + 1) * self.stride + 1;
+                    for (cost, &d) in self.step_cost[start..start + width].iter_mut().zip(row) {
+                        *cost = if d > safe_above { cost_of(d) } else { BLOCKED };
+                    }
+                }
+            }
+            Some(safe_above_unknown) => {
+                let occupied = &self.occupied.distance_m.cells;
+                for (y, row) in rows {
+                    let start = (y + 1) * self.stride + 1;
+                    let occupied_row = &occupied[y * width..(y + 1) * width];
+                    let cells = self.step_cost[start..start + width].iter_mut();
+                    for ((cost, &d), &d_occupied) in cells.zip(row).zip(occupied_row) {
+                        // The cost still falls with the room from the unknown too: paths
+                        // keep to known space where there is some.
+                        *cost = if d > safe_above_unknown && d_occupied > safe_above {
+                            cost_of(d)
+                        } else {
+                            BLOCKED
+                        };
+                    }
+                }
             }
         }
     }
@@ -302,21 +342,31 @@ mod tests {
 
     /// The reference test's safety rule (spec section 2, step 4), with the obstacle rule of
     /// the planner: no obstacle cell within the radius.
+    /// With `unknown_radius_m`, unknown cells and the outside count only within that radius.
     fn reference_safe(map: &OccupancyGrid, params: &PlannerParams, x: i64, y: i64) -> bool {
         let res = map.resolution_m;
+        let unknown_radius = params
+            .unknown_radius_m
+            .filter(|&r| params.unknown_is_obstacle && r < params.robot_radius_m)
+            .unwrap_or(params.robot_radius_m);
         let k = (params.robot_radius_m / res).ceil() as i64;
         for dy in -k..=k {
             for dx in -k..=k {
-                if ((dx * dx + dy * dy) as f64).sqrt() * res > params.robot_radius_m {
+                let distance = ((dx * dx + dy * dy) as f64).sqrt() * res;
+                if distance > params.robot_radius_m {
                     continue;
                 }
                 let (cx, cy) = (x + dx, y + dy);
-                let obstacle = if map.in_bounds(cx, cy) {
-                    super::super::is_obstacle(map.get(cx, cy), params.unknown_is_obstacle)
+                let (occupied, unknown) = if map.in_bounds(cx, cy) {
+                    let v = map.get(cx, cy);
+                    (
+                        super::super::is_obstacle(v, false),
+                        params.unknown_is_obstacle && v == 0,
+                    )
                 } else {
-                    params.unknown_is_obstacle
+                    (false, params.unknown_is_obstacle)
                 };
-                if obstacle {
+                if occupied || (unknown && distance <= unknown_radius) {
                     return false;
                 }
             }
@@ -353,9 +403,15 @@ mod tests {
                 }
             }
             map.set(2, 12, 0); // one unknown cell
-            for unknown_is_obstacle in [true, false] {
+            for (unknown_is_obstacle, unknown_radius_m) in [
+                (true, None),
+                (false, None),
+                (true, Some(0.05)),
+                (false, Some(0.05)),
+            ] {
                 let params = PlannerParams {
                     unknown_is_obstacle,
+                    unknown_radius_m,
                     ..PlannerParams::default()
                 };
                 let grid = PlanningGrid::new(&map, &params);
@@ -370,6 +426,51 @@ mod tests {
                 assert!(below.is_some() && above.is_some());
                 assert_eq!(below == above, connected, "gap {gap}");
                 assert_eq!(grid.region_count(), if connected { 1 } else { 2 });
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_cells_block_only_within_their_own_radius() {
+        // Free space, one unknown cell and one wall cell 12 cells apart.
+        let mut map = OccupancyGrid::new(0.0, 0.0, 30, 15, 0.05);
+        map.fill(-100);
+        map.set(8, 7, 0);
+        map.set(20, 7, 100);
+        let full = PlannerParams {
+            robot_radius_m: 0.18,
+            ..PlannerParams::default()
+        };
+        let split = PlannerParams {
+            unknown_radius_m: Some(0.1),
+            ..full
+        };
+        let (full_grid, split_grid) = (
+            PlanningGrid::new(&map, &full),
+            PlanningGrid::new(&map, &split),
+        );
+        // 3 cells (0.15 m) from the unknown cell: unsafe for 0.18 m, safe for 0.1 m ...
+        assert!(!full_grid.is_safe(11, 7));
+        assert!(split_grid.is_safe(11, 7));
+        // ... 2 cells is unsafe for both; and the wall keeps its full 0.18 m.
+        assert!(!split_grid.is_safe(10, 7));
+        assert!(!split_grid.is_safe(17, 7) && !full_grid.is_safe(17, 7));
+        assert!(split_grid.is_safe(16, 7) == full_grid.is_safe(16, 7));
+        // The outside (unknown) also blocks only within 0.1 m: 3 cells from the edge.
+        assert!(split_grid.is_safe(2, 7) && !full_grid.is_safe(2, 7));
+        // A larger unknown radius than the robot's changes nothing.
+        let wider = PlannerParams {
+            unknown_radius_m: Some(0.3),
+            ..full
+        };
+        let wider_grid = PlanningGrid::new(&map, &wider);
+        for y in 0..15 {
+            for x in 0..30 {
+                assert_eq!(
+                    wider_grid.is_safe(x, y),
+                    full_grid.is_safe(x, y),
+                    "({x}, {y})"
+                );
             }
         }
     }

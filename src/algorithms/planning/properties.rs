@@ -142,6 +142,7 @@ proptest! {
             clearance_cost,
             clearance_decay_per_m,
             unknown_is_obstacle,
+            unknown_radius_m: None,
         };
         let grid = PlanningGrid::new(&map, &params);
         let safe = safe_cells(&map, &params);

@@ -20,6 +20,9 @@ pub struct PlannerConfig {
     pub unknown_is_obstacle: bool,
     /// Missions plan for robot.ron's radius plus this margin, m.
     pub mission_safety_margin_m: f64,
+    /// ... and keep robot.ron's radius plus this (at most `mission_safety_margin_m`) from
+    /// unknown cells, m.
+    pub mission_unknown_margin_m: f64,
     /// How `goto` and `explore` replan.
     pub replan: crate::missions::ReplanParams,
     /// How `explore` chooses frontiers.
@@ -35,6 +38,7 @@ impl PlannerConfig {
             clearance_cost: self.clearance_cost,
             clearance_decay_per_m: self.clearance_decay_per_m,
             unknown_is_obstacle: self.unknown_is_obstacle,
+            unknown_radius_m: None,
         }
     }
 
@@ -44,7 +48,10 @@ impl PlannerConfig {
         &self,
         robot_radius_m: f64,
     ) -> crate::algorithms::planning::PlannerParams {
-        self.params(robot_radius_m + self.mission_safety_margin_m)
+        crate::algorithms::planning::PlannerParams {
+            unknown_radius_m: Some(robot_radius_m + self.mission_unknown_margin_m),
+            ..self.params(robot_radius_m + self.mission_safety_margin_m)
+        }
     }
 }
 
@@ -65,6 +72,12 @@ impl ConfigFile for PlannerConfig {
             self.mission_safety_margin_m,
             0.0,
             1.0,
+        );
+        c.range(
+            "mission_unknown_margin_m",
+            self.mission_unknown_margin_m,
+            0.0,
+            self.mission_safety_margin_m.clamp(0.0, 1.0),
         );
         c.range("replan.period_s", self.replan.period_s, 0.02, 60.0);
         c.range("replan.start_reach_m", self.replan.start_reach_m, 0.0, 2.0);
