@@ -537,11 +537,14 @@ mod tests {
     fn the_planner_reads_planner_ron_at_each_rebuild() {
         let (mut world, mut schedule, _) = world();
         assert!(planned(&tick(&mut world, &mut schedule, 1.0)).is_some());
-        // A margin no cell of a 2 m wide map can keep: the next rebuild shows the path unsafe
-        // and the robot on no safe cell.
-        world
-            .resource_mut::<PlannerConfig>()
-            .mission_safety_margin_m = 1.0;
+        // A margin no cell of a 2 m wide map can keep (from walls and from the unknown beyond
+        // the map's edge alike): the next rebuild shows the path unsafe and the robot on no
+        // safe cell.
+        {
+            let mut planner = world.resource_mut::<PlannerConfig>();
+            planner.mission_safety_margin_m = 1.0;
+            planner.mission_unknown_margin_m = 1.0;
+        }
         let answer = tick(&mut world, &mut schedule, 2.0);
         assert!(
             matches!(

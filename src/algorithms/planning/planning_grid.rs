@@ -391,6 +391,35 @@ mod tests {
         assert!(limit > 0.1118 && limit < 0.12, "{limit}");
     }
 
+    /// The number of 4-connected components of the reference rule's safe cells.
+    fn reference_region_count(map: &OccupancyGrid, params: &PlannerParams) -> u32 {
+        let (w, h) = (map.width as i64, map.height as i64);
+        let mut seen = vec![false; (w * h) as usize];
+        let mut count = 0;
+        for start in 0..w * h {
+            if seen[start as usize] || !reference_safe(map, params, start % w, start / w) {
+                continue;
+            }
+            count += 1;
+            let mut stack = vec![start];
+            seen[start as usize] = true;
+            while let Some(i) = stack.pop() {
+                let (x, y) = (i % w, i / w);
+                for (nx, ny) in [(x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)] {
+                    let j = ny * w + nx;
+                    if map.in_bounds(nx, ny)
+                        && !seen[j as usize]
+                        && reference_safe(map, params, nx, ny)
+                    {
+                        seen[j as usize] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        count
+    }
+
     #[test]
     fn safety_matches_the_reference_rule_and_regions_split() {
         // A wall across the middle with a gap of `gap` cells.
@@ -425,7 +454,13 @@ mod tests {
                 let (below, above) = (grid.region(10, 2), grid.region(10, 12));
                 assert!(below.is_some() && above.is_some());
                 assert_eq!(below == above, connected, "gap {gap}");
-                assert_eq!(grid.region_count(), if connected { 1 } else { 2 });
+                // The reference's 4-connected components of its safe cells: with the
+                // unknown's smaller radius a pocket beside the unknown cell is safe too.
+                let want = reference_region_count(&map, &params);
+                assert_eq!(grid.region_count(), want, "gap {gap}");
+                if unknown_radius_m.is_none() {
+                    assert_eq!(want, if connected { 1 } else { 2 });
+                }
             }
         }
     }
