@@ -182,6 +182,7 @@ impl<'a> AppBuilder<'a> {
         app.world.insert_resource(configs.calibration.clone());
         app.world.insert_resource(configs.slam.clone());
         app.world.insert_resource(configs.planner.clone());
+        app.world.insert_resource(configs.camera.clone());
         // SLAM's map takes the world's geometry in simulation (so maps and the truth compare
         // cell for cell), `slam.ron`'s around the start on the robot.
         let slam_geometry = match &platform {

@@ -259,6 +259,10 @@ pub struct LocalizationSummary {
     pub std_xy_m: f64,
     /// See `std_xy_m`.
     pub std_theta_rad: f64,
+    /// Detections of known tags (landmarks) that weighed the particles.
+    pub tag_detections_used: u64,
+    /// Filter updates that had at least one.
+    pub updates_with_tags: u64,
 }
 
 /// What a run was asked to do and when, for its summary.
@@ -418,9 +422,13 @@ fn built_map_coverage(
 }
 
 fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
-    let (filter, status) = app
+    let (filter, status, tags) = app
         .world
-        .query::<(&ParticleFilter, &LocalizationStatus)>()
+        .query::<(
+            &ParticleFilter,
+            &LocalizationStatus,
+            Option<&crate::systems::estimators::tag_update::TagEvidenceBuffer>,
+        )>()
         .iter(&app.world)
         .next()?;
     Some(LocalizationSummary {
@@ -442,6 +450,8 @@ fn localization_summary(app: &mut RobotApp) -> Option<LocalizationSummary> {
         first_converged_s: status.first_converged_s,
         std_xy_m: status.std_xy_m,
         std_theta_rad: status.std_theta_rad,
+        tag_detections_used: tags.map_or(0, |t| t.detections_used),
+        updates_with_tags: tags.map_or(0, |t| t.updates_with_tags),
     })
 }
 

@@ -305,6 +305,11 @@ pub fn build_sim_app(
     if let Some(kidnap) = options.kidnap {
         app.world.insert_resource(kidnap);
     }
+    // The world file's wall tags are the robot's landmark map, as `--map` is its wall map.
+    app.world
+        .insert_resource(crate::components::TagLandmarks::from_objects(
+            &setup.objects,
+        ));
     app
 }
 

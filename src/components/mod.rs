@@ -1,5 +1,6 @@
 //! Plain data attached to the robot entity. Units are in the names.
 
+mod camera;
 mod commands;
 mod forklift;
 mod link;
@@ -9,6 +10,7 @@ mod pose;
 mod pose_history;
 mod sensors;
 
+pub use camera::*;
 pub use commands::*;
 pub use forklift::*;
 pub use link::*;

@@ -8,6 +8,7 @@
 //! The simulated robot's wheels, track and lidar mount are `SimConfig::true_geometry`, not
 //! `robot.ron`: the estimators' nominal geometry is a little wrong, as on a real robot.
 
+pub mod camera;
 pub mod collision;
 pub mod control_board;
 pub mod crates;
@@ -193,6 +194,25 @@ impl RobotPlugin for SimPlugin {
         world.insert_resource(SimForklift(forklift::SimForkliftServo::new(
             forklift.lowered_position,
         )));
+        // A camera only where there is something for it to see beside walls: plain worlds
+        // render no frames (as fast and as deterministic as before there was a camera).
+        let has_objects = !self.objects.tags.is_empty() || !self.objects.crates.is_empty();
+        let robot_camera = world
+            .query_filtered::<&Camera, With<Robot>>()
+            .iter(world)
+            .next()
+            .copied();
+        let image = world
+            .get_resource::<crate::config::CameraConfig>()
+            .map(|c| c.sim);
+        if let (true, Some(robot_camera), Some(image)) = (has_objects, robot_camera, image) {
+            world.insert_resource(camera::SimCamera::new(&robot_camera, image, seed));
+            schedule.add_systems(
+                camera::sim_camera_system
+                    .in_set(RobotSystems::Sense)
+                    .after(sim_crates_system),
+            );
+        }
         schedule.add_systems((
             (
                 sim_sense_system,

@@ -1,5 +1,6 @@
 //! Thin systems: move data between components and call the pure algorithms.
 
+pub mod camera;
 pub mod console;
 pub mod estimators;
 pub mod follower;
@@ -76,6 +77,7 @@ impl RobotPlugin for CorePlugin<'_> {
         world.init_resource::<crate::missions::PlanReply>();
         estimators::configure_estimate_steps(schedule);
         estimators::add_estimator(self.estimator, seed, world, schedule, &self.setup);
+        camera::add_camera(world, schedule, self.setup.robot);
         schedule.add_systems((
             odometry::odometry_system.in_set(EstimateSteps::Odometry),
             teleop::teleop_keys_system.in_set(RobotSystems::Sense),

@@ -47,6 +47,7 @@ mod scan_contract;
 mod sim_metrics;
 mod slam;
 mod square_mission;
+mod tags_mcl;
 mod teleop;
 mod truth_check;
 mod truth_isolation;

@@ -225,13 +225,22 @@ impl Renderer {
         &self.radiance
     }
 
-    /// Pixels (min u, min v, max u, max v, inclusive) that the world points `points` may
-    /// cover; the whole image if one lies behind the camera.
+    /// Pixels (min u, min v, max u, max v, inclusive) that the convex hull of the world
+    /// points `points` may cover: none when all lie behind the camera, the whole image if
+    /// some do.
     fn bounding_box(
         &self,
         to_camera: &DAffine3,
         points: &[DVec3],
     ) -> Option<(usize, usize, usize, usize)> {
+        // A tag or crate behind the camera would otherwise cost a pass over every pixel (in
+        // a world with a dozen tags, most frames had several: 100 ms a frame instead of 20).
+        if points
+            .iter()
+            .all(|p| to_camera.transform_point3(*p).z <= 0.0)
+        {
+            return None;
+        }
         let (w, h) = (self.camera.width as f64, self.camera.height as f64);
         let mut lo = DVec2::splat(f64::INFINITY);
         let mut hi = DVec2::splat(f64::NEG_INFINITY);

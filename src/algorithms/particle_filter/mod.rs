@@ -6,6 +6,7 @@
 //! by three chained systems:
 //! 1. [`apply_action_model`] once the odometry moved far enough ([`moved_enough`]);
 //! 2. [`LikelihoodField::prepare_scan`] then [`sensor_update`] (or [`sensor_update_parallel`]);
+//!    and, for the known AprilTags the camera saw, [`tag_update`];
 //! 3. [`resample_if_needed`], with [`RecoveryAverages`] and the map's [`FreeCells`] for
 //!    augmented-MCL injection.
 //!
@@ -26,6 +27,7 @@ mod keyframes;
 mod odometry_gate;
 mod resample;
 mod sensor;
+mod tags;
 
 pub use action::{ActionModelParams, OdometryMotion, apply_action_model, moved_enough};
 pub use clusters::{Candidate, find_clusters};
@@ -49,6 +51,10 @@ pub use sensor::{
     LikelihoodField, LikelihoodFieldError, ScanEndpoints, SensorModelParams, SensorUpdate,
     sensor_update, sensor_update_parallel, use_depth_inside_obstacles,
 };
+pub use tags::{
+    TagEvidence, TagLandmark, TagMeasurement, TagModelParams, TagUpdate, tag_log_likelihood,
+    tag_update,
+};
 
 use crate::config::Checker;
 use bins::BinTable;
@@ -71,6 +77,8 @@ pub struct ParticleFilterParams {
     pub estimate: EstimateParams,
     /// SLAM only: how far the estimate may leave odometry's (see `odometry_gate`).
     pub odometry_gate: OdometryGateParams,
+    /// Known AprilTags (the world file's) seen by the camera (see `tags`).
+    pub tags: TagModelParams,
 }
 
 impl ParticleFilterParams {
@@ -83,6 +91,7 @@ impl ParticleFilterParams {
         self.estimate.check(checker, &format!("{prefix}.estimate"));
         self.odometry_gate
             .check(checker, &format!("{prefix}.odometry_gate"));
+        self.tags.check(checker, &format!("{prefix}.tags"));
     }
 }
 

@@ -46,8 +46,18 @@ impl CameraConfig {
 impl ConfigFile for CameraConfig {
     const FILE_NAME: &'static str = "camera.ron";
     const DEFAULT_TEXT: &'static str = include_str!("../../../assets/config/camera.ron");
-    // The frame buffers and the camera's rate are set up from these when a run starts.
-    const RESTART_ONLY: &'static [&'static str] = &["width", "height", "rate_hz"];
+    // The robot's camera component, the simulated camera and the detector are set up from
+    // these when a run starts (the detector at the first frame).
+    const RESTART_ONLY: &'static [&'static str] = &[
+        "width",
+        "height",
+        "intrinsics",
+        "distortion",
+        "mount",
+        "rate_hz",
+        "detector",
+        "sim",
+    ];
     fn check(&self, c: &mut Checker) {
         c.range("width", f64::from(self.width), 16.0, 4096.0);
         c.range("height", f64::from(self.height), 16.0, 4096.0);

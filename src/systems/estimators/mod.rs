@@ -18,6 +18,7 @@ pub mod mcl;
 pub mod odometry;
 pub mod particle_filter;
 pub mod slam;
+pub mod tag_update;
 
 use crate::components::FilterInit;
 use crate::map::{GridGeometry, OccupancyGrid};

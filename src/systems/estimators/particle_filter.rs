@@ -1,7 +1,7 @@
-//! The particle filter of the `slam` and `mcl` estimators: action model, sensor model,
-//! resampling and publishing, four chained systems over one `ParticleFilter` component,
-//! publishing `EstimatedPose`. The algorithms are plain functions in
-//! `crate::algorithms::{particle_filter, distance_transform}`.
+//! The particle filter of the `slam` and `mcl` estimators: action model, sensor model (the
+//! lidar's, then the known tags' in `tag_update`), resampling and publishing, five chained
+//! systems over one `ParticleFilter` component, publishing `EstimatedPose`. The algorithms
+//! are plain functions in `crate::algorithms::{particle_filter, distance_transform}`.
 
 use super::{EstimateSteps, EstimatorSetup};
 use crate::algorithms::particle_filter::{
@@ -73,7 +73,9 @@ pub fn add_particle_filter(
             .entity_mut(setup.robot)
             .insert(EstimatedPose(Pose2::new(sx / n, sy / n, 0.0)));
     }
-    world.entity_mut(setup.robot).insert(parts);
+    world
+        .entity_mut(setup.robot)
+        .insert((parts, super::tag_update::TagEvidenceBuffer::default()));
     if role == ParticleFilterRole::Mapping {
         world
             .entity_mut(setup.robot)
@@ -84,6 +86,7 @@ pub fn add_particle_filter(
         (
             pf_action_system,
             pf_sensor_system,
+            super::tag_update::pf_tag_system,
             pf_resample_system,
             pf_publish_system,
         )

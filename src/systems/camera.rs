@@ -1,0 +1,157 @@
+//! The camera in the schedule. Frames arrive in Sense: the simulator renders them (its own
+//! plugin, `crate::sim::camera`), on the robot a [`FrameSource`] in the [`CameraFeed`]
+//! resource gives them (the hardware plugin's to fill: a Video4Linux device, a folder of
+//! images, a recording). In Estimate, before the estimator, [`tag_detection_system`] finds
+//! the AprilTags of each new frame and measures the ones of known size (the landmarks').
+
+use crate::algorithms::apriltag::{TagDetector, measure_tag};
+use crate::components::*;
+use crate::config::CameraConfig;
+use crate::resources::Clock;
+use crate::schedule::RobotSystems;
+use crate::systems::EstimateSteps;
+use bevy_ecs::prelude::*;
+use image::GrayImage;
+
+/// Where a real camera's frames come from.
+pub trait FrameSource: Send + Sync {
+    /// The newest frame since the last call, with its exposure time on the schedule clock
+    /// (s; at most `now_s`), if there is one.
+    fn poll(&mut self, now_s: f64) -> Option<(GrayImage, f64)>;
+}
+
+/// The robot's frame source, inserted by the platform plugin that has one.
+#[derive(Resource)]
+pub struct CameraFeed(pub Box<dyn FrameSource>);
+
+/// Sense: the feed's newest frame into the robot's [`CameraFrame`].
+pub fn camera_feed_system(
+    clock: Res<Clock>,
+    mut feed: ResMut<CameraFeed>,
+    mut query: Query<&mut CameraFrame, With<Robot>>,
+) {
+    let Some((image, time_s)) = feed.0.poll(clock.now_s) else {
+        return;
+    };
+    for mut frame in &mut query {
+        frame.image = image.clone();
+        frame.time_s = time_s.min(clock.now_s);
+        frame.sequence += 1;
+    }
+}
+
+/// The detector, made at the first frame (a run without frames never builds one).
+#[derive(Resource, Default)]
+pub struct TagDetectorState {
+    detector: Option<TagDetector>,
+    /// It could not be made (reported once).
+    failed: bool,
+}
+
+/// Estimate: the tags of each new frame, measured through the camera's mount when their
+/// size is known (the landmark map's tags).
+pub fn tag_detection_system(
+    config: Res<CameraConfig>,
+    landmarks: Option<Res<TagLandmarks>>,
+    mut state: ResMut<TagDetectorState>,
+    mut query: Query<(&Camera, &CameraFrame, &mut TagDetections), With<Robot>>,
+) {
+    for (camera, frame, mut detections) in &mut query {
+        if frame.sequence == 0 || frame.sequence == detections.frame_sequence {
+            continue;
+        }
+        let state = &mut *state;
+        if state.detector.is_none() && !state.failed {
+            match TagDetector::new(camera.model.width, camera.model.height, &config.detector) {
+                Ok(d) => state.detector = Some(d),
+                Err(e) => {
+                    state.failed = true;
+                    tracing::error!("camera: no tag detection: {e}");
+                }
+            }
+        }
+        let Some(detector) = &mut state.detector else {
+            return;
+        };
+        let found = detector.detect(&frame.image);
+        detections.tags.clear();
+        detections.tags.extend(found.iter().map(|d| {
+            let size = landmarks
+                .as_ref()
+                .and_then(|l| l.get(d.id))
+                .map(|t| t.size_m);
+            TagObservation {
+                id: d.id,
+                corners_px: d.corners_px,
+                decision_margin: d.decision_margin,
+                pose: size.and_then(|s| measure_tag(d, &camera.model, &camera.mount, s)),
+            }
+        }));
+        detections.time_s = frame.time_s;
+        detections.frame_sequence = frame.sequence;
+    }
+}
+
+/// The camera on `robot` (from the `CameraConfig` resource; none without it): its
+/// components, the feed's system (run when a platform inserts a [`CameraFeed`]) and the
+/// detection system.
+pub fn add_camera(world: &mut World, schedule: &mut Schedule, robot: Entity) {
+    let Some(config) = world.get_resource::<CameraConfig>() else {
+        return;
+    };
+    let camera = Camera::from_config(config);
+    world
+        .entity_mut(robot)
+        .insert((camera, CameraFrame::default(), TagDetections::default()));
+    world.init_resource::<TagDetectorState>();
+    schedule.add_systems((
+        camera_feed_system
+            .run_if(resource_exists::<CameraFeed>)
+            .in_set(RobotSystems::Sense),
+        tag_detection_system
+            .in_set(RobotSystems::Estimate)
+            .after(EstimateSteps::Odometry)
+            .before(EstimateSteps::Estimator),
+    ));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ConfigFile;
+
+    /// A feed of fixed frames, each at its time.
+    struct Frames(Vec<(GrayImage, f64)>);
+
+    impl FrameSource for Frames {
+        fn poll(&mut self, now_s: f64) -> Option<(GrayImage, f64)> {
+            let next = self.0.iter().position(|(_, t)| *t <= now_s)?;
+            Some(self.0.remove(next))
+        }
+    }
+
+    #[test]
+    fn a_feed_fills_the_frame_and_a_blank_frame_has_no_tags() {
+        let config = CameraConfig::embedded().expect("embedded camera.ron");
+        let mut world = World::new();
+        let mut schedule = Schedule::default();
+        crate::systems::estimators::configure_estimate_steps(&mut schedule);
+        schedule.configure_sets((RobotSystems::Sense, RobotSystems::Estimate).chain());
+        world.insert_resource(Clock::new(0.1));
+        world.insert_resource(config.clone());
+        let robot = world.spawn(Robot).id();
+        add_camera(&mut world, &mut schedule, robot);
+        let blank = GrayImage::from_pixel(config.width, config.height, image::Luma([128]));
+        world.insert_resource(CameraFeed(Box::new(Frames(vec![(blank, 0.0)]))));
+        schedule.run(&mut world);
+        let frame = world.get::<CameraFrame>(robot).expect("a frame component");
+        assert_eq!(frame.sequence, 1);
+        assert_eq!(frame.image.dimensions(), (config.width, config.height));
+        let detections = world.get::<TagDetections>(robot).expect("detections");
+        assert_eq!(detections.frame_sequence, 1);
+        assert!(detections.tags.is_empty());
+        // No new frame: nothing changes.
+        schedule.run(&mut world);
+        assert_eq!(world.get::<CameraFrame>(robot).expect("frame").sequence, 1);
+    }
+}
