@@ -99,3 +99,115 @@ pub fn pf_tag_system(
         buffer.updates_with_tags += u64::from(update.used > 0);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algorithms::particle_filter::{ParticleSet, TagLandmark};
+    use crate::config::ConfigFile;
+    use crate::worlds::objects::TagPlacement;
+
+    fn tag(id: u32, x: f64, y: f64, yaw: f64) -> TagPlacement {
+        TagPlacement {
+            id,
+            x,
+            y,
+            yaw,
+            size_m: 0.08,
+        }
+    }
+
+    fn landmark(t: &TagPlacement) -> TagLandmark {
+        TagLandmark {
+            id: t.id,
+            x_m: t.x,
+            y_m: t.y,
+            yaw_rad: t.yaw,
+        }
+    }
+
+    fn observation(measurement: TagMeasurement) -> TagObservation {
+        TagObservation {
+            id: measurement.id,
+            corners_px: [[0.0; 2]; 4],
+            decision_margin: 50.0,
+            pose: Some(crate::algorithms::apriltag::TagRelativePose {
+                camera_from_tag: glam::DAffine3::IDENTITY,
+                measurement,
+                reprojection_rms_px: 0.1,
+            }),
+        }
+    }
+
+    /// A frame taken at t = 1 s with the robot at x = 0.9, the filter updated at t = 1.2 s
+    /// with the robot at x = 1.0 (odometry and truth alike): the particle at the update's
+    /// true pose must win over the one where the frame's measurement would put the robot
+    /// now (latency ignored), and over a tag seen only by a crate (not a landmark).
+    #[test]
+    fn a_detection_is_carried_from_its_frame_to_the_update() {
+        let tags = [
+            tag(1, 2.5, 0.3, std::f64::consts::PI),
+            tag(2, 2.0, -1.0, 1.5),
+        ];
+        let mut world = World::new();
+        world.insert_resource(SlamConfig::embedded().expect("slam.ron"));
+        world.insert_resource(TagLandmarks {
+            tags: tags.to_vec(),
+        });
+        let (then, now) = (Pose2::new(0.9, 0.0, 0.0), Pose2::new(1.0, 0.0, 0.0));
+        let mut history = OdometryHistory::default();
+        history.push(1.0, then);
+        history.push(1.2, now);
+        let mut filter = ParticleFilter::new(FilterInit::AtStart);
+        filter.particles = ParticleSet::from_poses([(1.0, 0.0, 0.0), (0.9, 0.0, 0.0)]);
+        filter.scan_odometry = now;
+        let mut seen: Vec<TagObservation> = tags
+            .iter()
+            .map(|t| observation(TagMeasurement::predicted(&then, &landmark(t))))
+            .collect();
+        // Tag 40 is on a crate: measured, but no landmark.
+        seen.push(observation(TagMeasurement {
+            id: 40,
+            range_m: 1.0,
+            bearing_rad: 0.0,
+            yaw_rad: 3.0,
+        }));
+        let robot = world
+            .spawn((
+                Robot,
+                TagDetections {
+                    time_s: 1.0,
+                    frame_sequence: 1,
+                    tags: seen,
+                },
+                history,
+                OdometryPose(now),
+                TagEvidenceBuffer::default(),
+                filter,
+            ))
+            .id();
+        let mut schedule = Schedule::default();
+        schedule.add_systems(pf_tag_system);
+        // No update this tick: the detections wait.
+        schedule.run(&mut world);
+        let buffer = world.get::<TagEvidenceBuffer>(robot).expect("buffer");
+        assert_eq!((buffer.pending.len(), buffer.detections_used), (2, 0));
+        world.get_mut::<ParticleFilter>(robot).expect("filter").step = FilterStep::Updated;
+        schedule.run(&mut world);
+        let buffer = world.get::<TagEvidenceBuffer>(robot).expect("buffer");
+        assert_eq!((buffer.pending.len(), buffer.detections_used), (0, 2));
+        assert_eq!(buffer.updates_with_tags, 1);
+        let filter = world.get::<ParticleFilter>(robot).expect("filter");
+        let w: Vec<f64> = filter
+            .particles
+            .log_weights()
+            .iter()
+            .map(|w| w.exp())
+            .collect();
+        assert!(w[0] > 0.99, "the true pose at the update wins: {w:?}");
+        // Applied once: the next update has nothing new.
+        schedule.run(&mut world);
+        let buffer = world.get::<TagEvidenceBuffer>(robot).expect("buffer");
+        assert_eq!(buffer.detections_used, 2);
+    }
+}
