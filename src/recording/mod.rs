@@ -13,6 +13,7 @@
 //! The live server also takes what a client sends ([`console`]): a goal, an initial pose, and
 //! service calls for the forklift and the map.
 
+pub mod camera;
 pub mod console;
 pub mod file_writer;
 pub mod labels;
@@ -220,6 +221,11 @@ pub struct Topics {
     pub raw_scan: Topic,
     /// Raw: the device links' health, when it changes; made at its first message.
     raw_link: OnceLock<Topic>,
+    /// The camera's frames at a reduced rate; made at the first (runs without a camera have
+    /// no such channel).
+    camera: OnceLock<Topic>,
+    /// The tags detected on those frames; made with `/camera`.
+    tags: OnceLock<Topic>,
     /// The context the channels are made in.
     context: Arc<Context>,
 }
@@ -245,6 +251,8 @@ pub struct LastWritten {
     pub scan_sequence: u64,
     /// The link health last written (the default, no links, is not written).
     pub link: crate::components::LinkHealth,
+    /// `/camera` and `/tags`: time.
+    pub camera_s: Option<f64>,
 }
 
 impl Topics {
@@ -289,6 +297,8 @@ impl Topics {
             ),
             raw_scan: Topic::protobuf(context, raw::SCAN_TOPIC, raw::SCAN_SCHEMA, botlab_schema),
             raw_link: OnceLock::new(),
+            camera: OnceLock::new(),
+            tags: OnceLock::new(),
             context: context.clone(),
         }
     }
@@ -303,6 +313,22 @@ impl Topics {
                 "botlab.RawLink",
                 raw::json_schema("RawLink", &["tick"], &[]),
             )
+        })
+    }
+}
+
+impl Topics {
+    /// `/camera`: made at its first use.
+    pub fn camera(&self) -> &Topic {
+        self.camera.get_or_init(|| {
+            Topic::typed::<foxglove::messages::RawImage>(&self.context, camera::CAMERA_TOPIC)
+        })
+    }
+
+    /// `/tags`: made at its first use.
+    pub fn tags(&self) -> &Topic {
+        self.tags.get_or_init(|| {
+            Topic::typed::<foxglove::messages::ImageAnnotations>(&self.context, camera::TAGS_TOPIC)
         })
     }
 }

@@ -31,6 +31,9 @@ pub const PATH_PERIOD_S: f64 = 5.0;
 /// The guard's scene is written at most this often, s, and at once when the guard starts or
 /// stops holding the command back.
 pub const GUARD_PERIOD_S: f64 = 0.1;
+/// The camera's frames and their tags are written at most this often, s (2 Hz: a raw
+/// 640 x 480 frame is 300 kB).
+pub const CAMERA_PERIOD_S: f64 = 0.5;
 
 /// The core's recording systems; needs a [`Recorder`] resource (they skip without one).
 pub struct RecordingPlugin;
@@ -44,6 +47,7 @@ impl RobotPlugin for RecordingPlugin {
                 record_estimate_system,
                 record_plan_system,
                 record_guard_system,
+                record_camera_system,
             )
                 .chain()
                 .run_if(resource_exists::<Recorder>)
@@ -391,5 +395,40 @@ pub fn record_plan_system(
             },
             t,
         );
+    }
+}
+
+/// `/camera` and `/tags`: a frame detected this tick and its tags, at most every
+/// [`CAMERA_PERIOD_S`].
+pub fn record_camera_system(
+    clock: Res<Clock>,
+    mut recorder: ResMut<Recorder>,
+    query: Query<(&CameraFrame, &TagDetections), With<Robot>>,
+) {
+    let t = clock.now_s;
+    for (frame, detections) in &query {
+        let detected_now = frame.sequence > 0 && detections.frame_sequence == frame.sequence;
+        let due = recorder
+            .last_written
+            .camera_s
+            .is_none_or(|last| t - last >= CAMERA_PERIOD_S - 1e-9);
+        if !detected_now || !due || frame.time_s != detections.time_s {
+            continue;
+        }
+        recorder.last_written.camera_s = Some(t);
+        if recorder.wants(Topics::camera) {
+            recorder.log(
+                Topics::camera,
+                &crate::recording::camera::camera_image(frame),
+                t,
+            );
+        }
+        if recorder.wants(Topics::tags) {
+            recorder.log(
+                Topics::tags,
+                &crate::recording::camera::tag_annotations(detections),
+                t,
+            );
+        }
     }
 }

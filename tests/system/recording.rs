@@ -1,7 +1,8 @@
 //! `run.mcap` (issue 9): a short `botlab sim --estimator slam` run writes a recording whose
 //! summary lists every channel with messages on each, in Foxglove's schemas, stamped with the
 //! run's clock; `/pose` holds the estimate that `trajectory.csv` holds; `--no-record` writes
-//! none; `--live` serves the same channels to a WebSocket client.
+//! none; `--live` serves the same channels to a WebSocket client; a world with tags adds the
+//! camera's `/camera` and `/tags`.
 
 use botlab::recording::{Recorder, RecordingOptions};
 use foxglove::Decode;
@@ -94,6 +95,11 @@ fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
         assert_eq!(found_schema, schema, "{topic}");
         assert!(*count >= 1, "{topic} has no messages");
     }
+    // A plain world renders no frames: no camera channels at all.
+    assert!(
+        !channels.contains_key("/camera") && !channels.contains_key("/tags"),
+        "{channels:?}"
+    );
     // 16 s at 50 Hz: one raw tick, pose and odometry message per tick; the map at most 1 Hz.
     let ticks = channels["/raw/tick"].1;
     assert_eq!(ticks, 800, "{channels:?}");
@@ -134,6 +140,64 @@ fn a_slam_sim_records_every_channel_in_foxglove_schemas() {
         names.contains(&"botlab/run") && names.contains(&"botlab/config"),
         "{names:?}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 22: in a world with tags, `/camera` holds the simulated frames at 2 Hz (mono8
+/// `RawImage`s of camera.ron's size) and `/tags` the detected tags' outlines over each.
+#[test]
+fn a_world_with_tags_records_the_camera_and_its_tags() {
+    let dir = temp_dir("camera-recording");
+    let generated = Command::new(BIN)
+        .args(["world", "rooms", "--seed", "1", "--tags", "40"])
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run botlab world");
+    assert_eq!(generated.status.code(), Some(0));
+    let start = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
+    let out = dir.join("out");
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "path", "--max-sim-time", "20"])
+        .arg("--world")
+        .arg(dir.join("world.ron"))
+        .arg(format!("--start={}", start.trim()))
+        .arg("--waypoints")
+        .arg(dir.join("tour.txt"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run botlab sim");
+    assert!(
+        matches!(output.status.code(), Some(0 | 3)),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let bytes = std::fs::read(out.join("run.mcap")).expect("run.mcap is written");
+    let channels = channel_counts(&bytes);
+    assert_eq!(channels["/camera"].0, "foxglove.RawImage");
+    assert_eq!(channels["/tags"].0, "foxglove.ImageAnnotations");
+    // 20 s at 2 Hz (the first at the first frame).
+    assert_eq!(channels["/camera"].1, 40, "{channels:?}");
+    assert_eq!(channels["/tags"].1, 40, "{channels:?}");
+    let image = foxglove::messages::RawImage::decode(
+        &common::stream(&out.join("run.mcap"), "/camera")[0].1[..],
+    )
+    .expect("a RawImage");
+    assert_eq!((image.width, image.height), (640, 480));
+    assert_eq!(image.encoding, "mono8");
+    assert_eq!(image.data.len(), 640 * 480);
+    let outlines: usize = common::stream(&out.join("run.mcap"), "/tags")
+        .iter()
+        .map(|(_, data)| {
+            foxglove::messages::ImageAnnotations::decode(&data[..])
+                .expect("ImageAnnotations")
+                .points
+                .len()
+        })
+        .sum();
+    println!("{outlines} tag outlines on 40 frames");
+    assert!(outlines >= 1, "no tag outlined in 20 s");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
