@@ -1,7 +1,8 @@
 //! AprilTag detection per 640 x 480 frame, one thread (issue 22's goal: at most 15 ms median):
-//! a rendered frame with one 0.08 m tag at 1 m, and a tag-free frame of a test world.
+//! a rendered frame with one 0.08 m tag at 1 m, and a tag-free frame of a test world; and the
+//! tag's pose from that detection, from its corners and refined on the frame.
 
-use botlab::algorithms::apriltag::TagDetector;
+use botlab::algorithms::apriltag::{TagDetector, estimate_tag_pose, estimate_tag_pose_in_image};
 use botlab::algorithms::camera::test_scenes::{random_tag_free_view, robot_viewing_tag, tag_room};
 use botlab::algorithms::camera::{Renderer, SceneView};
 use botlab::config::{CameraConfig, ConfigFile};
@@ -80,6 +81,25 @@ fn apriltag(c: &mut Criterion) {
     });
     c.bench_function("apriltag_640x480_tag_free", |b| {
         b.iter(|| black_box(detector.detect(black_box(&tag_free))))
+    });
+    // The tag's pose from the detection: from its corners, and refined on the frame's pixels
+    // (the photometric refinement's added cost per detection is the difference).
+    let detection = detector.detect(&with_tag)[0];
+    let camera = config.camera();
+    let blur = config.detector.pose_blur_sigma_px;
+    c.bench_function("tag_pose_from_corners", |b| {
+        b.iter(|| black_box(estimate_tag_pose(black_box(&detection), &camera, 0.08)))
+    });
+    c.bench_function("tag_pose_refined_on_image", |b| {
+        b.iter(|| {
+            black_box(estimate_tag_pose_in_image(
+                black_box(&with_tag),
+                &detection,
+                &camera,
+                0.08,
+                blur,
+            ))
+        })
     });
     report_cpu_time("apriltag_640x480_tag_at_1m", &mut detector, &with_tag);
     report_cpu_time("apriltag_640x480_tag_free", &mut detector, &tag_free);

@@ -20,6 +20,15 @@ pub struct DetectorParams {
     pub refine_edges: bool,
     /// Sharpening of the decoded bits' samples.
     pub decode_sharpening: f64,
+    /// The lens' blur the photometric pose refinement models (a gaussian's sigma, px; the
+    /// pixel's width is added to it): a guess off by a factor of two costs precision, not
+    /// bias (docs/camera.md). Optional in camera.ron.
+    #[serde(default = "default_pose_blur_sigma_px")]
+    pub pose_blur_sigma_px: f64,
+}
+
+fn default_pose_blur_sigma_px() -> f64 {
+    0.6
 }
 
 impl Default for DetectorParams {
@@ -30,6 +39,7 @@ impl Default for DetectorParams {
             min_decision_margin: 20.0,
             refine_edges: true,
             decode_sharpening: 0.25,
+            pose_blur_sigma_px: default_pose_blur_sigma_px(),
         }
     }
 }
@@ -56,6 +66,12 @@ impl DetectorParams {
             return Err((
                 "decode_sharpening",
                 format!("{} is outside 0..=10", self.decode_sharpening),
+            ));
+        }
+        if !(0.0..=5.0).contains(&self.pose_blur_sigma_px) {
+            return Err((
+                "pose_blur_sigma_px",
+                format!("{} is outside 0..=5", self.pose_blur_sigma_px),
             ));
         }
         Ok(())

@@ -1,14 +1,18 @@
 //! A tag's pose from its four corners: the corners undistorted, a homography (DLT) from the
 //! tag's square to them, the pose that homography implies, then Levenberg-Marquardt on the
-//! corners' reprojection error; and the tag in the map frame through the camera's pose.
+//! corners' reprojection error; optionally then on the image's pixels over the tag
+//! ([`super::photometric`]); and the tag in the map frame through the camera's pose.
 //!
 //! The tag's frame: origin at its centre, x to its right and y to its top as seen facing it,
 //! z out of its face (toward whoever reads it).
 
 use super::detector::TagDetection;
+use super::family::tag36h11_pattern;
+use super::photometric::{TagInImage, refine_photometric};
 use crate::algorithms::camera::PinholeCamera;
 use faer::prelude::*;
 use glam::{DAffine3, DMat3, DQuat, DVec2, DVec3};
+use image::GrayImage;
 
 /// A tag's pose estimated from one detection.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -277,6 +281,141 @@ pub fn estimate_tag_pose(
         id: detection.id,
         camera_from_tag,
         reprojection_rms_px,
+    })
+}
+
+/// How far (px) a photometric refinement may move a corner from where the detector put it
+/// before it is judged a wrong fit and the corners' pose is kept instead.
+const MAX_REFINED_CORNER_SHIFT_PX: f64 = 2.0;
+
+/// Whether the pose `camera_from_tag` still puts the corners near the detector's ones.
+fn corners_agree(
+    camera: &PinholeCamera,
+    camera_from_tag: &DAffine3,
+    detection: &TagDetection,
+    size_m: f64,
+) -> Option<f64> {
+    let observed = detection.corners_px.map(|[u, v]| DVec2::new(u, v));
+    let r = residuals(camera, camera_from_tag, &tag_corners(size_m), &observed)?;
+    let worst = (0..4)
+        .map(|i| r[2 * i].hypot(r[2 * i + 1]))
+        .fold(0.0, f64::max);
+    (worst <= MAX_REFINED_CORNER_SHIFT_PX)
+        .then(|| (r.iter().map(|x| x * x).sum::<f64>() / 4.0).sqrt())
+}
+
+/// [`estimate_tag_pose`], then the pose refined on the image's pixels over the tag (its bit
+/// pattern blurred by `blur_sigma_px`, [`super::photometric`]) from it and from its mirror
+/// about the line of sight, the better fit kept; the corners' pose when the refinement
+/// fails or moves a corner more than 2 px from the detector's.
+pub fn estimate_tag_pose_in_image(
+    image: &GrayImage,
+    detection: &TagDetection,
+    camera: &PinholeCamera,
+    size_m: f64,
+    blur_sigma_px: f64,
+) -> Option<TagPoseEstimate> {
+    let corners = estimate_tag_pose(detection, camera, size_m)?;
+    let Some(pattern) = tag36h11_pattern(detection.id) else {
+        return Some(corners);
+    };
+    let start = corners.camera_from_tag;
+    let pose = |x: &[f64; 6]| {
+        let rotation =
+            DMat3::from_quat(DQuat::from_scaled_axis(DVec3::new(x[0], x[1], x[2]))) * start.matrix3;
+        DAffine3::from_mat3_translation(rotation, start.translation + DVec3::new(x[3], x[4], x[5]))
+    };
+    let t = 1e-6 * start.translation.length().max(0.01);
+    // The corners' pose and its near-mirror: the normal reflected about the line of sight
+    // (the planar pose's second solution, which four noisy corners may prefer).
+    let normal = start.matrix3.z_axis;
+    let sight = start.translation.normalize_or_zero();
+    let mirrored = 2.0 * normal.dot(sight) * sight - normal;
+    let axis = normal.cross(mirrored);
+    let mut starts = vec![[0.0; 6]];
+    if axis.length() > 1e-9 {
+        let w = axis.normalize() * normal.dot(mirrored).clamp(-1.0, 1.0).acos();
+        starts.push([w.x, w.y, w.z, 0.0, 0.0, 0.0]);
+    }
+    let refined = refine_photometric(
+        &TagInImage {
+            image,
+            camera,
+            pattern: &pattern,
+            size_m,
+            blur_sigma_px,
+        },
+        &starts,
+        [1e-6, 1e-6, 1e-6, t, t, t],
+        pose,
+    )
+    .map(|fit| pose(&fit.params))
+    .and_then(|p| Some((p, corners_agree(camera, &p, detection, size_m)?)));
+    Some(match refined {
+        Some((camera_from_tag, reprojection_rms_px)) => TagPoseEstimate {
+            id: detection.id,
+            camera_from_tag,
+            reprojection_rms_px,
+        },
+        None => corners,
+    })
+}
+
+/// [`estimate_upright_tag`], then its yaw and position refined on the image's pixels over
+/// the tag as [`estimate_tag_pose_in_image`] does (the upright fit kept when that fails).
+pub fn estimate_upright_tag_in_image(
+    image: &GrayImage,
+    detection: &TagDetection,
+    camera: &PinholeCamera,
+    size_m: f64,
+    map_from_camera: &DAffine3,
+    blur_sigma_px: f64,
+) -> Option<(TagInMap, f64)> {
+    let (upright_fit, rms) = estimate_upright_tag(detection, camera, size_m, map_from_camera)?;
+    let Some(pattern) = tag36h11_pattern(detection.id) else {
+        return Some((upright_fit, rms));
+    };
+    let camera_from_map = map_from_camera.inverse();
+    let map_from_tag =
+        |x: &[f64; 4]| DAffine3::from_mat3_translation(upright(x[0]), DVec3::new(x[1], x[2], x[3]));
+    let p = upright_fit.position;
+    let to_camera = map_from_camera.translation - p;
+    let t = 1e-6 * to_camera.length().max(0.01);
+    // The upright fit's yaw and its mirror about the line of sight (see above).
+    let facing = to_camera.y.atan2(to_camera.x);
+    let yaw = upright_fit.yaw_rad;
+    let refined = refine_photometric(
+        &TagInImage {
+            image,
+            camera,
+            pattern: &pattern,
+            size_m,
+            blur_sigma_px,
+        },
+        &[[yaw, p.x, p.y, p.z], [2.0 * facing - yaw, p.x, p.y, p.z]],
+        [1e-6, t, t, t],
+        |x| camera_from_map * map_from_tag(x),
+    )
+    .and_then(|fit| {
+        let rms = corners_agree(
+            camera,
+            &(camera_from_map * map_from_tag(&fit.params)),
+            detection,
+            size_m,
+        )?;
+        Some((fit.params, rms))
+    });
+    Some(match refined {
+        Some((x, rms)) => (
+            TagInMap {
+                id: detection.id,
+                position: DVec3::new(x[1], x[2], x[3]),
+                yaw_rad: crate::geometry::wrap_angle(x[0]),
+                map_from_tag: map_from_tag(&x),
+            },
+            rms,
+        ),
+        None => (upright_fit, rms),
     })
 }
 

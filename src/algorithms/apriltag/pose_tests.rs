@@ -1,5 +1,4 @@
 use super::*;
-use crate::algorithms::apriltag::pose::estimate_upright_tag;
 use crate::algorithms::apriltag::{DetectorParams, TagDetector};
 use crate::algorithms::camera::scene::TAG_STANDOFF_M;
 use crate::algorithms::camera::test_scenes::{random_tag_free_view, robot_viewing_tag, tag_room};
@@ -100,6 +99,14 @@ struct Bench {
     detector: TagDetector,
 }
 
+/// The estimates compared, in [`Bench::errors`]' order.
+const ESTIMATES: [&str; 4] = [
+    "free 6-DoF pose (corners)",
+    "upright fit (corners)",
+    "free 6-DoF pose (image)",
+    "upright fit (image)",
+];
+
 impl Bench {
     fn new() -> Self {
         let config = config();
@@ -113,14 +120,14 @@ impl Bench {
         }
     }
 
-    /// Position error (m) and yaw error (rad) of the free pose and of the upright fit.
+    /// Position error (m) and yaw error (rad) of each of [`ESTIMATES`].
     fn errors(
         &mut self,
         distance: f64,
         angle: f64,
         look_offset: f64,
         seed: u64,
-    ) -> Option<[(f64, f64); 2]> {
+    ) -> Option<[(f64, f64); 4]> {
         let s = self.config.sim;
         let (grid, tag) = tag_room(29, 0.08);
         let tags = [tag];
@@ -134,9 +141,21 @@ impl Bench {
         let detection = found.iter().find(|d| d.id == 29)?;
         assert_eq!(found.len(), 1, "one tag in view: {found:?}");
         let camera = self.config.camera();
-        let estimate = estimate_tag_pose(detection, &camera, tag.size_m)?;
+        let blur = self.config.detector.pose_blur_sigma_px;
+        let size = tag.size_m;
+        let estimate = estimate_tag_pose(detection, &camera, size)?;
         let free = tag_in_map(&estimate, &map_from_camera);
-        let (upright, _) = estimate_upright_tag(detection, &camera, tag.size_m, &map_from_camera)?;
+        let (upright, _) = estimate_upright_tag(detection, &camera, size, &map_from_camera)?;
+        let refined = estimate_tag_pose_in_image(&frame, detection, &camera, size, blur)?;
+        let free_image = tag_in_map(&refined, &map_from_camera);
+        let (upright_image, _) = estimate_upright_tag_in_image(
+            &frame,
+            detection,
+            &camera,
+            size,
+            &map_from_camera,
+            blur,
+        )?;
         let truth = DVec3::new(tag.x - TAG_STANDOFF_M, tag.y, s.wall_tag_centre_z_m);
         let error = |t: &TagInMap| {
             (
@@ -144,69 +163,129 @@ impl Bench {
                 wrap_angle(t.yaw_rad - tag.yaw).abs(),
             )
         };
-        Some([error(&free), error(&upright)])
+        Some([
+            error(&free),
+            error(&upright),
+            error(&free_image),
+            error(&upright_image),
+        ])
     }
 }
 
-/// Errors of the free pose and the upright fit over views at 1 m, 0..45 degrees off the
-/// tag's normal: per estimate, (worst, mean) of the position error (m) and the yaw error
-/// (rad), printed.
-fn errors_at_one_metre() -> [((f64, f64), (f64, f64)); 2] {
+/// Per estimate, the worst and the mean position error (m) and yaw error (rad) over views.
+#[derive(Clone, Copy, Debug, Default)]
+struct ErrorSummary {
+    worst: (f64, f64),
+    mean: (f64, f64),
+    /// The view of the worst yaw error: distance, m, angle off the normal, deg, look
+    /// offset, rad, seed.
+    worst_yaw_view: (f64, f64, f64, u64),
+}
+
+/// Errors of each of [`ESTIMATES`] over views at `distances`, 0..45 degrees off the tag's
+/// normal, three look offsets and three seeds, printed.
+fn errors_over(distances: &[f64]) -> [ErrorSummary; 4] {
     let mut bench = Bench::new();
-    let mut worst = [(0.0f64, 0.0f64); 2];
-    let mut sum = [(0.0f64, 0.0f64); 2];
-    let mut n = 0;
-    for angle_deg in [-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0] {
-        for look_offset in [-0.15, 0.0, 0.15] {
-            for seed in 0..3 {
-                let errors = bench
-                    .errors(1.0, f64::to_radians(angle_deg), look_offset, seed)
-                    .unwrap_or_else(|| {
-                        panic!("not detected at 1 m, {angle_deg} deg, offset {look_offset}, seed {seed}")
-                    });
-                for (k, (position, yaw)) in errors.into_iter().enumerate() {
-                    worst[k] = (worst[k].0.max(position), worst[k].1.max(yaw));
-                    sum[k] = (sum[k].0 + position, sum[k].1 + yaw);
+    let mut out = [ErrorSummary::default(); 4];
+    let (mut n, mut missed) = (0, 0);
+    for &distance in distances {
+        for angle_deg in [-45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0] {
+            for look_offset in [-0.15, 0.0, 0.15] {
+                for seed in 0..3 {
+                    let found =
+                        bench.errors(distance, f64::to_radians(angle_deg), look_offset, seed);
+                    // At 1 m every view must be detected; nearer, some fall out of the image.
+                    let Some(errors) = found.or_else(|| {
+                        assert!(
+                            distance != 1.0,
+                            "not detected at 1 m, {angle_deg} deg, offset {look_offset}, \
+                             seed {seed}"
+                        );
+                        None
+                    }) else {
+                        missed += 1;
+                        continue;
+                    };
+                    for (summary, (position, yaw)) in out.iter_mut().zip(errors) {
+                        if yaw > summary.worst.1 {
+                            summary.worst_yaw_view = (distance, angle_deg, look_offset, seed);
+                        }
+                        summary.worst = (summary.worst.0.max(position), summary.worst.1.max(yaw));
+                        summary.mean = (summary.mean.0 + position, summary.mean.1 + yaw);
+                    }
+                    n += 1;
                 }
-                n += 1;
             }
         }
     }
-    let mut out = [((0.0, 0.0), (0.0, 0.0)); 2];
-    for (k, name) in ["free 6-DoF pose", "upright fit"].iter().enumerate() {
-        let mean = (sum[k].0 / f64::from(n), sum[k].1 / f64::from(n));
+    for (summary, name) in out.iter_mut().zip(ESTIMATES) {
+        summary.mean = (summary.mean.0 / f64::from(n), summary.mean.1 / f64::from(n));
         println!(
-            "at 1 m, {name}, {n} views: position error mean {:.1} mm, max {:.1} mm; yaw error \
-             mean {:.2} deg, max {:.2} deg",
-            mean.0 * 1e3,
-            worst[k].0 * 1e3,
-            mean.1.to_degrees(),
-            worst[k].1.to_degrees()
+            "at {distances:?} m, {name}, {n} views ({missed} not detected): position error mean {:.1} mm, max {:.1} mm; \
+             yaw error mean {:.2} deg, max {:.2} deg (at {:?})",
+            summary.mean.0 * 1e3,
+            summary.worst.0 * 1e3,
+            summary.mean.1.to_degrees(),
+            summary.worst.1.to_degrees(),
+            summary.worst_yaw_view
         );
-        out[k] = (worst[k], mean);
     }
     out
 }
 
 #[test]
 fn at_one_metre_the_tag_is_placed_within_2_cm() {
-    for ((position, _), _) in errors_at_one_metre() {
-        assert!(position <= 0.02, "position error {position} m");
+    for (summary, name) in errors_over(&[1.0]).iter().zip(ESTIMATES) {
+        let position = summary.worst.0;
+        assert!(position <= 0.02, "{name}: position error {position} m");
     }
 }
 
-/// Issue 22's yaw bound. NOT MET: four corners of a 0.08 m tag at 1 m (40 px) tell its yaw
-/// near face on only to several degrees with the detector's corner noise (about 0.3 px);
-/// see docs/camera.md.
+/// Issue 22's yaw bound, met by the pose refined on the image's pixels (both the free pose
+/// and the upright fit); the corners alone do not meet it (about 8 degrees at worst, printed).
 #[test]
-#[ignore = "fails: yaw error up to ~29 deg near face on (docs/camera.md)"]
 fn at_one_metre_the_tags_yaw_is_within_3_degrees() {
-    let [_, ((_, yaw), _)] = errors_at_one_metre();
-    assert!(
-        yaw <= 3f64.to_radians(),
-        "yaw error {} deg",
-        yaw.to_degrees()
-    );
+    let summaries = errors_over(&[1.0]);
+    for (summary, name) in summaries.iter().zip(ESTIMATES).skip(2) {
+        let yaw = summary.worst.1;
+        assert!(
+            yaw <= 3f64.to_radians(),
+            "{name}: yaw error {} deg",
+            yaw.to_degrees()
+        );
+        assert!(
+            summary.worst.0 <= 0.02,
+            "{name}: position error {} m",
+            summary.worst.0
+        );
+    }
+}
+
+/// From 0.3 to 2 m the refinement on the image halves the corners' mean yaw error at least,
+/// without worsening the worst position error by more than 5 mm.
+#[test]
+fn from_0_3_to_2_metres_the_image_refinement_beats_the_corners() {
+    for d in [0.3, 0.6, 1.5, 2.0] {
+        errors_over(&[d]);
+    }
+    let summaries = errors_over(&[0.3, 0.6, 1.0, 1.5, 2.0]);
+    for (corners, image) in [(0, 2), (1, 3)] {
+        let (c, i) = (summaries[corners], summaries[image]);
+        assert!(
+            i.mean.1 <= 0.5 * c.mean.1,
+            "{}: mean yaw {} against {} deg",
+            ESTIMATES[image],
+            i.mean.1.to_degrees(),
+            c.mean.1.to_degrees()
+        );
+        assert!(
+            i.worst.0 <= c.worst.0 + 0.005,
+            "{}: worst position {} against {} m",
+            ESTIMATES[image],
+            i.worst.0,
+            c.worst.0
+        );
+    }
 }
 
 /// Which far frames each detector setting finds (a diagnostic for the default's choice).
@@ -294,4 +373,113 @@ fn no_false_detections_on_1000_tag_free_frames() {
         false_detections.extend(detector.detect(&frame).into_iter().map(|d| (k, d)));
     }
     assert!(false_detections.is_empty(), "{false_detections:?}");
+}
+
+/// Per view at 1 m: the corners' and the image's yaw errors and the photometric fit's
+/// figures (a diagnostic).
+#[test]
+#[ignore = "a diagnostic"]
+fn photometric_fit_per_view() {
+    use crate::algorithms::apriltag::photometric::{TagInImage, refine_photometric};
+    let config = config();
+    let mut renderer = Renderer::new(config.camera());
+    let mut detector = TagDetector::new(640, 480, &DetectorParams::default()).expect("detector");
+    let camera = config.camera();
+    let s = config.sim;
+    let (grid, tag) = tag_room(29, 0.08);
+    let tags = [tag];
+    let scene = SceneView::new(&grid, &tags, &[], &s);
+    let pattern = crate::algorithms::apriltag::tag36h11_pattern(29).expect("29");
+    for angle_deg in [-45.0, -15.0, 0.0, 15.0, 45.0] {
+        for look_offset in [-0.15, 0.0, 0.15] {
+            for seed in 0..2 {
+                let robot = robot_viewing_tag(
+                    &tag,
+                    &config.mount,
+                    1.0,
+                    f64::to_radians(angle_deg),
+                    look_offset,
+                );
+                let map_from_camera = config.mount.world_from_camera(&robot);
+                let mut rng = stream_rng(seed, "test/tag-pose");
+                let frame = renderer.render(&scene, &map_from_camera, &s, &mut rng);
+                let found = detector.detect(&frame);
+                let Some(d) = found.first() else {
+                    println!("{angle_deg} {look_offset} {seed}: not detected");
+                    continue;
+                };
+                let corners = estimate_tag_pose(d, &camera, 0.08).expect("pose");
+                let start = corners.camera_from_tag;
+                let pose = |x: &[f64; 6]| {
+                    let rotation =
+                        DMat3::from_quat(DQuat::from_scaled_axis(DVec3::new(x[0], x[1], x[2])))
+                            * start.matrix3;
+                    DAffine3::from_mat3_translation(
+                        rotation,
+                        start.translation + DVec3::new(x[3], x[4], x[5]),
+                    )
+                };
+                let fit = refine_photometric(
+                    &TagInImage {
+                        image: &frame,
+                        camera: &camera,
+                        pattern: &pattern,
+                        size_m: 0.08,
+                        blur_sigma_px: 0.6,
+                    },
+                    &[[0.0; 6]],
+                    [1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6],
+                    pose,
+                );
+                let truth_yaw = tag.yaw;
+                let yaw_of = |p: &DAffine3| {
+                    let n = (map_from_camera * *p).transform_vector3(DVec3::Z);
+                    wrap_angle(n.y.atan2(n.x) - truth_yaw).to_degrees()
+                };
+                let truth_pose = map_from_camera.inverse()
+                    * DAffine3::from_mat3_translation(
+                        {
+                            let (sn, c) = tag.yaw.sin_cos();
+                            DMat3::from_cols(
+                                DVec3::new(-sn, c, 0.0),
+                                DVec3::Z,
+                                DVec3::new(c, sn, 0.0),
+                            )
+                        },
+                        DVec3::new(tag.x - TAG_STANDOFF_M, tag.y, s.wall_tag_centre_z_m),
+                    );
+                let truth_fit = refine_photometric(
+                    &TagInImage {
+                        image: &frame,
+                        camera: &camera,
+                        pattern: &pattern,
+                        size_m: 0.08,
+                        blur_sigma_px: 0.6,
+                    },
+                    &[[0.0; 6]],
+                    [1e-6; 6],
+                    |x: &[f64; 6]| {
+                        DAffine3::from_mat3_translation(
+                            DMat3::from_quat(DQuat::from_scaled_axis(DVec3::new(x[0], x[1], x[2])))
+                                * truth_pose.matrix3,
+                            truth_pose.translation + DVec3::new(x[3], x[4], x[5]),
+                        )
+                    },
+                );
+                match fit {
+                    Some(f) => println!(
+                        "{angle_deg:>5} {look_offset:>5} {seed}: corners yaw {:+.2}, image yaw {:+.2} (rms {:.2} grey, contrast {:.1}, {} px, moved {:.4} m); from truth: {:?}",
+                        yaw_of(&start),
+                        yaw_of(&pose(&f.params)),
+                        f.rms_grey,
+                        f.contrast_grey,
+                        f.samples,
+                        (pose(&f.params).translation - start.translation).length(),
+                        truth_fit.map(|t| (t.rms_grey, t.params.map(|v| (v * 1e4).round() / 1e4)))
+                    ),
+                    None => println!("{angle_deg} {look_offset} {seed}: no fit"),
+                }
+            }
+        }
+    }
 }

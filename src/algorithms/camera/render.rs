@@ -66,8 +66,26 @@ const FLOOR_TILE_M: f64 = 0.3;
 const GROUT_M: f64 = 0.008;
 /// Azimuth bins of the per-direction wall walk, per turn.
 const AZIMUTH_BINS: usize = 16384;
-/// Sub-samples across a tag pixel (squared per pixel).
-const TAG_SUBSAMPLES: usize = 3;
+/// Sub-samples across a tag pixel (squared per pixel), each jittered within its stratum.
+const TAG_SUBSAMPLES: usize = 4;
+
+/// A fixed pseudo-random offset in [0, 1) for sub-sample `k` of pixel `i`, axis `axis`
+/// (splitmix64 of the three; no generator is drawn from, so frames keep their noise streams).
+/// Why jitter: on a regular grid of sub-samples an edge's coverage moves in steps of a
+/// sub-sample, the same step along a whole nearly straight edge, so an edge moved by less
+/// than a step renders the same: near face on, a tag's yaw within several degrees left no
+/// trace in the frame. Jittered, the steps fall at different places per pixel and average
+/// out along the edge, as a real sensor's area integral does.
+pub(super) fn jitter(i: usize, k: usize, axis: u64) -> f64 {
+    let mut z = (i as u64)
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add((k as u64) << 1 | axis)
+        .wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
 
 /// The floor's brightness at world (x, y): tiles of two tones and their grout.
 fn floor_shade(p: DVec2) -> f32 {
@@ -311,7 +329,6 @@ impl Renderer {
         };
         let (w, h) = (self.camera.width as usize, self.camera.height as usize);
         let n = TAG_SUBSAMPLES;
-        let offsets: Vec<f64> = (0..n).map(|k| (k as f64 + 0.5) / n as f64 - 0.5).collect();
         let plane = quad.centre.dot(normal);
         for v in v0..=v1 {
             for u in u0..=u1 {
@@ -328,8 +345,11 @@ impl Renderer {
                     - self.rays[v.saturating_sub(1) * w + u])
                     / ((v + 1).min(h - 1) - v.saturating_sub(1)) as f64;
                 let (mut sum, mut on_tag) = (0.0f32, false);
-                for &ov in &offsets {
-                    for &ou in &offsets {
+                for sv in 0..n {
+                    for su in 0..n {
+                        let k = sv * n + su;
+                        let ou = (su as f64 + jitter(i, k, 0)) / n as f64 - 0.5;
+                        let ov = (sv as f64 + jitter(i, k, 1)) / n as f64 - 0.5;
                         let dir = *rotation * (ray + du * ou + dv * ov);
                         let denominator = dir.dot(normal);
                         let mut value = self.radiance[i];
@@ -359,30 +379,47 @@ impl Renderer {
 
     /// Exposure, blur, noise and quantisation of the scene's brightness.
     fn finish<R: Rng + ?Sized>(&self, params: &SimImageParams, rng: &mut R) -> GrayImage {
-        let (w, h) = (self.camera.width, self.camera.height);
-        let gain = params.exposure_gain as f32;
-        let exposed: Vec<f32> = self.radiance.iter().map(|r| r * gain).collect();
-        let exposed = if params.blur_sigma_px > 0.0 {
-            let buffer: ImageBuffer<Luma<f32>, Vec<f32>> =
-                ImageBuffer::from_raw(w, h, exposed).unwrap_or_else(|| ImageBuffer::new(w, h));
-            image::imageops::blur(&buffer, params.blur_sigma_px as f32).into_raw()
-        } else {
-            exposed
-        };
-        let sigma = params.noise_sigma;
-        let pixels: Vec<u8> = exposed
-            .iter()
-            .map(|&value| {
-                let noise = if sigma > 0.0 {
-                    sigma * rng.sample::<f64, _>(StandardNormal)
-                } else {
-                    0.0
-                };
-                (f64::from(value) + noise).round().clamp(0.0, 255.0) as u8
-            })
-            .collect();
-        GrayImage::from_raw(w, h, pixels).unwrap_or_else(|| GrayImage::new(w, h))
+        sensor_image(
+            &self.radiance,
+            self.camera.width,
+            self.camera.height,
+            params,
+            rng,
+        )
     }
+}
+
+/// Exposure, blur, noise and quantisation of a scene's brightness (row-major, `w` x `h`,
+/// grey levels at gain 1): the simulated sensor, shared by every simulated frame.
+pub fn sensor_image<R: Rng + ?Sized>(
+    radiance: &[f32],
+    w: u32,
+    h: u32,
+    params: &SimImageParams,
+    rng: &mut R,
+) -> GrayImage {
+    let gain = params.exposure_gain as f32;
+    let exposed: Vec<f32> = radiance.iter().map(|r| r * gain).collect();
+    let exposed = if params.blur_sigma_px > 0.0 {
+        let buffer: ImageBuffer<Luma<f32>, Vec<f32>> =
+            ImageBuffer::from_raw(w, h, exposed).unwrap_or_else(|| ImageBuffer::new(w, h));
+        image::imageops::blur(&buffer, params.blur_sigma_px as f32).into_raw()
+    } else {
+        exposed
+    };
+    let sigma = params.noise_sigma;
+    let pixels: Vec<u8> = exposed
+        .iter()
+        .map(|&value| {
+            let noise = if sigma > 0.0 {
+                sigma * rng.sample::<f64, _>(StandardNormal)
+            } else {
+                0.0
+            };
+            (f64::from(value) + noise).round().clamp(0.0, 255.0) as u8
+        })
+        .collect();
+    GrayImage::from_raw(w, h, pixels).unwrap_or_else(|| GrayImage::new(w, h))
 }
 
 /// The walls and floor along `dir` from `origin` (between the floor and the walls' top),
