@@ -3,6 +3,7 @@
 
 pub mod apriltag;
 pub mod camera;
+pub mod camera_calibration;
 pub mod collision_guard;
 pub mod deskew;
 pub mod distance_transform;

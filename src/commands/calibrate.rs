@@ -1,6 +1,7 @@
 //! `botlab calibrate`: the motion calibration (wheel-speed lines of each motor, fitted on the
 //! real board or the simulated motors), and `calibrate encoders`: counts per wheel turn and
-//! each wheel's sign, measured by turning the wheels by hand.
+//! each wheel's sign, measured by turning the wheels by hand; `calibrate camera` is
+//! [`super::calibrate_camera`].
 
 use crate::hardware::board::BoardChoice;
 use std::path::PathBuf;
@@ -46,6 +47,9 @@ pub enum CalibrateWhat {
     /// Measure encoder counts per wheel turn and each wheel's sign by turning the wheels by
     /// hand (lift the robot first).
     Encoders(EncoderCalibrateArgs),
+    /// The camera's intrinsics and distortion from frames of a printed tag grid (AprilGrid),
+    /// with the reprojection error.
+    Camera(super::calibrate_camera::CameraCalibrateArgs),
 }
 
 #[derive(clap::Args, Clone, Debug)]
@@ -134,7 +138,7 @@ fn calibrate_encoders(args: &EncoderCalibrateArgs, stop: &dyn Fn() -> bool) -> E
 
 /// Write the text `make` gives to `--out` (saying so), or say that nothing was written and
 /// how to write `what`.
-fn write_out(
+pub(super) fn write_out(
     out: Option<&std::path::Path>,
     force: bool,
     what: &str,
@@ -161,8 +165,14 @@ pub fn main(args: &CalibrateArgs, stop: &dyn Fn() -> bool) -> ExitCode {
     use crate::app::motor_fit_vs_truth;
     use crate::calibration::{calibrate_board, calibrate_sim, calibration_ron};
     use crate::config::ConfigSet;
-    if let Some(CalibrateWhat::Encoders(encoder_args)) = &args.what {
-        return calibrate_encoders(encoder_args, stop);
+    match &args.what {
+        Some(CalibrateWhat::Encoders(encoder_args)) => {
+            return calibrate_encoders(encoder_args, stop);
+        }
+        Some(CalibrateWhat::Camera(camera_args)) => {
+            return super::calibrate_camera::main(camera_args);
+        }
+        None => {}
     }
     // Refuse an existing file before driving anything.
     if let Err(code) = super::refuse_existing_out(args.out.as_deref(), args.force) {

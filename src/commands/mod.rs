@@ -12,6 +12,7 @@
 //! | `plan` | [`plan`] |
 //! | `astar-test` | [`astar_test`] |
 //! | `calibrate`, `calibrate encoders` | [`calibrate`] |
+//! | `calibrate camera` | [`calibrate_camera`] |
 //! | `mbot monitor` | [`monitor`] |
 //! | `config init` | [`config`] |
 //! | `teleop sim`, `teleop run` | [`teleop`] |
@@ -23,6 +24,7 @@ pub mod args;
 pub mod astar_test;
 pub mod bench;
 pub mod calibrate;
+pub mod calibrate_camera;
 pub mod config;
 pub mod eval;
 pub mod forklift;

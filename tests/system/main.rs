@@ -11,6 +11,7 @@ mod ambiguity;
 mod astar_suite;
 mod bench_cmd;
 mod calibration;
+mod camera_calibration;
 mod carmen;
 mod cli;
 mod config_errors;

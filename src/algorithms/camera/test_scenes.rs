@@ -102,6 +102,31 @@ pub fn random_tag_free_view<R: rand::Rng + ?Sized>(
     (robot, crates)
 }
 
+/// Poses of a calibration board (camera_from_board, the board's frame as
+/// [`crate::algorithms::camera_calibration::AprilGrid`]'s) for `count` views: 0.28 to
+/// 0.44 m away, tilted up to about 0.55 rad about both of its axes, rolled up to 0.3 rad and
+/// moved about the image so that its corners reach the lens' distorted edges. Deterministic.
+pub fn calibration_board_poses(count: usize) -> Vec<glam::DAffine3> {
+    use glam::{DAffine3, DMat3, DVec3, EulerRot};
+    // Facing the camera: the board's x along the image's, its y up the image, its face
+    // toward the camera.
+    let facing = DMat3::from_rotation_x(PI);
+    (0..count)
+        .map(|k| {
+            let k = k as f64;
+            let tilt = DMat3::from_euler(
+                EulerRot::XYZ,
+                0.55 * (2.1 * k + 0.4).sin(),
+                0.55 * (1.3 * k + 1.1).cos(),
+                0.3 * (0.7 * k).sin(),
+            );
+            let z = 0.36 + 0.08 * (0.9 * k).sin();
+            let t = DVec3::new(0.06 * (1.7 * k).sin(), 0.045 * (2.3 * k).cos(), z);
+            DAffine3::from_mat3_translation(facing * tilt, t)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
