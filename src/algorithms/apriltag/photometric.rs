@@ -22,7 +22,7 @@ use image::GrayImage;
 /// Pixels used at most per tag (a near tag is sampled on a coarser grid).
 const MAX_SAMPLES: usize = 3000;
 /// Levenberg-Marquardt iterations at most.
-const MAX_ITERATIONS: usize = 20;
+const MAX_ITERATIONS: usize = 12;
 /// The blur's sigma at most, modules (a far or steeply seen tag), and the modules per axis
 /// its window spans.
 const MAX_SIGMA_MODULES: f64 = 0.5;
@@ -38,14 +38,39 @@ struct Sample {
     sigma_modules: f64,
 }
 
-/// Standard normal cumulative distribution.
-fn phi_cdf(x: f64) -> f64 {
-    0.5 * (1.0 + libm::erf(x * std::f64::consts::FRAC_1_SQRT_2))
-}
+/// The normal tables' range (beyond it the cumulative is 0 or 1 to 3e-5) and steps.
+const TABLE_REACH: f64 = 4.0;
+const TABLE_STEPS: usize = 2048;
 
-/// Standard normal density.
-fn phi_pdf(x: f64) -> f64 {
-    (-0.5 * x * x).exp() * 0.398_942_280_401_432_7
+/// The standard normal cumulative distribution and density at `TABLE_STEPS + 1` points over
+/// +-`TABLE_REACH`: the fit evaluates them some hundred thousand times per tag, and linear
+/// interpolation between erf's values (error under 1e-6) is several times cheaper.
+static NORMAL_TABLE: std::sync::LazyLock<Vec<(f64, f64)>> = std::sync::LazyLock::new(|| {
+    (0..=TABLE_STEPS)
+        .map(|k| {
+            let x = -TABLE_REACH + 2.0 * TABLE_REACH * k as f64 / TABLE_STEPS as f64;
+            (
+                0.5 * (1.0 + libm::erf(x * std::f64::consts::FRAC_1_SQRT_2)),
+                (-0.5 * x * x).exp() * 0.398_942_280_401_432_7,
+            )
+        })
+        .collect()
+});
+
+/// The standard normal cumulative distribution and density at `x`.
+fn normal(x: f64) -> (f64, f64) {
+    let t = (x + TABLE_REACH) / (2.0 * TABLE_REACH) * TABLE_STEPS as f64;
+    if t <= 0.0 {
+        return (0.0, 0.0);
+    }
+    if t >= TABLE_STEPS as f64 {
+        return (1.0, 0.0);
+    }
+    let table = &*NORMAL_TABLE;
+    let k = t as usize;
+    let f = t - k as f64;
+    let (a, b) = (table[k], table[(k + 1).min(TABLE_STEPS)]);
+    (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1))
 }
 
 /// The blurred pattern (0 black, 1 white) at module coordinates (column, row) and its
@@ -70,16 +95,11 @@ fn blurred_pattern(pattern: &TagPattern, column: f64, row: f64, sigma: f64) -> (
         let hi = (at + reach).floor() as i64;
         let count = ((hi - lo + 1) as usize).min(WINDOW);
         let mut out = [(0.0, 0.0); WINDOW];
-        let mut previous = ((lo as f64 - at) / sigma, 0.0);
-        previous.1 = phi_cdf(previous.0);
+        let mut previous = normal((lo as f64 - at) / sigma);
         for (k, slot) in out.iter_mut().enumerate().take(count) {
-            let b = ((lo + k as i64 + 1) as f64 - at) / sigma;
-            let cdf = phi_cdf(b);
-            *slot = (
-                cdf - previous.1,
-                -(phi_pdf(b) - phi_pdf(previous.0)) / sigma,
-            );
-            previous = (b, cdf);
+            let next = normal(((lo + k as i64 + 1) as f64 - at) / sigma);
+            *slot = (next.0 - previous.0, -(next.1 - previous.1) / sigma);
+            previous = next;
         }
         (lo, count, out)
     };
@@ -377,7 +397,7 @@ pub fn refine_photometric<const N: usize>(
                     (offset, gain) = (o, g);
                     r = rc;
                     lambda = (lambda / 10.0).max(1e-9);
-                    improved = relative > 1e-7;
+                    improved = relative > 1e-5;
                     break;
                 }
                 lambda *= 10.0;
@@ -420,14 +440,15 @@ mod tests {
         let (edge, grad) = blurred_pattern(&pattern, 1.0, 4.5, 0.2);
         assert!((edge - 0.5).abs() < 1e-5, "{edge}");
         assert!(grad.x < -1.0 && grad.y.abs() < 1e-9, "{grad}");
-        // The gradient matches finite differences.
+        // The gradient matches finite differences (to the normal tables' interpolation: the
+        // density interpolated against the cumulative's chord, some 1e-5 per module).
         let (c, r, s) = (3.3, 2.9, 0.3);
         let (v, g) = blurred_pattern(&pattern, c, r, s);
         let h = 1e-6;
         let dc = (blurred_pattern(&pattern, c + h, r, s).0 - v) / h;
         let dr = (blurred_pattern(&pattern, c, r + h, s).0 - v) / h;
         assert!(
-            (g.x - dc).abs() < 1e-4 && (g.y - dr).abs() < 1e-4,
+            (g.x - dc).abs() < 1e-3 && (g.y - dr).abs() < 1e-3,
             "{g} {dc} {dr}"
         );
     }
