@@ -89,11 +89,6 @@ impl TagLandmarks {
 
     /// The landmark with `id` as the filter takes it.
     pub fn landmark(&self, id: u32) -> Option<TagLandmark> {
-        self.get(id).map(|t| TagLandmark {
-            id: t.id,
-            x_m: t.x,
-            y_m: t.y,
-            yaw_rad: t.yaw,
-        })
+        self.get(id).map(TagLandmark::from)
     }
 }

@@ -75,12 +75,7 @@ mod tests {
     fn a_rendered_tag_is_measured_where_the_robot_would_predict_it() {
         let config = config();
         let (grid, tag) = tag_room(5, 0.08);
-        let landmark = TagLandmark {
-            id: tag.id,
-            x_m: tag.x,
-            y_m: tag.y,
-            yaw_rad: tag.yaw,
-        };
+        let landmark = TagLandmark::from(&tag);
         let mut renderer = Renderer::new(config.camera());
         let mut detector =
             TagDetector::new(config.width, config.height, &config.detector).expect("detector");
@@ -149,12 +144,7 @@ mod errors {
         let config = CameraConfig::embedded().expect("embedded camera.ron");
         let params: TagModelParams = SlamConfig::embedded().expect("slam.ron").filter.tags;
         let (grid, tag) = tag_room(9, 0.08);
-        let landmark = TagLandmark {
-            id: tag.id,
-            x_m: tag.x,
-            y_m: tag.y,
-            yaw_rad: tag.yaw,
-        };
+        let landmark = TagLandmark::from(&tag);
         let mut renderer = Renderer::new(config.camera());
         let mut detector =
             TagDetector::new(config.width, config.height, &config.detector).expect("detector");

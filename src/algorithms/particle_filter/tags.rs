@@ -86,6 +86,18 @@ pub struct TagLandmark {
     pub yaw_rad: f64,
 }
 
+impl From<&crate::worlds::TagPlacement> for TagLandmark {
+    /// A world file's tag as the filter takes it (its size is the detector's business).
+    fn from(t: &crate::worlds::TagPlacement) -> Self {
+        Self {
+            id: t.id,
+            x_m: t.x,
+            y_m: t.y,
+            yaw_rad: t.yaw,
+        }
+    }
+}
+
 /// A tag as measured from the robot (robot frame: x forward, y left, origin under the
 /// wheel axle's centre).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -117,15 +117,6 @@ mod tests {
         }
     }
 
-    fn landmark(t: &TagPlacement) -> TagLandmark {
-        TagLandmark {
-            id: t.id,
-            x_m: t.x,
-            y_m: t.y,
-            yaw_rad: t.yaw,
-        }
-    }
-
     fn observation(measurement: TagMeasurement) -> TagObservation {
         TagObservation {
             id: measurement.id,
@@ -163,7 +154,7 @@ mod tests {
         filter.scan_odometry = now;
         let mut seen: Vec<TagObservation> = tags
             .iter()
-            .map(|t| observation(TagMeasurement::predicted(&then, &landmark(t))))
+            .map(|t| observation(TagMeasurement::predicted(&then, &TagLandmark::from(t))))
             .collect();
         // Tag 40 is on a crate: measured, but no landmark.
         seen.push(observation(TagMeasurement {
