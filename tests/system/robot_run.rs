@@ -284,23 +284,24 @@ fn square_on(
     lidar: Option<&EmulatedLidar>,
     name: &str,
     extra: &[&str],
-) -> (f64, f64) {
+) -> SquareRun {
     let out = out_dir(name);
     let mut args = vec!["--mission", "square", "--max-time", "90"];
     args.extend_from_slice(extra);
     let mut child = spawn_run(mbot, lidar, &out, &args);
     let ideal = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)];
     let start = mbot.true_pose();
-    let mut worst: f64 = 0.0;
+    let (mut worst, mut sum, mut samples): (f64, f64, usize) = (0.0, 0.0, 0);
     let status = loop {
         if let Some(status) = child.try_wait().expect("wait") {
             break status;
         }
         let (x, y, _) = mbot.true_pose();
-        worst = worst.max(botlab::geometry::point_polyline_distance(
-            (x - start.0, y - start.1),
-            &ideal,
-        ));
+        let deviation =
+            botlab::geometry::point_polyline_distance((x - start.0, y - start.1), &ideal);
+        worst = worst.max(deviation);
+        sum += deviation;
+        samples += 1;
         std::thread::sleep(Duration::from_millis(20));
     };
     let stderr = stderr_of(&mut child);
@@ -351,14 +352,33 @@ fn square_on(
         assert!(gap < Duration::from_millis(1000), "timesync gap {gap:?}");
     }
     let (x, y, _) = mbot.true_pose();
-    ((x - start.0).hypot(y - start.1), worst)
+    SquareRun {
+        end_error: (x - start.0).hypot(y - start.1),
+        max_deviation: worst,
+        mean_deviation: sum / samples.max(1) as f64,
+    }
+}
+
+/// The true pose's errors over one square, polled every 20 ms from the emulator, m.
+#[derive(Clone, Copy, Debug)]
+struct SquareRun {
+    /// From the start, where the square ends.
+    end_error: f64,
+    /// The largest distance from the ideal square.
+    max_deviation: f64,
+    /// The mean of that distance over the run's samples.
+    mean_deviation: f64,
 }
 
 fn square_with_lidar(firmware: Firmware) {
     let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::of(firmware)).expect("mbot emulator");
     let lidar = EmulatedLidar::spawn(LidarEmulatorConfig::default()).expect("lidar emulator");
     let name = format!("square-{}", other(firmware).0);
-    let (end_error, worst) = square_on(&mbot, Some(&lidar), &name, &[]);
+    let SquareRun {
+        end_error,
+        max_deviation: worst,
+        ..
+    } = square_on(&mbot, Some(&lidar), &name, &[]);
     println!(
         "emulated {firmware:?} square: true end {end_error:.4} m from start, max deviation {worst:.4} m"
     );
@@ -616,20 +636,39 @@ fn port_calibration(firmware: Firmware) {
 
     // The square before and after, each on a fresh board with the same mismatch, a pair at a
     // time: run k before and run k after at once, so that each pair shares the machine's
-    // load, and two real-time runs compete for the cores rather than six (all six at once
-    // under a loaded test binary once gave one run after 18 mm, far off its group). The
-    // closed loop on encoder odometry hides part of a wheel mismatch (the encoders see it);
-    // what is left shows as the square's largest deviation from the ideal: measured 12-17 mm
-    // before and 4-10 mm after, with single runs up to 3 mm (before) and 6 mm (after, under
-    // load 8) off their group.
-    let config_dir = dir.join("config");
-    botlab::config::ConfigSet::write_defaults(&config_dir, true).expect("defaults");
-    std::fs::copy(&cal_file, config_dir.join("calibration.ron")).expect("install calibration");
-    let config_arg = config_dir.display().to_string();
+    // load, and two real-time runs compete for the cores rather than six.
+    //
+    // Both drive on the feed-forward alone (control.ron's wheel PID at zero), which is what
+    // the calibration sets. With the wheel PID on, the closed loop on the encoders hides most
+    // of a 5 % mismatch, and what is left was too close to the real-time runs' jitter: one
+    // CI run measured a max deviation of 13.3 mm before against 10.4 mm after. Measured here
+    // (mean of 3, before -> after), the mean deviation from the ideal square: wheel PID on,
+    // 6.6 -> 2.6 mm (current board) and 5.9 -> 3.7 mm (W23); feed-forward alone, 6.6 -> 2.3
+    // and 5.9 -> 2.3 mm, the max deviation 13.2 -> 5.2 and 12.5 -> 8.8 mm. The max is set by
+    // a single moment (on the W23 after calibration often the stop's overshoot), the mean by
+    // the whole run, so the mean is asserted.
+    let before_dir = dir.join("config-before");
+    let after_dir = dir.join("config-after");
+    for config_dir in [&before_dir, &after_dir] {
+        botlab::config::ConfigSet::write_defaults(config_dir, true).expect("defaults");
+        let control = config_dir.join("control.ron");
+        let text = std::fs::read_to_string(&control).expect("control.ron");
+        let feed_forward_only =
+            text.replacen("pid: (kp: 0.02, ki: 0.5,", "pid: (kp: 0.0, ki: 0.0,", 1);
+        assert_ne!(
+            text, feed_forward_only,
+            "control.ron's wheel PID line changed"
+        );
+        std::fs::write(&control, feed_forward_only).expect("write control.ron");
+    }
+    std::fs::copy(&cal_file, after_dir.join("calibration.ron")).expect("install calibration");
+    let (before_arg, after_arg) = (
+        before_dir.display().to_string(),
+        after_dir.display().to_string(),
+    );
     const RUNS: usize = 3;
     // (true end error, max deviation) per run.
-    type Runs = Vec<(f64, f64)>;
-    let (mut before, mut after): (Runs, Runs) = (Vec::new(), Vec::new());
+    let (mut before, mut after): (Vec<SquareRun>, Vec<SquareRun>) = (Vec::new(), Vec::new());
     for k in 0..RUNS {
         let (b, a) = std::thread::scope(|scope| {
             let spawn = |name: String, extra: Vec<String>| {
@@ -640,10 +679,13 @@ fn port_calibration(firmware: Firmware) {
                     square_on(&board, None, &name, &extra)
                 })
             };
-            let b = spawn(format!("before-{k}-{}", other(firmware).0), Vec::new());
+            let b = spawn(
+                format!("before-{k}-{}", other(firmware).0),
+                vec!["--config".into(), before_arg.clone()],
+            );
             let a = spawn(
                 format!("after-{k}-{}", other(firmware).0),
-                vec!["--config".into(), config_arg.clone()],
+                vec!["--config".into(), after_arg.clone()],
             );
             (
                 b.join().expect("square run before"),
@@ -653,39 +695,43 @@ fn port_calibration(firmware: Firmware) {
         before.push(b);
         after.push(a);
     }
-    let mean = |runs: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64| {
+    let mean = |runs: &[SquareRun], pick: fn(&SquareRun) -> f64| {
         runs.iter().map(pick).sum::<f64>() / runs.len() as f64
     };
-    let (before_end, after_end) = (mean(&before, |r| r.0), mean(&after, |r| r.0));
-    let (before_dev, after_dev) = (mean(&before, |r| r.1), mean(&after, |r| r.1));
+    let end = |r: &SquareRun| r.end_error;
+    let max = |r: &SquareRun| r.max_deviation;
+    let mean_dev = |r: &SquareRun| r.mean_deviation;
     println!(
-        "square with a 5 % mismatch, mean of {RUNS}: end error {:.4} m before calibration, {:.4} m after; max deviation {:.4} m before, {:.4} m after (runs before {before:.4?}, after {after:.4?})",
-        before_end, after_end, before_dev, after_dev
+        "square with a 5 % mismatch, mean of {RUNS}, before -> after calibration: end error {:.4} -> {:.4} m, max deviation {:.4} -> {:.4} m, mean deviation {:.4} -> {:.4} m (runs before {before:.4?}, after {after:.4?})",
+        mean(&before, end),
+        mean(&after, end),
+        mean(&before, max),
+        mean(&after, max),
+        mean(&before, mean_dev),
+        mean(&after, mean_dev),
     );
     // The end error is the encoder odometry's, which the motor calibration does not change
-    // (the encoders count the wheels' true turns); only the stop's dynamics differ. At the
-    // current board's 25 Hz the last few millimetres are set by the 40 ms between encoder
-    // frames: measured 4.0 mm before and 6.8 mm after once. On the W23, since the moves
-    // brake along sqrt(2 a d) (issue 20), 9.3 mm before and 11.2 mm after (runs 6.9-12.1 and
-    // 10.0-13.1 mm), where the proportional law had given 11.9-13.5 and 9.6-11.2 mm: the
-    // difference is within the runs' spread. So for both boards only the square's own bound
-    // is asserted for the end; the calibration's effect is the deviation, asserted below.
+    // (the encoders count the wheels' true turns); only the stop's dynamics differ (W23: 7.2
+    // mm before and 11.8 mm after, the current board 7.4 and 4.9). So only the square's own
+    // bound is asserted for the end; the calibration's effect is the deviation.
+    let after_end = mean(&after, end);
     assert!(after_end < 0.10, "end error after {after_end:.4}");
     // Every run after beats its partner before (run k against run k), not only the means.
     for (k, (b, a)) in before.iter().zip(&after).enumerate() {
         assert!(
-            a.1 < b.1,
-            "pair {k}: max deviation before {:.4}, after {:.4}",
-            b.1,
-            a.1
+            a.mean_deviation < b.mean_deviation,
+            "pair {k}: mean deviation before {:.4}, after {:.4}",
+            b.mean_deviation,
+            a.mean_deviation
         );
     }
-    // And by far more than the runs' jitter: the deviation at most 70 % of what it was
-    // (measured 37-38 % on the current board, 55-61 % on the W23 under load 5-8), at least
-    // 3 mm less on average (measured 5.5-8.4 mm).
+    // And by far more than the runs' jitter: at most 70 % of what it was (measured 33-35 %
+    // idle, single pairs up to 45 %; 35-52 % with two to three busy processes on the two
+    // cores), at least 2 mm less (measured 3.1-4.3 mm).
+    let (before_dev, after_dev) = (mean(&before, mean_dev), mean(&after, mean_dev));
     assert!(
-        after_dev < 0.7 * before_dev && before_dev - after_dev > 0.003,
-        "max deviation before {before_dev:.4}, after {after_dev:.4}"
+        after_dev < 0.7 * before_dev && before_dev - after_dev > 0.002,
+        "mean deviation before {before_dev:.4}, after {after_dev:.4}"
     );
 }
 
