@@ -11,6 +11,7 @@ mod explore;
 mod goto;
 mod navigator;
 mod path;
+mod patrol;
 mod plan_request;
 mod square;
 mod teleop;
@@ -19,6 +20,7 @@ pub use explore::{ExploreMission, ExploreParams, ExploreReport};
 pub use goto::{GotoMission, ReplanParams};
 pub use navigator::{NavigationError, Navigator};
 pub use path::PathMission;
+pub use patrol::{PatrolMission, PatrolParams, PatrolReport, PatrolVisit};
 pub use plan_request::{
     Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome, PlanReason, PlanReply, PlanRequest,
     PlanView, PointGoal,
@@ -61,6 +63,8 @@ pub struct MissionInputs<'a> {
     /// The mission started only once the estimator had localized the robot (a global
     /// start): where the robot is may have nothing to do with the mission's plan.
     pub started_after_localizing: bool,
+    /// The robot's tag map: the world file's wall tags (empty without one).
+    pub tags: &'a [crate::worlds::TagPlacement],
 }
 
 /// Progress towards a goal measured along the path driven, not as the crow flies: in a

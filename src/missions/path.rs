@@ -255,6 +255,7 @@ mod tests {
             path_id: 1,
             safe_radius_m: 0.18,
             started_after_localizing: localized,
+            tags: &[],
         };
         // A mission that started once the robot was localized.
         let inputs = |at: Pose2, status: Option<PathStatus>| inputs_of(at, status, true);

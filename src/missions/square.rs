@@ -73,6 +73,7 @@ mod tests {
             path_id: 0,
             safe_radius_m: 0.18,
             started_after_localizing: false,
+            tags: &[],
         }
     }
 

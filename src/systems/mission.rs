@@ -7,7 +7,7 @@ use crate::config::{ControlConfig, PlannerConfig};
 use crate::geometry::Pose2;
 use crate::missions::{
     ExploreMission, GotoMission, MissionBehaviour, MissionInputs, MissionStep, PathMission,
-    PlanReply, PlanRequest, SquareMission, TeleopMission,
+    PatrolMission, PatrolParams, PlanReply, PlanRequest, SquareMission, TeleopMission,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -28,6 +28,9 @@ pub enum MissionKind {
     /// Map the whole world (`--estimator slam`): drive to frontiers until none is left, then
     /// back to the start pose.
     Explore,
+    /// Visit every tag of the world file (`--world FILE.ron`) in ascending id order: stop
+    /// within 0.5 m facing it, turn a full circle, go on to the next.
+    Patrol,
     /// Driven by hand from the keyboard (`botlab teleop`): never ends by itself.
     #[value(skip)]
     Teleop,
@@ -95,6 +98,7 @@ impl Mission {
                 None => Box::new(PathMission::new(Vec::new())),
             },
             MissionKind::Explore => Box::new(ExploreMission::new()),
+            MissionKind::Patrol => Box::new(PatrolMission::new(PatrolParams::default())),
             MissionKind::Teleop => Box::new(TeleopMission::default()),
         };
         Self::with_behaviour(kind, behaviour)
@@ -255,6 +259,7 @@ pub fn mission_system(
     mut mission: ResMut<Mission>,
     mut request: ResMut<PlanRequest>,
     mut guard: Option<ResMut<super::guard::Guard>>,
+    landmarks: Option<Res<TagLandmarks>>,
     mut query: Query<
         (
             &EstimatedPose,
@@ -347,6 +352,7 @@ pub fn mission_system(
                     path_id: path.id,
                     safe_radius_m: robot.robot_radius_m + planner.mission_safety_margin_m,
                     started_after_localizing: mission.started_after_localizing,
+                    tags: landmarks.as_ref().map_or(&[], |l| &l.tags),
                 };
                 let step = mission.behaviour.update(&inputs);
                 mission.apply(step, &mut path, &mut request, clock.now_s);

@@ -34,6 +34,7 @@ mod mcl;
 mod monitor;
 mod outputs;
 mod path_mission;
+mod patrol;
 mod pictures;
 mod random_streams;
 mod recording;
