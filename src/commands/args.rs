@@ -207,11 +207,11 @@ pub fn mission_waypoints(
     estimator: EstimatorKind,
 ) -> Result<Vec<Waypoint>, RunError> {
     let (kind, file, goal) = (mission.mission, mission.waypoints.as_deref(), mission.goal);
-    if goal.is_some() && kind != MissionKind::Goto {
+    if goal.is_some() && !matches!(kind, MissionKind::Goto | MissionKind::Recover) {
         return Err(RunError::argument(
             "--goal",
             format!(
-                "only used by --mission goto, not --mission {}",
+                "only used by --mission goto and recover, not --mission {}",
                 mission_name(kind)
             ),
         ));
@@ -231,6 +231,13 @@ pub fn mission_waypoints(
                 "`goto` plans on the robot's map: it needs --estimator slam, or mcl with --map",
             ));
         }
+        MissionKind::Recover if !(offers.has_map && estimator.needs().global_init) => {
+            return Err(RunError::argument(
+                "--mission",
+                "`recover` localizes on a known map from an unknown pose: it needs \
+                 --estimator mcl --init global --map FILE",
+            ));
+        }
         _ => {}
     }
     match (kind, file) {
@@ -246,6 +253,8 @@ pub fn mission_waypoints(
                 mission_name(kind)
             ),
         )),
+        // The world file's start when there is no --goal (`sim` fills it in).
+        (MissionKind::Recover, None) => Ok(goal.into_iter().collect()),
         (MissionKind::Goto, None) => match goal {
             Some(goal) => Ok(vec![goal]),
             None => Err(RunError::argument(
@@ -255,6 +264,18 @@ pub fn mission_waypoints(
         },
         (_, None) => Ok(Vec::new()),
     }
+}
+
+/// `recover` starts knowing nothing of its pose: it needs `--init global`. One rule for
+/// `sim` and `run`.
+pub fn check_mission_init(mission: MissionKind, init: FilterInit) -> Result<(), RunError> {
+    if mission == MissionKind::Recover && init != FilterInit::Global {
+        return Err(RunError::argument(
+            "--init",
+            "`recover` starts at a pose the robot does not know: it needs --init global",
+        ));
+    }
+    Ok(())
 }
 
 /// The mission's name on the command line.
@@ -388,6 +409,36 @@ pub fn parse_point(text: &str) -> Result<[f64; 2], String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn recover_needs_a_global_start_and_a_map_estimator_and_takes_a_goal() {
+        let e = check_mission_init(MissionKind::Recover, FilterInit::AtStart)
+            .expect_err("recover at a known start");
+        assert!(e.to_string().contains("--init global"), "{e}");
+        assert!(check_mission_init(MissionKind::Recover, FilterInit::Global).is_ok());
+        assert!(check_mission_init(MissionKind::Goto, FilterInit::AtStart).is_ok());
+        let recover = |goal| MissionArgs {
+            mission: MissionKind::Recover,
+            waypoints: None,
+            goal,
+        };
+        let e = mission_waypoints(&recover(None), EstimatorKind::SLAM)
+            .expect_err("slam cannot start knowing nothing");
+        assert!(e.to_string().contains("--estimator mcl"), "{e}");
+        assert_eq!(
+            mission_waypoints(&recover(None), EstimatorKind::MCL).expect("no goal: the world's"),
+            Vec::new()
+        );
+        let goal = Waypoint {
+            x_m: 1.0,
+            y_m: 2.0,
+            heading_rad: Some(0.5),
+        };
+        assert_eq!(
+            mission_waypoints(&recover(Some(goal)), EstimatorKind::MCL).expect("a goal"),
+            vec![goal]
+        );
+    }
 
     #[test]
     fn the_default_time_limit_scales_with_the_mission_and_the_world() {

@@ -4,7 +4,7 @@
 
 use super::args::{
     EstimatorArgs, MissionArgs, OutputArgs, RecordFlags, check_estimator_map, check_goal_on_map,
-    check_map_save_period, check_time_limit, mission_waypoints,
+    check_map_save_period, check_mission_init, check_time_limit, mission_waypoints,
 };
 use crate::app::run_recording::{bind_live, open_recorder, start_recording};
 use crate::app::{
@@ -100,6 +100,13 @@ pub fn run_robot_with(
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
     let estimator = &options.estimator;
     let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+    check_mission_init(options.mission.mission, estimator.init)?;
+    if options.mission.mission == crate::systems::MissionKind::Recover && waypoints.is_empty() {
+        return Err(RunError::argument(
+            "--mission",
+            "`recover` on the robot drives back to --goal X,Y,THETA: give it",
+        ));
+    }
     let known_map = check_estimator_map(
         estimator.estimator,
         estimator.map.as_deref(),

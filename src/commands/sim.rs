@@ -3,8 +3,8 @@
 
 use super::args::{
     EMBEDDED_WORLD_NAME, EMBEDDED_WORLD_TEXT, EstimatorArgs, MissionArgs, OutputArgs, RecordFlags,
-    check_estimator_map, check_goal_on_map, check_map_save_period, check_time_limit,
-    default_time_limit_s, mission_waypoints, parse_pose,
+    check_estimator_map, check_goal_on_map, check_map_save_period, check_mission_init,
+    check_time_limit, default_time_limit_s, mission_waypoints, parse_pose,
 };
 use crate::app::run_recording::{bind_live, open_recorder, start_recording};
 use crate::app::{
@@ -217,7 +217,25 @@ impl SimSetup {
             ),
         };
         let estimator = &options.estimator;
-        let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+        let mut waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+        check_mission_init(options.mission.mission, estimator.init)?;
+        if options.mission.mission == crate::systems::MissionKind::Recover && waypoints.is_empty() {
+            // Back to the world's own start pose.
+            let Some(start) = objects.start else {
+                return Err(RunError::argument(
+                    "--mission",
+                    format!(
+                        "`recover` drives back to the world's start pose: {world_name} names \
+                         none (a world file's `start`, see docs/worlds.md); give --goal X,Y,THETA"
+                    ),
+                ));
+            };
+            waypoints.push(Waypoint {
+                x_m: start.x,
+                y_m: start.y,
+                heading_rad: Some(start.theta),
+            });
+        }
         check_start(
             &world,
             &world_name,

@@ -13,6 +13,7 @@ mod navigator;
 mod path;
 mod patrol;
 mod plan_request;
+mod recover;
 mod square;
 mod teleop;
 
@@ -25,6 +26,7 @@ pub use plan_request::{
     Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome, PlanReason, PlanReply, PlanRequest,
     PlanView, PointGoal,
 };
+pub use recover::{RecoverMission, RecoverReport};
 pub use square::SquareMission;
 pub use teleop::{DeadManStop, SharedTeleopReport, TeleopMission, TeleopReport};
 

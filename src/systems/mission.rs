@@ -7,7 +7,8 @@ use crate::config::{ControlConfig, PlannerConfig};
 use crate::geometry::Pose2;
 use crate::missions::{
     ExploreMission, GotoMission, MissionBehaviour, MissionInputs, MissionStep, PathMission,
-    PatrolMission, PatrolParams, PlanReply, PlanRequest, SquareMission, TeleopMission,
+    PatrolMission, PatrolParams, PlanReply, PlanRequest, RecoverMission, SquareMission,
+    TeleopMission,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -31,6 +32,9 @@ pub enum MissionKind {
     /// Visit every tag of the world file (`--world FILE.ron`) in ascending id order: stop
     /// within 0.5 m facing it, turn a full circle, go on to the next.
     Patrol,
+    /// Start at a pose the robot does not know (`--estimator mcl --init global --map`),
+    /// localize, then drive to the world file's start pose (or `--goal`).
+    Recover,
     /// Driven by hand from the keyboard (`botlab teleop`): never ends by itself.
     #[value(skip)]
     Teleop,
@@ -99,6 +103,10 @@ impl Mission {
             },
             MissionKind::Explore => Box::new(ExploreMission::new()),
             MissionKind::Patrol => Box::new(PatrolMission::new(PatrolParams::default())),
+            MissionKind::Recover => match waypoints.first() {
+                Some(&goal) => Box::new(RecoverMission::new(goal)),
+                None => Box::new(PathMission::new(Vec::new())),
+            },
             MissionKind::Teleop => Box::new(TeleopMission::default()),
         };
         Self::with_behaviour(kind, behaviour)

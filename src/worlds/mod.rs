@@ -37,7 +37,7 @@ use thiserror::Error;
 pub use cluttered::{ClutteredParams, generate_cluttered};
 pub use corridor::{CorridorParams, generate_corridor};
 pub use maze::{MazeParams, generate_maze};
-pub use objects::{CratePlacement, GoalZone, TagPlacement, WorldObjects};
+pub use objects::{CratePlacement, GoalZone, StartPose, TagPlacement, WorldObjects};
 pub use office::{OfficeParams, generate_office};
 pub use open::{OpenParams, generate_open};
 pub use rooms::{RoomsParams, generate_rooms};

@@ -5,7 +5,8 @@
 //! (map: "walls.map",
 //!  tags:   [(id: 3, x: 1.0, y: 2.0, yaw: 1.57, size_m: 0.08)],
 //!  crates: [(id: 1, x: 2.0, y: 0.5, yaw: 0.0, size_m: 0.12, tag: 11)],
-//!  goal_zone: Some((x: 0.0, y: 0.0, size_m: 0.5)))
+//!  goal_zone: Some((x: 0.0, y: 0.0, size_m: 0.5)),
+//!  start: Some((x: 0.5, y: 0.5, theta: 0.0)))
 //! ```
 //!
 //! Positions are metres in the world frame, angles radians. The simulator owns the true
@@ -62,6 +63,19 @@ pub struct GoalZone {
     pub size_m: f64,
 }
 
+/// The world's own start pose (`botlab world` writes its start there): where `recover`
+/// drives back to.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartPose {
+    /// World x, m.
+    pub x: f64,
+    /// World y, m.
+    pub y: f64,
+    /// Heading, rad.
+    pub theta: f64,
+}
+
 /// Every object of a world beside its walls; empty for a plain `.map` world.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -75,6 +89,9 @@ pub struct WorldObjects {
     /// Where crates are to be stacked, if the world has such a place.
     #[serde(default)]
     pub goal_zone: Option<GoalZone>,
+    /// The world's start pose, if it names one.
+    #[serde(default)]
+    pub start: Option<StartPose>,
 }
 
 impl WorldObjects {

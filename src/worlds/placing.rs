@@ -12,7 +12,7 @@
 //!   drives it; a maze's corridors have none), of the start, the goal zone and each other,
 //!   with at least one face the robot can drive up to.
 
-use super::objects::{CratePlacement, GoalZone, TagPlacement, WorldObjects};
+use super::objects::{CratePlacement, GoalZone, StartPose, TagPlacement, WorldObjects};
 use super::world_file::check_objects;
 use super::{GeneratedWorld, WorldError};
 use crate::algorithms::planning::{PlannerParams, PlanningGrid};
@@ -153,6 +153,11 @@ pub fn place_objects(
         tags,
         crates,
         goal_zone,
+        start: Some(StartPose {
+            x: world.start.x_m,
+            y: world.start.y_m,
+            theta: world.start.theta_rad,
+        }),
     };
     // The loader's own checks, on what is written (a failure is a bug here).
     check_objects(&objects, grid).map_err(|e| {
@@ -425,6 +430,18 @@ mod tests {
             Err("--crates"),
             "a 4 m maze has no room for 50 crates"
         );
-        assert_eq!(ask(0, 0), Ok(WorldObjects::default()));
+        // Nothing asked for: only the world's start pose.
+        let start = Some(StartPose {
+            x: world.start.x_m,
+            y: world.start.y_m,
+            theta: world.start.theta_rad,
+        });
+        assert_eq!(
+            ask(0, 0),
+            Ok(WorldObjects {
+                start,
+                ..Default::default()
+            })
+        );
     }
 }

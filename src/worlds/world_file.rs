@@ -12,7 +12,7 @@
 //! takes a world file by its `.ron` extension and any other map file as a world without
 //! objects ([`load_world`]).
 
-use super::objects::{CratePlacement, GoalZone, TagPlacement, WorldObjects};
+use super::objects::{CratePlacement, GoalZone, StartPose, TagPlacement, WorldObjects};
 use crate::config::{ConfigError, FieldError, field_line, parse_ron};
 use crate::map::{MapError, OccupancyGrid, load_map_file};
 use serde::{Deserialize, Serialize};
@@ -44,6 +44,8 @@ struct WorldFileText {
     crates: Vec<CratePlacement>,
     #[serde(default)]
     goal_zone: Option<GoalZone>,
+    #[serde(default)]
+    start: Option<StartPose>,
 }
 
 /// A loaded and checked world file.
@@ -123,6 +125,7 @@ pub fn parse_world_file(text: &str, file: &str, base: &Path) -> Result<WorldFile
         tags: parsed.tags,
         crates: parsed.crates,
         goal_zone: parsed.goal_zone,
+        start: parsed.start,
     };
     check_objects(&objects, &grid).map_err(located)?;
     Ok(WorldFile {
@@ -140,6 +143,7 @@ pub fn world_file_text(map: &str, objects: &WorldObjects) -> String {
         tags: objects.tags.clone(),
         crates: objects.crates.clone(),
         goal_zone: objects.goal_zone,
+        start: objects.start,
     };
     let config = ron::ser::PrettyConfig::new()
         .depth_limit(2)
@@ -322,6 +326,18 @@ pub fn check_objects(objects: &WorldObjects, grid: &OccupancyGrid) -> Result<(),
             ));
         }
     }
+    if let Some(start) = &objects.start {
+        finite(
+            "start".into(),
+            &[("x", start.x), ("y", start.y), ("theta", start.theta)],
+        )?;
+        if !free_at(grid, start.x, start.y) {
+            return Err(field_error(
+                "start.x".into(),
+                format!("the start ({}, {}) is not a free cell", start.x, start.y),
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -384,7 +400,8 @@ mod tests {
     (id: 1, x: 1.0, y: 0.5, yaw: 0.0, size_m: 0.12, tag: 11),
     (id: 2, x: 3.0, y: 2.0, yaw: 0.7, size_m: 0.12, tag: 12),
  ],
- goal_zone: Some((x: 3.2, y: 0.6, size_m: 0.5)))
+ goal_zone: Some((x: 3.2, y: 0.6, size_m: 0.5)),
+ start: Some((x: 0.5, y: 1.0, theta: 0.3)))
 ";
 
     fn dir_with_room(tag: &str) -> PathBuf {
@@ -416,6 +433,14 @@ mod tests {
         assert_eq!(world.objects.tags.len(), 2);
         assert_eq!(world.objects.crates[1].yaw, 0.7);
         assert_eq!(world.objects.goal_zone.map(|z| z.size_m), Some(0.5));
+        assert_eq!(
+            world.objects.start,
+            Some(StartPose {
+                x: 0.5,
+                y: 1.0,
+                theta: 0.3
+            })
+        );
         // `--world` takes it by extension, and a map as a world without objects.
         let (grid, objects) = load_world(&dir.join("w.ron")).expect("loads");
         assert_eq!((grid, objects), (world.grid.clone(), world.objects.clone()));
@@ -437,7 +462,7 @@ mod tests {
     fn each_kind_of_bad_world_file_names_its_line_and_field() {
         let dir = dir_with_room("world-bad");
         let cases: &[(&str, &str, &str)] = &[
-            ("size_m: 0.5)))", "size_m: 0.5, colour: 1)))", "w.ron:11:"),
+            ("size_m: 0.5))", "size_m: 0.5, colour: 1))", "w.ron:11:"),
             (
                 "(id: 3,",
                 "(id: \"three\",",
@@ -518,6 +543,16 @@ mod tests {
                 "x: 3.2, y: 0.6",
                 "x: inf, y: 0.6",
                 "w.ron:11: field `goal_zone.x`: inf is not finite",
+            ),
+            (
+                "x: 0.5, y: 1.0, theta",
+                "x: 2.25, y: 1.25, theta",
+                "w.ron:12: field `start.x`: the start (2.25, 1.25) is not a free cell",
+            ),
+            (
+                "theta: 0.3",
+                "theta: NaN",
+                "w.ron:12: field `start.theta`: NaN is not finite",
             ),
         ];
         for (from, to, expected) in cases {

@@ -38,6 +38,7 @@ mod patrol;
 mod pictures;
 mod random_streams;
 mod recording;
+mod recover;
 mod render;
 mod replay;
 mod robot_guard;
