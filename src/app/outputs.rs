@@ -143,6 +143,8 @@ pub struct RunSummary {
     /// Estimate and odometry errors against the truth over the whole run: RMS, maxima, the
     /// time of first lock (within 10 cm and 5 degrees) and relock after a kidnap (sim only).
     pub truth_metrics: Option<crate::sim::TruthMetricsReport>,
+    /// The truth at each waypoint the follower reached (sim only).
+    pub waypoint_arrivals: Option<Vec<crate::sim::waypoint_truth::WaypointArrival>>,
     /// How the map SLAM built agrees with the world (sim with `--estimator slam` only).
     pub map_agreement: Option<crate::sim::MapAgreement>,
     /// The particle filter's state at the end (slam, mcl).
@@ -372,6 +374,10 @@ pub fn summarize(
             .world
             .get_resource::<crate::sim::TruthMetrics>()
             .map(crate::sim::TruthMetrics::report),
+        waypoint_arrivals: app
+            .world
+            .get_resource::<crate::sim::waypoint_truth::WaypointTruth>()
+            .map(|t| t.arrivals.clone()),
         map_agreement: built_map_agreement(app),
         exploration_coverage: built_map_coverage(app, [start.x_m, start.y_m]),
         wall_clearance: app

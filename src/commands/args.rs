@@ -185,7 +185,7 @@ pub fn default_time_limit_s(
 ) -> f64 {
     let route_m = match mission {
         MissionKind::Square => 4.0,
-        MissionKind::Path => waypoints
+        MissionKind::Path | MissionKind::Accuracy | MissionKind::Speed => waypoints
             .iter()
             .scan(start, |at, w| {
                 let step = (w.x_m - at[0]).hypot(w.y_m - at[1]);
@@ -241,15 +241,19 @@ pub fn mission_waypoints(
         _ => {}
     }
     match (kind, file) {
-        (MissionKind::Path, Some(path)) => Ok(load_waypoints(path)?),
-        (MissionKind::Path, None) => Err(RunError::argument(
-            "--mission",
-            "`path` needs --waypoints FILE",
-        )),
+        (MissionKind::Path | MissionKind::Accuracy | MissionKind::Speed, Some(path)) => {
+            Ok(load_waypoints(path)?)
+        }
+        (MissionKind::Path | MissionKind::Accuracy | MissionKind::Speed, None) => {
+            Err(RunError::argument(
+                "--mission",
+                format!("`{}` needs --waypoints FILE", mission_name(kind)),
+            ))
+        }
         (kind, Some(_)) => Err(RunError::argument(
             "--waypoints",
             format!(
-                "only used by --mission path, not --mission {}",
+                "only used by --mission path, accuracy and speed, not --mission {}",
                 mission_name(kind)
             ),
         )),

@@ -7,6 +7,7 @@
 //! ([`PlanRequest`]), which answers in the same tick with a path for the follower and a
 //! [`PlanAnswer`] for the mission.
 
+mod course;
 mod explore;
 mod goto;
 mod navigator;
@@ -17,6 +18,7 @@ mod recover;
 mod square;
 mod teleop;
 
+pub use course::{Course, CourseMission, CourseReport, CourseWaypoint};
 pub use explore::{ExploreMission, ExploreParams, ExploreReport};
 pub use goto::{GotoMission, ReplanParams};
 pub use navigator::{NavigationError, Navigator};

@@ -20,6 +20,7 @@ pub mod motor;
 pub mod reach;
 pub mod recording;
 pub mod truth_check;
+pub mod waypoint_truth;
 
 pub use kidnap::Kidnap;
 pub use metrics::{
@@ -177,6 +178,7 @@ impl RobotPlugin for SimPlugin {
         world.init_resource::<SimState>();
         world.init_resource::<SimStats>();
         world.init_resource::<TruthMetrics>();
+        world.init_resource::<waypoint_truth::WaypointTruth>();
         world.init_resource::<kidnap::KidnapDone>();
         world.insert_resource(SimLidarCoverage::for_world(&self.world));
         world.insert_resource(WallClearance::for_world(&self.world));
@@ -225,6 +227,7 @@ impl RobotPlugin for SimPlugin {
             (
                 metrics::truth_metrics_system,
                 metrics::wall_clearance_system,
+                waypoint_truth::waypoint_truth_system,
             )
                 .in_set(RobotSystems::Record),
             recording::record_true_pose_system

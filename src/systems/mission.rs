@@ -6,9 +6,9 @@ use crate::components::*;
 use crate::config::{ControlConfig, PlannerConfig};
 use crate::geometry::Pose2;
 use crate::missions::{
-    ExploreMission, GotoMission, MissionBehaviour, MissionInputs, MissionStep, PathMission,
-    PatrolMission, PatrolParams, PlanReply, PlanRequest, RecoverMission, SquareMission,
-    TeleopMission,
+    Course, CourseMission, ExploreMission, GotoMission, MissionBehaviour, MissionInputs,
+    MissionStep, PathMission, PatrolMission, PatrolParams, PlanReply, PlanRequest, RecoverMission,
+    SquareMission, TeleopMission,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -35,6 +35,12 @@ pub enum MissionKind {
     /// Start at a pose the robot does not know (`--estimator mcl --init global --map`),
     /// localize, then drive to the world file's start pose (or `--goal`).
     Recover,
+    /// The course's accuracy run over `--waypoints`: stop at each (its heading where it
+    /// names one); report each waypoint's error and the total time.
+    Accuracy,
+    /// The course's speed run over `--waypoints`: pure pursuit through them; report the
+    /// total time and each waypoint's error.
+    Speed,
     /// Driven by hand from the keyboard (`botlab teleop`): never ends by itself.
     #[value(skip)]
     Teleop,
@@ -103,6 +109,8 @@ impl Mission {
             },
             MissionKind::Explore => Box::new(ExploreMission::new()),
             MissionKind::Patrol => Box::new(PatrolMission::new(PatrolParams::default())),
+            MissionKind::Accuracy => Box::new(CourseMission::new(Course::Accuracy, waypoints)),
+            MissionKind::Speed => Box::new(CourseMission::new(Course::Speed, waypoints)),
             MissionKind::Recover => match waypoints.first() {
                 Some(&goal) => Box::new(RecoverMission::new(goal)),
                 None => Box::new(PathMission::new(Vec::new())),

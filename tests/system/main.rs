@@ -16,6 +16,7 @@ mod carmen;
 mod cli;
 mod config_errors;
 mod config_hot_reload;
+mod course;
 mod crates;
 mod determinism;
 mod emulators_smoke;
