@@ -13,9 +13,11 @@ pub mod pictures;
 pub mod progress;
 pub mod run_loop;
 pub mod run_recording;
+mod time_text;
 
 pub use outputs::*;
 pub use run_loop::run_until_done;
+pub use time_text::{folder_time, utc_rfc3339};
 
 use crate::components::FilterInit;
 use crate::config::{ConfigError, ConfigSet};
