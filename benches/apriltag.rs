@@ -2,7 +2,9 @@
 //! a rendered frame with one 0.08 m tag at 1 m, and a tag-free frame of a test world; and the
 //! tag's pose from that detection, from its corners and refined on the frame.
 
-use botlab::algorithms::apriltag::{TagDetector, estimate_tag_pose, estimate_tag_pose_in_image};
+use botlab::algorithms::apriltag::{
+    TagDetector, estimate_tag_pose, estimate_tag_pose_in_image, measure_tag, measure_tag_in_image,
+};
 use botlab::algorithms::camera::test_scenes::{random_tag_free_view, robot_viewing_tag, tag_room};
 use botlab::algorithms::camera::{Renderer, SceneView};
 use botlab::config::{CameraConfig, ConfigFile};
@@ -70,6 +72,70 @@ fn report_cpu_time(name: &str, detector: &mut TagDetector, frame: &GrayImage) {
     );
 }
 
+/// A frame with `n` (1 to 3) 0.08 m tags side by side 0.25 m apart on the tag room's wall,
+/// the camera 1 m away, 20 degrees off their normal.
+fn frame_with_tags(n: usize) -> GrayImage {
+    let config = CameraConfig::embedded().expect("embedded camera.ron");
+    let mut renderer = Renderer::new(config.camera());
+    let (grid, tag) = tag_room(5, 0.08);
+    let tags: Vec<_> = [0.0, 0.25, -0.25][..n]
+        .iter()
+        .zip(5..)
+        .map(|(&dy, id)| botlab::worlds::TagPlacement {
+            id,
+            y: tag.y + dy,
+            ..tag
+        })
+        .collect();
+    let scene = SceneView::new(&grid, &tags, &[], &config.sim);
+    let robot = robot_viewing_tag(&tag, &config.mount, 1.0, 0.35, 0.0);
+    let mut rng = stream_rng(2, "bench/apriltag-tags");
+    renderer.render(
+        &scene,
+        &config.mount.world_from_camera(&robot),
+        &config.sim,
+        &mut rng,
+    )
+}
+
+/// The camera's step per frame as `tag_detection_system` runs it: detection, then each tag's
+/// measurement from its corners or refined on the frame, with 1 and 3 tags in view.
+fn tag_step_per_frame(c: &mut Criterion) {
+    let config = CameraConfig::embedded().expect("embedded camera.ron");
+    let mut detector =
+        TagDetector::new(config.width, config.height, &config.detector).expect("detector");
+    let camera = config.camera();
+    let blur = config.detector.pose_blur_sigma_px;
+    for n in [1, 3] {
+        let frame = frame_with_tags(n);
+        assert_eq!(detector.detect(&frame).len(), n, "{n} tags found");
+        c.bench_function(&format!("tag_step_{n}_tags_corners"), |b| {
+            b.iter(|| {
+                let found = detector.detect(black_box(&frame));
+                black_box(
+                    found
+                        .iter()
+                        .map(|d| measure_tag(d, &camera, &config.mount, 0.08))
+                        .collect::<Vec<_>>(),
+                )
+            })
+        });
+        c.bench_function(&format!("tag_step_{n}_tags_refined"), |b| {
+            b.iter(|| {
+                let found = detector.detect(black_box(&frame));
+                black_box(
+                    found
+                        .iter()
+                        .map(|d| {
+                            measure_tag_in_image(&frame, d, &camera, &config.mount, 0.08, blur)
+                        })
+                        .collect::<Vec<_>>(),
+                )
+            })
+        });
+    }
+}
+
 fn apriltag(c: &mut Criterion) {
     let (with_tag, tag_free) = frames();
     let config = CameraConfig::embedded().expect("embedded camera.ron");
@@ -108,6 +174,6 @@ fn apriltag(c: &mut Criterion) {
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30);
-    targets = apriltag
+    targets = apriltag, tag_step_per_frame
 }
 criterion_main!(benches);

@@ -126,27 +126,15 @@ pub struct FramesCalibration {
 
 /// The frames of `dir` (.png, .pgm, any case), in name order.
 fn frame_files(dir: &Path) -> Result<Vec<PathBuf>, CameraCalibrationError> {
-    let folder = |message: String| CameraCalibrationError::Folder {
-        dir: dir.display().to_string(),
-        message,
-    };
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| folder(e.to_string()))?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| e.eq_ignore_ascii_case("png") || e.eq_ignore_ascii_case("pgm"))
-        })
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        return Err(CameraCalibrationError::NoFrames {
+    use crate::hardware::frame_folder::{FrameFolderError, frame_files};
+    frame_files(dir).map_err(|e| match e {
+        FrameFolderError::Folder { dir, message } => {
+            CameraCalibrationError::Folder { dir, message }
+        }
+        _ => CameraCalibrationError::NoFrames {
             dir: dir.display().to_string(),
-        });
-    }
-    Ok(files)
+        },
+    })
 }
 
 /// Detects `grid` in every frame of `dir` and calibrates from the frames that show at least

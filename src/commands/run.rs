@@ -14,10 +14,12 @@ use crate::app::{
 use crate::config::{ConfigSet, ConfigWatcher};
 use crate::geometry::Pose2;
 use crate::hardware::board::BoardChoice;
+use crate::hardware::frame_folder::FolderFrames;
 use crate::recording::labels::{RecordedRun, recorded_known_map};
 use crate::systems::Mission;
+use crate::systems::camera::CameraFeed;
 use crate::systems::estimators::slam::slam_map_geometry;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
 /// How long `run` and `mbot monitor` wait for a port that does not open or a board that
@@ -39,6 +41,10 @@ pub struct RobotOptions {
     /// Serial port of the forklift's servo (Dynamixel XL-320).
     #[arg(long, alias = "gripper-port")]
     pub forklift_port: Option<String>,
+    /// Feed the camera from this folder's images (.png, .pgm in name order, camera.ron's
+    /// size) at camera.ron's rate, in place of a camera (docs/camera.md).
+    #[arg(long, value_name = "DIR")]
+    pub camera_frames: Option<PathBuf>,
     #[command(flatten)]
     pub mission: MissionArgs,
     #[command(flatten)]
@@ -98,6 +104,19 @@ pub fn run_robot_with(
     let started_at = SystemTime::now();
     check_time_limit("--max-time", options.max_time_s)?;
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
+    // Checked before any port is opened: a bad folder never lets the robot move.
+    let camera_frames = match &options.camera_frames {
+        Some(dir) => Some(
+            FolderFrames::open(
+                dir,
+                configs.camera.width,
+                configs.camera.height,
+                configs.camera.rate_hz,
+            )
+            .map_err(|e| RunError::argument("--camera-frames", e.to_string()))?,
+        ),
+        None => None,
+    };
     let estimator = &options.estimator;
     let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
     let known_map = check_estimator_map(
@@ -207,6 +226,18 @@ pub fn run_robot_with(
             guard_off: options.no_guard,
         })
         .build(Platform::Hardware(links));
+    if let Some(frames) = camera_frames {
+        progress(&format!(
+            "camera: {} frames from {}",
+            frames.len(),
+            options
+                .camera_frames
+                .as_deref()
+                .unwrap_or(Path::new(""))
+                .display()
+        ));
+        app.world.insert_resource(CameraFeed(Box::new(frames)));
+    }
     let labels = RunLabels {
         command: "run",
         mission: options.mission.mission,
@@ -234,6 +265,7 @@ pub fn run_robot_with(
         known_map: recorded_map,
         kidnap: None,
         guard_off: options.no_guard,
+        landmarks: Vec::new(),
     };
     let mcap = match open_recorder(&options.recording, &out, &recorded, live) {
         Ok(r) => r,

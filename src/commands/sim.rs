@@ -388,6 +388,7 @@ pub fn run_sim_with(
             pose: k.pose,
         }),
         guard_off: options.no_guard,
+        landmarks: setup.objects.tags.clone(),
     };
     let mcap = open_recorder(&options.recording, &out, &recorded, live)?;
     let mut app = build_sim_app(&setup, options, recorder);

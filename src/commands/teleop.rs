@@ -180,6 +180,7 @@ impl TeleopRobotOptions {
             mbot_port: self.mbot_port.clone(),
             board: self.board,
             lidar_port: self.lidar_port.clone(),
+            camera_frames: None,
             forklift_port: self.forklift_port.clone(),
             mission: teleop_mission(),
             estimator: self.teleop.estimator_args(),

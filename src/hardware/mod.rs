@@ -5,6 +5,7 @@
 pub mod board;
 pub mod console;
 pub mod dynamixel;
+pub mod frame_folder;
 pub mod lidar_link;
 pub mod link_thread;
 pub mod mbot_frame;

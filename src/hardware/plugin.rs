@@ -81,9 +81,11 @@ impl RobotPlugin for HardwarePlugin {
             }
         }
         schedule.add_systems((
+            // The clock first: a camera's frames are stamped on it.
             (hardware_sense_system, hardware_forklift_sense_system)
                 .chain()
-                .in_set(RobotSystems::Sense),
+                .in_set(RobotSystems::Sense)
+                .before(crate::systems::camera::camera_feed_system),
             (hardware_actuate_system, hardware_forklift_actuate_system)
                 .chain()
                 .in_set(RobotSystems::Actuate),

@@ -56,6 +56,10 @@ pub struct RecordedRun {
     /// The run switched the collision guard off (`--no-guard`); a replay does too.
     #[serde(default)]
     pub guard_off: bool,
+    /// The robot's landmark map of AprilTags (a world file's wall tags), which a replay of
+    /// its camera frames measures and localizes against; none for runs without one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub landmarks: Vec<crate::worlds::TagPlacement>,
 }
 
 /// A `goto` mission's goal, as `--goal` gave it.
@@ -223,6 +227,7 @@ impl RecordedRun {
             known_map: None,
             kidnap: None,
             guard_off: false,
+            landmarks: Vec::new(),
         })
     }
 
@@ -277,6 +282,7 @@ mod tests {
             known_map: None,
             kidnap: None,
             guard_off: false,
+            landmarks: Vec::new(),
         }
     }
 

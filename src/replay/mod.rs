@@ -7,10 +7,12 @@
 //! Actuate, the wheel targets of the body command (what a control board would be asked).
 
 pub mod bag;
+pub mod camera;
 pub mod carmen;
 
 use crate::components::*;
 use crate::config::{EncoderSpec, RobotConfig};
+use crate::recording::camera::CAMERA_TOPIC;
 use crate::recording::raw::{
     CLOCK_TOPIC, ENCODERS_TOPIC, IMU_TOPIC, LINK_TOPIC, RawClock, RawEncoders, RawImu, RawLink,
     RawScan, RawScanMessage, RawTickMessage, SCAN_TOPIC, TICK_TOPIC,
@@ -67,6 +69,8 @@ pub struct Recording {
     pub board_counts: bool,
     /// For a file without its summary (a run cut off): how much of it was read.
     pub recovered: Option<Recovered>,
+    /// The camera's recorded frames (`/camera`), in file order.
+    pub frames: Vec<camera::RecordedFrame>,
 }
 
 impl Recording {
@@ -401,6 +405,11 @@ pub fn parse_recording(bytes: &[u8], file: &Path) -> Result<Recording, ReplayErr
                 let report: RawLink = serde_json::from_slice(data).map_err(|e| bad(&e))?;
                 ticks.entry(report.tick).or_default().link = Some(report.health);
             }
+            CAMERA_TOPIC if protobuf => {
+                let raw = foxglove::messages::RawImage::decode(data).map_err(|e| bad(&e))?;
+                let frame = camera::decode_frame(&raw, message.log_time).map_err(|e| bad(&e))?;
+                recording.frames.push(frame);
+            }
             _ => {}
         }
         Ok(())
@@ -518,7 +527,10 @@ impl RobotPlugin for ReplayPlugin {
             schedule.add_systems(carmen::scan_pose_system.in_set(RobotSystems::Record));
         }
         schedule.add_systems((
-            replay_sense_system.in_set(RobotSystems::Sense),
+            // The clock first: recorded camera frames play at their tick's clock.
+            replay_sense_system
+                .in_set(RobotSystems::Sense)
+                .before(crate::systems::camera::camera_feed_system),
             replay_actuate_system.in_set(RobotSystems::Actuate),
         ));
     }

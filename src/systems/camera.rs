@@ -4,7 +4,7 @@
 //! images, a recording). In Estimate, before the estimator, [`tag_detection_system`] finds
 //! the AprilTags of each new frame and measures the ones of known size (the landmarks').
 
-use crate::algorithms::apriltag::{TagDetector, measure_tag};
+use crate::algorithms::apriltag::{TagDetector, measure_tag, measure_tag_in_image};
 use crate::components::*;
 use crate::config::CameraConfig;
 use crate::resources::Clock;
@@ -49,7 +49,9 @@ pub struct TagDetectorState {
 }
 
 /// Estimate: the tags of each new frame, measured through the camera's mount when their
-/// size is known (the landmark map's tags).
+/// size is known (the landmark map's tags): the corners' pose refined on the frame's pixels
+/// (the corners alone tell a small tag's yaw to several degrees; docs/camera.md) unless
+/// camera.ron's `detector.refine_pose_on_image` says corners only.
 pub fn tag_detection_system(
     config: Res<CameraConfig>,
     landmarks: Option<Res<TagLandmarks>>,
@@ -84,7 +86,17 @@ pub fn tag_detection_system(
                 id: d.id,
                 corners_px: d.corners_px,
                 decision_margin: d.decision_margin,
-                pose: size.and_then(|s| measure_tag(d, &camera.model, &camera.mount, s)),
+                pose: size.and_then(|s| match config.detector.refine_pose_on_image {
+                    true => measure_tag_in_image(
+                        &frame.image,
+                        d,
+                        &camera.model,
+                        &camera.mount,
+                        s,
+                        config.detector.pose_blur_sigma_px,
+                    ),
+                    false => measure_tag(d, &camera.model, &camera.mount, s),
+                }),
             }
         }));
         detections.time_s = frame.time_s;

@@ -403,11 +403,14 @@ pub fn record_plan_system(
 pub fn record_camera_system(
     clock: Res<Clock>,
     mut recorder: ResMut<Recorder>,
+    mut recorded_sequence: Local<u64>,
     query: Query<(&CameraFrame, &TagDetections), With<Robot>>,
 ) {
     let t = clock.now_s;
     for (frame, detections) in &query {
-        let detected_now = frame.sequence > 0 && detections.frame_sequence == frame.sequence;
+        // A frame once: when frames stop (a folder's last), the last is not written again.
+        let detected_now =
+            frame.sequence > *recorded_sequence && detections.frame_sequence == frame.sequence;
         let due = recorder
             .last_written
             .camera_s
@@ -416,6 +419,7 @@ pub fn record_camera_system(
             continue;
         }
         recorder.last_written.camera_s = Some(t);
+        *recorded_sequence = frame.sequence;
         if recorder.wants(Topics::camera) {
             recorder.log(
                 Topics::camera,

@@ -25,10 +25,19 @@ pub struct DetectorParams {
     /// bias (docs/camera.md). Optional in camera.ron.
     #[serde(default = "default_pose_blur_sigma_px")]
     pub pose_blur_sigma_px: f64,
+    /// Measure the landmarks' poses refined on the frame's pixels (yaw some ten times better
+    /// than from the corners, about 6 ms per tag; docs/camera.md), not from their corners
+    /// alone. Optional in camera.ron (true).
+    #[serde(default = "default_refine_pose_on_image")]
+    pub refine_pose_on_image: bool,
 }
 
 fn default_pose_blur_sigma_px() -> f64 {
     0.6
+}
+
+fn default_refine_pose_on_image() -> bool {
+    true
 }
 
 impl Default for DetectorParams {
@@ -40,6 +49,7 @@ impl Default for DetectorParams {
             refine_edges: true,
             decode_sharpening: 0.25,
             pose_blur_sigma_px: default_pose_blur_sigma_px(),
+            refine_pose_on_image: default_refine_pose_on_image(),
         }
     }
 }

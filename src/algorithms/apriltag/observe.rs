@@ -2,10 +2,14 @@
 //! then its range, bearing and yaw in the robot frame through the camera's mount.
 
 use super::detector::TagDetection;
-use super::pose::{estimate_tag_pose, estimate_upright_tag, tag_in_map};
+use super::pose::{
+    TagInMap, estimate_tag_pose, estimate_upright_tag, estimate_upright_tag_in_image, tag_in_map,
+    upright_rotation,
+};
 use crate::algorithms::camera::{CameraMount, PinholeCamera};
 use crate::algorithms::particle_filter::TagMeasurement;
 use glam::DAffine3;
+use image::GrayImage;
 
 /// A tag's pose relative to the robot, from one detection and the tag's size.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -19,9 +23,9 @@ pub struct TagRelativePose {
 }
 
 /// The pose of `detection`'s tag (black square `size_m`) relative to the robot, the camera
-/// at `mount`: the upright fit (tags on walls and crate sides stand upright, and the robot
-/// on the floor knows the vertical), the free 6-DoF pose when that fit fails. None when the
-/// corners give no pose.
+/// at `mount`, from its corners alone: the upright fit (tags on walls and crate sides stand
+/// upright, and the robot on the floor knows the vertical), the free 6-DoF pose when that
+/// fit fails. None when the corners give no pose.
 pub fn measure_tag(
     detection: &TagDetection,
     camera: &PinholeCamera,
@@ -29,17 +33,80 @@ pub fn measure_tag(
     size_m: f64,
 ) -> Option<TagRelativePose> {
     let robot_from_camera = mount.robot_from_camera();
-    let (in_robot, rms) = estimate_upright_tag(detection, camera, size_m, &robot_from_camera)
-        .or_else(|| {
-            let free = estimate_tag_pose(detection, camera, size_m)?;
-            Some((
-                tag_in_map(&free, &robot_from_camera),
-                free.reprojection_rms_px,
-            ))
-        })?;
+    let fit = estimate_upright_tag(detection, camera, size_m, &robot_from_camera)
+        .or_else(|| free_pose(detection, camera, size_m, &robot_from_camera))?;
+    relative_pose(detection.id, fit, &robot_from_camera)
+}
+
+/// [`measure_tag`] with the tag's yaw refined on the frame's pixels over the tag
+/// ([`estimate_upright_tag_in_image`]): near face on the corners tell a small tag's yaw to
+/// several degrees, the refinement to about one. Its range and bearing stay the corners':
+/// the refinement does not improve them overall and worsens the range seen obliquely
+/// (measured: docs/camera.md, "The tag's measurement"), and its positions cost the particle
+/// filter accuracy. `blur_sigma_px` is the lens blur the refinement models (camera.ron's
+/// `detector.pose_blur_sigma_px`).
+pub fn measure_tag_in_image(
+    image: &GrayImage,
+    detection: &TagDetection,
+    camera: &PinholeCamera,
+    mount: &CameraMount,
+    size_m: f64,
+    blur_sigma_px: f64,
+) -> Option<TagRelativePose> {
+    let robot_from_camera = mount.robot_from_camera();
+    let Some((corners, rms)) = estimate_upright_tag(detection, camera, size_m, &robot_from_camera)
+    else {
+        // No upright fit, so nothing to refine: the free pose's.
+        return relative_pose(
+            detection.id,
+            free_pose(detection, camera, size_m, &robot_from_camera)?,
+            &robot_from_camera,
+        );
+    };
+    let refined = estimate_upright_tag_in_image(
+        image,
+        detection,
+        camera,
+        size_m,
+        &robot_from_camera,
+        blur_sigma_px,
+    )
+    .map_or(corners.yaw_rad, |(r, _)| r.yaw_rad);
+    let map_from_tag = DAffine3::from_mat3_translation(
+        upright_rotation(refined),
+        corners.map_from_tag.translation,
+    );
+    let fit = TagInMap {
+        yaw_rad: refined,
+        map_from_tag,
+        ..corners
+    };
+    relative_pose(detection.id, (fit, rms), &robot_from_camera)
+}
+
+/// The free 6-DoF pose from the corners, in the robot frame, and its corners' RMS.
+fn free_pose(
+    detection: &TagDetection,
+    camera: &PinholeCamera,
+    size_m: f64,
+    robot_from_camera: &DAffine3,
+) -> Option<(TagInMap, f64)> {
+    let free = estimate_tag_pose(detection, camera, size_m)?;
+    Some((
+        tag_in_map(&free, robot_from_camera),
+        free.reprojection_rms_px,
+    ))
+}
+
+/// The tag `in_robot` (robot frame) as range, bearing and yaw; None if any is not finite.
+fn relative_pose(
+    id: u32,
+    (in_robot, rms): (TagInMap, f64),
+    robot_from_camera: &DAffine3,
+) -> Option<TagRelativePose> {
     let p = in_robot.position;
     let measurement = TagMeasurement {
-        id: detection.id,
+        id,
         range_m: p.x.hypot(p.y),
         bearing_rad: p.y.atan2(p.x),
         yaw_rad: in_robot.yaw_rad,
@@ -125,82 +192,6 @@ mod tests {
     }
 }
 
-/// The measurement errors the filter's tag model is set for (slam.ron's `filter.tags`),
-/// measured on rendered frames.
 #[cfg(test)]
-mod errors {
-    use super::*;
-    use crate::algorithms::apriltag::TagDetector;
-    use crate::algorithms::camera::test_scenes::{robot_viewing_tag, tag_room};
-    use crate::algorithms::camera::{Renderer, SceneView};
-    use crate::algorithms::particle_filter::{TagLandmark, TagModelParams};
-    use crate::config::{CameraConfig, ConfigFile, SlamConfig};
-    use crate::geometry::wrap_angle;
-    use crate::resources::stream_rng;
-    use rand::RngExt;
-
-    #[test]
-    fn measured_errors_are_within_the_filters_sigmas() {
-        let config = CameraConfig::embedded().expect("embedded camera.ron");
-        let params: TagModelParams = SlamConfig::embedded().expect("slam.ron").filter.tags;
-        let (grid, tag) = tag_room(9, 0.08);
-        let landmark = TagLandmark::from(&tag);
-        let mut renderer = Renderer::new(config.camera());
-        let mut detector =
-            TagDetector::new(config.width, config.height, &config.detector).expect("detector");
-        let mut rng = stream_rng(2, "observe-errors");
-        let tags = [tag];
-        let scene = SceneView::new(&grid, &tags, &[], &config.sim);
-        let (mut range2, mut bearing2, mut yaw2, mut n, mut views) = (0.0, 0.0, 0.0, 0, 0);
-        let mut worst_range = 0.0f64;
-        while views < 60 {
-            let distance = rng.random_range(0.4..params.max_range_m.min(2.0));
-            let angle = rng.random_range(-1.0..1.0);
-            let look = rng.random_range(-0.3..0.3);
-            let robot = robot_viewing_tag(&tag, &config.mount, distance, angle, look);
-            views += 1;
-            let frame = renderer.render(
-                &scene,
-                &config.mount.world_from_camera(&robot),
-                &config.sim,
-                &mut rng,
-            );
-            let Some(d) = detector.detect(&frame).into_iter().find(|d| d.id == 9) else {
-                continue;
-            };
-            let Some(pose) = measure_tag(&d, &config.camera(), &config.mount, 0.08) else {
-                continue;
-            };
-            let (m, e) = (
-                pose.measurement,
-                TagMeasurement::predicted(&robot, &landmark),
-            );
-            let sigma_range = params.sigma_range_m + params.sigma_range_per_m * m.range_m;
-            range2 += ((m.range_m - e.range_m) / sigma_range).powi(2);
-            worst_range = worst_range.max((m.range_m - e.range_m).abs());
-            bearing2 += wrap_angle(m.bearing_rad - e.bearing_rad).powi(2);
-            yaw2 += wrap_angle(m.yaw_rad - e.yaw_rad).powi(2);
-            n += 1;
-        }
-        let n_f = f64::from(n);
-        let (range_z, bearing, yaw) = (
-            (range2 / n_f).sqrt(),
-            (bearing2 / n_f).sqrt(),
-            (yaw2 / n_f).sqrt(),
-        );
-        println!(
-            "{n} of {views} views measured: range error {range_z:.2} sigmas RMS (worst {:.1} \
-             mm), bearing {:.2} mrad RMS, yaw {:.2} deg RMS",
-            worst_range * 1e3,
-            bearing * 1e3,
-            yaw.to_degrees()
-        );
-        assert!(n >= 40, "{n} of {views} views measured");
-        assert!(range_z < 1.0, "range error {range_z} sigmas RMS");
-        assert!(
-            bearing < params.sigma_bearing_rad,
-            "bearing {bearing} rad RMS"
-        );
-        assert!(yaw < params.sigma_yaw_rad, "yaw {yaw} rad RMS");
-    }
-}
+#[path = "observe_errors.rs"]
+mod errors;

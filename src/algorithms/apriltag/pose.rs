@@ -209,7 +209,7 @@ pub fn refine_pose(
 
 /// The rotation of an upright tag facing `yaw` (map frame): x to its right, y up, z along
 /// its normal.
-fn upright(yaw: f64) -> DMat3 {
+pub fn upright_rotation(yaw: f64) -> DMat3 {
     let (s, c) = yaw.sin_cos();
     DMat3::from_cols(DVec3::new(-s, c, 0.0), DVec3::Z, DVec3::new(c, s, 0.0))
 }
@@ -234,7 +234,7 @@ pub fn estimate_upright_tag(
     let camera_from_map = map_from_camera.inverse();
     let pose = |x: &[f64; 4]| {
         camera_from_map
-            * DAffine3::from_mat3_translation(upright(x[0]), DVec3::new(x[1], x[2], x[3]))
+            * DAffine3::from_mat3_translation(upright_rotation(x[0]), DVec3::new(x[1], x[2], x[3]))
     };
     let p = free_in_map.position;
     let to_camera = map_from_camera.translation - p;
@@ -249,7 +249,8 @@ pub fn estimate_upright_tag(
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
     let (x, rms) = best;
-    let map_from_tag = DAffine3::from_mat3_translation(upright(x[0]), DVec3::new(x[1], x[2], x[3]));
+    let map_from_tag =
+        DAffine3::from_mat3_translation(upright_rotation(x[0]), DVec3::new(x[1], x[2], x[3]));
     Some((
         TagInMap {
             id: detection.id,
@@ -376,8 +377,9 @@ pub fn estimate_upright_tag_in_image(
         return Some((upright_fit, rms));
     };
     let camera_from_map = map_from_camera.inverse();
-    let map_from_tag =
-        |x: &[f64; 4]| DAffine3::from_mat3_translation(upright(x[0]), DVec3::new(x[1], x[2], x[3]));
+    let map_from_tag = |x: &[f64; 4]| {
+        DAffine3::from_mat3_translation(upright_rotation(x[0]), DVec3::new(x[1], x[2], x[3]))
+    };
     let p = upright_fit.position;
     let to_camera = map_from_camera.translation - p;
     let t = 1e-6 * to_camera.length().max(0.01);

@@ -27,8 +27,8 @@ pub struct TagModelParams {
     pub sigma_range_per_m: f64,
     /// Bearing's standard deviation, rad.
     pub sigma_bearing_rad: f64,
-    /// Standard deviation of the tag's yaw relative to the robot, rad: loose, a small tag's
-    /// yaw is poorly told near face on (docs/camera.md).
+    /// Standard deviation of the tag's yaw relative to the robot, rad (refined on the image;
+    /// from the corners alone a small tag's yaw is poorly told near face on: docs/camera.md).
     pub sigma_yaw_rad: f64,
     /// The mixture's uniform floor, relative to a perfect fit (0..1).
     pub outlier_weight: f64,
@@ -40,10 +40,10 @@ impl Default for TagModelParams {
     fn default() -> Self {
         Self {
             enabled: true,
-            sigma_range_m: 0.005,
-            sigma_range_per_m: 0.005,
-            sigma_bearing_rad: 0.01,
-            sigma_yaw_rad: 0.3,
+            sigma_range_m: 0.001,
+            sigma_range_per_m: 0.0035,
+            sigma_bearing_rad: 0.002,
+            sigma_yaw_rad: 0.02,
             outlier_weight: 0.05,
             max_range_m: 2.5,
         }
@@ -233,13 +233,15 @@ mod tests {
         ]
     }
 
-    /// What the robot at `truth` measures of `landmark`, with the errors a detection has.
+    /// What the robot at `truth` measures of `landmark`, with the errors a detection has
+    /// (about the RMS of each measured on rendered frames, docs/camera.md: range 2.9 mm,
+    /// bearing 0.9 mrad, yaw 0.55 degrees).
     fn measured(truth: &Pose2, landmark: &TagLandmark) -> TagMeasurement {
         let m = TagMeasurement::predicted(truth, landmark);
         TagMeasurement {
-            range_m: m.range_m + 0.005,
-            bearing_rad: m.bearing_rad - 0.003,
-            yaw_rad: m.yaw_rad + 0.1,
+            range_m: m.range_m + 0.003,
+            bearing_rad: m.bearing_rad - 0.001,
+            yaw_rad: m.yaw_rad + 0.01,
             ..m
         }
     }
@@ -274,12 +276,22 @@ mod tests {
                 score(&off, &evidence)
             );
         }
-        // A perfect fit scores nearly 0 (log of 1); the errors above cost little.
-        assert!(
-            score(&truth, &evidence) > -0.5,
-            "{}",
-            score(&truth, &evidence)
-        );
+        // A perfect fit scores 0 (log of 1); errors of at most one sigma in each of range,
+        // bearing and yaw (chi2 at most 3) cost each detection at most the mixture at chi2 3.
+        let w = TagModelParams::default().outlier_weight;
+        let bound = 2.0 * ((1.0 - w) * (-1.5f64).exp() + w).ln();
+        let (lm, params) = (landmarks(), TagModelParams::default());
+        for l in &lm[..2] {
+            let m = measured(&truth, l);
+            let e = TagMeasurement::predicted(&truth, l);
+            let sigma_range = params.sigma_range_m + params.sigma_range_per_m * m.range_m;
+            assert!((m.range_m - e.range_m).abs() <= sigma_range);
+            assert!((m.bearing_rad - e.bearing_rad).abs() <= params.sigma_bearing_rad);
+            assert!((m.yaw_rad - e.yaw_rad).abs() <= params.sigma_yaw_rad);
+        }
+        let at_truth = score(&truth, &evidence);
+        assert!(at_truth > bound, "{at_truth} against {bound}");
+        assert!(at_truth < 0.0);
     }
 
     #[test]

@@ -98,6 +98,8 @@ pub fn run_bag_replay(
         announcement,
         // The time limit is the bag's end: reaching it means the whole bag played.
         end_of_feed_succeeds: true,
+        camera: None,
+        landmarks: Vec::new(),
     };
     run_feed_replay(replay, out, &labels, stop, progress)
 }

@@ -114,6 +114,8 @@ pub fn run_carmen_replay(
         },
         announcement,
         end_of_feed_succeeds: true,
+        camera: None,
+        landmarks: Vec::new(),
     };
     let (mut summary, path) = run_feed_replay(replay, out.clone(), &labels, stop, progress)?;
     if let (Some(relations), Some(file)) = (relations, &options.relations) {

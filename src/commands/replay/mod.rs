@@ -11,13 +11,16 @@ use crate::app::{
     close_recorder, run_until_done,
 };
 use crate::components::FilterInit;
+use crate::components::TagLandmarks;
 use crate::config::BoardEncoders;
 use crate::config::ConfigSet;
 use crate::geometry::Pose2;
 use crate::map::GridGeometry;
 use crate::map::OccupancyGrid;
 use crate::recording::labels::{RecordedMap, RecordedRun, recorded_known_map};
+use crate::replay::camera::RecordedFrames;
 use crate::replay::{ReplayFeed, load_recording};
+use crate::systems::camera::CameraFeed;
 use crate::systems::{EstimatorKind, Mission, MissionKind};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
@@ -98,6 +101,10 @@ pub struct FeedReplay<'a> {
     /// Reaching the feed's end is the run's success (a ROS 2 bag's mission never ends on its
     /// own: the replay ends with the bag); otherwise it is the time limit, as in `sim`.
     pub end_of_feed_succeeds: bool,
+    /// The recording's camera frames, played at their ticks through the camera's feed.
+    pub camera: Option<RecordedFrames>,
+    /// The recorded run's landmark map of tags.
+    pub landmarks: Vec<crate::worlds::TagPlacement>,
 }
 
 /// The run sequence of both replays (`replay` of a recording and of a ROS 2 bag): build the
@@ -117,6 +124,14 @@ pub fn run_feed_replay(
             feed: replay.feed,
             slam_geometry: replay.slam_geometry,
         });
+    if !replay.landmarks.is_empty() {
+        app.world.insert_resource(TagLandmarks {
+            tags: replay.landmarks,
+        });
+    }
+    if let Some(frames) = replay.camera.filter(|f| !f.is_empty()) {
+        app.world.insert_resource(CameraFeed(Box::new(frames)));
+    }
     start_recording(&mut app, replay.mcap, progress);
     progress(&replay.announcement);
     let started = Instant::now();
@@ -266,6 +281,7 @@ pub fn run_replay(
             .ok_or_else(|| bad_label(format!("`board` = `{name}` is not valid")))?;
         recording.resolve_board_counts(section);
     }
+    let frames = RecordedFrames::new(std::mem::take(&mut recording.frames));
     let feed = ReplayFeed::new(recording.ticks);
     let replayed = RecordedRun {
         command: "replay".into(),
@@ -276,9 +292,13 @@ pub fn run_replay(
     };
     let mcap = open_recorder(&options.recording, &out, &replayed, live)?;
     let announcement = format!(
-        "botlab replay: {} ({:.1} s recorded), estimator {}, outputs in {}",
+        "botlab replay: {} ({:.1} s recorded{}), estimator {}, outputs in {}",
         file.display(),
         feed.end_s(),
+        match frames.len() {
+            0 => String::new(),
+            n => format!(", {n} camera frames"),
+        },
         estimator.name(),
         out.path.display()
     );
@@ -299,6 +319,8 @@ pub fn run_replay(
         mcap,
         announcement,
         end_of_feed_succeeds: false,
+        camera: Some(frames),
+        landmarks: recorded.landmarks.clone(),
     };
     run_feed_replay(replay, out, &labels, stop, progress)
 }

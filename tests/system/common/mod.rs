@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+pub mod camera;
 pub mod maze;
 
 /// The folder holding this test process's output folders, `botlab-tests-PID` in the system's
