@@ -19,7 +19,7 @@ use crate::recording::labels::{RecordedRun, recorded_known_map};
 use crate::systems::Mission;
 use crate::systems::camera::CameraFeed;
 use crate::systems::estimators::slam::slam_map_geometry;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
 
 /// How long `run` and `mbot monitor` wait for a port that does not open or a board that
@@ -106,7 +106,7 @@ pub fn run_robot_with(
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
     // Checked before any port is opened: a bad folder never lets the robot move.
     let camera_frames = match &options.camera_frames {
-        Some(dir) => Some(
+        Some(dir) => Some((
             FolderFrames::open(
                 dir,
                 configs.camera.width,
@@ -114,7 +114,8 @@ pub fn run_robot_with(
                 configs.camera.rate_hz,
             )
             .map_err(|e| RunError::argument("--camera-frames", e.to_string()))?,
-        ),
+            dir,
+        )),
         None => None,
     };
     let estimator = &options.estimator;
@@ -226,15 +227,11 @@ pub fn run_robot_with(
             guard_off: options.no_guard,
         })
         .build(Platform::Hardware(links));
-    if let Some(frames) = camera_frames {
+    if let Some((frames, dir)) = camera_frames {
         progress(&format!(
             "camera: {} frames from {}",
             frames.len(),
-            options
-                .camera_frames
-                .as_deref()
-                .unwrap_or(Path::new(""))
-                .display()
+            dir.display()
         ));
         app.world.insert_resource(CameraFeed(Box::new(frames)));
     }

@@ -49,9 +49,9 @@ pub struct TagDetectorState {
 }
 
 /// Estimate: the tags of each new frame, measured through the camera's mount when their
-/// size is known (the landmark map's tags): the corners' pose refined on the frame's pixels
-/// (the corners alone tell a small tag's yaw to several degrees; docs/camera.md) unless
-/// camera.ron's `detector.refine_pose_on_image` says corners only.
+/// size is known (the landmark map's tags): range and bearing from the corners, the yaw
+/// refined on the frame's pixels (the corners alone tell a small tag's yaw to several
+/// degrees; docs/camera.md) unless camera.ron's `detector.refine_pose_on_image` is false.
 pub fn tag_detection_system(
     config: Res<CameraConfig>,
     landmarks: Option<Res<TagLandmarks>>,

@@ -25,9 +25,9 @@ pub struct DetectorParams {
     /// bias (docs/camera.md). Optional in camera.ron.
     #[serde(default = "default_pose_blur_sigma_px")]
     pub pose_blur_sigma_px: f64,
-    /// Measure the landmarks' poses refined on the frame's pixels (yaw some ten times better
-    /// than from the corners, about 6 ms per tag; docs/camera.md), not from their corners
-    /// alone. Optional in camera.ron (true).
+    /// Measure the landmarks' yaw refined on the frame's pixels (some ten times better than
+    /// from the corners, about 10 ms a frame; docs/camera.md), not from their corners alone.
+    /// Optional in camera.ron (true).
     #[serde(default = "default_refine_pose_on_image")]
     pub refine_pose_on_image: bool,
 }
