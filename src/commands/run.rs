@@ -14,8 +14,10 @@ use crate::app::{
 use crate::config::{ConfigSet, ConfigWatcher};
 use crate::geometry::Pose2;
 use crate::hardware::board::BoardChoice;
+use crate::hardware::frame_folder::FolderFrames;
 use crate::recording::labels::{RecordedRun, recorded_known_map};
 use crate::systems::Mission;
+use crate::systems::camera::CameraFeed;
 use crate::systems::estimators::slam::slam_map_geometry;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
@@ -39,6 +41,10 @@ pub struct RobotOptions {
     /// Serial port of the forklift's servo (Dynamixel XL-320).
     #[arg(long, alias = "gripper-port")]
     pub forklift_port: Option<String>,
+    /// Feed the camera from this folder's images (.png, .pgm in name order, camera.ron's
+    /// size) at camera.ron's rate, in place of a camera (docs/camera.md).
+    #[arg(long, value_name = "DIR")]
+    pub camera_frames: Option<PathBuf>,
     #[command(flatten)]
     pub mission: MissionArgs,
     #[command(flatten)]
@@ -98,6 +104,20 @@ pub fn run_robot_with(
     let started_at = SystemTime::now();
     check_time_limit("--max-time", options.max_time_s)?;
     let configs = ConfigSet::load(options.config_dir.as_deref())?;
+    // Checked before any port is opened: a bad folder never lets the robot move.
+    let camera_frames = match &options.camera_frames {
+        Some(dir) => Some((
+            FolderFrames::open(
+                dir,
+                configs.camera.width,
+                configs.camera.height,
+                configs.camera.rate_hz,
+            )
+            .map_err(|e| RunError::argument("--camera-frames", e.to_string()))?,
+            dir,
+        )),
+        None => None,
+    };
     let estimator = &options.estimator;
     let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
     check_mission_init(options.mission.mission, estimator.init)?;
@@ -214,6 +234,14 @@ pub fn run_robot_with(
             guard_off: options.no_guard,
         })
         .build(Platform::Hardware(links));
+    if let Some((frames, dir)) = camera_frames {
+        progress(&format!(
+            "camera: {} frames from {}",
+            frames.len(),
+            dir.display()
+        ));
+        app.world.insert_resource(CameraFeed(Box::new(frames)));
+    }
     let labels = RunLabels {
         command: "run",
         mission: options.mission.mission,
@@ -241,6 +269,7 @@ pub fn run_robot_with(
         known_map: recorded_map,
         kidnap: None,
         guard_off: options.no_guard,
+        landmarks: Vec::new(),
     };
     let mcap = match open_recorder(&options.recording, &out, &recorded, live) {
         Ok(r) => r,
