@@ -47,17 +47,8 @@ fn recover(kind: &str, seed: u64, dir: &Path) -> (f64, f64, f64) {
     let prev = points[far.saturating_sub(1)];
     let heading = (prev[1] - points[far][1]).atan2(prev[0] - points[far][0]);
     let config = dir.join(format!("config-{kind}-{seed}"));
-    let init = Command::new(BIN)
-        .args(["config", "init"])
-        .arg(&config)
-        .output()
-        .expect("run botlab config init");
-    assert_eq!(init.status.code(), Some(0));
-    // The camera adds tag updates to MCL; at 2 Hz rather than 10 it costs a fifth of the CPU.
-    let camera = std::fs::read_to_string(config.join("camera.ron")).expect("camera.ron");
-    let slower = camera.replacen("rate_hz: 10.0,", "rate_hz: 2.0,", 1);
-    assert_ne!(camera, slower, "camera.ron's rate line changed");
-    std::fs::write(config.join("camera.ron"), slower).expect("write camera.ron");
+    // The mission drives on the lidar and the maps; the camera only adds tag updates to MCL.
+    common::camera::config_with_camera_rate(&config, "2.0");
     let out = world.join("run");
     let output = Command::new(BIN)
         .args([

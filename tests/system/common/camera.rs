@@ -91,3 +91,15 @@ pub fn tag_frames(id: u32, n: usize) -> Vec<GrayImage> {
         })
         .collect()
 }
+
+/// A config folder at `dir` with the embedded defaults, camera.ron's rate set to `rate`
+/// (e.g. "2.0"): missions that drive on the lidar run the camera slower, a fifth of its CPU
+/// at 2 Hz rather than 10 (some 25 ms a frame).
+pub fn config_with_camera_rate(dir: &Path, rate: &str) {
+    botlab::config::ConfigSet::write_defaults(dir, false).expect("config defaults");
+    let path = dir.join("camera.ron");
+    let camera = std::fs::read_to_string(&path).expect("camera.ron");
+    let slower = camera.replacen("rate_hz: 10.0,", &format!("rate_hz: {rate},"), 1);
+    assert_ne!(camera, slower, "camera.ron's rate line changed");
+    std::fs::write(&path, slower).expect("write camera.ron");
+}
