@@ -13,18 +13,21 @@ const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 #[test]
 fn replay_of_a_camera_run_reproduces_its_detections() {
     let dir = temp_dir("camera-replay");
-    let generated = Command::new(BIN)
-        .args(["world", "corridor", "--seed", "2", "--legs", "1"])
-        .args(["--length-m", "8", "--corridor-m", "1.0", "--tags", "12"])
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("run botlab world");
-    assert_eq!(
-        generated.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&generated.stderr)
+    common::generate_world(
+        &[
+            "corridor",
+            "--seed",
+            "2",
+            "--legs",
+            "1",
+            "--length-m",
+            "8",
+            "--corridor-m",
+            "1.0",
+            "--tags",
+            "12",
+        ],
+        &dir,
     );
     let start = std::fs::read_to_string(dir.join("start.txt")).expect("start.txt");
     let run = dir.join("run");

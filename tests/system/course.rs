@@ -14,13 +14,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 fn course(mission: &str, kind: &str, seed: u64, dir: &Path) -> serde_json::Value {
     let world = dir.join(format!("{kind}-{seed}"));
     if !world.join("world.map").exists() {
-        let generated = Command::new(BIN)
-            .args(["world", kind, "--seed", &seed.to_string()])
-            .arg("--out")
-            .arg(&world)
-            .output()
-            .expect("run botlab world");
-        assert_eq!(generated.status.code(), Some(0));
+        common::generate_world(&[kind, "--seed", &seed.to_string()], &world);
     }
     let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
     let out = world.join(mission);
@@ -104,18 +98,7 @@ fn course(mission: &str, kind: &str, seed: u64, dir: &Path) -> serde_json::Value
 #[test]
 fn accuracy_reports_every_waypoints_error_on_three_generated_worlds_and_speed_its_time() {
     let dir = temp_dir("course");
-    std::thread::scope(|scope| {
-        let runs = [("rooms", 1), ("office", 2), ("maze", 3)].map(|(kind, seed)| {
-            scope.spawn({
-                let dir = dir.clone();
-                move || course("accuracy", kind, seed, &dir)
-            })
-        });
-        for run in runs {
-            if let Err(panic) = run.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-    });
+    let worlds = [("rooms", 1), ("office", 2), ("maze", 3)];
+    common::run_each_at_once(&worlds, |kind, seed| course("accuracy", kind, seed, &dir));
     course("speed", "maze", 3, &dir);
 }

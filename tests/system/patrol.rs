@@ -36,18 +36,7 @@ fn pose_at(poses: &[[f64; 4]], t: f64) -> [f64; 4] {
 
 fn patrol(kind: &str, seed: u64, dir: &Path) {
     let world = dir.join(format!("{kind}-{seed}"));
-    let generated = Command::new(BIN)
-        .args(["world", kind, "--seed", &seed.to_string(), "--tags", "6"])
-        .arg("--out")
-        .arg(&world)
-        .output()
-        .expect("run botlab world");
-    assert_eq!(
-        generated.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&generated.stderr)
-    );
+    common::generate_world(&[kind, "--seed", &seed.to_string(), "--tags", "6"], &world);
     let config = dir.join(format!("config-{kind}-{seed}"));
     // The mission drives on the lidar and the maps; the camera only adds tag updates to MCL.
     common::camera::config_with_camera_rate(&config, "2.0");
@@ -139,17 +128,6 @@ fn patrol(kind: &str, seed: u64, dir: &Path) {
 #[test]
 fn patrol_visits_six_tags_in_id_order_on_three_generated_worlds() {
     let dir = temp_dir("patrol");
-    std::thread::scope(|scope| {
-        let runs = [("rooms", 1), ("office", 2), ("cluttered", 3)].map(|(kind, seed)| {
-            scope.spawn({
-                let dir = dir.clone();
-                move || patrol(kind, seed, &dir)
-            })
-        });
-        for run in runs {
-            if let Err(panic) = run.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-    });
+    let worlds = [("rooms", 1), ("office", 2), ("cluttered", 3)];
+    common::run_each_at_once(&worlds, |kind, seed| patrol(kind, seed, &dir));
 }

@@ -11,18 +11,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
 fn recover(kind: &str, seed: u64, dir: &Path) -> (f64, f64, f64) {
     let world = dir.join(format!("{kind}-{seed}"));
-    let generated = Command::new(BIN)
-        .args(["world", kind, "--seed", &seed.to_string(), "--tags", "4"])
-        .arg("--out")
-        .arg(&world)
-        .output()
-        .expect("run botlab world");
-    assert_eq!(
-        generated.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&generated.stderr)
-    );
+    common::generate_world(&[kind, "--seed", &seed.to_string(), "--tags", "4"], &world);
     let (_, objects) =
         botlab::worlds::load_world(&world.join("world.ron")).expect("world.ron loads");
     let home = objects.start.expect("the generated world names its start");
@@ -112,17 +101,6 @@ fn recover(kind: &str, seed: u64, dir: &Path) -> (f64, f64, f64) {
 #[test]
 fn recover_localizes_from_an_unknown_pose_and_ends_within_5_cm_of_the_start() {
     let dir = temp_dir("recover");
-    std::thread::scope(|scope| {
-        let runs = [("office", 1), ("rooms", 2), ("cluttered", 3)].map(|(kind, seed)| {
-            scope.spawn({
-                let dir = dir.clone();
-                move || recover(kind, seed, &dir)
-            })
-        });
-        for run in runs {
-            if let Err(panic) = run.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-    });
+    let worlds = [("office", 1), ("rooms", 2), ("cluttered", 3)];
+    common::run_each_at_once(&worlds, |kind, seed| recover(kind, seed, &dir));
 }

@@ -55,18 +55,21 @@ fn mcl_run(world: &Path, map: &Path, dir: &Path, config: &Path, seed: u64) -> (f
 #[test]
 fn tags_on_the_walls_localize_a_quarter_beam_mcl_at_least_30_percent_better() {
     let dir = temp_dir("tags-mcl");
-    let generated = Command::new(BIN)
-        .args(["world", "corridor", "--seed", "1", "--legs", "2"])
-        .args(["--length-m", "24", "--corridor-m", "1.0", "--tags", "30"])
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("run botlab world");
-    assert_eq!(
-        generated.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&generated.stderr)
+    common::generate_world(
+        &[
+            "corridor",
+            "--seed",
+            "1",
+            "--legs",
+            "2",
+            "--length-m",
+            "24",
+            "--corridor-m",
+            "1.0",
+            "--tags",
+            "30",
+        ],
+        &dir,
     );
     let config = dir.join("config");
     let init = Command::new(BIN)

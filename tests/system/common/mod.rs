@@ -513,3 +513,41 @@ pub fn error_at(csv: &Path, t: f64) -> (f64, f64) {
     }
     panic!("no trajectory row at t = {t}");
 }
+
+/// `botlab world ARGS --out OUT` (OUT must be empty or missing); panics, with the generator's
+/// stderr, if it fails.
+pub fn generate_world(args: &[&str], out: &Path) {
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .arg("world")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run botlab world");
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "world {args:?}:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+/// `run(kind, seed)` for every pair at once, each on its own thread; a run's panic is the
+/// test's, after every run has ended.
+pub fn run_each_at_once<T: Send>(
+    runs: &[(&'static str, u64)],
+    run: impl Fn(&'static str, u64) -> T + Sync,
+) -> Vec<T> {
+    let run = &run;
+    let results: Vec<std::thread::Result<T>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = runs
+            .iter()
+            .map(|&(kind, seed)| scope.spawn(move || run(kind, seed)))
+            .collect();
+        handles.into_iter().map(|h| h.join()).collect()
+    });
+    results
+        .into_iter()
+        .map(|r| r.unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+        .collect()
+}
