@@ -107,7 +107,7 @@ fn guard(c: &mut Criterion) {
     }
     let robot = pose_at(now_s);
     let command = (0.3, 0.3);
-    let verdict = g.check(&robot, command, &p);
+    let verdict = g.check(&robot, command, &p, None);
     println!(
         "guard: {} returns remembered, closest {:.3} m, fraction {:.3} of ({}, {})",
         g.memory().len(),
@@ -117,7 +117,7 @@ fn guard(c: &mut Criterion) {
         command.1
     );
     report_cpu_time("guard_check_2s_memory", 1000, || {
-        black_box(g.check(black_box(&robot), black_box(command), &p));
+        black_box(g.check(black_box(&robot), black_box(command), &p, None));
     });
     // A tick with a new revolution: take it in (and forget the oldest), then check. In an
     // open-ended corridor every revolution along the axis has the same ranges, so one
@@ -143,11 +143,11 @@ fn guard(c: &mut Criterion) {
         moving.add_scan(beams(&newest), scan_now_s, memory_s, &robot, &p, |t| {
             Some(pose_at(t))
         });
-        black_box(moving.check(&robot, command, &p));
+        black_box(moving.check(&robot, command, &p, None));
     };
     report_cpu_time("guard_tick_with_new_scan", 100, &mut scan_tick);
     c.bench_function("guard_check_2s_memory", |b| {
-        b.iter(|| g.check(black_box(&robot), black_box(command), &p))
+        b.iter(|| g.check(black_box(&robot), black_box(command), &p, None))
     });
     c.bench_function("guard_tick_with_new_scan", |b| b.iter(&mut scan_tick));
     println!(

@@ -447,6 +447,24 @@ impl ReturnMemory {
     }
 }
 
+/// A box ahead of the robot (robot frame: from its centre to `length_m` ahead, within
+/// `half_width_m` of its axis) whose returns the guard lets come as close as they are: the
+/// crate the fork moves in under, or out from under.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForkBox {
+    /// How far ahead it reaches, m.
+    pub length_m: f64,
+    /// How far either side of the axis, m.
+    pub half_width_m: f64,
+}
+
+impl ForkBox {
+    /// Whether the robot-frame point lies in the box.
+    pub fn contains(&self, (x, y): (f64, f64)) -> bool {
+        (0.0..=self.length_m).contains(&x) && y.abs() <= self.half_width_m
+    }
+}
+
 /// The guard's state between ticks: the memory and a reused buffer of robot-frame points.
 #[derive(Clone, Debug, Default)]
 pub struct CollisionGuard {
@@ -497,17 +515,21 @@ impl CollisionGuard {
     }
 
     /// The verdict on `command` for the robot at `robot` (odometry frame). The closest return
-    /// is of the whole memory.
+    /// is of the whole memory. Returns in `fork_box` (the fork meeting a crate) are let be.
     pub fn check(
         &mut self,
         robot: &Pose2,
         command: (f64, f64),
         params: &GuardParams,
+        fork_box: Option<ForkBox>,
     ) -> GuardVerdict {
         let relevant = params.reach_m(command) + params.guard_radius_m();
         let closest = self
             .memory
             .robot_frame_points(robot, relevant, &mut self.points);
+        if let Some(b) = fork_box {
+            self.points.retain(|&p| !b.contains(p));
+        }
         GuardVerdict {
             closest_return_m: closest,
             ..safe_fraction(&self.points, command, params)
@@ -821,5 +843,26 @@ mod tests {
         let boxed = [(0.05, 0.12), (-0.05, 0.12)];
         assert!(back_off_forward(&boxed, true, 0.15, r));
         assert!(!back_off_forward(&boxed, false, 0.15, r));
+    }
+    #[test]
+    fn the_fork_box_lets_a_crate_ahead_come_close_and_nothing_else() {
+        let p = params();
+        // A crate's face 0.2 m ahead.
+        let face: Vec<(f64, f64)> = (-6..=6).map(|i| (0.2, f64::from(i) * 0.01)).collect();
+        let b = ForkBox {
+            length_m: 0.32,
+            half_width_m: 0.09,
+        };
+        assert!(face.iter().all(|&q| b.contains(q)));
+        assert!(!b.contains((0.12, 0.1)) && !b.contains((-0.05, 0.0)) && !b.contains((0.4, 0.0)));
+        // Without the box, driving at it is slowed; with it, the face is let be.
+        let command = (0.3, 0.0);
+        assert!(safe_fraction(&face, command, &p).fraction < 0.5);
+        let kept: Vec<(f64, f64)> = face.iter().copied().filter(|&q| !b.contains(q)).collect();
+        assert_eq!(safe_fraction(&kept, command, &p).fraction, 1.0);
+        // A post beside the box still counts.
+        let mut beside = kept;
+        beside.push((0.2, 0.11));
+        assert!(safe_fraction(&beside, command, &p).fraction < 0.9);
     }
 }

@@ -24,4 +24,5 @@ pub mod pure_pursuit;
 pub mod ray_walk;
 pub mod raycast;
 pub mod teleop;
+pub mod warehouse;
 pub mod wheel_control;

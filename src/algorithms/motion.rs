@@ -106,6 +106,47 @@ pub enum RtrPhase {
     Done,
 }
 
+/// One straight move of the fork, in under a crate or out again: along the line through the
+/// start heading `line_heading_rad`, ahead when `forward` or backwards, to `target`'s foot on
+/// that line, without turning in place. Ahead it steers at the target (a crate's face
+/// measured a little to one side is met square enough; the fork takes a skew); backwards it
+/// steers its back at the target. Within 3 cm it holds the line's heading. The speed is at
+/// most `speed_m_s`, slowing down over the last few centimetres (1/s gain). None once the
+/// target's foot is within `tolerance_m` (or behind the robot's direction of travel).
+pub fn fork_move_command(
+    pose: &Pose2,
+    target: (f64, f64),
+    line_heading_rad: f64,
+    forward: bool,
+    speed_m_s: f64,
+    tolerance_m: f64,
+) -> Option<(f64, f64)> {
+    const TURN_GAIN_PER_S: f64 = 2.0;
+    const MAX_TURN_RAD_S: f64 = 0.6;
+    const HOLD_WITHIN_M: f64 = 0.03;
+    const MIN_SPEED_M_S: f64 = 0.01;
+    let (dx, dy) = (target.0 - pose.x_m, target.1 - pose.y_m);
+    let (s, c) = line_heading_rad.sin_cos();
+    let sign = if forward { 1.0 } else { -1.0 };
+    let to_go = sign * (dx * c + dy * s);
+    if !to_go.is_finite() || to_go <= tolerance_m {
+        return None;
+    }
+    let aim = if dx.hypot(dy) > HOLD_WITHIN_M {
+        if forward {
+            dy.atan2(dx)
+        } else {
+            wrap_angle(dy.atan2(dx) + std::f64::consts::PI)
+        }
+    } else {
+        line_heading_rad
+    };
+    let w =
+        (TURN_GAIN_PER_S * wrap_angle(aim - pose.theta_rad)).clamp(-MAX_TURN_RAD_S, MAX_TURN_RAD_S);
+    let v = (2.0 * to_go).clamp(MIN_SPEED_M_S, speed_m_s.max(MIN_SPEED_M_S));
+    Some((sign * v, w))
+}
+
 /// A point-to-point move: turn to face the target, drive straight to it, turn to its heading.
 #[derive(Clone, Debug, Default)]
 pub struct RotateTranslateRotate {
@@ -330,5 +371,52 @@ mod tests {
             // At least a second sooner: the proportional law's exponential tails are gone.
             assert!(steps + 50 <= pid_steps, "{steps} against {pid_steps} steps");
         }
+    }
+    #[test]
+    fn a_fork_move_drives_straight_in_and_back_out_without_turning_in_place() {
+        // Ahead 0.15 m to a point 1 cm left of the line: it drives, steering a little left.
+        let start = Pose2::new(0.0, 0.0, 0.0);
+        let (v, w) =
+            fork_move_command(&start, (0.15, 0.01), 0.0, true, 0.06, 0.004).expect("to go");
+        assert!((v - 0.06).abs() < 1e-12 && w > 0.0 && w < 0.2, "{v} {w}");
+        // Simulate it: it ends within the tolerance, the heading never far from the line.
+        let mut pose = start;
+        let dt = 0.02;
+        let mut ticks = 0;
+        while let Some((v, w)) = fork_move_command(&pose, (0.15, 0.01), 0.0, true, 0.06, 0.004) {
+            pose = Pose2::new(
+                pose.x_m + v * dt * pose.theta_rad.cos(),
+                pose.y_m + v * dt * pose.theta_rad.sin(),
+                pose.theta_rad + w * dt,
+            );
+            assert!(pose.theta_rad.abs() < 0.2);
+            ticks += 1;
+            assert!(ticks < 1000, "never arrives");
+        }
+        assert!((pose.x_m - 0.15).abs() <= 0.005, "{pose:?}");
+        assert!((pose.y_m - 0.01).abs() < 0.006, "{pose:?}");
+        // Back out to the start: negative speed, ends there.
+        let back = fork_move_command(&pose, (0.0, 0.0), 0.0, false, 0.06, 0.004).expect("to go");
+        assert!(back.0 < 0.0);
+        let mut ticks = 0;
+        while let Some((v, w)) = fork_move_command(&pose, (0.0, 0.0), 0.0, false, 0.06, 0.004) {
+            pose = Pose2::new(
+                pose.x_m + v * dt * pose.theta_rad.cos(),
+                pose.y_m + v * dt * pose.theta_rad.sin(),
+                pose.theta_rad + w * dt,
+            );
+            ticks += 1;
+            assert!(ticks < 1000, "never arrives");
+        }
+        assert!(pose.x_m.abs() <= 0.005 && pose.y_m.abs() < 0.01, "{pose:?}");
+        // A target behind a forward move, or a bad number: nothing to do.
+        assert_eq!(
+            fork_move_command(&start, (-0.1, 0.0), 0.0, true, 0.06, 0.004),
+            None
+        );
+        assert_eq!(
+            fork_move_command(&start, (f64::NAN, 0.0), 0.0, true, 0.06, 0.004),
+            None
+        );
     }
 }

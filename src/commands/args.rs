@@ -225,6 +225,12 @@ pub fn mission_waypoints(
                 "`explore` maps the world as it goes: it needs --estimator slam",
             ));
         }
+        MissionKind::Warehouse if !offers.builds_map => {
+            return Err(RunError::argument(
+                "--mission",
+                "`warehouse` explores for the crates: it needs --estimator slam",
+            ));
+        }
         MissionKind::Goto if !offers.has_map => {
             return Err(RunError::argument(
                 "--mission",

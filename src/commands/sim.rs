@@ -328,6 +328,15 @@ pub fn build_sim_app(
         .insert_resource(crate::components::TagLandmarks::from_objects(
             &setup.objects,
         ));
+    // The world file's crates (ids, tags, sizes; not where they stand) and goal zone are the
+    // warehouse task, as its tags are the landmark map.
+    if let Some(camera) = app.world.get_resource::<crate::config::CameraConfig>() {
+        let task = crate::components::WarehouseTask::from_objects(
+            &setup.objects,
+            camera.sim.crate_tag_fraction,
+        );
+        app.world.insert_resource(task);
+    }
     app
 }
 

@@ -2,6 +2,7 @@
 
 mod camera;
 mod commands;
+mod crates;
 mod forklift;
 mod link;
 mod localization;
@@ -12,6 +13,7 @@ mod sensors;
 
 pub use camera::*;
 pub use commands::*;
+pub use crates::*;
 pub use forklift::*;
 pub use link::*;
 pub use localization::*;

@@ -19,6 +19,11 @@ pub enum FollowMode {
     /// Pure pursuit through the waypoints in order, stopping only at corners sharper than
     /// the pursuit's turn-in-place angle; heading only at the last one.
     PurePursuit,
+    /// The fork's moves: straight ahead or back (whichever way the waypoint lies along the
+    /// robot's heading at the start) to each waypoint, slowly, never turning in place
+    /// (control.ron `fork_move`). The collision guard lets returns in the fork's box ahead
+    /// (robot.ron `fork`) come as close as they are: the crate the fork is meant to meet.
+    ForkMove,
 }
 
 /// The path the follower drives. A new `id` restarts the follower.

@@ -191,6 +191,7 @@ mod tests {
             safe_radius_m: 0.18,
             started_after_localizing: false,
             tags: &[],
+            warehouse: None,
         }
     }
 

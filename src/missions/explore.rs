@@ -143,6 +143,11 @@ impl Default for ExploreMission {
 }
 
 impl ExploreMission {
+    /// No frontier is left: the exploration drives back to its start.
+    pub fn is_returning_home(&self) -> bool {
+        self.phase == Phase::ReturningHome
+    }
+
     /// An exploration; its parameters are read from `planner.ron` (live) each tick.
     pub fn new() -> Self {
         Self {

@@ -17,6 +17,7 @@ mod plan_request;
 mod recover;
 mod square;
 mod teleop;
+mod warehouse;
 
 pub use course::{Course, CourseMission, CourseReport, CourseWaypoint};
 pub use explore::{ExploreMission, ExploreParams, ExploreReport};
@@ -31,6 +32,7 @@ pub use plan_request::{
 pub use recover::{RecoverMission, RecoverReport};
 pub use square::SquareMission;
 pub use teleop::{DeadManStop, SharedTeleopReport, TeleopMission, TeleopReport};
+pub use warehouse::{WarehouseMission, WarehouseParams, WarehouseReport};
 
 use crate::components::{FollowMode, PathStatus, Waypoint};
 use crate::config::PlannerConfig;
@@ -69,6 +71,26 @@ pub struct MissionInputs<'a> {
     pub started_after_localizing: bool,
     /// The robot's tag map: the world file's wall tags (empty without one).
     pub tags: &'a [crate::worlds::TagPlacement],
+    /// The warehouse task, the crates seen and the fork (None: no task, or no forklift).
+    pub warehouse: Option<WarehouseView<'a>>,
+}
+
+/// What the warehouse mission sees besides the rest: its task, where the camera has seen the
+/// crates, and the forklift.
+#[derive(Clone, Copy, Debug)]
+pub struct WarehouseView<'a> {
+    /// The crates to stack and the goal zone.
+    pub task: &'a crate::components::WarehouseTask,
+    /// Where the camera has seen each crate.
+    pub sightings: &'a crate::components::CrateSightings,
+    /// The forklift's state machine.
+    pub fork_state: &'a crate::algorithms::forklift::ForkliftState,
+    /// The servo's latest Present Load, per-mille of max torque (None: not read yet).
+    pub fork_load_permille: Option<u16>,
+    /// Counts the servo's readings.
+    pub fork_reading: u64,
+    /// The fork's tines (robot.ron `fork`).
+    pub fork: crate::config::ForkGeometry,
 }
 
 /// Progress towards a goal measured along the path driven, not as the crow flies: in a
@@ -155,6 +177,8 @@ pub enum MissionStep {
     Plan(PlanGoal),
     /// Stop where the robot is (an empty path) and keep going.
     Hold,
+    /// Ask the forklift to raise or lower (the path stays as it is).
+    Fork(crate::algorithms::forklift::ForkliftCommand),
     /// Done.
     Succeeded,
     /// Cannot be done, and why.

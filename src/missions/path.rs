@@ -256,6 +256,7 @@ mod tests {
             safe_radius_m: 0.18,
             started_after_localizing: localized,
             tags: &[],
+            warehouse: None,
         };
         // A mission that started once the robot was localized.
         let inputs = |at: Pose2, status: Option<PathStatus>| inputs_of(at, status, true);

@@ -142,7 +142,10 @@ impl SimCrates {
                     self.crates[i].z_m = fork_height_m + dz;
                 }
                 let (support, under) = self.support_under(base);
-                if fork_height_m <= support + FORK_DOWN_M {
+                // Put down only coming down onto what is under it: a load carried in beside
+                // a taller stack is not lifted onto it.
+                let lowering = fork_height_m < was;
+                if lowering && was > support && fork_height_m <= support + FORK_DOWN_M {
                     for &(i, _, dz) in &load.crates {
                         self.crates[i].carried = false;
                         self.crates[i].z_m = support + dz;
@@ -401,6 +404,34 @@ mod tests {
         assert_eq!(raise(&mut crates, &over_2, 0.15), 300);
         assert!(crates.crates.iter().all(|c| c.carried));
         assert!((crates.crates[0].z_m - 0.27).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_load_is_put_down_only_coming_down_onto_what_is_under_it() {
+        // Crate 1 on the floor ahead; a two-high stack (2 on 3) at x = 1.
+        let mut crates = SimCrates::new(&[
+            placement(1, 0.16, 0.0, 0.0),
+            placement(2, 1.0, 0.0, 0.0),
+            placement(3, 1.0, 0.0, 0.0),
+        ]);
+        crates.crates[1].z_m = 0.12;
+        crates.crates[1].on = Some(3);
+        crates.update_obstacles();
+        let robot = Pose2::new(0.0, 0.0, 0.0);
+        assert_eq!(raise(&mut crates, &robot, 0.15), 150);
+        // Carried in over the stack (top 0.24, above the load's bottom at 0.15): still on the
+        // fork, at the fork's height.
+        let over = Pose2::new(1.0 - 0.16, 0.0, 0.0);
+        crates.step_fork(&over, 0.15, &fork());
+        assert!(crates.crates[0].carried && crates.crates[0].z_m == 0.15);
+        // Held there, nothing changes either.
+        crates.step_fork(&over, 0.15, &fork());
+        assert!(crates.crates[0].carried);
+        // Away from the stack and lowered: on the floor.
+        let clear = Pose2::new(0.0, 1.0, 0.0);
+        crates.step_fork(&clear, 0.15, &fork());
+        lower(&mut crates, &clear, 0.15);
+        assert!(!crates.crates[0].carried && crates.crates[0].z_m == 0.0);
     }
 
     #[test]

@@ -55,6 +55,7 @@ pub struct TagDetectorState {
 pub fn tag_detection_system(
     config: Res<CameraConfig>,
     landmarks: Option<Res<TagLandmarks>>,
+    task: Option<Res<WarehouseTask>>,
     mut state: ResMut<TagDetectorState>,
     mut query: Query<(&Camera, &CameraFrame, &mut TagDetections), With<Robot>>,
 ) {
@@ -81,7 +82,12 @@ pub fn tag_detection_system(
             let size = landmarks
                 .as_ref()
                 .and_then(|l| l.get(d.id))
-                .map(|t| t.size_m);
+                .map(|t| t.size_m)
+                .or_else(|| {
+                    task.as_ref()
+                        .and_then(|t| t.by_tag(d.id))
+                        .map(|c| c.tag_size_m)
+                });
             TagObservation {
                 id: d.id,
                 corners_px: d.corners_px,
@@ -104,6 +110,55 @@ pub fn tag_detection_system(
     }
 }
 
+/// Estimate, after the estimator: each crate tag of the newest detections as a sighting of
+/// its crate in the estimator's frame, through the estimate at the frame's time (the latest
+/// estimate moved back along the odometry to the exposure).
+pub fn crate_sighting_system(
+    task: Option<Res<WarehouseTask>>,
+    mut sightings: ResMut<CrateSightings>,
+    mut last_frame: Local<u64>,
+    query: Query<
+        (
+            &TagDetections,
+            &EstimatedPose,
+            &OdometryPose,
+            &OdometryHistory,
+        ),
+        With<Robot>,
+    >,
+) {
+    let Some(task) = task else {
+        return;
+    };
+    for (detections, estimate, odometry, history) in &query {
+        if detections.frame_sequence == *last_frame {
+            continue;
+        }
+        *last_frame = detections.frame_sequence;
+        let Some((odometry_then, _)) = history.pose_at_clamped(detections.time_s) else {
+            continue;
+        };
+        let robot_then = estimate.0.compose(&odometry.0.between(&odometry_then));
+        for tag in &detections.tags {
+            let (Some(spec), Some(pose)) = (task.by_tag(tag.id), tag.pose) else {
+                continue;
+            };
+            sightings.add(
+                spec.id,
+                CrateSighting {
+                    time_s: detections.time_s,
+                    pose: crate::algorithms::warehouse::crate_from_tag(
+                        &robot_then,
+                        &pose.measurement,
+                        spec.side_m,
+                    ),
+                    range_m: pose.measurement.range_m,
+                },
+            );
+        }
+    }
+}
+
 /// The camera on `robot` (from the `CameraConfig` resource; none without it): its
 /// components, the feed's system (run when a platform inserts a [`CameraFeed`]) and the
 /// detection system.
@@ -116,7 +171,11 @@ pub fn add_camera(world: &mut World, schedule: &mut Schedule, robot: Entity) {
         .entity_mut(robot)
         .insert((camera, CameraFrame::default(), TagDetections::default()));
     world.init_resource::<TagDetectorState>();
+    world.init_resource::<CrateSightings>();
     schedule.add_systems((
+        crate_sighting_system
+            .in_set(RobotSystems::Estimate)
+            .after(EstimateSteps::Estimator),
         camera_feed_system
             .run_if(resource_exists::<CameraFeed>)
             .in_set(RobotSystems::Sense),

@@ -19,6 +19,8 @@ pub struct FollowerState {
     points: Vec<(f64, f64)>,
     /// Pure pursuit is done; a final point-to-point approach is running.
     final_approach: bool,
+    /// A fork move's line (heading at its start, rad) and direction (ahead: true).
+    fork_line: Option<(f64, bool)>,
     /// Ticks in which the command was zeroed because sensor data was stale.
     pub stale_sensor_stops: u64,
     /// Ticks in which the command was zeroed because the MBot link was lost (`LinkHealth`).
@@ -136,6 +138,28 @@ fn step(
         return (0.0, 0.0);
     };
     match path.mode {
+        FollowMode::ForkMove => {
+            while let Some(target) = path.waypoints.get(state.waypoint).copied() {
+                let (heading, forward) = *state.fork_line.get_or_insert_with(|| {
+                    let (s, c) = pose.theta_rad.sin_cos();
+                    let along = (target.x_m - pose.x_m) * c + (target.y_m - pose.y_m) * s;
+                    (pose.theta_rad, along >= 0.0)
+                });
+                if let Some(desired) = crate::algorithms::motion::fork_move_command(
+                    pose,
+                    (target.x_m, target.y_m),
+                    heading,
+                    forward,
+                    control.fork_move.speed_m_s,
+                    control.fork_move.tolerance_m,
+                ) {
+                    return desired;
+                }
+                state.fork_line = None;
+                state.waypoint += 1;
+            }
+            (0.0, 0.0)
+        }
         FollowMode::PointToPoint => {
             while let Some(target) = path.waypoints.get(state.waypoint).copied() {
                 let desired = state.rtr.update(

@@ -7,7 +7,9 @@
 //!
 //! [`ControlSteps::Guard`]: crate::schedule::ControlSteps::Guard
 
-use crate::algorithms::collision_guard::{CollisionGuard, GuardParams, GuardVerdict, ScanBeams};
+use crate::algorithms::collision_guard::{
+    CollisionGuard, ForkBox, GuardParams, GuardVerdict, ScanBeams,
+};
 use crate::algorithms::motion::limit_velocity;
 use crate::components::*;
 use crate::config::{ControlConfig, RobotConfig};
@@ -150,6 +152,7 @@ pub fn guard_system(
             &LidarScan,
             &mut VelocityCommand,
             Option<&PathProgress>,
+            Option<&Path>,
         ),
         With<Robot>,
     >,
@@ -164,7 +167,7 @@ pub fn guard_system(
         .as_ref()
         .is_some_and(|m| m.status == MissionStatus::Running);
     let guard = &mut *guard;
-    for (odometry, history, scan, mut command, progress) in &mut query {
+    for (odometry, history, scan, mut command, progress, path) in &mut query {
         let robot = odometry.0;
         if let Some(p) = progress {
             let reached = match guard.progress_mark {
@@ -272,7 +275,15 @@ pub fn guard_system(
             }
         }
         let commanded = (command.linear_m_s, command.angular_rad_s);
-        let verdict = guard.guard.check(&robot, commanded, &params);
+        // The fork moving in under a crate, or out again, meets it on purpose: the box
+        // ahead is let be (never during a back-off, which is the guard's own move).
+        let fork_box = (guard.back_off.is_none()
+            && path.is_some_and(|p| p.mode == FollowMode::ForkMove))
+        .then_some(ForkBox {
+            length_m: robot_config.fork.guard_box_length_m,
+            half_width_m: robot_config.fork.guard_box_half_width_m,
+        });
+        let verdict = guard.guard.check(&robot, commanded, &params, fork_box);
         apply(guard, &mut command, commanded, verdict, &params, now_s);
         let stopped = verdict.fraction == 0.0 && commanded.0 != 0.0;
         // Blocked: the mission wants to drive and the guard holds it (a back-off that is

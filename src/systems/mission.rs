@@ -8,7 +8,7 @@ use crate::geometry::Pose2;
 use crate::missions::{
     Course, CourseMission, ExploreMission, GotoMission, MissionBehaviour, MissionInputs,
     MissionStep, PathMission, PatrolMission, PatrolParams, PlanReply, PlanRequest, RecoverMission,
-    SquareMission, TeleopMission,
+    SquareMission, TeleopMission, WarehouseMission, WarehouseParams,
 };
 use crate::resources::Clock;
 use bevy_ecs::prelude::*;
@@ -35,6 +35,9 @@ pub enum MissionKind {
     /// Start at a pose the robot does not know (`--estimator mcl --init global --map`),
     /// localize, then drive to the world file's start pose (or `--goal`).
     Recover,
+    /// Explore (`--estimator slam`) until every crate of the world file is found by its
+    /// tag, then pick each with the forklift and stack them in the goal zone.
+    Warehouse,
     /// The course's accuracy run over `--waypoints`: stop at each (its heading where it
     /// names one); report each waypoint's error and the total time.
     Accuracy,
@@ -82,6 +85,8 @@ pub struct Mission {
     /// The mission started only once the estimator had localized the robot (a global start):
     /// the robot may have driven off to localize, and its pose is new to the mission.
     pub started_after_localizing: bool,
+    /// A forklift command the mission gave this tick, for the mission system to pass on.
+    fork_request: Option<crate::algorithms::forklift::ForkliftCommand>,
     behaviour: Box<dyn MissionBehaviour>,
 }
 
@@ -109,6 +114,7 @@ impl Mission {
             },
             MissionKind::Explore => Box::new(ExploreMission::new()),
             MissionKind::Patrol => Box::new(PatrolMission::new(PatrolParams::default())),
+            MissionKind::Warehouse => Box::new(WarehouseMission::new(WarehouseParams::default())),
             MissionKind::Accuracy => Box::new(CourseMission::new(Course::Accuracy, waypoints)),
             MissionKind::Speed => Box::new(CourseMission::new(Course::Speed, waypoints)),
             MissionKind::Recover => match waypoints.first() {
@@ -127,6 +133,7 @@ impl Mission {
             status: MissionStatus::Waiting,
             start_pose: None,
             started_after_localizing: false,
+            fork_request: None,
             behaviour,
         }
     }
@@ -178,6 +185,7 @@ impl Mission {
                 request.goal = Some(goal);
             }
             MissionStep::Hold => *path = give(Vec::new(), FollowMode::PointToPoint),
+            MissionStep::Fork(command) => self.fork_request = Some(command),
             MissionStep::Succeeded => self.status = MissionStatus::Succeeded,
             MissionStep::Failed(reason) => {
                 tracing::warn!("mission {:?} failed at {now_s:.1} s: {reason}", self.kind);
@@ -276,6 +284,7 @@ pub fn mission_system(
     mut request: ResMut<PlanRequest>,
     mut guard: Option<ResMut<super::guard::Guard>>,
     landmarks: Option<Res<TagLandmarks>>,
+    warehouse: (Option<Res<WarehouseTask>>, Option<Res<CrateSightings>>),
     mut query: Query<
         (
             &EstimatedPose,
@@ -283,11 +292,14 @@ pub fn mission_system(
             &PathProgress,
             Option<&LocalizationStatus>,
             Option<&RobotMap>,
+            Option<(&mut ForkliftRequest, &ForkliftControl, &ForkliftFeedback)>,
         ),
         With<Robot>,
     >,
 ) {
-    for (estimate, mut path, progress, localization, map) in &mut query {
+    let (task, sightings) = warehouse;
+    let no_sightings = CrateSightings::default();
+    for (estimate, mut path, progress, localization, map, mut forklift) in &mut query {
         if mission.status.is_finished() {
             // Finished here or failed by another system (a lost link): nothing to plan.
             request.goal = None;
@@ -369,11 +381,35 @@ pub fn mission_system(
                     safe_radius_m: robot.robot_radius_m + planner.mission_safety_margin_m,
                     started_after_localizing: mission.started_after_localizing,
                     tags: landmarks.as_ref().map_or(&[], |l| &l.tags),
+                    warehouse: match (&task, &forklift) {
+                        (Some(task), Some((_, control, feedback))) => {
+                            Some(crate::missions::WarehouseView {
+                                task,
+                                sightings: sightings.as_deref().unwrap_or(&no_sightings),
+                                fork_state: control.state(),
+                                fork_load_permille: feedback.latest.map(|f| f.load_permille),
+                                fork_reading: feedback.sequence,
+                                fork: robot.fork,
+                            })
+                        }
+                        _ => None,
+                    },
                 };
                 let step = mission.behaviour.update(&inputs);
                 mission.apply(step, &mut path, &mut request, clock.now_s);
             }
             _ => {}
+        }
+        if let Some(command) = mission.fork_request.take() {
+            match forklift.as_mut() {
+                Some((fork_request, ..)) => fork_request.0 = command,
+                None => {
+                    mission.status = MissionStatus::Failed(
+                        "the mission needs a forklift; this robot has none".into(),
+                    );
+                    request.goal = None;
+                }
+            }
         }
     }
 }

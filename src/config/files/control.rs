@@ -44,6 +44,31 @@ pub struct ControlConfig {
     /// defaults.
     #[serde(default)]
     pub watchdog: WatchdogConfig,
+    /// The fork's straight moves in under a crate and out again (`FollowMode::ForkMove`).
+    /// Absent from an older control.ron: the defaults.
+    #[serde(default)]
+    pub fork_move: ForkMoveConfig,
+}
+
+/// `control.ron` `fork_move`: driving straight ahead or back, slowly, without turning in
+/// place (the fork's moves under a crate).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForkMoveConfig {
+    /// Top speed, m/s.
+    pub speed_m_s: f64,
+    /// The move ends this close to its point along the line, m.
+    pub tolerance_m: f64,
+}
+
+impl Default for ForkMoveConfig {
+    /// The values of the shipped control.ron.
+    fn default() -> Self {
+        Self {
+            speed_m_s: 0.1,
+            tolerance_m: 0.004,
+        }
+    }
 }
 
 /// `control.ron` `watchdog`: the progress watchdog (`crate::algorithms::progress_watchdog`).
@@ -136,6 +161,18 @@ impl ConfigFile for ControlConfig {
             self.wheel.reference_time_constant_s,
             0.0,
             1.0,
+        );
+        c.range(
+            "fork_move.speed_m_s",
+            self.fork_move.speed_m_s,
+            MIN_SPEED,
+            0.5,
+        );
+        c.range(
+            "fork_move.tolerance_m",
+            self.fork_move.tolerance_m,
+            1e-4,
+            0.1,
         );
         check_pid(c, "translation_pid", &self.translation_pid);
         check_drives(c, "translation_pid", &self.translation_pid);

@@ -39,6 +39,46 @@ pub struct RobotConfig {
     /// Forklift servo positions, timeout and overload limit.
     #[serde(default)]
     pub forklift: ForkliftParams,
+    /// The fork's tines as the missions plan with them (the simulator has its own, true,
+    /// copy in `sim.ron`).
+    #[serde(default)]
+    pub fork: ForkGeometry,
+}
+
+/// The fork's tines, ahead of the robot's centre: where a crate's near face must be for the
+/// fork to lift it, how high it lifts, and what the collision guard lets come close while
+/// the fork moves in under a crate or out again.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForkGeometry {
+    /// Where the tines begin, ahead of the robot's centre, m.
+    pub tines_start_m: f64,
+    /// How far past the tines' start a crate's near face may lie and be lifted, m.
+    pub reach_m: f64,
+    /// Width of the tines, m: a crate's near face must be centred within half of it.
+    pub width_m: f64,
+    /// The tines' height when raised, m.
+    pub lift_height_m: f64,
+    /// While the fork moves in or out, the guard lets returns in the box this long ahead of
+    /// the robot's centre and this wide either side of its axis come as close as they are
+    /// (the crate the fork meets), m.
+    pub guard_box_length_m: f64,
+    /// See `guard_box_length_m`.
+    pub guard_box_half_width_m: f64,
+}
+
+impl Default for ForkGeometry {
+    /// The MBot's fork, for a `robot.ron` written before the warehouse mission.
+    fn default() -> Self {
+        Self {
+            tines_start_m: 0.09,
+            reach_m: 0.05,
+            width_m: 0.10,
+            lift_height_m: 0.15,
+            guard_box_length_m: 0.32,
+            guard_box_half_width_m: 0.09,
+        }
+    }
 }
 
 impl RobotConfig {
@@ -160,6 +200,18 @@ impl ConfigFile for RobotConfig {
         c.range("lidar_mount.x_m", self.lidar_mount.x_m, -1.0, 1.0);
         c.range("lidar_mount.y_m", self.lidar_mount.y_m, -1.0, 1.0);
         c.range("lidar_mount.yaw_rad", self.lidar_mount.yaw_rad, -7.0, 7.0);
+        let f = &self.fork;
+        c.range("fork.tines_start_m", f.tines_start_m, 0.0, 1.0);
+        c.range("fork.reach_m", f.reach_m, 0.001, 0.5);
+        c.range("fork.width_m", f.width_m, 0.001, 1.0);
+        c.range("fork.lift_height_m", f.lift_height_m, 0.001, 1.0);
+        c.range("fork.guard_box_length_m", f.guard_box_length_m, 0.0, 1.0);
+        c.range(
+            "fork.guard_box_half_width_m",
+            f.guard_box_half_width_m,
+            0.0,
+            0.5,
+        );
         if let Err((field, message)) = self.forklift.check() {
             c.require(&format!("forklift.{field}"), false, &message);
         }
