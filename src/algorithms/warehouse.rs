@@ -3,6 +3,7 @@
 
 use crate::algorithms::particle_filter::TagMeasurement;
 use crate::geometry::{Pose2, wrap_angle};
+use crate::map::{CellClass, OccupancyGrid};
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// A crate's centre and a face's heading in the map frame from a measurement of the tag on
@@ -103,6 +104,84 @@ pub fn stack_levels(lift_height_m: f64, crate_side_m: f64, clearance_m: f64) -> 
     1 + above.clamp(0.0, 8.0) as usize
 }
 
+/// Things in the map that could be crates: groups of occupied cells (touching, diagonals
+/// included) whose bounding box is at most `max_extent_m` either way and that are at least
+/// `min_cells` cells; their centres, m. The lidar maps a crate long before the camera is near
+/// enough to read its tag: these are the places to go and look.
+pub fn crate_candidates(
+    grid: &OccupancyGrid,
+    max_extent_m: f64,
+    min_cells: usize,
+) -> Vec<[f64; 2]> {
+    let g = *grid.geometry();
+    let (w, h) = (g.width, g.height);
+    let occupied = |i: usize| CellClass::of(grid.cells[i]) == CellClass::Occupied;
+    let mut seen = vec![false; w * h];
+    let mut stack = Vec::new();
+    let mut found = Vec::new();
+    let max_cells_across = (max_extent_m / g.resolution_m).floor() as usize;
+    for start in 0..w * h {
+        if seen[start] || !occupied(start) {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        let (mut sx, mut sy, mut n) = (0usize, 0usize, 0usize);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            (sx, sy, n) = (sx + x, sy + y, n + 1);
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if !seen[j] && occupied(j) {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        let small = x1 - x0 < max_cells_across && y1 - y0 < max_cells_across;
+        if small && n >= min_cells {
+            let (cx, cy) = g.cell_center(0, 0);
+            found.push([
+                cx + sx as f64 / n as f64 * g.resolution_m,
+                cy + sy as f64 / n as f64 * g.resolution_m,
+            ]);
+        }
+    }
+    found
+}
+
+/// The share of the cells whose centres lie in the square of side `side_m` about `centre`
+/// that the map knows to be free (0 when no cell's centre is in it).
+pub fn free_share(grid: &OccupancyGrid, centre: [f64; 2], side_m: f64) -> f64 {
+    let g = grid.geometry();
+    let half = 0.5 * side_m;
+    let (mut free, mut all) = (0usize, 0usize);
+    for y in 0..g.height {
+        for x in 0..g.width {
+            let (cx, cy) = g.cell_center(x as i64, y as i64);
+            if (cx - centre[0]).abs() <= half && (cy - centre[1]).abs() <= half {
+                all += 1;
+                if CellClass::of(grid.cells[g.index(x, y)]) == CellClass::Free {
+                    free += 1;
+                }
+            }
+        }
+    }
+    if all == 0 {
+        0.0
+    } else {
+        free as f64 / all as f64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -181,5 +260,46 @@ mod tests {
         assert_eq!(stack_levels(0.15, 0.12, 0.01), 2);
         assert_eq!(stack_levels(0.1, 0.12, 0.01), 1);
         assert_eq!(stack_levels(0.3, 0.12, 0.01), 3);
+    }
+    #[test]
+    fn small_blobs_are_candidates_and_walls_and_boxes_are_not() {
+        let mut grid = OccupancyGrid::new(0.0, 0.0, 60, 60, 0.05);
+        let mut fill = |x0: i64, y0: i64, x1: i64, y1: i64| {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    if let Some(c) = grid.cell_mut(x, y) {
+                        *c = 100;
+                    }
+                }
+            }
+        };
+        // A crate's 3 x 3 cells, a wall 2 cells thick across the grid, a 0.4 m box, and a
+        // single speck.
+        fill(10, 10, 12, 12);
+        fill(0, 40, 59, 41);
+        fill(30, 10, 37, 17);
+        fill(50, 20, 50, 20);
+        let found = crate_candidates(&grid, 0.25, 2);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let (cx, cy) = grid.geometry().cell_center(11, 11);
+        assert!((found[0][0] - cx).abs() < 1e-9 && (found[0][1] - cy).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_free_share_counts_the_known_free_cells_of_a_square() {
+        let mut grid = OccupancyGrid::new(0.0, 0.0, 20, 20, 0.05);
+        assert_eq!(free_share(&grid, [0.5, 0.5], 0.5), 0.0, "all unknown");
+        for c in grid.cells.iter_mut() {
+            *c = -50;
+        }
+        assert_eq!(free_share(&grid, [0.5, 0.5], 0.5), 1.0);
+        // A crate in the middle: 4 of the 100 cells occupied.
+        for (x, y) in [(9, 9), (10, 9), (9, 10), (10, 10)] {
+            if let Some(c) = grid.cell_mut(x, y) {
+                *c = 100;
+            }
+        }
+        assert!((free_share(&grid, [0.5, 0.5], 0.5) - 0.96).abs() < 1e-12);
+        assert_eq!(free_share(&grid, [5.0, 5.0], 0.5), 0.0, "outside the map");
     }
 }

@@ -148,6 +148,18 @@ impl ExploreMission {
         self.phase == Phase::ReturningHome
     }
 
+    /// Go on after another mission's leg took over the planner (the warehouse mission looking
+    /// at a crate): the current frontier target is dropped, not given up, and the next update
+    /// chooses again from where the robot is.
+    pub fn resume(&mut self, now_s: f64) {
+        if let Phase::Exploring { target } = &mut self.phase {
+            *target = None;
+        }
+        self.driving = false;
+        self.choose_now = true;
+        self.progress = ProgressMeter::new(now_s);
+    }
+
     /// An exploration; its parameters are read from `planner.ron` (live) each tick.
     pub fn new() -> Self {
         Self {

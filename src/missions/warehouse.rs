@@ -18,7 +18,8 @@ use super::plan_request::{Candidate, Choice, PlanAnswer, PlanGoal, PlanOutcome};
 use super::{MissionBehaviour, MissionInputs, MissionStep, ProgressMeter, WarehouseView};
 use crate::algorithms::forklift::{ForkliftCommand, ForkliftState};
 use crate::algorithms::warehouse::{
-    faces_towards, mean_crate_pose, pose_facing, stack_levels, stack_slots,
+    crate_candidates, faces_towards, free_share, mean_crate_pose, pose_facing, stack_levels,
+    stack_slots,
 };
 use crate::components::{CrateSpec, FollowMode, Waypoint};
 use crate::geometry::Pose2;
@@ -54,6 +55,18 @@ pub struct WarehouseParams {
     pub goal_reach_m: f64,
     /// A leg, look or fork move without an end this long fails the step, s.
     pub step_timeout_s: f64,
+    /// Occupied blobs of the map at most this wide either way may be crates: the robot
+    /// goes to look at them, m.
+    pub candidate_max_extent_m: f64,
+    /// While exploring, blobs this near (straight) are looked at at once, m; the others
+    /// once the exploration is done, if crates are still missing.
+    pub inspect_radius_m: f64,
+    /// A blob is looked at from this far from its centre, m.
+    pub inspect_distance_m: f64,
+    /// And for this long, s.
+    pub inspect_time_s: f64,
+    /// The goal zone is mapped once this share of its cells is known free.
+    pub zone_free_share: f64,
 }
 
 impl Default for WarehouseParams {
@@ -72,6 +85,11 @@ impl Default for WarehouseParams {
             stack_clearance_m: 0.01,
             goal_reach_m: 0.05,
             step_timeout_s: 60.0,
+            candidate_max_extent_m: 0.25,
+            inspect_radius_m: 3.0,
+            inspect_distance_m: 0.6,
+            inspect_time_s: 1.0,
+            zone_free_share: 0.8,
         }
     }
 }
@@ -129,6 +147,18 @@ enum Phase {
     TareLower(ForkWait),
     /// Exploring until every crate is found.
     Exploring,
+    /// Going to look at something in the map that may be a crate: driving, turning to it,
+    /// looking since `since_s`.
+    Inspect {
+        point: [f64; 2],
+    },
+    InspectFace {
+        point: [f64; 2],
+    },
+    InspectLook {
+        point: [f64; 2],
+        since_s: f64,
+    },
     /// Choose the next crate.
     Next,
     /// Planning and driving to a place in front of crate `index` (task order).
@@ -211,6 +241,10 @@ pub struct WarehouseMission {
     placed: Vec<bool>,
     /// Slots in the goal zone, in the order they are filled.
     slots: Vec<([f64; 2], usize)>,
+    /// The other row: the slots turned to run along the other axis.
+    slots_along_y: Vec<([f64; 2], usize)>,
+    /// The row has been turned (the robot could not reach the zone across the first).
+    row_turned: bool,
     /// The crate's pose measured for the current pick.
     target: Option<Pose2>,
     /// Faces tried for the current crate.
@@ -218,6 +252,12 @@ pub struct WarehouseMission {
     /// The carried crate's centre in the robot's frame, as measured at the pick.
     carried_offset: Option<(f64, f64)>,
     last_goal: Option<Waypoint>,
+    /// Crate-like blobs looked at (or given up on).
+    looked_at: Vec<[f64; 2]>,
+    /// The exploration has no frontier left.
+    explored: bool,
+    /// When the map was last searched for crate-sized things, s.
+    candidates_looked_for_s: f64,
     /// Progress along the current leg (to a crate, to a slot).
     progress: ProgressMeter,
     /// The planner found no way to the crate: try another approach at the next update.
@@ -237,11 +277,16 @@ impl WarehouseMission {
             crates: Vec::new(),
             placed: Vec::new(),
             slots: Vec::new(),
+            slots_along_y: Vec::new(),
+            row_turned: false,
             target: None,
             faces_tried: 0,
             carried_offset: None,
             last_goal: None,
             retry: None,
+            looked_at: Vec::new(),
+            explored: false,
+            candidates_looked_for_s: f64::NEG_INFINITY,
             progress: ProgressMeter::new(0.0),
             report: WarehouseReport::default(),
         }
@@ -399,6 +444,7 @@ impl WarehouseMission {
         let at = inputs.estimate;
         let p = self.params;
         let timed_out = now_s - self.phase_since_s > p.step_timeout_s;
+        self.note_found(view, now_s);
         // A leg is judged by its progress along the path, not by its length in time.
         let stalled = {
             let to_go = inputs.remaining_path_m.unwrap_or(f64::INFINITY);
@@ -447,44 +493,102 @@ impl WarehouseMission {
                 }
             }
             Phase::Exploring => {
-                for (k, c) in self.crates.iter().enumerate() {
-                    if self.report.crates[k].found_s.is_none()
-                        && view.sightings.of(c.id).len() >= p.found_sightings
-                    {
-                        self.report.crates[k].found_s = Some(now_s);
-                        let what = format!("crate {} found", c.id);
-                        tracing::info!("warehouse: {what} at {now_s:.1} s");
-                        self.report.steps.push((now_s, what));
-                    }
-                }
-                if self.all_found(view) {
+                let Some(map) = inputs.map else {
+                    return MissionStep::Failed(
+                        "warehouse needs the map SLAM builds (--estimator slam)".into(),
+                    );
+                };
+                // Done when every crate is found and the map knows the goal zone (the
+                // planner plans only through known cells).
+                let zone_known = view
+                    .task
+                    .goal_zone
+                    .is_some_and(|z| free_share(map, [z.x, z.y], z.size_m) >= p.zone_free_share);
+                if self.all_found(view) && zone_known {
                     self.report.all_found_s = Some(now_s);
-                    self.enter(Phase::Next, now_s, "every crate found");
+                    self.enter(
+                        Phase::Next,
+                        now_s,
+                        "every crate found, the goal zone mapped",
+                    );
                     return Self::stop();
                 }
-                let step = self.explore.update(inputs);
-                let missing = || {
-                    self.crates
-                        .iter()
-                        .filter(|c| view.sightings.of(c.id).len() < p.found_sightings)
-                        .map(|c| c.id.to_string())
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                if self.explored && !zone_known && self.all_found(view) {
+                    return MissionStep::Failed(
+                        "explored the whole map without seeing the goal zone free".into(),
+                    );
+                }
+                // Something crate-sized nearby that no tag has named yet: look at it now.
+                let radius = if self.explored {
+                    f64::INFINITY
+                } else {
+                    p.inspect_radius_m
                 };
-                match step {
-                    MissionStep::Succeeded => MissionStep::Failed(format!(
-                        "explored the whole map without finding crates {}",
-                        missing()
-                    )),
-                    MissionStep::Failed(reason) => {
-                        MissionStep::Failed(format!("exploring for crates {}: {reason}", missing()))
+                // Looked for twice a second: a flood fill of the map.
+                if now_s - self.candidates_looked_for_s >= 0.5 || self.explored {
+                    self.candidates_looked_for_s = now_s;
+                    if let Some(point) = self.candidate_to_inspect(map, view, inputs, radius) {
+                        return self.inspect(point, at, now_s);
                     }
-                    _ if self.explore.is_returning_home() => MissionStep::Failed(format!(
-                        "explored the whole map without finding crates {}",
-                        missing()
+                }
+                if self.explored {
+                    return MissionStep::Failed(format!(
+                        "explored the whole map and looked at {} crate-sized things without \
+                         finding crates {}",
+                        self.looked_at.len(),
+                        self.missing(view)
+                    ));
+                }
+                let step = self.explore.update(inputs);
+                let done =
+                    matches!(step, MissionStep::Succeeded) || self.explore.is_returning_home();
+                match step {
+                    MissionStep::Failed(reason) => MissionStep::Failed(format!(
+                        "exploring for crates {}: {reason}",
+                        self.missing(view)
                     )),
+                    _ if done => {
+                        // No frontier left: the crate-sized things further away next.
+                        self.explored = true;
+                        self.enter(Phase::Exploring, now_s, "explored: looking at what is left");
+                        Self::stop()
+                    }
                     step => step,
                 }
+            }
+            Phase::Inspect { point } => {
+                if inputs.path_finished() {
+                    let heading = (point[1] - at.y_m).atan2(point[0] - at.x_m);
+                    self.enter(Phase::InspectFace { point }, now_s, "");
+                    return Self::turn_to(at, heading);
+                }
+                if self.retry.take().is_some() || stalled {
+                    return self.end_inspection(point, now_s);
+                }
+                MissionStep::Continue
+            }
+            Phase::InspectFace { point } => {
+                if inputs.path_finished() {
+                    self.enter(
+                        Phase::InspectLook {
+                            point,
+                            since_s: now_s,
+                        },
+                        now_s,
+                        "",
+                    );
+                    return Self::stop();
+                }
+                if timed_out {
+                    return self.end_inspection(point, now_s);
+                }
+                MissionStep::Continue
+            }
+            Phase::InspectLook { point, since_s } => {
+                if now_s - since_s >= p.inspect_time_s || self.all_found(view) {
+                    return self.end_inspection(point, now_s);
+                }
+                MissionStep::Continue
             }
             Phase::Next => {
                 // The nearest crate not yet placed.
@@ -682,6 +786,10 @@ impl WarehouseMission {
                 MissionStep::Continue
             }
             Phase::ToSlot { index } => {
+                if let Some(why) = self.retry.take() {
+                    tracing::info!("warehouse: {why}: the row of stacks turned to run along y");
+                    return self.plan_to_slot(index, at);
+                }
                 if inputs.path_finished() {
                     let Some((slot, _)) = self.slot_of(index) else {
                         return MissionStep::Failed("no slot left in the goal zone".into());
@@ -814,6 +922,109 @@ impl WarehouseMission {
         }
     }
 
+    /// Record the crates seen enough to count as found.
+    fn note_found(&mut self, view: &WarehouseView, now_s: f64) {
+        for (k, c) in self.crates.iter().enumerate() {
+            if self.report.crates[k].found_s.is_none()
+                && view.sightings.of(c.id).len() >= self.params.found_sightings
+            {
+                self.report.crates[k].found_s = Some(now_s);
+                let what = format!("crate {} found", c.id);
+                tracing::info!("warehouse: {what} at {now_s:.1} s");
+                self.report.steps.push((now_s, what));
+            }
+        }
+    }
+
+    /// The ids of the crates not found yet.
+    fn missing(&self, view: &WarehouseView) -> String {
+        self.crates
+            .iter()
+            .filter(|c| view.sightings.of(c.id).len() < self.params.found_sightings)
+            .map(|c| c.id.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// The nearest crate-sized blob of the map within `radius_m` that is not a found crate,
+    /// not in the goal zone and not looked at yet.
+    fn candidate_to_inspect(
+        &self,
+        map: &crate::map::OccupancyGrid,
+        view: &WarehouseView,
+        inputs: &MissionInputs,
+        radius_m: f64,
+    ) -> Option<[f64; 2]> {
+        const SAME_M: f64 = 0.3;
+        let at = [inputs.estimate.x_m, inputs.estimate.y_m];
+        let known: Vec<Pose2> = self
+            .crates
+            .iter()
+            .filter_map(|c| Self::latest(view, c.id))
+            .collect();
+        let zone = view.task.goal_zone;
+        crate_candidates(map, self.params.candidate_max_extent_m, 2)
+            .into_iter()
+            .filter(|c| {
+                !known
+                    .iter()
+                    .any(|k| (k.x_m - c[0]).hypot(k.y_m - c[1]) < SAME_M)
+                    && !self
+                        .looked_at
+                        .iter()
+                        .any(|l| (l[0] - c[0]).hypot(l[1] - c[1]) < SAME_M)
+                    && !zone.is_some_and(|z| {
+                        (c[0] - z.x).abs() <= 0.5 * z.size_m && (c[1] - z.y).abs() <= 0.5 * z.size_m
+                    })
+            })
+            .map(|c| (c, (c[0] - at[0]).hypot(c[1] - at[1])))
+            .filter(|(_, d)| *d <= radius_m)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(c, _)| c)
+    }
+
+    /// Plan to a place `inspect_distance_m` from the blob at `point`, on the robot's side
+    /// first (eight directions around it).
+    fn inspect(&mut self, point: [f64; 2], at: Pose2, now_s: f64) -> MissionStep {
+        self.enter(
+            Phase::Inspect { point },
+            now_s,
+            format!(
+                "looking at something crate-sized at ({:.2}, {:.2})",
+                point[0], point[1]
+            ),
+        );
+        let towards = (at.y_m - point[1]).atan2(at.x_m - point[0]);
+        let d = self.params.inspect_distance_m;
+        let candidates: Vec<Candidate> = (0..8)
+            .map(|k| {
+                let a = towards + f64::from(k) * std::f64::consts::FRAC_PI_4;
+                let off = crate::geometry::wrap_angle(a - towards).abs();
+                Candidate {
+                    point_m: [point[0] + d * a.cos(), point[1] + d * a.sin()],
+                    bonus_m: 0.5 * (std::f64::consts::PI - off),
+                }
+            })
+            .collect();
+        MissionStep::Plan(PlanGoal::Choice(Choice {
+            max_tried: candidates.len(),
+            candidates,
+            goal_reach_m: self.params.goal_reach_m,
+            avoid_m: Vec::new(),
+            avoid_radius_m: 0.0,
+            turn_cost_m_per_rad: 0.0,
+            otherwise: None,
+        }))
+    }
+
+    /// Done looking at `point` (seen, or no way there): back to exploring.
+    fn end_inspection(&mut self, point: [f64; 2], now_s: f64) -> MissionStep {
+        self.looked_at.push(point);
+        self.explore.resume(now_s);
+        self.enter(Phase::Exploring, now_s, "");
+        Self::stop()
+    }
+
     /// Plan to the crate from the face towards the robot, skipping faces already tried.
     fn begin_pick(
         &mut self,
@@ -864,20 +1075,29 @@ impl WarehouseMission {
         self.begin_pick(index, view, at, now_s)
     }
 
-    /// A plan to a place in front of the crate's slot, across the row of stacks (±y: the
-    /// stacks stand side by side along x), so that the crate on the fork never passes over
-    /// a neighbouring stack.
+    /// A plan to a place in front of the crate's slot, across the row of stacks (±y while
+    /// the stacks stand side by side along x, ±x once the row is turned), so that the crate
+    /// on the fork never passes over a neighbouring stack.
     fn plan_to_slot(&mut self, index: usize, at: Pose2) -> MissionStep {
         let Some((slot, _)) = self.slot_of(index) else {
             return MissionStep::Failed("no slot left in the goal zone".into());
         };
         let distance = self.look_distance_m(self.crates[index].side_m) + 0.04;
+        let across = if self.row_turned {
+            [1.0, 0.0]
+        } else {
+            [0.0, 1.0]
+        };
         let candidates: Vec<Candidate> = [1.0, -1.0]
             .iter()
             .map(|side| {
-                let point_m = [slot[0], slot[1] + side * distance];
+                let point_m = [
+                    slot[0] + side * distance * across[0],
+                    slot[1] + side * distance * across[1],
+                ];
                 // The robot's own side of the row a little first.
-                let near = (point_m[1] - at.y_m).abs() < (slot[1] - at.y_m).abs();
+                let near = (point_m[0] - at.x_m).hypot(point_m[1] - at.y_m)
+                    < (slot[0] - at.x_m).hypot(slot[1] - at.y_m);
                 Candidate {
                     point_m,
                     bonus_m: if near { 0.3 } else { 0.0 },
@@ -943,7 +1163,18 @@ impl MissionBehaviour for WarehouseMission {
                 levels,
                 self.crates.len(),
             ) {
-                Some(slots) => self.slots = slots,
+                Some(slots) => {
+                    self.slots = slots;
+                    // The same slots turned a quarter about the zone's centre: the row along
+                    // y, for a zone the robot cannot reach across a row along x.
+                    self.slots_along_y = self
+                        .slots
+                        .iter()
+                        .map(|&(c, level)| {
+                            ([zone.x - (c[1] - zone.y), zone.y + (c[0] - zone.x)], level)
+                        })
+                        .collect();
+                }
                 None => {
                     return MissionStep::Failed(format!(
                         "{} crates of {side:.2} m do not fit in the {:.2} m goal zone, {levels} \
@@ -960,7 +1191,20 @@ impl MissionBehaviour for WarehouseMission {
 
     fn answer(&mut self, answer: &PlanAnswer, now_s: f64) -> MissionStep {
         match self.phase {
-            Phase::Exploring => self.explore.answer(answer, now_s),
+            Phase::Exploring if !self.explored => self.explore.answer(answer, now_s),
+            Phase::Inspect { .. } => {
+                let planned = matches!(
+                    answer.outcome,
+                    PlanOutcome::Planned {
+                        otherwise: false,
+                        ..
+                    }
+                );
+                if !planned {
+                    self.retry = Some("no way to look at it".into());
+                }
+                MissionStep::Continue
+            }
             Phase::ToCrate { .. } => match &answer.outcome {
                 PlanOutcome::Planned { otherwise, .. } if !otherwise => MissionStep::Continue,
                 PlanOutcome::Planned { .. } => {
@@ -974,6 +1218,13 @@ impl MissionBehaviour for WarehouseMission {
             },
             Phase::ToSlot { index } => match &answer.outcome {
                 PlanOutcome::Planned { otherwise, .. } if !otherwise => MissionStep::Continue,
+                // Nothing placed yet: the row may still turn to run along y.
+                _ if !self.row_turned && !self.placed.iter().any(|p| *p) => {
+                    self.row_turned = true;
+                    std::mem::swap(&mut self.slots, &mut self.slots_along_y);
+                    self.retry = Some("the goal zone cannot be reached across x".into());
+                    MissionStep::Continue
+                }
                 PlanOutcome::Planned { .. } | PlanOutcome::Failed { .. } => {
                     let id = self.crates.get(index).map_or(0, |c| c.id);
                     let to = "its slot in the goal zone";
@@ -990,7 +1241,7 @@ impl MissionBehaviour for WarehouseMission {
 
     fn backed_off(&mut self, now_s: f64) -> Option<MissionStep> {
         match self.phase {
-            Phase::Exploring => self.explore.backed_off(now_s),
+            Phase::Exploring if !self.explored => self.explore.backed_off(now_s),
             _ => None,
         }
     }

@@ -57,6 +57,7 @@ mod tags_mcl;
 mod teleop;
 mod truth_check;
 mod truth_isolation;
+mod warehouse;
 mod watchdog;
 mod wheel_speed_step;
 mod world_kinds;
