@@ -45,6 +45,11 @@ pub struct RobotOptions {
     /// size) at camera.ron's rate, in place of a camera (docs/camera.md).
     #[arg(long, value_name = "DIR")]
     pub camera_frames: Option<PathBuf>,
+    /// A world file (docs/worlds.md) whose wall tags are the robot's landmark map and whose
+    /// crates (ids, tags, sizes: not where they stand) and goal zone are the warehouse task.
+    /// Its map is not used (give --map for a known map).
+    #[arg(long, value_name = "FILE.ron")]
+    pub world: Option<PathBuf>,
     #[command(flatten)]
     pub mission: MissionArgs,
     #[command(flatten)]
@@ -118,8 +123,24 @@ pub fn run_robot_with(
         )),
         None => None,
     };
+    let objects = match &options.world {
+        Some(path) => Some(
+            crate::worlds::world_file::load_world_file(path)
+                .map_err(|e| RunError::argument("--world", e.to_string()))?
+                .objects,
+        ),
+        None => None,
+    };
     let estimator = &options.estimator;
     let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
+    if options.mission.mission == crate::systems::MissionKind::Warehouse
+        && objects.as_ref().is_none_or(|o| o.crates.is_empty() || o.goal_zone.is_none())
+    {
+        return Err(RunError::argument(
+            "--mission",
+            "`warehouse` needs --world FILE.ron with crates and a goal_zone: the task",
+        ));
+    }
     check_mission_init(options.mission.mission, estimator.init)?;
     if options.mission.mission == crate::systems::MissionKind::Recover && waypoints.is_empty() {
         return Err(RunError::argument(
@@ -241,6 +262,14 @@ pub fn run_robot_with(
             dir.display()
         ));
         app.world.insert_resource(CameraFeed(Box::new(frames)));
+    }
+    if let Some(objects) = &objects {
+        app.world
+            .insert_resource(crate::components::TagLandmarks::from_objects(objects));
+        app.world.insert_resource(crate::components::WarehouseTask::from_objects(
+            objects,
+            configs.camera.sim.crate_tag_fraction,
+        ));
     }
     let labels = RunLabels {
         command: "run",
