@@ -8,7 +8,9 @@
 //! (PosesInFrame), `/tf` (FrameTransforms); protobuf in botlab's own schema ([`schema`]) for
 //! `/cmd_vel`, `/wheel_speeds`, `/particle_stats` ([`telemetry`]) and the raw sensor inputs of
 //! [`raw`] that replay reads back; JSON for `/raw/link` (made at its first message: the
-//! simulator, which has no device links, never advertises it).
+//! simulator, which has no device links, never advertises it). Scenes (SceneUpdate) for the
+//! 3-D view: `/guard`, and ([`objects`]) `/tag_poses` (the landmark map), `/crates` (where the
+//! robot believes them) and `/true_crates` (simulated runs), each made at its first message.
 //!
 //! The live server also takes what a client sends ([`console`]): a goal, an initial pose, and
 //! service calls for the forklift and the map.
@@ -18,6 +20,7 @@ pub mod console;
 pub mod file_writer;
 pub mod labels;
 pub mod messages;
+pub mod objects;
 pub mod raw;
 pub mod schema;
 pub mod telemetry;
@@ -226,6 +229,12 @@ pub struct Topics {
     camera: OnceLock<Topic>,
     /// The tags detected on those frames; made with `/camera`.
     tags: OnceLock<Topic>,
+    /// The landmark map's tags as a scene; made at the first (runs with tags).
+    tag_poses: OnceLock<Topic>,
+    /// The crates where the robot believes them; made at the first sighting.
+    crates: OnceLock<Topic>,
+    /// The crates where they are (simulated runs with crates only).
+    true_crates: OnceLock<Topic>,
     /// The context the channels are made in.
     context: Arc<Context>,
 }
@@ -253,6 +262,12 @@ pub struct LastWritten {
     pub link: crate::components::LinkHealth,
     /// `/camera` and `/tags`: time.
     pub camera_s: Option<f64>,
+    /// `/tag_poses`: time.
+    pub tag_poses_s: Option<f64>,
+    /// `/crates`: time and the sightings' signature (`objects::sightings_signature`).
+    pub crates: Option<(f64, (usize, f64))>,
+    /// `/true_crates`: time.
+    pub true_crates_s: Option<f64>,
 }
 
 impl Topics {
@@ -299,6 +314,9 @@ impl Topics {
             raw_link: OnceLock::new(),
             camera: OnceLock::new(),
             tags: OnceLock::new(),
+            tag_poses: OnceLock::new(),
+            crates: OnceLock::new(),
+            true_crates: OnceLock::new(),
             context: context.clone(),
         }
     }
@@ -330,6 +348,28 @@ impl Topics {
         self.tags.get_or_init(|| {
             Topic::typed::<foxglove::messages::ImageAnnotations>(&self.context, camera::TAGS_TOPIC)
         })
+    }
+
+    /// `/tag_poses`: made at its first use.
+    pub fn tag_poses(&self) -> &Topic {
+        self.tag_poses
+            .get_or_init(|| self.scene(objects::TAG_POSES_TOPIC))
+    }
+
+    /// `/crates`: made at its first use.
+    pub fn crates(&self) -> &Topic {
+        self.crates
+            .get_or_init(|| self.scene(objects::CRATES_TOPIC))
+    }
+
+    /// `/true_crates`: made at its first use.
+    pub fn true_crates(&self) -> &Topic {
+        self.true_crates
+            .get_or_init(|| self.scene(objects::TRUE_CRATES_TOPIC))
+    }
+
+    fn scene(&self, topic: &str) -> Topic {
+        Topic::typed::<foxglove::messages::SceneUpdate>(&self.context, topic)
     }
 }
 

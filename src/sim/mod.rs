@@ -230,7 +230,10 @@ impl RobotPlugin for SimPlugin {
                 waypoint_truth::waypoint_truth_system,
             )
                 .in_set(RobotSystems::Record),
-            recording::record_true_pose_system
+            (
+                recording::record_true_pose_system,
+                recording::record_true_crates_system,
+            )
                 .run_if(resource_exists::<crate::recording::Recorder>)
                 .in_set(RobotSystems::Record),
             recording::trajectory_truth_system

@@ -35,6 +35,13 @@ pub const GUARD_PERIOD_S: f64 = 0.1;
 /// 640 x 480 frame is 300 kB).
 pub const CAMERA_PERIOD_S: f64 = 0.5;
 
+/// The crates' scenes (`/crates`, `/true_crates`) are written at most this often, s, and
+/// only when they changed (or for late live viewers, every [`SCENE_REFRESH_PERIOD_S`]).
+pub const CRATES_PERIOD_S: f64 = 0.5;
+/// Scenes that rarely change (`/tag_poses`, the crates standing still) are written again
+/// this often, s, for live viewers who joined after them (a file's reader has the first).
+pub const SCENE_REFRESH_PERIOD_S: f64 = 5.0;
+
 /// The core's recording systems; needs a [`Recorder`] resource (they skip without one).
 pub struct RecordingPlugin;
 
@@ -48,6 +55,7 @@ impl RobotPlugin for RecordingPlugin {
                 record_plan_system,
                 record_guard_system,
                 record_camera_system,
+                record_objects_system,
             )
                 .chain()
                 .run_if(resource_exists::<Recorder>)
@@ -434,5 +442,55 @@ pub fn record_camera_system(
                 t,
             );
         }
+    }
+}
+
+/// `/tag_poses` (the landmark map: at the first tick, when it changes and every
+/// [`SCENE_REFRESH_PERIOD_S`]) and `/crates` (where the robot believes the task's crates: at
+/// most every [`CRATES_PERIOD_S`] when a sighting was added, and every
+/// [`SCENE_REFRESH_PERIOD_S`]).
+pub fn record_objects_system(
+    clock: Res<Clock>,
+    landmarks: Option<Res<TagLandmarks>>,
+    camera: Option<Res<crate::config::CameraConfig>>,
+    crates: (Option<Res<WarehouseTask>>, Option<Res<CrateSightings>>),
+    mut recorder: ResMut<Recorder>,
+) {
+    use crate::recording::objects;
+    let t = clock.now_s;
+    let since = |last: f64| t - last >= SCENE_REFRESH_PERIOD_S - 1e-9;
+    if let Some(landmarks) = landmarks.filter(|l| !l.tags.is_empty()) {
+        let due = landmarks.is_changed() || recorder.last_written.tag_poses_s.is_none_or(since);
+        if due && recorder.wants(Topics::tag_poses) {
+            recorder.last_written.tag_poses_s = Some(t);
+            // What the simulator renders is where the lab's tags are.
+            let centre_z_m = camera.map_or(objects::DEFAULT_WALL_TAG_CENTRE_Z_M, |c| {
+                c.sim.wall_tag_centre_z_m
+            });
+            recorder.log(
+                Topics::tag_poses,
+                &objects::tag_landmark_scene(t, MAP_FRAME, &landmarks.tags, centre_z_m),
+                t,
+            );
+        }
+    }
+    let (Some(task), Some(sightings)) = crates else {
+        return;
+    };
+    let signature = objects::sightings_signature(&sightings);
+    if signature.0 == 0 {
+        return;
+    }
+    let due = recorder.last_written.crates.is_none_or(|(last, written)| {
+        (written != signature && t - last >= CRATES_PERIOD_S - 1e-9) || since(last)
+    });
+    if due && recorder.wants(Topics::crates) {
+        recorder.last_written.crates = Some((t, signature));
+        let believed = objects::believed_crates(&task, &sightings);
+        recorder.log(
+            Topics::crates,
+            &objects::crate_scene(t, MAP_FRAME, &believed, objects::CrateSource::Believed),
+            t,
+        );
     }
 }

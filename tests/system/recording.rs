@@ -2,7 +2,8 @@
 //! summary lists every channel with messages on each, in Foxglove's schemas, stamped with the
 //! run's clock; `/pose` holds the estimate that `trajectory.csv` holds; `--no-record` writes
 //! none; `--live` serves the same channels to a WebSocket client; a world with tags adds the
-//! camera's `/camera` and `/tags`.
+//! camera's `/camera` and `/tags`; a world with tags and crates adds their scenes
+//! (`/tag_poses`, `/crates`, `/true_crates`).
 
 use botlab::recording::{Recorder, RecordingOptions};
 use foxglove::Decode;
@@ -198,6 +199,164 @@ fn a_world_with_tags_records_the_camera_and_its_tags() {
         .sum();
     println!("{outlines} tag outlines on 40 frames");
     assert!(outlines >= 1, "no tag outlined in 20 s");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The cubes of a SceneUpdate: (entity id, frame, centre x, y, z, size x, y, z).
+fn scene_cubes(data: &[u8]) -> Vec<(String, String, [f64; 6])> {
+    let scene = foxglove::messages::SceneUpdate::decode(data).expect("a SceneUpdate");
+    scene
+        .entities
+        .iter()
+        .flat_map(|e| {
+            e.cubes.iter().map(|c| {
+                let p = c.pose.and_then(|p| p.position).expect("position");
+                let s = c.size.expect("size");
+                (
+                    e.id.clone(),
+                    e.frame_id.clone(),
+                    [p.x, p.y, p.z, s.x, s.y, s.z],
+                )
+            })
+        })
+        .collect()
+}
+
+/// Issue 22, "Seeing it": in a world with wall tags and crates, `/tag_poses` holds the
+/// landmark map (a thin cube per tag at its place, written once in a run this short),
+/// `/true_crates` the world file's crates where they stand, and `/crates` the crates the
+/// camera saw where the robot believes them (within 10 cm of the truth: the estimate's and
+/// the sightings' errors); each a SceneUpdate, at most 2 Hz.
+#[test]
+fn a_world_with_crates_records_the_tags_and_crates_as_scenes() {
+    let dir = temp_dir("crates-recording");
+    let world = dir.join("world");
+    common::generate_world(
+        &[
+            "rooms",
+            "--rooms-x",
+            "2",
+            "--rooms-y",
+            "2",
+            "--seed",
+            "1",
+            "--crates",
+            "3",
+            "--tags",
+            "12",
+            "--goal-zone",
+        ],
+        &world,
+    );
+    let config = dir.join("config");
+    common::camera::config_with_camera_rate(&config, "2.0");
+    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
+    let out = dir.join("out");
+    let output = Command::new(BIN)
+        .args(["sim", "--mission", "square", "--max-sim-time", "20"])
+        .arg("--world")
+        .arg(world.join("world.ron"))
+        .arg(format!("--start={}", start.trim()))
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run botlab sim");
+    assert!(
+        matches!(output.status.code(), Some(0 | 3)),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let file = out.join("run.mcap");
+    let bytes = std::fs::read(&file).expect("run.mcap is written");
+    let channels = channel_counts(&bytes);
+    for topic in ["/tag_poses", "/crates", "/true_crates"] {
+        assert_eq!(
+            channels.get(topic).map(|c| c.0.as_str()),
+            Some("foxglove.SceneUpdate"),
+            "{topic}: {channels:?}"
+        );
+    }
+    let size_of = |topic: &str| -> usize {
+        common::stream(&file, topic)
+            .iter()
+            .map(|(_, d)| d.len())
+            .sum()
+    };
+    println!(
+        "messages (bytes): /tag_poses {} ({}), /crates {} ({}), /true_crates {} ({})",
+        channels["/tag_poses"].1,
+        size_of("/tag_poses"),
+        channels["/crates"].1,
+        size_of("/crates"),
+        channels["/true_crates"].1,
+        size_of("/true_crates"),
+    );
+    // The map does not change: written at the first tick and again every 5 s (0.02, 5.02,
+    // 10.02 and 15.02 s); the square moves no crate: the truth likewise.
+    assert_eq!(channels["/tag_poses"].1, 4, "{channels:?}");
+    assert_eq!(channels["/true_crates"].1, 4, "{channels:?}");
+    // The crates' scenes at most 2 Hz.
+    for topic in ["/crates", "/true_crates"] {
+        let times: Vec<u64> = common::stream(&file, topic).iter().map(|m| m.0).collect();
+        assert!(
+            times.windows(2).all(|w| w[1] - w[0] >= 500_000_000),
+            "{topic}: {times:?}"
+        );
+    }
+
+    let (_, objects) =
+        botlab::worlds::load_world(&world.join("world.ron")).expect("the world file loads");
+    assert_eq!((objects.crates.len(), objects.tags.len()), (3, 12));
+
+    let tags = common::stream(&file, "/tag_poses");
+    assert_eq!(tags[0].0, 20_000_000, "at the first tick");
+    let cubes = scene_cubes(&tags[0].1);
+    assert_eq!(cubes.len(), objects.tags.len());
+    for ((_, frame, c), tag) in cubes.iter().zip(&objects.tags) {
+        assert_eq!(frame, "map");
+        assert!((c[0] - tag.x).abs() < 1e-9 && (c[1] - tag.y).abs() < 1e-9);
+        // camera.ron's sim.wall_tag_centre_z_m, what the simulator renders.
+        assert!((c[2] - 0.125).abs() < 1e-9, "{c:?}");
+        assert_eq!([c[3], c[4], c[5]], [0.005, tag.size_m, tag.size_m]);
+    }
+
+    let truth = common::stream(&file, "/true_crates");
+    let crate_at = |cubes: &[(String, String, [f64; 6])], id: u32| {
+        cubes
+            .iter()
+            .find(|(entity, ..)| *entity == format!("crate/{id}"))
+            .map(|(_, frame, c)| (frame.clone(), *c))
+    };
+    for (_, data) in &truth {
+        let cubes = scene_cubes(data);
+        assert_eq!(cubes.len(), objects.crates.len());
+        for placed in &objects.crates {
+            let (frame, c) = crate_at(&cubes, placed.id).expect("every crate");
+            assert_eq!(frame, "world");
+            let off = (c[0] - placed.x).hypot(c[1] - placed.y);
+            assert!(off < 0.01, "crate {} {off} m off", placed.id);
+            assert!((c[2] - 0.5 * placed.size_m).abs() < 0.01, "{c:?}");
+            assert_eq!([c[3], c[4], c[5]], [placed.size_m; 3]);
+        }
+    }
+
+    let believed = common::stream(&file, "/crates");
+    let last = scene_cubes(&believed.last().expect("a /crates message").1);
+    assert!(!last.is_empty(), "no crate seen in 20 s");
+    for (entity, frame, c) in &last {
+        assert_eq!(frame, "map");
+        let placed = objects
+            .crates
+            .iter()
+            .find(|p| format!("crate/{}", p.id) == *entity)
+            .unwrap_or_else(|| panic!("{entity} is not a crate of the world"));
+        let off = (c[0] - placed.x).hypot(c[1] - placed.y);
+        println!("{entity} believed {off:.3} m from the truth");
+        assert!(off < 0.1, "{entity} believed {off} m off");
+        assert_eq!([c[3], c[4], c[5]], [placed.size_m; 3]);
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
