@@ -222,14 +222,8 @@ fn scene_cubes(data: &[u8]) -> Vec<(String, String, [f64; 6])> {
         .collect()
 }
 
-/// Issue 22, "Seeing it": in a world with wall tags and crates, `/tag_poses` holds the
-/// landmark map (a thin cube per tag at its place, written once in a run this short),
-/// `/true_crates` the world file's crates where they stand, and `/crates` the crates the
-/// camera saw where the robot believes them (within 10 cm of the truth: the estimate's and
-/// the sightings' errors); each a SceneUpdate, at most 2 Hz.
-#[test]
-fn a_world_with_crates_records_the_tags_and_crates_as_scenes() {
-    let dir = temp_dir("crates-recording");
+/// A 2 x 2 rooms world with 12 wall tags, 3 crates and a goal zone, in `dir/world`.
+fn crates_world(dir: &Path) -> std::path::PathBuf {
     let world = dir.join("world");
     common::generate_world(
         &[
@@ -248,6 +242,18 @@ fn a_world_with_crates_records_the_tags_and_crates_as_scenes() {
         ],
         &world,
     );
+    world
+}
+
+/// Issue 22, "Seeing it": in a world with wall tags and crates, `/tag_poses` holds the
+/// landmark map (a thin cube per tag at its place, written once in a run this short),
+/// `/true_crates` the world file's crates where they stand, and `/crates` the crates the
+/// camera saw where the robot believes them (within 10 cm of the truth: the estimate's and
+/// the sightings' errors); each a SceneUpdate, at most 2 Hz.
+#[test]
+fn a_world_with_crates_records_the_tags_and_crates_as_scenes() {
+    let dir = temp_dir("crates-recording");
+    let world = crates_world(&dir);
     let config = dir.join("config");
     common::camera::config_with_camera_rate(&config, "2.0");
     let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
@@ -357,6 +363,106 @@ fn a_world_with_crates_records_the_tags_and_crates_as_scenes() {
         assert!(off < 0.1, "{entity} believed {off} m off");
         assert_eq!([c[3], c[4], c[5]], [placed.size_m; 3]);
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The scenes follow what they show: a crate the simulator moved is on `/true_crates` half a
+/// second after the last write (not before), sightings added are on `/crates` at the next
+/// tick (its first write), and a tag added to the landmark map is on `/tag_poses` at the next
+/// tick; nothing unchanged is written again before the 5 s refresh.
+#[test]
+fn the_scenes_are_written_again_when_what_they_show_changes() {
+    use botlab::commands::sim::{SimOptions, SimSetup, build_sim_app};
+    use botlab::components::{CrateSighting, CrateSightings, TagLandmarks};
+    use botlab::geometry::Pose2;
+    use botlab::sim::crates::SimCrates;
+    use botlab::systems::TrajectoryRecorder;
+
+    let dir = temp_dir("scene-changes");
+    let world = crates_world(&dir);
+    let config = dir.join("config");
+    common::camera::config_with_camera_rate(&config, "2.0");
+    let start: Vec<f64> = common::maze::read_start(&world)
+        .split(',')
+        .map(|v| v.parse().expect("a number"))
+        .collect();
+    let options = SimOptions {
+        world: Some(world.join("world.ron")),
+        start: Pose2::new(start[0], start[1], start[2]),
+        config_dir: Some(config),
+        ..SimOptions::default()
+    };
+    let setup = SimSetup::load(&options).expect("setup");
+    let mut app = build_sim_app(&setup, &options, TrajectoryRecorder::discard());
+    let file = dir.join("run.mcap");
+    let recorder = Recorder::open(
+        &RecordingOptions {
+            file: Some(file.clone()),
+            live: None,
+        },
+        BTreeMap::new(),
+        BTreeMap::new(),
+    )
+    .expect("the recording opens");
+    botlab::app::attach_recorder(&mut app, recorder);
+    for _ in 0..5 {
+        app.step();
+    }
+    // At 0.1 s: crate 1 moves 0.3 m and up onto a crate's height, as the fork would put it;
+    // crate 2 is seen eight times at (1, 1); the map gets a thirteenth tag.
+    let moved = {
+        let mut crates = app.world.resource_mut::<SimCrates>();
+        let c = &mut crates.crates[0];
+        c.pose.x_m += 0.3;
+        c.z_m = c.placement.size_m;
+        *c
+    };
+    let seen_id = setup.objects.crates[1].id;
+    let mut sightings = app.world.resource_mut::<CrateSightings>();
+    assert_eq!(sightings.crates.len(), 0, "the camera saw no crate yet");
+    for k in 0..8 {
+        sightings.add(
+            seen_id,
+            CrateSighting {
+                time_s: 0.1,
+                pose: Pose2::new(1.0, 1.0, 0.05 * k as f64),
+                range_m: 1.0,
+            },
+        );
+    }
+    let mut extra = setup.objects.tags[0];
+    extra.id = 150;
+    app.world.resource_mut::<TagLandmarks>().tags.push(extra);
+    for _ in 0..95 {
+        app.step();
+    }
+    botlab::app::close_recorder(&mut app).expect("close");
+
+    let times = |messages: &[(u64, Vec<u8>)]| messages.iter().map(|m| m.0).collect::<Vec<_>>();
+    let tags = common::stream(&file, "/tag_poses");
+    assert_eq!(times(&tags), [20_000_000, 120_000_000]);
+    assert_eq!(scene_cubes(&tags[0].1).len(), 12);
+    assert_eq!(scene_cubes(&tags[1].1).len(), 13);
+
+    let truth = common::stream(&file, "/true_crates");
+    assert_eq!(times(&truth), [20_000_000, 520_000_000]);
+    let cubes = scene_cubes(&truth[1].1);
+    let (_, _, c) = cubes
+        .iter()
+        .find(|(id, ..)| *id == format!("crate/{}", moved.placement.id))
+        .expect("the moved crate");
+    let side = moved.placement.size_m;
+    assert!((c[0] - moved.pose.x_m).abs() < 1e-9 && (c[1] - moved.pose.y_m).abs() < 1e-9);
+    assert!((c[2] - 1.5 * side).abs() < 1e-9, "stacked: {c:?}");
+
+    let believed = common::stream(&file, "/crates");
+    assert_eq!(times(&believed), [120_000_000], "no other sighting in 2 s");
+    let cubes = scene_cubes(&believed[0].1);
+    assert_eq!(cubes.len(), 1);
+    let (id, frame, c) = &cubes[0];
+    assert_eq!(*id, format!("crate/{seen_id}"));
+    assert_eq!(frame, "map");
+    assert_eq!([c[0], c[1]], [1.0, 1.0]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
