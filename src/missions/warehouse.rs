@@ -1045,12 +1045,19 @@ impl WarehouseMission {
                 spec.id, centre.x_m, centre.y_m
             ),
         );
-        self.approach(
-            centre,
-            [at.x_m, at.y_m],
-            self.look_distance_m(spec.side_m),
-            self.faces_tried,
-        )
+        let look = self.look_distance_m(spec.side_m);
+        if self.faces_tried == 0 {
+            // Standing in front of a face already (a crate found from where it stands): no
+            // leg to plan, only the turn to face it.
+            let face = faces_towards(&centre, [at.x_m, at.y_m])[0];
+            let stand = pose_facing([centre.x_m, centre.y_m], face, look);
+            if stand.distance_to(&at) <= self.params.goal_reach_m {
+                let heading = (centre.y_m - at.y_m).atan2(centre.x_m - at.x_m);
+                self.enter(Phase::FaceCrate { index }, now_s, "");
+                return Self::turn_to(at, heading);
+            }
+        }
+        self.approach(centre, [at.x_m, at.y_m], look, self.faces_tried)
     }
 
     fn retry_pick(

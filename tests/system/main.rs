@@ -47,6 +47,7 @@ mod robot_camera;
 mod robot_guard;
 mod robot_replay;
 mod robot_run;
+mod robot_warehouse;
 mod robot_world_lidar;
 mod ros2_bag;
 mod scan_contract;

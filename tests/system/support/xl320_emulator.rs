@@ -31,6 +31,9 @@ pub struct ServoModel {
     pub obstruction: Option<f64>,
     /// Answer nothing (unpowered).
     pub mute: bool,
+    /// What the fork carries adds this to the load while the torque is on, per-mille (a
+    /// test sets it from its crates).
+    pub payload_permille: u16,
 }
 
 impl ServoModel {
@@ -82,7 +85,10 @@ impl ServoModel {
             self.position = next;
         }
         self.set_u16(ADDR_PRESENT_POSITION, self.position.round() as u16);
-        self.set_u16(ADDR_PRESENT_LOAD, load as u16);
+        if self.torque() {
+            load += f64::from(self.payload_permille);
+        }
+        self.set_u16(ADDR_PRESENT_LOAD, load.min(1023.0) as u16);
         self.table[usize::from(ADDR_MOVING)] = u8::from(moving);
     }
 
@@ -151,6 +157,7 @@ impl EmulatedXl320 {
             speed_units_s: 400.0,
             obstruction: None,
             mute: false,
+            payload_permille: 0,
         };
         model.set_u16(ADDR_MODEL_NUMBER, XL320_MODEL_NUMBER);
         model.table[usize::from(ADDR_ID)] = 1;
