@@ -134,7 +134,9 @@ pub fn run_robot_with(
     let estimator = &options.estimator;
     let waypoints = mission_waypoints(&options.mission, estimator.estimator)?;
     if options.mission.mission == crate::systems::MissionKind::Warehouse
-        && objects.as_ref().is_none_or(|o| o.crates.is_empty() || o.goal_zone.is_none())
+        && objects
+            .as_ref()
+            .is_none_or(|o| o.crates.is_empty() || o.goal_zone.is_none())
     {
         return Err(RunError::argument(
             "--mission",
@@ -266,10 +268,11 @@ pub fn run_robot_with(
     if let Some(objects) = &objects {
         app.world
             .insert_resource(crate::components::TagLandmarks::from_objects(objects));
-        app.world.insert_resource(crate::components::WarehouseTask::from_objects(
-            objects,
-            configs.camera.sim.crate_tag_fraction,
-        ));
+        app.world
+            .insert_resource(crate::components::WarehouseTask::from_objects(
+                objects,
+                configs.camera.sim.crate_tag_fraction,
+            ));
     }
     let labels = RunLabels {
         command: "run",

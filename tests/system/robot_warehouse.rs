@@ -161,15 +161,23 @@ fn run_picks_a_crate_against_the_emulated_servo_and_puts_it_in_the_goal_zone() {
     assert_eq!(s["outcome"], "succeeded", "{stderr}");
     let report = &s["mission_report"];
     let record = &report["crates"][0];
-    let empty = report["empty_load_permille"].as_u64().expect("the empty fork weighed");
-    let loaded = record["load_permille"].as_u64().expect("the load with the crate on");
+    let empty = report["empty_load_permille"]
+        .as_u64()
+        .expect("the empty fork weighed");
+    let loaded = record["load_permille"]
+        .as_u64()
+        .expect("the load with the crate on");
     let crate_load = u64::from(ForkModel::default().crate_load_permille);
     assert!(
         loaded >= empty + crate_load,
         "load {loaded} with the crate, {empty} empty"
     );
     assert!(record["placed_s"].as_f64().is_some(), "{report}");
-    assert_eq!(*max_load.lock().expect("max load"), 150, "the crate was lifted");
+    assert_eq!(
+        *max_load.lock().expect("max load"),
+        150,
+        "the crate was lifted"
+    );
     // Where the crate truly ended: down, in the goal zone.
     let c = world_crates.lock().expect("crates").crates[0];
     let zone = objects.goal_zone.expect("zone");

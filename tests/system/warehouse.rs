@@ -100,3 +100,78 @@ fn warehouse_stacks_three_crates_in_the_goal_zone_within_five_minutes_on_three_w
     let seeds = [("rooms", 1), ("rooms", 2), ("rooms", 3)];
     common::run_each_at_once(&seeds, |_, seed| warehouse(seed, &dir));
 }
+
+/// The fork misses: sim.ron's true tines start 0.2 m ahead where robot.ron says 0.09, so the
+/// crate is never on them. Each raise finds the empty fork's load; the mission lowers, backs
+/// out and tries a new approach, and fails after three saying so.
+#[test]
+fn a_pick_the_servo_load_says_failed_is_retried_from_new_approaches_then_given_up() {
+    let dir = temp_dir("warehouse-miss");
+    let world = dir.join("rooms");
+    common::generate_world(
+        &[
+            "rooms",
+            "--rooms-x",
+            "2",
+            "--rooms-y",
+            "1",
+            "--seed",
+            "7",
+            "--crates",
+            "1",
+            "--goal-zone",
+        ],
+        &world,
+    );
+    let config = dir.join("config");
+    common::camera::config_with_camera_rate(&config, "5.0");
+    let sim = std::fs::read_to_string(config.join("sim.ron")).expect("sim.ron");
+    let missing = sim.replacen("tines_start_m: 0.09,", "tines_start_m: 0.2,", 1);
+    assert_ne!(sim, missing, "sim.ron's tines line changed");
+    std::fs::write(config.join("sim.ron"), missing).expect("write sim.ron");
+    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
+    let out = world.join("run");
+    let output = Command::new(BIN)
+        .args(["sim", "--estimator", "slam", "--mission", "warehouse"])
+        .arg("--world")
+        .arg(world.join("world.ron"))
+        .arg(format!("--start={}", start.trim()))
+        .args(["--seed", "7", "--max-sim-time", "300"])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run botlab sim");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let s = common::summary(&out);
+    let reason = s["outcome"]["failed"].as_str().unwrap_or_default();
+    assert!(
+        reason.contains("crate 1: the crate was not lifted, 3 approaches tried"),
+        "{}\n{stderr}",
+        s["outcome"]
+    );
+    let report = &s["mission_report"];
+    assert_eq!(report["failed_picks"].as_u64(), Some(3), "{report}");
+    assert_eq!(
+        report["crates"][0]["attempts"].as_u64(),
+        Some(3),
+        "{report}"
+    );
+    assert!(report["crates"][0]["picked_s"].is_null());
+    let retries = report["steps"]
+        .as_array()
+        .expect("steps")
+        .iter()
+        .filter(|step| {
+            step[1]
+                .as_str()
+                .is_some_and(|t| t.contains("trying a new approach"))
+        })
+        .count();
+    assert_eq!(retries, 2, "{report}");
+    assert_eq!(s["collisions"].as_u64(), Some(0));
+    // The crate never left the floor.
+    assert_eq!(s["crates"][0]["z_m"].as_f64(), Some(0.0));
+    assert_eq!(s["crates"][0]["carried"], false);
+}
