@@ -43,8 +43,13 @@ pub struct RobotOptions {
     pub forklift_port: Option<String>,
     /// Feed the camera from this folder's images (.png, .pgm in name order, camera.ron's
     /// size) at camera.ron's rate, in place of a camera (docs/camera.md).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "camera")]
     pub camera_frames: Option<PathBuf>,
+    /// The camera: a Video4Linux device (e.g. /dev/video0: the Pi camera through libcamera's
+    /// V4L2 compatibility, or a USB camera), at camera.ron's size and rate. Needs a build
+    /// with `--features v4l`.
+    #[arg(long, value_name = "DEVICE")]
+    pub camera: Option<String>,
     /// A world file (docs/worlds.md) whose wall tags are the robot's landmark map and whose
     /// crates (ids, tags, sizes: not where they stand) and goal zone are the warehouse task.
     /// Its map is not used (give --map for a known map).
@@ -121,6 +126,12 @@ pub fn run_robot_with(
             .map_err(|e| RunError::argument("--camera-frames", e.to_string()))?,
             dir,
         )),
+        None => None,
+    };
+    // The camera device is opened before any port: one that cannot give frames never lets
+    // the robot move.
+    let camera_device = match &options.camera {
+        Some(device) => Some(open_camera(device, &configs)?),
         None => None,
     };
     let objects = match &options.world {
@@ -265,6 +276,10 @@ pub fn run_robot_with(
         ));
         app.world.insert_resource(CameraFeed(Box::new(frames)));
     }
+    if let Some((camera, device)) = camera_device {
+        progress(&format!("camera: {device}"));
+        app.world.insert_resource(CameraFeed(camera));
+    }
     if let Some(objects) = &objects {
         app.world
             .insert_resource(crate::components::TagLandmarks::from_objects(objects));
@@ -342,4 +357,37 @@ pub fn run_robot_with(
 pub fn main(options: &RobotOptions, stop: &dyn Fn() -> bool) -> std::process::ExitCode {
     let mut progress = |line: &str| tracing::info!(target: "botlab", "{line}");
     super::report(run_robot(options, stop, &mut progress))
+}
+
+/// The Video4Linux camera at `device`, at camera.ron's size and rate.
+#[cfg(feature = "v4l")]
+fn open_camera(
+    device: &str,
+    configs: &ConfigSet,
+) -> Result<(Box<dyn crate::systems::camera::FrameSource>, String), RunError> {
+    let c = &configs.camera;
+    crate::hardware::v4l_camera::V4lCamera::open(device, c.width, c.height, c.rate_hz)
+        .map(|camera| {
+            (
+                Box::new(camera) as Box<dyn crate::systems::camera::FrameSource>,
+                device.to_string(),
+            )
+        })
+        .map_err(|e| RunError::argument("--camera", e))
+}
+
+/// Without Video4Linux in the build, `--camera` is an error that says how to get it.
+#[cfg(not(feature = "v4l"))]
+fn open_camera(
+    device: &str,
+    _configs: &ConfigSet,
+) -> Result<(Box<dyn crate::systems::camera::FrameSource>, String), RunError> {
+    Err(RunError::argument(
+        "--camera",
+        format!(
+            "{device}: this botlab is built without Video4Linux; build it with \
+             `cargo build --release --features v4l` (needs libclang), or feed frames from a \
+             folder with --camera-frames DIR"
+        ),
+    ))
 }

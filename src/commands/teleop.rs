@@ -181,6 +181,7 @@ impl TeleopRobotOptions {
             board: self.board,
             lidar_port: self.lidar_port.clone(),
             camera_frames: None,
+            camera: None,
             world: None,
             forklift_port: self.forklift_port.clone(),
             mission: teleop_mission(),

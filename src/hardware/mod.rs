@@ -16,6 +16,8 @@ pub mod mbot_serial_current;
 pub mod plugin;
 pub mod port;
 pub mod rplidar;
+#[cfg(feature = "v4l")]
+pub mod v4l_camera;
 
 pub use plugin::{HardwareLinks, HardwarePlugin};
 pub mod gripper_link;

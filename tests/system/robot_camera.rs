@@ -130,3 +130,32 @@ fn a_bad_frame_folder_is_refused_before_any_motion_command() {
         mbot.received_commands()
     );
 }
+
+/// `--camera DEVICE` opens a Video4Linux camera in a build with `--features v4l`. The default
+/// build (the one the tests run) refuses it before any port is opened, saying how to get it;
+/// with the feature, a device that is not there is refused the same way, naming it.
+#[test]
+fn a_camera_device_that_cannot_give_frames_is_refused_before_any_motion_command() {
+    let mbot = EmulatedMbot::spawn(MbotEmulatorConfig::of(Firmware::Current)).expect("mbot");
+    let out = out_dir("camera-device");
+    let output = Command::new(env!("CARGO_BIN_EXE_botlab"))
+        .args(["run", "--mbot-port", &mbot.port_path()])
+        .args(["--camera", "/dev/no-such-video-device", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let expected = if cfg!(feature = "v4l") {
+        "/dev/no-such-video-device: cannot open"
+    } else {
+        "built without Video4Linux; build it with `cargo build --release --features v4l`"
+    };
+    assert!(
+        stderr.contains("--camera") && stderr.contains(expected),
+        "names the option and {expected:?}: {stderr}"
+    );
+    assert!(!out.exists(), "no output folder for a refused run");
+    assert!(mbot.received_commands().is_empty());
+}
