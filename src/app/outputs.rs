@@ -167,6 +167,9 @@ pub struct RunSummary {
     /// Where the world file's crates ended, true (sim in a world with crates only).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub crates: Vec<CrateRecord>,
+    /// The tags the camera learned into the landmark map, as learned (estimator's frame).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub learned_tags: Vec<crate::worlds::TagPlacement>,
 }
 
 /// A crate at the end of a simulated run.
@@ -393,7 +396,24 @@ pub fn summarize(
             .map(|w| w.watchdog.report),
         relations: None,
         crates: crate_records(app),
+        learned_tags: learned_tags(app),
     }
+}
+
+/// The landmark map's tags that were learned during the run.
+fn learned_tags(app: &RobotApp) -> Vec<crate::worlds::TagPlacement> {
+    let (Some(learning), Some(landmarks)) = (
+        app.world
+            .get_resource::<crate::systems::camera::TagLearning>(),
+        app.world.get_resource::<crate::components::TagLandmarks>(),
+    ) else {
+        return Vec::new();
+    };
+    learning
+        .learned
+        .iter()
+        .filter_map(|id| landmarks.get(*id).copied())
+        .collect()
 }
 
 fn guard_report(app: &RobotApp) -> Option<crate::systems::guard::GuardReport> {

@@ -62,6 +62,10 @@ pub struct SimOptions {
     /// runs without it too.
     #[arg(long)]
     pub no_guard: bool,
+    /// The world file's tags are in the world (the camera sees them) but not given to the
+    /// robot: its landmark map starts empty and learns them (camera.ron `learn_tags`).
+    #[arg(long)]
+    pub no_landmarks: bool,
     /// Config folder; files missing there use the embedded defaults.
     #[arg(long = "config", value_name = "DIR")]
     pub config_dir: Option<PathBuf>,
@@ -85,6 +89,7 @@ impl Default for SimOptions {
             max_sim_time_s: None,
             realtime: false,
             no_guard: false,
+            no_landmarks: false,
             config_dir: None,
             output: OutputArgs::default(),
             kidnap: None,
@@ -324,10 +329,12 @@ pub fn build_sim_app(
         app.world.insert_resource(kidnap);
     }
     // The world file's wall tags are the robot's landmark map, as `--map` is its wall map.
-    app.world
-        .insert_resource(crate::components::TagLandmarks::from_objects(
-            &setup.objects,
-        ));
+    let landmarks = if options.no_landmarks {
+        crate::components::TagLandmarks::default()
+    } else {
+        crate::components::TagLandmarks::from_objects(&setup.objects)
+    };
+    app.world.insert_resource(landmarks);
     // The world file's crates (ids, tags, sizes; not where they stand) and goal zone are the
     // warehouse task, as its tags are the landmark map.
     if let Some(camera) = app.world.get_resource::<crate::config::CameraConfig>() {

@@ -134,6 +134,7 @@ impl TeleopSimOptions {
             output: self.output.clone(),
             kidnap: None,
             no_guard: false,
+            no_landmarks: false,
             recording: self.recording.clone(),
         }
     }

@@ -87,7 +87,9 @@ pub fn tag_detection_system(
                     task.as_ref()
                         .and_then(|t| t.by_tag(d.id))
                         .map(|c| c.tag_size_m)
-                });
+                })
+                // A tag of neither: one to learn, of the size the lab prints them.
+                .or(config.learn_tags.map(|l| l.size_m));
             TagObservation {
                 id: d.id,
                 corners_px: d.corners_px,
@@ -159,6 +161,115 @@ pub fn crate_sighting_system(
     }
 }
 
+/// Tags being learned: the sightings (map position and facing, through the estimate) of each
+/// tag the landmark map lacks.
+#[derive(Resource, Default, Debug)]
+pub struct TagLearning {
+    sightings: Vec<(u32, Vec<[f64; 3]>)>,
+    /// The tags learned, in order.
+    pub learned: Vec<u32>,
+}
+
+/// Estimate, after the estimator: learn the tags the landmark map lacks (camera.ron
+/// `learn_tags`). Each sighting within `max_range_m` is the tag's pose through the estimate
+/// at the frame's time; once `min_sightings` lie within `max_spread_m` RMS of their mean, the
+/// mean is added to the landmark map, where the filter, the missions and the recording take it.
+pub fn tag_learning_system(
+    config: Res<CameraConfig>,
+    task: Option<Res<WarehouseTask>>,
+    mut landmarks: ResMut<TagLandmarks>,
+    mut learning: ResMut<TagLearning>,
+    mut last_frame: Local<u64>,
+    query: Query<
+        (
+            &TagDetections,
+            &EstimatedPose,
+            &OdometryPose,
+            &OdometryHistory,
+        ),
+        With<Robot>,
+    >,
+) {
+    let Some(learn) = config.learn_tags else {
+        return;
+    };
+    for (detections, estimate, odometry, history) in &query {
+        if detections.frame_sequence == *last_frame {
+            continue;
+        }
+        *last_frame = detections.frame_sequence;
+        let Some((odometry_then, _)) = history.pose_at_clamped(detections.time_s) else {
+            continue;
+        };
+        let robot = estimate.0.compose(&odometry.0.between(&odometry_then));
+        for tag in &detections.tags {
+            let known = landmarks.get(tag.id).is_some()
+                || task.as_ref().is_some_and(|t| t.by_tag(tag.id).is_some());
+            let Some(pose) = tag.pose.filter(|_| !known) else {
+                continue;
+            };
+            let m = pose.measurement;
+            if m.range_m > learn.max_range_m {
+                continue;
+            }
+            let (x, y) = robot.transform_point(
+                m.range_m * m.bearing_rad.cos(),
+                m.range_m * m.bearing_rad.sin(),
+            );
+            let yaw = robot.theta_rad + m.yaw_rad;
+            let list = match learning.sightings.iter().position(|(id, _)| *id == tag.id) {
+                Some(i) => &mut learning.sightings[i].1,
+                None => {
+                    learning.sightings.push((tag.id, Vec::new()));
+                    let last = learning.sightings.len() - 1;
+                    &mut learning.sightings[last].1
+                }
+            };
+            list.push([x, y, yaw]);
+            if list.len() > learn.min_sightings {
+                list.remove(0);
+            }
+            if list.len() < learn.min_sightings {
+                continue;
+            }
+            let n = list.len() as f64;
+            let (mx, my) = (
+                list.iter().map(|p| p[0]).sum::<f64>() / n,
+                list.iter().map(|p| p[1]).sum::<f64>() / n,
+            );
+            let spread = (list
+                .iter()
+                .map(|p| (p[0] - mx).powi(2) + (p[1] - my).powi(2))
+                .sum::<f64>()
+                / n)
+                .sqrt();
+            if spread > learn.max_spread_m {
+                continue;
+            }
+            let (s, c) = list
+                .iter()
+                .fold((0.0, 0.0), |(s, c), p| (s + p[2].sin(), c + p[2].cos()));
+            let placement = crate::worlds::TagPlacement {
+                id: tag.id,
+                x: mx,
+                y: my,
+                yaw: s.atan2(c),
+                size_m: learn.size_m,
+            };
+            tracing::info!(
+                "camera: tag {} learned at ({mx:.3}, {my:.3}), facing {:.1} deg ({} sightings, \
+                 {:.1} mm RMS)",
+                tag.id,
+                placement.yaw.to_degrees(),
+                list.len(),
+                spread * 1000.0
+            );
+            landmarks.tags.push(placement);
+            learning.learned.push(tag.id);
+        }
+    }
+}
+
 /// The camera on `robot` (from the `CameraConfig` resource; none without it): its
 /// components, the feed's system (run when a platform inserts a [`CameraFeed`]) and the
 /// detection system.
@@ -172,7 +283,12 @@ pub fn add_camera(world: &mut World, schedule: &mut Schedule, robot: Entity) {
         .insert((camera, CameraFrame::default(), TagDetections::default()));
     world.init_resource::<TagDetectorState>();
     world.init_resource::<CrateSightings>();
+    world.init_resource::<TagLearning>();
+    world.init_resource::<TagLandmarks>();
     schedule.add_systems((
+        tag_learning_system
+            .in_set(RobotSystems::Estimate)
+            .after(EstimateSteps::Estimator),
         crate_sighting_system
             .in_set(RobotSystems::Estimate)
             .after(EstimateSteps::Estimator),

@@ -111,3 +111,69 @@ fn tags_on_the_walls_localize_a_quarter_beam_mcl_at_least_30_percent_better() {
         );
     }
 }
+
+/// Tags the landmark map lacks are learned during a run: with `--no-landmarks` the robot is
+/// told of none of the world file's tags; exploring with SLAM, the camera learns the ones it
+/// passes near, each within 3 cm and 2 degrees of the world file's pose, no tag that is not
+/// there, and the filter then uses them (it could use no tag otherwise).
+#[test]
+fn tags_seen_during_a_run_are_learned_into_the_landmark_map_and_used() {
+    let dir = temp_dir("learn-tags");
+    let world = dir.join("rooms");
+    common::generate_world(&["rooms", "--seed", "1", "--tags", "6"], &world);
+    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
+    let out = world.join("run");
+    let output = Command::new(BIN)
+        .args([
+            "sim",
+            "--estimator",
+            "slam",
+            "--mission",
+            "explore",
+            "--no-landmarks",
+        ])
+        .arg("--world")
+        .arg(world.join("world.ron"))
+        .arg(format!("--start={}", start.trim()))
+        .args(["--seed", "1", "--no-record", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run botlab sim");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let s = common::summary(&out);
+    assert_eq!(s["outcome"], "succeeded", "{stderr}");
+    let (_, objects) =
+        botlab::worlds::load_world(&world.join("world.ron")).expect("world.ron loads");
+    let learned = s["learned_tags"].as_array().expect("learned tags");
+    assert!(learned.len() >= 2, "{learned:?}");
+    for t in learned {
+        let id = t["id"].as_u64().expect("id");
+        let truth = objects
+            .tags
+            .iter()
+            .find(|w| u64::from(w.id) == id)
+            .unwrap_or_else(|| panic!("tag {id} learned but not in the world"));
+        let (x, y, yaw) = (
+            t["x"].as_f64().expect("x"),
+            t["y"].as_f64().expect("y"),
+            t["yaw"].as_f64().expect("yaw"),
+        );
+        let error_m = (x - truth.x).hypot(y - truth.y);
+        let yaw_error = (yaw - truth.yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        println!(
+            "tag {id} learned {:.1} mm, {:.2} deg from the world file's",
+            error_m * 1000.0,
+            yaw_error.to_degrees()
+        );
+        assert!(error_m < 0.03, "tag {id}: {error_m:.3} m off");
+        assert!(
+            yaw_error.abs() < 2f64.to_radians(),
+            "tag {id}: {yaw_error:.3} rad off"
+        );
+    }
+    let used = s["localization"]["tag_detections_used"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(used > 0, "the filter used no learned tag");
+}

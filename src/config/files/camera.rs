@@ -29,6 +29,25 @@ pub struct CameraConfig {
     pub detector: DetectorParams,
     /// What the simulator renders.
     pub sim: SimImageParams,
+    /// Tags seen that the landmark map lacks (and that are no crate's) are learned into it:
+    /// their map pose is measured through the estimate, and once steady they are landmarks.
+    /// Absent: none learned.
+    #[serde(default)]
+    pub learn_tags: Option<LearnTagsConfig>,
+}
+
+/// `camera.ron` `learn_tags`: how a tag the landmark map lacks becomes a landmark.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnTagsConfig {
+    /// The printed size of the tags to learn (their black square), m.
+    pub size_m: f64,
+    /// Sightings within `max_range_m` before a tag is learned.
+    pub min_sightings: usize,
+    /// The sightings' RMS distance from their mean must be at most this, m.
+    pub max_spread_m: f64,
+    /// Only sightings this near count, m.
+    pub max_range_m: f64,
 }
 
 impl CameraConfig {
@@ -59,6 +78,17 @@ impl ConfigFile for CameraConfig {
         "sim",
     ];
     fn check(&self, c: &mut Checker) {
+        if let Some(l) = &self.learn_tags {
+            c.range("learn_tags.size_m", l.size_m, 0.005, 2.0);
+            c.range(
+                "learn_tags.min_sightings",
+                l.min_sightings as f64,
+                1.0,
+                10_000.0,
+            );
+            c.range("learn_tags.max_spread_m", l.max_spread_m, 0.0, 1.0);
+            c.range("learn_tags.max_range_m", l.max_range_m, 0.1, 20.0);
+        }
         c.range("width", f64::from(self.width), 16.0, 4096.0);
         c.range("height", f64::from(self.height), 16.0, 4096.0);
         let k = &self.intrinsics;
