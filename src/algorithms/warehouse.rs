@@ -10,13 +10,23 @@ use std::f64::consts::{FRAC_PI_2, PI};
 /// that face, taken by a robot at `robot`: the tag sits in the middle of the face, looking
 /// out along the face's normal, so the centre is half a side behind it.
 pub fn crate_from_tag(robot: &Pose2, tag: &TagMeasurement, side_m: f64) -> Pose2 {
-    let (tx, ty) = robot.transform_point(
+    let t = tag_in_map(robot, tag);
+    let half = 0.5 * side_m;
+    Pose2::new(
+        t.x_m - half * t.theta_rad.cos(),
+        t.y_m - half * t.theta_rad.sin(),
+        t.theta_rad,
+    )
+}
+
+/// A tag's centre and facing in the map frame from its measurement by a robot at `robot`
+/// (the inverse of `TagMeasurement::predicted`).
+pub fn tag_in_map(robot: &Pose2, tag: &TagMeasurement) -> Pose2 {
+    let (x, y) = robot.transform_point(
         tag.range_m * tag.bearing_rad.cos(),
         tag.range_m * tag.bearing_rad.sin(),
     );
-    let facing = wrap_angle(robot.theta_rad + tag.yaw_rad);
-    let half = 0.5 * side_m;
-    Pose2::new(tx - half * facing.cos(), ty - half * facing.sin(), facing)
+    Pose2::new(x, y, wrap_angle(robot.theta_rad + tag.yaw_rad))
 }
 
 /// The mean of crate poses measured from any of its faces: the centres' mean, and the faces'

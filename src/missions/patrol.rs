@@ -157,15 +157,10 @@ impl PatrolMission {
         self.phase = Phase::Driving(index);
         self.progress = Some(ProgressMeter::new(now_s));
         let candidates = self.stops(tag);
-        MissionStep::Plan(PlanGoal::Choice(Choice {
-            max_tried: candidates.len(),
+        MissionStep::Plan(PlanGoal::Choice(Choice::among(
             candidates,
-            goal_reach_m: self.params.goal_reach_m,
-            avoid_m: Vec::new(),
-            avoid_radius_m: 0.0,
-            turn_cost_m_per_rad: 0.0,
-            otherwise: None,
-        }))
+            self.params.goal_reach_m,
+        )))
     }
 }
 

@@ -50,6 +50,23 @@ pub struct Choice {
     pub otherwise: Option<PointGoal>,
 }
 
+impl Choice {
+    /// Every one of `candidates` tried, each goal within `goal_reach_m` of its point, none
+    /// avoided, paths compared by length alone, nothing to fall back on: a mission's choice
+    /// of where to stand.
+    pub fn among(candidates: Vec<Candidate>, goal_reach_m: f64) -> Self {
+        Self {
+            max_tried: candidates.len(),
+            candidates,
+            goal_reach_m,
+            avoid_m: Vec::new(),
+            avoid_radius_m: 0.0,
+            turn_cost_m_per_rad: 0.0,
+            otherwise: None,
+        }
+    }
+}
+
 /// What a mission asks for.
 #[derive(Clone, Debug, PartialEq)]
 pub enum PlanGoal {

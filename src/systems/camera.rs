@@ -112,6 +112,18 @@ pub fn tag_detection_system(
     }
 }
 
+/// The estimate at the detections' frame: the latest estimate moved back along the
+/// odometry to the exposure (None when the odometry history does not reach it).
+fn robot_at_frame(
+    detections: &TagDetections,
+    estimate: &EstimatedPose,
+    odometry: &OdometryPose,
+    history: &OdometryHistory,
+) -> Option<crate::geometry::Pose2> {
+    let (odometry_then, _) = history.pose_at_clamped(detections.time_s)?;
+    Some(estimate.0.compose(&odometry.0.between(&odometry_then)))
+}
+
 /// Estimate, after the estimator: each crate tag of the newest detections as a sighting of
 /// its crate in the estimator's frame, through the estimate at the frame's time (the latest
 /// estimate moved back along the odometry to the exposure).
@@ -137,10 +149,9 @@ pub fn crate_sighting_system(
             continue;
         }
         *last_frame = detections.frame_sequence;
-        let Some((odometry_then, _)) = history.pose_at_clamped(detections.time_s) else {
+        let Some(robot_then) = robot_at_frame(detections, estimate, odometry, history) else {
             continue;
         };
-        let robot_then = estimate.0.compose(&odometry.0.between(&odometry_then));
         for tag in &detections.tags {
             let (Some(spec), Some(pose)) = (task.by_tag(tag.id), tag.pose) else {
                 continue;
@@ -198,10 +209,9 @@ pub fn tag_learning_system(
             continue;
         }
         *last_frame = detections.frame_sequence;
-        let Some((odometry_then, _)) = history.pose_at_clamped(detections.time_s) else {
+        let Some(robot) = robot_at_frame(detections, estimate, odometry, history) else {
             continue;
         };
-        let robot = estimate.0.compose(&odometry.0.between(&odometry_then));
         for tag in &detections.tags {
             let known = landmarks.get(tag.id).is_some()
                 || task.as_ref().is_some_and(|t| t.by_tag(tag.id).is_some());
@@ -212,11 +222,8 @@ pub fn tag_learning_system(
             if m.range_m > learn.max_range_m {
                 continue;
             }
-            let (x, y) = robot.transform_point(
-                m.range_m * m.bearing_rad.cos(),
-                m.range_m * m.bearing_rad.sin(),
-            );
-            let yaw = robot.theta_rad + m.yaw_rad;
+            let seen = crate::algorithms::warehouse::tag_in_map(&robot, &m);
+            let (x, y, yaw) = (seen.x_m, seen.y_m, seen.theta_rad);
             let list = match learning.sightings.iter().position(|(id, _)| *id == tag.id) {
                 Some(i) => &mut learning.sightings[i].1,
                 None => {

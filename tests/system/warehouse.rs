@@ -13,6 +13,32 @@ use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_botlab");
 
+/// `botlab sim --mission warehouse` with SLAM in the generated `world` from its start, with
+/// `config`: the summary and the log.
+fn run_warehouse(
+    world: &Path,
+    config: &Path,
+    seed: u64,
+    max_sim_time: &str,
+) -> (serde_json::Value, String) {
+    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
+    let out = world.join("run");
+    let output = Command::new(BIN)
+        .args(["sim", "--estimator", "slam", "--mission", "warehouse"])
+        .arg("--world")
+        .arg(world.join("world.ron"))
+        .arg(format!("--start={}", start.trim()))
+        .args(["--seed", &seed.to_string(), "--max-sim-time", max_sim_time])
+        .arg("--config")
+        .arg(config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run botlab sim");
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    (common::summary(&out), stderr)
+}
+
 fn warehouse(seed: u64, dir: &Path) -> f64 {
     let world = dir.join(format!("rooms-{seed}"));
     common::generate_world(
@@ -34,25 +60,10 @@ fn warehouse(seed: u64, dir: &Path) -> f64 {
     // Half the shipped rate: a look takes 3 sightings, a glance at a crate-sized thing 1 s;
     // at 10 Hz the camera is most of the run's CPU.
     common::camera::config_with_camera_rate(&config, "5.0");
-    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
-    let out = world.join("run");
-    let output = Command::new(BIN)
-        .args(["sim", "--estimator", "slam", "--mission", "warehouse"])
-        .arg("--world")
-        .arg(world.join("world.ron"))
-        .arg(format!("--start={}", start.trim()))
-        .args(["--seed", &seed.to_string(), "--max-sim-time", "400"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run botlab sim");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    let s = common::summary(&out);
+    let (s, stderr) = run_warehouse(&world, &config, seed, "400");
     assert_eq!(s["outcome"], "succeeded", "seed {seed}: {stderr}");
     assert_eq!(s["collisions"].as_u64(), Some(0), "seed {seed}: collisions");
-    common::assert_no_collision_under_the_guard(&s, &out);
+    common::assert_no_collision_under_the_guard(&s, &world.join("run"));
     let time_s = s["sim_time_s"].as_f64().expect("sim_time_s");
     assert!(time_s <= 300.0, "seed {seed}: {time_s:.1} s simulated");
     let (_, objects) =
@@ -129,22 +140,7 @@ fn a_pick_the_servo_load_says_failed_is_retried_from_new_approaches_then_given_u
     let missing = sim.replacen("tines_start_m: 0.09,", "tines_start_m: 0.2,", 1);
     assert_ne!(sim, missing, "sim.ron's tines line changed");
     std::fs::write(config.join("sim.ron"), missing).expect("write sim.ron");
-    let start = std::fs::read_to_string(world.join("start.txt")).expect("start.txt");
-    let out = world.join("run");
-    let output = Command::new(BIN)
-        .args(["sim", "--estimator", "slam", "--mission", "warehouse"])
-        .arg("--world")
-        .arg(world.join("world.ron"))
-        .arg(format!("--start={}", start.trim()))
-        .args(["--seed", "7", "--max-sim-time", "300"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run botlab sim");
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    let s = common::summary(&out);
+    let (s, stderr) = run_warehouse(&world, &config, 7, "300");
     let reason = s["outcome"]["failed"].as_str().unwrap_or_default();
     assert!(
         reason.contains("crate 1: the crate was not lifted, 3 approaches tried"),

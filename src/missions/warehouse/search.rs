@@ -91,15 +91,10 @@ impl WarehouseMission {
                 }
             })
             .collect();
-        MissionStep::Plan(PlanGoal::Choice(Choice {
-            max_tried: candidates.len(),
+        MissionStep::Plan(PlanGoal::Choice(Choice::among(
             candidates,
-            goal_reach_m: self.params.goal_reach_m,
-            avoid_m: Vec::new(),
-            avoid_radius_m: 0.0,
-            turn_cost_m_per_rad: 0.0,
-            otherwise: None,
-        }))
+            self.params.goal_reach_m,
+        )))
     }
 
     /// Done looking at `point` (seen, or no way there): back to exploring.
