@@ -23,6 +23,7 @@ pub mod progress_watchdog;
 pub mod pure_pursuit;
 pub mod ray_walk;
 pub mod raycast;
+pub mod submap_slam;
 pub mod teleop;
 pub mod warehouse;
 pub mod wheel_control;
