@@ -75,6 +75,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = env("LXY") {
         params.loop_window_xy_max_m = v;
     }
+    if let Some(v) = env("LPTS") {
+        params.loop_max_points = v as usize;
+    }
+    if let Some(v) = env("LCP") {
+        params.loop_closure_path_m = v;
+    }
+    if let Some(v) = env("LSC") {
+        params.loop_shortcut_min_path_m = v;
+    }
+    if let Some(v) = env("LXYB") {
+        params.loop_window_xy_base_m = v;
+    }
+    if let Some(v) = env("LTHB") {
+        params.loop_window_theta_base_rad = v.to_radians();
+    }
+    if let Some(v) = env("LXYM") {
+        params.loop_window_xy_per_m = v;
+    }
     eprintln!("{params:?}");
     let mut slam = SubmapSlam::new(params);
     let mut odometry = log.start;

@@ -10,7 +10,7 @@
 //! small fraction of the exhaustive search's cost.
 
 use super::probability_grid::ByteGrid;
-use super::scan_matching::angular_step;
+use super::scan_matching::{angular_step, floor_i32};
 use crate::geometry::Pose2;
 
 /// The precomputed levels of one submap.
@@ -142,8 +142,8 @@ pub fn search(
         cells.extend(points.iter().map(|p| {
             let (px, py) = (f64::from(p[0]), f64::from(p[1]));
             [
-                ((predicted.x_m + c * px - s * py) * inv).floor() as i32,
-                ((predicted.y_m + s * px + c * py) * inv).floor() as i32,
+                floor_i32((predicted.x_m + c * px - s * py) * inv),
+                floor_i32((predicted.y_m + s * px + c * py) * inv),
             ]
         }));
     }
@@ -151,7 +151,7 @@ pub fn search(
     let score_at = |level: &ByteGrid, heading: usize, dx: i32, dy: i32| -> f32 {
         let mut sum = 0u32;
         for c in &buffers.headings[heading] {
-            sum += u32::from(level.value([c[0] + dx, c[1] + dy]));
+            sum += u32::from(level.value([c[0].saturating_add(dx), c[1].saturating_add(dy)]));
         }
         sum as f32 / n
     };

@@ -80,12 +80,19 @@ pub struct SubmapSlamParams {
     pub loop_min_score: f64,
     /// The closure search's heading step moves a point this far by one cell, m.
     pub loop_step_reference_range_m: f64,
+    /// Points of a node's scan used in the closure search, at most.
+    pub loop_max_points: usize,
     /// Submaps searched per sampled node at most (nearest first).
     pub loop_max_submaps: usize,
     /// Branch-and-bound depth (coarsest block 2^depth cells).
     pub branch_and_bound_depth: usize,
     /// Precomputed submaps kept (each is rebuilt in a few ms when needed again).
     pub precomputation_cache: usize,
+    /// A closure counts as this much path in the search window's growth, m ...
+    pub loop_closure_path_m: f64,
+    /// ... if it spans at least this much of the chain, m: one nearer (to the submaps just
+    /// behind) says little the front end did not, and a run of them would shrink every window.
+    pub loop_shortcut_min_path_m: f64,
     /// Closure position standard deviation, m.
     pub closure_std_xy_m: f64,
     /// Closure heading standard deviation, rad.
@@ -113,7 +120,7 @@ impl Default for SubmapSlamParams {
             chain_std_theta_per_rad: 0.02,
             loop_sample_every: 3,
             loop_max_distance_m: 15.0,
-            loop_window_xy_base_m: 0.5,
+            loop_window_xy_base_m: 1.0,
             loop_window_xy_per_m: 0.03,
             loop_window_xy_max_m: 5.0,
             loop_window_theta_base_rad: 5f64.to_radians(),
@@ -121,9 +128,12 @@ impl Default for SubmapSlamParams {
             loop_window_theta_max_rad: 30f64.to_radians(),
             loop_min_score: 0.55,
             loop_step_reference_range_m: 10.0,
+            loop_max_points: 90,
             loop_max_submaps: 4,
             branch_and_bound_depth: 6,
             precomputation_cache: 24,
+            loop_closure_path_m: 2.0,
+            loop_shortcut_min_path_m: 30.0,
             closure_std_xy_m: 0.02,
             closure_std_theta_rad: 0.005,
             optimise_every_nodes: 90,
@@ -244,8 +254,12 @@ pub struct SubmapSlam {
     /// Per scan: its newest node at or before it and its local pose.
     scans: Vec<(usize, Pose2)>,
     cache: VecDeque<(usize, Arc<PrecomputationStack>)>,
+    /// Path through the graph from node `graph_paths_origin` to each older node, m.
+    graph_paths: Vec<f64>,
+    graph_paths_origin: usize,
+    graph_paths_stale: bool,
     buffers: SearchBuffers,
-    rotated: Vec<[f64; 2]>,
+    rotated: Vec<[i32; 2]>,
     placed_hits: Vec<[f64; 2]>,
     placed_misses: Vec<[f64; 2]>,
     /// Counters.
@@ -272,6 +286,9 @@ impl SubmapSlam {
             correction: Pose2::default(),
             scans: Vec::new(),
             cache: VecDeque::new(),
+            graph_paths: Vec::new(),
+            graph_paths_origin: 0,
+            graph_paths_stale: true,
             buffers: SearchBuffers::default(),
             rotated: Vec::new(),
             placed_hits: Vec::new(),
@@ -459,7 +476,16 @@ impl SubmapSlam {
     /// Match node `index` against nearby finished submaps.
     fn search_closures(&mut self, index: usize) {
         let node = &self.nodes[index];
-        let (global, path, hits) = (node.global, node.path_m, node.hits.clone());
+        let global = node.global;
+        // Every k-th beam, at most `loop_max_points`: the search's cost is linear in them, and
+        // a closure needs the room's shape, not every beam (Cartographer's loop-closure
+        // voxel filter keeps about 100 points, too).
+        let stride = node
+            .hits
+            .len()
+            .div_ceil(self.params.loop_max_points.max(1))
+            .max(1);
+        let hits: Vec<[f32; 2]> = node.hits.iter().step_by(stride).copied().collect();
         if hits.is_empty() {
             return;
         }
@@ -493,7 +519,9 @@ impl SubmapSlam {
             let predicted = anchor_node
                 .local
                 .compose(&anchor_node.global.between(&global));
-            let travelled = (path - anchor_node.path_m).abs();
+            // The uncertainty between the two grows with the path between them through the
+            // graph (closures are short cuts), not along the chain alone.
+            let travelled = self.graph_path(anchor, index);
             let p = &self.params;
             let window_xy = (p.loop_window_xy_base_m + p.loop_window_xy_per_m * travelled)
                 .min(p.loop_window_xy_max_m);
@@ -549,6 +577,69 @@ impl SubmapSlam {
             self.stats.closures_found += 1;
             self.pending_closure = true;
         }
+    }
+
+    /// Path through the graph from node `to` (the newest) back to node `node`, m: chain edges
+    /// count their length, closures `loop_closure_path_m`. Dijkstra from the newest node, run
+    /// again only after an optimisation (otherwise the distances grow by the chain's path).
+    fn graph_path(&mut self, node: usize, to: usize) -> f64 {
+        let along_chain = (self.nodes[to].path_m - self.nodes[node].path_m).abs();
+        if self.graph_paths_stale || self.graph_paths.is_empty() {
+            self.refresh_graph_paths(to);
+        }
+        let origin = self.graph_paths_origin;
+        let Some(&from_origin) = self.graph_paths.get(node) else {
+            return along_chain;
+        };
+        let since = (self.nodes[to].path_m - self.nodes[origin].path_m).abs();
+        (from_origin + since).min(along_chain)
+    }
+
+    fn refresh_graph_paths(&mut self, origin: usize) {
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+        let n = origin + 1;
+        let mut adjacency: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+        for c in &self.closures {
+            let span = (self.nodes[c.to].path_m - self.nodes[c.from].path_m).abs();
+            if c.from < n && c.to < n && span >= self.params.loop_shortcut_min_path_m {
+                adjacency[c.from].push((c.to, self.params.loop_closure_path_m));
+                adjacency[c.to].push((c.from, self.params.loop_closure_path_m));
+            }
+        }
+        let mut distance = vec![f64::INFINITY; n];
+        let mut heap = BinaryHeap::new();
+        distance[origin] = 0.0;
+        // Distances are non-negative: their bit patterns order as the values do.
+        heap.push(Reverse((0u64, origin)));
+        while let Some(Reverse((bits, k))) = heap.pop() {
+            let d = f64::from_bits(bits);
+            if d > distance[k] {
+                continue;
+            }
+            let mut relax =
+                |j: usize, length: f64, heap: &mut BinaryHeap<Reverse<(u64, usize)>>| {
+                    let candidate = d + length;
+                    if candidate < distance[j] {
+                        distance[j] = candidate;
+                        heap.push(Reverse((candidate.to_bits(), j)));
+                    }
+                };
+            if k > 0 {
+                let length = (self.nodes[k].path_m - self.nodes[k - 1].path_m).abs();
+                relax(k - 1, length, &mut heap);
+            }
+            if k + 1 < n {
+                let length = (self.nodes[k + 1].path_m - self.nodes[k].path_m).abs();
+                relax(k + 1, length, &mut heap);
+            }
+            for &(j, length) in &adjacency[k] {
+                relax(j, length, &mut heap);
+            }
+        }
+        self.graph_paths = distance;
+        self.graph_paths_origin = origin;
+        self.graph_paths_stale = false;
     }
 
     fn information(std_xy: f64, std_theta: f64) -> [[f64; 3]; 3] {
@@ -627,6 +718,9 @@ impl SubmapSlam {
         if let Some(newest) = self.nodes.last() {
             self.correction = newest.global.compose(&newest.local.inverse());
         }
+        // Only closures the estimate has taken in shorten the windows: before the
+        // optimisation the poses still carry the drift they measured.
+        self.graph_paths_stale = true;
     }
 
     /// Every scan's global pose, in order: its node's optimised pose and the front end's

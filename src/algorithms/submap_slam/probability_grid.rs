@@ -105,16 +105,16 @@ impl ProbabilityGrid {
     #[inline]
     pub fn lattice_cell(&self, x_m: f64, y_m: f64) -> [i32; 2] {
         [
-            (x_m / self.resolution_m).floor() as i32,
-            (y_m / self.resolution_m).floor() as i32,
+            super::scan_matching::floor_i32(x_m / self.resolution_m),
+            super::scan_matching::floor_i32(y_m / self.resolution_m),
         ]
     }
 
     /// The stored value of lattice cell `c` (0 outside the grid).
     #[inline]
     pub fn value(&self, c: [i32; 2]) -> u16 {
-        let x = c[0] - self.origin[0];
-        let y = c[1] - self.origin[1];
+        let x = i64::from(c[0]) - i64::from(self.origin[0]);
+        let y = i64::from(c[1]) - i64::from(self.origin[1]);
         if x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
             0
         } else {
@@ -329,8 +329,8 @@ impl ByteGrid {
     /// Value at lattice cell `c` (0 outside).
     #[inline]
     pub fn value(&self, c: [i32; 2]) -> u8 {
-        let x = c[0] - self.origin[0];
-        let y = c[1] - self.origin[1];
+        let x = i64::from(c[0]) - i64::from(self.origin[0]);
+        let y = i64::from(c[1]) - i64::from(self.origin[1]);
         if x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
             0
         } else {

@@ -92,7 +92,7 @@ pub fn score<G: ProbabilityLookup>(grid: &G, points: &[[f32; 2]], pose: &Pose2) 
         let (px, py) = (f64::from(p[0]), f64::from(p[1]));
         let x = pose.x_m + c * px - s * py;
         let y = pose.y_m + s * px + c * py;
-        sum += f64::from(grid.probability([(x * inv).floor() as i32, (y * inv).floor() as i32]));
+        sum += f64::from(grid.probability([floor_i32(x * inv), floor_i32(y * inv)]));
     }
     sum / points.len() as f64
 }
@@ -112,57 +112,76 @@ pub fn angular_step(resolution_m: f64, points: &[[f32; 2]], reference_range_m: f
         .acos()
 }
 
+/// `x.floor()` as an integer, without the libm call `f64::floor` becomes on targets without
+/// SSE4.1 (the scan matchers' hottest operation).
+#[inline]
+pub fn floor_i32(x: f64) -> i32 {
+    let i = x as i32;
+    if f64::from(i) > x { i - 1 } else { i }
+}
+
 /// Real-time correlative search in the window around `predicted`: the pose of the best
-/// penalised score, and that score.
-pub fn correlative_search<G: ProbabilityLookup>(
-    grid: &G,
+/// penalised score, and that score. Offsets are whole cells, so each heading's points are
+/// put on the lattice once and every offset is an integer add (Cartographer's
+/// `DiscreteScan2D`).
+pub fn correlative_search(
+    grid: &ProbabilityGrid,
     points: &[[f32; 2]],
     predicted: &Pose2,
     params: &MatcherParams,
-    rotated: &mut Vec<[f64; 2]>,
+    cells: &mut Vec<[i32; 2]>,
 ) -> (Pose2, f64) {
-    let res = grid.resolution_m();
+    use super::probability_grid::{P_MAX, P_MIN};
+    let res = grid.resolution_m;
     let inv = 1.0 / res;
     let step = angular_step(res, points, params.step_reference_range_m);
     let angles = (params.angular_window_rad / step).ceil() as i32;
-    let cells = (params.linear_window_m / res).ceil() as i32;
+    let window = (params.linear_window_m / res).ceil() as i32;
+    let (width, height) = (grid.width as i64, grid.height as i64);
+    // Mean probability from the summed values: it is affine in the value (unknown reads as 1).
+    let scale = f64::from(P_MAX - P_MIN) / (32766.0 * points.len().max(1) as f64);
     let mut best = (*predicted, f64::NEG_INFINITY);
     for a in -angles..=angles {
         let dtheta = f64::from(a) * step;
         let theta = predicted.theta_rad + dtheta;
         let (s, c) = theta.sin_cos();
-        rotated.clear();
-        rotated.extend(points.iter().map(|p| {
+        cells.clear();
+        cells.extend(points.iter().map(|p| {
             let (px, py) = (f64::from(p[0]), f64::from(p[1]));
             [
-                (predicted.x_m + c * px - s * py) * inv,
-                (predicted.y_m + s * px + c * py) * inv,
+                floor_i32((predicted.x_m + c * px - s * py) * inv) - grid.origin[0],
+                floor_i32((predicted.y_m + s * px + c * py) * inv) - grid.origin[1],
             ]
         }));
-        for dy in -cells..=cells {
-            for dx in -cells..=cells {
-                let (ox, oy) = (f64::from(dx), f64::from(dy));
-                let mut sum = 0.0f32;
-                for p in rotated.iter() {
-                    sum +=
-                        grid.probability([(p[0] + ox).floor() as i32, (p[1] + oy).floor() as i32]);
+        for dy in -window..=window {
+            for dx in -window..=window {
+                let mut sum = 0u64;
+                for p in cells.iter() {
+                    let (x, y) = (
+                        i64::from(p[0]) + i64::from(dx),
+                        i64::from(p[1]) + i64::from(dy),
+                    );
+                    if x >= 0 && y >= 0 && x < width && y < height {
+                        let v = grid.cells[(y * width + x) as usize];
+                        sum += u64::from(v.max(1) - 1);
+                    }
                 }
-                let mean = f64::from(sum) / points.len().max(1) as f64;
-                let moved = (ox * res).powi(2) + (oy * res).powi(2);
+                let mean = f64::from(P_MIN) + scale * sum as f64;
+                let (ox, oy) = (f64::from(dx) * res, f64::from(dy) * res);
                 let penalised = mean
-                    * (-(params.translation_delta_weight * moved
+                    * (-(params.translation_delta_weight * (ox * ox + oy * oy)
                         + params.rotation_delta_weight * dtheta * dtheta))
                         .exp();
                 if penalised > best.1 {
                     best = (
-                        Pose2::new(predicted.x_m + ox * res, predicted.y_m + oy * res, theta),
+                        Pose2::new(predicted.x_m + ox, predicted.y_m + oy, theta),
                         penalised,
                     );
                 }
             }
         }
     }
-    (best.0, best.1)
+    best
 }
 
 /// Catmull-Rom cubic through p0..p3 at x in [0, 1] (between p1 and p2): value and slope
@@ -185,9 +204,8 @@ fn cubic(p: [f64; 4], x: f64) -> (f64, f64) {
 pub fn interpolate<G: ProbabilityLookup>(grid: &G, x_m: f64, y_m: f64) -> (f64, f64, f64) {
     let inv = 1.0 / grid.resolution_m();
     let (u, v) = (x_m * inv - 0.5, y_m * inv - 0.5);
-    let (iu, iv) = (u.floor(), v.floor());
-    let (tu, tv) = (u - iu, v - iv);
-    let (iu, iv) = (iu as i32, iv as i32);
+    let (iu, iv) = (floor_i32(u), floor_i32(v));
+    let (tu, tv) = (u - f64::from(iu), v - f64::from(iv));
     let mut rows = [0.0f64; 4];
     let mut row_slopes = [0.0f64; 4];
     for (r, (row, slope)) in rows.iter_mut().zip(row_slopes.iter_mut()).enumerate() {
