@@ -694,6 +694,42 @@ pub fn optimise(
     Ok(finish(graph, iterations, converged, cost))
 }
 
+/// Optimise, drop the loop closures the robust loss turned down (weight under 0.5), and
+/// optimise again, up to `rounds` times (the back end's answer to false closures: Huber bounds
+/// a false closure's pull, this removes it). Returns the last report and the indices (in the
+/// graph as given) of the edges dropped; `graph.edges` loses them.
+pub fn optimise_dropping_rejected(
+    graph: &mut PoseGraph,
+    params: &OptimiseParams,
+    rounds: usize,
+) -> Result<(OptimiseReport, Vec<usize>), PoseGraphError> {
+    let mut original: Vec<usize> = (0..graph.edges.len()).collect();
+    let mut dropped = Vec::new();
+    let mut report = optimise(graph, params)?;
+    for _ in 1..rounds.max(1) {
+        if report.rejected_loop_closures.is_empty() {
+            break;
+        }
+        let rejected = std::mem::take(&mut report.rejected_loop_closures);
+        dropped.extend(rejected.iter().map(|&e| original[e]));
+        let mut k = 0;
+        graph.edges.retain(|_| {
+            let keep = rejected.binary_search(&k).is_err();
+            k += 1;
+            keep
+        });
+        let mut k = 0;
+        original.retain(|_| {
+            let keep = rejected.binary_search(&k).is_err();
+            k += 1;
+            keep
+        });
+        report = optimise(graph, params)?;
+    }
+    dropped.sort_unstable();
+    Ok((report, dropped))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1001,6 +1037,90 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// A random walk with exact odometry and exact closures has the walk as its solution;
+        /// 10 % more closures, false by 0.5-5 m or 0.3-3 rad, must not move it by 1 cm.
+        #[test]
+        fn false_closures_do_not_move_a_known_solution(seed in 0u64..1_000_000) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let n = 40 + (seed % 40) as usize;
+            let mut truth = vec![Pose2::default()];
+            for k in 1..n {
+                let step = Pose2::new(
+                    rng.random_range(0.2..1.0),
+                    rng.random_range(-0.2..0.2),
+                    rng.random_range(-0.6..0.6),
+                );
+                truth.push(truth[k - 1].compose(&step));
+            }
+            // Start from a perturbed guess, not the answer.
+            let nodes: Vec<Pose2> = truth
+                .iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    if k == 0 {
+                        *p
+                    } else {
+                        Pose2::new(
+                            p.x_m + rng.random_range(-0.3..0.3),
+                            p.y_m + rng.random_range(-0.3..0.3),
+                            p.theta_rad + rng.random_range(-0.1..0.1),
+                        )
+                    }
+                })
+                .collect();
+            let mut edges: Vec<Edge> = (1..n)
+                .map(|k| Edge {
+                    from: k - 1,
+                    to: k,
+                    measurement: truth[k - 1].between(&truth[k]),
+                    // The submap SLAM's chain and closure noise (2 cm, 0.3 deg).
+                    information: diagonal_information(0.02, 0.005),
+                    kind: EdgeKind::Odometry,
+                })
+                .collect();
+            let closure = |a: usize, b: usize, measurement: Pose2| Edge {
+                from: a,
+                to: b,
+                measurement,
+                information: diagonal_information(0.02, 0.005),
+                kind: EdgeKind::LoopClosure,
+            };
+            let true_closures = n / 3;
+            for _ in 0..true_closures {
+                let a = rng.random_range(0..n - 5);
+                let b = rng.random_range(a + 5..n);
+                edges.push(closure(a, b, truth[a].between(&truth[b])));
+            }
+            let false_closures = (true_closures + n - 1).div_ceil(10);
+            for _ in 0..false_closures {
+                let a = rng.random_range(0..n - 5);
+                let b = rng.random_range(a + 5..n);
+                let mut wrong = truth[a].between(&truth[b]);
+                if rng.random_bool(0.5) {
+                    let (distance, direction) = (rng.random_range(0.5..5.0), rng.random_range(-3.1..3.1f64));
+                    wrong.x_m += distance * direction.cos();
+                    wrong.y_m += distance * direction.sin();
+                } else {
+                    let turn: f64 = rng.random_range(0.3..3.0);
+                    wrong.theta_rad = wrap_angle(wrong.theta_rad + if rng.random_bool(0.5) { turn } else { -turn });
+                }
+                edges.push(closure(a, b, wrong));
+            }
+            let mut graph = PoseGraph { nodes, edges };
+            let (report, dropped) = optimise_dropping_rejected(&mut graph, &OptimiseParams::default(), 4)
+                .expect("valid graph");
+            let low: Vec<(usize, f64)> = report.robust_weights.iter().copied().enumerate().filter(|(_, w)| *w < 1.0).collect();
+            let n_false_start = n - 1 + true_closures;
+            let worst = graph
+                .nodes
+                .iter()
+                .zip(&truth)
+                .map(|(e, t)| e.distance_to(t))
+                .fold(0.0f64, f64::max);
+            prop_assert!(worst <= 0.01, "moved {worst} m; dropped {dropped:?}; false from {n_false_start}; low weights {low:?}; converged {} iters {}", report.converged, report.iterations);
+        }
+
         #[test]
         fn random_edges_never_panic(
             edges in prop::collection::vec(

@@ -24,7 +24,7 @@ pub mod probability_grid;
 pub mod scan_matching;
 
 use crate::algorithms::pose_graph::{
-    Edge, EdgeKind, OptimiseParams, OptimiseReport, PoseGraph, optimise,
+    Edge, EdgeKind, OptimiseParams, OptimiseReport, PoseGraph, optimise_dropping_rejected,
 };
 use crate::geometry::{Pose2, wrap_angle};
 use branch_and_bound::{PrecomputationStack, SearchBuffers, SearchWindow};
@@ -689,32 +689,29 @@ impl SubmapSlam {
             return;
         }
         let chain = self.nodes.len() - 1;
-        for _round in 0..2 {
-            let mut graph = self.graph();
-            let Ok(report) = optimise(&mut graph, &self.params.optimise) else {
-                return;
-            };
-            self.stats.optimisations += 1;
-            for (node, pose) in self.nodes.iter_mut().zip(&graph.nodes) {
-                node.global = *pose;
-            }
-            let rejected: Vec<usize> = report
-                .rejected_loop_closures
-                .iter()
-                .filter_map(|&e| e.checked_sub(chain))
-                .collect();
-            self.last_report = Some(report);
-            if rejected.is_empty() {
-                break;
-            }
-            self.stats.closures_rejected += rejected.len();
-            let mut k = 0;
-            self.closures.retain(|_| {
-                let keep = !rejected.contains(&k);
-                k += 1;
-                keep
-            });
+        let mut graph = self.graph();
+        let Ok((report, dropped)) =
+            optimise_dropping_rejected(&mut graph, &self.params.optimise, 3)
+        else {
+            return;
+        };
+        self.stats.optimisations += 1;
+        for (node, pose) in self.nodes.iter_mut().zip(&graph.nodes) {
+            node.global = *pose;
         }
+        // The graph's edges are the chain, then the closures in order.
+        let rejected: Vec<usize> = dropped
+            .iter()
+            .filter_map(|&e| e.checked_sub(chain))
+            .collect();
+        self.last_report = Some(report);
+        self.stats.closures_rejected += rejected.len();
+        let mut k = 0;
+        self.closures.retain(|_| {
+            let keep = rejected.binary_search(&k).is_err();
+            k += 1;
+            keep
+        });
         if let Some(newest) = self.nodes.last() {
             self.correction = newest.global.compose(&newest.local.inverse());
         }
