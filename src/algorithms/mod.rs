@@ -2,6 +2,7 @@
 //! hardware; each is unit-tested on its own.
 
 pub mod apriltag;
+pub mod beam_points;
 pub mod camera;
 pub mod camera_calibration;
 pub mod collision_guard;
@@ -23,6 +24,7 @@ pub mod progress_watchdog;
 pub mod pure_pursuit;
 pub mod ray_walk;
 pub mod raycast;
+pub mod submap_occupancy;
 pub mod submap_slam;
 pub mod teleop;
 pub mod warehouse;

@@ -10,10 +10,26 @@ use crate::schedule::RobotApp;
 use crate::systems::{Mission, MissionStatus};
 use std::time::{Duration, Instant};
 
-/// Step until the mission ends or time runs out. `realtime` paces to the wall clock;
-/// `watcher` applies config edits between ticks; `progress` gets a line every 10 s of sim
-/// time, and a terminal shows a bar of run time against `max_sim_time_s`. Returns the outcome and the config reloads applied and rejected.
+/// Step until the mission ends or time runs out, then end the estimator
+/// ([`crate::systems::estimators::finish_estimator`]: an offline back end's last
+/// optimisation). `realtime` paces to the wall clock; `watcher` applies config edits between
+/// ticks; `progress` gets a line every 10 s of sim time, and a terminal shows a bar of run
+/// time against `max_sim_time_s`. Returns the outcome and the config reloads applied and
+/// rejected.
 pub fn run_until_done(
+    app: &mut RobotApp,
+    max_sim_time_s: f64,
+    realtime: bool,
+    watcher: Option<&mut ConfigWatcher>,
+    stop: &dyn Fn() -> bool,
+    progress: &mut dyn FnMut(&str),
+) -> (Outcome, u64, u64) {
+    let result = step_until_done(app, max_sim_time_s, realtime, watcher, stop, progress);
+    crate::systems::estimators::finish_estimator(&mut app.world);
+    result
+}
+
+fn step_until_done(
     app: &mut RobotApp,
     max_sim_time_s: f64,
     realtime: bool,

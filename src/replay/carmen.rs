@@ -636,6 +636,8 @@ pub struct ScanPoses {
     stamps: Vec<f64>,
     /// (log timestamp, estimated pose at the scan), in scan order.
     pub poses: Vec<(f64, Pose2)>,
+    /// Each entry's scan (its `LidarScan::sequence`).
+    sequences: Vec<u64>,
     last_sequence: u64,
 }
 
@@ -644,8 +646,19 @@ impl ScanPoses {
     pub fn new(stamps: Vec<f64>) -> Self {
         Self {
             poses: Vec::with_capacity(stamps.len()),
+            sequences: Vec::with_capacity(stamps.len()),
             stamps,
             last_sequence: 0,
+        }
+    }
+
+    /// Give each recorded scan the pose `pose_of` has for its sequence (an estimator's
+    /// final, optimised trajectory); scans it has none for keep theirs.
+    pub fn rewrite(&mut self, mut pose_of: impl FnMut(u64) -> Option<Pose2>) {
+        for ((_, pose), &sequence) in self.poses.iter_mut().zip(&self.sequences) {
+            if let Some(p) = pose_of(sequence) {
+                *pose = p;
+            }
         }
     }
 }
@@ -676,6 +689,7 @@ pub fn scan_pose_system(
             .map_or(odometry.0, |(pose, _)| pose);
         let pose = estimate.0.compose(&odometry.0.between(&at_scan));
         poses.poses.push((stamp, pose));
+        poses.sequences.push(scan.sequence);
     }
 }
 
@@ -721,6 +735,17 @@ mod tests {
 
     fn scans(log: &CarmenLog) -> Vec<&LidarScan> {
         log.ticks.iter().filter_map(|t| t.scan.as_ref()).collect()
+    }
+
+    #[test]
+    fn rewrite_replaces_the_poses_of_the_scans_it_is_given() {
+        let mut poses = ScanPoses::new(vec![10.0, 20.0, 30.0]);
+        // Scan 2 was not recorded.
+        poses.poses = vec![(10.0, Pose2::default()), (30.0, Pose2::default())];
+        poses.sequences = vec![1, 3];
+        let moved = Pose2::new(1.0, 2.0, 0.5);
+        poses.rewrite(|sequence| (sequence == 3).then_some(moved));
+        assert_eq!(poses.poses, vec![(10.0, Pose2::default()), (30.0, moved)]);
     }
 
     #[test]

@@ -54,6 +54,7 @@ mod scan_contract;
 mod sim_metrics;
 mod slam;
 mod square_mission;
+mod submap_slam;
 mod tags_mcl;
 mod teleop;
 mod truth_check;

@@ -41,6 +41,7 @@ pub fn run_bag_replay(
         configs.robot.control_period_s(),
     )?;
     super::use_log_odometry_action(&mut configs);
+    super::use_log_no_return_range(&mut configs, bag.range_max_m);
     // REP 117: a +inf range saw nothing within range_max, so the cells up to it are free
     // (unless slam.ron sets its own distance for no-return beams).
     let mapping = &mut configs.slam.mapping;

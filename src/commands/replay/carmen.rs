@@ -44,6 +44,7 @@ pub fn run_carmen_replay(
     // The log's laser, not the MBot's: the scans' angles already hold its yaw.
     configs.robot.lidar_mount = log.mount;
     super::use_log_odometry_action(&mut configs);
+    super::use_log_no_return_range(&mut configs, log.range_max_m);
     // A no-return beam saw nothing up to the sensor's maximum (unless slam.ron sets its own
     // distance for no-return beams), as for a bag.
     let mapping = &mut configs.slam.mapping;

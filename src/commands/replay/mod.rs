@@ -85,6 +85,14 @@ fn use_log_odometry_action(configs: &mut ConfigSet) {
     configs.slam.filter.action = configs.slam.filter.log_odometry_action;
 }
 
+/// A logged robot's no-return beam saw nothing within the sensor's maximum `range_max_m`:
+/// submap SLAM takes slam.ron's `submap.log_no_return_range_m` (at most that) as the free
+/// space along it.
+fn use_log_no_return_range(configs: &mut ConfigSet, range_max_m: f64) {
+    let submap = &mut configs.slam.submap;
+    submap.no_return_range_m = submap.log_no_return_range_m.min(range_max_m);
+}
+
 /// A replay of recorded sensor inputs, ready to run: what [`run_feed_replay`] needs beyond the
 /// output folder and the summary's labels.
 pub struct FeedReplay<'a> {
@@ -377,6 +385,17 @@ pub fn main(options: &ReplayOptions, stop: &dyn Fn() -> bool) -> std::process::E
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_logs_no_return_beams_mark_free_space_for_submap_slam() {
+        let mut configs = ConfigSet::load(None).expect("the embedded config parses");
+        assert_eq!(configs.slam.submap.no_return_range_m, 0.0, "the MBot's");
+        use_log_no_return_range(&mut configs, 81.83);
+        assert_eq!(configs.slam.submap.no_return_range_m, 5.0);
+        // Never past the sensor's maximum.
+        use_log_no_return_range(&mut configs, 4.0);
+        assert_eq!(configs.slam.submap.no_return_range_m, 4.0);
+    }
 
     #[test]
     fn a_logs_filter_takes_the_log_odometry_action_model() {

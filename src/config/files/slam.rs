@@ -145,6 +145,37 @@ pub struct SlamConfig {
     pub localization: LocalizationParams,
     /// The map SLAM builds on the robot (in simulation: the world's geometry).
     pub map: SlamMapGeometry,
+    /// The beams `--estimator submap-slam` takes (a file without the section: the defaults).
+    #[serde(default)]
+    pub submap: SubmapBeams,
+}
+
+/// `submap`: which beams `--estimator submap-slam` inserts and matches (its other settings
+/// are `algorithms::submap_slam`'s stated constants).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubmapBeams {
+    /// Nearer points are dropped (the robot's own body), m.
+    pub min_range_m: f64,
+    /// A return up to this far is a hit; a farther one is treated as no return, m.
+    pub max_range_m: f64,
+    /// A no-return beam marks free space this far, m (0: it marks nothing).
+    pub no_return_range_m: f64,
+    /// What a CARMEN log's or a ROS 2 bag's replay takes for `no_return_range_m` (at most
+    /// the sensor's maximum), m: there a no-return saw nothing within the maximum.
+    pub log_no_return_range_m: f64,
+}
+
+impl Default for SubmapBeams {
+    /// The embedded slam.ron's.
+    fn default() -> Self {
+        Self {
+            min_range_m: 0.1,
+            max_range_m: 20.0,
+            no_return_range_m: 0.0,
+            log_no_return_range_m: 5.0,
+        }
+    }
 }
 
 impl ConfigFile for SlamConfig {
@@ -282,6 +313,24 @@ impl ConfigFile for SlamConfig {
         c.range("map.width_m", self.map.width_m, 0.5, 1000.0);
         c.range("map.height_m", self.map.height_m, 0.5, 1000.0);
         c.range("map.resolution_m", self.map.resolution_m, 0.005, 1.0);
+        let b = &self.submap;
+        c.range("submap.min_range_m", b.min_range_m, 0.0, 10.0);
+        c.range("submap.max_range_m", b.max_range_m, 0.0, 100.0);
+        c.require(
+            "submap.max_range_m",
+            b.max_range_m > b.min_range_m,
+            &format!(
+                "{} must be greater than min_range_m ({})",
+                b.max_range_m, b.min_range_m
+            ),
+        );
+        c.range("submap.no_return_range_m", b.no_return_range_m, 0.0, 100.0);
+        c.range(
+            "submap.log_no_return_range_m",
+            b.log_no_return_range_m,
+            0.0,
+            100.0,
+        );
     }
 }
 
@@ -291,6 +340,54 @@ mod tests {
     use crate::config::ConfigError;
 
     /// The mapper's fields are checked with their dotted paths and the line they are on.
+    /// The embedded file's `submap` section is the defaults a file without it gets, and its
+    /// fields are range-checked by name and line.
+    #[test]
+    fn the_submap_section_defaults_and_is_checked() {
+        let embedded = SlamConfig::parse(SlamConfig::DEFAULT_TEXT, "slam.ron").expect("parses");
+        assert_eq!(embedded.submap, SubmapBeams::default());
+        let start = SlamConfig::DEFAULT_TEXT
+            .find("    submap: (")
+            .expect("a submap section");
+        let end = start
+            + SlamConfig::DEFAULT_TEXT[start..]
+                .find("),")
+                .expect("its end")
+            + 3;
+        let without = format!(
+            "{}{}",
+            &SlamConfig::DEFAULT_TEXT[..start],
+            &SlamConfig::DEFAULT_TEXT[end..]
+        );
+        let parsed = SlamConfig::parse(&without, "slam.ron").expect("parses without it");
+        assert_eq!(parsed.submap, SubmapBeams::default());
+        let text = SlamConfig::DEFAULT_TEXT.replacen(
+            "log_no_return_range_m: 5.0",
+            "log_no_return_range_m: -1.0",
+            1,
+        );
+        let line = text
+            .lines()
+            .position(|l| l.contains("log_no_return_range_m: -1.0"))
+            .expect("line")
+            + 1;
+        let err = SlamConfig::parse(&text, "slam.ron").expect_err("negative");
+        assert!(
+            matches!(&err, ConfigError::Range { field, line: at, .. }
+                if field == "submap.log_no_return_range_m" && *at == line),
+            "{err}"
+        );
+        let text = SlamConfig::DEFAULT_TEXT.replacen(
+            "    submap: (",
+            "    submap: (\n        extra: 1,",
+            1,
+        );
+        assert!(
+            SlamConfig::parse(&text, "slam.ron").is_err(),
+            "unknown field"
+        );
+    }
+
     #[test]
     fn a_bad_mapping_field_is_named_by_its_dotted_path_and_line() {
         let text = SlamConfig::DEFAULT_TEXT.replacen("hit_depth_m: 0.02", "hit_depth_m: -0.01", 1);

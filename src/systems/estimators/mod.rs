@@ -11,13 +11,16 @@
 //! * [`particle_filter`]: the particle filter's systems (action, sensor, resample, publish);
 //! * [`slam`] and [`mcl`]: the two particle-filter estimators (SLAM also maps, in
 //!   [`slam::slam_mapping_system`]);
-//! * [`graph_slam`]: `slam`'s front end with a pose-graph back end (loop closure).
+//! * [`graph_slam`]: `slam`'s front end with a pose-graph back end (loop closure);
+//! * [`submap_slam`]: Cartographer's design (scan-to-submap matching, branch-and-bound loop
+//!   closure), a map that grows.
 
 pub mod graph_slam;
 pub mod mcl;
 pub mod odometry;
 pub mod particle_filter;
 pub mod slam;
+pub mod submap_slam;
 pub mod tag_update;
 
 use crate::components::FilterInit;
@@ -73,6 +76,9 @@ pub trait EstimatorPlugin: Sync {
     /// Put its components on `setup.robot` and its systems into the schedule (its pose
     /// publisher in [`EstimateSteps::Estimator`]). The config resources are in `world`.
     fn build(&self, world: &mut World, schedule: &mut Schedule, setup: &EstimatorSetup);
+    /// At the end of a run, before its outputs are written (an offline back end's last
+    /// optimisation, its final map and trajectory). Nothing by default.
+    fn finish(&self, _world: &mut World) {}
 }
 
 /// A registered estimator: what `--estimator` chooses, and the resource that says which one
@@ -81,11 +87,12 @@ pub trait EstimatorPlugin: Sync {
 pub struct EstimatorKind(&'static dyn EstimatorPlugin);
 
 /// The estimators `--estimator` chooses from, the first the default.
-pub static STANDARD_ESTIMATORS: [EstimatorKind; 4] = [
+pub static STANDARD_ESTIMATORS: [EstimatorKind; 5] = [
     EstimatorKind::ODOMETRY,
     EstimatorKind::SLAM,
     EstimatorKind::MCL,
     EstimatorKind::GRAPH_SLAM,
+    EstimatorKind::SUBMAP_SLAM,
 ];
 
 impl EstimatorKind {
@@ -97,6 +104,8 @@ impl EstimatorKind {
     pub const MCL: Self = Self(&mcl::Mcl);
     /// SLAM's particle filter with a pose-graph back end (loop closure).
     pub const GRAPH_SLAM: Self = Self(&graph_slam::GraphSlam);
+    /// Submap SLAM: scan-to-submap matching, loop closure, a map that grows.
+    pub const SUBMAP_SLAM: Self = Self(&submap_slam::SubmapSlamEstimator);
 
     /// The estimator of `plugin` (one outside the standard list: a test's, a student's).
     pub const fn new(plugin: &'static dyn EstimatorPlugin) -> Self {
@@ -207,6 +216,14 @@ pub fn configure_estimate_steps(schedule: &mut Schedule) {
             .chain()
             .in_set(RobotSystems::Estimate),
     );
+}
+
+/// End the run's estimator ([`EstimatorPlugin::finish`]): called once when a run stops,
+/// before its outputs are written.
+pub fn finish_estimator(world: &mut World) {
+    if let Some(estimator) = world.get_resource::<EstimatorKind>().copied() {
+        estimator.plugin().finish(world);
+    }
 }
 
 /// Add `estimator` to a world and schedule: the resource naming it, its own random stream
@@ -331,7 +348,10 @@ mod tests {
         assert_eq!(shifted.stream_name(), "estimator/shifted");
         // The standard list is what the command line offers, by name.
         let names: Vec<&str> = STANDARD_ESTIMATORS.iter().map(|e| e.name()).collect();
-        assert_eq!(names, ["odometry", "slam", "mcl", "graph-slam"]);
+        assert_eq!(
+            names,
+            ["odometry", "slam", "mcl", "graph-slam", "submap-slam"]
+        );
         assert_eq!(EstimatorKind::named("mcl"), Some(EstimatorKind::MCL));
         assert_eq!(EstimatorKind::named("shifted"), None);
     }
