@@ -560,7 +560,7 @@ pub fn refine_least_squares(
 }
 
 /// `h x = b` for a symmetric positive definite 3 x 3 `h` (Cramer's rule); None if singular.
-fn solve3(h: &Mat3, b: &[f64; 3]) -> Option<[f64; 3]> {
+pub(crate) fn solve3(h: &Mat3, b: &[f64; 3]) -> Option<[f64; 3]> {
     let det = |m: &Mat3| {
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
             - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])

@@ -4,6 +4,7 @@
 //! costs: occupied space, translation, rotation).
 
 use super::probability_grid::{ByteGrid, ProbabilityGrid, probability_of};
+use crate::algorithms::loop_closure::solve3;
 use crate::geometry::{Pose2, wrap_angle};
 
 /// Anything the matcher can read probabilities from, by lattice cell.
@@ -314,28 +315,6 @@ pub fn refine<G: ProbabilityLookup>(
         }
     }
     pose
-}
-
-/// `h x = g` for a symmetric 3 × 3 `h`; None if singular.
-fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
-    let det = |m: &[[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    };
-    let d = det(h);
-    if !d.is_finite() || d.abs() <= 1e-300 {
-        return None;
-    }
-    let mut x = [0.0; 3];
-    for (k, xk) in x.iter_mut().enumerate() {
-        let mut m = *h;
-        for r in 0..3 {
-            m[r][k] = g[r];
-        }
-        *xk = det(&m) / d;
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 #[cfg(test)]
